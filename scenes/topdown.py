@@ -1,0 +1,47 @@
+"""Top-down PNG of a scene: object footprints by class, map and query camera paths."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def plot_topdown(scene, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon
+
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=100)
+    classes = sorted({o.cls for o in scene.objects})
+    cmap = plt.get_cmap("tab20")
+    for o in scene.objects:
+        v = np.asarray(o.mesh.vertices)[:, :2]
+        try:
+            from scipy.spatial import ConvexHull
+
+            hull = v[ConvexHull(v).vertices]
+        except Exception:  # degenerate footprint
+            hull = v
+        ax.add_patch(Polygon(hull, closed=True, fc=np.asarray(o.rgb) / 255, ec=cmap(classes.index(o.cls) % 20), lw=2, alpha=0.8))
+        ax.text(*v.mean(0), f"{o.id}", fontsize=6, ha="center", va="center")
+    styles = {"map": ("tab:blue", "-"), "query": ("tab:red", "--")}
+    for t in scene.traversals:
+        p = t.world_from_cam[:, :3, 3]
+        colour, ls = styles.get(t.name, ("k", ":"))
+        ax.plot(p[:, 0], p[:, 1], ls, color=colour, lw=1.5, label=f"{t.name} ({len(p)} frames)")
+        fwd = t.world_from_cam[::max(1, len(p) // 20), :3, 2]
+        q = p[::max(1, len(p) // 20)]
+        ax.quiver(q[:, 0], q[:, 1], fwd[:, 0], fwd[:, 1], color=colour, scale=25, width=0.003)
+    for c in classes:
+        ax.plot([], [], "s", color=cmap(classes.index(c) % 20), label=c)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]")
+    ax.set_title(f"{scene.kind} scene, seed {scene.seed} ({scene.layout}, {len(scene.objects)} objects)")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    fig.savefig(out, metadata={"Software": None})
+    plt.close(fig)

@@ -1,0 +1,34 @@
+"""One exception tree for the whole project.
+
+Every error names what was wrong: the file, the record (line, object id) or the argument.
+"""
+
+from __future__ import annotations
+
+
+class SsrlocError(Exception):
+    """Base of every error ssrloc raises on purpose."""
+
+
+class UsageError(SsrlocError, ValueError):
+    """An impossible argument or option combination (names the argument)."""
+
+
+class DatasetError(SsrlocError):
+    """A dataset on disk is malformed: names the file and, where known, the line."""
+
+
+class BackendError(SsrlocError):
+    """An unknown or unusable model backend (feature, caption, LM, text embedder)."""
+
+
+class MapError(SsrlocError):
+    """An object map folder is missing files or is internally inconsistent."""
+
+
+class CodecError(SsrlocError):
+    """A text or vector stream does not decode to what was encoded (never returns wrong data)."""
+
+
+class ContainerError(SsrlocError):
+    """A `.ssrz` container is truncated, corrupted or made by an incompatible codec."""
