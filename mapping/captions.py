@@ -1,0 +1,154 @@
+"""Caption backends (DESIGN §4) and the per-object caption unification.
+
+- `sim`: a simulated VLM: attribute templates with paraphrase and VLM-like errors (wrong colour,
+  missing attribute, synonym) at configurable rates. Two short lines, like the paper's prompt asks.
+- `hf:<id or path>`: a transformers image-to-text model (BLIP, ViT-GPT2, SmolVLM, LLaVA, ...), the prompt
+  configurable (default "describe the image in two lines").
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from ssrloc.errors import BackendError, UsageError
+from ssrloc.types import Frame
+
+from .features import crop
+from .segment import Detection
+
+DEFAULT_PROMPT = "describe the image in two lines"
+
+SYNONYMS = {
+    "sofa": ["couch", "settee"], "table": ["dining table", "coffee table"], "desk": ["work desk", "writing desk"],
+    "chair": ["seat", "dining chair"], "armchair": ["lounge chair", "easy chair"], "bookshelf": ["bookcase", "shelf unit"],
+    "cabinet": ["cupboard", "storage cabinet"], "bed": ["double bed", "bed frame"], "floor lamp": ["standing lamp", "lamp"],
+    "potted plant": ["house plant", "plant in a pot"], "monitor": ["computer screen", "display"], "stool": ["bar stool", "round stool"],
+    "vase": ["flower vase", "jar"], "trash bin": ["waste bin", "garbage can"], "tv stand": ["media console", "tv cabinet"],
+    "car": ["parked car", "sedan"], "pole": ["post", "street pole"], "traffic sign": ["road sign", "street sign"],
+    "tree": ["street tree", "leafy tree"], "building": ["house", "facade"], "bench": ["park bench", "wooden bench"],
+}
+MATERIAL_ADJ = {"wood": "wooden", "metal": "metal", "fabric": "fabric", "plastic": "plastic", "leather": "leather",
+                "glass": "glass", "ceramic": "ceramic", "stone": "stone"}
+SECOND_LINES = [
+    "It stands {where} in the {place}.", "It is placed {where}.", "The {noun} is {where} in the {place}.",
+    "It sits {where}, partly in view.", "Seen {where}, it looks {state}.",
+]
+WHERE = ["near the wall", "in the corner", "by the window", "close to the camera", "in the background", "next to other furniture"]
+STATE = ["clean", "well kept", "slightly worn", "new"]
+
+
+@dataclass(frozen=True)
+class SimCaptionConfig:
+    wrong_colour: float = 0.08
+    missing_attribute: float = 0.15
+    synonym: float = 0.25
+
+
+class SimCaptioner:
+    """Simulated VLM over the scene's ground-truth attributes."""
+
+    name = "sim"
+
+    def __init__(self, scene_json: dict | None, cfg: SimCaptionConfig = SimCaptionConfig()):
+        if scene_json is None:
+            raise UsageError("--captions sim needs a simulated dataset (a scene.json of ground-truth objects)")
+        self.cfg = cfg
+        self._objs = {int(o["id"]): o for o in scene_json["objects"]}
+        self._place = "street" if scene_json.get("kind") == "kitti" else "room"
+        from ssrloc.scenes.objects import COLOURS
+
+        self._colours = sorted(COLOURS)
+
+    def caption_object(self, gt_id: int, rng: np.random.Generator) -> str:
+        o = self._objs[gt_id]
+        noun = o["class"]
+        if rng.random() < self.cfg.synonym:
+            noun = SYNONYMS[noun][int(rng.integers(len(SYNONYMS[noun])))]
+        colour = o["colour"]
+        if rng.random() < self.cfg.wrong_colour:
+            colour = self._colours[int(rng.integers(len(self._colours)))]
+        mat = MATERIAL_ADJ[o["material"]]
+        drop = rng.random() < self.cfg.missing_attribute
+        form = int(rng.integers(3))
+        if drop:
+            first = f"A {colour} {noun}." if rng.random() < 0.5 else f"A {mat} {noun}."
+        elif form == 0:
+            first = f"A {colour} {mat} {noun}."
+        elif form == 1:
+            first = f"A {noun} made of {o['material']}, {colour} in colour."
+        else:
+            first = f"This is a {colour} {noun} of {o['material']}."
+        tmpl = SECOND_LINES[int(rng.integers(len(SECOND_LINES)))]
+        second = tmpl.format(where=WHERE[int(rng.integers(len(WHERE)))], place=self._place, noun=noun.split()[-1],
+                             state=STATE[int(rng.integers(len(STATE)))])
+        return f"{first}\n{second}"
+
+    def caption(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> list[str]:
+        if any(d.gt_id is None or d.gt_id not in self._objs for d in detections):
+            raise UsageError("--captions sim needs ground-truth instance ids (--segmenter gt)")
+        return [self.caption_object(d.gt_id, rng) for d in detections]
+
+
+class HFCaptioner:
+    """A transformers image-to-text model by id or local path (offline)."""
+
+    def __init__(self, model_id: str, prompt: str = DEFAULT_PROMPT, max_new_tokens: int = 40):
+        try:
+            import torch
+            from transformers import AutoModelForImageTextToText, AutoProcessor, VisionEncoderDecoderModel, AutoConfig
+
+            cfg = AutoConfig.from_pretrained(model_id, local_files_only=True)
+            self.processor = AutoProcessor.from_pretrained(model_id, local_files_only=True)
+            if cfg.model_type == "vision-encoder-decoder":
+                self.model = VisionEncoderDecoderModel.from_pretrained(model_id, local_files_only=True).eval()
+            else:
+                self.model = AutoModelForImageTextToText.from_pretrained(model_id, local_files_only=True).eval()
+        except (OSError, ValueError, ImportError) as e:
+            raise BackendError(f"--captions hf:{model_id}: cannot load offline ({type(e).__name__}: {str(e)[:200]})") from None
+        self.torch, self.prompt, self.max_new_tokens, self.name = torch, prompt, max_new_tokens, f"hf:{model_id}"
+        self._encoder_decoder = cfg.model_type == "vision-encoder-decoder"
+
+    def caption_crops(self, crops: list[np.ndarray]) -> list[str]:
+        if not crops:
+            return []
+        from PIL import Image
+
+        images = [Image.fromarray(c) for c in crops]
+        with self.torch.inference_mode():
+            if self._encoder_decoder:
+                inputs = self.processor(images=images, return_tensors="pt")
+                ids = self.model.generate(pixel_values=inputs["pixel_values"], max_new_tokens=self.max_new_tokens, do_sample=False)
+                tok = getattr(self.processor, "tokenizer", self.processor)
+                return [t.strip() for t in tok.batch_decode(ids, skip_special_tokens=True)]
+            inputs = self.processor(images=images, text=[self.prompt] * len(images), return_tensors="pt", padding=True)
+            ids = self.model.generate(**inputs, max_new_tokens=self.max_new_tokens, do_sample=False)
+            ids = ids[:, inputs["input_ids"].shape[1]:]
+            return [t.strip() for t in self.processor.batch_decode(ids, skip_special_tokens=True)]
+
+    def caption(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> list[str]:
+        return self.caption_crops([crop(frame.rgb, d.bbox) for d in detections])
+
+
+CAPTION_BACKENDS = ("sim", "hf:<id or path>")
+
+
+def make_caption_backend(name: str, scene_json: dict | None = None, prompt: str = DEFAULT_PROMPT):
+    if name == "sim":
+        return SimCaptioner(scene_json)
+    if name.startswith("hf:") and len(name) > 3:
+        return HFCaptioner(name[3:], prompt)
+    raise BackendError(f"--captions: unknown caption backend {name!r}; choose one of {', '.join(CAPTION_BACKENDS)}")
+
+
+def unify_captions(captions: list[str]) -> str:
+    """Consensus caption of an object's best views: the most frequent first line (ties: earliest), then the
+    most frequent second line among the views that agree on it."""
+    if not captions:
+        return ""
+    firsts = [c.split("\n", 1)[0] for c in captions]
+    top = Counter(firsts).most_common(1)[0][0]
+    agreeing = [c for c, f in zip(captions, firsts) if f == top]
+    return Counter(agreeing).most_common(1)[0][0]

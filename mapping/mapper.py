@@ -1,0 +1,261 @@
+"""ConceptGraphs-style incremental object mapping (DESIGN §4).
+
+Per detection: back-project the mask with depth, voxel-downsample, keep the largest connected cluster
+(DBSCAN with eps = one voxel diagonal and min_samples = 1, computed on the voxel grid); associate to
+existing objects by spatial overlap (fraction of the detection's points within one voxel of the object's
+points, only where boxes intersect) plus visual cosine similarity, summed, against a threshold; fuse into
+the best match (count-weighted feature mean, re-normalised; point union re-voxelised) or start a new
+object. Every K frames merge objects that overlap strongly and agree in feature; at the end drop
+objects with too few detections, then caption each object from its best views.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from ssrloc.geometry import backproject, transform_points
+from ssrloc.types import Frame, Sequence
+
+from .captions import unify_captions
+from .objectmap import MapObject, ObjectMap
+from .segment import Detection
+
+
+@dataclass(frozen=True)
+class MapperConfig:
+    voxel_m: float = 0.025
+    min_points: int = 20
+    sim_threshold: float = 1.2  # ConceptGraphs: spatial overlap + visual similarity > 1.2
+    merge_every: int = 20
+    merge_overlap: float = 0.6
+    merge_visual: float = 0.8
+    min_detections: int = 3
+    max_points: int = 6000
+    caption_views: int = 3
+    max_depth_m: float = 8.0
+
+    @staticmethod
+    def for_kind(kind: str | None) -> "MapperConfig":
+        if kind == "kitti":
+            return MapperConfig(voxel_m=0.2, min_points=10, max_depth_m=40.0, min_detections=2)
+        return MapperConfig()
+
+
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    return np.floor(points / voxel).astype(np.int64)
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Mean point per occupied voxel: (N, 3) -> (M, 3), M <= N, order by voxel key (deterministic)."""
+    if len(points) == 0:
+        return points
+    keys = voxel_keys(points, voxel)
+    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    out = np.zeros((len(counts), 3))
+    np.add.at(out, inv, points)
+    return out / counts[:, None]
+
+
+def largest_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Keep the largest 26-connected voxel component of a downsampled cloud (DBSCAN, eps = voxel diagonal)."""
+    if len(points) < 2:
+        return points
+    keys = voxel_keys(points, voxel)
+    lo = keys.min(0)
+    idx = keys - lo
+    shape = idx.max(0) + 1
+    if np.prod(shape) > 30_000_000:  # absurdly spread detection: fall back to no denoising
+        return points
+    grid = np.zeros(shape, bool)
+    grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+    if n <= 1:
+        return points
+    lab = labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+    best = np.bincount(lab)[1:].argmax() + 1
+    return points[lab == best]
+
+
+@dataclass
+class Observation:
+    """One processed detection. points_world : (M, 3); feature : (D,); box : (2, 3) min/max."""
+
+    frame_index: int
+    detection: Detection
+    points_world: np.ndarray
+    feature: np.ndarray
+    area: int
+    crop_rgb: np.ndarray | None = None
+
+    @property
+    def box(self) -> np.ndarray:
+        return np.stack([self.points_world.min(0), self.points_world.max(0)])
+
+
+def process_detections(frame: Frame, detections: list[Detection], features: np.ndarray, cfg: MapperConfig,
+                       keep_crops: bool = False) -> list[Observation]:
+    """Back-project each mask (depth in range), voxelise, keep the largest cluster -> world-frame observations."""
+    from .features import crop
+
+    depth = np.where(frame.depth_m < cfg.max_depth_m, frame.depth_m, 0)
+    out = []
+    for det, feat in zip(detections, features):
+        pts = backproject(depth, frame.K, det.mask)
+        if len(pts) < cfg.min_points:
+            continue
+        pts = largest_cluster(voxel_downsample(transform_points(frame.world_from_cam, pts), cfg.voxel_m), cfg.voxel_m)
+        if len(pts) < max(3, cfg.min_points // 4):
+            continue
+        out.append(Observation(frame.index, det, pts, feat, det.area, crop(frame.rgb, det.bbox) if keep_crops else None))
+    return out
+
+
+@dataclass
+class _Object:
+    points: np.ndarray
+    feature_sum: np.ndarray
+    n: int
+    gt_ids: Counter
+    views: list  # (area, frame_index, gt_id, crop) best views, largest first
+    _tree: cKDTree | None = field(default=None, repr=False)
+
+    @property
+    def feature(self) -> np.ndarray:
+        return self.feature_sum / max(np.linalg.norm(self.feature_sum), 1e-12)
+
+    @property
+    def box(self) -> np.ndarray:
+        return np.stack([self.points.min(0), self.points.max(0)])
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        return self._tree
+
+
+def spatial_overlap(points: np.ndarray, obj: _Object, voxel: float) -> float:
+    """Fraction of `points` (N, 3) within one voxel of the object's points."""
+    d, _ = obj.tree.query(points, k=1, distance_upper_bound=voxel)
+    return float(np.isfinite(d).mean())
+
+
+def _boxes_intersect(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
+    return bool(np.all(a[0] - margin <= b[1]) and np.all(b[0] - margin <= a[1]))
+
+
+class ObjectMapper:
+    """Incremental mapper; `add(observations)` per frame, `finish(...)` for the ObjectMap."""
+
+    def __init__(self, cfg: MapperConfig = MapperConfig()):
+        self.cfg = cfg
+        self.objects: list[_Object] = []
+        self.frames = 0
+
+    def _new(self, ob: Observation) -> _Object:
+        return _Object(ob.points_world, ob.feature.astype(np.float64), 1, Counter([ob.detection.gt_id]),
+                       [(ob.area, ob.frame_index, ob.detection.gt_id, ob.crop_rgb)])
+
+    def _fuse(self, obj: _Object, ob: Observation) -> None:
+        obj.feature_sum = obj.feature_sum + ob.feature
+        obj.n += 1
+        obj.gt_ids[ob.detection.gt_id] += 1
+        obj.points = self._cap(voxel_downsample(np.vstack([obj.points, ob.points_world]), self.cfg.voxel_m))
+        obj._tree = None
+        obj.views = sorted(obj.views + [(ob.area, ob.frame_index, ob.detection.gt_id, ob.crop_rgb)],
+                           key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
+
+    def _cap(self, pts: np.ndarray) -> np.ndarray:
+        if len(pts) <= self.cfg.max_points:
+            return pts
+        return pts[np.linspace(0, len(pts) - 1, self.cfg.max_points).astype(int)]
+
+    def association_scores(self, ob: Observation) -> np.ndarray:
+        """(n_objects,) spatial overlap + visual cosine similarity; -inf where boxes do not intersect."""
+        scores = np.full(len(self.objects), -np.inf)
+        box = ob.box
+        for j, obj in enumerate(self.objects):
+            if _boxes_intersect(box, obj.box, self.cfg.voxel_m):
+                scores[j] = spatial_overlap(ob.points_world, obj, self.cfg.voxel_m) + float(obj.feature @ ob.feature)
+        return scores
+
+    def add(self, observations: list[Observation]) -> None:
+        # ConceptGraphs: score every detection against the map as it was before this frame
+        n_before = len(self.objects)
+        for ob in observations:
+            scores = self.association_scores(ob)[:n_before]
+            j = int(np.argmax(scores)) if len(scores) else -1
+            if j >= 0 and scores[j] > self.cfg.sim_threshold:
+                self._fuse(self.objects[j], ob)
+            else:
+                self.objects.append(self._new(ob))
+        self.frames += 1
+        if self.cfg.merge_every and self.frames % self.cfg.merge_every == 0:
+            self.merge_overlapping()
+
+    def merge_overlapping(self) -> None:
+        """Merge pairs that overlap strongly (either direction) and agree in visual feature."""
+        merged = True
+        while merged:
+            merged = False
+            for i in range(len(self.objects)):
+                for j in range(i + 1, len(self.objects)):
+                    a, b = self.objects[i], self.objects[j]
+                    if not _boxes_intersect(a.box, b.box, self.cfg.voxel_m):
+                        continue
+                    if float(a.feature @ b.feature) < self.cfg.merge_visual:
+                        continue
+                    small, big = (a, b) if len(a.points) <= len(b.points) else (b, a)
+                    if spatial_overlap(small.points, big, self.cfg.voxel_m) < self.cfg.merge_overlap:
+                        continue
+                    a.feature_sum = a.feature_sum + b.feature_sum
+                    a.n += b.n
+                    a.gt_ids += b.gt_ids
+                    a.points = self._cap(voxel_downsample(np.vstack([a.points, b.points]), self.cfg.voxel_m))
+                    a._tree = None
+                    a.views = sorted(a.views + b.views, key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
+                    del self.objects[j]
+                    merged = True
+                    break
+                if merged:
+                    break
+
+    def finish(self, captioner, rng: np.random.Generator, feature_backend: str, source: str = "") -> ObjectMap:
+        self.merge_overlapping()
+        kept = [o for o in self.objects if o.n >= self.cfg.min_detections]
+        objs, feats = [], []
+        for k, o in enumerate(kept):
+            caption = unify_captions(_caption_views(captioner, o.views, rng))
+            lo, hi = o.box
+            gt = o.gt_ids.most_common(1)[0][0]
+            objs.append(MapObject(k + 1, caption, (lo + hi) / 2, hi - lo, o.n, gt, o.points))
+            feats.append(o.feature)
+        features = np.asarray(feats, np.float32).reshape(len(objs), -1) if feats else np.zeros((0, 1), np.float32)
+        return ObjectMap(objs, features, feature_backend, getattr(captioner, "name", "?"), source)
+
+
+def _caption_views(captioner, views: list, rng: np.random.Generator) -> list[str]:
+    if hasattr(captioner, "caption_object") and all(v[2] is not None for v in views):
+        return [captioner.caption_object(v[2], rng) for v in views]
+    return captioner.caption_crops([v[3] for v in views if v[3] is not None])
+
+
+def build_map(sequence: Sequence, segmenter, feature_backend, captioner, rng: np.random.Generator,
+              cfg: MapperConfig = MapperConfig(), progress: Callable[[int, int], None] | None = None) -> ObjectMap:
+    """Map a whole traversal: segment -> features -> back-project -> associate/fuse -> caption."""
+    mapper = ObjectMapper(cfg)
+    keep_crops = not hasattr(captioner, "caption_object")
+    for i, frame in enumerate(sequence):
+        dets = segmenter(frame)
+        feats = feature_backend.extract(frame, dets, rng) if dets else np.zeros((0, feature_backend.dim), np.float32)
+        mapper.add(process_detections(frame, dets, feats, cfg, keep_crops))
+        if progress:
+            progress(i + 1, len(sequence))
+    return mapper.finish(captioner, rng, feature_backend.name, sequence.source)

@@ -1,0 +1,114 @@
+"""The object map (DESIGN §4): one record per object plus an (N, D) float32 feature matrix.
+
+On disk: `objects.json` + `features.safetensors` (+ optional `points/<id>.ply`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ssrloc.errors import MapError
+
+FORMAT = "ssrloc-objectmap/1"
+
+
+@dataclass
+class MapObject:
+    """centroid, extent : (3,) metres, world frame (axis-aligned box of the fused points)."""
+
+    id: int
+    caption: str
+    centroid: np.ndarray
+    extent: np.ndarray
+    n_detections: int
+    gt_id: int | None = None  # majority ground-truth instance (simulated data), for evaluation only
+    points: np.ndarray | None = field(default=None, repr=False)
+
+
+@dataclass
+class ObjectMap:
+    objects: list[MapObject]
+    features: np.ndarray  # (N, D) float32, L2-normalised
+    feature_backend: str
+    caption_backend: str
+    source: str = ""
+
+    def __post_init__(self):
+        if self.features.ndim != 2 or self.features.shape[0] != len(self.objects):
+            raise MapError(f"features have shape {self.features.shape}, expected ({len(self.objects)}, D)")
+
+    def __len__(self) -> int:
+        return len(self.objects)
+
+    @property
+    def captions(self) -> list[str]:
+        return [o.caption for o in self.objects]
+
+    @property
+    def centroids(self) -> np.ndarray:
+        return np.array([o.centroid for o in self.objects], dtype=np.float64).reshape(-1, 3)
+
+    @property
+    def extents(self) -> np.ndarray:
+        return np.array([o.extent for o in self.objects], dtype=np.float64).reshape(-1, 3)
+
+    def save(self, folder: Path, with_points: bool = False) -> None:
+        from safetensors.numpy import save_file
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        records = [{
+            "id": o.id, "caption": o.caption, "centroid": [float(c) for c in o.centroid],
+            "extent": [float(e) for e in o.extent], "n_detections": o.n_detections, "gt_id": o.gt_id,
+        } for o in self.objects]
+        meta = {"format": FORMAT, "feature_backend": self.feature_backend, "caption_backend": self.caption_backend,
+                "feature_dim": int(self.features.shape[1]), "source": self.source, "objects": records}
+        save_file({"features": np.ascontiguousarray(self.features, dtype=np.float32)}, str(folder / "features.safetensors"),
+                  metadata={"format": FORMAT, "n": str(len(self.objects))})
+        (folder / "objects.json").write_text(json.dumps(meta, indent=1) + "\n")
+        if with_points:
+            import open3d as o3d
+
+            (folder / "points").mkdir(exist_ok=True)
+            for o in self.objects:
+                if o.points is not None:
+                    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(o.points))
+                    o3d.io.write_point_cloud(str(folder / "points" / f"{o.id}.ply"), pc)
+
+    @staticmethod
+    def load(folder: Path) -> "ObjectMap":
+        from safetensors import SafetensorError
+        from safetensors.numpy import load_file
+
+        folder = Path(folder)
+        jpath, fpath = folder / "objects.json", folder / "features.safetensors"
+        for p in (jpath, fpath):
+            if not p.is_file():
+                raise MapError(f"{p}: missing (an object map folder holds objects.json and features.safetensors)")
+        try:
+            meta = json.loads(jpath.read_text())
+        except ValueError as e:
+            raise MapError(f"{jpath}: not JSON ({e})") from None
+        if meta.get("format") != FORMAT:
+            raise MapError(f"{jpath}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        try:
+            feats = load_file(str(fpath))["features"]
+        except (SafetensorError, KeyError, OSError) as e:
+            raise MapError(f"{fpath}: unreadable features ({e})") from None
+        recs = meta["objects"]
+        if feats.shape[0] != len(recs):
+            raise MapError(f"{fpath}: {feats.shape[0]} feature rows for {len(recs)} objects in {jpath.name}")
+        if feats.shape[1] != meta["feature_dim"]:
+            raise MapError(f"{fpath}: feature dimension {feats.shape[1]}, {jpath.name} says {meta['feature_dim']}")
+        objs = []
+        for i, r in enumerate(recs):
+            try:
+                objs.append(MapObject(int(r["id"]), str(r["caption"]), np.asarray(r["centroid"], float),
+                                      np.asarray(r["extent"], float), int(r["n_detections"]), r.get("gt_id")))
+            except (KeyError, TypeError, ValueError) as e:
+                raise MapError(f"{jpath}: object record {i} malformed ({e})") from None
+        return ObjectMap(objs, feats.astype(np.float32), meta["feature_backend"], meta["caption_backend"], meta.get("source", ""))
