@@ -1,1 +1,11 @@
-"""mcl stage."""
+"""MCL: particle filter against the decompressed map, APE, trajectories, rerun logging."""
+
+from .filter import MCLConfig, ParticleFilter
+from .localize import LocalizationResult, localize, write_trajectories
+from .metrics import TrajectoryMetrics, ape_rmse, trajectory_metrics
+from .observations import FrameObservations, corrupt_observations, observe_sequence
+from .resampling import stratified_resample, systematic_resample
+
+__all__ = ["MCLConfig", "ParticleFilter", "LocalizationResult", "localize", "write_trajectories", "TrajectoryMetrics",
+           "ape_rmse", "trajectory_metrics", "FrameObservations", "corrupt_observations", "observe_sequence",
+           "stratified_resample", "systematic_resample"]

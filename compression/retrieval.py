@@ -1,0 +1,33 @@
+"""Retrieval metrics of query observations against a decompressed map (the same object = relevant)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def retrieval_metrics(query: np.ndarray, query_gt: np.ndarray, mapm: np.ndarray, map_gt: np.ndarray,
+                      k: int = 5) -> dict[str, float]:
+    """query (K, M), mapm (N, M) unit match vectors; *_gt ground-truth ids -> recall@1, recall@k, mAP@k.
+    Queries whose object is not in the map are skipped."""
+    keep = np.isin(query_gt, map_gt)
+    if not keep.any() or len(mapm) == 0:
+        return {"recall_at_1": float("nan"), f"recall_at_{k}": float("nan"), f"map_at_{k}": float("nan"), "queries": 0}
+    q, qg = query[keep], query_gt[keep]
+    sim = q @ mapm.T  # (K, N)
+    order = np.argsort(-sim, axis=1, kind="stable")[:, :k]
+    rel = map_gt[order] == qg[:, None]  # (K, k)
+    n_rel = np.minimum((map_gt[None, :] == qg[:, None]).sum(1), k)
+    prec = np.cumsum(rel, 1) / np.arange(1, rel.shape[1] + 1)
+    ap = (prec * rel).sum(1) / np.maximum(n_rel, 1)
+    return {"recall_at_1": float(rel[:, 0].mean()), f"recall_at_{k}": float(rel.any(1).mean()),
+            f"map_at_{k}": float(ap.mean()), "queries": int(keep.sum())}
+
+
+def similarity_replication(features: np.ndarray, match: np.ndarray) -> float:
+    """Pearson correlation of the off-diagonal teacher cosine similarities and the decoded ones."""
+    f = features / np.linalg.norm(features, axis=1, keepdims=True)
+    t, s = f @ f.T, match @ match.T
+    iu = np.triu_indices(len(f), 1)
+    if len(iu[0]) < 2:
+        return float("nan")
+    return float(np.corrcoef(t[iu], s[iu])[0, 1])

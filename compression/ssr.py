@@ -1,0 +1,106 @@
+"""SSR: Similarity Space Replication (paper §3.3).
+
+An MLP G maps a full image feature z (D,) to ẑ (C_max,). For every nested prefix size c in C
+(Matryoshka), the student vector s_c = [w · n(ẑ[:c]) ⊕ sqrt(1 - w²) · n(t)] (n = L2 normalisation, t the
+caption's text embedding) gives a student similarity matrix S_c = s_c s_cᵀ, pushed towards the teacher
+T = n(z) n(z)ᵀ row by row:
+
+    L = Σ_c Σ_i KL( softmax(T_i / τ_t) ‖ softmax(S_c,i / τ_s) )          # SSR eq. (1)-(2)
+
+Choices: forward KL (teacher ‖ student: the student must put mass wherever the teacher does); the
+diagonal is excluded from both softmaxes (self-similarity is 1 for both and carries no information).
+Mini-batches of `batch` objects, so memory grows with batch², not N². Student inputs get feature noise
+(augmentation) so G generalises from the map's fused features to single-view query features.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SSRConfig:
+    dims: tuple[int, ...] = (4, 8, 16, 32, 64, 128)
+    hidden: int = 512
+    text_weight: float = 0.5  # (1 - w²): share of the student similarity that comes from the caption
+    tau_teacher: float = 0.05
+    tau_student: float = 0.05
+    epochs: int = 300
+    batch: int = 256
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    noise: float = 0.3  # augmentation: noise norm relative to the feature norm
+    seed: int = 0
+
+
+def build_mlp(d_in: int, hidden: int, d_out: int):
+    import torch.nn as nn
+
+    return nn.Sequential(nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_out))
+
+
+def student_vectors(z_hat, text, c: int, text_weight: float):
+    """[w n(ẑ[:c]) ⊕ sqrt(1-w²) n(t)] : (B, c + T), unit norm. text may be None (image part only)."""
+    import torch.nn.functional as F
+
+    img = F.normalize(z_hat[:, :c], dim=-1)
+    if text is None:
+        return img
+    import torch
+
+    return torch.cat([np.sqrt(1 - text_weight) * img, np.sqrt(text_weight) * F.normalize(text, dim=-1)], dim=-1)
+
+
+def ssr_loss(z, z_hat, text, dims, cfg: SSRConfig):
+    """Σ_c mean_i KL(softmax(T_i/τ_t) ‖ softmax(S_c,i/τ_s)), diagonal excluded.  z (B, D), z_hat (B, C), text (B, T)."""
+    import torch
+    import torch.nn.functional as F
+
+    zn = F.normalize(z, dim=-1)
+    eye = torch.eye(len(z), dtype=torch.bool)
+    teacher = (zn @ zn.T / cfg.tau_teacher).masked_fill(eye, -1e9)
+    log_p = F.log_softmax(teacher, dim=-1)
+    loss = z.new_zeros(())
+    for c in dims:
+        s = student_vectors(z_hat, text, c, cfg.text_weight)
+        student = (s @ s.T / cfg.tau_student).masked_fill(eye, -1e9)
+        log_q = F.log_softmax(student, dim=-1)
+        loss = loss + F.kl_div(log_q, log_p, log_target=True, reduction="batchmean")  # KL(p ‖ q)
+    return loss
+
+
+def train_ssr(features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig = SSRConfig(), progress=None):
+    """Fit G on a map: features (N, D) float32, text_emb (N, T) -> (state_dict, loss history).
+    Deterministic for a given cfg.seed (torch.Generator), single code path on CPU."""
+    import torch
+
+    g = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)  # nn.Linear init draws from the default generator; seeded here, restored below
+    n, d = features.shape
+    model = build_mlp(d, cfg.hidden, max(cfg.dims))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    z = torch.from_numpy(np.ascontiguousarray(features, np.float32))
+    t = torch.from_numpy(np.ascontiguousarray(text_emb, np.float32))
+    history = []
+    steps_per_epoch = max(1, int(np.ceil(n / cfg.batch)))
+    for epoch in range(cfg.epochs):
+        perm = torch.randperm(n, generator=g)
+        total = 0.0
+        for s in range(steps_per_epoch):
+            idx = perm[s * cfg.batch:(s + 1) * cfg.batch]
+            if len(idx) < 2:
+                continue
+            zb = z[idx]
+            noisy = zb + cfg.noise * zb.norm(dim=-1, keepdim=True) * torch.randn(zb.shape, generator=g) / np.sqrt(d)
+            loss = ssr_loss(zb, model(noisy), t[idx], cfg.dims, cfg)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss)
+        history.append(total / steps_per_epoch)
+        if progress:
+            progress(epoch + 1, cfg.epochs)
+    model.eval()
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}, history
