@@ -93,13 +93,13 @@ ROOM_LAYOUTS = {
     # name: (width x, depth y, classes weighted towards the room type)
     "living_room": (7.0, 6.0, ["sofa", "sofa", "armchair", "armchair", "table", "table", "chair", "chair", "chair",
                                "floor lamp", "floor lamp", "potted plant", "potted plant", "potted plant", "bookshelf",
-                               "bookshelf", "tv stand", "cabinet", "vase", "vase", "trash bin", "stool"]),
+                               "bookshelf", "tv stand", "cabinet", "vase", "vase", "trash bin", "stool", "stool", "trash bin"]),
     "bedroom": (6.0, 5.5, ["bed", "bed", "cabinet", "cabinet", "cabinet", "chair", "chair", "floor lamp", "floor lamp",
                            "potted plant", "potted plant", "bookshelf", "desk", "monitor", "stool", "stool", "vase",
-                           "trash bin", "armchair", "table"]),
+                           "trash bin", "armchair", "table", "potted plant", "chair", "trash bin", "vase"]),
     "office": (8.0, 6.0, ["desk", "desk", "desk", "chair", "chair", "chair", "chair", "monitor", "monitor", "monitor",
                           "bookshelf", "bookshelf", "cabinet", "cabinet", "potted plant", "potted plant", "trash bin",
-                          "trash bin", "floor lamp", "table", "stool", "sofa"]),
+                          "trash bin", "floor lamp", "table", "stool", "sofa", "potted plant", "stool"]),
 }
 ON_TOP = {"monitor": ("desk", "table", "tv stand", "cabinet"), "vase": ("table", "cabinet", "desk", "tv stand")}
 AGAINST_WALL = {"bookshelf", "cabinet", "bed", "tv stand", "desk", "sofa"}

@@ -1,0 +1,61 @@
+"""Shared fixtures: tiny generated scenes (session scope) and the offline models, loaded once."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+
+
+@pytest.fixture(scope="session")
+def small_replica(tmp_path_factory):
+    from ssrloc.scenes import SceneConfig, make_scene, write_scene
+
+    scene = make_scene("replica", 3, SceneConfig(replica_map_frames=8, replica_query_frames=5))
+    out = tmp_path_factory.mktemp("scenes") / "replica_small"
+    write_scene(scene, out)
+    return scene, out
+
+
+@pytest.fixture(scope="session")
+def default_replica(tmp_path_factory):
+    """The default replica scene (seed 0), written once, and its sim/sim object map."""
+    from ssrloc import pipeline
+
+    out = tmp_path_factory.mktemp("scenes") / "replica0"
+    pipeline.make_dataset("replica", 0, out)
+    omap, summary = pipeline.map_dataset(out, out.parent / "replica0_map")
+    return out, omap, summary
+
+
+@pytest.fixture(scope="session")
+def default_kitti(tmp_path_factory):
+    from ssrloc import pipeline
+
+    out = tmp_path_factory.mktemp("scenes") / "kitti0"
+    pipeline.make_dataset("kitti", 0, out)
+    omap, summary = pipeline.map_dataset(out, out.parent / "kitti0_map")
+    return out, omap, summary
+
+
+@pytest.fixture(scope="session")
+def llmzip():
+    from ssrloc.compression import load_text_codec
+
+    return load_text_codec("llmzip")
+
+
+@pytest.fixture(scope="session")
+def embedder():
+    from ssrloc.compression import load_text_embedder
+
+    return load_text_embedder()
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

@@ -1,0 +1,167 @@
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssrloc import DatasetError, UsageError
+from ssrloc.geometry import backproject, camera_pose, compose_yaw_tilt, invert, split_yaw_tilt, transform_points
+from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
+from ssrloc.scenes import formats as fmt
+from ssrloc.scenes.generate import WORLD_FROM_KITTI
+
+
+def _tree_hash(root: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(root)).encode()); h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_yaw_tilt_round_trip(rng):
+    poses = np.stack([camera_pose(*rng.normal(size=3), rng.uniform(-3, 3), rng.normal(0, 0.3), rng.normal(0, 0.2)) for _ in range(20)])
+    pos, yaw, tilt = split_yaw_tilt(poses)
+    np.testing.assert_allclose(compose_yaw_tilt(pos, yaw, tilt), poses, atol=1e-12)
+    np.testing.assert_allclose(invert(poses) @ poses, np.broadcast_to(np.eye(4), poses.shape), atol=1e-12)
+
+
+def test_replica_scene_has_enough_objects_and_classes():
+    for seed in range(3):
+        scene = make_scene("replica", seed, SceneConfig(replica_map_frames=4, replica_query_frames=4))
+        assert len(scene.objects) >= 20
+        assert len({o.cls for o in scene.objects}) >= 8
+    from ssrloc.scenes.objects import INDOOR_CLASSES
+    assert len(INDOOR_CLASSES) >= 12
+    layouts = {make_scene("replica", s, SceneConfig(replica_map_frames=4, replica_query_frames=4)).layout for s in range(12)}
+    assert len(layouts) >= 3
+
+
+def test_write_read_round_trip(small_replica):
+    scene, root = small_replica
+    ds = load_dataset(root)
+    assert list(ds.traversals) == ["map", "query"]
+    for trav in scene.traversals:
+        seq = ds.traversals[trav.name]
+        np.testing.assert_allclose(seq.world_from_cam, trav.world_from_cam, atol=1e-8)
+        np.testing.assert_allclose(seq.K, scene.K, atol=1e-8)
+        from ssrloc.scenes.render import Renderer
+
+        r = Renderer(scene)
+        for i in (0, len(seq) - 1):
+            f = seq[i]
+            ref = r.render(trav.world_from_cam[i], scene.K, scene.width, scene.height)
+            np.testing.assert_array_equal(f.instance_id, ref.instance_id)
+            assert np.abs(f.depth_m - ref.depth_m).max() <= 0.5 / fmt.REPLICA_DEPTH_SCALE + 1e-6
+            assert f.rgb.shape == (scene.height, scene.width, 3)
+
+
+def test_kitti_write_read_round_trip(tmp_path):
+    scene = make_scene("kitti", 1, SceneConfig(kitti_frames=12, kitti_stride=2))
+    write_scene(scene, tmp_path / "k")
+    ds = load_dataset(tmp_path / "k")
+    np.testing.assert_allclose(ds.traversals["map"].world_from_cam, scene.traversals[0].world_from_cam, atol=1e-6)
+    f = ds.traversals["query"][2]
+    assert np.abs(f.depth_m[f.depth_m > 0]).max() <= scene.max_depth_m + 1 / 256
+
+
+def test_backprojection_recovers_surface(small_replica):
+    """Mask + depth + pose back-projects onto the object's mesh within one voxel (0.025 m)."""
+    import trimesh
+
+    scene, root = small_replica
+    f = load_dataset(root).traversals["map"][3]
+    ids, counts = np.unique(f.instance_id[f.instance_id > 0], return_counts=True)
+    checked = 0
+    for oid in ids[np.argsort(-counts)][:4]:
+        pts = transform_points(f.world_from_cam, backproject(f.depth_m, f.K, f.instance_id == oid))
+        mesh = scene.object(int(oid)).mesh
+        _, dist, _ = trimesh.proximity.closest_point(mesh, pts[:: max(1, len(pts) // 300)])
+        assert np.percentile(dist, 95) < 0.025, (oid, np.percentile(dist, 95))
+        checked += 1
+    assert checked >= 3
+
+
+def test_kitti_axes_forward_motion_is_world_x(tmp_path):
+    """A 1 m forward step (+z in KITTI camera axes) is +x in the world; +y down is -z (up is +z)."""
+    p = tmp_path / "poses.txt"
+    poses = np.stack([np.eye(4)] * 3)
+    poses[1, 2, 3] = 1.0  # forward
+    poses[2, 1, 3] = -1.0  # up in KITTI (y down)
+    fmt.write_kitti_poses(p, poses)
+    world, _ = fmt.read_trajectory_any(p)
+    d = world[:, :3, 3] - world[0, :3, 3]
+    np.testing.assert_allclose(d[1], [1, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(d[2], [0, 0, 1], atol=1e-9)
+    # the camera's optical axis (z) looks along world +x
+    np.testing.assert_allclose(world[0, :3, 2], [1, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(WORLD_FROM_KITTI[:3, :3] @ [0, 1, 0], [0, 0, -1], atol=1e-12)
+
+
+def test_same_seed_same_bytes_different_seed_differs(tmp_path):
+    cfg = SceneConfig(replica_map_frames=3, replica_query_frames=2)
+    write_scene(make_scene("replica", 5, cfg), tmp_path / "a")
+    write_scene(make_scene("replica", 5, cfg), tmp_path / "b")
+    write_scene(make_scene("replica", 6, cfg), tmp_path / "c")
+    assert _tree_hash(tmp_path / "a") == _tree_hash(tmp_path / "b")
+    assert _tree_hash(tmp_path / "a") != _tree_hash(tmp_path / "c")
+    sa = json.loads((tmp_path / "a" / "scene.json").read_text())
+    sc = json.loads((tmp_path / "c" / "scene.json").read_text())
+    assert sa["objects"] != sc["objects"]
+
+
+def test_malformed_traj_row_names_file_and_line(small_replica, tmp_path):
+    import shutil
+
+    _, root = small_replica
+    d = tmp_path / "bad"
+    shutil.copytree(root / "map", d)
+    lines = (d / "traj.txt").read_text().splitlines()
+    lines[2] = " ".join(lines[2].split()[:15])
+    (d / "traj.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(DatasetError, match=r"traj.txt:3: expected 16 numbers, got 15"):
+        load_dataset(d)
+
+
+def test_non_rigid_matrix_rejected(tmp_path):
+    p = tmp_path / "traj.txt"
+    m = np.eye(4); m[0, 0] = 1.5
+    p.write_text(" ".join(map(str, np.eye(4).reshape(-1))) + "\n" + " ".join(map(str, m.reshape(-1))) + "\n")
+    with pytest.raises(DatasetError, match=r"traj.txt:2: not a rigid transform"):
+        fmt.read_replica_traj(p)
+
+
+def test_missing_depth_file(small_replica, tmp_path):
+    import shutil
+
+    _, root = small_replica
+    d = tmp_path / "nodepth"
+    shutil.copytree(root / "map", d)
+    (d / "results" / "depth000004.png").unlink()
+    with pytest.raises(DatasetError, match=r"depth000004.png: depth file not found"):
+        load_dataset(d)
+
+
+def test_unknown_kind_and_no_half_written_output(tmp_path, capsys):
+    from ssrloc.cli import main
+
+    assert main(["scene", "--kind", "moon", "--seed", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "--kind" in capsys.readouterr().err
+    existing = tmp_path / "existing"
+    existing.mkdir(); (existing / "keep.txt").write_text("mine")
+    assert main(["scene", "--kind", "replica", "--seed", "0", "--out", str(existing)]) == 2
+    assert (existing / "keep.txt").read_text() == "mine" and len(list(existing.iterdir())) == 1
+
+
+def test_scene_around_given_path(tmp_path):
+    """--path: a window of the real KITTI 00 poses builds a street scene around them."""
+    from ssrloc.scenes.generate import DEFAULT_KITTI_POSES
+
+    poses = fmt.read_kitti_poses(DEFAULT_KITTI_POSES)[:40:4]
+    p = tmp_path / "00.txt"
+    fmt.write_kitti_poses(p, poses)
+    scene = make_scene("kitti", 0, path=p)
+    np.testing.assert_allclose(scene.traversals[0].world_from_cam, WORLD_FROM_KITTI @ poses, atol=1e-8)
+    assert len(scene.objects) > 3
+    assert not np.allclose(scene.traversals[1].world_from_cam[:, :3, 3].mean(0), scene.traversals[0].world_from_cam[:, :3, 3].mean(0))
