@@ -100,11 +100,15 @@ class HFCaptioner:
             import torch
             from transformers import AutoModelForImageTextToText, AutoProcessor, VisionEncoderDecoderModel, AutoConfig
 
+            from transformers import AutoImageProcessor, AutoTokenizer
+
             cfg = AutoConfig.from_pretrained(model_id, local_files_only=True)
-            self.processor = AutoProcessor.from_pretrained(model_id, local_files_only=True)
             if cfg.model_type == "vision-encoder-decoder":
+                self.processor = AutoImageProcessor.from_pretrained(model_id, local_files_only=True)
+                self.tokenizer = AutoTokenizer.from_pretrained(model_id, local_files_only=True)
                 self.model = VisionEncoderDecoderModel.from_pretrained(model_id, local_files_only=True).eval()
             else:
+                self.processor = AutoProcessor.from_pretrained(model_id, local_files_only=True)
                 self.model = AutoModelForImageTextToText.from_pretrained(model_id, local_files_only=True).eval()
         except (OSError, ValueError, ImportError) as e:
             raise BackendError(f"--captions hf:{model_id}: cannot load offline ({type(e).__name__}: {str(e)[:200]})") from None
@@ -121,8 +125,7 @@ class HFCaptioner:
             if self._encoder_decoder:
                 inputs = self.processor(images=images, return_tensors="pt")
                 ids = self.model.generate(pixel_values=inputs["pixel_values"], max_new_tokens=self.max_new_tokens, do_sample=False)
-                tok = getattr(self.processor, "tokenizer", self.processor)
-                return [t.strip() for t in tok.batch_decode(ids, skip_special_tokens=True)]
+                return [t.strip() for t in self.tokenizer.batch_decode(ids, skip_special_tokens=True)]
             inputs = self.processor(images=images, text=[self.prompt] * len(images), return_tensors="pt", padding=True)
             ids = self.model.generate(**inputs, max_new_tokens=self.max_new_tokens, do_sample=False)
             ids = ids[:, inputs["input_ids"].shape[1]:]

@@ -68,7 +68,7 @@ def test_kitti_write_read_round_trip(tmp_path):
 
 def test_backprojection_recovers_surface(small_replica):
     """Mask + depth + pose back-projects onto the object's mesh within one voxel (0.025 m)."""
-    import trimesh
+    import open3d as o3d
 
     scene, root = small_replica
     f = load_dataset(root).traversals["map"][3]
@@ -77,7 +77,9 @@ def test_backprojection_recovers_surface(small_replica):
     for oid in ids[np.argsort(-counts)][:4]:
         pts = transform_points(f.world_from_cam, backproject(f.depth_m, f.K, f.instance_id == oid))
         mesh = scene.object(int(oid)).mesh
-        _, dist, _ = trimesh.proximity.closest_point(mesh, pts[:: max(1, len(pts) // 300)])
+        rs = o3d.t.geometry.RaycastingScene()
+        rs.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+        dist = rs.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
         assert np.percentile(dist, 95) < 0.025, (oid, np.percentile(dist, 95))
         checked += 1
     assert checked >= 3

@@ -1,0 +1,181 @@
+import json
+
+import numpy as np
+import pytest
+
+from ssrloc import BackendError, MapError
+from ssrloc.mapping import MapperConfig, ObjectMap, ObjectMapper, make_caption_backend, make_feature_backend
+from ssrloc.mapping.captions import unify_captions
+from ssrloc.mapping.mapper import Observation
+from ssrloc.mapping.segment import Detection
+
+
+def _obs(points, feature, frame=0, gt=1):
+    mask = np.zeros((4, 4), bool); mask[0, 0] = True
+    return Observation(frame, Detection(mask, (0, 0, 1, 1), gt), points, feature.astype(np.float32), len(points))
+
+
+def _box_points(center, size, rng, n=6000):
+    return center + (rng.random((n, 3)) - 0.5) * size
+
+
+def test_fusion_of_ten_views_is_count_weighted_mean(rng):
+    cfg = MapperConfig(min_detections=1, merge_every=0)
+    m = ObjectMapper(cfg)
+    base = rng.standard_normal(64); base /= np.linalg.norm(base)
+    feats, clouds = [], []
+    for v in range(10):
+        f = base + 0.03 * rng.standard_normal(64); f /= np.linalg.norm(f)
+        pts = _box_points(np.array([1.0, 2.0, 0.5]) + 0.01 * v, 0.4, rng)
+        feats.append(f); clouds.append(pts)
+        m.add([_obs(pts, f, v)])
+    assert len(m.objects) == 1 and m.objects[0].n == 10
+    expect = np.mean(feats, 0); expect /= np.linalg.norm(expect)
+    np.testing.assert_allclose(m.objects[0].feature, expect, atol=1e-6)
+    union = np.vstack(clouds)
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(m.objects[0].points).query(union)
+    assert d.max() <= cfg.voxel_m * np.sqrt(3)  # every input point is within one voxel of the fused cloud
+    lo, hi = m.objects[0].box
+    assert np.all(lo <= union.min(0) + cfg.voxel_m) and np.all(hi >= union.max(0) - cfg.voxel_m)
+
+
+def test_two_identical_class_objects_side_by_side_stay_two(rng):
+    m = ObjectMapper(MapperConfig(min_detections=1))
+    f = rng.standard_normal(64); f /= np.linalg.norm(f)  # identical appearance
+    for v in range(6):
+        m.add([_obs(_box_points(np.array([0.0, 0, 0.4]), 0.45, rng), f, v, 1),
+               _obs(_box_points(np.array([0.55, 0, 0.4]), 0.45, rng), f, v, 2)])
+    assert len(m.objects) == 2
+    assert sorted(o.gt_ids.most_common(1)[0][0] for o in m.objects) == [1, 2]
+
+
+def test_default_replica_mapping_quality(default_replica):
+    _, omap, s = default_replica
+    assert s["recovered"] >= 0.90
+    assert s["spurious"] <= 0.10
+    assert s["median_centroid_error_m"] <= 0.10
+
+
+def test_default_kitti_mapping_quality(default_kitti):
+    _, omap, s = default_kitti
+    assert s["recovered"] >= 0.85
+    assert s["median_centroid_error_m"] <= 0.5
+
+
+def test_objectmap_round_trip_and_bad_folders(default_replica, tmp_path):
+    _, omap, _ = default_replica
+    omap.save(tmp_path / "m")
+    back = ObjectMap.load(tmp_path / "m")
+    np.testing.assert_array_equal(back.features, omap.features)
+    assert back.captions == omap.captions
+    (tmp_path / "m" / "features.safetensors").unlink()
+    with pytest.raises(MapError, match="features.safetensors: missing"):
+        ObjectMap.load(tmp_path / "m")
+    # mismatched rows
+    from safetensors.numpy import save_file
+
+    save_file({"features": omap.features[:-1]}, str(tmp_path / "m" / "features.safetensors"))
+    with pytest.raises(MapError, match="feature rows for"):
+        ObjectMap.load(tmp_path / "m")
+    # dimension mismatch against objects.json
+    save_file({"features": np.zeros((len(omap), 7), np.float32)}, str(tmp_path / "m" / "features.safetensors"))
+    with pytest.raises(MapError, match="feature dimension 7"):
+        ObjectMap.load(tmp_path / "m")
+
+
+def test_unknown_backends_are_named():
+    with pytest.raises(BackendError, match="--features: unknown feature backend 'clip-xl'"):
+        make_feature_backend("clip-xl", {})
+    with pytest.raises(BackendError, match="--captions: unknown caption backend 'gpt'"):
+        make_caption_backend("gpt", {})
+    with pytest.raises(BackendError, match="cannot load offline"):
+        make_feature_backend("hf:/nonexistent/model")
+
+
+def test_unify_captions_majority():
+    assert unify_captions(["A red chair.\nx", "A blue chair.\ny", "A red chair.\nz", "A red chair.\nz"]) == "A red chair.\nz"
+    assert unify_captions([]) == ""
+
+
+def test_sim_features_separate_instances_and_share_class(default_replica):
+    root, omap, _ = default_replica
+    scene = json.loads((root / "scene.json").read_text())
+    fb = make_feature_backend("sim", scene)
+    objs = scene["objects"]
+    same = [(a, b) for a in objs for b in objs if a["id"] < b["id"] and a["class"] == b["class"]]
+    diff = [(a, b) for a in objs for b in objs if a["id"] < b["id"] and a["class"] != b["class"]]
+    cs = np.mean([fb.clean_feature(a["id"]) @ fb.clean_feature(b["id"]) for a, b in same])
+    cd = np.mean([fb.clean_feature(a["id"]) @ fb.clean_feature(b["id"]) for a, b in diff])
+    assert 0.3 < cs < 0.9 and cd < cs - 0.2
+
+
+def test_efficientnet_features_real_cnn(small_replica, rng):
+    from ssrloc.mapping import make_segmenter
+    from ssrloc.scenes import load_dataset
+
+    _, root = small_replica
+    f = load_dataset(root).traversals["map"][2]
+    dets = make_segmenter("gt")(f)
+    fb = make_feature_backend("efficientnet-lite0")
+    x = fb.extract(f, dets, rng)
+    assert x.shape == (len(dets), 1280) and x.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(x, axis=1), 1, atol=1e-5)
+    np.testing.assert_allclose(fb.extract(f, dets, rng), x, atol=1e-6)  # deterministic
+
+
+def test_geometric_segmenter_finds_objects(small_replica):
+    from ssrloc.mapping import make_segmenter
+    from ssrloc.scenes import load_dataset
+
+    _, root = small_replica
+    f = load_dataset(root).traversals["map"][2]
+    dets = make_segmenter("geometric")(f)
+    assert len(dets) >= 2
+    # most of each detection lies on a single ground-truth object
+    purity = [np.bincount(f.instance_id[d.mask]).max() / d.area for d in dets]
+    assert np.median(purity) > 0.6
+
+
+def test_hf_backends_with_tiny_randomly_initialised_models(tmp_path, small_replica, rng):
+    """`hf:` feature and caption backends end to end on tiny, randomly initialised transformers models
+    built from a config and saved locally (not pretrained: the outputs are noise; the code path is real)."""
+    import torch
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import (GPT2Config, PreTrainedTokenizerFast, ViTConfig, ViTImageProcessor, ViTModel,
+                              VisionEncoderDecoderConfig, VisionEncoderDecoderModel)
+
+    torch.manual_seed(0)
+    vit_cfg = ViTConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64, image_size=32, patch_size=8)
+    ViTModel(vit_cfg).save_pretrained(tmp_path / "vit")
+    ViTImageProcessor(size={"height": 32, "width": 32}).save_pretrained(tmp_path / "vit")
+    words = ["[PAD]", "[BOS]", "[EOS]", "a", "red", "chair", "table", "blue"]
+    tok = Tokenizer(models.WordLevel({w: i for i, w in enumerate(words)}, unk_token="[PAD]"))
+    tok.pre_tokenizer = pre_tokenizers.Whitespace()
+    fast = PreTrainedTokenizerFast(tokenizer_object=tok, pad_token="[PAD]", bos_token="[BOS]", eos_token="[EOS]")
+    dec_cfg = GPT2Config(vocab_size=len(words), n_embd=32, n_layer=1, n_head=2, bos_token_id=1, eos_token_id=2,
+                         add_cross_attention=True, is_decoder=True)
+    cfg = VisionEncoderDecoderConfig.from_encoder_decoder_configs(vit_cfg, dec_cfg)
+    cfg.decoder_start_token_id, cfg.pad_token_id, cfg.eos_token_id = 1, 0, 2
+    model = VisionEncoderDecoderModel(cfg)
+    model.generation_config.decoder_start_token_id = 1
+    model.generation_config.pad_token_id = 0
+    model.generation_config.eos_token_id = 2
+    model.save_pretrained(tmp_path / "cap")
+    fast.save_pretrained(tmp_path / "cap")
+    ViTImageProcessor(size={"height": 32, "width": 32}).save_pretrained(tmp_path / "cap")
+
+    from ssrloc.mapping import make_segmenter
+    from ssrloc.scenes import load_dataset
+
+    _, root = small_replica
+    f = load_dataset(root).traversals["map"][2]
+    dets = make_segmenter("gt")(f)
+    fb = make_feature_backend(f"hf:{tmp_path / 'vit'}")
+    x = fb.extract(f, dets, rng)
+    assert x.shape == (len(dets), 32)
+    cb = make_caption_backend(f"hf:{tmp_path / 'cap'}")
+    caps = cb.caption(f, dets[:3], rng)
+    assert len(caps) == 3 and all(isinstance(c, str) for c in caps)
+    assert all(set(c.split()) <= set(words) for c in caps)
