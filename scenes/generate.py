@@ -21,7 +21,7 @@ SceneKind = Literal["replica", "kitti"]
 SCENE_KINDS: tuple[str, ...] = ("replica", "kitti")
 
 ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_KITTI_POSES = ROOT.parent / "shared" / "data" / "kitti_00_gt_poses.txt"
+DEFAULT_KITTI_POSES = Path(__file__).resolve().parent / "data" / "kitti_00_gt_poses.txt"
 
 # Replica (NICE-SLAM) full intrinsics and the downscaled default (factor 4).
 REPLICA_FULL = (1200, 680, 600.0, 600.0, 599.5, 339.5)

@@ -1,0 +1,64 @@
+"""Every command runs end to end with small arguments; --json puts one JSON object on the last line."""
+
+import json
+
+import pytest
+
+from ssrloc.cli import main
+
+
+def _json(capsys):
+    out = capsys.readouterr().out.strip().splitlines()
+    return json.loads(out[-1])
+
+
+def test_cli_pipeline(tmp_path, capsys, small_replica):
+    _, data = small_replica
+    assert main(["map", str(data), "--out", str(tmp_path / "map"), "--json"]) == 0
+    s = _json(capsys)
+    assert s["objects"] > 0 and "recovered" in s and "frames_per_s" in s
+    assert main(["compress", str(tmp_path / "map"), "--method", "pca-image", "--dims", "4,8", "--bits", "8",
+                 "--out", str(tmp_path / "m.ssrz"), "--json"]) == 0
+    c = _json(capsys)
+    assert c["method"] == "pca-image" and c["bytes_per_object"] == {"4": 4.0, "8": 8.0} and c["file_bytes"] > 0
+    assert main(["inspect", str(tmp_path / "m.ssrz"), "--json"]) == 0
+    i = _json(capsys)
+    assert i["ok"] and i["objects"] == s["objects"] and i["dims"] == 8
+    assert main(["localize", str(data), "--map", str(tmp_path / "m.ssrz"), "--dims", "4", "--particles", "200",
+                 "--traj-out", str(tmp_path / "t"), "--rrd", str(tmp_path / "r.rrd"), "--json"]) == 0
+    loc = _json(capsys)
+    assert loc["frames"] == 5 and loc["dims"] == 4 and loc["ape_rmse_m"] >= 0
+    assert (tmp_path / "t.est.tum").is_file() and (tmp_path / "t.gt.kitti").is_file() and (tmp_path / "r.rrd").is_file()
+
+
+def test_cli_eval_small(tmp_path, capsys, small_replica):
+    _, data = small_replica
+    assert main(["eval", str(data), "--methods", "full,pca-image,ae-image", "--dims", "4", "--seeds", "1",
+                 "--particles", "200", "--out", str(tmp_path / "rep"), "--json"]) == 0
+    s = _json(capsys)
+    rep = tmp_path / "rep"
+    assert s["report_dir"] == str(rep)
+    assert (rep / "ape_vs_kb.png").stat().st_size > 1000 and (rep / "results.md").is_file()
+    header = (rep / "results.csv").read_text().splitlines()[0].split(",")
+    for col in ["method", "dims", "bits", "bytes_per_object", "ape_rmse_m", "ape_std_m", "success_rate", "recall_at_1", "map_at_k", "seeds"]:
+        assert col in header
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["inspect", "/nonexistent.ssrz"], "file not found"),
+    (["compress", "/nonexistent_map", "--method", "pca-image", "--dims", "4", "--out", "/tmp/x.ssrz"], "objects.json: missing"),
+    (["localize", "/nonexistent_ds", "--map", "/nonexistent.ssrz"], "file not found"),
+])
+def test_cli_errors_are_one_line(argv, needle, capsys):
+    assert main(argv + ["--json"]) == 2
+    cap = capsys.readouterr()
+    assert needle in cap.err and len(cap.err.strip().splitlines()) == 1
+    assert cap.out.strip() == ""
+
+
+def test_cli_bad_dims_and_corrupt_container(tmp_path, capsys):
+    assert main(["compress", str(tmp_path), "--method", "pca-image", "--dims", "a,b", "--out", str(tmp_path / "x")]) == 2
+    assert "--dims" in capsys.readouterr().err
+    (tmp_path / "bad.ssrz").write_bytes(b"SSRZ\x01\x00garbage")
+    assert main(["inspect", str(tmp_path / "bad.ssrz")]) == 2
+    assert "bad.ssrz" in capsys.readouterr().err

@@ -1,0 +1,124 @@
+"""LLMZip with the real offline SmolLM2-135M: exact round trips, determinism across processes and thread
+counts, size against the ideal code length, and corruption detection."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ssrloc import CodecError
+from ssrloc.compression import load_text_codec
+from ssrloc.compression.llmzip import CHECKSUM_BYTES
+
+SPECIAL = ["", "a", " ", "\t", "  leading and trailing  ", "tabs\tinside\tthe\ttext", "repeat " * 80,
+           "Ein grüner Stuhl steht neben dem Fenster.", "Une chaise bleue près de la fenêtre, très élégante.",
+           "一把红色的木椅子放在桌子旁边。", "A lamp 💡 next to a plant 🌱!", "line one\nline two\n", "x" * 520,
+           "Mixed: 3.14159, [brackets], {braces} & <angles> — dashes…"]
+
+
+def _captions(n, seed=0):
+    from ssrloc.mapping.captions import SimCaptioner
+
+    rng = np.random.default_rng(seed)
+    from ssrloc.scenes.objects import COLOURS, INDOOR_CLASSES, MATERIALS, PATTERNS
+
+    objs = [{"id": i + 1, "class": c, "colour": str(rng.choice(sorted(COLOURS))), "material": str(rng.choice(MATERIALS))}
+            for i, c in enumerate(sorted(INDOOR_CLASSES))]
+    cap = SimCaptioner({"objects": objs, "kind": "replica"})
+    return [cap.caption_object(int(rng.integers(len(objs))) + 1, rng) for _ in range(n)]
+
+
+@pytest.fixture(scope="module")
+def fast_codec():
+    return load_text_codec("llmzip", block=64)
+
+
+def test_round_trip_1000_varied_captions(fast_codec):
+    texts = SPECIAL + _captions(1000 - len(SPECIAL))
+    assert len(texts) >= 1000
+    streams = fast_codec.encode_many(texts)
+    assert fast_codec.decode_many(streams) == texts
+
+
+def test_single_encode_decode(llmzip):
+    for t in ["A brown wooden table.\nIt stands near the wall.", "", "日本語のテキスト 🎉"]:
+        assert llmzip.decode(llmzip.encode(t)) == t
+
+
+def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
+    import torch
+
+    texts = _captions(20, seed=3) + SPECIAL[:5]
+    streams = llmzip.encode_many(texts)
+    (tmp_path / "s.json").write_text(json.dumps([s.hex() for s in streams]))
+    other = 1 if torch.get_num_threads() != 1 else 2
+    code = (
+        "import json, sys, torch\n"
+        f"torch.set_num_threads({other})\n"
+        "from ssrloc.compression import load_text_codec\n"
+        "from ssrloc import CodecError\n"
+        f"streams = [bytes.fromhex(h) for h in json.load(open({str(tmp_path / 's.json')!r}))]\n"
+        "try:\n    out = load_text_codec('llmzip').decode_many(streams)\n    print(json.dumps({'ok': out}))\n"
+        "except CodecError as e:\n    print(json.dumps({'codec_error': str(e)}))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res.get("ok") == texts or "codec_error" in res
+    assert "ok" in res  # coding pins its own thread count, so the ambient count does not matter
+
+
+def test_decoder_with_other_coding_threads_is_exact_or_codec_error(llmzip):
+    texts = _captions(16, seed=4)
+    streams = llmzip.encode_many(texts)
+    other = load_text_codec("llmzip", threads=1 if llmzip.cfg.threads != 1 else 2)
+    assert other.identity != llmzip.identity  # a container refuses it before decoding
+    try:
+        assert other.decode_many(streams) == texts
+    except CodecError:
+        pass
+
+
+def test_size_close_to_ideal_code_length(llmzip):
+    texts = _captions(64, seed=5)
+    streams = llmzip.encode_many(texts)
+    ideal_bytes = llmzip.ideal_bits(texts) / 8
+    actual = np.array([len(s) - CHECKSUM_BYTES for s in streams])
+    assert actual.mean() <= 1.01 * ideal_bytes.mean() + 2.0, (actual.mean(), ideal_bytes.mean())
+    raw = np.mean([len(t.encode()) for t in texts])
+    assert actual.mean() + CHECKSUM_BYTES < raw / 3
+
+
+def test_flipped_bits_and_truncation_never_give_wrong_text(llmzip):
+    rng = np.random.default_rng(0)
+    text = "A grey fabric sofa.\nIt is placed in the corner of the room."
+    s = llmzip.encode(text)
+    bad = []
+    for i in range(len(s)):
+        for bit in rng.choice(8, 2, replace=False):
+            b = bytearray(s); b[i] ^= 1 << int(bit); bad.append(bytes(b))
+    bad += [s[:n] for n in range(len(s))]
+    for b in bad:
+        try:
+            out = llmzip.decode(b)
+        except CodecError:
+            continue
+        assert out == text  # only a change in bits the coder never reads may decode, and then exactly
+
+
+def test_reference_codecs_round_trip():
+    for name in ("raw", "zlib", "brotli", "zstd"):
+        c = load_text_codec(name)
+        for t in SPECIAL:
+            assert c.decode(c.encode(t)) == t
+        if name != "raw":
+            with pytest.raises(CodecError):
+                c.decode(b"\x00garbage\xff")
+
+
+def test_text_embedder_offline(embedder):
+    e = embedder.embed(["a red chair", "a red chair", "a blue car"])
+    assert e.shape == (3, 384) and e.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(e, axis=1), 1, atol=1e-5)
+    assert e[0] @ e[1] > 0.999 and e[0] @ e[2] < 0.9

@@ -1,0 +1,33 @@
+"""APE regression bounds on fixed seeds (tracking mode, 1000 particles, seeds 0 and 1).
+
+Measured on 2026-12-14 (2-core CPU); bounds = measured + tolerance, so a change that makes
+localization worse fails CI:
+
+    scene             method            dims  measured APE RMSE [m]   bound
+    replica seed 0    full              512   0.073                   0.12
+    replica seed 0    pca-image         8     0.074                   0.12
+    replica seed 0    pca-image         4     0.075                   0.12
+    kitti seed 0      full              512   see BOUNDS              1.5
+"""
+
+import numpy as np
+import pytest
+
+from ssrloc import pipeline
+
+BOUNDS = {
+    ("replica", "full", None): 0.12,
+    ("replica", "pca-image", 8): 0.12,
+    ("replica", "pca-image", 4): 0.12,
+    ("kitti", "full", None): 1.5,
+}
+
+
+@pytest.mark.parametrize("kind,method,dims", list(BOUNDS))
+def test_ape_regression(kind, method, dims, request):
+    root, omap, _ = request.getfixturevalue(f"default_{kind}")
+    data, _ = pipeline.compress_map(None, method, [dims or 1], 8, None, object_map=omap)
+    decoded, _ = pipeline.decode_for(data, None)
+    _, seq, obs, kitti = pipeline.observe(root, None, "sim", "sim", "gt", 0)
+    apes = [pipeline.run_localization(seq, obs, decoded, kitti, 1000, s).metrics.ape_rmse_m for s in (0, 1)]
+    assert np.mean(apes) <= BOUNDS[(kind, method, dims)], apes
