@@ -39,6 +39,7 @@ class LLMZipConfig:
     threads: int = 2  # torch threads while coding (part of the codec identity)
     precision: int = 24  # log2 of the frequency total
     max_tokens: int = 1024  # per text; a decode that runs past it is corrupt
+    tokens_per_byte: int = 16  # and at most 16 + this many tokens per payload byte (bounds corrupt decodes)
 
 
 def _checksum(text: str) -> bytes:
@@ -140,6 +141,9 @@ class LLMZip:
         for s in range(0, n, self.cfg.block):
             yield s, min(n, s + self.cfg.block)
 
+    def _token_budget(self, payload_bytes: int) -> int:
+        return min(self.cfg.max_tokens, 16 + self.cfg.tokens_per_byte * payload_bytes)
+
     def encode_many(self, texts: list[str]) -> list[bytes]:
         import constriction
 
@@ -158,8 +162,11 @@ class LLMZip:
                     if t + 1 < steps:
                         lm.step(np.array([tk[t] if t < len(tk) else self.lm.eos_id for tk in toks]))
                 for r, text in enumerate(texts[s:e]):
-                    words = encoders[r].get_compressed().astype("<u4").tobytes()
-                    out.append(_checksum(text) + words.rstrip(b"\x00"))
+                    payload = encoders[r].get_compressed().astype("<u4").tobytes().rstrip(b"\x00")
+                    if len(toks[r]) > self._token_budget(len(payload)):
+                        raise CodecError(f"llmzip: text {s + r} is {len(toks[r])} tokens in {len(payload)} bytes, more "
+                                         f"than the decoder's budget of {self.cfg.tokens_per_byte} tokens per byte")
+                    out.append(_checksum(text) + payload)
         return out
 
     def decode_many(self, streams: list[bytes]) -> list[str]:
@@ -180,6 +187,7 @@ class LLMZip:
                 lm = _LockstepLM(self.lm, self._context_ids, e - s)
                 toks: list[list[int]] = [[] for _ in block]
                 done = [False] * len(block)
+                budget = [self._token_budget(len(d) - CHECKSUM_BYTES) for d in block]
                 for t in range(self.cfg.max_tokens):
                     freq = quantize(lm.probs(), self.cfg.precision)
                     step_tokens = []
@@ -193,6 +201,8 @@ class LLMZip:
                             raise CodecError(f"llmzip: stream {s + r} is corrupt ({ex})") from None
                         toks[r].append(tk)
                         done[r] = tk == self.lm.eos_id
+                        if not done[r] and len(toks[r]) >= budget[r]:
+                            raise CodecError(f"llmzip: stream {s + r} decodes past its token budget (corrupt)")
                         step_tokens.append(tk)
                     if all(done):
                         break
