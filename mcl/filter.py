@@ -101,6 +101,7 @@ class ParticleFilter:
             noise[:, 2] = 0.0
         self.xyz = self.xyz + noise
         self.yaw = wrap_angle(yaw + self.rng.standard_normal(P) * sig_r)
+        self._estimate = None
 
     # ------------------------------------------------------------- observation
     def observation_loglik(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> np.ndarray:
@@ -142,6 +143,7 @@ class ParticleFilter:
             self.w_slow += c.alpha_slow * (w_avg - self.w_slow)
             self.w_fast += c.alpha_fast * (w_avg - self.w_fast)
         w = np.exp(self.logw)
+        self._estimate = self._weighted_mean(w)  # the posterior before resampling / injecting random particles
         ess = effective_sample_size(w)
         info["ess"] = ess
         if ess < c.resample_ess * c.particles:
@@ -157,9 +159,13 @@ class ParticleFilter:
         return info
 
     # ------------------------------------------------------------- estimate
+    def _weighted_mean(self, w: np.ndarray) -> tuple[np.ndarray, float]:
+        return w @ self.xyz, float(np.arctan2(w @ np.sin(self.yaw), w @ np.cos(self.yaw)))
+
     def estimate(self) -> tuple[np.ndarray, float]:
-        """Weighted mean position (3,) and circular-mean yaw."""
-        w = np.exp(self.logw - logsumexp(self.logw))
-        pos = w @ self.xyz
-        yaw = float(np.arctan2(w @ np.sin(self.yaw), w @ np.cos(self.yaw)))
-        return pos, yaw
+        """Weighted mean position (3,) and circular-mean yaw of the last update's posterior (before any
+        resampling and random-particle injection), or of the current particles before the first update."""
+        if getattr(self, "_estimate", None) is not None:
+            return self._estimate
+        return self._weighted_mean(np.exp(self.logw - logsumexp(self.logw)))
+

@@ -117,10 +117,8 @@ def test_rrd_contains_entity_paths(replica_full, tmp_path):
     seq, obs, decoded, kitti = replica_full
     rrd = tmp_path / "run.rrd"
     pipeline.run_localization(seq, obs, decoded, kitti, 300, 0, rrd=str(rrd))
-    import rerun as rr
+    from rerun.chunk import RrdReader
 
-    rec = rr.recording.load_recording(str(rrd)) if hasattr(rr, "recording") else rr.dataframe.load_recording(str(rrd))
-    paths = {str(e) for e in rec.schema().entity_paths()} if hasattr(rec.schema(), "entity_paths") else set(map(str, rec.schema()))
-    text = " ".join(paths)
+    paths = {str(p) for p in RrdReader(str(rrd)).store().schema().entity_paths()}
     for p in ENTITY_PATHS:
-        assert f"/{p}" in text or p in text, (p, text[:500])
+        assert f"/{p}" in paths, (p, sorted(paths))
