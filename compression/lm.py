@@ -7,8 +7,10 @@ disk without importing that package, whose import needs an unrelated CLI), loade
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
+import io
 import importlib.util
 import os
 from dataclasses import dataclass
@@ -70,19 +72,22 @@ def load_lm(name: str = DEFAULT_LM) -> CausalLM:
     from transformers.utils import logging as hf_logging
 
     hf_logging.set_verbosity_error()
+    hf_logging.disable_progress_bar()
     try:
-        if name == DEFAULT_LM:
-            gguf = smollm2_path()
-            tok = AutoTokenizer.from_pretrained(str(gguf.parent), gguf_file=gguf.name)
-            model = AutoModelForCausalLM.from_pretrained(str(gguf.parent), gguf_file=gguf.name, torch_dtype=torch.float32)
-            weights = _file_sha256(gguf)
-        else:
-            tok = AutoTokenizer.from_pretrained(name, local_files_only=True)
-            model = AutoModelForCausalLM.from_pretrained(name, local_files_only=True, torch_dtype=torch.float32)
-            h = hashlib.sha256()
-            for k, v in sorted(model.state_dict().items()):
-                h.update(k.encode()); h.update(v.detach().contiguous().numpy().tobytes())
-            weights = h.hexdigest()
+        # the GGUF de-quantizer draws its own tqdm bar on stderr
+        with contextlib.redirect_stderr(io.StringIO()):
+            if name == DEFAULT_LM:
+                gguf = smollm2_path()
+                tok = AutoTokenizer.from_pretrained(str(gguf.parent), gguf_file=gguf.name)
+                model = AutoModelForCausalLM.from_pretrained(str(gguf.parent), gguf_file=gguf.name, dtype=torch.float32)
+                weights = _file_sha256(gguf)
+            else:
+                tok = AutoTokenizer.from_pretrained(name, local_files_only=True)
+                model = AutoModelForCausalLM.from_pretrained(name, local_files_only=True, dtype=torch.float32)
+                h = hashlib.sha256()
+                for k, v in sorted(model.state_dict().items()):
+                    h.update(k.encode()); h.update(v.detach().contiguous().numpy().tobytes())
+                weights = h.hexdigest()
     except (OSError, ValueError) as e:
         raise BackendError(f"--lm {name}: cannot load offline ({type(e).__name__}: {str(e)[:200]})") from None
     model.eval()

@@ -98,7 +98,7 @@ def train_ssr(features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig = SSRCo
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += float(loss)
+            total += loss.item()
         history.append(total / steps_per_epoch)
         if progress:
             progress(epoch + 1, cfg.epochs)

@@ -104,7 +104,8 @@ class TextEmbedder:
 
     def __init__(self, model, name: str, fingerprint: str):
         self.model, self.name, self.fingerprint = model, name, fingerprint
-        self.dim = int(model.get_sentence_embedding_dimension())
+        get_dim = getattr(model, "get_embedding_dimension", None) or model.get_sentence_embedding_dimension
+        self.dim = int(get_dim())
         self._cache: dict[str, np.ndarray] = {}
 
     def embed(self, texts: list[str], batch: int = 64) -> np.ndarray:

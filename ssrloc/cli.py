@@ -71,7 +71,7 @@ def cmd_map(args) -> None:
     from .pipeline import map_dataset
 
     _, s = map_dataset(Path(args.dataset), Path(args.out), args.features, args.captions, args.segmenter, args.traversal,
-                       args.seed, _Bars())
+                       args.seed, _Bars(), args.ply)
     lines = [f"mapped {s['frames']} frames of '{s['traversal']}' -> {s['objects']} objects in {args.out} ({s['frames_per_s']} frames/s)"]
     if "recovered" in s:
         lines.append(f"  vs ground truth: recovered {100 * s['recovered']:.1f}% ({s['found']}/{s['observable']} observable), "
@@ -185,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = common(sub.add_parser("map", help="build an object map from a dataset's map traversal"))
     s.add_argument("dataset"); backends(s); s.add_argument("--out", required=True)
+    s.add_argument("--ply", action="store_true", help="also write points/<id>.ply per object")
     s.set_defaults(func=cmd_map)
 
     s = common(sub.add_parser("compress", help="compress an object map into a .ssrz container"))

@@ -45,7 +45,7 @@ def make_dataset(kind: str, seed: int, out: Path, path: Path | None = None, full
 
 # ---------------------------------------------------------------- map
 def map_dataset(dataset: Path, out: Path | None, features: str = "sim", captions: str = "sim", segmenter: str = "gt",
-                traversal: str | None = None, seed: int = 0, progress: Progress = None):
+                traversal: str | None = None, seed: int = 0, progress: Progress = None, with_points: bool = False):
     from ssrloc.mapping import (MapperConfig, build_map, make_caption_backend, make_feature_backend, make_segmenter,
                                 map_quality, observable_objects)
     from ssrloc.scenes import load_dataset
@@ -60,7 +60,7 @@ def map_dataset(dataset: Path, out: Path | None, features: str = "sim", captions
     omap = build_map(seq, seg, fb, cb, np.random.default_rng(seed), MapperConfig.for_kind(kind), _p(progress, "map"))
     dt = time.perf_counter() - t0
     if out is not None:
-        omap.save(Path(out))
+        omap.save(Path(out), with_points=with_points)
     summary = {"objects": len(omap), "frames": len(seq), "frames_per_s": round(len(seq) / dt, 2), "traversal": seq.name,
                "features": features, "captions": captions}
     if ds.scene_json is not None:

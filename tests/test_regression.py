@@ -3,11 +3,11 @@
 Measured on 2026-12-14 (2-core CPU); bounds = measured + tolerance, so a change that makes
 localization worse fails CI:
 
-    scene             method            dims  measured APE RMSE [m]   bound
-    replica seed 0    full              512   0.073                   0.12
-    replica seed 0    pca-image         8     0.074                   0.12
-    replica seed 0    pca-image         4     0.075                   0.12
-    kitti seed 0      full              512   see BOUNDS              1.5
+    scene             method      dims  APE seed 0 / seed 1 [m]   mean    bound
+    replica seed 0    full        512   0.0735 / 0.0732           0.0734  0.10
+    replica seed 0    pca-image   8     0.0726 / 0.0722           0.0724  0.10
+    replica seed 0    pca-image   4     0.0740 / 0.0739           0.0740  0.10
+    kitti seed 0      full        512   0.8406 / 0.7826           0.8116  1.2
 """
 
 import numpy as np
@@ -16,10 +16,10 @@ import pytest
 from ssrloc import pipeline
 
 BOUNDS = {
-    ("replica", "full", None): 0.12,
-    ("replica", "pca-image", 8): 0.12,
-    ("replica", "pca-image", 4): 0.12,
-    ("kitti", "full", None): 1.5,
+    ("replica", "full", None): 0.10,
+    ("replica", "pca-image", 8): 0.10,
+    ("replica", "pca-image", 4): 0.10,
+    ("kitti", "full", None): 1.2,
 }
 
 
