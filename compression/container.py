@@ -186,7 +186,12 @@ def build_container(object_map, codec: MapCodec, dims: int, text_codec=None, tex
                     map_text_emb: np.ndarray | None = None) -> bytes:
     """Encode an ObjectMap with a fitted codec at `dims` (captions through `text_codec` if the method uses them)."""
     feats = object_map.features
-    vectors = codec.encode_vectors(feats, map_text_emb, dims)
+    if codec.method in ("jpeg", "jp2"):
+        if any(o.crop is None for o in object_map.objects):
+            raise ContainerError(f"{codec.method}: the object map has no stored crops (re-run `ssrloc map`)")
+        vectors = codec.encode_crops([o.crop for o in object_map.objects], dims)
+    else:
+        vectors = codec.encode_vectors(feats, map_text_emb, dims)
     captions = text_codec.encode_many(object_map.captions) if codec.uses_caption else [b""] * len(object_map)
     header = {
         "format": "ssrz", "method": codec.method, "dims": list(codec.dims), "stored_dims": int(dims), "bits": codec.bits,
@@ -213,11 +218,15 @@ class DecodedMap:
     codec: MapCodec
     dims: int
     bytes_per_object: float
+    caption_bytes: float = 0.0
 
 
-def decode_container(container: Container, text_codec=None, text_embedder=None, name: str = "container") -> DecodedMap:
+def decode_container(container: Container, text_codec=None, text_embedder=None, name: str = "container",
+                     extractor=None) -> DecodedMap:
+    """`extractor`: the pixel feature backend that image-codec baselines (jpeg, jp2) re-extract features with."""
     h = container.header
     codec = container.codec()
+    codec.extractor = extractor
     if codec.weights_hash != h["weights_hash"]:
         raise ContainerError(f"{name}: codec weights hash mismatch (the parameters do not belong to this header)")
     captions = [""] * len(container.records)
@@ -245,4 +254,5 @@ def decode_container(container: Container, text_codec=None, text_embedder=None, 
     return DecodedMap(
         np.array([r.id for r in recs]), np.array([r.centroid for r in recs]).reshape(-1, 3),
         np.array([r.extent for r in recs]).reshape(-1, 3), vecs, captions, codec.match_vectors(vecs, emb), codec, c,
-        float(np.mean([r.payload_bytes for r in recs])) if recs else 0.0)
+        float(np.mean([r.payload_bytes for r in recs])) if recs else 0.0,
+        float(np.mean([len(r.caption) for r in recs])) if recs else 0.0)

@@ -22,7 +22,8 @@ from ssrloc.errors import CodecError, UsageError
 from .quantize import check_bits, pack, unpack, vector_bytes
 from .ssr import SSRConfig, build_mlp, train_ssr
 
-METHODS = ("full", "ssr", "pca-image", "ae-image", "pca-text", "pca-image+llmzip")
+METHODS = ("full", "ssr", "pca-image", "ae-image", "pca-text", "pca-image+llmzip", "jpeg", "jp2")
+IMAGE_CODECS = {"jpeg", "jp2"}  # crops stored as images; `dims` are quality levels; features re-extracted on decode
 NESTED = {"full", "ssr", "pca-image", "pca-text", "pca-image+llmzip"}  # a c-prefix of the largest vector is valid
 USES_CAPTION = {"ssr", "pca-image+llmzip"}
 TEXT_WEIGHT = 0.5  # share of match similarity from the caption for caption methods
@@ -86,6 +87,7 @@ class MapCodec:
     params: dict[str, np.ndarray] = field(repr=False)
     text_weight: float = TEXT_WEIGHT
     train_s: float = 0.0
+    extractor: object = field(default=None, repr=False, compare=False)  # pixel feature backend (jpeg / jp2)
 
     @property
     def uses_caption(self) -> bool:
@@ -103,6 +105,10 @@ class MapCodec:
         return h.hexdigest()
 
     def _check_c(self, c: int) -> None:
+        if self.method in IMAGE_CODECS:
+            if c not in self.dims:
+                raise UsageError(f"--dims: {self.method} was fitted for qualities {list(self.dims)}, not {c}")
+            return
         if c not in self.dims and not (self.nested and c <= max(self.dims)):
             raise UsageError(f"--dims: {self.method} was fitted for dims {list(self.dims)}, not {c}")
 
@@ -112,8 +118,8 @@ class MapCodec:
         if features.ndim != 2 or features.shape[1] != self.feature_dim:
             raise UsageError(f"features have shape {features.shape}, the {self.method} codec expects (N, {self.feature_dim})")
         p = self.params
-        if self.method == "full":
-            return _n(features)[:, :c]
+        if self.method == "full" or self.method in IMAGE_CODECS:
+            return _n(features) if self.method in IMAGE_CODECS else _n(features)[:, :c]
         if self.method == "ssr":
             return _mlp_forward(p, "g.", _n(features), 3)[:, :c]
         if self.method in ("pca-image", "pca-image+llmzip"):
@@ -130,17 +136,41 @@ class MapCodec:
         key = c if not self.nested else max(self.dims)
         return self.params[f"q.lo{key}"], self.params[f"q.hi{key}"]
 
+    def encode_crops(self, crops: list[np.ndarray], quality: int) -> list[bytes]:
+        """JPEG (quality 1..100) or JPEG 2000 (PSNR target in dB = quality) bytes of each object's best crop."""
+        import imagecodecs
+
+        self._check_c(quality)
+        if self.method == "jpeg":
+            return [imagecodecs.jpeg_encode(np.ascontiguousarray(c), level=int(quality)) for c in crops]
+        return [imagecodecs.jpeg2k_encode(np.ascontiguousarray(c), level=float(quality), codecformat="j2k") for c in crops]
+
+    def decode_crops(self, blobs: list[bytes]) -> np.ndarray:
+        """Decode the stored images and re-extract features with the pixel backend: (N, D)."""
+        import imagecodecs
+
+        if self.extractor is None:
+            raise UsageError(f"{self.method}: decoding re-extracts features; a pixel feature backend is needed")
+        try:
+            crops = [imagecodecs.jpeg_decode(b) if self.method == "jpeg" else imagecodecs.jpeg2k_decode(b) for b in blobs]
+        except Exception as e:  # imagecodecs raises its own error classes
+            raise CodecError(f"{self.method}: corrupt image ({e})") from None
+        return self.extractor.embed_crops(crops)
+
     def encode_vectors(self, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> list[bytes]:
         lo, hi = self._range(c)
         return [pack(v, lo, hi, self.bits) for v in self.project(features, text_emb, c)]
 
     def decode_vectors(self, blobs: list[bytes], c: int) -> np.ndarray:
+        if self.method in IMAGE_CODECS:
+            return self.decode_crops(blobs)
         lo, hi = self._range(c)
         return np.stack([unpack(b, c, lo, hi, self.bits) for b in blobs]).astype(np.float32) if blobs \
             else np.zeros((0, c), np.float32)
 
     def vector_bytes(self, c: int) -> int:
-        return vector_bytes(c, self.bits)
+        """Bytes of one stored vector (image codecs: variable, see the container's records)."""
+        return 0 if self.method in IMAGE_CODECS else vector_bytes(c, self.bits)
 
     def match_vectors(self, vecs: np.ndarray, caption_emb: np.ndarray | None) -> np.ndarray:
         """(N, c) vector parts (+ caption embeddings) -> (N, M) unit match vectors."""
@@ -191,6 +221,9 @@ def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bi
         for i, c in enumerate(dims):
             params.update(_train_ae(features, c, seed + i))
     codec = MapCodec(method, dims, bits, d, params)
+    if method in IMAGE_CODECS:
+        codec.train_s = time.perf_counter() - t0
+        return codec
     # quantization ranges from the map's own vectors (1 % margin)
     for c in (dims if not codec.nested else (cmax,)):
         v = codec.project(features, text_emb, c)

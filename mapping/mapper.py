@@ -235,7 +235,7 @@ class ObjectMapper:
             caption = unify_captions(_caption_views(captioner, o.views, rng))
             lo, hi = o.box
             gt = o.gt_ids.most_common(1)[0][0]
-            objs.append(MapObject(k + 1, caption, (lo + hi) / 2, hi - lo, o.n, gt, o.points))
+            objs.append(MapObject(k + 1, caption, (lo + hi) / 2, hi - lo, o.n, gt, o.points, o.views[0][3]))
             feats.append(o.feature)
         features = np.asarray(feats, np.float32).reshape(len(objs), -1) if feats else np.zeros((0, 1), np.float32)
         return ObjectMap(objs, features, feature_backend, getattr(captioner, "name", "?"), source)
@@ -251,7 +251,7 @@ def build_map(sequence: Sequence, segmenter, feature_backend, captioner, rng: np
               cfg: MapperConfig = MapperConfig(), progress: Callable[[int, int], None] | None = None) -> ObjectMap:
     """Map a whole traversal: segment -> features -> back-project -> associate/fuse -> caption."""
     mapper = ObjectMapper(cfg)
-    keep_crops = not hasattr(captioner, "caption_object")
+    keep_crops = True  # best-view crops feed pixel captioners and the JPEG / JPEG 2000 map baselines
     for i, frame in enumerate(sequence):
         dets = segmenter(frame)
         feats = feature_backend.extract(frame, dets, rng) if dets else np.zeros((0, feature_backend.dim), np.float32)

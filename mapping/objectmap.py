@@ -27,6 +27,7 @@ class MapObject:
     n_detections: int
     gt_id: int | None = None  # majority ground-truth instance (simulated data), for evaluation only
     points: np.ndarray | None = field(default=None, repr=False)
+    crop: np.ndarray | None = field(default=None, repr=False)  # best view (H, W, 3) uint8, for image-codec baselines
 
 
 @dataclass
@@ -70,6 +71,13 @@ class ObjectMap:
         save_file({"features": np.ascontiguousarray(self.features, dtype=np.float32)}, str(folder / "features.safetensors"),
                   metadata={"format": FORMAT, "n": str(len(self.objects))})
         (folder / "objects.json").write_text(json.dumps(meta, indent=1) + "\n")
+        crops = [o for o in self.objects if o.crop is not None]
+        if crops:
+            from PIL import Image
+
+            (folder / "crops").mkdir(exist_ok=True)
+            for o in crops:
+                Image.fromarray(o.crop).save(folder / "crops" / f"{o.id}.png")
         if with_points:
             import open3d as o3d
 
@@ -111,4 +119,12 @@ class ObjectMap:
                                       np.asarray(r["extent"], float), int(r["n_detections"]), r.get("gt_id")))
             except (KeyError, TypeError, ValueError) as e:
                 raise MapError(f"{jpath}: object record {i} malformed ({e})") from None
+        if (folder / "crops").is_dir():
+            from PIL import Image
+
+            for o in objs:
+                cp = folder / "crops" / f"{o.id}.png"
+                if cp.is_file():
+                    with Image.open(cp) as im:
+                        o.crop = np.asarray(im.convert("RGB"))
         return ObjectMap(objs, feats.astype(np.float32), meta["feature_backend"], meta["caption_backend"], meta.get("source", ""))

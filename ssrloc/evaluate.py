@@ -18,7 +18,10 @@ CSV_COLUMNS = ["method", "dims", "bits", "bytes_per_object", "ape_rmse_m", "ape_
 
 def evaluate(dataset: Path, out: Path, methods: list[str], dims: list[int], features: str = "sim", captions: str = "sim",
              segmenter: str = "gt", bits: int = 8, seeds: int = 3, particles: int = 2000, global_init: bool = False,
-             rrd_for: tuple[str, int] | None = None, progress: Progress = None) -> dict:
+             rrd_for: tuple[str, int] | None = None, progress: Progress = None,
+             qualities: dict[str, list[int]] | None = None) -> dict:
+    """`qualities`: per image-codec method (jpeg: JPEG quality, jp2: PSNR dB), used instead of `dims`."""
+    qualities = {"jpeg": [5, 20, 50, 90], "jp2": [20, 28, 36], **(qualities or {})}
     from ssrloc.compression import retrieval_metrics, similarity_replication
     from ssrloc.compression import load_text_embedder
     from ssrloc.compression.methods import METHODS, NESTED, USES_CAPTION
@@ -50,7 +53,7 @@ def evaluate(dataset: Path, out: Path, methods: list[str], dims: list[int], feat
     qe = np.concatenate([o.caption_emb for o in seen], 0) if needs_text else None
     qg = np.concatenate([o.gt_ids for o in seen], 0)
     for method in methods:
-        dlist = [omap.features.shape[1]] if method == "full" else dims
+        dlist = [omap.features.shape[1]] if method == "full" else (qualities[method] if method in qualities else dims)
         groups = [dlist] if method in NESTED else [[c] for c in dlist]
         for group in groups:
             key = f"{method}-{'_'.join(map(str, group))}-b{bits}"
@@ -73,7 +76,7 @@ def evaluate(dataset: Path, out: Path, methods: list[str], dims: list[int], feat
                     apes.append(res.metrics.ape_rmse_m); succ.append(res.metrics.success_rate)
                     if progress:
                         progress(f"localize {method}@{c}", s + 1, seeds)
-                vec_b = decoded.codec.vector_bytes(decoded.dims)
+                vec_b = round(decoded.bytes_per_object - decoded.caption_bytes, 3)
                 rows.append({
                     "method": method, "dims": decoded.dims, "bits": decoded.codec.bits,
                     "bytes_per_object": round(decoded.bytes_per_object, 3), "ape_rmse_m": round(float(np.mean(apes)), 4),

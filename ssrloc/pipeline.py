@@ -80,6 +80,9 @@ def compress_map(map_dir: Path, method: str, dims: list[int], bits: int, out: Pa
 
     if method not in METHODS:
         raise UsageError(f"--method: unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if method in ("jpeg", "jp2") and omap_is_sim(map_dir, object_map):
+        raise UsageError(f"--method {method}: re-extracting features from decoded crops needs a pixel feature backend "
+                         "(map with --features efficientnet-lite0 or hf:<model>)")
     if method not in NESTED and len(dims) > 1:
         raise UsageError(f"--dims: {method} trains one model per size; give one size per container")
     omap = object_map if object_map is not None else ObjectMap.load(Path(map_dir))
@@ -98,11 +101,20 @@ def compress_map(map_dir: Path, method: str, dims: list[int], bits: int, out: Pa
 
     cont = from_bytes(data)
     cap = np.array([len(r.caption) for r in cont.records])
-    bpo = {int(c): float(codec.vector_bytes(c) + cap.mean()) if len(cap) else 0.0 for c in codec.dims}
+    vec = np.array([len(r.vector) for r in cont.records], float)
+    image = method in ("jpeg", "jp2")
+    bpo = {int(c): float((vec.mean() if image else codec.vector_bytes(c)) + cap.mean()) if len(cap) else 0.0 for c in codec.dims}
     return data, {"method": method, "dims": list(codec.dims), "bits": codec.bits, "bytes_per_object": bpo,
-                  "vector_bytes": {int(c): codec.vector_bytes(c) for c in codec.dims},
+                  "vector_bytes": {int(c): float(vec.mean()) if image else codec.vector_bytes(c) for c in codec.dims},
                   "caption_bytes_mean": float(cap.mean()) if len(cap) else 0.0, "file_bytes": len(data),
                   "objects": len(omap), "train_s": round(codec.train_s, 3)}
+
+
+def omap_is_sim(map_dir, object_map) -> bool:
+    from ssrloc.mapping import ObjectMap
+
+    omap = object_map if object_map is not None else ObjectMap.load(Path(map_dir))
+    return omap.feature_backend == "sim"
 
 
 def inspect_container(path: Path) -> dict:
@@ -136,7 +148,15 @@ def decode_for(container_bytes: bytes, dims: int | None, name: str = "map"):
     uses_caption = h["method"] in ("ssr", "pca-image+llmzip")
     text_codec = load_text_codec("llmzip") if uses_caption else None
     emb = load_text_embedder() if uses_caption or h["method"] == "pca-text" else None
-    return decode_container(cont, text_codec, emb, name), emb
+    extractor = None
+    if h["method"] in ("jpeg", "jp2"):
+        from ssrloc.mapping import make_feature_backend
+
+        if h["feature_backend"] == "sim":
+            raise UsageError(f"{name}: {h['method']} re-extracts features from pixels; map with --features "
+                             "efficientnet-lite0 or hf:<model> (the sim sensor model has no pixels to read)")
+        extractor = make_feature_backend(h["feature_backend"])
+    return decode_container(cont, text_codec, emb, name, extractor), emb
 
 
 def observe(dataset: Path, traversal: str | None, features: str, captions: str, segmenter: str, seed: int,

@@ -141,3 +141,20 @@ def test_container_refuses_other_ssr_model_and_other_lm(rng, llmzip, embedder):
     other = load_text_codec("llmzip", context="Another instruction.\n")
     with pytest.raises(ContainerError, match="another LM, context or settings"):
         decode_container(from_bytes(data), other, embedder)
+
+
+@pytest.mark.parametrize("method,quality", [("jpeg", 50), ("jp2", 30)])
+def test_image_codec_baseline_reextracts_features(method, quality, small_replica, tmp_path):
+    """Crops stored as JPEG / JPEG 2000; decoding re-extracts EfficientNet features from the decoded pixels."""
+    from ssrloc import pipeline
+
+    _, data = small_replica
+    omap, _ = pipeline.map_dataset(data, tmp_path / "m", features="efficientnet-lite0")
+    blob, info = pipeline.compress_map(tmp_path / "m", method, [quality], 8, None)
+    cont = from_bytes(blob)
+    assert info["bytes_per_object"][quality] == np.mean([len(r.vector) for r in cont.records])
+    dec, _ = pipeline.decode_for(blob, None)
+    cos = np.sum(dec.match * omap.features, axis=1)  # re-extracted vs fused multi-view features
+    assert np.median(cos) > 0.6
+    with pytest.raises(UsageError, match="pixel feature backend"):
+        pipeline.compress_map(None, method, [quality], 8, None, object_map=_objmap(np.random.default_rng(0)))
