@@ -144,6 +144,15 @@ class LLMZip:
     def _token_budget(self, payload_bytes: int) -> int:
         return min(self.cfg.max_tokens, 16 + self.cfg.tokens_per_byte * payload_bytes)
 
+    def _teacher_forced(self, toks: list[list[int]]):
+        """Yield (t, probs (B, V)) for every position of a block whose tokens are known (encoder side)."""
+        lm = _LockstepLM(self.lm, self._context_ids, len(toks))
+        steps = max(len(t) for t in toks)
+        for t in range(steps):
+            yield t, lm.probs()
+            if t + 1 < steps:
+                lm.step(np.array([tk[t] if t < len(tk) else self.lm.eos_id for tk in toks]))
+
     def encode_many(self, texts: list[str]) -> list[bytes]:
         import constriction
 
@@ -151,16 +160,12 @@ class LLMZip:
         with _torch_threads(self.cfg.threads):
             for s, e in self._blocks(len(texts)):
                 toks = [self.tokens(t) for t in texts[s:e]]
-                lm = _LockstepLM(self.lm, self._context_ids, e - s)
                 encoders = [constriction.stream.queue.RangeEncoder() for _ in toks]
-                steps = max(len(t) for t in toks)
-                for t in range(steps):
-                    freq = quantize(lm.probs(), self.cfg.precision)
+                for t, probs in self._teacher_forced(toks):
+                    freq = quantize(probs, self.cfg.precision)
                     for r, tk in enumerate(toks):
                         if t < len(tk):
                             encoders[r].encode(tk[t], _model(freq[r]))
-                    if t + 1 < steps:
-                        lm.step(np.array([tk[t] if t < len(tk) else self.lm.eos_id for tk in toks]))
                 for r, text in enumerate(texts[s:e]):
                     payload = encoders[r].get_compressed().astype("<u4").tobytes().rstrip(b"\x00")
                     if len(toks[r]) > self._token_budget(len(payload)):
@@ -223,15 +228,10 @@ class LLMZip:
         with _torch_threads(self.cfg.threads):
             for s, e in self._blocks(len(texts)):
                 toks = [self.tokens(t) for t in texts[s:e]]
-                lm = _LockstepLM(self.lm, self._context_ids, e - s)
-                steps = max(len(t) for t in toks)
-                for t in range(steps):
-                    p = lm.probs()
+                for t, p in self._teacher_forced(toks):
                     for r, tk in enumerate(toks):
                         if t < len(tk):
                             bits[s + r] -= np.log2(p[r, tk[t]])
-                    if t + 1 < steps:
-                        lm.step(np.array([tk[t] if t < len(tk) else self.lm.eos_id for tk in toks]))
         return bits
 
 

@@ -66,10 +66,11 @@ def _train_ae(x: np.ndarray, c: int, seed: int, epochs: int = 400) -> dict[str, 
     return {f"ae{c}.{k}": v.detach().numpy().copy() for k, v in enc.state_dict().items()}
 
 
-def _mlp_forward(params: dict[str, np.ndarray], prefix: str, x: np.ndarray, layers: int) -> np.ndarray:
-    """Numpy forward of Linear-GELU-...-Linear stored as torch state_dict keys prefix{0,2,4}.weight/bias."""
+def _mlp_forward(params: dict[str, np.ndarray], prefix: str, x: np.ndarray) -> np.ndarray:
+    """Numpy forward of Linear-GELU-...-Linear stored as torch state_dict keys prefix{0,2,4,...}.weight/bias."""
     from scipy.special import erf
 
+    layers = sum(1 for k in params if k.startswith(prefix) and k.endswith(".weight"))
     h = x.astype(np.float32)
     for i in range(layers):
         h = h @ params[f"{prefix}{2 * i}.weight"].T + params[f"{prefix}{2 * i}.bias"]
@@ -121,7 +122,7 @@ class MapCodec:
         if self.method == "full" or self.method in IMAGE_CODECS:
             return _n(features) if self.method in IMAGE_CODECS else _n(features)[:, :c]
         if self.method == "ssr":
-            return _mlp_forward(p, "g.", _n(features), 3)[:, :c]
+            return _mlp_forward(p, "g.", _n(features))[:, :c]
         if self.method in ("pca-image", "pca-image+llmzip"):
             return ((_n(features) - p["pca.mean"]) @ p["pca.components"][:c].T).astype(np.float32)
         if self.method == "pca-text":
@@ -129,7 +130,7 @@ class MapCodec:
                 raise UsageError("pca-text needs captions")
             return ((text_emb - p["pca.mean"]) @ p["pca.components"][:c].T).astype(np.float32)
         if self.method == "ae-image":
-            return _mlp_forward(p, f"ae{c}.", _n(features), 2)
+            return _mlp_forward(p, f"ae{c}.", _n(features))
         raise UsageError(f"unknown method {self.method}")
 
     def _range(self, c: int) -> tuple[np.ndarray, np.ndarray]:

@@ -36,8 +36,11 @@ class SSRConfig:
 
 
 def build_mlp(d_in: int, hidden: int, d_out: int):
+    """G: Linear-GELU-Linear-GELU-Linear, or a single Linear map when hidden == 0."""
     import torch.nn as nn
 
+    if hidden == 0:
+        return nn.Sequential(nn.Linear(d_in, d_out))
     return nn.Sequential(nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_out))
 
 

@@ -164,13 +164,16 @@ class ObjectMapper:
                        [(ob.area, ob.frame_index, ob.detection.gt_id, ob.crop_rgb)])
 
     def _fuse(self, obj: _Object, ob: Observation) -> None:
-        obj.feature_sum = obj.feature_sum + ob.feature
-        obj.n += 1
-        obj.gt_ids[ob.detection.gt_id] += 1
-        obj.points = self._cap(voxel_downsample(np.vstack([obj.points, ob.points_world]), self.cfg.voxel_m))
-        obj._tree = None
-        obj.views = sorted(obj.views + [(ob.area, ob.frame_index, ob.detection.gt_id, ob.crop_rgb)],
-                           key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
+        self._absorb(obj, self._new(ob))
+
+    def _absorb(self, a: _Object, b: _Object) -> None:
+        """Merge b into a: feature sums add (count-weighted mean), points union re-voxelised, best views kept."""
+        a.feature_sum = a.feature_sum + b.feature_sum
+        a.n += b.n
+        a.gt_ids += b.gt_ids
+        a.points = self._cap(voxel_downsample(np.vstack([a.points, b.points]), self.cfg.voxel_m))
+        a._tree = None
+        a.views = sorted(a.views + b.views, key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
 
     def _cap(self, pts: np.ndarray) -> np.ndarray:
         if len(pts) <= self.cfg.max_points:
@@ -215,12 +218,7 @@ class ObjectMapper:
                     small, big = (a, b) if len(a.points) <= len(b.points) else (b, a)
                     if spatial_overlap(small.points, big, self.cfg.voxel_m) < self.cfg.merge_overlap:
                         continue
-                    a.feature_sum = a.feature_sum + b.feature_sum
-                    a.n += b.n
-                    a.gt_ids += b.gt_ids
-                    a.points = self._cap(voxel_downsample(np.vstack([a.points, b.points]), self.cfg.voxel_m))
-                    a._tree = None
-                    a.views = sorted(a.views + b.views, key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
+                    self._absorb(a, b)
                     del self.objects[j]
                     merged = True
                     break

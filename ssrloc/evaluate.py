@@ -118,7 +118,9 @@ def plot_ape_vs_kb(rows: list[dict], path: Path, title: str = "") -> None:
         kb = np.array([r["bytes_per_object"] for r in rs]) / 1024
         ape = np.array([r["ape_rmse_m"] for r in rs])
         std = np.array([r["ape_std_m"] for r in rs])
-        ax.errorbar(kb, ape, yerr=std, marker="o", capsize=3, label=method)
+        line = ax.errorbar(kb, ape, yerr=std, marker="o", capsize=3, label=method)
+        if method == "full":  # the uncompressed reference, as a level to reach
+            ax.axhline(ape[0], ls="--", lw=1, color=line[0].get_color(), alpha=0.7)
     ax.set_xscale("log")
     ax.set_xlabel("memory per object [KB] (vector + caption)")
     ax.set_ylabel("APE RMSE [m]")
