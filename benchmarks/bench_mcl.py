@@ -18,4 +18,4 @@ for P in (1000, 10000):
     for _ in range(10):
         pf.predict(odom, np.eye(3), np.eye(3)); pf.update(obs_c, q, np.eye(3)); pf.estimate()
     ms = (time.perf_counter() - t) / 10 * 1000
-    print(f"{P:6d} particles x 30 obs x {n_map} map objects: {ms:7.2f} ms/update ({100 / ms:.1f}x a 10 Hz sensor)")
+    print(f"particles={P}: x 30 obs x {n_map} map objects: {ms:7.2f} ms/update ({100 / ms:.1f}x a 10 Hz sensor)")

@@ -116,18 +116,24 @@ class ParticleFilter:
         s = np.take_along_axis(sim, top, 1) / c.tau
         assoc = np.exp(s - logsumexp(s, axis=1, keepdims=True))  # (J, k)
         # observation in the gravity-aligned, yaw-free frame: g = tilt · body_from_cv · o
-        g = centroids_cam @ (tilt @ BODY_FROM_CV[:3, :3]).T  # (J, 3)
-        cy, sy = np.cos(self.yaw), np.sin(self.yaw)
-        wx = self.xyz[:, None, 0] + cy[:, None] * g[None, :, 0] - sy[:, None] * g[None, :, 1]  # (P, J)
-        wy = self.xyz[:, None, 1] + sy[:, None] * g[None, :, 0] + cy[:, None] * g[None, :, 1]
-        wz = self.xyz[:, None, 2] + g[None, :, 2]
-        mc = self.map_c[top]  # (J, k, 3)
+        g = (centroids_cam @ (tilt @ BODY_FROM_CV[:3, :3]).T).astype(np.float32)  # (J, 3)
+        cy, sy = np.cos(self.yaw).astype(np.float32)[:, None], np.sin(self.yaw).astype(np.float32)[:, None]
+        xyz = self.xyz.astype(np.float32)
+        mc = self.map_c[top].astype(np.float32)  # (J, k, 3)
         sig = self.map_sigma[top] + c.obs_sigma_range * np.linalg.norm(centroids_cam, axis=1)[:, None]  # (J, k)
-        r2 = ((wx[:, :, None] - mc[None, :, :, 0]) ** 2 + (wy[:, :, None] - mc[None, :, :, 1]) ** 2
-              + (wz[:, :, None] - mc[None, :, :, 2]) ** 2)  # (P, J, k)
-        log_n = -0.5 * r2 / sig**2 - 3 * np.log(sig) - 1.5 * LOG_2PI  # (P, J, k)
-        log_mix = logsumexp(log_n + np.log(assoc)[None], axis=2)  # (P, J)
-        return np.logaddexp(log_mix, c.outlier_logp).sum(1)
+        # log N(r; σ) + log a = scale · |r|² + const, per (j, k)
+        scale = (-0.5 / sig**2).astype(np.float32)
+        const = (np.log(assoc) - 3 * np.log(sig) - 1.5 * LOG_2PI).astype(np.float32)
+        wx = xyz[:, 0:1] + cy * g[None, :, 0] - sy * g[None, :, 1]  # (P, J) world position of each observation
+        wy = xyz[:, 1:2] + sy * g[None, :, 0] + cy * g[None, :, 1]
+        wz = xyz[:, 2:3] + g[None, :, 2]
+        r2 = np.square(wx[:, :, None] - mc[None, :, :, 0])
+        r2 += np.square(wy[:, :, None] - mc[None, :, :, 1])
+        r2 += np.square(wz[:, :, None] - mc[None, :, :, 2])  # (P, J, k)
+        x = r2 * scale + const  # (P, J, k)
+        top_x = x.max(axis=2)
+        log_mix = top_x + np.log(np.exp(x - top_x[:, :, None]).sum(axis=2))  # logsumexp over k
+        return np.logaddexp(log_mix, np.float32(c.outlier_logp)).sum(1, dtype=np.float64)
 
     def update(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> dict:
         c = self.cfg

@@ -4,10 +4,10 @@ Measured on 2026-12-14 (2-core CPU); bounds = measured + tolerance, so a change 
 localization worse fails CI:
 
     scene             method      dims  APE seed 0 / seed 1 [m]   mean    bound
-    replica seed 0    full        512   0.0735 / 0.0732           0.0734  0.10
-    replica seed 0    pca-image   8     0.0726 / 0.0722           0.0724  0.10
-    replica seed 0    pca-image   4     0.0740 / 0.0739           0.0740  0.10
-    kitti seed 0      full        512   0.8406 / 0.7826           0.8116  1.2
+    replica seed 0    full        512   0.0829 / 0.0816           0.0823  0.10
+    replica seed 0    pca-image   8     0.0819 / 0.0840           0.0829  0.10
+    replica seed 0    pca-image   4     0.0836 / 0.0827           0.0832  0.10
+    kitti seed 0      full        512   0.8408 / 0.7826           0.8117  1.2
 """
 
 import numpy as np
