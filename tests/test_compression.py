@@ -72,10 +72,6 @@ def test_unknown_method_and_bad_bits():
         fit("pca-image", np.eye(3, dtype=np.float32), None, [2], bits=5)
 
 
-class _FakeMap:
-    """A minimal ObjectMap stand-in for container tests without captions (vector-only methods)."""
-
-
 def _objmap(rng, n=12, d=32):
     from ssrloc.mapping import MapObject, ObjectMap
 
