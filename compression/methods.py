@@ -49,11 +49,12 @@ def _pca(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 def _train_ae(x: np.ndarray, c: int, seed: int, epochs: int = 400) -> dict[str, np.ndarray]:
     import torch
 
-    torch.manual_seed(seed)
     g = torch.Generator().manual_seed(seed)
     d = x.shape[1]
-    enc = torch.nn.Sequential(torch.nn.Linear(d, 256), torch.nn.GELU(), torch.nn.Linear(256, c))
-    dec = torch.nn.Sequential(torch.nn.Linear(c, 256), torch.nn.GELU(), torch.nn.Linear(256, d))
+    with torch.random.fork_rng():  # seeded layer init without touching the caller's global generator
+        torch.manual_seed(seed)
+        enc = torch.nn.Sequential(torch.nn.Linear(d, 256), torch.nn.GELU(), torch.nn.Linear(256, c))
+        dec = torch.nn.Sequential(torch.nn.Linear(c, 256), torch.nn.GELU(), torch.nn.Linear(256, d))
     opt = torch.optim.Adam(list(enc.parameters()) + list(dec.parameters()), lr=2e-3)
     xt = torch.from_numpy(np.ascontiguousarray(x, np.float32))
     for _ in range(epochs):

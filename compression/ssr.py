@@ -80,9 +80,10 @@ def train_ssr(features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig = SSRCo
     import torch
 
     g = torch.Generator().manual_seed(cfg.seed)
-    torch.manual_seed(cfg.seed)  # nn.Linear init draws from the default generator; seeded here, restored below
     n, d = features.shape
-    model = build_mlp(d, cfg.hidden, max(cfg.dims))
+    with torch.random.fork_rng():  # nn.Linear init draws from the default generator: seed it without leaking
+        torch.manual_seed(cfg.seed)
+        model = build_mlp(d, cfg.hidden, max(cfg.dims))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     z = torch.from_numpy(np.ascontiguousarray(features, np.float32))
     t = torch.from_numpy(np.ascontiguousarray(text_emb, np.float32))
