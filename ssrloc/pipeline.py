@@ -80,12 +80,12 @@ def compress_map(map_dir: Path, method: str, dims: list[int], bits: int, out: Pa
 
     if method not in METHODS:
         raise UsageError(f"--method: unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    if method in ("jpeg", "jp2") and omap_is_sim(map_dir, object_map):
-        raise UsageError(f"--method {method}: re-extracting features from decoded crops needs a pixel feature backend "
-                         "(map with --features efficientnet-lite0 or hf:<model>)")
     if method not in NESTED and len(dims) > 1:
         raise UsageError(f"--dims: {method} trains one model per size; give one size per container")
     omap = object_map if object_map is not None else ObjectMap.load(Path(map_dir))
+    if method in ("jpeg", "jp2") and omap.feature_backend == "sim":
+        raise UsageError(f"--method {method}: re-extracting features from decoded crops needs a pixel feature backend "
+                         "(map with --features efficientnet-lite0 or hf:<model>)")
     needs_text = method in USES_CAPTION or method == "pca-text"
     emb_model = load_text_embedder() if needs_text else None
     text_emb = emb_model.embed(omap.captions) if needs_text else None
@@ -108,13 +108,6 @@ def compress_map(map_dir: Path, method: str, dims: list[int], bits: int, out: Pa
                   "vector_bytes": {int(c): float(vec.mean()) if image else codec.vector_bytes(c) for c in codec.dims},
                   "caption_bytes_mean": float(cap.mean()) if len(cap) else 0.0, "file_bytes": len(data),
                   "objects": len(omap), "train_s": round(codec.train_s, 3)}
-
-
-def omap_is_sim(map_dir, object_map) -> bool:
-    from ssrloc.mapping import ObjectMap
-
-    omap = object_map if object_map is not None else ObjectMap.load(Path(map_dir))
-    return omap.feature_backend == "sim"
 
 
 def inspect_container(path: Path) -> dict:
