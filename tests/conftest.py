@@ -21,25 +21,24 @@ def small_replica(tmp_path_factory):
     return scene, out
 
 
-@pytest.fixture(scope="session")
-def default_replica(tmp_path_factory):
-    """The default replica scene (seed 0), written once, and its sim/sim object map."""
+def _default_scene_and_map(kind: str, tmp_path_factory):
+    """The default scene of `kind` (seed 0), written once, and its sim/sim object map."""
     from ssrloc import pipeline
 
-    out = tmp_path_factory.mktemp("scenes") / "replica0"
-    pipeline.make_dataset("replica", 0, out)
-    omap, summary = pipeline.map_dataset(out, out.parent / "replica0_map")
+    out = tmp_path_factory.mktemp("scenes") / f"{kind}0"
+    pipeline.make_dataset(kind, 0, out)
+    omap, summary = pipeline.map_dataset(out, out.parent / f"{kind}0_map")
     return out, omap, summary
+
+
+@pytest.fixture(scope="session")
+def default_replica(tmp_path_factory):
+    return _default_scene_and_map("replica", tmp_path_factory)
 
 
 @pytest.fixture(scope="session")
 def default_kitti(tmp_path_factory):
-    from ssrloc import pipeline
-
-    out = tmp_path_factory.mktemp("scenes") / "kitti0"
-    pipeline.make_dataset("kitti", 0, out)
-    omap, summary = pipeline.map_dataset(out, out.parent / "kitti0_map")
-    return out, omap, summary
+    return _default_scene_and_map("kitti", tmp_path_factory)
 
 
 @pytest.fixture(scope="session")
