@@ -1,5 +1,4 @@
 """Mapping frames/s with sim and efficientnet-lite0 features on the default replica scene."""
-import sys
 import tempfile
 from pathlib import Path
 

@@ -1,10 +1,13 @@
-"""Compression: LLMZip captions, SSR and baseline vector codecs, the `.ssrz` container."""
+"""Compression: LLMZip captions, SSR and baseline codecs, the `.ssrz` container and its byte accounting."""
 
-from .container import build_container, decode_container, from_bytes, read_container, write_container
-from .methods import METHODS, MapCodec, fit
+from .container import (ByteStats, Container, DecodedMap, build_container, byte_stats, decode_captions, decode_container,
+                        from_bytes, read_container, to_bytes)
+from .methods import IMAGE_METHODS, METHODS, VECTOR_METHODS, MapCodec, Method, fit, get_method
 from .retrieval import retrieval_metrics, similarity_replication
+from .ssr import SSRConfig
 from .text import TEXT_CODECS, load_text_codec, load_text_embedder
 
-__all__ = ["build_container", "decode_container", "from_bytes", "read_container", "write_container", "METHODS",
-           "MapCodec", "fit", "retrieval_metrics", "similarity_replication", "TEXT_CODECS", "load_text_codec",
-           "load_text_embedder"]
+__all__ = ["ByteStats", "Container", "DecodedMap", "build_container", "byte_stats", "decode_captions", "decode_container",
+           "from_bytes", "read_container", "to_bytes", "IMAGE_METHODS", "METHODS", "VECTOR_METHODS", "MapCodec", "Method",
+           "fit", "get_method", "retrieval_metrics", "similarity_replication", "SSRConfig", "TEXT_CODECS",
+           "load_text_codec", "load_text_embedder"]

@@ -10,27 +10,34 @@
 
 The header carries the codec identity (method, dims, bits, feature dim, SSR/PCA/AE weights hash, the
 LLMZip identity with its LM fingerprint, the text embedder fingerprint). The reader validates every
-length and checksum and raises `ContainerError` naming the record; `decode_container` refuses a
-container whose codec identity differs from the decoder's models.
+length, checksum and header field (the same validation `inspect` runs) and raises `ContainerError`
+naming the record; `decode_container` refuses a container whose codec identity differs from the
+decoder's models. Byte statistics are computed in one place, `byte_stats`.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
-from ssrloc.errors import CodecError, ContainerError
+from ssrloc.core.errors import CodecError, ContainerError, UsageError
 
-from .methods import MapCodec
+from .methods import METHODS, MapCodec, get_method
+from .quantize import BITS, vector_bytes
 
 MAGIC = b"SSRZ"
-VERSION = 1
+VERSION = 2
 _REC = struct.Struct("<I3i3HH")  # id, centroid mm, extent cm, vector length
+RECORD_OVERHEAD = 4 + _REC.size + 2 + 4  # record length, fixed fields, caption length, CRC32
+MAX_HEADER_BYTES = 1 << 20
+MAX_DIMS = 65535
 
 
 @dataclass
@@ -38,8 +45,8 @@ class Record:
     id: int
     centroid: np.ndarray  # (3,) metres, quantized to mm
     extent: np.ndarray  # (3,) metres, quantized to cm
-    vector: bytes
-    caption: bytes
+    vector: bytes  # the stored vector (image methods: the encoded crop)
+    caption: bytes  # LLMZip stream, empty for methods without captions
 
     @property
     def payload_bytes(self) -> int:
@@ -55,12 +62,69 @@ class Container:
 
     @property
     def dims(self) -> int:
+        """Stored vector size (image methods: the quality level)."""
         return int(self.header["stored_dims"])
+
+    @property
+    def method(self):
+        return METHODS[self.header["method"]]
 
     def codec(self) -> MapCodec:
         h = self.header
-        return MapCodec(h["method"], tuple(h["dims"]), int(h["bits"]), int(h["feature_dim"]), self.params,
+        return MapCodec(get_method(h["method"]), tuple(h["dims"]), int(h["bits"]), int(h["feature_dim"]), self.params,
                         float(h["text_weight"]))
+
+    def truncated(self, dims: int) -> "Container":
+        """The container a robot would receive at `dims` (< stored) of a nested method: every vector cut to its
+        first ceil(dims * bits / 8) bytes. A new, valid container; this one is unchanged."""
+        if dims == self.dims:
+            return self
+        m = self.method
+        if m.image or not m.nested:
+            raise UsageError(f"--dims: the container holds {m.name} at {self.dims}; it is not nested, so it "
+                             f"decodes only at {self.dims}")
+        if not 1 <= dims <= self.dims:
+            raise UsageError(f"--dims: the container holds {self.dims} dims of {m.name}; cannot decode {dims}")
+        nb = vector_bytes(dims, int(self.header["bits"]))
+        return Container(dict(self.header, stored_dims=int(dims)), self.params,
+                         [replace(r, vector=r.vector[:nb]) for r in self.records])
+
+    def caption_key(self) -> str:
+        """Identity of the caption streams (for caching decoded captions across dims, modes and seeds)."""
+        h = hashlib.sha256(str(self.header.get("text_codec")).encode())
+        for r in self.records:
+            h.update(len(r.caption).to_bytes(4, "little")); h.update(r.caption)
+        return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class ByteStats:
+    """Exact byte accounting of one container. Per-object figures are means over its records."""
+
+    objects: int
+    vector_bytes: float  # the stored vector (or image) per object
+    caption_bytes: float  # the LLMZip caption per object
+    record_overhead_bytes: int  # id, quantized centroid and extent, lengths, CRC32, per record
+    fixed_bytes: int  # magic, header, codec parameters (weights, PCA basis, ranges), counts, file CRC
+    file_bytes: int
+
+    @property
+    def payload_bytes(self) -> float:
+        """The paper's memory per element: vector + caption bytes per object."""
+        return self.vector_bytes + self.caption_bytes
+
+    @property
+    def file_bytes_per_object(self) -> float:
+        return self.file_bytes / self.objects if self.objects else float("nan")
+
+
+def byte_stats(container: Container) -> ByteStats:
+    n = len(container.records)
+    data_len = len(to_bytes(container.header, container.params, container.records))
+    vec = float(np.mean([len(r.vector) for r in container.records])) if n else 0.0
+    cap = float(np.mean([len(r.caption) for r in container.records])) if n else 0.0
+    records = sum(RECORD_OVERHEAD + r.payload_bytes for r in container.records)
+    return ByteStats(n, vec, cap, RECORD_OVERHEAD, data_len - records, data_len)
 
 
 def quantize_centroid(c: np.ndarray) -> np.ndarray:
@@ -74,7 +138,7 @@ def quantize_extent(e: np.ndarray) -> np.ndarray:
 def _params_bytes(params: dict[str, np.ndarray]) -> bytes:
     from safetensors.numpy import save
 
-    return save({k: np.ascontiguousarray(v) for k, v in sorted(params.items())})
+    return save({k: np.ascontiguousarray(v) for k, v in sorted(params.items())}) if params else b""
 
 
 def to_bytes(header: dict, params: dict[str, np.ndarray], records: list[Record]) -> bytes:
@@ -87,6 +151,8 @@ def to_bytes(header: dict, params: dict[str, np.ndarray], records: list[Record])
         c, e = quantize_centroid(r.centroid), quantize_extent(r.extent)
         if len(r.vector) > 65535 or len(r.caption) > 65535:
             raise ContainerError(f"record {r.id}: vector or caption longer than 65535 bytes")
+        if np.abs(c).max(initial=0) >= 2**31:
+            raise ContainerError(f"record {r.id}: centroid {r.centroid} is out of the container's range (±2147 km)")
         payload = _REC.pack(r.id, *c.tolist(), *e.tolist(), len(r.vector)) + r.vector + struct.pack("<H", len(r.caption)) + r.caption
         out += struct.pack("<I", len(payload)) + payload + struct.pack("<I", zlib.crc32(payload))
     out += struct.pack("<I", zlib.crc32(bytes(out)))
@@ -108,6 +174,95 @@ class _Reader:
         return struct.unpack("<I", self.take(4, what))[0]
 
 
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def validate_header(header, name: str) -> dict:
+    """Types, ranges and required keys of a container header; raises ContainerError naming the field."""
+    def bad(msg):
+        raise ContainerError(f"{name}: header {msg}")
+
+    if not isinstance(header, dict):
+        bad("is not a JSON object")
+    for key in ("method", "dims", "stored_dims", "bits", "feature_dim", "text_weight", "weights_hash", "objects",
+                "text_codec", "text_model", "feature_backend", "caption_backend"):
+        if key not in header:
+            bad(f"has no {key!r}")
+    if header["method"] not in METHODS:
+        bad(f"method {header['method']!r} is unknown (known: {', '.join(METHODS)})")
+    m = METHODS[header["method"]]
+    dims = header["dims"]
+    if not isinstance(dims, list) or not dims or not all(_is_int(c) and 1 <= c <= MAX_DIMS for c in dims) \
+            or dims != sorted(set(dims)):
+        bad(f"dims {str(dims)[:40]} are not increasing integers in 1..{MAX_DIMS}")
+    sd = header["stored_dims"]
+    if not _is_int(sd) or not (sd in dims or (m.nested and 1 <= sd <= max(dims))):
+        bad(f"stored_dims {sd!r} is not one of the fitted sizes {dims}")
+    if header["bits"] not in BITS or not _is_int(header["bits"]):
+        bad(f"bits {header['bits']!r} not in {BITS}")
+    fd = header["feature_dim"]
+    if not _is_int(fd) or not 1 <= fd <= 1 << 16:
+        bad(f"feature_dim {fd!r} is impossible")
+    if not m.image and m.name != "pca-text" and max(dims) > fd:
+        bad(f"dims {max(dims)} exceed feature_dim {fd}")
+    tw = header["text_weight"]
+    if not isinstance(tw, (int, float)) or isinstance(tw, bool) or not 0.0 <= tw <= 1.0:
+        bad(f"text_weight {tw!r} is not in [0, 1]")
+    if not _is_int(header["objects"]) or header["objects"] < 0:
+        bad(f"objects {header['objects']!r} is not a count")
+    if not isinstance(header["weights_hash"], str) or len(header["weights_hash"]) != 64:
+        bad("weights_hash is not a sha256 hex digest")
+    if m.uses_caption and not (isinstance(header["text_codec"], str) and isinstance(header["text_model"], str)):
+        bad(f"of a {m.name} container names no text codec / text model")
+    for key in ("feature_backend", "caption_backend"):
+        if not isinstance(header[key], str):
+            bad(f"{key} is not a string")
+    return header
+
+
+def _expected_params(header: dict) -> dict[str, tuple[int, ...] | None]:
+    """The parameter tensors a header implies (shape, or None where only the rank is known)."""
+    m, dims, fd = METHODS[header["method"]], header["dims"], header["feature_dim"]
+    out: dict[str, tuple[int, ...] | None] = {}
+    if not m.image:
+        for c in ([max(dims)] if m.nested else dims):
+            out[f"q.lo{c}"] = out[f"q.hi{c}"] = (c,)
+    if m.name in ("pca-image", "pca-image+llmzip"):
+        out["pca.mean"], out["pca.components"] = (fd,), (max(dims), fd)
+    elif m.name == "pca-text":
+        out["pca.mean"], out["pca.components"] = None, None
+    return out
+
+
+def validate_params(header: dict, params: dict[str, np.ndarray], name: str) -> None:
+    """Every parameter the method needs is there with the right shape and finite values."""
+    m = METHODS[header["method"]]
+    for key, shape in _expected_params(header).items():
+        if key not in params:
+            raise ContainerError(f"{name}: codec parameters lack {key!r} for {m.name}")
+        if shape is not None and tuple(params[key].shape) != shape:
+            raise ContainerError(f"{name}: codec parameter {key!r} has shape {tuple(params[key].shape)}, expected {shape}")
+    for key, v in params.items():
+        if v.dtype.kind != "f" or not np.all(np.isfinite(v)):
+            raise ContainerError(f"{name}: codec parameter {key!r} is not finite floating point")
+    if m.name in ("ssr", "ae-image"):
+        prefixes = ["g."] if m.name == "ssr" else [f"ae{c}." for c in header["dims"]]
+        for prefix in prefixes:
+            layers = sorted(int(k[len(prefix):].split(".")[0]) for k in params if k.startswith(prefix) and k.endswith(".weight"))
+            if not layers or layers != list(range(0, 2 * len(layers), 2)):
+                raise ContainerError(f"{name}: codec parameters lack the {prefix}* network layers")
+            d_in = header["feature_dim"]
+            for i in layers:
+                w, b = params[f"{prefix}{i}.weight"], params.get(f"{prefix}{i}.bias")
+                if w.ndim != 2 or w.shape[1] != d_in or b is None or b.shape != (w.shape[0],):
+                    raise ContainerError(f"{name}: codec parameter {prefix}{i}.weight/bias has the wrong shape")
+                d_in = w.shape[0]
+            need = max(header["dims"]) if m.name == "ssr" else int(prefix[2:-1])
+            if d_in < need:
+                raise ContainerError(f"{name}: {prefix}* outputs {d_in} dims, the header needs {need}")
+
+
 def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
     from safetensors import SafetensorError
     from safetensors.numpy import load
@@ -118,29 +273,33 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
     version = struct.unpack("<H", r.take(2, "version"))[0]
     if version != VERSION:
         raise ContainerError(f"{name}: container version {version}, this reader knows {VERSION}")
-    if len(data) < 4 or zlib.crc32(data[:-4]) != struct.unpack("<I", data[-4:])[0]:
-        # a whole-file check first, so a corruption anywhere is reported even if it hits a length field
-        whole_bad = True
-    else:
-        whole_bad = False
-    hb = r.take(r.u32("header length"), "header")
+    # the whole-file check first, so a corruption anywhere is reported even if it hits a length field
+    whole_bad = len(data) < 4 or zlib.crc32(data[:-4]) != struct.unpack("<I", data[-4:])[0]
+    hlen = r.u32("header length")
+    if hlen > MAX_HEADER_BYTES:
+        raise ContainerError(f"{name}: header length {hlen} is more than {MAX_HEADER_BYTES} bytes (corrupt)")
+    hb = r.take(hlen, "header")
     if zlib.crc32(hb) != r.u32("header checksum"):
         raise ContainerError(f"{name}: header checksum mismatch (corrupt)")
     try:
         header = json.loads(hb)
-    except ValueError:
+    except (ValueError, RecursionError):
         raise ContainerError(f"{name}: header is not JSON") from None
+    validate_header(header, name)
     pb = r.take(r.u32("params length"), "codec parameters")
     if zlib.crc32(pb) != r.u32("params checksum"):
         raise ContainerError(f"{name}: codec parameter checksum mismatch (corrupt)")
     try:
         params = dict(load(pb)) if pb else {}
-    except SafetensorError as e:
+    except (SafetensorError, ValueError) as e:
         raise ContainerError(f"{name}: codec parameters unreadable ({e})") from None
+    validate_params(header, params, name)
     n = r.u32("record count")
-    if n != header.get("objects"):
-        raise ContainerError(f"{name}: {n} records but the header says {header.get('objects')}")
-    records = []
+    if n != header["objects"]:
+        raise ContainerError(f"{name}: {n} records but the header says {header['objects']}")
+    m = METHODS[header["method"]]
+    want_vec = None if m.image else vector_bytes(header["stored_dims"], header["bits"])
+    records, ids = [], set()
     for i in range(n):
         what = f"record {i}"
         payload = r.take(r.u32(f"{what} length"), what)
@@ -153,10 +312,17 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
         vec = payload[p:p + vlen]; p += vlen
         if len(vec) != vlen or p + 2 > len(payload):
             raise ContainerError(f"{name}: {what} (object {oid}) vector length {vlen} overruns the record")
+        if want_vec is not None and vlen != want_vec:
+            raise ContainerError(f"{name}: {what} (object {oid}) vector is {vlen} bytes, the header implies {want_vec}")
         clen = struct.unpack("<H", payload[p:p + 2])[0]; p += 2
         cap = payload[p:p + clen]
         if len(cap) != clen or p + clen != len(payload):
             raise ContainerError(f"{name}: {what} (object {oid}) caption length {clen} does not fit the record")
+        if m.uses_caption and clen < 2:
+            raise ContainerError(f"{name}: {what} (object {oid}) has no caption stream")
+        if oid in ids:
+            raise ContainerError(f"{name}: {what}: object id {oid} appears twice")
+        ids.add(oid)
         records.append(Record(oid, np.array([cx, cy, cz]) / 1000.0, np.array([ex, ey, ez]) / 100.0, vec, cap))
     r.u32("file checksum")
     if r.pos != len(data):
@@ -166,40 +332,52 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
     return Container(header, params, records)
 
 
-def write_container(path: Path, data: bytes) -> None:
-    """Atomic write: a reader never sees half a container."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
-
-
 def read_container(path: Path) -> Container:
     path = Path(path)
     if not path.is_file():
         raise ContainerError(f"{path}: file not found")
-    return from_bytes(path.read_bytes(), str(path))
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise ContainerError(f"{path}: unreadable ({e.strerror or e})") from None
+    return from_bytes(data, str(path))
 
 
 # ------------------------------------------------------------------ building and decoding whole maps
-def build_container(object_map, codec: MapCodec, dims: int, text_codec=None, text_embedder=None,
+class MapLike(Protocol):
+    """What `build_container` reads of an object map (mapping.ObjectMap satisfies it)."""
+
+    objects: list  # each with .id, .centroid (3,), .extent (3,), .crop (h, w, 3) uint8 | None
+    features: np.ndarray  # (N, D)
+    captions: list[str]
+    feature_backend: str
+    caption_backend: str
+
+
+def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=None, text_embedder=None,
                     map_text_emb: np.ndarray | None = None) -> bytes:
-    """Encode an ObjectMap with a fitted codec at `dims` (captions through `text_codec` if the method uses them)."""
-    feats = object_map.features
-    if codec.method in ("jpeg", "jp2"):
+    """Encode a map with a fitted codec at `dims` (image methods: the quality level); captions through
+    `text_codec` when the method stores them."""
+    m = codec.method
+    if m.image:
         if any(o.crop is None for o in object_map.objects):
-            raise ContainerError(f"{codec.method}: the object map has no stored crops (re-run `ssrloc map`)")
-        vectors = codec.encode_crops([o.crop for o in object_map.objects], dims)
+            raise ContainerError(f"{m.name}: the object map has no stored crops (re-run `ssrloc map`)")
+        vectors = codec.encode_images([o.crop for o in object_map.objects], dims)
     else:
-        vectors = codec.encode_vectors(feats, map_text_emb, dims)
-    captions = text_codec.encode_many(object_map.captions) if codec.uses_caption else [b""] * len(object_map)
+        vectors = codec.encode_vectors(object_map.features, map_text_emb, dims)
+    if m.uses_caption:
+        if text_codec is None or text_embedder is None:
+            raise UsageError(f"{m.name} stores captions: pass a text codec and a text embedder")
+        captions = text_codec.encode_many(object_map.captions)
+    else:
+        captions = [b""] * len(object_map.objects)
     header = {
-        "format": "ssrz", "method": codec.method, "dims": list(codec.dims), "stored_dims": int(dims), "bits": codec.bits,
+        "format": "ssrz", "method": m.name, "dims": list(codec.dims), "stored_dims": int(dims), "bits": codec.bits,
         "feature_dim": codec.feature_dim, "text_weight": codec.text_weight, "weights_hash": codec.weights_hash,
-        "text_codec": getattr(text_codec, "identity", None) if codec.uses_caption else None,
-        "text_model": text_embedder.fingerprint if (text_embedder is not None and codec.uses_caption) else None,
+        "text_codec": text_codec.identity if m.uses_caption else None,
+        "text_model": text_embedder.fingerprint if m.uses_caption else None,
         "feature_backend": object_map.feature_backend, "caption_backend": object_map.caption_backend,
-        "objects": len(object_map),
+        "objects": len(object_map.objects),
     }
     records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vectors, captions)]
     return to_bytes(header, codec.params, records)
@@ -207,52 +385,77 @@ def build_container(object_map, codec: MapCodec, dims: int, text_codec=None, tex
 
 @dataclass
 class DecodedMap:
-    """What the filter uses. centroids, extents : (N, 3); vectors : (N, c); match : (N, M) unit rows."""
+    """What the filter uses. centroids, extents : (N, 3); match : (N, M) unit rows; vectors : (N, c) for vector
+    methods, None for image methods (whose match rows are features re-extracted from the decoded crops)."""
 
     ids: np.ndarray
     centroids: np.ndarray
     extents: np.ndarray
-    vectors: np.ndarray
+    vectors: np.ndarray | None
     captions: list[str]
     match: np.ndarray
     codec: MapCodec
     dims: int
-    bytes_per_object: float
-    caption_bytes: float = 0.0
+    bytes: ByteStats
+
+    def query(self, features: np.ndarray, caption_emb: np.ndarray | None) -> np.ndarray:
+        """Live observations (K, D) -> (K, M) match vectors comparable with `match`."""
+        return self.codec.query(features, caption_emb, self.dims)
 
 
-def decode_container(container: Container, text_codec=None, text_embedder=None, name: str = "container",
-                     extractor=None) -> DecodedMap:
-    """`extractor`: the pixel feature backend that image-codec baselines (jpeg, jp2) re-extract features with."""
+def decode_captions(container: Container, text_codec, name: str = "container") -> list[str]:
+    """The container's captions as text (methods that store them), or empty strings."""
+    if not container.method.uses_caption:
+        return [""] * len(container.records)
+    if text_codec is None:
+        raise ContainerError(f"{name}: method {container.method.name} needs a text codec to decode")
+    if container.header["text_codec"] != text_codec.identity:
+        raise ContainerError(f"{name}: captions were coded by text codec {container.header['text_codec']}, this decoder is "
+                             f"{text_codec.identity} (another LM, context or settings); refusing to decode")
+    try:
+        return text_codec.decode_many([r.caption for r in container.records])
+    except CodecError as e:
+        raise ContainerError(f"{name}: {e}") from None
+
+
+def decode_container(container: Container, dims: int | None = None, *, text_codec=None, text_embedder=None,
+                     extractor=None, captions: list[str] | None = None, name: str = "container") -> DecodedMap:
+    """Decode a container, at a smaller nested prefix `dims` if given. `captions`: already decoded captions
+    of this container (see `Container.caption_key`); `extractor`: the pixel feature backend the image
+    methods re-extract features with."""
+    if dims is not None:
+        container = container.truncated(int(dims))
     h = container.header
     codec = container.codec()
-    codec.extractor = extractor
+    m = codec.method
     if codec.weights_hash != h["weights_hash"]:
         raise ContainerError(f"{name}: codec weights hash mismatch (the parameters do not belong to this header)")
-    captions = [""] * len(container.records)
     emb = None
-    if codec.uses_caption:
-        if text_codec is None or text_embedder is None:
-            raise ContainerError(f"{name}: method {codec.method} needs a text codec and a text embedder to decode")
-        if h["text_codec"] != text_codec.identity:
-            raise ContainerError(f"{name}: captions were coded by text codec {h['text_codec']}, this decoder is "
-                                 f"{text_codec.identity} (another LM, context or settings); refusing to decode")
+    if m.uses_caption:
+        if text_embedder is None:
+            raise ContainerError(f"{name}: method {m.name} needs a text embedder to decode")
         if h["text_model"] != text_embedder.fingerprint:
             raise ContainerError(f"{name}: made with another text embedding model ({str(h['text_model'])[:12]}… vs "
                                  f"{text_embedder.fingerprint[:12]}…); refusing to decode")
-        try:
-            captions = text_codec.decode_many([r.caption for r in container.records])
-        except CodecError as e:
-            raise ContainerError(f"{name}: {e}") from None
+        if captions is None:
+            captions = decode_captions(container, text_codec, name)
+        elif len(captions) != len(container.records):
+            raise UsageError(f"{name}: {len(captions)} cached captions for {len(container.records)} records")
         emb = text_embedder.embed(captions)
-    c = container.dims
+    else:
+        captions = [""] * len(container.records)
+    blobs = [r.vector for r in container.records]
     try:
-        vecs = codec.decode_vectors([r.vector for r in container.records], c)
+        if m.image:
+            if extractor is None:
+                raise UsageError(f"{name}: {m.name} re-extracts features from pixels; a pixel feature backend is needed")
+            vecs, match = None, extractor.embed_crops(codec.decode_images(blobs))
+        else:
+            vecs = codec.decode_vectors(blobs, container.dims)
+            match = codec.match_vectors(vecs, emb)
     except CodecError as e:
         raise ContainerError(f"{name}: {e}") from None
     recs = container.records
-    return DecodedMap(
-        np.array([r.id for r in recs]), np.array([r.centroid for r in recs]).reshape(-1, 3),
-        np.array([r.extent for r in recs]).reshape(-1, 3), vecs, captions, codec.match_vectors(vecs, emb), codec, c,
-        float(np.mean([r.payload_bytes for r in recs])) if recs else 0.0,
-        float(np.mean([len(r.caption) for r in recs])) if recs else 0.0)
+    return DecodedMap(np.array([r.id for r in recs], np.int64), np.array([r.centroid for r in recs]).reshape(-1, 3),
+                      np.array([r.extent for r in recs]).reshape(-1, 3), vecs, captions, match, codec, container.dims,
+                      byte_stats(container))

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ssrloc.errors import CodecError, UsageError
+from ssrloc.core.errors import CodecError, UsageError
 
 from .lm import CausalLM, load_lm
 

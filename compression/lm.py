@@ -16,7 +16,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ssrloc.errors import BackendError
+from ssrloc.core.errors import BackendError
 
 DEFAULT_LM = "smollm2"
 SMOLLM2_GGUF = "SmolLM2-135M-Instruct.Q4_1.gguf"

@@ -1,36 +1,35 @@
-"""Map compression methods on one interface (DESIGN §5).
+"""Map compression methods, one small class each, on one codec interface (DESIGN §5).
 
-    codec = fit(method, features (N, D), text_emb (N, T) | None, dims=[...], bits=8)
-    blobs = codec.encode_vectors(features, text_emb, c)        # list of N byte strings (vector part)
+    codec = fit("ssr", features (N, D), text_emb (N, T) | None, dims=[...], bits=8)
+    blobs = codec.encode_vectors(features, text_emb, c)        # N byte strings (the stored vector part)
     vecs  = codec.decode_vectors(blobs, c)                     # (N, c) float32
     m     = codec.match_vectors(vecs, caption_emb | None)      # (N, M) unit rows: what the filter compares
-    q     = codec.query(features (K, D), caption_emb | None, c) # (K, M) the robot's live observations
+    q     = codec.query(features (K, D), caption_emb | None, c) # (K, M): the robot's live observations
 
-Methods: full (float32 reference), ssr, pca-image, ae-image (one autoencoder per size), pca-text,
-pca-image+llmzip. The caption (LLMZip) is stored by methods with `uses_caption`.
+Every method declares what it is:
+    nested        a c-prefix of its largest stored vector is a valid c-dims vector (one model, every size)
+    uses_caption  stores each object's caption (LLMZip) and matches on its text embedding too
+    needs_text    needs caption embeddings to fit or to project
+    image         stores the object's best crop as an image; sizes are quality levels, not dims; features
+                  are re-extracted from the decoded pixels (the image-compression baseline)
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 
-from ssrloc.errors import CodecError, UsageError
+from ssrloc.core.errors import CodecError, UsageError
+from ssrloc.core.geometry import unit_rows
 
 from .quantize import check_bits, pack, unpack, vector_bytes
-from .ssr import SSRConfig, build_mlp, train_ssr
+from .ssr import SSRConfig, mlp_forward, image_text_weights, train_ssr
 
-METHODS = ("full", "ssr", "pca-image", "ae-image", "pca-text", "pca-image+llmzip", "jpeg", "jp2")
-IMAGE_CODECS = {"jpeg", "jp2"}  # crops stored as images; `dims` are quality levels; features re-extracted on decode
-NESTED = {"full", "ssr", "pca-image", "pca-text", "pca-image+llmzip"}  # a c-prefix of the largest vector is valid
-USES_CAPTION = {"ssr", "pca-image+llmzip"}
-TEXT_WEIGHT = 0.5  # share of match similarity from the caption for caption methods
-
-
-def _n(x: np.ndarray) -> np.ndarray:
-    return (x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)).astype(np.float32)
+TEXT_WEIGHT = 0.5  # share of the match similarity that comes from the caption, for caption methods
 
 
 def _pca(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -47,6 +46,7 @@ def _pca(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _train_ae(x: np.ndarray, c: int, seed: int, epochs: int = 400) -> dict[str, np.ndarray]:
+    """A denoising autoencoder D -> 256 -> c -> 256 -> D; returns the encoder's weights."""
     import torch
 
     g = torch.Generator().manual_seed(seed)
@@ -67,170 +67,280 @@ def _train_ae(x: np.ndarray, c: int, seed: int, epochs: int = 400) -> dict[str, 
     return {f"ae{c}.{k}": v.detach().numpy().copy() for k, v in enc.state_dict().items()}
 
 
-def _mlp_forward(params: dict[str, np.ndarray], prefix: str, x: np.ndarray) -> np.ndarray:
-    """Numpy forward of Linear-GELU-...-Linear stored as torch state_dict keys prefix{0,2,4,...}.weight/bias."""
-    from scipy.special import erf
+class Method:
+    """A compression method: how it is fitted and how a feature becomes its stored c-vector."""
 
-    layers = sum(1 for k in params if k.startswith(prefix) and k.endswith(".weight"))
-    h = x.astype(np.float32)
-    for i in range(layers):
-        h = h @ params[f"{prefix}{2 * i}.weight"].T + params[f"{prefix}{2 * i}.bias"]
-        if i < layers - 1:
-            h = 0.5 * h * (1 + erf(h / np.sqrt(2)))
-    return h.astype(np.float32)
+    name: ClassVar[str]
+    nested: ClassVar[bool] = False
+    uses_caption: ClassVar[bool] = False
+    needs_text: ClassVar[bool] = False
+    image: ClassVar[bool] = False
+
+    def fit_params(self, features: np.ndarray, text_emb: np.ndarray | None, dims: tuple[int, ...], seed: int,
+                   ssr_cfg: SSRConfig | None, progress) -> dict[str, np.ndarray]:
+        return {}
+
+    def project(self, params: dict, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> np.ndarray:
+        """Unit features (N, D) (+ caption embeddings) -> the unquantized stored vectors (N, c) float32."""
+        raise NotImplementedError
+
+
+class Full(Method):
+    """The float32 reference: every dimension of the feature, unquantized."""
+
+    name = "full"
+
+    def project(self, params, features, text_emb, c):
+        return features[:, :c]
+
+
+class SSR(Method):
+    """Similarity Space Replication: a Matryoshka MLP trained to replicate the feature similarities (§3.3)."""
+
+    name = "ssr"
+    nested = uses_caption = needs_text = True
+
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
+        cfg = replace(ssr_cfg or SSRConfig(), dims=dims, seed=seed)
+        state, _ = train_ssr(features, text_emb, cfg, progress)
+        return {f"g.{k}": v.numpy() for k, v in state.items()}
+
+    def project(self, params, features, text_emb, c):
+        return mlp_forward(params, "g.", features)[:, :c]
+
+
+class PCAImage(Method):
+    name = "pca-image"
+    nested = True
+
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
+        mean, comps = _pca(features, max(dims))
+        return {"pca.mean": mean, "pca.components": comps}
+
+    def project(self, params, features, text_emb, c):
+        return ((features - params["pca.mean"]) @ params["pca.components"][:c].T).astype(np.float32)
+
+
+class PCAImageLLMZip(PCAImage):
+    """The text-aided baseline: PCA of the image feature beside the same LLMZip caption SSR stores."""
+
+    name = "pca-image+llmzip"
+    uses_caption = needs_text = True
+
+
+class PCAText(Method):
+    """PCA of the caption's text embedding alone (no image part)."""
+
+    name = "pca-text"
+    nested = needs_text = True
+
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
+        mean, comps = _pca(np.asarray(text_emb, np.float32), max(dims))
+        return {"pca.mean": mean, "pca.components": comps}
+
+    def project(self, params, features, text_emb, c):
+        if text_emb is None:
+            raise UsageError("pca-text needs caption embeddings")
+        return ((text_emb - params["pca.mean"]) @ params["pca.components"][:c].T).astype(np.float32)
+
+
+class AEImage(Method):
+    """A denoising autoencoder per size, as in the paper (not nested)."""
+
+    name = "ae-image"
+
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
+        params: dict[str, np.ndarray] = {}
+        for i, c in enumerate(dims):
+            params.update(_train_ae(features, c, seed + i))
+            if progress:
+                progress(i + 1, len(dims))
+        return params
+
+    def project(self, params, features, text_emb, c):
+        return mlp_forward(params, f"ae{c}.", features)
+
+
+class ImageCrop(Method):
+    """Stores each object's best crop as an image; the decoder re-extracts features from the pixels."""
+
+    image = True
+    quality_help: ClassVar[str] = ""
+
+    def encode_image(self, crop: np.ndarray, quality: int) -> bytes:
+        raise NotImplementedError
+
+    def decode_image(self, data: bytes) -> np.ndarray:
+        raise NotImplementedError
+
+
+class JPEG(ImageCrop):
+    name = "jpeg"
+    quality_help = "JPEG quality 1..100"
+
+    def encode_image(self, crop, quality):
+        import imagecodecs
+
+        return imagecodecs.jpeg_encode(np.ascontiguousarray(crop), level=int(quality))
+
+    def decode_image(self, data):
+        import imagecodecs
+
+        return imagecodecs.jpeg_decode(data)
+
+
+class JPEG2000(ImageCrop):
+    name = "jp2"
+    quality_help = "JPEG 2000 target PSNR in dB"
+
+    def encode_image(self, crop, quality):
+        import imagecodecs
+
+        return imagecodecs.jpeg2k_encode(np.ascontiguousarray(crop), level=float(quality), codecformat="j2k")
+
+    def decode_image(self, data):
+        import imagecodecs
+
+        return imagecodecs.jpeg2k_decode(data)
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (Full(), SSR(), PCAImage(), AEImage(), PCAText(), PCAImageLLMZip(),
+                                                  JPEG(), JPEG2000())}
+VECTOR_METHODS = tuple(n for n, m in METHODS.items() if not m.image)
+IMAGE_METHODS = tuple(n for n, m in METHODS.items() if m.image)
+
+
+def get_method(name: str, what: str = "--method") -> Method:
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise UsageError(f"{what}: unknown method {name!r}; choose one of {', '.join(METHODS)}") from None
+
+
+def combine_image_text(img: np.ndarray, text_emb: np.ndarray, text_weight: float) -> np.ndarray:
+    """Match vector [a·n(v) ⊕ b·n(t)] with (a, b) from `image_text_weights`: (N, c) + (N, T) -> (N, c + T)."""
+    a, b = image_text_weights(text_weight)
+    return np.concatenate([a * unit_rows(img), b * unit_rows(text_emb)], 1).astype(np.float32)
 
 
 @dataclass
 class MapCodec:
-    method: str
-    dims: tuple[int, ...]
+    """A fitted method: its parameters, sizes and quantization, and the text weight it was trained with."""
+
+    method: Method
+    dims: tuple[int, ...]  # vector sizes (image methods: quality levels)
     bits: int
     feature_dim: int
     params: dict[str, np.ndarray] = field(repr=False)
     text_weight: float = TEXT_WEIGHT
     train_s: float = 0.0
-    extractor: object = field(default=None, repr=False, compare=False)  # pixel feature backend (jpeg / jp2)
 
     @property
-    def uses_caption(self) -> bool:
-        return self.method in USES_CAPTION
-
-    @property
-    def nested(self) -> bool:
-        return self.method in NESTED
+    def name(self) -> str:
+        return self.method.name
 
     @property
     def weights_hash(self) -> str:
-        h = hashlib.sha256(f"{self.method}|{self.dims}|{self.bits}|{self.feature_dim}|{self.text_weight}".encode())
+        h = hashlib.sha256(f"{self.name}|{self.dims}|{self.bits}|{self.feature_dim}|{self.text_weight}".encode())
         for k in sorted(self.params):
             h.update(k.encode()); h.update(np.ascontiguousarray(self.params[k]).tobytes())
         return h.hexdigest()
 
-    def _check_c(self, c: int) -> None:
-        if self.method in IMAGE_CODECS:
+    def check_size(self, c: int, what: str = "--dims") -> None:
+        if self.method.image:
             if c not in self.dims:
-                raise UsageError(f"--dims: {self.method} was fitted for qualities {list(self.dims)}, not {c}")
-            return
-        if c not in self.dims and not (self.nested and c <= max(self.dims)):
-            raise UsageError(f"--dims: {self.method} was fitted for dims {list(self.dims)}, not {c}")
+                raise UsageError(f"--quality: {self.name} was fitted for qualities {list(self.dims)}, not {c}")
+        elif c not in self.dims and not (self.method.nested and 1 <= c <= max(self.dims)):
+            raise UsageError(f"{what}: {self.name} was fitted for dims {list(self.dims)}, not {c}")
 
     def project(self, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> np.ndarray:
         """The unquantized c-dim vector part of each object: (N, c) float32."""
-        self._check_c(c)
+        if self.method.image:
+            raise UsageError(f"{self.name} stores images, not vectors")
+        self.check_size(c)
         if features.ndim != 2 or features.shape[1] != self.feature_dim:
-            raise UsageError(f"features have shape {features.shape}, the {self.method} codec expects (N, {self.feature_dim})")
-        p = self.params
-        if self.method == "full" or self.method in IMAGE_CODECS:
-            return _n(features) if self.method in IMAGE_CODECS else _n(features)[:, :c]
-        if self.method == "ssr":
-            return _mlp_forward(p, "g.", _n(features))[:, :c]
-        if self.method in ("pca-image", "pca-image+llmzip"):
-            return ((_n(features) - p["pca.mean"]) @ p["pca.components"][:c].T).astype(np.float32)
-        if self.method == "pca-text":
-            if text_emb is None:
-                raise UsageError("pca-text needs captions")
-            return ((text_emb - p["pca.mean"]) @ p["pca.components"][:c].T).astype(np.float32)
-        if self.method == "ae-image":
-            return _mlp_forward(p, f"ae{c}.", _n(features))
-        raise UsageError(f"unknown method {self.method}")
+            raise UsageError(f"features have shape {features.shape}, the {self.name} codec expects (N, {self.feature_dim})")
+        return self.method.project(self.params, unit_rows(features), text_emb, c)
 
     def _range(self, c: int) -> tuple[np.ndarray, np.ndarray]:
-        key = c if not self.nested else max(self.dims)
+        key = max(self.dims) if self.method.nested else c
         return self.params[f"q.lo{key}"], self.params[f"q.hi{key}"]
 
-    def encode_crops(self, crops: list[np.ndarray], quality: int) -> list[bytes]:
-        """JPEG (quality 1..100) or JPEG 2000 (PSNR target in dB = quality) bytes of each object's best crop."""
-        import imagecodecs
-
-        self._check_c(quality)
-        if self.method == "jpeg":
-            return [imagecodecs.jpeg_encode(np.ascontiguousarray(c), level=int(quality)) for c in crops]
-        return [imagecodecs.jpeg2k_encode(np.ascontiguousarray(c), level=float(quality), codecformat="j2k") for c in crops]
-
-    def decode_crops(self, blobs: list[bytes]) -> np.ndarray:
-        """Decode the stored images and re-extract features with the pixel backend: (N, D)."""
-        import imagecodecs
-
-        if self.extractor is None:
-            raise UsageError(f"{self.method}: decoding re-extracts features; a pixel feature backend is needed")
-        try:
-            crops = [imagecodecs.jpeg_decode(b) if self.method == "jpeg" else imagecodecs.jpeg2k_decode(b) for b in blobs]
-        except Exception as e:  # imagecodecs raises its own error classes
-            raise CodecError(f"{self.method}: corrupt image ({e})") from None
-        return self.extractor.embed_crops(crops)
+    def vector_bytes(self, c: int) -> int:
+        """Bytes of one stored vector of c dims (vector methods only)."""
+        return vector_bytes(c, self.bits)
 
     def encode_vectors(self, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> list[bytes]:
         lo, hi = self._range(c)
         return [pack(v, lo, hi, self.bits) for v in self.project(features, text_emb, c)]
 
     def decode_vectors(self, blobs: list[bytes], c: int) -> np.ndarray:
-        if self.method in IMAGE_CODECS:
-            return self.decode_crops(blobs)
+        """Stored vector parts -> (N, c) float32 (vector methods only)."""
+        if self.method.image:
+            raise UsageError(f"{self.name} stores images: use decode_images and re-extract features")
         lo, hi = self._range(c)
         return np.stack([unpack(b, c, lo, hi, self.bits) for b in blobs]).astype(np.float32) if blobs \
             else np.zeros((0, c), np.float32)
 
-    def vector_bytes(self, c: int) -> int:
-        """Bytes of one stored vector (image codecs: variable, see the container's records)."""
-        return 0 if self.method in IMAGE_CODECS else vector_bytes(c, self.bits)
+    def encode_images(self, crops: list[np.ndarray], quality: int) -> list[bytes]:
+        self.check_size(quality)
+        return [self.method.encode_image(c, quality) for c in crops]
+
+    def decode_images(self, blobs: list[bytes]) -> list[np.ndarray]:
+        try:
+            return [self.method.decode_image(b) for b in blobs]
+        except Exception as e:  # imagecodecs raises its own error classes
+            raise CodecError(f"{self.name}: corrupt image ({type(e).__name__}: {e})") from None
 
     def match_vectors(self, vecs: np.ndarray, caption_emb: np.ndarray | None) -> np.ndarray:
         """(N, c) vector parts (+ caption embeddings) -> (N, M) unit match vectors."""
-        if not self.uses_caption:
-            return _n(vecs)
+        if not self.method.uses_caption:
+            return unit_rows(vecs)
         if caption_emb is None:
-            raise UsageError(f"{self.method} matches on captions: pass their embeddings")
-        return np.concatenate([np.sqrt(1 - self.text_weight) * _n(vecs), np.sqrt(self.text_weight) * _n(caption_emb)], 1)
+            raise UsageError(f"{self.name} matches on captions: pass their embeddings")
+        return combine_image_text(vecs, caption_emb, self.text_weight)
 
     def query(self, features: np.ndarray, caption_emb: np.ndarray | None, c: int) -> np.ndarray:
         """Live observations (K, D) (+ their captions' embeddings) -> (K, M) match vectors."""
+        if self.method.image:  # the robot compares its own full feature with the re-extracted one
+            return unit_rows(features)
         return self.match_vectors(self.project(features, caption_emb, c), caption_emb)
 
 
 def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int = 32,
-        ssr_cfg: SSRConfig | None = None, seed: int = 0, progress=None) -> MapCodec:
-    """Fit `method` once on a map's features (N, D) and caption embeddings (N, T) for all `dims`."""
-    import time
-
-    if method not in METHODS:
-        raise UsageError(f"--method: unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        ssr_cfg: SSRConfig | None = None, seed: int | None = None, progress=None) -> MapCodec:
+    """Fit `method` once on features (N, D) and caption embeddings (N, T) for all `dims` (image methods:
+    quality levels). `seed` overrides `ssr_cfg.seed` when given."""
+    m = get_method(method)
     check_bits(bits)
     dims = tuple(sorted({int(c) for c in dims}))
     if not dims or dims[0] < 1:
         raise UsageError(f"--dims: need positive sizes, got {list(dims)}")
-    features = _n(np.asarray(features, np.float32))
+    features = unit_rows(np.asarray(features, np.float32))
+    if features.ndim != 2 or len(features) == 0:
+        raise UsageError(f"{method}: nothing to fit (features of shape {features.shape})")
     n, d = features.shape
-    if method == "full":  # the float32 reference: every dimension, no quantization
+    if m.name == "full":  # the float32 reference: every dimension, no quantization
         dims, bits = (d,), 32
-    if method in ("pca-text", "ssr", "pca-image+llmzip") and text_emb is None:
+    elif not m.image and max(dims) > d and m.name != "pca-text":
+        raise UsageError(f"--dims: {max(dims)} is more than the feature dimension {d}")
+    if m.needs_text and text_emb is None:
         raise UsageError(f"{method} needs caption embeddings")
+    if m.name == "pca-text" and max(dims) > text_emb.shape[1]:
+        raise UsageError(f"--dims: {max(dims)} is more than the text embedding dimension {text_emb.shape[1]}")
+    cfg = ssr_cfg or SSRConfig()
+    seed = cfg.seed if seed is None else int(seed)
     t0 = time.perf_counter()
-    params: dict[str, np.ndarray] = {}
-    cmax = max(dims)
-    if method == "ssr":
-        cfg = ssr_cfg or SSRConfig(dims=dims, seed=seed)
-        if tuple(cfg.dims) != dims:
-            from dataclasses import replace
-
-            cfg = replace(cfg, dims=dims)
-        state, _ = train_ssr(features, text_emb, cfg, progress)
-        params.update({f"g.{k}": v.numpy() for k, v in state.items()})
-    elif method in ("pca-image", "pca-image+llmzip"):
-        params["pca.mean"], params["pca.components"] = _pca(features, cmax)
-    elif method == "pca-text":
-        params["pca.mean"], params["pca.components"] = _pca(np.asarray(text_emb, np.float32), cmax)
-    elif method == "ae-image":
-        for i, c in enumerate(dims):
-            params.update(_train_ae(features, c, seed + i))
-    codec = MapCodec(method, dims, bits, d, params)
-    if method in IMAGE_CODECS:
-        codec.train_s = time.perf_counter() - t0
-        return codec
-    # quantization ranges from the map's own vectors (1 % margin)
-    for c in (dims if not codec.nested else (cmax,)):
-        v = codec.project(features, text_emb, c)
-        lo, hi = v.min(0), v.max(0)
-        pad = 0.01 * np.maximum(hi - lo, 1e-6)
-        params[f"q.lo{c}"], params[f"q.hi{c}"] = (lo - pad).astype(np.float32), (hi + pad).astype(np.float32)
+    params = m.fit_params(features, text_emb, dims, seed, cfg, progress)
+    codec = MapCodec(m, dims, bits, d, params, cfg.text_weight if m.name == "ssr" else TEXT_WEIGHT)
+    if not m.image:
+        # quantization ranges from the map's own vectors (1 % margin); one range for a nested method
+        for c in ((max(dims),) if m.nested else dims):
+            v = m.project(params, features, text_emb, c)
+            lo, hi = v.min(0), v.max(0)
+            pad = 0.01 * np.maximum(hi - lo, 1e-6)
+            params[f"q.lo{c}"], params[f"q.hi{c}"] = (lo - pad).astype(np.float32), (hi + pad).astype(np.float32)
+            if not (np.all(np.isfinite(params[f"q.lo{c}"])) and np.all(np.isfinite(params[f"q.hi{c}"]))):
+                raise CodecError(f"{method}: non-finite vectors after fitting (diverged training?)")
     codec.train_s = time.perf_counter() - t0
     return codec

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ssrloc.errors import CodecError, UsageError
+from ssrloc.core.errors import CodecError, UsageError
 
 BITS = (32, 16, 8, 6, 4)
 

@@ -1,9 +1,10 @@
 """SSR: Similarity Space Replication (paper §3.3).
 
 An MLP G maps a full image feature z (D,) to ẑ (C_max,). For every nested prefix size c in C
-(Matryoshka), the student vector s_c = [w · n(ẑ[:c]) ⊕ sqrt(1 - w²) · n(t)] (n = L2 normalisation, t the
-caption's text embedding) gives a student similarity matrix S_c = s_c s_cᵀ, pushed towards the teacher
-T = n(z) n(z)ᵀ row by row:
+(Matryoshka), the student vector s_c = [a · n(ẑ[:c]) ⊕ b · n(t)] (n = L2 normalisation, t the caption's
+text embedding, a = sqrt(1 - w_t), b = sqrt(w_t), so a² + b² = 1 and the student cosine is
+(1 - w_t) cos(ẑ) + w_t cos(t) for the text weight w_t) gives a student similarity matrix S_c = s_c s_cᵀ,
+pushed towards the teacher T = n(z) n(z)ᵀ row by row:
 
     L = Σ_c Σ_i KL( softmax(T_i / τ_t) ‖ softmax(S_c,i / τ_s) )          # SSR eq. (1)-(2)
 
@@ -24,7 +25,7 @@ import numpy as np
 class SSRConfig:
     dims: tuple[int, ...] = (4, 8, 16, 32, 64, 128)
     hidden: int = 512
-    text_weight: float = 0.5  # (1 - w²): share of the student similarity that comes from the caption
+    text_weight: float = 0.5  # w_t: share of the student (and match) similarity that comes from the caption
     tau_teacher: float = 0.05
     tau_student: float = 0.05
     epochs: int = 300
@@ -44,16 +45,23 @@ def build_mlp(d_in: int, hidden: int, d_out: int):
     return nn.Sequential(nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_out))
 
 
+def image_text_weights(text_weight: float) -> tuple[float, float]:
+    """(a, b) of the student / match vector [a·n(v) ⊕ b·n(t)]: a = sqrt(1 - w_t), b = sqrt(w_t).  SSR eq. (1)."""
+    if not 0.0 <= text_weight <= 1.0:
+        raise ValueError(f"text weight must be in [0, 1], got {text_weight}")
+    return float(np.sqrt(1.0 - text_weight)), float(np.sqrt(text_weight))
+
+
 def student_vectors(z_hat, text, c: int, text_weight: float):
-    """[w n(ẑ[:c]) ⊕ sqrt(1-w²) n(t)] : (B, c + T), unit norm. text may be None (image part only)."""
+    """[a n(ẑ[:c]) ⊕ b n(t)] : (B, c + T), unit norm (torch). text may be None (image part only)."""
+    import torch
     import torch.nn.functional as F
 
     img = F.normalize(z_hat[:, :c], dim=-1)
     if text is None:
         return img
-    import torch
-
-    return torch.cat([np.sqrt(1 - text_weight) * img, np.sqrt(text_weight) * F.normalize(text, dim=-1)], dim=-1)
+    a, b = image_text_weights(text_weight)
+    return torch.cat([a * img, b * F.normalize(text, dim=-1)], dim=-1)
 
 
 def ssr_loss(z, z_hat, text, dims, cfg: SSRConfig):
@@ -72,6 +80,19 @@ def ssr_loss(z, z_hat, text, dims, cfg: SSRConfig):
         log_q = F.log_softmax(student, dim=-1)
         loss = loss + F.kl_div(log_q, log_p, log_target=True, reduction="batchmean")  # KL(p ‖ q)
     return loss
+
+
+def mlp_forward(params: dict[str, np.ndarray], prefix: str, x: np.ndarray) -> np.ndarray:
+    """Numpy forward of a Linear-GELU-...-Linear stored as torch state_dict keys prefix{0,2,4,...}.weight/bias."""
+    from scipy.special import erf
+
+    layers = sum(1 for k in params if k.startswith(prefix) and k.endswith(".weight"))
+    h = x.astype(np.float32)
+    for i in range(layers):
+        h = h @ params[f"{prefix}{2 * i}.weight"].T + params[f"{prefix}{2 * i}.bias"]
+        if i < layers - 1:
+            h = 0.5 * h * (1 + erf(h / np.sqrt(2)))
+    return h.astype(np.float32)
 
 
 def train_ssr(features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig = SSRConfig(), progress=None):

@@ -7,11 +7,13 @@ import functools
 import hashlib
 import os
 import zlib
-from pathlib import Path
 
 import numpy as np
 
-from ssrloc.errors import BackendError, CodecError
+from ssrloc.core.errors import BackendError, CodecError
+
+from .llmzip import LLMZip, LLMZipConfig
+from .lm import DEFAULT_LM, load_lm
 
 
 class RawCodec:
@@ -85,9 +87,6 @@ def load_text_codec(name: str = "llmzip", **opts):
     """`name` in llmzip | raw | zlib | brotli | zstd -> object with encode(str)->bytes, decode(bytes)->str.
     llmzip options: lm= (model name or path), and any LLMZipConfig field (context=, block=, threads=...)."""
     if name == "llmzip":
-        from .llmzip import LLMZip, LLMZipConfig
-        from .lm import DEFAULT_LM, load_lm
-
         lm = load_lm(opts.pop("lm", DEFAULT_LM))
         return LLMZip(lm, LLMZipConfig(**opts))
     table = {"raw": RawCodec, "zlib": ZlibCodec, "brotli": BrotliCodec, "zstd": ZstdCodec}
@@ -132,8 +131,6 @@ def load_text_embedder(name: str = DEFAULT_TEXT_MODEL) -> TextEmbedder:
     else:
         path = name
     try:
-        import torch
-
         model = SentenceTransformer(path, device="cpu")
     except (OSError, ValueError) as e:
         raise BackendError(f"--text-model {name}: cannot load offline ({type(e).__name__}: {str(e)[:200]})") from None

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ssrloc.errors import BackendError, UsageError
-from ssrloc.types import Frame
+from ssrloc.core.errors import BackendError, UsageError
+from ssrloc.core.types import Frame, SceneKind
+from ssrloc.core.vocabulary import COLOURS
 
 from .features import crop
 from .segment import Detection
@@ -57,9 +58,7 @@ class SimCaptioner:
             raise UsageError("--captions sim needs a simulated dataset (a scene.json of ground-truth objects)")
         self.cfg = cfg
         self._objs = {int(o["id"]): o for o in scene_json["objects"]}
-        self._place = "street" if scene_json.get("kind") == "kitti" else "room"
-        from ssrloc.scenes.objects import COLOURS
-
+        self._place = "street" if SceneKind(scene_json["kind"]).outdoor else "room"
         self._colours = sorted(COLOURS)
 
     def caption_object(self, gt_id: int, rng: np.random.Generator) -> str:

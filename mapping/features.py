@@ -14,17 +14,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ssrloc.errors import BackendError, UsageError
-from ssrloc.types import Frame
+from ssrloc.core.errors import BackendError, UsageError
+from ssrloc.core.geometry import unit_rows
+from ssrloc.core.types import Frame
+from ssrloc.core.vocabulary import ALL_CLASSES, COLOURS, LATENT_DIM, MATERIALS, PATTERNS
 
 from .segment import Detection
 
 SIM_FEATURE_SEED = 20240613
 SIM_DIM = 512
-
-
-def _normalise(x: np.ndarray) -> np.ndarray:
-    return (x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)).astype(np.float32)
 
 
 def crop(rgb: np.ndarray, bbox: tuple[int, int, int, int], pad: float = 0.1) -> np.ndarray:
@@ -66,7 +64,7 @@ class SimFeatures:
         self._centroid = {int(o["id"]): np.asarray(o["centroid"]) for o in scene_json["objects"]}
 
     def clean_feature(self, gt_id: int) -> np.ndarray:
-        return _normalise(self._clean[gt_id])
+        return unit_rows(self._clean[gt_id])
 
     def extract(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> np.ndarray:
         out = np.zeros((len(detections), self.dim), np.float32)
@@ -77,21 +75,19 @@ class SimFeatures:
             dist = float(np.linalg.norm(self._centroid[d.gt_id] - cam))
             sigma = self.cfg.noise * (1 + dist / 4) * np.sqrt(1 + 400 / max(d.area, 1))
             f = self._clean[d.gt_id] + sigma * np.linalg.norm(self._clean[d.gt_id]) * rng.standard_normal(self.dim) / np.sqrt(self.dim)
-            out[k] = _normalise(f)
+            out[k] = unit_rows(f)
         return out
 
 
 def _sim_tables(dim: int) -> dict:
     """Fixed embeddings of every class / colour / material / pattern name, and the instance projection."""
-    from ssrloc.scenes.objects import COLOURS, INDOOR_CLASSES, LATENT_DIM, MATERIALS, PATTERNS, STREET_CLASSES
-
     basis = np.random.default_rng(SIM_FEATURE_SEED)
-    classes = sorted(set(INDOOR_CLASSES) | set(STREET_CLASSES))
+    classes = ALL_CLASSES
     return {
-        "class": {c: _normalise(basis.standard_normal(dim)) for c in classes},
-        "colour": {c: _normalise(basis.standard_normal(dim)) for c in sorted(COLOURS)},
-        "material": {m: _normalise(basis.standard_normal(dim)) for m in MATERIALS},
-        "pattern": {p: _normalise(basis.standard_normal(dim)) for p in PATTERNS},
+        "class": {c: unit_rows(basis.standard_normal(dim)) for c in classes},
+        "colour": {c: unit_rows(basis.standard_normal(dim)) for c in sorted(COLOURS)},
+        "material": {m: unit_rows(basis.standard_normal(dim)) for m in MATERIALS},
+        "pattern": {p: unit_rows(basis.standard_normal(dim)) for p in PATTERNS},
         "instance": basis.standard_normal((dim, LATENT_DIM)) / np.sqrt(LATENT_DIM),
     }
 
@@ -136,7 +132,7 @@ class EfficientNetFeatures:
             for s in range(0, len(crops), self.batch):
                 x = self.torch.from_numpy(_resize_batch(crops[s:s + self.batch], self.size))
                 out.append(self.model.extract_features(x).mean(dim=(2, 3)).numpy())
-        return _normalise(np.concatenate(out)) if out else np.zeros((0, self.dim), np.float32)
+        return unit_rows(np.concatenate(out)) if out else np.zeros((0, self.dim), np.float32)
 
     def extract(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> np.ndarray:
         return self.embed_crops([crop(frame.rgb, d.bbox) for d in detections])
@@ -170,7 +166,7 @@ class HFImageFeatures:
                     o = self.model(pixel_values=inputs["pixel_values"])
                     f = o.pooler_output if getattr(o, "pooler_output", None) is not None else o.last_hidden_state[:, 0]
                 out.append(f.float().numpy())
-        return _normalise(np.concatenate(out)) if out else np.zeros((0, self.dim), np.float32)
+        return unit_rows(np.concatenate(out)) if out else np.zeros((0, self.dim), np.float32)
 
     def extract(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> np.ndarray:
         return self.embed_crops([crop(frame.rgb, d.bbox) for d in detections])

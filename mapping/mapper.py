@@ -1,12 +1,12 @@
 """ConceptGraphs-style incremental object mapping (DESIGN §4).
 
-Per detection: back-project the mask with depth, voxel-downsample, keep the largest connected cluster
-(DBSCAN with eps = one voxel diagonal and min_samples = 1, computed on the voxel grid); associate to
-existing objects by spatial overlap (fraction of the detection's points within one voxel of the object's
-points, only where boxes intersect) plus visual cosine similarity, summed, against a threshold; fuse into
-the best match (count-weighted feature mean, re-normalised; point union re-voxelised) or start a new
-object. Every K frames merge objects that overlap strongly and agree in feature; at the end drop
-objects with too few detections, then caption each object from its best views.
+Per frame, `perception.perceive` turns detections into denoised points, a centroid and a feature; the
+mapper moves them to the world frame and associates each to existing objects by spatial overlap (fraction
+of the detection's points within one voxel of the object's points, only where boxes intersect) plus visual
+cosine similarity, summed, against a threshold; it fuses into the best match (count-weighted feature mean,
+re-normalised; point union re-voxelised) or starts a new object. Every K frames it merges objects that
+overlap strongly and agree in feature; at the end it drops objects with too few detections, then captions
+each object from its best views.
 """
 
 from __future__ import annotations
@@ -16,21 +16,20 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from ssrloc.geometry import backproject, transform_points
-from ssrloc.types import Frame, Sequence
+from ssrloc.core.geometry import transform_points
+from ssrloc.core.types import Sequence
 
 from .captions import unify_captions
 from .objectmap import MapObject, ObjectMap
+from .perception import Percept, PerceptionConfig, perceive, voxel_downsample
 from .segment import Detection
 
 
 @dataclass(frozen=True)
 class MapperConfig:
     voxel_m: float = 0.025
-    min_points: int = 20
     sim_threshold: float = 1.2  # ConceptGraphs: spatial overlap + visual similarity > 1.2
     merge_every: int = 20
     merge_overlap: float = 0.6
@@ -38,54 +37,11 @@ class MapperConfig:
     min_detections: int = 3
     max_points: int = 6000
     caption_views: int = 3
-    max_depth_m: float = 8.0
-
-    @staticmethod
-    def for_kind(kind: str | None) -> "MapperConfig":
-        if kind == "kitti":
-            return MapperConfig(voxel_m=0.2, min_points=10, max_depth_m=40.0, min_detections=2)
-        return MapperConfig()
-
-
-def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
-    return np.floor(points / voxel).astype(np.int64)
-
-
-def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Mean point per occupied voxel: (N, 3) -> (M, 3), M <= N, order by voxel key (deterministic)."""
-    if len(points) == 0:
-        return points
-    keys = voxel_keys(points, voxel)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    out = np.zeros((len(counts), 3))
-    np.add.at(out, inv, points)
-    return out / counts[:, None]
-
-
-def largest_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Keep the largest 26-connected voxel component of a downsampled cloud (DBSCAN, eps = voxel diagonal)."""
-    if len(points) < 2:
-        return points
-    keys = voxel_keys(points, voxel)
-    lo = keys.min(0)
-    idx = keys - lo
-    shape = idx.max(0) + 1
-    if np.prod(shape) > 30_000_000:  # absurdly spread detection: fall back to no denoising
-        return points
-    grid = np.zeros(shape, bool)
-    grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-    labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
-    if n <= 1:
-        return points
-    lab = labels[idx[:, 0], idx[:, 1], idx[:, 2]]
-    best = np.bincount(lab)[1:].argmax() + 1
-    return points[lab == best]
 
 
 @dataclass
 class Observation:
-    """One processed detection. points_world : (M, 3); feature : (D,); box : (2, 3) min/max."""
+    """One detection in the world frame. points_world : (M, 3); feature : (D,); box : (2, 3) min/max."""
 
     frame_index: int
     detection: Detection
@@ -98,23 +54,10 @@ class Observation:
     def box(self) -> np.ndarray:
         return np.stack([self.points_world.min(0), self.points_world.max(0)])
 
-
-def process_detections(frame: Frame, detections: list[Detection], features: np.ndarray, cfg: MapperConfig,
-                       keep_crops: bool = False) -> list[Observation]:
-    """Back-project each mask (depth in range), voxelise, keep the largest cluster -> world-frame observations."""
-    from .features import crop
-
-    depth = np.where(frame.depth_m < cfg.max_depth_m, frame.depth_m, 0)
-    out = []
-    for det, feat in zip(detections, features):
-        pts = backproject(depth, frame.K, det.mask)
-        if len(pts) < cfg.min_points:
-            continue
-        pts = largest_cluster(voxel_downsample(transform_points(frame.world_from_cam, pts), cfg.voxel_m), cfg.voxel_m)
-        if len(pts) < max(3, cfg.min_points // 4):
-            continue
-        out.append(Observation(frame.index, det, pts, feat, det.area, crop(frame.rgb, det.bbox) if keep_crops else None))
-    return out
+    @staticmethod
+    def from_percept(p: Percept, world_from_cam: np.ndarray) -> "Observation":
+        return Observation(p.frame_index, p.detection, transform_points(world_from_cam, p.points_cam), p.feature,
+                           p.area, p.crop_rgb)
 
 
 @dataclass
@@ -246,14 +189,14 @@ def _caption_views(captioner, views: list, rng: np.random.Generator) -> list[str
 
 
 def build_map(sequence: Sequence, segmenter, feature_backend, captioner, rng: np.random.Generator,
-              cfg: MapperConfig = MapperConfig(), progress: Callable[[int, int], None] | None = None) -> ObjectMap:
-    """Map a whole traversal: segment -> features -> back-project -> associate/fuse -> caption."""
+              cfg: MapperConfig = MapperConfig(), perception: PerceptionConfig = PerceptionConfig(),
+              progress: Callable[[int, int], None] | None = None) -> ObjectMap:
+    """Map a whole traversal (known poses): perceive -> to world -> associate/fuse -> caption."""
     mapper = ObjectMapper(cfg)
-    keep_crops = True  # best-view crops feed pixel captioners and the JPEG / JPEG 2000 map baselines
     for i, frame in enumerate(sequence):
-        dets = segmenter(frame)
-        feats = feature_backend.extract(frame, dets, rng) if dets else np.zeros((0, feature_backend.dim), np.float32)
-        mapper.add(process_detections(frame, dets, feats, cfg, keep_crops))
+        # best-view crops feed pixel captioners and the JPEG / JPEG 2000 map baselines
+        percepts = perceive(frame, segmenter, feature_backend, perception, rng, keep_crops=True)
+        mapper.add([Observation.from_percept(p, frame.world_from_cam) for p in percepts])
         if progress:
             progress(i + 1, len(sequence))
     return mapper.finish(captioner, rng, feature_backend.name, sequence.source)

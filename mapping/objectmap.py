@@ -1,19 +1,23 @@
 """The object map (DESIGN §4): one record per object plus an (N, D) float32 feature matrix.
 
-On disk: `objects.json` + `features.safetensors` (+ optional `points/<id>.ply`).
+On disk: `objects.json` + `features.safetensors` (+ `crops/<id>.png`, optional `points/<id>.ply`).
+`objects.json` records the SHA-256 of the features file, so a folder whose files come from two different
+mapping runs is refused. Write a map with `save` into a fresh folder (the experiments layer passes the
+temporary folder of an atomic output).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ssrloc.errors import MapError
+from ssrloc.core.errors import MapError
 
-FORMAT = "ssrloc-objectmap/1"
+FORMAT = "ssrloc-objectmap/2"
 
 
 @dataclass
@@ -66,10 +70,11 @@ class ObjectMap:
             "id": o.id, "caption": o.caption, "centroid": [float(c) for c in o.centroid],
             "extent": [float(e) for e in o.extent], "n_detections": o.n_detections, "gt_id": o.gt_id,
         } for o in self.objects]
-        meta = {"format": FORMAT, "feature_backend": self.feature_backend, "caption_backend": self.caption_backend,
-                "feature_dim": int(self.features.shape[1]), "source": self.source, "objects": records}
         save_file({"features": np.ascontiguousarray(self.features, dtype=np.float32)}, str(folder / "features.safetensors"),
                   metadata={"format": FORMAT, "n": str(len(self.objects))})
+        meta = {"format": FORMAT, "feature_backend": self.feature_backend, "caption_backend": self.caption_backend,
+                "feature_dim": int(self.features.shape[1]), "source": self.source,
+                "features_sha256": _sha256(folder / "features.safetensors"), "objects": records}
         (folder / "objects.json").write_text(json.dumps(meta, indent=1) + "\n")
         crops = [o for o in self.objects if o.crop is not None]
         if crops:
@@ -98,16 +103,27 @@ class ObjectMap:
             if not p.is_file():
                 raise MapError(f"{p}: missing (an object map folder holds objects.json and features.safetensors)")
         try:
-            meta = json.loads(jpath.read_text())
-        except ValueError as e:
-            raise MapError(f"{jpath}: not JSON ({e})") from None
-        if meta.get("format") != FORMAT:
-            raise MapError(f"{jpath}: format {meta.get('format')!r}, expected {FORMAT!r}")
+            meta = json.loads(jpath.read_text(encoding="utf-8"))
+        except (ValueError, RecursionError, OSError) as e:
+            raise MapError(f"{jpath}: not readable JSON ({type(e).__name__}: {str(e)[:80]})") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+            raise MapError(f"{jpath}: format {got!r}, expected {FORMAT!r}")
+        for key, typ in (("feature_backend", str), ("caption_backend", str), ("feature_dim", int), ("objects", list),
+                         ("features_sha256", str)):
+            if not isinstance(meta.get(key), typ):
+                raise MapError(f"{jpath}: {key!r} missing or not a {typ.__name__}")
+        if _sha256(fpath) != meta["features_sha256"]:
+            raise MapError(f"{fpath}: does not belong to {jpath.name} (checksum differs: a mixed or half-written map)")
         try:
             feats = load_file(str(fpath))["features"]
         except (SafetensorError, KeyError, OSError) as e:
             raise MapError(f"{fpath}: unreadable features ({e})") from None
         recs = meta["objects"]
+        if feats.ndim != 2:
+            raise MapError(f"{fpath}: features are not a matrix (shape {feats.shape})")
+        if not np.all(np.isfinite(feats)):
+            raise MapError(f"{fpath}: features contain non-finite values")
         if feats.shape[0] != len(recs):
             raise MapError(f"{fpath}: {feats.shape[0]} feature rows for {len(recs)} objects in {jpath.name}")
         if feats.shape[1] != meta["feature_dim"]:
@@ -115,16 +131,29 @@ class ObjectMap:
         objs = []
         for i, r in enumerate(recs):
             try:
-                objs.append(MapObject(int(r["id"]), str(r["caption"]), np.asarray(r["centroid"], float),
-                                      np.asarray(r["extent"], float), int(r["n_detections"]), r.get("gt_id")))
+                o = MapObject(int(r["id"]), str(r["caption"]), np.asarray(r["centroid"], float),
+                              np.asarray(r["extent"], float), int(r["n_detections"]), r.get("gt_id"))
             except (KeyError, TypeError, ValueError) as e:
-                raise MapError(f"{jpath}: object record {i} malformed ({e})") from None
+                raise MapError(f"{jpath}: object record {i} malformed ({type(e).__name__}: {e})") from None
+            if o.centroid.shape != (3,) or o.extent.shape != (3,) or not np.all(np.isfinite(o.centroid)) \
+                    or not np.all(np.isfinite(o.extent)) or np.any(o.extent < 0):
+                raise MapError(f"{jpath}: object record {i} (id {o.id}) has a bad centroid or extent")
+            objs.append(o)
+        if len({o.id for o in objs}) != len(objs):
+            raise MapError(f"{jpath}: object ids are not unique")
         if (folder / "crops").is_dir():
             from PIL import Image
 
             for o in objs:
                 cp = folder / "crops" / f"{o.id}.png"
                 if cp.is_file():
-                    with Image.open(cp) as im:
-                        o.crop = np.asarray(im.convert("RGB"))
+                    try:
+                        with Image.open(cp) as im:
+                            o.crop = np.asarray(im.convert("RGB"))
+                    except (OSError, ValueError) as e:
+                        raise MapError(f"{cp}: unreadable crop ({e})") from None
         return ObjectMap(objs, feats.astype(np.float32), meta["feature_backend"], meta["caption_backend"], meta.get("source", ""))
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

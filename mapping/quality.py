@@ -21,15 +21,15 @@ class MapQuality:
     median_centroid_error_m: float
 
 
-def map_quality(object_map: ObjectMap, scene_json: dict, observable_ids: set[int] | None = None,
-                match_radius_m: float | None = None) -> MapQuality:
+def map_quality(object_map: ObjectMap, scene_json: dict, match_radius_m: float,
+                observable_ids: set[int] | None = None) -> MapQuality:
     """Match map objects to ground truth: by the majority instance id of their detections when known,
     else the nearest ground-truth centroid within `match_radius_m`. Extra matches of one ground-truth
     object and unmatched map objects count as spurious. `observable_ids`: the ground-truth objects the
     traversal actually saw (default: all)."""
     gt = {int(o["id"]): np.asarray(o["centroid"]) for o in scene_json["objects"]}
     ids = set(gt) if observable_ids is None else set(observable_ids) & set(gt)
-    radius = match_radius_m if match_radius_m is not None else (3.0 if scene_json.get("kind") == "kitti" else 0.5)
+    radius = match_radius_m
     gt_ids = np.array(sorted(gt))
     gt_c = np.array([gt[i] for i in gt_ids]).reshape(-1, 3)
     matched: dict[int, float] = {}

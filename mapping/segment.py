@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ssrloc.errors import BackendError, UsageError
-from ssrloc.geometry import backproject
-from ssrloc.types import Frame
+from ssrloc.core.errors import BackendError, UsageError
+from ssrloc.core.geometry import backproject
+from ssrloc.core.types import Frame
 
 
 @dataclass

@@ -3,9 +3,7 @@
 from .filter import MCLConfig, ParticleFilter
 from .localize import LocalizationResult, localize, write_trajectories
 from .metrics import TrajectoryMetrics, ape_rmse, trajectory_metrics
-from .observations import FrameObservations, corrupt_observations, observe_sequence
-from .resampling import stratified_resample, systematic_resample
+from .resampling import systematic_resample
 
 __all__ = ["MCLConfig", "ParticleFilter", "LocalizationResult", "localize", "write_trajectories", "TrajectoryMetrics",
-           "ape_rmse", "trajectory_metrics", "FrameObservations", "corrupt_observations", "observe_sequence",
-           "stratified_resample", "systematic_resample"]
+           "ape_rmse", "trajectory_metrics", "systematic_resample"]

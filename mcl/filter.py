@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from ssrloc.geometry import BODY_FROM_CV, rot_z, rotation_angle, split_yaw_tilt, wrap_angle
+from ssrloc.core.geometry import BODY_FROM_CV, rot_z, rotation_angle, split_yaw_tilt, wrap_angle
 
 from .resampling import effective_sample_size, systematic_resample
 

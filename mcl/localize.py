@@ -9,11 +9,14 @@ from typing import Callable
 
 import numpy as np
 
-from ssrloc.geometry import compose_yaw_tilt, split_yaw_tilt
+from ssrloc.core.formats import write_kitti_poses, write_tum
+from ssrloc.core.geometry import compose_yaw_tilt, split_yaw_tilt
+from ssrloc.core.io import atomic_output
+from ssrloc.core.types import FrameObservations
 
 from .filter import MCLConfig, ParticleFilter
 from .metrics import TrajectoryMetrics, trajectory_metrics
-from .observations import FrameObservations
+
 from .viz import NullLogger
 
 
@@ -28,17 +31,12 @@ class LocalizationResult:
 
 
 def localize(sequence, observations: list[FrameObservations], decoded_map, codec_query: Callable, cfg: MCLConfig,
-             rng: np.random.Generator, global_init: bool = False, logger=None, kidnap: tuple[int, np.ndarray] | None = None,
+             rng: np.random.Generator, global_init: bool = False, logger=None,
              success_threshold_m: float = 0.5, progress: Callable[[int, int], None] | None = None) -> LocalizationResult:
-    """codec_query(features (J, D), caption_emb (J, T) | None) -> (J, M) match vectors.
-    kidnap=(frame, world_from_cam offset): from that frame on, the true poses are teleported (for tests:
-    the odometry at that frame does not see the jump)."""
+    """codec_query(features (J, D), caption_emb (J, T) | None) -> (J, M) match vectors."""
     logger = logger or NullLogger()
     gt = sequence.world_from_cam.copy()
     odom = sequence.odom_prev_from_cur.copy()
-    if kidnap is not None:
-        k, offset = kidnap
-        gt[k:] = offset @ gt[k:]
     _, _, tilts = split_yaw_tilt(gt)
     pf = ParticleFilter(cfg, rng, decoded_map.centroids, decoded_map.extents, decoded_map.match)
     if global_init:
@@ -61,9 +59,8 @@ def localize(sequence, observations: list[FrameObservations], decoded_map, codec
         injected[i] = info["injected"]
         est[i] = compose_yaw_tilt(pos, np.array(yaw), tilts[i])
         if not isinstance(logger, NullLogger):
-            frame = sequence[i] if kidnap is None else None
             logger.log_frame(i, pf.xyz, pf.logw, gt[: i + 1, :3, 3], est[: i + 1, :3, 3], gt[i], sequence.K,
-                             sequence.width, sequence.height, None if frame is None else frame.rgb,
+                             sequence.width, sequence.height, sequence[i].rgb,
                              float(np.linalg.norm(est[i, :3, 3] - gt[i, :3, 3])))
         if progress:
             progress(i + 1, len(gt))
@@ -72,14 +69,14 @@ def localize(sequence, observations: list[FrameObservations], decoded_map, codec
                               1000 * t_update / len(gt), injected)
 
 
-def write_trajectories(prefix: str | Path, result: LocalizationResult) -> list[Path]:
-    """PREFIX.est.tum, PREFIX.gt.tum, PREFIX.est.kitti, PREFIX.gt.kitti (world frame, same frames)."""
-    from ssrloc.scenes.formats import write_kitti_poses, write_tum
-
-    prefix = Path(prefix)
-    prefix.parent.mkdir(parents=True, exist_ok=True)
+def write_trajectories(prefix: str | Path, result: LocalizationResult, overwrite: bool = False) -> list[Path]:
+    """PREFIX.est.tum, PREFIX.gt.tum, PREFIX.est.kitti, PREFIX.gt.kitti (world frame, same frames), each
+    written atomically (complete or absent)."""
     paths = []
     for tag, poses in (("est", result.estimate), ("gt", result.ground_truth)):
-        p = Path(f"{prefix}.{tag}.tum"); write_tum(p, result.timestamps_s, poses); paths.append(p)
-        p = Path(f"{prefix}.{tag}.kitti"); write_kitti_poses(p, poses); paths.append(p)
+        for ext, write in (("tum", lambda p, x: write_tum(p, result.timestamps_s, x)), ("kitti", write_kitti_poses)):
+            path = Path(f"{prefix}.{tag}.{ext}")
+            with atomic_output(path, what="--traj-out", overwrite=overwrite) as tmp:
+                write(tmp, poses)
+            paths.append(path)
     return paths

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ssrloc.geometry import invert, rotation_angle
+from ssrloc.core.geometry import invert, rotation_angle
 
 
 @dataclass(frozen=True)

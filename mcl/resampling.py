@@ -14,13 +14,5 @@ def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.nda
     return np.searchsorted(cdf, positions, side="right").clip(0, n - 1)
 
 
-def stratified_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    n = len(weights)
-    positions = (rng.random(n) + np.arange(n)) / n
-    cdf = np.cumsum(weights)
-    cdf[-1] = 1.0
-    return np.searchsorted(cdf, positions, side="right").clip(0, n - 1)
-
-
 def effective_sample_size(weights: np.ndarray) -> float:
     return float(1.0 / np.sum(weights**2))

@@ -17,9 +17,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -27,22 +24,29 @@ from typing import Callable
 import numpy as np
 from PIL import Image
 
-from ssrloc.errors import DatasetError, UsageError
-from ssrloc.types import Frame, Sequence
+from ssrloc.core import formats as fmt
+from ssrloc.core.camera import KITTI_DEPTH_SCALE, REPLICA_DEPTH_SCALE, REPLICA_FULL, intrinsics
+from ssrloc.core.errors import DatasetError, UsageError
+from ssrloc.core.io import atomic_output
+from ssrloc.core.types import Frame, SceneKind, Sequence
 
-from . import formats as fmt
-from .generate import REPLICA_FULL, Scene, intrinsics
+from .generate import Scene
 from .odometry import noisy_odometry
 from .render import Renderer
+from .topdown import plot_topdown
 
 ODOMETRY_SEED_OFFSET = 7919  # odometry noise stream is derived from the scene seed
 
 
 @dataclass
 class Dataset:
+    """A loaded dataset: its traversals by name, its kind (read once, here) and, for generated scenes, the
+    ground truth of `scene.json`."""
+
     root: Path
     traversals: dict[str, Sequence]
     scene_json: dict | None
+    kind: SceneKind
 
     def traversal(self, name: str | None, role: str) -> Sequence:
         """The traversal `name`, or by role: 'map' -> the first, 'query' -> the second (or the first)."""
@@ -82,43 +86,13 @@ def _instance_u16(instance_id: np.ndarray) -> np.ndarray:
 def scene_json(scene: Scene) -> dict:
     return {
         "format": "ssrloc-scene/1",
-        "kind": scene.kind, "seed": scene.seed, "layout": scene.layout,
+        "kind": scene.kind.value, "seed": scene.seed, "layout": scene.layout,
         "width": scene.width, "height": scene.height, "K": np.round(scene.K, 9).tolist(),
         "max_depth_m": scene.max_depth_m,
         "traversals": [t.name for t in scene.traversals],
         "objects": [o.to_json() for o in scene.objects],
         **scene.extra,
     }
-
-
-@dataclass
-class _TmpOut:
-    """Write into a sibling temp folder, then move into place: an existing folder is never half-overwritten."""
-
-    out: Path
-    overwrite: bool
-
-    def __enter__(self) -> Path:
-        if self.out.exists() and any(self.out.iterdir()) and not self.overwrite:
-            raise UsageError(f"--out: {self.out} exists and is not empty (pass --overwrite to replace it)")
-        self.out.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", dir=self.out.parent))
-        return self.tmp
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            return False
-        if self.out.exists():
-            old = self.out.with_name(f".{self.out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(self.out, old)
-            os.replace(self.tmp, self.out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(self.tmp, self.out)
-        os.chmod(self.out, 0o755)
-        return False
 
 
 def write_scene(scene: Scene, out: Path, overwrite: bool = False,
@@ -129,17 +103,18 @@ def write_scene(scene: Scene, out: Path, overwrite: bool = False,
     done = 0
     renderer = Renderer(scene)
     rng = np.random.default_rng(scene.seed + ODOMETRY_SEED_OFFSET)
-    with _TmpOut(out, overwrite) as tmp:
+    kitti_frames: dict[str, list] = {}
+    with atomic_output(out, what="--out", overwrite=overwrite, folder=True) as tmp:
         (tmp / "scene.json").write_text(json.dumps(scene_json(scene), indent=1, sort_keys=True) + "\n")
         for ti, trav in enumerate(scene.traversals):
             odom = noisy_odometry(trav.world_from_cam, rng)
-            if scene.kind == "replica":
+            if scene.kind is not SceneKind.KITTI:
                 d = tmp / trav.name
                 (d / "results").mkdir(parents=True)
                 (d / "instances").mkdir()
                 fmt.write_replica_traj(d / "traj.txt", trav.world_from_cam)
-                fmt.write_cam_params(d / "cam_params.json", scene.width, scene.height, scene.K, fmt.REPLICA_DEPTH_SCALE)
-                depth_scale = fmt.REPLICA_DEPTH_SCALE
+                fmt.write_cam_params(d / "cam_params.json", scene.width, scene.height, scene.K, REPLICA_DEPTH_SCALE)
+                depth_scale = REPLICA_DEPTH_SCALE
                 names = ("results/frame{:06d}.jpg", "results/depth{:06d}.png", "instances/instance{:06d}.png")
             else:
                 seq = f"{ti:02d}"
@@ -149,10 +124,12 @@ def write_scene(scene: Scene, out: Path, overwrite: bool = False,
                 (tmp / "poses").mkdir(exist_ok=True)
                 fmt.write_kitti_calib(d / "calib.txt", scene.K)
                 _, cam0_from_cam2 = fmt.read_kitti_calib(d / "calib.txt")
-                fmt.write_kitti_poses(tmp / "poses" / f"{seq}.txt", fmt.kitti_cam0_from_world(trav.world_from_cam, cam0_from_cam2))
-                depth_scale = fmt.KITTI_DEPTH_SCALE
+                world_from_kitti0, rel = fmt.kitti_relative_poses(trav.world_from_cam, cam0_from_cam2)
+                fmt.write_kitti_poses(tmp / "poses" / f"{seq}.txt", rel)
+                kitti_frames[seq] = np.round(world_from_kitti0, 12).tolist()
+                depth_scale = KITTI_DEPTH_SCALE
                 names = ("image_2/{:06d}.png", "depth_2/{:06d}.png", "instance_2/{:06d}.png")
-            (d / "times.txt").write_text("".join(f"{t:.6e}\n" for t in trav.timestamps_s))
+            fmt.write_times(d / "times.txt", trav.timestamps_s)
             fmt.write_odometry(d / "odometry.txt", odom)
             for i, pose in enumerate(trav.world_from_cam):
                 r = renderer.render(pose, scene.K, scene.width, scene.height)
@@ -163,21 +140,37 @@ def write_scene(scene: Scene, out: Path, overwrite: bool = False,
                 done += 1
                 if progress:
                     progress(done, total)
-        from .topdown import plot_topdown
-
+        if kitti_frames:
+            meta = json.loads((tmp / "scene.json").read_text())
+            meta["kitti_world_from_first_cam0"] = kitti_frames
+            (tmp / "scene.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
         plot_topdown(scene, tmp / "topdown.png")
     return out
 
 
 # ------------------------------------------------------------------ reading
-def _read_png(path: Path) -> np.ndarray:
+MAX_IMAGE_PIXELS = 50_000_000  # larger images are refused before decoding (decompression bombs)
+
+
+def _read_image(path: Path, shape: tuple[int, int] | None, what: str, sixteen_bit: bool = False) -> np.ndarray:
+    """Decode one image file; its size is checked against `shape` (H, W) before the pixels are decoded."""
     if not path.is_file():
-        raise DatasetError(f"{path}: file not found")
+        raise DatasetError(f"{path}: {what} file not found")
     try:
         with Image.open(path) as im:
-            return np.asarray(im)
-    except OSError as e:
-        raise DatasetError(f"{path}: unreadable image ({e})") from None
+            w, h = im.size
+            if w * h > MAX_IMAGE_PIXELS:
+                raise DatasetError(f"{path}: {w}x{h} pixels is more than the {MAX_IMAGE_PIXELS} an image may have")
+            if shape is not None and (h, w) != tuple(shape):
+                raise DatasetError(f"{path}: {what} image is {w}x{h}, the camera says {shape[1]}x{shape[0]}")
+            if sixteen_bit and im.mode not in ("I;16", "I;16B", "I;16L", "I"):
+                raise DatasetError(f"{path}: {what} must be a 16-bit PNG, got mode {im.mode!r}")
+            arr = np.asarray(im)
+    except DatasetError:
+        raise
+    except (OSError, ValueError, Image.DecompressionBombError) as e:
+        raise DatasetError(f"{path}: unreadable {what} image ({e})") from None
+    return arr
 
 
 def _check_files(paths: list[Path], what: str) -> None:
@@ -186,22 +179,17 @@ def _check_files(paths: list[Path], what: str) -> None:
         raise DatasetError(f"{missing[0]}: {what} file not found ({len(missing)} of {len(paths)} missing)")
 
 
-def _odometry_for(d: Path, poses: np.ndarray, seed: int = 0) -> tuple[np.ndarray, str]:
+def _odometry_for(d: Path, poses: np.ndarray) -> tuple[np.ndarray, str]:
     if (d / "odometry.txt").is_file():
         return fmt.read_odometry(d / "odometry.txt", len(poses)), "odometry.txt"
-    return noisy_odometry(poses, np.random.default_rng(seed)), "odometry synthesized from ground truth (seed 0)"
+    return noisy_odometry(poses, np.random.default_rng(0)), "odometry synthesized from ground truth (seed 0)"
 
 
-def _times_for(path: Path, n: int, default_dt: float = 0.1) -> np.ndarray:
-    if not path.is_file():
-        return np.arange(n) * default_dt
-    times = np.array([r[1][0] for r in fmt._rows(path, (1,))])
-    if len(times) != n:
-        raise DatasetError(f"{path}: {len(times)} timestamps for {n} poses")
-    return times
+def _gravity_for(d: Path, n: int) -> np.ndarray | None:
+    return fmt.read_gravity(d / "gravity.txt", n) if (d / "gravity.txt").is_file() else None
 
 
-def load_replica_sequence(d: Path, name: str | None = None) -> Sequence:
+def load_replica_sequence(d: Path, name: str | None = None, kind: SceneKind = SceneKind.REPLICA) -> Sequence:
     """A Replica (NICE-SLAM / ConceptGraphs) scene folder: results/, traj.txt, cam_params.json here or above."""
     d = Path(d)
     poses = fmt.read_replica_traj(d / "traj.txt")
@@ -211,7 +199,7 @@ def load_replica_sequence(d: Path, name: str | None = None) -> Sequence:
         width, height, K, scale = fmt.read_cam_params(cam)
     else:
         width, height, K = intrinsics(REPLICA_FULL, 1.0)
-        scale = fmt.REPLICA_DEPTH_SCALE
+        scale = REPLICA_DEPTH_SCALE
     rgb_paths = [d / "results" / f"frame{i:06d}.jpg" for i in range(n)]
     depth_paths = [d / "results" / f"depth{i:06d}.png" for i in range(n)]
     inst_paths = [d / "instances" / f"instance{i:06d}.png" for i in range(n)]
@@ -221,26 +209,30 @@ def load_replica_sequence(d: Path, name: str | None = None) -> Sequence:
     if has_inst:
         _check_files(inst_paths, "instance")
     odom, odom_src = _odometry_for(d, poses)
-    times = _times_for(d / "times.txt", n, 1.0 / 30)
+    gravity = _gravity_for(d, n)
+    times = fmt.read_times(d / "times.txt", n, 1.0 / 30)
+    shape = (height, width)
 
     def load(i: int) -> Frame:
-        depth = _read_png(depth_paths[i])
-        if depth.shape != (height, width):
-            raise DatasetError(f"{depth_paths[i]}: depth is {depth.shape}, camera says {(height, width)}")
-        return Frame(i, float(times[i]), _read_png(rgb_paths[i]), (depth.astype(np.float32) / np.float32(scale)),
-                     K, poses[i], _read_png(inst_paths[i]).astype(np.int32) if has_inst else None, odom[i])
+        depth = _read_image(depth_paths[i], shape, "depth", sixteen_bit=True)
+        inst = _read_image(inst_paths[i], shape, "instance").astype(np.int32) if has_inst else None
+        return Frame(i, float(times[i]), _read_image(rgb_paths[i], shape, "RGB"),
+                     depth.astype(np.float32) / np.float32(scale), K, poses[i], inst, odom[i],
+                     None if gravity is None else gravity[i])
 
-    return Sequence(name or d.name, times, poses, K, width, height, odom, load, f"replica:{d} ({odom_src})")
+    return Sequence(name or d.name, times, poses, K, width, height, odom, load, f"replica:{d} ({odom_src})", kind, gravity)
 
 
-def load_kitti_sequence(root: Path, seq: str, name: str | None = None) -> Sequence:
+def load_kitti_sequence(root: Path, seq: str, name: str | None = None,
+                        world_from_kitti0: np.ndarray | None = None) -> Sequence:
     """A KITTI odometry sequence: root/sequences/XX/{image_2,calib.txt,times.txt}, root/poses/XX.txt."""
     root = Path(root)
     d = root / "sequences" / seq
     K, cam0_from_cam2 = fmt.read_kitti_calib(d / "calib.txt")
-    poses = fmt.kitti_world_from_cam2(fmt.read_kitti_poses(root / "poses" / f"{seq}.txt"), cam0_from_cam2)
+    rel = fmt.read_kitti_poses(root / "poses" / f"{seq}.txt")
+    poses = fmt.kitti_world_from_cam2(rel, cam0_from_cam2, *(() if world_from_kitti0 is None else (world_from_kitti0,)))
     n = len(poses)
-    times = _times_for(d / "times.txt", n)
+    times = fmt.read_times(d / "times.txt", n, 0.1)
     rgb_paths = [d / "image_2" / f"{i:06d}.png" for i in range(n)]
     _check_files(rgb_paths, "image_2")
     has_depth, has_inst = (d / "depth_2").is_dir(), (d / "instance_2").is_dir()
@@ -250,43 +242,99 @@ def load_kitti_sequence(root: Path, seq: str, name: str | None = None) -> Sequen
         _check_files(depth_paths, "depth_2")
     if has_inst:
         _check_files(inst_paths, "instance_2")
-    first = _read_png(rgb_paths[0])
-    height, width = first.shape[:2]
+    height, width = _read_image(rgb_paths[0], None, "image_2").shape[:2]
+    fmt.check_intrinsics(d / "calib.txt", width, height, K)
     odom, odom_src = _odometry_for(d, poses)
+    gravity = _gravity_for(d, n)
+    shape = (height, width)
 
     def load(i: int) -> Frame:
-        rgb = _read_png(rgb_paths[i])
-        depth = (_read_png(depth_paths[i]).astype(np.float32) / np.float32(fmt.KITTI_DEPTH_SCALE)) if has_depth \
-            else np.zeros((height, width), np.float32)
-        inst = _read_png(inst_paths[i]).astype(np.int32) if has_inst else None
-        return Frame(i, float(times[i]), rgb, depth, K, poses[i], inst, odom[i])
+        rgb = _read_image(rgb_paths[i], shape, "image_2")
+        depth = (_read_image(depth_paths[i], shape, "depth_2", sixteen_bit=True).astype(np.float32)
+                 / np.float32(KITTI_DEPTH_SCALE)) if has_depth else np.zeros(shape, np.float32)
+        inst = _read_image(inst_paths[i], shape, "instance_2").astype(np.int32) if has_inst else None
+        return Frame(i, float(times[i]), rgb, depth, K, poses[i], inst, odom[i], None if gravity is None else gravity[i])
 
-    return Sequence(name or seq, times, poses, K, width, height, odom, load, f"kitti:{d} ({odom_src})")
+    return Sequence(name or seq, times, poses, K, width, height, odom, load, f"kitti:{d} ({odom_src})",
+                    SceneKind.KITTI, gravity)
 
 
 def load_dataset(path: Path) -> Dataset:
-    """Load a dataset folder written by `ssrloc scene`, a Replica scene folder or a KITTI odometry root."""
+    """Load a dataset folder written by `ssrloc scene`, a Replica scene folder or a KITTI odometry root.
+    The scene kind is decided here, once: scene.json's `kind`, else the layout (KITTI `sequences/` or Replica)."""
     root = Path(path)
     if not root.is_dir():
         raise DatasetError(f"{root}: dataset folder not found")
     meta = None
     if (root / "scene.json").is_file():
-        try:
-            meta = json.loads((root / "scene.json").read_text())
-        except ValueError as e:
-            raise DatasetError(f"{root / 'scene.json'}: not JSON ({e})") from None
+        meta = validate_scene_json(root / "scene.json")
     trav: dict[str, Sequence] = {}
     if (root / "sequences").is_dir():
+        kind = SceneKind.KITTI
         seqs = sorted(p.name for p in (root / "sequences").iterdir() if p.is_dir())
         names = meta["traversals"] if meta else seqs
+        if meta and len(names) != len(seqs):
+            raise DatasetError(f"{root / 'scene.json'}: lists {len(names)} traversals, {root / 'sequences'} has {len(seqs)}")
+        frames = (meta or {}).get("kitti_world_from_first_cam0", {})
         for seq, name in zip(seqs, names):
-            trav[name] = load_kitti_sequence(root, seq, name)
-    elif (root / "traj.txt").is_file():
-        trav[root.name] = load_replica_sequence(root)
+            w0 = np.asarray(frames[seq], np.float64) if seq in frames else None
+            trav[name] = load_kitti_sequence(root, seq, name, w0)
     else:
-        names = meta["traversals"] if meta else sorted(p.name for p in root.iterdir() if (p / "traj.txt").is_file())
-        for name in names:
-            trav[name] = load_replica_sequence(root / name, name)
+        kind = SceneKind.parse(meta["kind"], f"{root / 'scene.json'}: kind") if meta else SceneKind.REPLICA
+        if kind is SceneKind.KITTI:
+            raise DatasetError(f"{root}: scene.json says kitti but there is no sequences/ folder")
+        if (root / "traj.txt").is_file():
+            trav[root.name] = load_replica_sequence(root, kind=kind)
+        else:
+            names = meta["traversals"] if meta else sorted(p.name for p in root.iterdir() if (p / "traj.txt").is_file())
+            for name in names:
+                trav[name] = load_replica_sequence(root / name, name, kind)
     if not trav:
         raise DatasetError(f"{root}: no Replica traj.txt or KITTI sequences/ found")
-    return Dataset(root, trav, meta)
+    if meta and SceneKind.parse(meta["kind"], f"{root / 'scene.json'}: kind") is not kind:
+        raise DatasetError(f"{root / 'scene.json'}: kind {meta['kind']!r} does not match the {kind.value} layout")
+    return Dataset(root, trav, meta, kind)
+
+
+# ------------------------------------------------------------------ scene.json schema
+_OBJECT_KEYS = {"id": int, "class": str, "colour": str, "material": str, "pattern": str, "latent": list,
+                "centroid": list, "extent": list, "position": list, "yaw": (int, float)}
+
+
+def validate_scene_json(path: Path) -> dict:
+    """scene.json -> dict, checked: required keys with the right types, finite numbers, unique object ids."""
+    path = Path(path)
+    try:
+        meta = json.loads(fmt.read_text(path))
+    except (ValueError, RecursionError) as e:
+        raise DatasetError(f"{path}: not JSON ({type(e).__name__}: {str(e)[:80]})") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{path}: expected a JSON object at the top")
+    for key, typ in (("kind", str), ("traversals", list), ("objects", list)):
+        if key not in meta:
+            raise DatasetError(f"{path}: missing key {key!r}")
+        if not isinstance(meta[key], typ):
+            raise DatasetError(f"{path}: {key!r} must be a {typ.__name__}")
+    SceneKind.parse(meta["kind"], f"{path}: kind")
+    if not meta["traversals"] or not all(isinstance(t, str) and t and "/" not in t and not t.startswith(".")
+                                         for t in meta["traversals"]):
+        raise DatasetError(f"{path}: 'traversals' must be a non-empty list of folder names")
+    seen = set()
+    for i, o in enumerate(meta["objects"]):
+        if not isinstance(o, dict):
+            raise DatasetError(f"{path}: object {i} is not a JSON object")
+        for key, typ in _OBJECT_KEYS.items():
+            if key not in o:
+                raise DatasetError(f"{path}: object {i} has no {key!r}")
+            if not isinstance(o[key], typ) or isinstance(o[key], bool):
+                raise DatasetError(f"{path}: object {i} {key!r} has the wrong type")
+        for key in ("centroid", "extent", "position"):
+            v = o[key]
+            if len(v) != 3 or not all(isinstance(x, (int, float)) and np.isfinite(x) for x in v):
+                raise DatasetError(f"{path}: object {i} {key!r} must be 3 finite numbers")
+        if not all(isinstance(x, (int, float)) and np.isfinite(x) for x in o["latent"]):
+            raise DatasetError(f"{path}: object {i} 'latent' must be finite numbers")
+        if o["id"] in seen or o["id"] < 1:
+            raise DatasetError(f"{path}: object {i} id {o['id']} is not a unique positive integer")
+        seen.add(o["id"])
+    return meta

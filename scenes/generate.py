@@ -7,35 +7,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import trimesh
 
-from ssrloc.errors import UsageError
-from ssrloc.geometry import camera_pose, invert, make_pose, rot_z, split_yaw_tilt, compose_yaw_tilt
+from ssrloc.core.camera import KITTI_FULL, REPLICA_FULL, WORLD_FROM_KITTI, intrinsics
+from ssrloc.core.errors import UsageError
+from ssrloc.core.formats import read_kitti_poses, read_trajectory_any
+from ssrloc.core.geometry import camera_pose, compose_yaw_tilt, split_yaw_tilt
+from ssrloc.core.types import SceneKind
 
 from .objects import INDOOR_CLASSES, STREET_CLASSES, SceneObject, make_object
 
-SceneKind = Literal["replica", "kitti"]
-SCENE_KINDS: tuple[str, ...] = ("replica", "kitti")
-
-ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_KITTI_POSES = Path(__file__).resolve().parent / "data" / "kitti_00_gt_poses.txt"
-
-# Replica (NICE-SLAM) full intrinsics and the downscaled default (factor 4).
-REPLICA_FULL = (1200, 680, 600.0, 600.0, 599.5, 339.5)
-# KITTI odometry sequence 00 camera-2 intrinsics (P2 of calib.txt) and its baseline to camera 0.
-KITTI_FULL = (1241, 376, 718.856, 718.856, 607.1928, 185.2157)
-KITTI_P2_TX = 45.38225  # P2[0, 3], pixels * metres
-KITTI_CAMERA_HEIGHT_M = 1.65
-
-
-def intrinsics(full: tuple, scale: float) -> tuple[int, int, np.ndarray]:
-    """(width, height, K (3, 3)) of a full-resolution camera downscaled by `scale` (pixel-centre aware)."""
-    w, h, fx, fy, cx, cy = full
-    K = np.array([[fx / scale, 0.0, (cx + 0.5) / scale - 0.5], [0.0, fy / scale, (cy + 0.5) / scale - 0.5], [0.0, 0.0, 1.0]])
-    return int(round(w / scale)), int(round(h / scale)), K
 
 
 @dataclass
@@ -57,7 +41,7 @@ class Traversal:
 
 @dataclass
 class Scene:
-    kind: str
+    kind: SceneKind
     seed: int
     layout: str
     objects: list[SceneObject]
@@ -206,7 +190,7 @@ def make_replica(seed: int, cfg: SceneConfig, path_world_from_cam: np.ndarray | 
         map_path, map_t = path_world_from_cam, path_times
         query_path = _reverse_offset_path(map_path, rng, 0.25)
     query_t = np.arange(len(query_path)) / 10.0
-    return Scene("replica", seed, layout, objects, structure,
+    return Scene(SceneKind.REPLICA, seed, layout, objects, structure,
                  [Traversal("map", map_path, map_t), Traversal("query", query_path, query_t)], w, h, K, 8.0,
                  {"room_size": [round(wx, 4), round(wy, 4)]})
 
@@ -221,10 +205,6 @@ def _reverse_offset_path(path: np.ndarray, rng: np.random.Generator, offset_m: f
 
 
 # ------------------------------------------------------------------ kitti
-WORLD_FROM_KITTI = make_pose(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]),
-                             np.array([0.0, 0.0, KITTI_CAMERA_HEIGHT_M]))
-"""Fixed rigid transform from the KITTI camera-0 reference frame (x right, y down, z forward, origin at
-the first camera) to our z-up world with the ground plane at z = 0 (camera 1.65 m above the road)."""
 
 
 def _street_structure(path_xy: np.ndarray) -> list[Structure]:
@@ -270,8 +250,6 @@ def _place_street(path: np.ndarray, rng: np.random.Generator) -> list[SceneObjec
 
 def make_kitti(seed: int, cfg: SceneConfig, path_world_from_cam: np.ndarray | None = None,
                path_times: np.ndarray | None = None) -> Scene:
-    from .formats import read_kitti_poses  # local import: formats imports this module's constants
-
     rng = np.random.default_rng(seed)
     if path_world_from_cam is None:
         kitti = read_kitti_poses(DEFAULT_KITTI_POSES)
@@ -293,19 +271,16 @@ def make_kitti(seed: int, cfg: SceneConfig, path_world_from_cam: np.ndarray | No
     dyaw = np.angle(np.exp(1j * (yaw[idx1] - yaw[idx0])))
     qyaw = yaw[idx0] + frac * dyaw + _smooth_noise(len(resample), rng, 0.01)
     query = compose_yaw_tilt(qpos, qyaw, tilt[idx0])
-    return Scene("kitti", seed, "street", objects, structure,
+    return Scene(SceneKind.KITTI, seed, "street", objects, structure,
                  [Traversal("map", path_world_from_cam, np.asarray(path_times, dtype=np.float64)),
                   Traversal("query", query, np.arange(len(query)) * 0.1 * cfg.kitti_stride / 0.9)],
                  w, h, K, 40.0)
 
 
-def make_scene(kind: str, seed: int, cfg: SceneConfig = SceneConfig(), path: Path | None = None) -> Scene:
-    """Build a scene of `kind` ('replica' | 'kitti'); `path` (KITTI poses or TUM file) replaces the camera path."""
-    if kind not in SCENE_KINDS:
-        raise UsageError(f"--kind: unknown scene kind {kind!r}; choose one of {', '.join(SCENE_KINDS)}")
+def make_scene(kind: SceneKind | str, seed: int, cfg: SceneConfig = SceneConfig(), path: Path | None = None) -> Scene:
+    """Build a scene of `kind`; `path` (KITTI poses, Replica traj.txt or TUM file) replaces the camera path."""
+    kind = SceneKind.parse(kind)
     world_from_cam = times = None
     if path is not None:
-        from .formats import read_trajectory_any
-
         world_from_cam, times = read_trajectory_any(Path(path))
-    return (make_replica if kind == "replica" else make_kitti)(seed, cfg, world_from_cam, times)
+    return (make_kitti if kind is SceneKind.KITTI else make_replica)(seed, cfg, world_from_cam, times)

@@ -11,17 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from ssrloc.geometry import make_pose, rot_z
-
-LATENT_DIM = 8
-
-COLOURS: dict[str, tuple[int, int, int]] = {
-    "red": (180, 40, 40), "blue": (40, 70, 170), "green": (50, 140, 60), "white": (225, 225, 220),
-    "black": (35, 35, 38), "grey": (128, 128, 130), "brown": (110, 70, 40), "yellow": (215, 190, 50),
-    "orange": (220, 120, 40), "beige": (210, 190, 150), "purple": (110, 60, 140), "teal": (40, 140, 140),
-}
-MATERIALS = ("wood", "metal", "fabric", "plastic", "leather", "glass", "ceramic", "stone")
-PATTERNS = ("plain", "stripes", "checker", "grain")
+from ssrloc.core.geometry import make_pose, rot_z
+from ssrloc.core.vocabulary import COLOURS, LATENT_DIM, PATTERNS
 
 
 @dataclass

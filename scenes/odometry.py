@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ssrloc.geometry import invert, make_pose, rotation_angle
+from ssrloc.core.geometry import invert, make_pose, rotation_angle
 
 
 @dataclass(frozen=True)

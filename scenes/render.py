@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from .generate import Scene
 
@@ -27,6 +26,9 @@ class Renderer:
     """Holds one RaycastingScene for a Scene; `render` is pure given the pose."""
 
     def __init__(self, scene: Scene):
+        import open3d as o3d
+
+        self._o3d = o3d
         self._rs = o3d.t.geometry.RaycastingScene()
         self._max_depth = scene.max_depth_m
         albedo, inst, pattern, freq = [], [], [], []
@@ -44,8 +46,8 @@ class Renderer:
         self._freq = np.asarray(freq + [0.0], np.float32)
 
     def _add(self, mesh) -> int:
-        v = o3d.core.Tensor(np.asarray(mesh.vertices, np.float32))
-        f = o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
+        v = self._o3d.core.Tensor(np.asarray(mesh.vertices, np.float32))
+        f = self._o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
         return self._rs.add_triangles(v, f)
 
     def render(self, world_from_cam: np.ndarray, K: np.ndarray, width: int, height: int) -> RenderOutput:
@@ -54,7 +56,7 @@ class Renderer:
         rot, origin = world_from_cam[:3, :3], world_from_cam[:3, 3]
         d_world = d_cam @ rot.T
         rays = np.concatenate([np.broadcast_to(origin, d_world.shape), d_world], -1).astype(np.float32)
-        hit = self._rs.cast_rays(o3d.core.Tensor(rays))
+        hit = self._rs.cast_rays(self._o3d.core.Tensor(rays))
         t = hit["t_hit"].numpy()
         gid = hit["geometry_ids"].numpy().astype(np.int64)
         normal = hit["primitive_normals"].numpy()

@@ -40,7 +40,7 @@ def plot_topdown(scene, out: Path) -> None:
     ax.set_aspect("equal")
     ax.autoscale_view()
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]")
-    ax.set_title(f"{scene.kind} scene, seed {scene.seed} ({scene.layout}, {len(scene.objects)} objects)")
+    ax.set_title(f"{scene.kind.value} scene, seed {scene.seed} ({scene.layout}, {len(scene.objects)} objects)")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     fig.savefig(out, metadata={"Software": None})

@@ -1,4 +1,5 @@
-"""Shared fixtures: tiny generated scenes (session scope) and the offline models, loaded once."""
+"""Shared fixtures: tiny generated scenes (session scope), the default scenes and their maps, and the offline
+models, each built or loaded once per test session."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+
+from ssrloc.compression import load_text_embedder  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -23,11 +26,12 @@ def small_replica(tmp_path_factory):
 
 def _default_scene_and_map(kind: str, tmp_path_factory):
     """The default scene of `kind` (seed 0), written once, and its sim/sim object map."""
-    from ssrloc import pipeline
+    from ssrloc.experiments.make_map import map_dataset
+    from ssrloc.experiments.make_scene import make_dataset
 
     out = tmp_path_factory.mktemp("scenes") / f"{kind}0"
-    pipeline.make_dataset(kind, 0, out)
-    omap, summary = pipeline.map_dataset(out, out.parent / f"{kind}0_map")
+    make_dataset(kind=kind, seed=0, out=out)
+    omap, summary = map_dataset(dataset=out, out=out.parent / f"{kind}0_map")
     return out, omap, summary
 
 
@@ -50,8 +54,6 @@ def llmzip():
 
 @pytest.fixture(scope="session")
 def embedder():
-    from ssrloc.compression import load_text_embedder
-
     return load_text_embedder()
 
 

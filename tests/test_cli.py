@@ -20,14 +20,17 @@ def test_cli_pipeline(tmp_path, capsys, small_replica):
     assert main(["compress", str(tmp_path / "map"), "--method", "pca-image", "--dims", "4,8", "--bits", "8",
                  "--out", str(tmp_path / "m.ssrz"), "--json"]) == 0
     c = _json(capsys)
-    assert c["method"] == "pca-image" and c["bytes_per_object"] == {"4": 4.0, "8": 8.0} and c["file_bytes"] > 0
+    assert c["method"] == "pca-image" and c["bytes_per_object"] == {"4": 4.0, "8": 8.0}
+    assert c["file_bytes"] == (tmp_path / "m.ssrz").stat().st_size
+    assert c["file_bytes_per_object"] == pytest.approx(c["file_bytes"] / s["objects"], abs=1e-3)
     assert main(["inspect", str(tmp_path / "m.ssrz"), "--json"]) == 0
     i = _json(capsys)
     assert i["ok"] and i["objects"] == s["objects"] and i["dims"] == 8
     assert main(["localize", str(data), "--map", str(tmp_path / "m.ssrz"), "--dims", "4", "--particles", "200",
                  "--traj-out", str(tmp_path / "t"), "--rrd", str(tmp_path / "r.rrd"), "--json"]) == 0
     loc = _json(capsys)
-    assert loc["frames"] == 5 and loc["dims"] == 4 and loc["ape_rmse_m"] >= 0
+    assert loc["frames"] == 5 and loc["dims"] == 4
+    assert 0 <= loc["ape_rmse_m"] < 1.0 and loc["mode"] == "tracking"  # a 5-frame track starting at the true pose
     assert (tmp_path / "t.est.tum").is_file() and (tmp_path / "t.gt.kitti").is_file() and (tmp_path / "r.rrd").is_file()
 
 
@@ -47,18 +50,19 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
 @pytest.mark.parametrize("argv,needle", [
     (["inspect", "/nonexistent.ssrz"], "file not found"),
     (["compress", "/nonexistent_map", "--method", "pca-image", "--dims", "4", "--out", "/tmp/x.ssrz"], "objects.json: missing"),
-    (["localize", "/nonexistent_ds", "--map", "/nonexistent.ssrz"], "file not found"),
+    (["localize", "/nonexistent_ds", "--map", "/nonexistent.ssrz"], "not found"),
 ])
 def test_cli_errors_are_one_line(argv, needle, capsys):
-    assert main(argv + ["--json"]) == 2
+    assert main(argv + ["--json"]) == 1
     cap = capsys.readouterr()
     assert needle in cap.err and len(cap.err.strip().splitlines()) == 1
     assert cap.out.strip() == ""
 
 
 def test_cli_bad_dims_and_corrupt_container(tmp_path, capsys):
-    assert main(["compress", str(tmp_path), "--method", "pca-image", "--dims", "a,b", "--out", str(tmp_path / "x")]) == 2
-    assert "--dims" in capsys.readouterr().err
-    (tmp_path / "bad.ssrz").write_bytes(b"SSRZ\x01\x00garbage")
-    assert main(["inspect", str(tmp_path / "bad.ssrz")]) == 2
+    with pytest.raises(SystemExit) as e:
+        main(["compress", str(tmp_path), "--method", "pca-image", "--dims", "a,b", "--out", str(tmp_path / "x")])
+    assert e.value.code == 2 and "--dims" in capsys.readouterr().err
+    (tmp_path / "bad.ssrz").write_bytes(b"SSRZ\x02\x00garbage")
+    assert main(["inspect", str(tmp_path / "bad.ssrz")]) == 1
     assert "bad.ssrz" in capsys.readouterr().err

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from ssrloc import ContainerError, UsageError
-from ssrloc.compression import build_container, decode_container, fit, from_bytes, retrieval_metrics
-from ssrloc.compression.container import Record, to_bytes
+from ssrloc.compression import METHODS, SSRConfig, load_text_codec, build_container, byte_stats, decode_container, fit, from_bytes, retrieval_metrics
+from ssrloc.compression.container import RECORD_OVERHEAD, to_bytes
 from ssrloc.compression.quantize import pack, unpack
 
 
@@ -94,11 +94,14 @@ def test_container_round_trip_exact_and_byte_accounting(method, dims, rng):
     dec = decode_container(cont)
     np.testing.assert_array_equal(dec.vectors, codec.decode_vectors(codec.encode_vectors(omap.features, None, c), c))
     np.testing.assert_allclose(dec.centroids, omap.centroids, atol=5e-4)
-    # reported bytes/object == payload bytes actually in the file
+    # reported bytes/object == payload bytes actually in the file; file bytes == the real size
     payload = sum(len(r.vector) + len(r.caption) for r in cont.records)
-    assert dec.bytes_per_object == payload / len(omap)
+    assert dec.bytes.payload_bytes == payload / len(omap)
+    assert dec.bytes.file_bytes == len(data)
+    assert dec.bytes.fixed_bytes + len(omap) * (RECORD_OVERHEAD + dec.bytes.payload_bytes) == len(data)
     assert len(cont.records[0].vector) == codec.vector_bytes(c)
-    assert data.count(cont.records[3].vector) >= 1
+    # each record stores exactly that object's encoded vector
+    assert cont.records[3].vector == codec.encode_vectors(omap.features[3:4], None, c)[0]
 
 
 def test_container_detects_every_corruption_and_truncation(rng):
@@ -129,28 +132,98 @@ def test_container_refuses_other_ssr_model_and_other_lm(rng, llmzip, embedder):
     b = fit("ssr", omap.features, emb, [4, 8], bits=8, seed=1)
     data = build_container(omap, a, 8, llmzip, embedder, emb)
     cont = from_bytes(data)
-    assert decode_container(cont, llmzip, embedder).captions == omap.captions
+    assert decode_container(cont, text_codec=llmzip, text_embedder=embedder).captions == omap.captions
     # SSR weights from another model under this header -> refused
     cont.params = b.params
     with pytest.raises(ContainerError, match="weights hash mismatch"):
-        decode_container(cont, llmzip, embedder)
+        decode_container(cont, text_codec=llmzip, text_embedder=embedder)
     other = load_text_codec("llmzip", context="Another instruction.\n")
     with pytest.raises(ContainerError, match="another LM, context or settings"):
-        decode_container(from_bytes(data), other, embedder)
+        decode_container(from_bytes(data), text_codec=other, text_embedder=embedder)
 
 
 @pytest.mark.parametrize("method,quality", [("jpeg", 50), ("jp2", 30)])
 def test_image_codec_baseline_reextracts_features(method, quality, small_replica, tmp_path):
     """Crops stored as JPEG / JPEG 2000; decoding re-extracts EfficientNet features from the decoded pixels."""
-    from ssrloc import pipeline
+    from ssrloc.experiments.compress import compress_map
+    from ssrloc.experiments.localize import decode_map
+    from ssrloc.experiments.make_map import map_dataset
 
     _, data = small_replica
-    omap, _ = pipeline.map_dataset(data, tmp_path / "m", features="efficientnet-lite0")
-    blob, info = pipeline.compress_map(tmp_path / "m", method, [quality], 8, None)
+    omap, _ = map_dataset(dataset=data, out=tmp_path / "m", features="efficientnet-lite0")
+    blob, info = compress_map(map_dir=tmp_path / "m", method=method, dims=[quality])
     cont = from_bytes(blob)
-    assert info["bytes_per_object"][quality] == np.mean([len(r.vector) for r in cont.records])
-    dec, _ = pipeline.decode_for(blob, None)
+    assert info.bytes_per_object[quality] == np.mean([len(r.vector) for r in cont.records])
+    dec = decode_map(cont)
+    assert dec.vectors is None and dec.match.shape == omap.features.shape
     cos = np.sum(dec.match * omap.features, axis=1)  # re-extracted vs fused multi-view features
     assert np.median(cos) > 0.6
     with pytest.raises(UsageError, match="pixel feature backend"):
-        pipeline.compress_map(None, method, [quality], 8, None, object_map=_objmap(np.random.default_rng(0)))
+        compress_map(object_map=_objmap(np.random.default_rng(0)), method=method, dims=[quality])
+
+
+def test_methods_declare_what_they_are():
+    flags = {n: (m.nested, m.uses_caption, m.needs_text, m.image) for n, m in METHODS.items()}
+    assert flags["full"] == (False, False, False, False)
+    assert flags["ssr"] == (True, True, True, False)
+    assert flags["pca-image"] == (True, False, False, False)
+    assert flags["pca-image+llmzip"] == (True, True, True, False)
+    assert flags["pca-text"] == (True, False, True, False)
+    assert flags["ae-image"] == (False, False, False, False)
+    assert flags["jpeg"][3] and flags["jp2"][3]
+
+
+def test_custom_text_weight_trains_and_matches_the_same_way(rng, embedder):
+    """SSRConfig.text_weight reaches the codec, the container header and the match vectors (it used to train
+    with the custom weight and match with the default 0.5)."""
+    import torch
+
+    from ssrloc.compression.methods import combine_image_text
+    from ssrloc.compression.ssr import student_vectors
+
+    feats, text, _ = _synthetic_map(rng, n=24)
+    codec = fit("ssr", feats, text, (4, 8), bits=32, ssr_cfg=SSRConfig(text_weight=0.25, epochs=5))
+    assert codec.text_weight == 0.25
+    m = codec.match_vectors(codec.project(feats, text, 8), text)
+    np.testing.assert_allclose(np.sum(m[:, 8:] ** 2, axis=1), 0.25, atol=1e-5)  # the caption's share
+    # the training student vector and the decoder's match vector are the same function
+    v = codec.project(feats, text, 8)
+    s = student_vectors(torch.from_numpy(v), torch.from_numpy(text), 8, 0.25).numpy()
+    np.testing.assert_allclose(s, combine_image_text(v, text, 0.25), atol=1e-6)
+    from ssrloc.mapping import MapObject, ObjectMap
+
+    objs = [MapObject(i + 1, f"chair {i}", np.zeros(3), np.ones(3), 3) for i in range(len(feats))]
+    raw = load_text_codec("raw")  # captions stored as UTF-8: the container logic is the same as with LLMZip
+    cont = from_bytes(build_container(ObjectMap(objs, feats, "sim", "sim"), codec, 8, raw, embedder, text))
+    assert cont.header["text_weight"] == 0.25 and cont.codec().text_weight == 0.25
+    dec = decode_container(cont, text_codec=raw, text_embedder=embedder)
+    np.testing.assert_allclose(np.sum(dec.match[:, 8:] ** 2, axis=1), 0.25, atol=1e-5)
+
+
+def test_seed_overrides_the_config_seed(rng):
+    feats, text, _ = _synthetic_map(rng, n=24)
+    cfg = SSRConfig(epochs=3, seed=5)
+    a, b, c = (fit("ssr", feats, text, (4,), ssr_cfg=cfg, seed=s) for s in (None, 5, 6))
+    assert a.weights_hash == b.weights_hash != c.weights_hash
+
+
+def test_truncated_container_equals_one_built_at_that_size(rng):
+    omap = _objmap(rng)
+    codec = fit("pca-image", omap.features, None, [4, 8, 16], bits=6)
+    cont = from_bytes(build_container(omap, codec, 16))
+    for c in (4, 8):
+        small = cont.truncated(c)
+        assert to_bytes(small.header, small.params, small.records) == build_container(omap, codec, c)
+        assert byte_stats(small).vector_bytes == (c * 6 + 7) // 8
+        np.testing.assert_array_equal(decode_container(cont, c).vectors, decode_container(small).vectors)
+    full = from_bytes(build_container(omap, fit("full", omap.features, None, [1]), omap.features.shape[1]))
+    with pytest.raises(UsageError, match="not nested"):
+        decode_container(full, 8)
+    with pytest.raises(UsageError, match="cannot decode 32"):
+        decode_container(cont, 32)
+
+
+def test_image_methods_have_no_vectors(rng):
+    codec = fit("jpeg", rng.standard_normal((3, 8)).astype(np.float32), None, [50])
+    with pytest.raises(UsageError, match="stores images"):
+        codec.decode_vectors([b"x"], 50)

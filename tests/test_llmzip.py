@@ -19,10 +19,10 @@ SPECIAL = ["", "a", " ", "\t", "  leading and trailing  ", "tabs\tinside\tthe\tt
 
 
 def _captions(n, seed=0):
+    from ssrloc.core.vocabulary import COLOURS, INDOOR_CLASSES, MATERIALS
     from ssrloc.mapping.captions import SimCaptioner
 
     rng = np.random.default_rng(seed)
-    from ssrloc.scenes.objects import COLOURS, INDOOR_CLASSES, MATERIALS, PATTERNS
 
     objs = [{"id": i + 1, "class": c, "colour": str(rng.choice(sorted(COLOURS))), "material": str(rng.choice(MATERIALS))}
             for i, c in enumerate(sorted(INDOOR_CLASSES))]

@@ -11,6 +11,7 @@ from ssrloc.mapping.segment import Detection
 
 
 def _obs(points, feature, frame=0, gt=1):
+    """A world-frame detection of `points` with `feature` (the mapper's input)."""
     mask = np.zeros((4, 4), bool); mask[0, 0] = True
     return Observation(frame, Detection(mask, (0, 0, 1, 1), gt), points, feature.astype(np.float32), len(points))
 
@@ -53,15 +54,15 @@ def test_two_identical_class_objects_side_by_side_stay_two(rng):
 
 def test_default_replica_mapping_quality(default_replica):
     _, omap, s = default_replica
-    assert s["recovered"] >= 0.90
-    assert s["spurious"] <= 0.10
-    assert s["median_centroid_error_m"] <= 0.10
+    assert s.recovered >= 0.90
+    assert s.spurious <= 0.10
+    assert s.median_centroid_error_m <= 0.10
 
 
 def test_default_kitti_mapping_quality(default_kitti):
     _, omap, s = default_kitti
-    assert s["recovered"] >= 0.85
-    assert s["median_centroid_error_m"] <= 0.5
+    assert s.recovered >= 0.85
+    assert s.median_centroid_error_m <= 0.5
 
 
 def test_objectmap_round_trip_and_bad_folders(default_replica, tmp_path):
@@ -73,14 +74,27 @@ def test_objectmap_round_trip_and_bad_folders(default_replica, tmp_path):
     (tmp_path / "m" / "features.safetensors").unlink()
     with pytest.raises(MapError, match="features.safetensors: missing"):
         ObjectMap.load(tmp_path / "m")
-    # mismatched rows
+    # features from another run (a mixed or half-written map) -> refused by checksum
     from safetensors.numpy import save_file
 
-    save_file({"features": omap.features[:-1]}, str(tmp_path / "m" / "features.safetensors"))
+    fpath, jpath = tmp_path / "m" / "features.safetensors", tmp_path / "m" / "objects.json"
+    save_file({"features": omap.features[:-1]}, str(fpath))
+    with pytest.raises(MapError, match="does not belong to objects.json"):
+        ObjectMap.load(tmp_path / "m")
+
+    def rehash():  # a consistent folder again, so the next check is reached
+        import hashlib
+
+        meta = json.loads(jpath.read_text())
+        meta["features_sha256"] = hashlib.sha256(fpath.read_bytes()).hexdigest()
+        jpath.write_text(json.dumps(meta))
+
+    rehash()
     with pytest.raises(MapError, match="feature rows for"):
         ObjectMap.load(tmp_path / "m")
     # dimension mismatch against objects.json
-    save_file({"features": np.zeros((len(omap), 7), np.float32)}, str(tmp_path / "m" / "features.safetensors"))
+    save_file({"features": np.zeros((len(omap), 7), np.float32)}, str(fpath))
+    rehash()
     with pytest.raises(MapError, match="feature dimension 7"):
         ObjectMap.load(tmp_path / "m")
 

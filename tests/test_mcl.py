@@ -3,18 +3,18 @@
 import numpy as np
 import pytest
 
-from ssrloc import pipeline
-from ssrloc.mcl import corrupt_observations, systematic_resample, trajectory_metrics
+from helpers import decoded_of, perceived_of
+from ssrloc.experiments.localize import Perceived, run_localization
+from ssrloc.experiments.settings import mcl_config
+from ssrloc.mapping import corrupt_observations
+from ssrloc.mcl import systematic_resample
 from ssrloc.mcl.metrics import ape_rmse
 
 
 @pytest.fixture(scope="module")
 def replica_full(default_replica):
     root, omap, _ = default_replica
-    data, _ = pipeline.compress_map(None, "full", [1], 32, None, object_map=omap)
-    decoded, _ = pipeline.decode_for(data, None)
-    ds, seq, obs, kitti = pipeline.observe(root, None, "sim", "sim", "gt", 0)
-    return seq, obs, decoded, kitti
+    return perceived_of(root), decoded_of(omap, "full", [1], 32)
 
 
 def test_systematic_resample_matches_filterpy(rng):
@@ -30,34 +30,30 @@ def test_systematic_resample_matches_filterpy(rng):
 
 
 def test_tracking_replica_full(replica_full):
-    seq, obs, decoded, kitti = replica_full
-    res = pipeline.run_localization(seq, obs, decoded, kitti, 2000, 0)
+    perceived, decoded = replica_full
+    res = run_localization(perceived, decoded, particles=2000, seed=0)
     assert res.metrics.ape_rmse_m <= 0.15
     assert res.metrics.success_rate >= 0.9
 
 
 def test_global_converges_replica(replica_full):
-    seq, obs, decoded, kitti = replica_full
-    res = pipeline.run_localization(seq, obs, decoded, kitti, 3000, 0, global_init=True)
+    perceived, decoded = replica_full
+    res = run_localization(perceived, decoded, particles=3000, seed=0, global_init=True)
     assert 0 <= res.metrics.convergence_frame <= 30
     assert np.linalg.norm(res.estimate[-10:, :3, 3] - res.ground_truth[-10:, :3, 3], axis=1).max() < 0.5
 
 
 def test_tracking_kitti_full(default_kitti):
     root, omap, _ = default_kitti
-    data, _ = pipeline.compress_map(None, "full", [1], 32, None, object_map=omap)
-    decoded, _ = pipeline.decode_for(data, None)
-    _, seq, obs, kitti = pipeline.observe(root, None, "sim", "sim", "gt", 0)
-    res = pipeline.run_localization(seq, obs, decoded, kitti, 2000, 0)
+    res = run_localization(perceived_of(root), decoded_of(omap, "full", [1], 32), particles=2000, seed=0)
     assert res.metrics.ape_rmse_m <= 1.5
 
 
 def test_kidnapped_robot_recovers(replica_full):
-    from ssrloc.geometry import make_pose, rot_z
     from ssrloc.mcl import localize
 
-    seq, obs, decoded, kitti = replica_full
-    codec, c = decoded.codec, decoded.dims
+    perceived, decoded = replica_full
+    seq, obs = perceived.sequence, perceived.observations
     ok = 0
     k = 30
     for s in range(20):
@@ -69,8 +65,8 @@ def test_kidnapped_robot_recovers(replica_full):
         sub = type(seq)(seq.name, seq.timestamps_s[idx], seq.world_from_cam[idx], seq.K, seq.width, seq.height,
                         seq.odom_prev_from_cur[idx].copy(), seq.load_frame)
         sub.odom_prev_from_cur[k] = np.eye(4)  # the jump is invisible to odometry
-        res = localize(sub, [obs[i] for i in idx], decoded, lambda f, e: codec.query(f, e, c),
-                       pipeline.mcl_config(False, 2000), np.random.default_rng(s))
+        res = localize(sub, [obs[i] for i in idx], decoded, decoded.query, mcl_config(perceived.profile, 2000),
+                       np.random.default_rng(s))
         err = np.linalg.norm(res.estimate[:, :3, 3] - res.ground_truth[:, :3, 3], axis=1)
         after = err[k:k + 30]
         if (after < 0.5).any() and err[-5:].max() < 0.5:
@@ -79,10 +75,11 @@ def test_kidnapped_robot_recovers(replica_full):
 
 
 def test_no_detections_and_outliers_do_not_crash(replica_full):
-    seq, obs, decoded, kitti = replica_full
-    bad = corrupt_observations(obs, 0.5, np.random.default_rng(0), drop_frames=0.2)
+    perceived, decoded = replica_full
+    bad = corrupt_observations(perceived.observations, 0.5, np.random.default_rng(0), drop_frames=0.2)
     assert sum(len(o) == 0 for o in bad) > 0
-    res = pipeline.run_localization(seq, bad, decoded, kitti, 2000, 0)
+    res = run_localization(Perceived(perceived.dataset, perceived.sequence, bad, perceived.profile), decoded,
+                           particles=2000, seed=0)
     assert np.isfinite(res.metrics.ape_rmse_m) and res.metrics.ape_rmse_m < 0.5
 
 
@@ -92,9 +89,9 @@ def test_ape_matches_evo_and_same_seed_same_bytes(replica_full, tmp_path):
 
     from ssrloc.mcl import write_trajectories
 
-    seq, obs, decoded, kitti = replica_full
-    a = pipeline.run_localization(seq, obs, decoded, kitti, 500, 3)
-    b = pipeline.run_localization(seq, obs, decoded, kitti, 500, 3)
+    perceived, decoded = replica_full
+    a = run_localization(perceived, decoded, particles=500, seed=3)
+    b = run_localization(perceived, decoded, particles=500, seed=3)
     pa, pb = write_trajectories(tmp_path / "a", a), write_trajectories(tmp_path / "b", b)
     assert [p.read_bytes() for p in pa] == [p.read_bytes() for p in pb]
     for fmt in ("tum", "kitti"):
@@ -114,9 +111,9 @@ def test_ape_matches_evo_and_same_seed_same_bytes(replica_full, tmp_path):
 def test_rrd_contains_entity_paths(replica_full, tmp_path):
     from ssrloc.mcl.viz import ENTITY_PATHS
 
-    seq, obs, decoded, kitti = replica_full
+    perceived, decoded = replica_full
     rrd = tmp_path / "run.rrd"
-    pipeline.run_localization(seq, obs, decoded, kitti, 300, 0, rrd=str(rrd))
+    run_localization(perceived, decoded, particles=300, seed=0, rrd=str(rrd))
     from rerun.chunk import RrdReader
 
     paths = {str(p) for p in RrdReader(str(rrd)).store().schema().entity_paths()}

@@ -13,7 +13,8 @@ localization worse fails CI:
 import numpy as np
 import pytest
 
-from ssrloc import pipeline
+from helpers import decoded_of, perceived_of
+from ssrloc.experiments.localize import run_localization
 
 BOUNDS = {
     ("replica", "full", None): 0.10,
@@ -26,8 +27,7 @@ BOUNDS = {
 @pytest.mark.parametrize("kind,method,dims", list(BOUNDS))
 def test_ape_regression(kind, method, dims, request):
     root, omap, _ = request.getfixturevalue(f"default_{kind}")
-    data, _ = pipeline.compress_map(None, method, [dims or 1], 8, None, object_map=omap)
-    decoded, _ = pipeline.decode_for(data, None)
-    _, seq, obs, kitti = pipeline.observe(root, None, "sim", "sim", "gt", 0)
-    apes = [pipeline.run_localization(seq, obs, decoded, kitti, 1000, s).metrics.ape_rmse_m for s in (0, 1)]
+    decoded = decoded_of(omap, method, [dims or 1])
+    perceived = perceived_of(root)
+    apes = [run_localization(perceived, decoded, particles=1000, seed=s).metrics.ape_rmse_m for s in (0, 1)]
     assert np.mean(apes) <= BOUNDS[(kind, method, dims)], apes

@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssrloc import DatasetError, UsageError
-from ssrloc.geometry import backproject, camera_pose, compose_yaw_tilt, invert, split_yaw_tilt, transform_points
+from ssrloc import DatasetError
+from ssrloc.core import formats as fmt
+from ssrloc.core.camera import REPLICA_DEPTH_SCALE, WORLD_FROM_KITTI
+from ssrloc.core.geometry import backproject, camera_pose, compose_yaw_tilt, invert, split_yaw_tilt, transform_points
 from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
-from ssrloc.scenes import formats as fmt
-from ssrloc.scenes.generate import WORLD_FROM_KITTI
 
 
 def _tree_hash(root: Path) -> str:
@@ -53,7 +53,7 @@ def test_write_read_round_trip(small_replica):
             f = seq[i]
             ref = r.render(trav.world_from_cam[i], scene.K, scene.width, scene.height)
             np.testing.assert_array_equal(f.instance_id, ref.instance_id)
-            assert np.abs(f.depth_m - ref.depth_m).max() <= 0.5 / fmt.REPLICA_DEPTH_SCALE + 1e-6
+            assert np.abs(f.depth_m - ref.depth_m).max() <= 0.5 / REPLICA_DEPTH_SCALE + 1e-6
             assert f.rgb.shape == (scene.height, scene.width, 3)
 
 
@@ -148,12 +148,17 @@ def test_missing_depth_file(small_replica, tmp_path):
 def test_unknown_kind_and_no_half_written_output(tmp_path, capsys):
     from ssrloc.cli import main
 
-    assert main(["scene", "--kind", "moon", "--seed", "0", "--out", str(tmp_path / "x")]) == 2
-    assert "--kind" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["scene", "--kind", "moon", "--seed", "0", "--out", str(tmp_path / "x")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--kind" in err and len(err.strip().splitlines()) == 1
     existing = tmp_path / "existing"
     existing.mkdir(); (existing / "keep.txt").write_text("mine")
     assert main(["scene", "--kind", "replica", "--seed", "0", "--out", str(existing)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
     assert (existing / "keep.txt").read_text() == "mine" and len(list(existing.iterdir())) == 1
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left beside it
 
 
 def test_scene_around_given_path(tmp_path):

@@ -31,4 +31,12 @@ class CodecError(SsrlocError):
 
 
 class ContainerError(SsrlocError):
-    """A `.ssrz` container is truncated, corrupted or made by an incompatible codec."""
+    """A `.ssrz` container or `.ssrc` codec file is truncated, corrupted or made by an incompatible codec."""
+
+
+class OutputError(SsrlocError):
+    """An output cannot be written: it exists (without --overwrite), it is an input, or the disk refused."""
+
+
+class ResultError(SsrlocError):
+    """A computation produced no usable result (an empty map, no detections, a NaN): never reported as success."""

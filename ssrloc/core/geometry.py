@@ -128,3 +128,9 @@ def rotation_angle(rot: np.ndarray) -> np.ndarray:
 def wrap_angle(a):
     """Wrap angles to (-pi, pi]."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def unit_rows(x: np.ndarray) -> np.ndarray:
+    """Rows (..., D) scaled to unit L2 norm (zero rows stay zero), as float32."""
+    x = np.asarray(x)
+    return (x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)).astype(np.float32)

@@ -1,0 +1,163 @@
+"""Perception, once for the mapper and the robot alike: frame -> detections -> points -> centroid -> feature.
+
+    percepts = perceive(frame, segmenter, features, cfg, rng)          # one frame
+    observations = perceive_sequence(seq, segmenter, features, captioner, cfg, rng)   # the robot's view
+
+Each detection's mask is back-projected with depth (within range), voxel-downsampled in the camera frame
+and denoised by keeping its largest connected component (DBSCAN with eps = one voxel diagonal); its
+centroid is the centre of the axis-aligned box of those points — the same rule the mapper applies to the
+fused object. Features are extracted only for the detections that survive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy import ndimage
+
+from ssrloc.core.geometry import backproject
+from ssrloc.core.types import Frame, FrameObservations, Sequence
+
+from .features import crop
+from .segment import Detection
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    voxel_m: float = 0.025
+    min_points: int = 20
+    max_depth_m: float = 8.0
+
+
+@dataclass
+class Percept:
+    """One processed detection. points_cam : (M, 3) metres, camera frame (voxelised, denoised);
+    centroid_cam : (3,) box centre of those points; feature : (D,) unit; crop : (h, w, 3) uint8 or None."""
+
+    frame_index: int
+    detection: Detection
+    points_cam: np.ndarray
+    centroid_cam: np.ndarray
+    feature: np.ndarray
+    crop_rgb: np.ndarray | None = None
+
+    @property
+    def area(self) -> int:
+        return self.detection.area
+
+
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    return np.floor(points / voxel).astype(np.int64)
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Mean point per occupied voxel: (N, 3) -> (M, 3), M <= N, ordered by voxel key (deterministic)."""
+    if len(points) == 0:
+        return points
+    keys = voxel_keys(points, voxel)
+    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    out = np.zeros((len(counts), 3))
+    np.add.at(out, inv, points)
+    return out / counts[:, None]
+
+
+def largest_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Keep the largest 26-connected voxel component of a downsampled cloud (DBSCAN, eps = voxel diagonal)."""
+    if len(points) < 2:
+        return points
+    keys = voxel_keys(points, voxel)
+    idx = keys - keys.min(0)
+    shape = idx.max(0) + 1
+    if np.prod(shape) > 30_000_000:  # absurdly spread detection: fall back to no denoising
+        return points
+    grid = np.zeros(shape, bool)
+    grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+    if n <= 1:
+        return points
+    lab = labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+    best = np.bincount(lab)[1:].argmax() + 1
+    return points[lab == best]
+
+
+def detection_points(frame: Frame, detection: Detection, cfg: PerceptionConfig) -> np.ndarray | None:
+    """Denoised camera-frame points of one detection, or None when too few survive."""
+    depth = np.where(frame.depth_m < cfg.max_depth_m, frame.depth_m, 0)
+    pts = backproject(depth, frame.K, detection.mask)
+    if len(pts) < cfg.min_points:
+        return None
+    pts = largest_cluster(voxel_downsample(pts, cfg.voxel_m), cfg.voxel_m)
+    if len(pts) < max(3, cfg.min_points // 4):
+        return None
+    return pts
+
+
+def box_centre(points: np.ndarray) -> np.ndarray:
+    return (points.min(0) + points.max(0)) / 2
+
+
+def perceive(frame: Frame, segmenter, feature_backend, cfg: PerceptionConfig, rng: np.random.Generator,
+             keep_crops: bool = False) -> list[Percept]:
+    """Segment one frame and turn every usable detection into a Percept (camera frame)."""
+    kept, points = [], []
+    for det in segmenter(frame):
+        pts = detection_points(frame, det, cfg)
+        if pts is not None:
+            kept.append(det)
+            points.append(pts)
+    feats = feature_backend.extract(frame, kept, rng) if kept else np.zeros((0, feature_backend.dim), np.float32)
+    return [Percept(frame.index, d, p, box_centre(p), f, crop(frame.rgb, d.bbox) if keep_crops else None)
+            for d, p, f in zip(kept, points, feats)]
+
+
+def perceive_sequence(sequence: Sequence, segmenter, feature_backend, captioner, cfg: PerceptionConfig,
+                      rng: np.random.Generator, embedder=None,
+                      progress: Callable[[int, int], None] | None = None) -> list[FrameObservations]:
+    """What the robot perceives in every frame of a traversal: centroids, features, captions (+ embeddings)."""
+    out = []
+    for i, frame in enumerate(sequence):
+        percepts = perceive(frame, segmenter, feature_backend, cfg, rng)
+        dets = [p.detection for p in percepts]
+        caps = captioner.caption(frame, dets, rng) if dets else []
+        feats = np.array([p.feature for p in percepts], np.float32).reshape(len(percepts), feature_backend.dim)
+        out.append(FrameObservations(np.array([p.centroid_cam for p in percepts], np.float64).reshape(-1, 3), feats,
+                                     caps, None, np.array([d.gt_id if d.gt_id is not None else -1 for d in dets], np.int64)))
+        if progress:
+            progress(i + 1, len(sequence))
+    if embedder is not None:
+        emb = embedder.embed([c for o in out for c in o.captions])
+        s = 0
+        for o in out:
+            o.caption_emb = emb[s:s + len(o)]
+            s += len(o)
+    return out
+
+
+def corrupt_observations(obs: list[FrameObservations], outlier_frac: float, rng: np.random.Generator,
+                         drop_frames: float = 0.0) -> list[FrameObservations]:
+    """Replace a share of detections by outliers (random feature, caption of another detection, random
+    position) and blank a share of frames (no detections). Returns new records."""
+    all_caps = [c for o in obs for c in o.captions] or [""]
+    flat_emb = [x.caption_emb for x in obs if len(x) and x.caption_emb is not None]
+    flat_emb = np.concatenate(flat_emb, 0) if flat_emb else None
+    out = []
+    for o in obs:
+        if rng.random() < drop_frames:
+            out.append(FrameObservations(np.zeros((0, 3)), o.features[:0], [],
+                                         None if o.caption_emb is None else o.caption_emb[:0], o.gt_ids[:0]))
+            continue
+        n_out = int(round(len(o) * outlier_frac / max(1e-9, 1 - outlier_frac))) if len(o) else 0
+        f = rng.standard_normal((n_out, o.features.shape[1])).astype(np.float32)
+        f /= np.linalg.norm(f, axis=1, keepdims=True)
+        pick = rng.integers(len(all_caps), size=n_out)
+        cents = np.column_stack([rng.uniform(-3, 3, n_out), rng.uniform(-1, 1, n_out), rng.uniform(0.5, 6, n_out)])
+        emb = o.caption_emb
+        if o.caption_emb is not None and flat_emb is not None:
+            emb = np.concatenate([o.caption_emb, flat_emb[rng.integers(len(flat_emb), size=n_out)]], 0)
+        out.append(FrameObservations(np.concatenate([o.centroids_cam, cents]), np.concatenate([o.features, f]),
+                                     o.captions + [all_caps[i] for i in pick], emb,
+                                     np.concatenate([o.gt_ids, -np.ones(n_out, np.int64)])))
+    return out

@@ -1,0 +1,104 @@
+"""`ssrloc compress` and `ssrloc inspect`: object map -> `.ssrz` container, and a container's summary."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ssrloc.compression import (build_container, byte_stats, fit, from_bytes, get_method, load_text_codec,
+                                load_text_embedder, read_container)
+from ssrloc.core.errors import ContainerError, ResultError, UsageError
+from ssrloc.core.io import check_output, write_bytes_atomic
+from ssrloc.core.types import Progress, progress_for
+from ssrloc.mapping import ObjectMap
+
+from .settings import DEFAULTS
+
+
+@dataclass
+class CompressSummary:
+    out: str | None
+    method: str
+    dims: list[int]  # fitted sizes (image methods: quality levels)
+    stored_dims: int
+    bits: int
+    objects: int
+    bytes_per_object: dict[int, float]  # size -> payload (vector + caption) bytes per object
+    vector_bytes: dict[int, float]
+    caption_bytes: float
+    file_bytes: int  # the container as written (at stored_dims)
+    file_bytes_per_object: float
+    record_overhead_bytes: int
+    fixed_bytes: int  # header + codec parameters + counts + checksum
+    train_s: float
+
+
+def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = None, method: str = DEFAULTS.method,
+                 dims: list[int] = list(DEFAULTS.dims), bits: int = DEFAULTS.bits, out: Path | None = None,
+                 seed: int = DEFAULTS.seed, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
+                 overwrite: bool = False, progress: Progress = None) -> tuple[bytes, CompressSummary]:
+    """Fit `method` on the map once for every size in `dims` and encode the map at the largest."""
+    m = get_method(method)
+    if not m.image and not m.nested and len(dims) > 1:
+        raise UsageError(f"--dims: {method} trains one model per size; give one size per container")
+    if m.image and len(dims) > 1:
+        raise UsageError(f"--quality: give one {method} quality per container")
+    if out is not None:
+        check_output(Path(out), what="--out", overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
+    omap = object_map if object_map is not None else ObjectMap.load(Path(map_dir))
+    if len(omap) == 0:
+        raise ResultError(f"{map_dir or 'the map'}: the object map has no objects; nothing to compress")
+    if m.image and omap.feature_backend == "sim":
+        raise UsageError(f"--method {method}: re-extracting features from decoded crops needs a pixel feature backend "
+                         "(map with --features efficientnet-lite0 or hf:<model>)")
+    if not m.image and m.name not in ("full", "pca-text") and max(dims) > omap.features.shape[1]:
+        raise UsageError(f"--dims: {max(dims)} is more than the map's feature dimension {omap.features.shape[1]}")
+    embedder = load_text_embedder(text_model) if m.needs_text else None
+    text_emb = embedder.embed(omap.captions) if embedder else None
+    codec = fit(method, omap.features, text_emb, dims, bits, seed=seed, progress=progress_for(progress, f"fit {method}"))
+    stored = max(codec.dims)
+    text_codec = load_text_codec("llmzip", lm=lm) if m.uses_caption else None
+    data = build_container(omap, codec, stored, text_codec, embedder, text_emb)
+    if out is not None:
+        write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
+    cont = from_bytes(data)
+    full = byte_stats(cont)
+    sizes = {int(c): byte_stats(cont.truncated(c)) for c in codec.dims} if m.nested else {stored: full}
+    return data, CompressSummary(
+        None if out is None else str(out), m.name, list(codec.dims), stored, codec.bits, len(omap),
+        {c: round(s.payload_bytes, 3) for c, s in sizes.items()}, {c: round(s.vector_bytes, 3) for c, s in sizes.items()},
+        round(full.caption_bytes, 3), full.file_bytes, round(full.file_bytes_per_object, 3), full.record_overhead_bytes,
+        full.fixed_bytes, round(codec.train_s, 3))
+
+
+@dataclass
+class InspectSummary:
+    ok: bool
+    path: str
+    method: str
+    objects: int
+    dims: int  # stored size
+    fitted_dims: list[int]
+    bits: int
+    bytes_per_object: float
+    vector_bytes: float
+    caption_bytes: float
+    file_bytes: int
+    file_bytes_per_object: float
+    record_overhead_bytes: int
+    fixed_bytes: int
+    weights_hash: str
+    text_codec: str | None
+    feature_backend: str
+
+
+def inspect_container(path: Path) -> InspectSummary:
+    """Validate a container exactly as decoding does (header, parameters, every record) and summarise it."""
+    c = read_container(Path(path))
+    if c.codec().weights_hash != c.header["weights_hash"]:
+        raise ContainerError(f"{path}: codec weights hash mismatch (the parameters do not belong to this header)")
+    s, h = byte_stats(c), c.header
+    return InspectSummary(True, str(path), h["method"], len(c.records), h["stored_dims"], h["dims"], h["bits"],
+                          round(s.payload_bytes, 3), round(s.vector_bytes, 3), round(s.caption_bytes, 3), s.file_bytes,
+                          round(s.file_bytes_per_object, 3), s.record_overhead_bytes, s.fixed_bytes,
+                          h["weights_hash"][:16], h["text_codec"], h["feature_backend"])

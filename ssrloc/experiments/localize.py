@@ -1,0 +1,166 @@
+"""`ssrloc localize`: decode a container, perceive a query traversal, run the particle filter."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ssrloc.compression import Container, DecodedMap, decode_captions, decode_container, load_text_codec, load_text_embedder, read_container
+from ssrloc.core.errors import ResultError, UsageError
+from ssrloc.core.io import atomic_output, check_output
+from ssrloc.core.profile import KindProfile, load_profile
+from ssrloc.core.types import FrameObservations, Progress, Sequence, progress_for
+from ssrloc.mapping import make_caption_backend, make_feature_backend, make_segmenter, perceive_sequence
+from ssrloc.mcl import LocalizationResult, localize, write_trajectories
+from ssrloc.mcl.viz import RerunLogger
+from ssrloc.scenes import Dataset, load_dataset
+
+from .settings import DEFAULTS, mcl_config, perception_config
+
+
+def check_particles(particles: int, what: str = "--particles") -> int:
+    if not isinstance(particles, int) or isinstance(particles, bool) or not 1 <= particles <= DEFAULTS.max_particles:
+        raise UsageError(f"{what}: must be an integer in 1..{DEFAULTS.max_particles} (the filter's working memory grows "
+                         f"with particles x observations x candidates), got {particles!r}")
+    return particles
+
+
+@dataclass
+class Perceived:
+    """A query traversal perceived once (detections, features, captions), reused by every run."""
+
+    dataset: Dataset
+    sequence: Sequence
+    observations: list[FrameObservations]
+    profile: KindProfile
+
+
+def open_query(dataset: Path, traversal: str | None, profile: Path | None = None) -> tuple[Dataset, Sequence, KindProfile]:
+    """Load the dataset and pick the query traversal (cheap: no model is loaded)."""
+    ds = load_dataset(Path(dataset))
+    seq = ds.traversal(traversal, "query")
+    return ds, seq, load_profile(ds.kind, profile)
+
+
+def perceive_query(ds: Dataset, seq: Sequence, prof: KindProfile, *, features: str = DEFAULTS.features,
+                   captions: str = DEFAULTS.captions, segmenter: str = DEFAULTS.segmenter, seed: int = DEFAULTS.seed,
+                   embedder=None, progress: Progress = None) -> Perceived:
+    obs = perceive_sequence(seq, make_segmenter(segmenter), make_feature_backend(features, ds.scene_json),
+                            make_caption_backend(captions, ds.scene_json), perception_config(prof),
+                            np.random.default_rng(seed + 1000), embedder=embedder, progress=progress_for(progress, "observe"))
+    if not any(len(o) for o in obs):
+        raise ResultError(f"{ds.root}: no detections in any frame of '{seq.name}' (check depth, intrinsics, segmenter)")
+    return Perceived(ds, seq, obs, prof)
+
+
+@dataclass
+class CaptionCache:
+    """Decoded captions by container caption identity: each container's captions are decoded once and reused
+    across dims, modes and seeds. `decodes` counts the real decodes."""
+
+    captions: dict[str, list[str]] = field(default_factory=dict)
+    decodes: int = 0
+
+    def get(self, container: Container, text_codec, name: str) -> list[str]:
+        key = container.caption_key()
+        if key not in self.captions:
+            self.captions[key] = decode_captions(container, text_codec, name)
+            self.decodes += 1
+        return self.captions[key]
+
+
+def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAULTS.lm,
+               text_model: str = DEFAULTS.text_model, cache: CaptionCache | None = None, name: str = "map") -> DecodedMap:
+    """Decode with the models the container needs (LLMZip + text embedder, a pixel backend), loaded once."""
+    m = container.method
+    text_codec = load_text_codec("llmzip", lm=lm) if m.uses_caption else None
+    embedder = load_text_embedder(text_model) if m.uses_caption else None
+    extractor = None
+    if m.image:
+        if container.header["feature_backend"] == "sim":
+            raise UsageError(f"{name}: {m.name} re-extracts features from pixels; map with --features "
+                             "efficientnet-lite0 or hf:<model> (the sim sensor model has no pixels to read)")
+        extractor = make_feature_backend(container.header["feature_backend"])
+    captions = (cache or CaptionCache()).get(container, text_codec, name) if m.uses_caption else None
+    return decode_container(container, dims, text_codec=text_codec, text_embedder=embedder, extractor=extractor,
+                            captions=captions, name=name)
+
+
+def run_localization(perceived: Perceived, decoded: DecodedMap, *, particles: int = DEFAULTS.particles,
+                     seed: int = DEFAULTS.seed, global_init: bool = False, rrd: str | None = None, spawn: bool = False,
+                     progress: Progress = None) -> LocalizationResult:
+    prof = perceived.profile
+    logger = RerunLogger(rrd, spawn) if (rrd or spawn) else None
+    return localize(perceived.sequence, perceived.observations, decoded, decoded.query,
+                    mcl_config(prof, check_particles(particles)), np.random.default_rng(seed), global_init=global_init,
+                    logger=logger, success_threshold_m=prof.eval.success_threshold_m,
+                    progress=progress_for(progress, "localize"))
+
+
+@dataclass
+class LocalizeSummary:
+    ape_rmse_m: float
+    rot_err_deg: float
+    success_rate: float
+    convergence_frame: int
+    frames: int
+    ms_per_update: float
+    method: str
+    dims: int
+    bytes_per_object: float
+    file_bytes_per_object: float
+    traversal: str
+    mode: str
+    note: str | None = None
+    trajectories: list[str] | None = None
+    rrd: str | None = None
+
+
+def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, particles: int = DEFAULTS.particles,
+                     features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
+                     segmenter: str = DEFAULTS.segmenter, traversal: str | None = None, seed: int = DEFAULTS.seed,
+                     global_init: bool = False, rrd: Path | None = None, spawn: bool = False,
+                     traj_out: Path | None = None, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
+                     profile: Path | None = None, overwrite: bool = False, progress: Progress = None) -> LocalizeSummary:
+    """Arguments, outputs and the dataset are validated before any model is loaded."""
+    check_particles(particles)
+    inputs = [Path(dataset), Path(map_path)]
+    if rrd is not None:
+        check_output(Path(rrd), what="--rrd", overwrite=overwrite, inputs=inputs)
+    traj_paths = [Path(f"{traj_out}.{t}.{f}") for t in ("est", "gt") for f in ("tum", "kitti")] if traj_out else []
+    for p in traj_paths:
+        check_output(p, what="--traj-out", overwrite=overwrite, inputs=inputs)
+    ds, seq, prof = open_query(Path(dataset), traversal, profile)
+    container = read_container(Path(map_path))
+    if dims is not None:
+        container.truncated(dims)  # validates --dims before the models load
+    decoded = decode_map(container, dims, lm=lm, text_model=text_model, name=str(map_path))
+    if len(decoded.ids) == 0:
+        raise ResultError(f"{map_path}: the container holds no objects; there is nothing to localize against")
+    embedder = load_text_embedder(text_model) if container.method.needs_text else None
+    perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter, seed=seed,
+                               embedder=embedder, progress=progress)
+    if rrd is not None:
+        with atomic_output(Path(rrd), what="--rrd", overwrite=overwrite, inputs=inputs) as tmp:
+            res = run_localization(perceived, decoded, particles=particles, seed=seed, global_init=global_init,
+                                   rrd=str(tmp), spawn=spawn, progress=progress)
+    else:
+        res = run_localization(perceived, decoded, particles=particles, seed=seed, global_init=global_init,
+                               spawn=spawn, progress=progress)
+    m = res.metrics
+    if not math.isfinite(m.ape_rmse_m):
+        raise ResultError(f"{map_path}: localization produced a non-finite estimate (APE {m.ape_rmse_m})")
+    written = None
+    if traj_out:
+        written = [str(p) for p in write_trajectories(Path(traj_out), res, overwrite=overwrite)]
+    out = LocalizeSummary(round(m.ape_rmse_m, 4), round(m.rot_err_deg, 3), round(m.success_rate, 4), m.convergence_frame,
+                          m.frames, round(res.ms_per_update, 3), decoded.codec.name, decoded.dims,
+                          round(decoded.bytes.payload_bytes, 3), round(decoded.bytes.file_bytes_per_object, 3), seq.name,
+                          "global" if global_init else "tracking", trajectories=written,
+                          rrd=None if rrd is None else str(rrd))
+    if len(ds.traversals) == 1:
+        out.note = "the dataset has one traversal: the query is the same frames as the map"
+    return out
