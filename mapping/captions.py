@@ -15,7 +15,7 @@ import numpy as np
 
 from ssrloc.core.errors import BackendError, UsageError
 from ssrloc.core.types import Frame, SceneKind
-from ssrloc.core.vocabulary import COLOURS
+from ssrloc.core.vocabulary import COLOURS, CONFUSABLE
 
 from .features import crop
 from .segment import Detection
@@ -43,13 +43,32 @@ STATE = ["clean", "well kept", "slightly worn", "new"]
 
 @dataclass(frozen=True)
 class SimCaptionConfig:
-    wrong_colour: float = 0.08
-    missing_attribute: float = 0.15
+    """Error rates of the simulated VLM; each grows with what makes a view hard (far, small, cut off)."""
+
+    wrong_colour: float = 0.05  # + far_colour at 6 m and beyond (colour under poor light / low resolution)
+    far_colour: float = 0.15
+    confuse_class: float = 0.04  # a look-alike class (CONFUSABLE), + small_confuse for small masks
+    small_confuse: float = 0.15
+    missing_attribute: float = 0.12  # + cut_missing when the object is cut off by the image border
+    cut_missing: float = 0.35
     synonym: float = 0.25
 
 
+@dataclass(frozen=True)
+class View:
+    """What a captioner knows of one view of an object."""
+
+    gt_id: int | None  # None: a simulated false positive
+    area: int
+    distance_m: float
+    cut: bool  # touches the image border
+    crop: np.ndarray | None = None
+
+
 class SimCaptioner:
-    """Simulated VLM over the scene's ground-truth attributes."""
+    """Simulated VLM over the scene's ground-truth attributes, describing what each view shows: colour
+    errors grow with distance, look-alike classes get confused in small views, attributes go missing when
+    the object is cut off. Two short lines, as the paper's prompt asks."""
 
     name = "sim"
 
@@ -60,17 +79,25 @@ class SimCaptioner:
         self._objs = {int(o["id"]): o for o in scene_json["objects"]}
         self._place = "street" if SceneKind(scene_json["kind"]).outdoor else "room"
         self._colours = sorted(COLOURS)
+        self._classes = sorted({o["class"] for o in scene_json["objects"]}) or ["object"]
 
-    def caption_object(self, gt_id: int, rng: np.random.Generator) -> str:
-        o = self._objs[gt_id]
-        noun = o["class"]
-        if rng.random() < self.cfg.synonym:
-            noun = SYNONYMS[noun][int(rng.integers(len(SYNONYMS[noun])))]
+    def caption_view(self, view: View, rng: np.random.Generator) -> str:
+        c = self.cfg
+        if view.gt_id is None:  # a false positive: a vague description of some background
+            o = {"class": self._classes[int(rng.integers(len(self._classes)))],
+                 "colour": self._colours[int(rng.integers(len(self._colours)))], "material": "plastic"}
+        else:
+            o = self._objs[view.gt_id]
+        small = view.area < 600
+        cls = o["class"]
+        if CONFUSABLE.get(cls) and rng.random() < c.confuse_class + (c.small_confuse if small else 0.0):
+            cls = CONFUSABLE[cls][int(rng.integers(len(CONFUSABLE[cls])))]
+        noun = SYNONYMS[cls][int(rng.integers(len(SYNONYMS[cls])))] if rng.random() < c.synonym else cls
         colour = o["colour"]
-        if rng.random() < self.cfg.wrong_colour:
+        if rng.random() < c.wrong_colour + c.far_colour * min(1.0, view.distance_m / 6.0):
             colour = self._colours[int(rng.integers(len(self._colours)))]
         mat = MATERIAL_ADJ[o["material"]]
-        drop = rng.random() < self.cfg.missing_attribute
+        drop = rng.random() < c.missing_attribute + (c.cut_missing if view.cut else 0.0)
         form = int(rng.integers(3))
         if drop:
             first = f"A {colour} {noun}." if rng.random() < 0.5 else f"A {mat} {noun}."
@@ -85,10 +112,21 @@ class SimCaptioner:
                              state=STATE[int(rng.integers(len(STATE)))])
         return f"{first}\n{second}"
 
+    def caption_views(self, views: list[View], rng: np.random.Generator) -> list[str]:
+        return [self.caption_view(v, rng) for v in views]
+
     def caption(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> list[str]:
-        if any(d.gt_id is None or d.gt_id not in self._objs for d in detections):
-            raise UsageError("--captions sim needs ground-truth instance ids (--segmenter gt)")
-        return [self.caption_object(d.gt_id, rng) for d in detections]
+        views = []
+        for d in detections:
+            if not d.spurious and (d.gt_id is None or d.gt_id not in self._objs):
+                raise UsageError("--captions sim needs ground-truth instance ids (--segmenter sim or gt)")
+            centroid = np.asarray(self._objs[d.gt_id]["centroid"]) if not d.spurious else frame.world_from_cam[:3, 3]
+            r0, c0, r1, c1 = d.bbox
+            h, w = d.mask.shape
+            views.append(View(None if d.spurious else d.gt_id, d.area,
+                              float(np.linalg.norm(centroid - frame.world_from_cam[:3, 3])),
+                              r0 == 0 or c0 == 0 or r1 == h or c1 == w))
+        return self.caption_views(views, rng)
 
 
 class HFCaptioner:
@@ -97,9 +135,8 @@ class HFCaptioner:
     def __init__(self, model_id: str, prompt: str = DEFAULT_PROMPT, max_new_tokens: int = 40):
         try:
             import torch
-            from transformers import AutoModelForImageTextToText, AutoProcessor, VisionEncoderDecoderModel, AutoConfig
-
-            from transformers import AutoImageProcessor, AutoTokenizer
+            from transformers import (AutoConfig, AutoImageProcessor, AutoModelForImageTextToText, AutoProcessor,
+                                      AutoTokenizer, VisionEncoderDecoderModel)
 
             cfg = AutoConfig.from_pretrained(model_id, local_files_only=True)
             if cfg.model_type == "vision-encoder-decoder":
@@ -113,6 +150,9 @@ class HFCaptioner:
             raise BackendError(f"--captions hf:{model_id}: cannot load offline ({type(e).__name__}: {str(e)[:200]})") from None
         self.torch, self.prompt, self.max_new_tokens, self.name = torch, prompt, max_new_tokens, f"hf:{model_id}"
         self._encoder_decoder = cfg.model_type == "vision-encoder-decoder"
+
+    def caption_views(self, views: list[View], rng: np.random.Generator) -> list[str]:
+        return self.caption_crops([v.crop for v in views if v.crop is not None])
 
     def caption_crops(self, crops: list[np.ndarray]) -> list[str]:
         if not crops:

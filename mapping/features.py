@@ -35,17 +35,50 @@ def crop(rgb: np.ndarray, bbox: tuple[int, int, int, int], pad: float = 0.1) -> 
 
 @dataclass(frozen=True)
 class SimFeatureConfig:
+    """Weights of the sim sensor's parts (norms of each term before normalisation). Calibrated against
+    efficientnet-lite0 on rendered scenes (benchmarks/calibrate_sensor.py, docs/sensor_calibration.md)."""
+
     dim: int = SIM_DIM
+    w_common: float = 2.0  # what every object crop shares (CNN features are far from orthogonal)
     w_class: float = 1.0
-    w_colour: float = 0.7
-    w_material: float = 0.5
-    w_instance: float = 1.0
-    noise: float = 0.25  # per-view noise norm, grows with distance and small masks
+    w_colour: float = 0.6
+    w_material: float = 0.35
+    w_instance: float = 0.35  # identity within a look-alike group: a small signal
+    w_view: float = 1.0  # viewpoint: a class-specific response in a shared high-variance subspace
+    w_scale: float = 0.35  # apparent size (distance)
+    w_occlusion: float = 0.5  # cut-off or partial masks
+    w_context: float = 0.5  # what is behind the object: a smooth function of where the camera stands
+    noise: float = 0.5  # white noise, grows with distance and small masks
+    nuisance_dims: int = 24
+    context_dims: int = 16
+
+
+def view_geometry(frame: Frame, det: Detection, centroid: np.ndarray, yaw: float) -> tuple[float, float, float, float]:
+    """(azimuth of the camera around the object in the object's frame, distance m, visible fraction proxy,
+    cut off by the image border 0/1) of one detection."""
+    cam = frame.world_from_cam[:3, 3]
+    rel = cam - centroid
+    az = float(np.arctan2(rel[1], rel[0]) - yaw)
+    r0, c0, r1, c1 = det.bbox
+    h, w = det.mask.shape
+    cut = float(r0 == 0 or c0 == 0 or r1 == h or c1 == w)
+    fill = det.area / max((r1 - r0) * (c1 - c0), 1)  # masks eroded, split or occluded fill their box less
+    return az, float(np.linalg.norm(rel)), fill, cut
 
 
 class SimFeatures:
-    """Sensor model: f = normalise(w_c e_class + w_col e_colour + w_m e_material + w_i (P latent + e_pattern) + n),
-    n ~ N(0, sigma^2 I / D) with sigma = noise * (1 + distance / 4) * (1 + 400 / area)^0.5 (view-dependent)."""
+    """A sensor model that behaves like a CNN's global feature of an object crop:
+
+        f = n( w_0 e_0 + w_c e_class + w_col e_colour + w_m e_material + w_i n(P latent + e_pattern + S size)
+               + w_v U M_class h(α) + w_s log(d/2) U m_s + w_o (cut + 1 - fill) U m_o
+               + w_ctx V φ(camera) + ε ),   ε ~ N(0, σ² I / D),  σ = noise (1 + d/4) (1 + 400/area)^½
+
+    e_*: fixed unit vectors per name; P, S: fixed projections of the hidden latent and the size; h(α):
+    three harmonics of the camera's azimuth α around the object, through a class-specific matrix M_class
+    into a shared K-dim nuisance subspace U (viewpoint, scale and occlusion live there, as the high-variance
+    directions of real CNN features do); φ: random Fourier features of the camera position and heading
+    (background context) into another subspace V. Class and colour dominate the structure; identity within a
+    look-alike group is the small w_i part. Simulated false positives get a clutter feature."""
 
     name = "sim"
 
@@ -53,42 +86,80 @@ class SimFeatures:
         if scene_json is None:
             raise UsageError("--features sim needs a simulated dataset (a scene.json of ground-truth objects)")
         self.cfg, self.dim = cfg, cfg.dim
-        tab = _sim_tables(cfg.dim)
-        self._clean = {}
+        self.tab = tab = _sim_tables(cfg)
+        self._clean, self._obj = {}, {}
         for o in scene_json["objects"]:
-            inst = tab["instance"] @ np.asarray(o["latent"]) + 0.5 * tab["pattern"][o["pattern"]]
-            inst = inst / np.linalg.norm(inst)
-            f = (cfg.w_class * tab["class"][o["class"]] + cfg.w_colour * tab["colour"][o["colour"]]
-                 + cfg.w_material * tab["material"][o["material"]] + cfg.w_instance * inst)
+            size = np.log(np.maximum(np.asarray(o["extent"], float), 0.05))
+            inst = tab["instance"] @ np.asarray(o["latent"]) + 0.5 * tab["pattern"][o["pattern"]] + tab["size"] @ size
+            f = (cfg.w_common * tab["common"] + cfg.w_class * tab["class"][o["class"]] + cfg.w_colour * tab["colour"][o["colour"]]
+                 + cfg.w_material * tab["material"][o["material"]] + cfg.w_instance * unit_rows(inst).astype(np.float64))
             self._clean[int(o["id"])] = f.astype(np.float64)
-        self._centroid = {int(o["id"]): np.asarray(o["centroid"]) for o in scene_json["objects"]}
+            self._obj[int(o["id"])] = (np.asarray(o["centroid"], float), float(o["yaw"]), o["class"])
 
     def clean_feature(self, gt_id: int) -> np.ndarray:
         return unit_rows(self._clean[gt_id])
 
+    def _nuisance(self, cls: str, az: float, dist: float, fill: float, cut: float, cam: np.ndarray) -> np.ndarray:
+        c, t = self.cfg, self.tab
+        h = np.array([np.cos(az), np.sin(az), np.cos(2 * az), np.sin(2 * az), np.cos(3 * az), np.sin(3 * az)]) / np.sqrt(3)
+        k = c.w_view * (t["view"][cls] @ h) + c.w_scale * np.log(max(dist, 0.3) / 2.0) * t["scale"] \
+            + c.w_occlusion * (cut + 1.0 - fill) * t["occlusion"]
+        phi = np.cos(t["ctx_freq"] @ cam + t["ctx_phase"]) * np.sqrt(2.0 / len(t["ctx_phase"]))
+        return t["nuisance"] @ k + c.w_context * (t["context"] @ phi)
+
     def extract(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> np.ndarray:
         out = np.zeros((len(detections), self.dim), np.float32)
-        cam = frame.world_from_cam[:3, 3]
+        yaw_cam = float(np.arctan2(frame.world_from_cam[1, 2], frame.world_from_cam[0, 2]))
+        cam = np.array([*frame.world_from_cam[:2, 3], np.cos(yaw_cam), np.sin(yaw_cam)])
         for k, d in enumerate(detections):
-            if d.gt_id is None or d.gt_id not in self._clean:
-                raise UsageError("--features sim needs ground-truth instance ids (--segmenter gt)")
-            dist = float(np.linalg.norm(self._centroid[d.gt_id] - cam))
+            if d.spurious:
+                base = self._clutter(rng)
+                cls, centroid, yaw = self.tab["classes"][int(rng.integers(len(self.tab["classes"])))], None, 0.0
+            elif d.gt_id is None or d.gt_id not in self._clean:
+                raise UsageError("--features sim needs ground-truth instance ids (--segmenter sim or gt)")
+            else:
+                base = self._clean[d.gt_id]
+                centroid, yaw, cls = self._obj[d.gt_id]
+            if centroid is None:
+                centroid = frame.world_from_cam[:3, 3] + 3.0 * frame.world_from_cam[:3, 2]
+            az, dist, fill, cut = view_geometry(frame, d, centroid, yaw)
             sigma = self.cfg.noise * (1 + dist / 4) * np.sqrt(1 + 400 / max(d.area, 1))
-            f = self._clean[d.gt_id] + sigma * np.linalg.norm(self._clean[d.gt_id]) * rng.standard_normal(self.dim) / np.sqrt(self.dim)
+            f = base + self._nuisance(cls, az, dist, fill, cut, cam) + sigma * rng.standard_normal(self.dim) / np.sqrt(self.dim)
             out[k] = unit_rows(f)
         return out
 
+    def _clutter(self, rng: np.random.Generator) -> np.ndarray:
+        """What a false positive looks like: part of the background, near no class in particular."""
+        t, c = self.tab, self.cfg
+        a, b = rng.choice(len(t["classes"]), 2, replace=False)
+        mix = 0.5 * (t["class"][t["classes"][a]] + t["class"][t["classes"][b]])
+        colour = t["colour"][sorted(COLOURS)[int(rng.integers(len(COLOURS)))]]
+        return c.w_common * t["common"] + c.w_class * mix + c.w_colour * colour
 
-def _sim_tables(dim: int) -> dict:
-    """Fixed embeddings of every class / colour / material / pattern name, and the instance projection."""
+
+def _sim_tables(cfg: SimFeatureConfig) -> dict:
+    """Fixed embeddings of every class / colour / material / pattern name, the instance and size projections,
+    the nuisance and context subspaces (orthonormal) and each class's viewpoint response."""
+    dim = cfg.dim
     basis = np.random.default_rng(SIM_FEATURE_SEED)
     classes = ALL_CLASSES
+    q, _ = np.linalg.qr(basis.standard_normal((dim, cfg.nuisance_dims + cfg.context_dims)))
+    k = cfg.nuisance_dims
     return {
-        "class": {c: unit_rows(basis.standard_normal(dim)) for c in classes},
-        "colour": {c: unit_rows(basis.standard_normal(dim)) for c in sorted(COLOURS)},
-        "material": {m: unit_rows(basis.standard_normal(dim)) for m in MATERIALS},
-        "pattern": {p: unit_rows(basis.standard_normal(dim)) for p in PATTERNS},
+        "classes": classes,
+        "common": unit_rows(basis.standard_normal(dim)).astype(np.float64),
+        "class": {c: unit_rows(basis.standard_normal(dim)).astype(np.float64) for c in classes},
+        "colour": {c: unit_rows(basis.standard_normal(dim)).astype(np.float64) for c in sorted(COLOURS)},
+        "material": {m: unit_rows(basis.standard_normal(dim)).astype(np.float64) for m in MATERIALS},
+        "pattern": {p: unit_rows(basis.standard_normal(dim)).astype(np.float64) for p in PATTERNS},
         "instance": basis.standard_normal((dim, LATENT_DIM)) / np.sqrt(LATENT_DIM),
+        "size": basis.standard_normal((dim, 3)) / np.sqrt(3),
+        "nuisance": q[:, :k], "context": q[:, k:],
+        "view": {c: basis.standard_normal((k, 6)) / np.sqrt(k) for c in classes},
+        "scale": unit_rows(basis.standard_normal(k)).astype(np.float64),
+        "occlusion": unit_rows(basis.standard_normal(k)).astype(np.float64),
+        "ctx_freq": basis.standard_normal((cfg.context_dims, 4)) * np.array([0.5, 0.5, 1.0, 1.0]),
+        "ctx_phase": basis.uniform(0, 2 * np.pi, cfg.context_dims),
     }
 
 

@@ -21,19 +21,21 @@ from scipy.spatial import cKDTree
 from ssrloc.core.geometry import transform_points
 from ssrloc.core.types import Sequence
 
-from .captions import unify_captions
+from .captions import View, unify_captions
 from .objectmap import MapObject, ObjectMap
-from .perception import Percept, PerceptionConfig, perceive, voxel_downsample
+from .perception import Percept, PerceptionConfig, perceive, robust_box, voxel_downsample
 from .segment import Detection
 
 
 @dataclass(frozen=True)
 class MapperConfig:
     voxel_m: float = 0.025
+    overlap_m: float = 0.05  # a point overlaps an object within this distance of its points (~2 voxels: depth noise)
     sim_threshold: float = 1.2  # ConceptGraphs: spatial overlap + visual similarity > 1.2
     merge_every: int = 20
-    merge_overlap: float = 0.6
-    merge_visual: float = 0.8
+    merge_overlap: float = 0.6  # merge when the smaller's points overlap the other's this much
+    merge_iou: float = 0.4  # ... or their boxes overlap this much (IoU)
+    merge_visual: float = 0.7  # and their features agree (ConceptGraphs: 0.7)
     min_detections: int = 3
     max_points: int = 6000
     caption_views: int = 3
@@ -49,15 +51,23 @@ class Observation:
     feature: np.ndarray
     area: int
     crop_rgb: np.ndarray | None = None
+    distance_m: float = 0.0
 
     @property
     def box(self) -> np.ndarray:
-        return np.stack([self.points_world.min(0), self.points_world.max(0)])
+        return robust_box(self.points_world)
+
+    @property
+    def view(self) -> View:
+        r0, c0, r1, c1 = self.detection.bbox
+        h, w = self.detection.mask.shape
+        gt = None if self.detection.spurious else self.detection.gt_id
+        return View(gt, self.area, self.distance_m, r0 == 0 or c0 == 0 or r1 == h or c1 == w, self.crop_rgb)
 
     @staticmethod
     def from_percept(p: Percept, world_from_cam: np.ndarray) -> "Observation":
         return Observation(p.frame_index, p.detection, transform_points(world_from_cam, p.points_cam), p.feature,
-                           p.area, p.crop_rgb)
+                           p.area, p.crop_rgb, float(np.linalg.norm(p.centroid_cam)))
 
 
 @dataclass
@@ -66,16 +76,16 @@ class _Object:
     feature_sum: np.ndarray
     n: int
     gt_ids: Counter
-    views: list  # (area, frame_index, gt_id, crop) best views, largest first
+    views: list  # (area, frame_index, View) best views, largest first
     _tree: cKDTree | None = field(default=None, repr=False)
+    box: np.ndarray | None = field(default=None, repr=False)  # (2, 3) min/max of points, kept up to date
+
+    def __post_init__(self):
+        self.box = robust_box(self.points)
 
     @property
     def feature(self) -> np.ndarray:
         return self.feature_sum / max(np.linalg.norm(self.feature_sum), 1e-12)
-
-    @property
-    def box(self) -> np.ndarray:
-        return np.stack([self.points.min(0), self.points.max(0)])
 
     @property
     def tree(self) -> cKDTree:
@@ -90,8 +100,19 @@ def spatial_overlap(points: np.ndarray, obj: _Object, voxel: float) -> float:
     return float(np.isfinite(d).mean())
 
 
-def _boxes_intersect(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
-    return bool(np.all(a[0] - margin <= b[1]) and np.all(b[0] - margin <= a[1]))
+def box_iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """3D IoU of one (2, 3) box with (n, 2, 3) boxes -> (n,)."""
+    lo, hi = np.maximum(box[0], boxes[:, 0]), np.minimum(box[1], boxes[:, 1])
+    inter = np.prod(np.clip(hi - lo, 0, None), axis=1)
+    vol = lambda b: np.prod(np.clip(b[..., 1, :] - b[..., 0, :], 1e-9, None), axis=-1)  # noqa: E731
+    return inter / (vol(box) + vol(boxes) - inter)
+
+
+def _intersecting(box: np.ndarray, boxes: np.ndarray, margin: float) -> np.ndarray:
+    """box (2, 3) against boxes (n, 2, 3) -> (n,) bool: the boxes overlap (grown by margin)."""
+    if len(boxes) == 0:
+        return np.zeros(0, bool)
+    return np.all(box[0] - margin <= boxes[:, 1], axis=1) & np.all(boxes[:, 0] - margin <= box[1], axis=1)
 
 
 class ObjectMapper:
@@ -104,7 +125,7 @@ class ObjectMapper:
 
     def _new(self, ob: Observation) -> _Object:
         return _Object(ob.points_world, ob.feature.astype(np.float64), 1, Counter([ob.detection.gt_id]),
-                       [(ob.area, ob.frame_index, ob.detection.gt_id, ob.crop_rgb)])
+                       [(ob.area, ob.frame_index, ob.view)])
 
     def _fuse(self, obj: _Object, ob: Observation) -> None:
         self._absorb(obj, self._new(ob))
@@ -116,6 +137,7 @@ class ObjectMapper:
         a.gt_ids += b.gt_ids
         a.points = self._cap(voxel_downsample(np.vstack([a.points, b.points]), self.cfg.voxel_m))
         a._tree = None
+        a.box = robust_box(a.points)
         a.views = sorted(a.views + b.views, key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
 
     def _cap(self, pts: np.ndarray) -> np.ndarray:
@@ -123,20 +145,27 @@ class ObjectMapper:
             return pts
         return pts[np.linspace(0, len(pts) - 1, self.cfg.max_points).astype(int)]
 
-    def association_scores(self, ob: Observation) -> np.ndarray:
+    def _boxes(self) -> np.ndarray:
+        return np.array([o.box for o in self.objects]).reshape(-1, 2, 3)
+
+    def association_scores(self, ob: Observation, boxes: np.ndarray | None = None) -> np.ndarray:
         """(n_objects,) spatial overlap + visual cosine similarity; -inf where boxes do not intersect."""
-        scores = np.full(len(self.objects), -np.inf)
+        boxes = self._boxes() if boxes is None else boxes
+        scores = np.full(len(boxes), -np.inf)
         box = ob.box
-        for j, obj in enumerate(self.objects):
-            if _boxes_intersect(box, obj.box, self.cfg.voxel_m):
-                scores[j] = spatial_overlap(ob.points_world, obj, self.cfg.voxel_m) + float(obj.feature @ ob.feature)
+        near = np.flatnonzero(_intersecting(box, boxes, self.cfg.overlap_m))
+        iou = box_iou(box, boxes[near]) if len(near) else np.zeros(0)
+        for j, b_iou in zip(near, iou):
+            obj = self.objects[j]
+            spatial = max(spatial_overlap(ob.points_world, obj, self.cfg.overlap_m), float(b_iou))
+            scores[j] = spatial + float(obj.feature @ ob.feature)
         return scores
 
     def add(self, observations: list[Observation]) -> None:
         # ConceptGraphs: score every detection against the map as it was before this frame
-        n_before = len(self.objects)
+        boxes = self._boxes()  # the map as it was before this frame
         for ob in observations:
-            scores = self.association_scores(ob)[:n_before]
+            scores = self.association_scores(ob, boxes)
             j = int(np.argmax(scores)) if len(scores) else -1
             if j >= 0 and scores[j] > self.cfg.sim_threshold:
                 self._fuse(self.objects[j], ob)
@@ -147,45 +176,44 @@ class ObjectMapper:
             self.merge_overlapping()
 
     def merge_overlapping(self) -> None:
-        """Merge pairs that overlap strongly (either direction) and agree in visual feature."""
-        merged = True
-        while merged:
-            merged = False
+        """Merge pairs that overlap strongly (either direction) and agree in visual feature, in passes over
+        the box-intersecting pairs (lowest index first) until a pass merges nothing."""
+        while True:
+            boxes = self._boxes()
+            merged_into: dict[int, int] = {}
             for i in range(len(self.objects)):
-                for j in range(i + 1, len(self.objects)):
-                    a, b = self.objects[i], self.objects[j]
-                    if not _boxes_intersect(a.box, b.box, self.cfg.voxel_m):
+                if i in merged_into:
+                    continue
+                for j in np.flatnonzero(_intersecting(boxes[i], boxes, self.cfg.overlap_m)):
+                    j = int(j)
+                    if j <= i or j in merged_into:
                         continue
+                    a, b = self.objects[i], self.objects[j]
                     if float(a.feature @ b.feature) < self.cfg.merge_visual:
                         continue
                     small, big = (a, b) if len(a.points) <= len(b.points) else (b, a)
-                    if spatial_overlap(small.points, big, self.cfg.voxel_m) < self.cfg.merge_overlap:
+                    if spatial_overlap(small.points, big, self.cfg.overlap_m) < self.cfg.merge_overlap \
+                            and float(box_iou(boxes[i], boxes[j:j + 1])[0]) < self.cfg.merge_iou:
                         continue
                     self._absorb(a, b)
-                    del self.objects[j]
-                    merged = True
-                    break
-                if merged:
-                    break
+                    merged_into[j] = i
+                    boxes[i] = a.box
+            if not merged_into:
+                return
+            self.objects = [o for k, o in enumerate(self.objects) if k not in merged_into]
 
     def finish(self, captioner, rng: np.random.Generator, feature_backend: str, source: str = "") -> ObjectMap:
         self.merge_overlapping()
         kept = [o for o in self.objects if o.n >= self.cfg.min_detections]
         objs, feats = [], []
         for k, o in enumerate(kept):
-            caption = unify_captions(_caption_views(captioner, o.views, rng))
+            caption = unify_captions(captioner.caption_views([v[2] for v in o.views], rng))
             lo, hi = o.box
             gt = o.gt_ids.most_common(1)[0][0]
-            objs.append(MapObject(k + 1, caption, (lo + hi) / 2, hi - lo, o.n, gt, o.points, o.views[0][3]))
+            objs.append(MapObject(k + 1, caption, (lo + hi) / 2, hi - lo, o.n, gt, o.points, o.views[0][2].crop))
             feats.append(o.feature)
         features = np.asarray(feats, np.float32).reshape(len(objs), -1) if feats else np.zeros((0, 1), np.float32)
         return ObjectMap(objs, features, feature_backend, getattr(captioner, "name", "?"), source)
-
-
-def _caption_views(captioner, views: list, rng: np.random.Generator) -> list[str]:
-    if hasattr(captioner, "caption_object") and all(v[2] is not None for v in views):
-        return [captioner.caption_object(v[2], rng) for v in views]
-    return captioner.caption_crops([v[3] for v in views if v[3] is not None])
 
 
 def build_map(sequence: Sequence, segmenter, feature_backend, captioner, rng: np.random.Generator,

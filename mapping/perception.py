@@ -27,6 +27,7 @@ from .segment import Detection
 @dataclass(frozen=True)
 class PerceptionConfig:
     voxel_m: float = 0.025
+    cluster_m: float = 0.05  # connectivity grid of the denoising (DBSCAN-like, eps ~ 2 cells): tolerates depth noise
     min_points: int = 20
     max_depth_m: float = 8.0
 
@@ -65,7 +66,8 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
 
 
 def largest_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Keep the largest 26-connected voxel component of a downsampled cloud (DBSCAN, eps = voxel diagonal)."""
+    """Keep the largest 26-connected component of the cloud on a grid of `voxel` (DBSCAN-like, eps ~ the cell
+    diagonal)."""
     if len(points) < 2:
         return points
     keys = voxel_keys(points, voxel)
@@ -89,14 +91,25 @@ def detection_points(frame: Frame, detection: Detection, cfg: PerceptionConfig) 
     pts = backproject(depth, frame.K, detection.mask)
     if len(pts) < cfg.min_points:
         return None
-    pts = largest_cluster(voxel_downsample(pts, cfg.voxel_m), cfg.voxel_m)
+    pts = largest_cluster(voxel_downsample(pts, cfg.voxel_m), max(cfg.cluster_m, cfg.voxel_m))
     if len(pts) < max(3, cfg.min_points // 4):
         return None
     return pts
 
 
+BOX_QUANTILE = 0.02  # robust boxes: the 2nd..98th percentile of the points (depth noise, mask bleeding)
+
+
+def robust_box(points: np.ndarray) -> np.ndarray:
+    """(2, 3) lower / upper corner of the points' box, ignoring the outermost 2 % along each axis."""
+    if len(points) < 20:
+        return np.stack([points.min(0), points.max(0)])
+    return np.quantile(points, [BOX_QUANTILE, 1 - BOX_QUANTILE], axis=0)
+
+
 def box_centre(points: np.ndarray) -> np.ndarray:
-    return (points.min(0) + points.max(0)) / 2
+    lo, hi = robust_box(points)
+    return (lo + hi) / 2
 
 
 def perceive(frame: Frame, segmenter, feature_backend, cfg: PerceptionConfig, rng: np.random.Generator,

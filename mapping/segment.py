@@ -1,28 +1,39 @@
 """Segmenters: frame -> class-agnostic detections (masks).
 
-- `gt`: the simulator's (or a dataset's) instance masks.
+- `sim`: a simulated detector over the dataset's instance masks, with the error rates scene.json states
+  (misses, false positives, eroded / dilated masks, split and merged instances): what the robot sees.
+- `gt`: the instance masks as they are (perfect segmentation, for ablation).
 - `geometric`: for real RGB-D without masks: remove dominant planes with RANSAC, cluster the rest with
   DBSCAN, project the clusters back to masks.
+- `auto` (default): `sim` for a generated dataset, `gt` when the frames carry instance masks, else
+  `geometric`.
 """
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from ssrloc.core.errors import BackendError, UsageError
 from ssrloc.core.geometry import backproject
+from ssrloc.core.sensing import DetectorNoise, Sensing
 from ssrloc.core.types import Frame
+
+DETECTOR_SALT = 7949
 
 
 @dataclass
 class Detection:
-    """mask : (H, W) bool; bbox : (row0, col0, row1, col1) exclusive; gt_id : simulator instance or None."""
+    """mask : (H, W) bool; bbox : (row0, col0, row1, col1) exclusive; gt_id : simulator instance or None;
+    spurious : a simulated false positive (no object there)."""
 
     mask: np.ndarray
     bbox: tuple[int, int, int, int]
     gt_id: int | None = None
+    spurious: bool = False
 
     @property
     def area(self) -> int:
@@ -94,13 +105,109 @@ def segment_geometric(frame: Frame, min_pixels: int = 200, planes: int = 3, plan
     return out
 
 
-SEGMENTERS = ("gt", "geometric")
+def _touches_border(d: Detection, shape: tuple[int, int]) -> bool:
+    r0, c0, r1, c1 = d.bbox
+    return r0 == 0 or c0 == 0 or r1 == shape[0] or c1 == shape[1]
 
 
-def make_segmenter(name: str):
-    """Name -> function(frame) -> list[Detection]."""
+class SimDetector:
+    """Ground-truth masks through a detector's errors, seeded per (dataset seed, traversal, frame): the same
+    detections whichever order or process the frames are read in."""
+
+    name = "sim"
+
+    def __init__(self, noise: DetectorNoise, seed: int, stream: str):
+        self.noise, self.seed, self.stream = noise, int(seed), zlib.crc32(stream.encode())
+
+    def __call__(self, frame: Frame) -> list[Detection]:
+        dets = segment_gt(frame)
+        c = self.noise
+        if not c.enabled:
+            return dets
+        rng = np.random.default_rng([self.seed, self.stream, frame.index, DETECTOR_SALT])
+        shape = frame.instance_id.shape
+        kept = [d for d in dets if rng.random() >= c.miss_rate + (c.small_miss_rate if d.area < c.small_px else 0.0)
+                + (0.1 if _touches_border(d, shape) else 0.0)]
+        kept = self._merge(kept, rng)
+        out = []
+        for d in kept:
+            parts = self._split(d, rng) if d.area >= 2 * c.small_px and rng.random() < c.split_rate else [d.mask]
+            for m in parts:
+                k = int(rng.integers(-c.mask_jitter_px, c.mask_jitter_px + 1)) if c.mask_jitter_px else 0
+                if k > 0:
+                    m = ndimage.binary_dilation(m, iterations=k)
+                elif k < 0:
+                    m = ndimage.binary_erosion(m, iterations=-k)
+                if m.sum() >= 30:
+                    out.append(Detection(m, _bbox(m), d.gt_id))
+        for _ in range(int(rng.poisson(c.false_positives_per_frame))):
+            m = self._blob(frame, rng)
+            if m is not None:
+                out.append(Detection(m, _bbox(m), None, spurious=True))
+        return out
+
+    def _merge(self, dets: list[Detection], rng) -> list[Detection]:
+        """Under-segmentation: a detection swallows a neighbour whose mask touches it."""
+        out, used = [], set()
+        for i, a in enumerate(dets):
+            if i in used:
+                continue
+            if rng.random() < self.noise.merge_rate:
+                grown = ndimage.binary_dilation(a.mask, iterations=2)
+                for j in range(i + 1, len(dets)):
+                    if j not in used and (grown & dets[j].mask).any():
+                        m = a.mask | dets[j].mask
+                        a = Detection(m, _bbox(m), a.gt_id if a.area >= dets[j].area else dets[j].gt_id)
+                        used.add(j)
+                        break
+            out.append(a)
+        return out
+
+    @staticmethod
+    def _split(d: Detection, rng) -> list[np.ndarray]:
+        """Over-segmentation: cut the mask in two along a line through its centroid."""
+        v, u = np.nonzero(d.mask)
+        a = rng.uniform(0, np.pi)
+        side = (u - u.mean()) * np.cos(a) + (v - v.mean()) * np.sin(a) > 0
+        out = []
+        for sel in (side, ~side):
+            m = np.zeros_like(d.mask)
+            m[v[sel], u[sel]] = True
+            out.append(m)
+        return out
+
+    @staticmethod
+    def _blob(frame: Frame, rng) -> np.ndarray | None:
+        """A false positive: an elliptic blob on background pixels that have depth."""
+        bg = (frame.instance_id == 0) & (frame.depth_m > 0)
+        if bg.sum() < 500:
+            return None
+        v, u = np.nonzero(bg)
+        i = int(rng.integers(len(v)))
+        h, w = bg.shape
+        ry, rx = rng.uniform(0.03, 0.12) * h, rng.uniform(0.03, 0.12) * w
+        yy, xx = np.ogrid[:h, :w]
+        m = (((yy - v[i]) / ry) ** 2 + ((xx - u[i]) / rx) ** 2 <= 1.0) & bg
+        return m if m.sum() >= 100 else None
+
+
+SEGMENTERS = ("auto", "sim", "gt", "geometric")
+
+
+def make_segmenter(name: str, scene_json: dict | None = None, stream: str = ""):
+    """Name -> function(frame) -> list[Detection]. `stream` names the traversal (it seeds `sim`)."""
+    if name == "auto":
+        name = "sim" if scene_json is not None else "gt_or_geometric"
+    if name == "sim":
+        if scene_json is None:
+            raise UsageError("--segmenter sim simulates a detector over a generated dataset's instance masks "
+                             "(a scene.json is needed); use --segmenter gt or geometric")
+        noise = Sensing.from_json(scene_json.get("sensing", {})).detector
+        return SimDetector(noise, int(scene_json.get("seed", 0)), stream)
     if name == "gt":
         return segment_gt
     if name == "geometric":
         return segment_geometric
+    if name == "gt_or_geometric":
+        return lambda frame: segment_gt(frame) if frame.instance_id is not None else segment_geometric(frame)
     raise BackendError(f"--segmenter: unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS)}")

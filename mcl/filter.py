@@ -1,8 +1,14 @@
 """Monte-Carlo localization against a decompressed object map (DESIGN §6).
 
-State per particle: x, y, z, yaw (world); roll and pitch come from gravity (the frame's tilt).
-Weights live in the log domain. Augmented MCL (Thrun et al., Probabilistic Robotics §8.3.5) injects
-random particles when the short-term likelihood drops below the long-term one (kidnapped robot).
+State per particle: x, y, z, yaw (world); roll and pitch come from the measured gravity (the frame's tilt).
+Weights live in the log domain. The observation likelihood is `kernel.loglik_kernel`.
+
+Global initialisation and kidnapped-robot recovery draw particles from the observations (sensor
+resetting, Lenser & Veloso 2000; Mixture MCL, Thrun et al. 2001): pick an observation j, a candidate map
+object n with probability ∝ its association prior a_jn, a yaw uniformly, and put the particle where the
+observation would land on that object: x = m_n − Rz(ψ) g_j. With discriminative descriptors the few
+candidates concentrate the particles; with look-alikes or none (geometry-only) they spread over every
+object that could be meant. Augmented MCL (Probabilistic Robotics §8.3.5) decides how many to inject.
 """
 
 from __future__ import annotations
@@ -14,9 +20,8 @@ from scipy.special import logsumexp
 
 from ssrloc.core.geometry import BODY_FROM_CV, rot_z, rotation_angle, split_yaw_tilt, wrap_angle
 
+from .kernel import Association, associate, build_grid, loglik_kernel
 from .resampling import effective_sample_size, systematic_resample
-
-LOG_2PI = np.log(2 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -36,12 +41,17 @@ class MCLConfig:
     obs_sigma_range: float = 0.02  # and with the observation's range
     top_k: int = 5
     tau: float = 0.05  # softmax temperature of semantic association
+    prior: str = "relative"  # association prior normalisation (kernel.associate)
     outlier_logp: float = -9.0  # log density of the outlier term
+    truncation_sigmas: float = 6.0  # dense candidates: within this many σ (the spatial grid's cell)
+    typical_range_m: float = 4.0  # observation range used to size the grid cell
     resample_ess: float = 0.5
     alpha_slow: float = 0.02
     alpha_fast: float = 0.3
     max_inject: float = 0.2
+    global_uniform: float = 0.2  # share of the global initialisation drawn uniformly over the map
     global_margin_m: float = 1.0
+    estimate_radius_m: float = 1.0  # the estimate is the weighted mean of the particles this close to the best
 
 
 class ParticleFilter:
@@ -50,14 +60,18 @@ class ParticleFilter:
     def __init__(self, cfg: MCLConfig, rng: np.random.Generator, map_centroids: np.ndarray, map_extents: np.ndarray,
                  map_match: np.ndarray):
         self.cfg, self.rng = cfg, rng
-        self.map_c = np.asarray(map_centroids, np.float64)
+        self.map_c = np.ascontiguousarray(map_centroids, np.float64).reshape(-1, 3)
         self.map_sigma = np.sqrt(cfg.obs_sigma_m**2 + (cfg.obs_sigma_extent * np.linalg.norm(map_extents, axis=1)) ** 2)
         self.map_match = np.asarray(map_match, np.float32)
+        sig = float(np.quantile(self.map_sigma, 0.9)) if len(self.map_sigma) else cfg.obs_sigma_m
+        self.grid = build_grid(self.map_c, cfg.truncation_sigmas * (sig + cfg.obs_sigma_range * cfg.typical_range_m))
         self.xyz = np.zeros((cfg.particles, 3))
         self.yaw = np.zeros(cfg.particles)
         self.logw = np.full(cfg.particles, -np.log(cfg.particles))
         self.w_slow = self.w_fast = None
         self.z_ref = 0.0
+        self._estimate = None
+        self._last: tuple[np.ndarray, Association] | None = None
 
     # ------------------------------------------------------------- initialisation
     def init_tracking(self, world_from_cam: np.ndarray) -> None:
@@ -75,11 +89,46 @@ class ParticleFilter:
         z = self.z_ref + self.rng.standard_normal(n) * self.cfg.init_sigma_z_m
         return np.column_stack([xy, z]), self.rng.uniform(-np.pi, np.pi, n)
 
-    def init_global(self, camera_height_m: float) -> None:
-        """Particles spread over the map's extent; the camera height above the floor is known."""
+    def _from_observations(self, n: int, g: np.ndarray, assoc: Association) -> tuple[np.ndarray, np.ndarray]:
+        """n particles placed where observation j would land on a candidate object (sensor resetting)."""
+        J = len(g)
+        js = self.rng.integers(J, size=n)
+        objs = np.empty(n, np.int64)
+        for j in np.unique(js):
+            sel = np.flatnonzero(js == j)
+            if assoc.sp_n[j] > 0:
+                cand, lp = assoc.sp_idx[j, :assoc.sp_n[j]], assoc.sp_logprior[j, :assoc.sp_n[j]]
+            else:
+                row = assoc.dense_la[assoc.dense_row[j]]
+                cand = np.flatnonzero(np.isfinite(row))
+                lp = row[cand]
+            p = np.exp(lp - lp.max())
+            objs[sel] = cand[self.rng.choice(len(cand), size=len(sel), p=p / p.sum())]
+        yaw = self.rng.uniform(-np.pi, np.pi, n)
+        c, s = np.cos(yaw), np.sin(yaw)
+        gj = g[js]
+        xyz = self.map_c[objs] - np.column_stack([c * gj[:, 0] - s * gj[:, 1], s * gj[:, 0] + c * gj[:, 1], gj[:, 2]])
+        xyz += self.rng.standard_normal((n, 3)) * self.map_sigma[objs, None] * [1.0, 1.0, 0.3]
+        if self.cfg.planar:
+            xyz[:, 2] = self.z_ref
+        return xyz, yaw
+
+    def init_global(self, camera_height_m: float, centroids_cam: np.ndarray | None = None,
+                    query_match: np.ndarray | None = None, tilt: np.ndarray | None = None) -> None:
+        """No initial pose: particles drawn from the first observations (and a share uniformly over the map's
+        extent); the camera height above the floor is known."""
+        c, P = self.cfg, self.cfg.particles
         self.z_ref = camera_height_m
-        self.xyz, self.yaw = self._uniform(self.cfg.particles)
-        self.logw = np.full(self.cfg.particles, -np.log(self.cfg.particles))
+        if centroids_cam is None or len(centroids_cam) == 0 or len(self.map_c) == 0:
+            self.xyz, self.yaw = self._uniform(P)
+        else:
+            g, _ = self._gravity_frame(centroids_cam, tilt)
+            assoc = associate(query_match @ self.map_match.T, c.tau, c.top_k, prior=c.prior)
+            n_obs = P - int(round(c.global_uniform * P))
+            xyz_o, yaw_o = self._from_observations(n_obs, g, assoc)
+            xyz_u, yaw_u = self._uniform(P - n_obs)
+            self.xyz, self.yaw = np.vstack([xyz_o, xyz_u]), np.concatenate([yaw_o, yaw_u])
+        self.logw = np.full(P, -np.log(P))
 
     # ------------------------------------------------------------- motion
     def predict(self, odom_prev_from_cur: np.ndarray, tilt_prev: np.ndarray, tilt_cur: np.ndarray) -> None:
@@ -104,36 +153,30 @@ class ParticleFilter:
         self._estimate = None
 
     # ------------------------------------------------------------- observation
+    @staticmethod
+    def _gravity_frame(centroids_cam: np.ndarray, tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Observations in the gravity-aligned, yaw-free frame: g = tilt · body_from_cv · o, and their ranges."""
+        c = np.asarray(centroids_cam, np.float64)
+        return np.ascontiguousarray(c @ (tilt @ BODY_FROM_CV[:3, :3]).T), np.linalg.norm(c, axis=1)
+
     def observation_loglik(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> np.ndarray:
-        """Per particle: Σ_j log( Σ_{k in top-k(j)} softmax(sim_jk / τ) · N(r_pjk; σ_k) + outlier ).  -> (P,)"""
+        """Per particle: Σ_j log( Σ_{n ∈ C_pj} a_jn N(r_pjn; σ_nj) + outlier ).  -> (P,)"""
         c = self.cfg
-        J = len(centroids_cam)
-        if J == 0 or len(self.map_c) == 0:
+        if len(centroids_cam) == 0 or len(self.map_c) == 0:
+            self._last = None
             return np.zeros(c.particles)
-        sim = query_match @ self.map_match.T  # (J, N)
-        k = min(c.top_k, sim.shape[1])
-        top = np.argpartition(-sim, k - 1, axis=1)[:, :k]  # (J, k)
-        s = np.take_along_axis(sim, top, 1) / c.tau
-        assoc = np.exp(s - logsumexp(s, axis=1, keepdims=True))  # (J, k)
-        # observation in the gravity-aligned, yaw-free frame: g = tilt · body_from_cv · o
-        g = (centroids_cam @ (tilt @ BODY_FROM_CV[:3, :3]).T).astype(np.float32)  # (J, 3)
-        cy, sy = np.cos(self.yaw).astype(np.float32)[:, None], np.sin(self.yaw).astype(np.float32)[:, None]
-        xyz = self.xyz.astype(np.float32)
-        mc = self.map_c[top].astype(np.float32)  # (J, k, 3)
-        sig = self.map_sigma[top] + c.obs_sigma_range * np.linalg.norm(centroids_cam, axis=1)[:, None]  # (J, k)
-        # log N(r; σ) + log a = scale · |r|² + const, per (j, k)
-        scale = (-0.5 / sig**2).astype(np.float32)
-        const = (np.log(assoc) - 3 * np.log(sig) - 1.5 * LOG_2PI).astype(np.float32)
-        wx = xyz[:, 0:1] + cy * g[None, :, 0] - sy * g[None, :, 1]  # (P, J) world position of each observation
-        wy = xyz[:, 1:2] + sy * g[None, :, 0] + cy * g[None, :, 1]
-        wz = xyz[:, 2:3] + g[None, :, 2]
-        r2 = np.square(wx[:, :, None] - mc[None, :, :, 0])
-        r2 += np.square(wy[:, :, None] - mc[None, :, :, 1])
-        r2 += np.square(wz[:, :, None] - mc[None, :, :, 2])  # (P, J, k)
-        x = r2 * scale + const  # (P, J, k)
-        top_x = x.max(axis=2)
-        log_mix = top_x + np.log(np.exp(x - top_x[:, :, None]).sum(axis=2))  # logsumexp over k
-        return np.logaddexp(log_mix, np.float32(c.outlier_logp)).sum(1, dtype=np.float64)
+        g, rng_m = self._gravity_frame(centroids_cam, tilt)
+        assoc = associate(np.asarray(query_match, np.float32) @ self.map_match.T, c.tau, c.top_k, prior=c.prior)
+        self._last = (g, assoc)
+        rterm = c.obs_sigma_range * rng_m
+        sp_sig = self.map_sigma[assoc.sp_idx] + rterm[:, None]
+        sp_scale = -0.5 / sp_sig**2
+        sp_const = assoc.sp_logprior - 3 * np.log(sp_sig) - 1.5 * np.log(2 * np.pi)
+        gr = self.grid
+        return loglik_kernel(self.xyz[:, 0].copy(), self.xyz[:, 1].copy(), self.xyz[:, 2].copy(), self.yaw, g, rterm,
+                             assoc.sp_n, assoc.sp_idx, sp_scale, sp_const, assoc.dense_row, assoc.dense_la,
+                             self.map_sigma, self.map_c, gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start,
+                             gr.items, float(c.outlier_logp))
 
     def update(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> dict:
         c = self.cfg
@@ -149,7 +192,7 @@ class ParticleFilter:
             self.w_slow += c.alpha_slow * (w_avg - self.w_slow)
             self.w_fast += c.alpha_fast * (w_avg - self.w_fast)
         w = np.exp(self.logw)
-        self._estimate = self._weighted_mean(w)  # the posterior before resampling / injecting random particles
+        self._estimate = self._weighted_mean(w)  # the posterior before resampling / injecting particles
         ess = effective_sample_size(w)
         info["ess"] = ess
         if ess < c.resample_ess * c.particles:
@@ -160,18 +203,38 @@ class ParticleFilter:
             n = int(self.rng.binomial(c.particles, inject)) if inject > 0 else 0
             if n:
                 sel = self.rng.choice(c.particles, n, replace=False)
-                self.xyz[sel], self.yaw[sel] = self._uniform(n)
+                if self._last is not None:
+                    self.xyz[sel], self.yaw[sel] = self._from_observations(n, *self._last)
+                else:
+                    self.xyz[sel], self.yaw[sel] = self._uniform(n)
             info["injected"] = n
         return info
 
+    @property
+    def last_association(self) -> tuple[np.ndarray, Association] | None:
+        """(g (J, 3), association) of the last update's observations, or None."""
+        return self._last
+
     # ------------------------------------------------------------- estimate
     def _weighted_mean(self, w: np.ndarray) -> tuple[np.ndarray, float]:
-        return w @ self.xyz, float(np.arctan2(w @ np.sin(self.yaw), w @ np.cos(self.yaw)))
+        """The main mode's mean: the weighted mean of the particles within estimate_radius_m of the centre of
+        the heaviest cell of a grid of that size (the plain mean of a multi-modal posterior lies between its
+        modes; with a single mode both agree)."""
+        r = self.cfg.estimate_radius_m
+        cells = np.floor(self.xyz[:, :2] / r).astype(np.int64)
+        _, inv = np.unique(cells, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        heaviest = int(np.argmax(np.bincount(inv, weights=w)))
+        sel = inv == heaviest
+        centre = (w[sel] @ self.xyz[sel, :2]) / w[sel].sum()
+        near = np.linalg.norm(self.xyz[:, :2] - centre, axis=1) <= r
+        wn = w * near
+        wn = wn / wn.sum()
+        return wn @ self.xyz, float(np.arctan2(wn @ np.sin(self.yaw), wn @ np.cos(self.yaw)))
 
     def estimate(self) -> tuple[np.ndarray, float]:
         """Weighted mean position (3,) and circular-mean yaw of the last update's posterior (before any
-        resampling and random-particle injection), or of the current particles before the first update."""
-        if getattr(self, "_estimate", None) is not None:
+        resampling and particle injection), or of the current particles before the first update."""
+        if self._estimate is not None:
             return self._estimate
         return self._weighted_mean(np.exp(self.logw - logsumexp(self.logw)))
-

@@ -10,9 +10,9 @@ from typing import Callable
 import numpy as np
 
 from ssrloc.core.formats import write_kitti_poses, write_tum
-from ssrloc.core.geometry import compose_yaw_tilt, split_yaw_tilt
+from ssrloc.core.geometry import compose_yaw_tilt, split_yaw_tilt, tilt_from_gravity
 from ssrloc.core.io import atomic_output
-from ssrloc.core.types import FrameObservations
+from ssrloc.core.types import FrameObservations, LocalizationMode
 
 from .filter import MCLConfig, ParticleFilter
 from .metrics import TrajectoryMetrics, trajectory_metrics
@@ -28,45 +28,76 @@ class LocalizationResult:
     metrics: TrajectoryMetrics
     ms_per_update: float
     injected: np.ndarray  # (N,) particles injected per frame
+    frames: np.ndarray  # (N,) indices into the traversal (kidnapped mode skips a stretch)
+    tilt_source: str  # "gravity" (measured) or "ground truth" (the dataset has no gravity file)
+    ess: np.ndarray  # (N,) effective sample size after each update
+
+
+def kidnap_plan(n: int, at: float = 1 / 3, skip: float = 0.25) -> tuple[np.ndarray, int]:
+    """Frames of a kidnapped run over an n-frame traversal: the robot is carried from frame `at`·n to frame
+    (at + skip)·n without its odometry noticing. -> (frame indices, position of the jump in them)."""
+    k, s = int(round(at * n)), int(round(skip * n))
+    if k < 1 or k + s >= n - 5:
+        raise ValueError(f"a traversal of {n} frames is too short to kidnap the robot")
+    return np.r_[np.arange(k), np.arange(k + s, n)], k
 
 
 def localize(sequence, observations: list[FrameObservations], decoded_map, codec_query: Callable, cfg: MCLConfig,
-             rng: np.random.Generator, global_init: bool = False, logger=None,
-             success_threshold_m: float = 0.5, progress: Callable[[int, int], None] | None = None) -> LocalizationResult:
-    """codec_query(features (J, D), caption_emb (J, T) | None) -> (J, M) match vectors."""
+             rng: np.random.Generator, mode: LocalizationMode | str = LocalizationMode.TRACKING, logger=None,
+             success_threshold_m: float = 0.5, observe: bool = True,
+             progress: Callable[[int, int], None] | None = None) -> LocalizationResult:
+    """Run the filter over a traversal. codec_query(features (J, D), caption_emb (J, T) | None) -> (J, M).
+    mode: tracking (start at the true first pose ± noise), global (no initial pose), kidnapped (tracking,
+    then carried a quarter of the traversal ahead unseen by odometry; metrics count from the jump).
+    observe=False: no observation updates (the odometry-only control)."""
+    mode = LocalizationMode(mode)
     logger = logger or NullLogger()
-    gt = sequence.world_from_cam.copy()
-    odom = sequence.odom_prev_from_cur.copy()
-    _, _, tilts = split_yaw_tilt(gt)
+    n_all = len(sequence)
+    frames, jump = (kidnap_plan(n_all) if mode is LocalizationMode.KIDNAPPED else (np.arange(n_all), 0))
+    gt = sequence.world_from_cam[frames].copy()
+    odom = sequence.odom_prev_from_cur[frames].copy()
+    if jump:
+        odom[jump] = np.eye(4)  # the jump is invisible to odometry
+    if sequence.gravity_cam is not None:
+        tilts, tilt_source = tilt_from_gravity(sequence.gravity_cam[frames]), "gravity"
+    else:
+        tilts, tilt_source = split_yaw_tilt(gt)[2], "ground truth"
+    obs = [observations[f] for f in frames]
     pf = ParticleFilter(cfg, rng, decoded_map.centroids, decoded_map.extents, decoded_map.match)
-    if global_init:
-        pf.init_global(float(gt[0, 2, 3]))
+    empty_q = np.zeros((0, decoded_map.match.shape[1]), np.float32)
+
+    def query(ob):
+        return codec_query(ob.features, ob.caption_emb) if len(ob) and observe else empty_q
+
+    if mode is LocalizationMode.GLOBAL:
+        q0 = query(obs[0])
+        pf.init_global(float(gt[0, 2, 3]), obs[0].centroids_cam if len(q0) else None, q0, tilts[0])
     else:
         pf.init_tracking(gt[0])
     logger.log_map(decoded_map.centroids, decoded_map.extents, decoded_map.captions)
+    n = len(frames)
     est = np.zeros_like(gt)
-    injected = np.zeros(len(gt), int)
+    injected, ess = np.zeros(n, int), np.zeros(n)
     t_update = 0.0
-    for i in range(len(gt)):
+    for i in range(n):
         t0 = time.perf_counter()
         if i > 0:
             pf.predict(odom[i], tilts[i - 1], tilts[i])
-        ob = observations[i]
-        q = codec_query(ob.features, ob.caption_emb) if len(ob) else np.zeros((0, decoded_map.match.shape[1]))
-        info = pf.update(ob.centroids_cam, q, tilts[i])
+        q = query(obs[i])
+        info = pf.update(obs[i].centroids_cam if len(q) else np.zeros((0, 3)), q, tilts[i])
         pos, yaw = pf.estimate()
         t_update += time.perf_counter() - t0
-        injected[i] = info["injected"]
+        injected[i], ess[i] = info["injected"], info.get("ess", cfg.particles)
         est[i] = compose_yaw_tilt(pos, np.array(yaw), tilts[i])
         if not isinstance(logger, NullLogger):
-            logger.log_frame(i, pf.xyz, pf.logw, gt[: i + 1, :3, 3], est[: i + 1, :3, 3], gt[i], sequence.K,
-                             sequence.width, sequence.height, sequence[i].rgb,
-                             float(np.linalg.norm(est[i, :3, 3] - gt[i, :3, 3])))
+            logger.log_frame(i, pf.xyz, pf.logw, est[i], gt[i], sequence, int(frames[i]), obs[i], pf.last_association,
+                             float(np.linalg.norm(est[i, :3, 3] - gt[i, :3, 3])), float(ess[i]))
         if progress:
-            progress(i + 1, len(gt))
+            progress(i + 1, n)
     logger.close()
-    return LocalizationResult(sequence.timestamps_s.copy(), est, gt, trajectory_metrics(gt, est, success_threshold_m),
-                              1000 * t_update / len(gt), injected)
+    return LocalizationResult(sequence.timestamps_s[frames].copy(), est, gt,
+                              trajectory_metrics(gt, est, success_threshold_m, from_frame=jump),
+                              1000 * t_update / n, injected, frames, tilt_source, ess)
 
 
 def write_trajectories(prefix: str | Path, result: LocalizationResult, overwrite: bool = False) -> list[Path]:

@@ -1,4 +1,5 @@
-"""Trajectory metrics with evo's definitions: APE = translation RMSE, no alignment (the map fixes the frame)."""
+"""Trajectory metrics with evo's definitions: APE = translation RMSE, no alignment (the map fixes the frame),
+plus what localization needs beyond it: success rate, convergence, frames to (re)converge."""
 
 from __future__ import annotations
 
@@ -15,9 +16,19 @@ class TrajectoryMetrics:
     ape_mean_m: float
     ape_max_m: float
     rot_err_deg: float  # RMSE of the rotation angle of est^-1 · gt
-    convergence_frame: int  # first frame from which the error stays under the threshold for `hold` frames (-1: never)
-    success_rate: float  # share of frames from convergence on within the threshold
+    convergence_frame: int  # first frame (>= from_frame) from which the run stays localized (-1: never)
+    success_rate: float  # share of frames (>= from_frame) with the position error under the threshold
     frames: int
+    from_frame: int = 0  # 0, or the kidnapping frame
+
+    @property
+    def converged(self) -> bool:
+        return self.convergence_frame >= 0
+
+    @property
+    def frames_to_converge(self) -> int:
+        """Frames from `from_frame` to convergence (-1: never)."""
+        return self.convergence_frame - self.from_frame if self.converged else -1
 
 
 def translation_errors(gt: np.ndarray, est: np.ndarray) -> np.ndarray:
@@ -30,15 +41,21 @@ def ape_rmse(gt: np.ndarray, est: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e**2)))
 
 
-def trajectory_metrics(gt: np.ndarray, est: np.ndarray, threshold_m: float = 0.5, hold: int = 5) -> TrajectoryMetrics:
+def convergence_frame(ok: np.ndarray, start: int = 0, hold: int = 5, keep: float = 0.95) -> int:
+    """First frame i >= start with `hold` localized frames from i on and at least `keep` of all frames from i
+    to the end localized (-1: never). ok : (N,) bool."""
+    n = len(ok)
+    tail_ok = np.cumsum(ok[::-1])[::-1]  # localized frames from i to the end
+    for i in range(start, n):
+        if ok[i:i + hold].all() and tail_ok[i] >= keep * (n - i):
+            return i
+    return -1
+
+
+def trajectory_metrics(gt: np.ndarray, est: np.ndarray, threshold_m: float = 0.5, from_frame: int = 0) -> TrajectoryMetrics:
     e = translation_errors(gt, est)
     rot = np.degrees(rotation_angle(invert(est)[:, :3, :3] @ gt[:, :3, :3]))
     ok = e < threshold_m
-    conv = -1
-    for i in range(len(e)):
-        if ok[i:i + hold].all() and len(ok[i:i + hold]) == min(hold, len(e) - i):
-            conv = i
-            break
-    success = float(ok[conv:].mean()) if conv >= 0 else 0.0
+    conv = convergence_frame(ok, from_frame)
     return TrajectoryMetrics(float(np.sqrt(np.mean(e**2))), float(e.mean()), float(e.max()),
-                             float(np.sqrt(np.mean(rot**2))), conv, success, len(e))
+                             float(np.sqrt(np.mean(rot**2))), conv, float(ok[from_frame:].mean()), len(e), from_frame)

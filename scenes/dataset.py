@@ -31,11 +31,13 @@ from ssrloc.core.io import atomic_output
 from ssrloc.core.types import Frame, SceneKind, Sequence
 
 from .generate import Scene
-from .odometry import noisy_odometry
+from .odometry import measured_gravity, noisy_depth, noisy_odometry
 from .render import Renderer
 from .topdown import plot_topdown
 
-ODOMETRY_SEED_OFFSET = 7919  # odometry noise stream is derived from the scene seed
+# Each noise stream is derived from (scene seed, traversal, [frame], salt): the same bytes whatever order
+# (or process) the frames are rendered in.
+ODOMETRY_SALT, GRAVITY_SALT, DEPTH_SALT = 7919, 7927, 7933
 
 
 @dataclass
@@ -90,6 +92,8 @@ def scene_json(scene: Scene) -> dict:
         "width": scene.width, "height": scene.height, "K": np.round(scene.K, 9).tolist(),
         "max_depth_m": scene.max_depth_m,
         "traversals": [t.name for t in scene.traversals],
+        "length_m": {t.name: round(t.length_m, 3) for t in scene.traversals},
+        "sensing": scene.sensing.to_json(),
         "objects": [o.to_json() for o in scene.objects],
         **scene.extra,
     }
@@ -102,12 +106,15 @@ def write_scene(scene: Scene, out: Path, overwrite: bool = False,
     total = sum(len(t.world_from_cam) for t in scene.traversals)
     done = 0
     renderer = Renderer(scene)
-    rng = np.random.default_rng(scene.seed + ODOMETRY_SEED_OFFSET)
+    sensing = scene.sensing
     kitti_frames: dict[str, list] = {}
     with atomic_output(out, what="--out", overwrite=overwrite, folder=True) as tmp:
         (tmp / "scene.json").write_text(json.dumps(scene_json(scene), indent=1, sort_keys=True) + "\n")
         for ti, trav in enumerate(scene.traversals):
-            odom = noisy_odometry(trav.world_from_cam, rng)
+            odom = noisy_odometry(trav.world_from_cam, np.random.default_rng([scene.seed, ti, ODOMETRY_SALT]),
+                                  sensing.odometry)
+            gravity = measured_gravity(trav.world_from_cam, np.random.default_rng([scene.seed, ti, GRAVITY_SALT]),
+                                       sensing.gravity)
             if scene.kind is not SceneKind.KITTI:
                 d = tmp / trav.name
                 (d / "results").mkdir(parents=True)
@@ -131,11 +138,14 @@ def write_scene(scene: Scene, out: Path, overwrite: bool = False,
                 names = ("image_2/{:06d}.png", "depth_2/{:06d}.png", "instance_2/{:06d}.png")
             fmt.write_times(d / "times.txt", trav.timestamps_s)
             fmt.write_odometry(d / "odometry.txt", odom)
+            fmt.write_gravity(d / "gravity.txt", gravity)
             for i, pose in enumerate(trav.world_from_cam):
                 r = renderer.render(pose, scene.K, scene.width, scene.height)
+                depth = noisy_depth(r.depth_m, np.random.default_rng([scene.seed, ti, i, DEPTH_SALT]), sensing.depth,
+                                    float(scene.K[0, 0]))
                 rgb_bytes = _jpg_bytes(r.rgb) if names[0].endswith(".jpg") else _png_bytes(r.rgb)
                 (d / names[0].format(i)).write_bytes(rgb_bytes)
-                (d / names[1].format(i)).write_bytes(_png_bytes(_depth_u16(r.depth_m, depth_scale)))
+                (d / names[1].format(i)).write_bytes(_png_bytes(_depth_u16(depth, depth_scale)))
                 (d / names[2].format(i)).write_bytes(_png_bytes(_instance_u16(r.instance_id)))
                 done += 1
                 if progress:
@@ -182,7 +192,7 @@ def _check_files(paths: list[Path], what: str) -> None:
 def _odometry_for(d: Path, poses: np.ndarray) -> tuple[np.ndarray, str]:
     if (d / "odometry.txt").is_file():
         return fmt.read_odometry(d / "odometry.txt", len(poses)), "odometry.txt"
-    return noisy_odometry(poses, np.random.default_rng(0)), "odometry synthesized from ground truth (seed 0)"
+    return noisy_odometry(poses, np.random.default_rng(0)), "odometry synthesized from ground truth (seed 0, default drift)"
 
 
 def _gravity_for(d: Path, n: int) -> np.ndarray | None:
@@ -220,7 +230,8 @@ def load_replica_sequence(d: Path, name: str | None = None, kind: SceneKind = Sc
                      depth.astype(np.float32) / np.float32(scale), K, poses[i], inst, odom[i],
                      None if gravity is None else gravity[i])
 
-    return Sequence(name or d.name, times, poses, K, width, height, odom, load, f"replica:{d} ({odom_src})", kind, gravity)
+    return Sequence(name or d.name, times, poses, K, width, height, odom, load, f"replica:{d} ({odom_src})", kind, gravity,
+                    rgb_paths.__getitem__)
 
 
 def load_kitti_sequence(root: Path, seq: str, name: str | None = None,
@@ -256,7 +267,7 @@ def load_kitti_sequence(root: Path, seq: str, name: str | None = None,
         return Frame(i, float(times[i]), rgb, depth, K, poses[i], inst, odom[i], None if gravity is None else gravity[i])
 
     return Sequence(name or seq, times, poses, K, width, height, odom, load, f"kitti:{d} ({odom_src})",
-                    SceneKind.KITTI, gravity)
+                    SceneKind.KITTI, gravity, rgb_paths.__getitem__)
 
 
 def load_dataset(path: Path) -> Dataset:

@@ -32,6 +32,7 @@ class SceneObject:
     position: tuple[float, float, float]
     yaw: float
     mesh: trimesh.Trimesh = field(repr=False, compare=False, default=None)
+    group: int = 0  # > 0: member of a look-alike group (same class, colour, material, shape)
 
     def to_json(self) -> dict:
         return {
@@ -40,7 +41,7 @@ class SceneObject:
             "shape": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in sorted(self.shape.items())},
             "pattern": self.pattern, "pattern_freq": round(self.pattern_freq, 4),
             "latent": [round(v, 6) for v in self.latent],
-            "position": [round(p, 4) for p in self.position], "yaw": round(self.yaw, 6),
+            "position": [round(p, 4) for p in self.position], "yaw": round(self.yaw, 6), "group": self.group,
             "centroid": [round(float(c), 4) for c in self.mesh.bounds.mean(axis=0)],
             "extent": [round(float(e), 4) for e in np.ptp(self.mesh.bounds, axis=0)],
         }
@@ -146,7 +147,7 @@ def _bed(rng):
 
 def _lamp(rng):
     h, r = rng.uniform(1.2, 1.7), rng.uniform(0.15, 0.25)
-    parts = [_cyl(0.15, 0.03), _cyl(0.015, h - 0.25, cz=0.03), _cyl(r, 0.25, cz=h - 0.25)]
+    parts = [_cyl(0.15, 0.03), _cyl(0.035, h - 0.25, cz=0.03), _cyl(r, 0.25, cz=h - 0.25)]
     return (2 * r, 2 * r, h), {"shade_radius": r}, parts
 
 
@@ -165,7 +166,7 @@ def _monitor(rng):
 
 def _stool(rng):
     r, h = rng.uniform(0.15, 0.22), rng.uniform(0.45, 0.75)
-    parts = [_cyl(r, 0.05, cz=h - 0.05), _cyl(0.03, h - 0.05), _cyl(r * 0.9, 0.02)]
+    parts = [_cyl(r, 0.05, cz=h - 0.05), _cyl(0.05, h - 0.05), _cyl(r * 0.9, 0.02)]
     return (2 * r, 2 * r, h), {"radius": r}, parts
 
 
@@ -254,25 +255,64 @@ STREET_CLASSES = {
 }
 
 
-def make_object(
-    obj_id: int, cls: str, rng: np.random.Generator, position: np.ndarray, yaw: float, catalogue: dict
-) -> SceneObject:
-    """Build one object of class `cls` with random shape/appearance, placed at `position` (3,) with `yaw`."""
-    builder, materials, colours = catalogue[cls]
-    size, shape, parts = builder(rng)
-    colour = str(colours[rng.integers(len(colours))])
-    material = str(materials[rng.integers(len(materials))])
-    pattern = str(PATTERNS[rng.integers(len(PATTERNS))])
-    freq = float(rng.uniform(4.0, 14.0))
-    latent = tuple(float(v) for v in rng.standard_normal(LATENT_DIM))
-    # per-instance tint: same colour name, slightly different RGB
-    base = np.array(COLOURS[colour], dtype=np.float64)
-    rgb = tuple(int(v) for v in np.clip(base + rng.normal(0, 10, 3), 0, 255))
+@dataclass(frozen=True)
+class Look:
+    """What a group of look-alike objects shares: class, colour, material, surface pattern, the shape
+    (a builder seed) and a base appearance latent. Members differ only by a small instance part."""
+
+    cls: str
+    colour: str
+    material: str
+    pattern: str
+    pattern_freq: float
+    shape_seed: int
+    latent: tuple[float, ...]
+
+
+def draw_look(cls: str, rng: np.random.Generator, catalogue: dict) -> Look:
+    _, materials, colours = catalogue[cls]
+    return Look(cls, str(colours[rng.integers(len(colours))]), str(materials[rng.integers(len(materials))]),
+                str(PATTERNS[rng.integers(len(PATTERNS))]), float(rng.uniform(4.0, 14.0)), int(rng.integers(1 << 31)),
+                tuple(float(v) for v in rng.standard_normal(LATENT_DIM)))
+
+
+def textured(look: Look, rng: np.random.Generator) -> Look:
+    """A group's look never plain: a texture is what lets look-alikes differ visibly (its frequency does)."""
+    if look.pattern != "plain":
+        return look
+    return Look(look.cls, look.colour, look.material, str(PATTERNS[1 + int(rng.integers(len(PATTERNS) - 1))]),
+                look.pattern_freq, look.shape_seed, look.latent)
+
+
+# How much look-alikes differ: size (fraction), appearance latent (fraction of a fresh draw), RGB tint (levels),
+# texture frequency (fraction). Small but visible, like wear and small differences between identical desks.
+GROUP_SPREAD = {"scale": 0.04, "latent": 0.35, "tint": 12.0, "freq": 0.12}
+
+
+def make_object(obj_id: int, look: Look, rng: np.random.Generator, position: np.ndarray, yaw: float, catalogue: dict,
+                group: int = 0) -> SceneObject:
+    """Build one object of `look` placed at `position` (3,) with `yaw`. `group` > 0: a member of a look-alike
+    group (shape and appearance within GROUP_SPREAD of the look); 0: a singleton with its own random shape."""
+    builder = catalogue[look.cls][0]
+    if group:
+        size, shape, parts = builder(np.random.default_rng(look.shape_seed))
+        k = float(1.0 + rng.normal(0.0, GROUP_SPREAD["scale"]))
+        latent = tuple(float(v) for v in np.asarray(look.latent) + GROUP_SPREAD["latent"] * rng.standard_normal(LATENT_DIM))
+        tint, freq = GROUP_SPREAD["tint"], look.pattern_freq * float(1 + rng.normal(0, GROUP_SPREAD["freq"]))
+    else:
+        size, shape, parts = builder(rng)
+        k, latent, tint, freq = 1.0, look.latent, 10.0, look.pattern_freq
+    base = np.array(COLOURS[look.colour], dtype=np.float64)
+    rgb = tuple(int(v) for v in np.clip(base + rng.normal(0, tint, 3), 0, 255))
     mesh = trimesh.util.concatenate(parts)
-    mesh.apply_transform(make_pose(rot_z(yaw), np.asarray(position, dtype=np.float64)))
+    pose = make_pose(rot_z(yaw), np.asarray(position, dtype=np.float64))
+    pose[:3, :3] *= k
+    mesh.apply_transform(pose)
     return SceneObject(
-        id=obj_id, cls=cls, colour=colour, rgb=rgb, material=material,
-        size=tuple(float(s) for s in size), shape={k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in shape.items()},
-        pattern=pattern, pattern_freq=freq, latent=latent,
-        position=tuple(float(p) for p in position), yaw=float(yaw), mesh=mesh,
+        id=obj_id, cls=look.cls, colour=look.colour, rgb=rgb, material=look.material,
+        size=tuple(float(x) * k for x in size),
+        shape={key: (float(v) if isinstance(v, (float, np.floating)) else v) for key, v in shape.items()},
+        pattern=look.pattern, pattern_freq=float(freq), latent=latent,
+        position=tuple(float(p) for p in position), yaw=float(yaw), mesh=mesh, group=group,
     )
+

@@ -134,3 +134,17 @@ def unit_rows(x: np.ndarray) -> np.ndarray:
     """Rows (..., D) scaled to unit L2 norm (zero rows stay zero), as float32."""
     x = np.asarray(x)
     return (x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)).astype(np.float32)
+
+
+def tilt_from_gravity(gravity_cam: np.ndarray) -> np.ndarray:
+    """Roll and pitch from a measured gravity direction (camera frame): the tilt (..., 3, 3) of
+    `geometry.split_yaw_tilt`, i.e. Ry(pitch) Rx(roll) with world_from_body = Rz(yaw) · tilt."""
+    g = np.asarray(gravity_cam, np.float64) @ BODY_FROM_CV[:3, :3].T  # gravity in body axes
+    g = g / np.linalg.norm(g, axis=-1, keepdims=True)
+    roll = np.arctan2(-g[..., 1], -g[..., 2])
+    pitch = np.arctan2(g[..., 0], np.hypot(g[..., 1], g[..., 2]))
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    z, o = np.zeros_like(roll), np.ones_like(roll)
+    rx = np.stack([np.stack([o, z, z], -1), np.stack([z, cr, -sr], -1), np.stack([z, sr, cr], -1)], -2)
+    ry = np.stack([np.stack([cp, z, sp], -1), np.stack([z, o, z], -1), np.stack([-sp, z, cp], -1)], -2)
+    return ry @ rx

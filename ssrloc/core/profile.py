@@ -27,6 +27,8 @@ class PerceptionProfile:
     """Detections -> object observations (mapper and query side alike)."""
 
     voxel_m: float = 0.025
+    cluster_m: float = 0.05  # denoising connectivity grid
+    overlap_m: float = 0.05  # mapper: spatial overlap distance
     min_points: int = 20
     max_depth_m: float = 8.0
 
@@ -44,6 +46,8 @@ class FilterProfile:
     init_sigma_xy_m: float = 0.3
     init_sigma_yaw_rad: float = 0.15
     global_margin_m: float = 1.0
+    estimate_radius_m: float = 1.0
+    typical_range_m: float = 4.0
 
 
 @dataclass(frozen=True)
@@ -69,10 +73,10 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, **_INDOOR),
     SceneKind.KITTI: KindProfile(
         SceneKind.KITTI,
-        perception=PerceptionProfile(voxel_m=0.2, min_points=10, max_depth_m=40.0),
+        perception=PerceptionProfile(voxel_m=0.2, cluster_m=0.4, overlap_m=0.4, min_points=10, max_depth_m=40.0),
         mapping=MappingProfile(min_detections=2),
         filter=FilterProfile(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
-                             init_sigma_yaw_rad=0.05, global_margin_m=5.0),
+                             init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0),
         eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0)),
 }
 

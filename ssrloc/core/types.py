@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Iterator
 
 import numpy as np
@@ -29,6 +30,15 @@ class SceneKind(str, enum.Enum):
         except ValueError:
             raise UsageError(f"{what}: unknown scene kind {value!r}; choose one of "
                              f"{', '.join(k.value for k in cls)}") from None
+
+
+class LocalizationMode(str, enum.Enum):
+    """How the filter starts: at the true first pose (tracking), nowhere (global), or tracking and then
+    carried elsewhere unseen by odometry (kidnapped)."""
+
+    TRACKING = "tracking"
+    GLOBAL = "global"
+    KIDNAPPED = "kidnapped"
 
 
 @dataclass(frozen=True)
@@ -73,6 +83,7 @@ class Sequence:
     source: str = ""
     kind: SceneKind = SceneKind.REPLICA
     gravity_cam: np.ndarray | None = None
+    rgb_path: Callable[[int], Path] | None = field(default=None, repr=False)  # the frame's image file, if any
 
     def __len__(self) -> int:
         return len(self.timestamps_s)

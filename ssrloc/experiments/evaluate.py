@@ -1,8 +1,19 @@
-"""`ssrloc eval` and `ssrloc demo`: map once, fit each method once, localize every (method, dims, seed)."""
+"""`ssrloc eval` and `ssrloc demo`: APE against bytes per object, with the controls beside every result.
+
+Per scene (a DATASET, or N generated scene seeds): map once, perceive the query traversal once, fit each
+method once for all its sizes, decode every (method, dims) once (captions decoded once per container) and
+turn every query observation into its match vector once. Then every cell (scene, method, dims, mode,
+filter seed) is one localization run; cells are independent and deterministic, so `--workers N` or Ray give
+the same numbers as the serial run. Rows: one per scene and an aggregate (`scene_seed` = all) with the
+mean and 95 % CI across scenes; the controls `odometry-only` and `geometry-only` are always there, and a
+method whose APE lies within the geometry-only CI is marked `discriminated = no`.
+"""
 
 from __future__ import annotations
 
 import csv
+import json
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,26 +23,22 @@ import numpy as np
 from ssrloc.compression import METHODS, from_bytes, get_method, load_text_embedder, retrieval_metrics, similarity_replication
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output
-from ssrloc.core.types import Progress
+from ssrloc.core.types import Progress, SceneKind, Sequence
+from ssrloc.scenes import SceneConfig, make_scene, write_scene
 
+from .cells import MapEntry, SceneBundle, no_frames
 from .compress import compress_map
-from .localize import CaptionCache, check_particles, decode_map, open_query, perceive_query, run_localization
+from .controls import CONTROLS
+from .localize import CaptionCache, check_particles, decode_map, open_query, parse_mode, perceive_query, run_localization
 from .make_map import MapSummary, map_dataset
-from .report import plot_ape_vs_bytes, results_markdown
+from .report import write_report
 from .settings import DEFAULTS
+from .sweep import SerialRunner
 
-CSV_COLUMNS = ["method", "dims", "bits", "bytes_per_object", "ape_rmse_m", "ape_std_m", "success_rate", "recall_at_1",
-               "map_at_k", "seeds", "vector_bytes", "caption_bytes", "similarity_corr", "file_bytes_per_object"]
-
-
-@dataclass
-class EvalSummary:
-    report_dir: str
-    rows: list[dict]
-    map: MapSummary
-    seconds: float
-    caption_decodes: int
-    rrd: str | None = None
+CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
+               "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
+               "success_rate", "converged_rate", "frames_to_converge", "recall_at_1", "map_at_k", "similarity_corr",
+               "discriminated", "seeds", "scenes", "objects"]
 
 
 def _sizes(method: str, dims: list[int], feature_dim: int, qualities: dict[str, list[int]]) -> list[list[int]]:
@@ -43,23 +50,12 @@ def _sizes(method: str, dims: list[int], feature_dim: int, qualities: dict[str, 
     return [list(sizes)] if m.nested else [[c] for c in sizes]
 
 
-def evaluate(*, dataset: Path, out: Path, methods: list[str] = list(DEFAULTS.methods), dims: list[int] = list(DEFAULTS.dims),
-             features: str = DEFAULTS.features, captions: str = DEFAULTS.captions, segmenter: str = DEFAULTS.segmenter,
-             bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds, particles: int = DEFAULTS.particles,
-             global_init: bool = False, rrd_for: tuple[str, int] | None = None, qualities: dict[str, list[int]] | None = None,
-             lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model, overwrite: bool = False,
-             progress: Progress = None) -> EvalSummary:
-    """`qualities`: per image method (jpeg: JPEG quality, jp2: PSNR dB), used instead of `dims`."""
-    qualities = {"jpeg": list(DEFAULTS.jpeg_qualities), "jp2": list(DEFAULTS.jp2_qualities), **(qualities or {})}
-    for m in methods:
-        get_method(m, "--methods")
-    if seeds < 1:
-        raise UsageError(f"--seeds: must be >= 1, got {seeds}")
-    check_particles(particles)
-    dataset, out = Path(dataset), Path(out)
-    check_output(out, what="--out", overwrite=overwrite, inputs=[dataset])
+def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
+                  qualities: dict[str, list[int]], features: str, captions: str, segmenter: str, bits: int, lm: str,
+                  text_model: str, cache: CaptionCache, progress: Progress = None, keep: tuple[str, int] | None = None):
+    """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
+    map of (method, dims) `keep` or None) — the last two for a rerun recording."""
     ds, seq, prof = open_query(dataset, None)
-    t0 = time.perf_counter()
     omap, map_summary = map_dataset(dataset=dataset, out=None, features=features, captions=captions, segmenter=segmenter,
                                     progress=progress)
     map_gt = np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects])
@@ -67,50 +63,230 @@ def evaluate(*, dataset: Path, out: Path, methods: list[str] = list(DEFAULTS.met
     embedder = load_text_embedder(text_model) if needs_text else None
     perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter, embedder=embedder,
                                progress=progress)
-    seen = [o for o in perceived.observations if len(o)]
+    obs = perceived.observations
+    seen = [o for o in obs if len(o)]
     qf = np.concatenate([o.features for o in seen], 0)
     qe = np.concatenate([o.caption_emb for o in seen], 0) if needs_text else None
     qg = np.concatenate([o.gt_ids for o in seen], 0)
-    cache = CaptionCache()
+    entries = []
+    full_entry = kept = None
+    for method in methods:
+        m = METHODS[method]
+        for group in _sizes(method, dims, omap.features.shape[1], qualities):
+            data, _ = compress_map(object_map=omap, method=method, dims=group, bits=bits, lm=lm, text_model=text_model,
+                                   progress=progress)
+            cont = from_bytes(data)
+            for c in group:
+                decoded = decode_map(cont, None if method == "full" else c, lm=lm, text_model=text_model, cache=cache)
+                ret = retrieval_metrics(decoded.query(qf, qe), qg, decoded.match, map_gt, k=5)
+                b = decoded.bytes
+                queries = [decoded.query(o.features, o.caption_emb) if len(o) else np.zeros((0, decoded.match.shape[1]),
+                                                                                            np.float32) for o in obs]
+                e = MapEntry(method, "-" if m.image else decoded.dims, c if m.image else "-", "-" if m.image else decoded.codec.bits,
+                             decoded.centroids, decoded.extents, decoded.match, queries, round(b.payload_bytes, 3),
+                             round(b.file_bytes_per_object, 3), round(b.vector_bytes, 3), round(b.caption_bytes, 3),
+                             round(ret["recall_at_1"], 4), round(ret["map_at_5"], 4),
+                             round(similarity_replication(omap.features, decoded.match), 4), decoded.captions)
+                entries.append(e)
+                if method == "full":
+                    full_entry = e
+                if keep is not None and (method, c) == tuple(keep):
+                    kept = decoded
+    if full_entry is None:  # the controls need the map's geometry: take it from the full map
+        data, _ = compress_map(object_map=omap, method="full", dims=[1], bits=32)
+        d = decode_map(from_bytes(data))
+        full_entry = MapEntry("full", d.dims, "-", 32, d.centroids, d.extents, d.match, [], 0, 0, 0, 0, 1, 1, 1)
+    ones_q = [np.ones((len(o), 1), np.float32) for o in obs]
+    for control in CONTROLS:
+        entries.append(MapEntry(control, "-", "-", "-", full_entry.centroids, full_entry.extents,
+                                np.ones((len(full_entry.centroids), 1), np.float32), ones_q, 0.0, 0.0, 0.0, 0.0,
+                                float("nan"), float("nan"), float("nan"), full_entry.captions,
+                                observe=control != "odometry-only", codec="-"))
+    light = Sequence(seq.name, seq.timestamps_s, seq.world_from_cam, seq.K, seq.width, seq.height, seq.odom_prev_from_cur,
+                     no_frames, seq.source, seq.kind, seq.gravity_cam)
+    return (SceneBundle(ds.kind.value, scene_seed, light, [o.centroids_cam for o in obs], entries, prof, len(omap),
+                        map_summary), perceived, kept)
+
+
+def _ci95(values: list[float]) -> float:
+    """Half-width of the 95 % confidence interval of the mean (Student t), nan for fewer than 2 values."""
+    from scipy.stats import t
+
+    v = np.asarray([x for x in values if np.isfinite(x)], float)
+    if len(v) < 2:
+        return float("nan")
+    return float(t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
+
+
+def _r(x: float, nd: int = 4):
+    return round(float(x), nd) if np.isfinite(x) else float("nan")
+
+
+def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int) -> list[dict]:
     rows = []
-    with atomic_output(out, what="--out", overwrite=overwrite, inputs=[dataset], folder=True) as tmp:
-        rrd_path = None
-        for method in methods:
-            for group in _sizes(method, dims, omap.features.shape[1], qualities):
-                data, _ = compress_map(object_map=omap, method=method, dims=group, bits=bits, lm=lm, text_model=text_model,
-                                       progress=progress)
-                cont = from_bytes(data)
-                for c in group:
-                    decoded = decode_map(cont, None if method == "full" else c, lm=lm, text_model=text_model, cache=cache)
-                    qm = decoded.query(qf, qe)
-                    ret = retrieval_metrics(qm, qg, decoded.match, map_gt, k=5)
-                    corr = similarity_replication(omap.features, decoded.match)
-                    apes, succ = [], []
-                    for s in range(seeds):
-                        rrd = None
-                        if rrd_for is not None and rrd_for == (method, c) and s == 0:
-                            rrd_path = f"{method}-{c}.rrd"
-                            rrd = str(tmp / rrd_path)
-                        res = run_localization(perceived, decoded, particles=particles, seed=s, global_init=global_init,
-                                               rrd=rrd)
-                        apes.append(res.metrics.ape_rmse_m)
-                        succ.append(res.metrics.success_rate)
-                        if progress:
-                            progress(f"localize {method}@{c}", s + 1, seeds)
-                    b = decoded.bytes
-                    rows.append({
-                        "method": method, "dims": decoded.dims, "bits": decoded.codec.bits,
-                        "bytes_per_object": round(b.payload_bytes, 3), "ape_rmse_m": round(float(np.mean(apes)), 4),
-                        "ape_std_m": round(float(np.std(apes)), 4), "success_rate": round(float(np.mean(succ)), 4),
-                        "recall_at_1": round(ret["recall_at_1"], 4), "map_at_k": round(ret["map_at_5"], 4), "seeds": seeds,
-                        "vector_bytes": round(b.vector_bytes, 3), "caption_bytes": round(b.caption_bytes, 3),
-                        "similarity_corr": round(corr, 4), "file_bytes_per_object": round(b.file_bytes_per_object, 3)})
+    for mode in modes:
+        for k, e in enumerate(bundle.entries):
+            cells = [results[(k, mode, s)] for s in range(seeds)]
+            apes = [c["ape"] for c in cells]
+            fc = [c["frames_to_converge"] for c in cells if c["frames_to_converge"] >= 0]
+            rows.append({
+                "kind": bundle.kind, "scene_seed": bundle.scene_seed, "mode": mode, "method": e.method, "dims": e.dims,
+                "quality": e.quality, "bits": e.bits, "codec": e.codec, "bytes_per_object": e.bytes_per_object,
+                "file_bytes_per_object": e.file_bytes_per_object, "vector_bytes": e.vector_bytes,
+                "caption_bytes": e.caption_bytes, "ape_rmse_m": _r(np.mean(apes)), "ape_std_m": _r(np.std(apes)),
+                "ape_ci95_m": _r(_ci95(apes)), "success_rate": _r(np.mean([c["success"] for c in cells])),
+                "converged_rate": _r(np.mean([c["converged"] for c in cells])),
+                "frames_to_converge": _r(np.mean(fc), 1) if fc else -1, "recall_at_1": e.recall_at_1,
+                "map_at_k": e.map_at_k, "similarity_corr": e.similarity_corr, "discriminated": "-", "seeds": seeds,
+                "scenes": 1, "objects": bundle.objects})
+    return rows
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    """One row per (mode, method, dims, quality) over scenes: means, std and 95 % CI across scenes (across
+    filter seeds when there is one scene), and `discriminated` against geometry-only."""
+    keys = list(dict.fromkeys((r["mode"], r["method"], r["dims"], r["quality"]) for r in rows))
+    out = []
+    for key in keys:
+        rs = [r for r in rows if (r["mode"], r["method"], r["dims"], r["quality"]) == key]
+        if len(rs) == 1:
+            a = dict(rs[0], scene_seed="all")
+        else:
+            apes = [r["ape_rmse_m"] for r in rs]
+            a = dict(rs[0], scene_seed="all", scenes=len(rs), ape_rmse_m=_r(np.mean(apes)), ape_std_m=_r(np.std(apes)),
+                     ape_ci95_m=_r(_ci95(apes)), objects=int(np.mean([r["objects"] for r in rs])))
+            for col in ("bytes_per_object", "file_bytes_per_object", "vector_bytes", "caption_bytes", "success_rate",
+                        "converged_rate", "recall_at_1", "map_at_k", "similarity_corr"):
+                vals = [r[col] for r in rs if isinstance(r[col], (int, float)) and np.isfinite(r[col])]
+                a[col] = _r(np.mean(vals), 4) if vals else float("nan")
+            fc = [r["frames_to_converge"] for r in rs if r["frames_to_converge"] >= 0]
+            a["frames_to_converge"] = _r(np.mean(fc), 1) if fc else -1
+        out.append(a)
+    for a in out:
+        if a["method"] in CONTROLS:
+            continue
+        geo = next((g for g in out if g["mode"] == a["mode"] and g["method"] == "geometry-only"), None)
+        if geo is not None:
+            ci = geo["ape_ci95_m"] if np.isfinite(geo["ape_ci95_m"]) else 0.0
+            a["discriminated"] = "no" if abs(a["ape_rmse_m"] - geo["ape_rmse_m"]) <= ci else "yes"
+    return out
+
+
+def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]:
+    """Per method: the fewest payload bytes/object (and, separately, file bytes/object) whose APE is within
+    `tolerance` of the full map's, in `mode` (aggregate rows)."""
+    agg = [r for r in rows if r["scene_seed"] == "all" and r["mode"] == mode]
+    full = next((r for r in agg if r["method"] == "full"), None)
+    if full is None:
+        return []
+    limit = full["ape_rmse_m"] * (1 + tolerance)
+    out = []
+    for method in dict.fromkeys(r["method"] for r in agg):
+        if method in CONTROLS or method == "full":
+            continue
+        ok = [r for r in agg if r["method"] == method and r["ape_rmse_m"] <= limit]
+        best_p = min(ok, key=lambda r: r["bytes_per_object"]) if ok else None
+        best_f = min(ok, key=lambda r: r["file_bytes_per_object"]) if ok else None
+        out.append({"mode": mode, "method": method, "full_ape_m": full["ape_rmse_m"], "ape_limit_m": _r(limit),
+                    "payload_bytes_per_object": best_p["bytes_per_object"] if best_p else float("nan"),
+                    "at_dims": (best_p["dims"] if best_p["dims"] != "-" else best_p["quality"]) if best_p else "-",
+                    "file_bytes_per_object": best_f["file_bytes_per_object"] if best_f else float("nan"),
+                    "file_at_dims": (best_f["dims"] if best_f["dims"] != "-" else best_f["quality"]) if best_f else "-",
+                    "reached": "yes" if ok else "no"})
+    return out
+
+
+@dataclass
+class EvalSummary:
+    report_dir: str
+    rows: list[dict]
+    frontier: list[dict]
+    maps: list[MapSummary]
+    seconds: float
+    caption_decodes: int
+    cells: int
+    rrd: str | None = None
+
+
+def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None, scenes: int = DEFAULTS.scenes,
+             scene_seed: int = 0, objects: int | None = None, frames: int | None = None, length_m: float | None = None,
+             methods: list[str] = list(DEFAULTS.methods), dims: list[int] = list(DEFAULTS.dims),
+             modes: list[str] = list(DEFAULTS.modes), features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
+             segmenter: str = DEFAULTS.segmenter, bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds,
+             particles: int = DEFAULTS.particles, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
+             text_model: str = DEFAULTS.text_model, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False,
+             runner=None, progress: Progress = None) -> EvalSummary:
+    """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET or on `scenes` generated
+    scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py)."""
+    qualities = {"jpeg": list(DEFAULTS.jpeg_qualities), "jp2": list(DEFAULTS.jp2_qualities), **(qualities or {})}
+    for m in methods:
+        get_method(m, "--methods")
+    modes = [parse_mode(m).value for m in modes]
+    if not modes:
+        raise UsageError("--modes: give at least one of tracking, global, kidnapped")
+    if seeds < 1:
+        raise UsageError(f"--seeds: must be >= 1, got {seeds}")
+    check_particles(particles)
+    if (dataset is None) == (kind is None):
+        raise UsageError("eval: give a DATASET or --kind (with --scenes N), not both")
+    if dataset is None and not 1 <= scenes <= 1000:
+        raise UsageError(f"--scenes: must be in 1..1000, got {scenes}")
+    out = Path(out)
+    check_output(out, what="--out", overwrite=overwrite, inputs=[dataset] if dataset else [])
+    if dataset is not None:
+        open_query(Path(dataset), None)  # validate the dataset before any model loads
+    t0 = time.perf_counter()
+    cache = CaptionCache()
+    rows, maps, rrd_path, n_cells = [], [], None, 0
+    runner = runner or SerialRunner()
+    with atomic_output(out, what="--out", overwrite=overwrite, inputs=[dataset] if dataset else [], folder=True) as tmp, \
+            tempfile.TemporaryDirectory(prefix="ssrloc-scenes-") as scene_dir:
+        if dataset is not None:
+            targets = [(Path(dataset), _seed_of(Path(dataset)))]
+        else:
+            k = SceneKind.parse(kind)
+            cfg = SceneConfig(objects=objects, frames=frames, length_m=length_m)
+            targets = []
+            for i in range(scenes):
+                root = Path(scene_dir) / f"{k.value}-{scene_seed + i}"
+                write_scene(make_scene(k, scene_seed + i, cfg), root,
+                            progress=(lambda a, b, i=i: progress(f"render scene {i + 1}/{scenes}", a, b)) if progress else None)
+                targets.append((root, scene_seed + i))
+        for si, (root, sseed) in enumerate(targets):
+            bundle, perceived, decoded_by_key = prepare_scene(
+                root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
+                segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, progress=progress,
+                keep=None if rrd_for is None or si else rrd_for[:2])
+            maps.append(bundle.map_summary)
+            cells = [(k, mode, s) for mode in modes for k in range(len(bundle.entries)) for s in range(seeds)]
+            results = runner.run(bundle, cells, particles,
+                                 (lambda a, b, si=si: progress(f"localize scene {si + 1}/{len(targets)}", a, b)) if progress else None)
+            n_cells += len(cells)
+            rows += scene_rows(bundle, results, modes, seeds)
+            if rrd_for is not None and si == 0 and decoded_by_key is not None:
+                rrd_path = f"{rrd_for[0]}-{rrd_for[1]}-{rrd_for[2]}.rrd"
+                run_localization(perceived, decoded_by_key, particles=particles, seed=0, mode=rrd_for[2],
+                                 rrd=str(tmp / rrd_path))
+        rows += aggregate(rows)
+        front = [f for mode in modes for f in frontier(rows, mode)]
         with open(tmp / "results.csv", "w", newline="") as f:
             w = csv.DictWriter(f, CSV_COLUMNS)
             w.writeheader()
             w.writerows(rows)
-        (tmp / "results.md").write_text(results_markdown(rows, map_summary, global_init))
-        plot_ape_vs_bytes(rows, tmp / "ape_vs_kb.png", title=f"{dataset.name}: APE vs memory per object")
-    return EvalSummary(str(out), rows, map_summary, round(time.perf_counter() - t0, 2), cache.decodes,
+        with open(tmp / "frontier.csv", "w", newline="") as f:
+            if front:
+                w = csv.DictWriter(f, list(front[0]))
+                w.writeheader()
+                w.writerows(front)
+        write_report(tmp, rows, front, maps, modes)
+        (tmp / "summary.json").write_text(json.dumps({"frontier": front, "maps": [m.__dict__ for m in maps]},
+                                                     indent=1, default=str) + "\n")
+    return EvalSummary(str(out), rows, front, maps, round(time.perf_counter() - t0, 2), cache.decodes, n_cells,
                        None if rrd_path is None else str(out / rrd_path))
 
+
+def _seed_of(root: Path) -> int | str:
+    try:
+        return int(json.loads((root / "scene.json").read_text())["seed"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "-"

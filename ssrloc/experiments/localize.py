@@ -12,13 +12,21 @@ from ssrloc.compression import Container, DecodedMap, decode_captions, decode_co
 from ssrloc.core.errors import ResultError, UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.profile import KindProfile, load_profile
-from ssrloc.core.types import FrameObservations, Progress, Sequence, progress_for
+from ssrloc.core.types import FrameObservations, LocalizationMode, Progress, Sequence, progress_for
 from ssrloc.mapping import make_caption_backend, make_feature_backend, make_segmenter, perceive_sequence
 from ssrloc.mcl import LocalizationResult, localize, write_trajectories
 from ssrloc.mcl.viz import RerunLogger
 from ssrloc.scenes import Dataset, load_dataset
 
 from .settings import DEFAULTS, mcl_config, perception_config
+
+
+def parse_mode(mode: LocalizationMode | str, what: str = "--mode") -> LocalizationMode:
+    try:
+        return LocalizationMode(mode)
+    except ValueError:
+        raise UsageError(f"{what}: unknown mode {mode!r}; choose one of "
+                         f"{', '.join(m.value for m in LocalizationMode)}") from None
 
 
 def check_particles(particles: int, what: str = "--particles") -> int:
@@ -48,7 +56,7 @@ def open_query(dataset: Path, traversal: str | None, profile: Path | None = None
 def perceive_query(ds: Dataset, seq: Sequence, prof: KindProfile, *, features: str = DEFAULTS.features,
                    captions: str = DEFAULTS.captions, segmenter: str = DEFAULTS.segmenter, seed: int = DEFAULTS.seed,
                    embedder=None, progress: Progress = None) -> Perceived:
-    obs = perceive_sequence(seq, make_segmenter(segmenter), make_feature_backend(features, ds.scene_json),
+    obs = perceive_sequence(seq, make_segmenter(segmenter, ds.scene_json, seq.name), make_feature_backend(features, ds.scene_json),
                             make_caption_backend(captions, ds.scene_json), perception_config(prof),
                             np.random.default_rng(seed + 1000), embedder=embedder, progress=progress_for(progress, "observe"))
     if not any(len(o) for o in obs):
@@ -89,14 +97,15 @@ def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAU
                             captions=captions, name=name)
 
 
-def run_localization(perceived: Perceived, decoded: DecodedMap, *, particles: int = DEFAULTS.particles,
-                     seed: int = DEFAULTS.seed, global_init: bool = False, rrd: str | None = None, spawn: bool = False,
-                     progress: Progress = None) -> LocalizationResult:
+def run_localization(perceived: Perceived, decoded, *, particles: int = DEFAULTS.particles,
+                     seed: int = DEFAULTS.seed, mode: LocalizationMode | str = DEFAULTS.mode, observe: bool = True,
+                     rrd: str | None = None, spawn: bool = False, progress: Progress = None) -> LocalizationResult:
+    """One filter run. `decoded`: a DecodedMap or a control map (controls.py); observe=False: odometry only."""
     prof = perceived.profile
     logger = RerunLogger(rrd, spawn) if (rrd or spawn) else None
     return localize(perceived.sequence, perceived.observations, decoded, decoded.query,
-                    mcl_config(prof, check_particles(particles)), np.random.default_rng(seed), global_init=global_init,
-                    logger=logger, success_threshold_m=prof.eval.success_threshold_m,
+                    mcl_config(prof, check_particles(particles)), np.random.default_rng(seed), mode=mode,
+                    logger=logger, success_threshold_m=prof.eval.success_threshold_m, observe=observe,
                     progress=progress_for(progress, "localize"))
 
 
@@ -114,6 +123,8 @@ class LocalizeSummary:
     file_bytes_per_object: float
     traversal: str
     mode: str
+    frames_to_converge: int  # from the start (global) or the kidnapping (kidnapped); -1: never
+    tilt_source: str  # roll/pitch from the measured gravity, or the ground truth when the dataset has none
     note: str | None = None
     trajectories: list[str] | None = None
     rrd: str | None = None
@@ -122,11 +133,12 @@ class LocalizeSummary:
 def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, particles: int = DEFAULTS.particles,
                      features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
                      segmenter: str = DEFAULTS.segmenter, traversal: str | None = None, seed: int = DEFAULTS.seed,
-                     global_init: bool = False, rrd: Path | None = None, spawn: bool = False,
+                     mode: LocalizationMode | str = DEFAULTS.mode, rrd: Path | None = None, spawn: bool = False,
                      traj_out: Path | None = None, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
                      profile: Path | None = None, overwrite: bool = False, progress: Progress = None) -> LocalizeSummary:
     """Arguments, outputs and the dataset are validated before any model is loaded."""
     check_particles(particles)
+    mode = parse_mode(mode)
     inputs = [Path(dataset), Path(map_path)]
     if rrd is not None:
         check_output(Path(rrd), what="--rrd", overwrite=overwrite, inputs=inputs)
@@ -145,11 +157,11 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                                embedder=embedder, progress=progress)
     if rrd is not None:
         with atomic_output(Path(rrd), what="--rrd", overwrite=overwrite, inputs=inputs) as tmp:
-            res = run_localization(perceived, decoded, particles=particles, seed=seed, global_init=global_init,
+            res = run_localization(perceived, decoded, particles=particles, seed=seed, mode=mode,
                                    rrd=str(tmp), spawn=spawn, progress=progress)
     else:
-        res = run_localization(perceived, decoded, particles=particles, seed=seed, global_init=global_init,
-                               spawn=spawn, progress=progress)
+        res = run_localization(perceived, decoded, particles=particles, seed=seed, mode=mode, spawn=spawn,
+                               progress=progress)
     m = res.metrics
     if not math.isfinite(m.ape_rmse_m):
         raise ResultError(f"{map_path}: localization produced a non-finite estimate (APE {m.ape_rmse_m})")
@@ -159,7 +171,7 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     out = LocalizeSummary(round(m.ape_rmse_m, 4), round(m.rot_err_deg, 3), round(m.success_rate, 4), m.convergence_frame,
                           m.frames, round(res.ms_per_update, 3), decoded.codec.name, decoded.dims,
                           round(decoded.bytes.payload_bytes, 3), round(decoded.bytes.file_bytes_per_object, 3), seq.name,
-                          "global" if global_init else "tracking", trajectories=written,
+                          LocalizationMode(mode).value, m.frames_to_converge, res.tilt_source, trajectories=written,
                           rrd=None if rrd is None else str(rrd))
     if len(ds.traversals) == 1:
         out.note = "the dataset has one traversal: the query is the same frames as the map"

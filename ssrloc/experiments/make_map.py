@@ -47,7 +47,8 @@ def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.fea
     ds = load_dataset(dataset)
     seq = ds.traversal(traversal, "map")
     prof = load_profile(ds.kind, profile)
-    seg, fb, cb = make_segmenter(segmenter), make_feature_backend(features, ds.scene_json), make_caption_backend(captions, ds.scene_json)
+    seg = make_segmenter(segmenter, ds.scene_json, seq.name)
+    fb, cb = make_feature_backend(features, ds.scene_json), make_caption_backend(captions, ds.scene_json)
     t0 = time.perf_counter()
     omap = build_map(seq, seg, fb, cb, np.random.default_rng(seed), mapper_config(prof), perception_config(prof),
                      progress_for(progress, "map"))

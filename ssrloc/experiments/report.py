@@ -1,4 +1,11 @@
-"""Tables and figures of an evaluation: results.md and the APE-vs-bytes plot."""
+"""Tables and figures of an evaluation: results.md, frontier.md and the plots a paper would show.
+
+Plots are written as PNG (200 dpi) and SVG: APE against bytes per object (log-log; payload bytes and whole-
+file bytes side by side), R@1 against bytes, and success rate against bytes. Each point is labelled with
+its dims (or image quality); the full map and the controls are horizontal reference lines in the legend;
+shaded bands are the 95 % CI across scenes (or filter seeds, for one scene). Bytes are bytes (KiB = 1024 B
+where the axis says so).
+"""
 
 from __future__ import annotations
 
@@ -6,42 +13,109 @@ from pathlib import Path
 
 import numpy as np
 
-
-def results_markdown(rows: list[dict], map_summary, global_init: bool) -> str:
-    head = ("| method | dims | bits | bytes/object | file bytes/object | APE RMSE [m] | success | R@1 | mAP@5 | sim. corr |\n"
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
-    body = "".join(
-        f"| {r['method']} | {r['dims']} | {r['bits']} | {r['bytes_per_object']:.1f} | {r['file_bytes_per_object']:.1f} "
-        f"| {r['ape_rmse_m']:.3f} ± {r['ape_std_m']:.3f} | {r['success_rate']:.2f} | {r['recall_at_1']:.3f} "
-        f"| {r['map_at_k']:.3f} | {r['similarity_corr']:.3f} |\n" for r in rows)
-    note = (f"\nMap: {map_summary.objects} objects from {map_summary.frames} frames "
-            f"({map_summary.features} features, {map_summary.captions} captions). "
-            f"Mode: {'global' if global_init else 'tracking'}. bytes/object = vector + LLMZip caption bytes; "
-            "file bytes/object = the whole container (header, codec weights, per-record overhead) over the objects.\n")
-    return head + body + note
+CONTROL_STYLE = {"odometry-only": ("grey", ":"), "geometry-only": ("black", "--"), "full": ("tab:blue", "-.")}
 
 
-def plot_ape_vs_bytes(rows: list[dict], path: Path, title: str = "") -> None:
+def _fmt(x, nd=3) -> str:
+    if isinstance(x, str):
+        return x
+    return "—" if not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]) -> str:
+    agg = [r for r in rows if r["scene_seed"] == "all"]
+    n_scenes = max((r["scenes"] for r in agg), default=1)
+    lines = []
+    for mode in modes:
+        rs = [r for r in agg if r["mode"] == mode]
+        order = {"odometry-only": 0, "geometry-only": 1, "full": 2}
+        rs.sort(key=lambda r: (order.get(r["method"], 3), r["method"], r["bytes_per_object"]))
+        lines += [f"## {mode} ({n_scenes} scene{'s' if n_scenes > 1 else ''}, {rs[0]['seeds'] if rs else 0} filter seeds each)", "",
+                  "| method | dims | B/object (payload) | B/object (file) | APE [m] | ±95% CI | success | converged | "
+                  "frames to converge | R@1 | discriminated |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+        for r in rs:
+            size = r["dims"] if r["dims"] != "-" else (f"q{r['quality']}" if r["quality"] != "-" else "-")
+            lines.append(f"| {r['method']} | {size} | {_fmt(r['bytes_per_object'], 1)} | {_fmt(r['file_bytes_per_object'], 1)} "
+                         f"| {_fmt(r['ape_rmse_m'])} | {_fmt(r['ape_ci95_m'])} | {_fmt(r['success_rate'], 2)} "
+                         f"| {_fmt(r['converged_rate'], 2)} | {_fmt(r['frames_to_converge'], 1) if r['frames_to_converge'] != -1 else 'never'} "
+                         f"| {_fmt(r['recall_at_1'])} | {r['discriminated']} |")
+        lines.append("")
+    if front:
+        lines += ["## Frontier: fewest bytes per object within 10 % of the full map's APE", "",
+                  "| mode | method | full APE [m] | payload B/object | at | file B/object | at |", "|---|---|---:|---:|---:|---:|---:|"]
+        for f in front:
+            lines.append(f"| {f['mode']} | {f['method']} | {_fmt(f['full_ape_m'])} | {_fmt(f['payload_bytes_per_object'], 1)} "
+                         f"| {f['at_dims']} | {_fmt(f['file_bytes_per_object'], 1)} | {f['file_at_dims']} |")
+        lines.append("")
+    if maps:
+        m = maps[0]
+        lines.append(f"Maps: {', '.join(str(x.objects) for x in maps)} objects ({m.features} features, {m.captions} "
+                     f"captions); recovered {', '.join(_fmt(x.recovered, 2) for x in maps)}, spurious "
+                     f"{', '.join(_fmt(x.spurious, 2) for x in maps)} of the observable ground-truth objects.")
+    lines += ["", "B/object (payload): vector + LLMZip caption bytes, the paper's memory per element. B/object (file): the "
+              "whole container (header, codec weights or PCA basis, per-record id/centroid/extent/lengths/CRC) over the "
+              "objects. `discriminated = no`: the APE lies within the 95 % CI of geometry-only (association by position "
+              "alone), so this benchmark cannot tell the descriptor from none.", ""]
+    return "\n".join(lines)
+
+
+def _plot(rows: list[dict], mode: str, ycol: str, ylabel: str, path: Path, logy: bool, xcols=("bytes_per_object",)) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
-    for method in dict.fromkeys(r["method"] for r in rows):
-        rs = sorted((r for r in rows if r["method"] == method), key=lambda r: r["bytes_per_object"])
-        kb = np.array([r["bytes_per_object"] for r in rs]) / 1024
-        ape = np.array([r["ape_rmse_m"] for r in rs])
-        std = np.array([r["ape_std_m"] for r in rs])
-        line = ax.errorbar(kb, ape, yerr=std, marker="o", capsize=3, label=method)
-        if method == "full":  # the uncompressed reference, as a level to reach
-            ax.axhline(ape[0], ls="--", lw=1, color=line[0].get_color(), alpha=0.7)
-    ax.set_xscale("log")
-    ax.set_xlabel("memory per object [KiB] (vector + caption)")
-    ax.set_ylabel("APE RMSE [m]")
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    agg = [r for r in rows if r["scene_seed"] == "all" and r["mode"] == mode]
+    fig, axes = plt.subplots(1, len(xcols), figsize=(6.4 * len(xcols), 4.6), squeeze=False)
+    for ax, xcol in zip(axes[0], xcols):
+        for method in dict.fromkeys(r["method"] for r in agg):
+            rs = sorted((r for r in agg if r["method"] == method), key=lambda r: r[xcol])
+            y = np.array([r[ycol] for r in rs], float)
+            if method in CONTROL_STYLE:
+                if not np.isfinite(y[0]):
+                    continue
+                colour, ls = CONTROL_STYLE[method]
+                ax.axhline(y[0], color=colour, ls=ls, lw=1.2, label=f"{method} ({y[0]:.3g})")
+                if ycol == "ape_rmse_m" and np.isfinite(rs[0]["ape_ci95_m"]):
+                    ax.axhspan(y[0] - rs[0]["ape_ci95_m"], y[0] + rs[0]["ape_ci95_m"], color=colour, alpha=0.08)
+                continue
+            x = np.array([max(r[xcol], 1e-3) for r in rs], float)
+            line, = ax.plot(x, y, marker="o", ms=4, label=method)
+            if ycol == "ape_rmse_m":
+                ci = np.array([r["ape_ci95_m"] if np.isfinite(r["ape_ci95_m"]) else 0.0 for r in rs])
+                ax.fill_between(x, np.maximum(y - ci, 1e-3), y + ci, color=line.get_color(), alpha=0.15)
+            for r, xi, yi in zip(rs, x, y):
+                size = r["dims"] if r["dims"] != "-" else f"q{r['quality']}"
+                ax.annotate(str(size), (xi, yi), textcoords="offset points", xytext=(3, 4), fontsize=6, color=line.get_color())
+        ax.set_xscale("log")
+        if logy:
+            ax.set_yscale("log")
+        ax.set_xlabel("bytes per object, payload (vector + caption) [B]" if xcol == "bytes_per_object"
+                      else "bytes per object, whole container / objects [B]")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][-1].legend(fontsize=7, loc="best")
+    kind = agg[0]["kind"] if agg else ""
+    fig.suptitle(f"{kind}, {mode} localization: {ylabel} against memory per object")
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    for ext in ("png", "svg"):
+        fig.savefig(path.with_suffix(f".{ext}"), dpi=200, metadata={"Software": None} if ext == "png" else None)
     plt.close(fig)
+
+
+def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes: list[str]) -> list[Path]:
+    """results.md and the figures, into `folder`. Returns the figure paths (PNG)."""
+    folder = Path(folder)
+    (folder / "results.md").write_text(results_markdown(rows, front, maps, modes))
+    figs = []
+    for mode in modes:
+        p = folder / f"ape_vs_bytes_{mode}.png"
+        _plot(rows, mode, "ape_rmse_m", "APE RMSE [m]", p, True, ("bytes_per_object", "file_bytes_per_object"))
+        figs.append(p)
+        p = folder / f"success_vs_bytes_{mode}.png"
+        _plot(rows, mode, "success_rate", "success rate (frames localized)", p, False)
+        figs.append(p)
+    p = folder / "r1_vs_bytes.png"
+    _plot(rows, modes[0], "recall_at_1", "R@1 (query views → map objects)", p, False)
+    figs.append(p)
+    return figs

@@ -15,7 +15,7 @@ class Defaults:
 
     features: str = "sim"
     captions: str = "sim"
-    segmenter: str = "gt"
+    segmenter: str = "auto"
     lm: str = "smollm2"
     text_model: str = "all-minilm-l6-v2"
     method: str = "ssr"
@@ -26,6 +26,9 @@ class Defaults:
     max_particles: int = 200_000  # ~ 200k x 30 observations x 5 candidates x 4 B = 120 MB of working memory
     seeds: int = 2  # filter seeds per scene
     seed: int = 0
+    mode: str = "global"  # tracking | global | kidnapped (DESIGN §8: the default of eval and demo)
+    modes: tuple[str, ...] = ("tracking", "global")
+    scenes: int = 1  # scene seeds per eval (with --kind); a DATASET argument is one scene
     jpeg_qualities: tuple[int, ...] = (5, 20, 50, 90)  # JPEG quality 1..100
     jp2_qualities: tuple[int, ...] = (20, 28, 36)  # JPEG 2000 target PSNR, dB
 
@@ -35,15 +38,17 @@ DEFAULTS = Defaults()
 
 def perception_config(profile: KindProfile) -> PerceptionConfig:
     p = profile.perception
-    return PerceptionConfig(voxel_m=p.voxel_m, min_points=p.min_points, max_depth_m=p.max_depth_m)
+    return PerceptionConfig(voxel_m=p.voxel_m, cluster_m=p.cluster_m, min_points=p.min_points, max_depth_m=p.max_depth_m)
 
 
 def mapper_config(profile: KindProfile) -> MapperConfig:
-    return MapperConfig(voxel_m=profile.perception.voxel_m, min_detections=profile.mapping.min_detections)
+    p = profile.perception
+    return MapperConfig(voxel_m=p.voxel_m, overlap_m=p.overlap_m, min_detections=profile.mapping.min_detections)
 
 
 def mcl_config(profile: KindProfile, particles: int) -> MCLConfig:
     f = profile.filter
     return MCLConfig(particles=particles, planar=f.planar, obs_sigma_m=f.obs_sigma_m, obs_sigma_range=f.obs_sigma_range,
                      init_sigma_xy_m=f.init_sigma_xy_m, init_sigma_yaw_rad=f.init_sigma_yaw_rad,
-                     global_margin_m=f.global_margin_m)
+                     global_margin_m=f.global_margin_m, estimate_radius_m=f.estimate_radius_m,
+                     typical_range_m=f.typical_range_m)

@@ -1,0 +1,162 @@
+"""The observation likelihood, compiled (numba, parallel over particles).
+
+For particle p and observation j (its position g_j in the gravity-aligned, yaw-free camera frame), the
+observation lands at w_pj = x_p + Rz(ψ_p) g_j and scores
+
+    ℓ_pj = log( Σ_{n ∈ C_pj} a_jn N(w_pj − m_n; σ_nj² I) + ε_out ),    ℓ_p = Σ_j ℓ_pj
+
+with a_jn the semantic association prior (a softmax of the match similarity over the candidates S_j of j),
+σ_nj = σ_n + σ_range |o_j| and ε_out the outlier density. Candidates C_pj:
+- sparse observations (a clear semantic match: at most `top_k` objects within 1e-3 of the best prior):
+  the top-k objects, for every particle (exact, no spatial truncation);
+- dense observations (an ambiguous match: look-alikes, or geometry-only where every object is alike):
+  the objects of S_j within one grid cell (the truncation radius) of w_pj, found through a uniform grid
+  over the map, so the cost follows the local object density, not the map size.
+One code path: both kinds of observation run in the same compiled loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+# numba's own work-queue threads: always available (no TBB/OpenMP version to match), and a prange loop
+# whose iterations are independent gives the same result on any thread count.
+numba.config.THREADING_LAYER = "workqueue"
+LOG_2PI = float(np.log(2 * np.pi))
+
+
+@dataclass(frozen=True)
+class SpatialGrid:
+    """A uniform 2D grid over map objects (CSR): objects of cell c are items[start[c]:start[c + 1]]."""
+
+    origin: np.ndarray  # (2,) lower corner
+    cell: float  # cell size = truncation radius, metres
+    shape: tuple[int, int]
+    start: np.ndarray  # (gx * gy + 1,) int64
+    items: np.ndarray  # (N,) int64 object indices
+
+
+def build_grid(centroids: np.ndarray, cell: float, max_cells: int = 4_000_000) -> SpatialGrid:
+    """Bin (N, 3) centroids into square cells of `cell` metres (grown if the map would need more cells)."""
+    xy = np.asarray(centroids, np.float64)[:, :2].reshape(-1, 2)
+    if len(xy) == 0:
+        return SpatialGrid(np.zeros(2), 1.0, (1, 1), np.zeros(2, np.int64), np.zeros(0, np.int64))
+    lo, hi = xy.min(0), xy.max(0)
+    span = np.maximum(hi - lo, 1e-6)
+    while np.prod(np.floor(span / cell) + 1) > max_cells:
+        cell *= 2.0
+    shape = tuple(int(v) for v in np.floor(span / cell) + 1)
+    ij = np.minimum(np.floor((xy - lo) / cell).astype(np.int64), np.array(shape) - 1)
+    flat = ij[:, 0] * shape[1] + ij[:, 1]
+    order = np.argsort(flat, kind="stable")
+    counts = np.bincount(flat, minlength=shape[0] * shape[1])
+    start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return SpatialGrid(lo, float(cell), shape, start, order.astype(np.int64))
+
+
+@numba.njit(cache=True, fastmath=False)
+def _lse_add(m: float, s: float, x: float) -> tuple[float, float]:
+    """Online log-sum-exp: (max, Σ exp(· − max)) after adding x."""
+    if x <= m:
+        return m, s + np.exp(x - m)
+    return x, s * np.exp(m - x) + 1.0
+
+
+@numba.njit(parallel=True, cache=True, fastmath=False)
+def loglik_kernel(px, py, pz, yaw, g, rterm, sp_n, sp_idx, sp_scale, sp_const, dense_row, dense_la, sig_n, mc,
+                  grid_origin, grid_cell, gx, gy, grid_start, grid_items, outlier):  # pragma: no cover (compiled)
+    """(P,) log-likelihoods. px, py, pz, yaw : (P,); g : (J, 3); rterm : (J,) range part of σ;
+    sp_n : (J,) sparse candidate count (0: dense); sp_idx, sp_scale, sp_const : (J, k);
+    dense_row : (J,) row of dense_la (−1: sparse); dense_la : (Jd, N) log priors (−inf: not a candidate);
+    sig_n : (N,); mc : (N, 3); grid: origin (2,), cell, shape, CSR start / items."""
+    P = px.shape[0]
+    J = g.shape[0]
+    out = np.zeros(P)
+    half_log = 1.5 * np.log(2 * np.pi)
+    for p in numba.prange(P):
+        c, s = np.cos(yaw[p]), np.sin(yaw[p])
+        total = 0.0
+        for j in range(J):
+            wx = px[p] + c * g[j, 0] - s * g[j, 1]
+            wy = py[p] + s * g[j, 0] + c * g[j, 1]
+            wz = pz[p] + g[j, 2]
+            m, acc = -np.inf, 0.0
+            if sp_n[j] > 0:
+                for k in range(sp_n[j]):
+                    n = sp_idx[j, k]
+                    r2 = (wx - mc[n, 0]) ** 2 + (wy - mc[n, 1]) ** 2 + (wz - mc[n, 2]) ** 2
+                    m, acc = _lse_add(m, acc, r2 * sp_scale[j, k] + sp_const[j, k])
+            else:
+                row = dense_row[j]
+                ci = int(np.floor((wx - grid_origin[0]) / grid_cell))
+                cj = int(np.floor((wy - grid_origin[1]) / grid_cell))
+                for a in range(max(ci - 1, 0), min(ci + 2, gx)):
+                    for b in range(max(cj - 1, 0), min(cj + 2, gy)):
+                        cell = a * gy + b
+                        for t in range(grid_start[cell], grid_start[cell + 1]):
+                            n = grid_items[t]
+                            la = dense_la[row, n]
+                            if la == -np.inf:
+                                continue
+                            sig = sig_n[n] + rterm[j]
+                            r2 = (wx - mc[n, 0]) ** 2 + (wy - mc[n, 1]) ** 2 + (wz - mc[n, 2]) ** 2
+                            m, acc = _lse_add(m, acc, -0.5 * r2 / (sig * sig) + la - 3.0 * np.log(sig) - half_log)
+            if m == -np.inf:
+                total += outlier
+            else:
+                lm = m + np.log(acc)
+                total += max(lm, outlier) + np.log1p(np.exp(-abs(lm - outlier)))
+        out[p] = total
+    return out
+
+
+@dataclass(frozen=True)
+class Association:
+    """Per-frame semantic association of J observations to N map objects (see the module docstring)."""
+
+    sp_n: np.ndarray  # (J,) int64
+    sp_idx: np.ndarray  # (J, k) int64
+    sp_logprior: np.ndarray  # (J, k) float64, log a_jn of the sparse candidates
+    dense_row: np.ndarray  # (J,) int64
+    dense_la: np.ndarray  # (Jd, N) float64
+
+
+def associate(sim: np.ndarray, tau: float, top_k: int, rel_floor: float = 1e-3, prior: str = "relative") -> Association:
+    """sim (J, N) match similarities -> the candidate sets S_j = {n : exp((sim_jn - max_n sim_jn) / τ) ≥ rel_floor}
+    and their log priors. At most `top_k` members (or N <= top_k): sparse, over the top-k; more (ambiguous
+    descriptors): dense, over S_j.
+
+    prior "relative": a_jn = exp((sim_jn - max_n sim_jn) / τ), the best match weighs 1: with every descriptor
+    alike (geometry-only) the likelihood is the sum of the Gaussians of the nearby objects, a likelihood field
+    that does not fade as the map grows. prior "softmax": a_jn normalised to sum 1 over the candidates (the
+    first wave's model; a uniform prior then shrinks as 1/N against the outlier term)."""
+    if prior not in ("relative", "softmax"):
+        raise ValueError(f"unknown association prior {prior!r}")
+    J, N = sim.shape
+    k = min(top_k, N)
+    logits = sim.astype(np.float64) / tau
+    best = logits.max(axis=1, keepdims=True) if N else np.zeros((J, 1))
+    in_s = logits >= best + np.log(rel_floor)
+    count = in_s.sum(axis=1)
+    sparse = count <= k
+    sp_n = np.where(sparse, k, 0).astype(np.int64)
+    sp_idx = np.zeros((J, max(k, 1)), np.int64)
+    sp_lp = np.full((J, max(k, 1)), -np.inf)
+    if k and sparse.any():
+        top = np.argpartition(-logits[sparse], k - 1, axis=1)[:, :k]
+        lt = np.take_along_axis(logits[sparse], top, 1)
+        lt_max = lt.max(axis=1, keepdims=True)
+        sp_idx[sparse, :k] = top
+        norm = lt_max + (np.log(np.exp(lt - lt_max).sum(axis=1, keepdims=True)) if prior == "softmax" else 0.0)
+        sp_lp[sparse, :k] = lt - norm
+    dense = np.flatnonzero(~sparse)
+    dense_row = np.full(J, -1, np.int64)
+    dense_row[dense] = np.arange(len(dense))
+    la = np.where(in_s[dense], logits[dense], -np.inf)
+    if len(dense):
+        mx = la.max(axis=1, keepdims=True)
+        la = la - (mx + (np.log(np.exp(la - mx).sum(axis=1, keepdims=True)) if prior == "softmax" else 0.0))
+    return Association(sp_n, sp_idx, sp_lp, dense_row, np.ascontiguousarray(la.reshape(len(dense), N)))

@@ -1,0 +1,44 @@
+"""The controls every result stands beside: what the filter achieves without the descriptors or the map.
+
+- `odometry-only`: no observation updates at all (dead reckoning through the particle filter);
+- `geometry-only`: every map and query descriptor equal, so association is by position alone;
+- `shuffled`: the map's descriptors permuted among its objects (a wrong map with the right statistics).
+A compressed map is only worth its bytes where it beats these.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CONTROLS = ("odometry-only", "geometry-only")
+
+
+@dataclass
+class ControlMap:
+    """A decoded-map stand-in with replaced descriptors (same interface the filter uses)."""
+
+    centroids: np.ndarray
+    extents: np.ndarray
+    captions: list[str]
+    match: np.ndarray
+    name: str
+    _query: object = None
+
+    def query(self, features: np.ndarray, caption_emb: np.ndarray | None) -> np.ndarray:
+        return self._query(features, caption_emb)
+
+
+def geometry_only(decoded) -> ControlMap:
+    """All descriptors equal: a one-dimensional match vector of 1 for every object and every observation."""
+    n = len(decoded.centroids)
+    return ControlMap(decoded.centroids, decoded.extents, decoded.captions, np.ones((n, 1), np.float32), "geometry-only",
+                      lambda f, e: np.ones((len(f), 1), np.float32))
+
+
+def shuffled(decoded, rng: np.random.Generator) -> ControlMap:
+    """The map's match vectors permuted among its objects (the query side unchanged)."""
+    perm = rng.permutation(len(decoded.centroids))
+    return ControlMap(decoded.centroids, decoded.extents, decoded.captions, decoded.match[perm], "shuffled",
+                      decoded.query)
