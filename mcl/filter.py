@@ -169,14 +169,19 @@ class ParticleFilter:
         assoc = associate(np.asarray(query_match, np.float32) @ self.map_match.T, c.tau, c.top_k, prior=c.prior)
         self._last = (g, assoc)
         rterm = c.obs_sigma_range * rng_m
+        # log a_jn + log N(r; σ_nj): r² · (−1/2σ²) + log a_jn − 3 log σ − 1.5 log 2π
         sp_sig = self.map_sigma[assoc.sp_idx] + rterm[:, None]
         sp_scale = -0.5 / sp_sig**2
         sp_const = assoc.sp_logprior - 3 * np.log(sp_sig) - 1.5 * np.log(2 * np.pi)
+        dense_j = np.flatnonzero(assoc.dense_row >= 0)
+        d_sig = self.map_sigma[None, :] + rterm[dense_j, None]
+        d_scale = np.ascontiguousarray(-0.5 / d_sig**2)
+        d_const = np.ascontiguousarray(assoc.dense_la - 3 * np.log(d_sig) - 1.5 * np.log(2 * np.pi))
         gr = self.grid
-        return loglik_kernel(self.xyz[:, 0].copy(), self.xyz[:, 1].copy(), self.xyz[:, 2].copy(), self.yaw, g, rterm,
-                             assoc.sp_n, assoc.sp_idx, sp_scale, sp_const, assoc.dense_row, assoc.dense_la,
-                             self.map_sigma, self.map_c, gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start,
-                             gr.items, float(c.outlier_logp))
+        return loglik_kernel(self.xyz[:, 0].copy(), self.xyz[:, 1].copy(), self.xyz[:, 2].copy(), self.yaw, g,
+                             assoc.sp_n, assoc.sp_idx, sp_scale, sp_const, assoc.dense_row, d_scale, d_const,
+                             self.map_c, gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start, gr.items,
+                             float(c.outlier_logp))
 
     def update(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> dict:
         c = self.cfg

@@ -66,16 +66,16 @@ def _lse_add(m: float, s: float, x: float) -> tuple[float, float]:
 
 
 @numba.njit(parallel=True, cache=True, fastmath=False)
-def loglik_kernel(px, py, pz, yaw, g, rterm, sp_n, sp_idx, sp_scale, sp_const, dense_row, dense_la, sig_n, mc,
+def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_row, dense_scale, dense_const, mc,
                   grid_origin, grid_cell, gx, gy, grid_start, grid_items, outlier):  # pragma: no cover (compiled)
-    """(P,) log-likelihoods. px, py, pz, yaw : (P,); g : (J, 3); rterm : (J,) range part of σ;
+    """(P,) log-likelihoods. px, py, pz, yaw : (P,); g : (J, 3);
     sp_n : (J,) sparse candidate count (0: dense); sp_idx, sp_scale, sp_const : (J, k);
-    dense_row : (J,) row of dense_la (−1: sparse); dense_la : (Jd, N) log priors (−inf: not a candidate);
-    sig_n : (N,); mc : (N, 3); grid: origin (2,), cell, shape, CSR start / items."""
+    dense_row : (J,) row of the dense tables (−1: sparse); dense_scale, dense_const : (Jd, N) the Gaussian's
+    −1/(2σ²) and log prior + normaliser (−inf: not a candidate); mc : (N, 3); grid: origin (2,), cell, shape,
+    CSR start / items. Each term is r² · scale + const."""
     P = px.shape[0]
     J = g.shape[0]
     out = np.zeros(P)
-    half_log = 1.5 * np.log(2 * np.pi)
     for p in numba.prange(P):
         c, s = np.cos(yaw[p]), np.sin(yaw[p])
         total = 0.0
@@ -98,12 +98,11 @@ def loglik_kernel(px, py, pz, yaw, g, rterm, sp_n, sp_idx, sp_scale, sp_const, d
                         cell = a * gy + b
                         for t in range(grid_start[cell], grid_start[cell + 1]):
                             n = grid_items[t]
-                            la = dense_la[row, n]
-                            if la == -np.inf:
+                            const = dense_const[row, n]
+                            if const == -np.inf:
                                 continue
-                            sig = sig_n[n] + rterm[j]
                             r2 = (wx - mc[n, 0]) ** 2 + (wy - mc[n, 1]) ** 2 + (wz - mc[n, 2]) ** 2
-                            m, acc = _lse_add(m, acc, -0.5 * r2 / (sig * sig) + la - 3.0 * np.log(sig) - half_log)
+                            m, acc = _lse_add(m, acc, r2 * dense_scale[row, n] + const)
             if m == -np.inf:
                 total += outlier
             else:
@@ -129,16 +128,19 @@ def associate(sim: np.ndarray, tau: float, top_k: int, rel_floor: float = 1e-3, 
     and their log priors. At most `top_k` members (or N <= top_k): sparse, over the top-k; more (ambiguous
     descriptors): dense, over S_j.
 
-    prior "relative": a_jn = exp((sim_jn - max_n sim_jn) / τ), the best match weighs 1: with every descriptor
-    alike (geometry-only) the likelihood is the sum of the Gaussians of the nearby objects, a likelihood field
-    that does not fade as the map grows. prior "softmax": a_jn normalised to sum 1 over the candidates (the
-    first wave's model; a uniform prior then shrinks as 1/N against the outlier term)."""
+    prior "relative": a_jn = exp((sim_jn - r_j) / τ) with r_j = max(max_n sim_jn, median_k max_n sim_kn): the
+    best match weighs 1 unless the observation matches the map much worse than the frame's typical
+    observation does (a false detection: then its weights shrink towards the outlier term). With every
+    descriptor alike (geometry-only) the likelihood is the sum of the Gaussians of the nearby objects, a
+    likelihood field that does not fade as the map grows. prior "softmax": a_jn normalised to sum 1 over
+    the candidates (the first wave's model; a uniform prior then shrinks as 1/N against the outlier term)."""
     if prior not in ("relative", "softmax"):
         raise ValueError(f"unknown association prior {prior!r}")
     J, N = sim.shape
     k = min(top_k, N)
     logits = sim.astype(np.float64) / tau
     best = logits.max(axis=1, keepdims=True) if N else np.zeros((J, 1))
+    ref = np.maximum(best, np.median(best)) if J else best  # the relative prior's reference
     in_s = logits >= best + np.log(rel_floor)
     count = in_s.sum(axis=1)
     sparse = count <= k
@@ -150,7 +152,7 @@ def associate(sim: np.ndarray, tau: float, top_k: int, rel_floor: float = 1e-3, 
         lt = np.take_along_axis(logits[sparse], top, 1)
         lt_max = lt.max(axis=1, keepdims=True)
         sp_idx[sparse, :k] = top
-        norm = lt_max + (np.log(np.exp(lt - lt_max).sum(axis=1, keepdims=True)) if prior == "softmax" else 0.0)
+        norm = lt_max + np.log(np.exp(lt - lt_max).sum(axis=1, keepdims=True)) if prior == "softmax" else ref[sparse]
         sp_lp[sparse, :k] = lt - norm
     dense = np.flatnonzero(~sparse)
     dense_row = np.full(J, -1, np.int64)
@@ -158,5 +160,5 @@ def associate(sim: np.ndarray, tau: float, top_k: int, rel_floor: float = 1e-3, 
     la = np.where(in_s[dense], logits[dense], -np.inf)
     if len(dense):
         mx = la.max(axis=1, keepdims=True)
-        la = la - (mx + (np.log(np.exp(la - mx).sum(axis=1, keepdims=True)) if prior == "softmax" else 0.0))
+        la = la - (mx + np.log(np.exp(la - mx).sum(axis=1, keepdims=True)) if prior == "softmax" else ref[dense])
     return Association(sp_n, sp_idx, sp_lp, dense_row, np.ascontiguousarray(la.reshape(len(dense), N)))

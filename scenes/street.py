@@ -14,10 +14,11 @@ from scipy.spatial import cKDTree
 
 from .objects import STREET_CLASSES, Look, SceneObject, draw_look, make_object, textured
 
-LATERAL = {"car": 3.4, "pole": 5.4, "traffic sign": 5.2, "tree": 6.6, "trash bin": 5.8, "building": 15.0, "bench": 6.3}
-RADIUS = {"car": 2.6, "pole": 0.6, "traffic sign": 0.7, "tree": 2.2, "trash bin": 0.6, "building": 7.5, "bench": 1.1}
-# façades and kerb-side objects keep apart within their own line only (a disc per object)
-LINE = {cls: ("facade" if cls == "building" else "kerb") for cls in LATERAL}
+LATERAL = {"car": 3.4, "pole": 5.4, "traffic sign": 5.2, "tree": 7.8, "trash bin": 5.8, "building": 15.0, "bench": 6.3}
+RADIUS = {"car": 2.6, "pole": 0.6, "traffic sign": 0.7, "tree": 2.0, "trash bin": 0.6, "building": 5.5, "bench": 1.1}
+# objects keep apart within their own line along the street (a disc per object); lines are metres apart
+LINE = {"car": "kerb", "pole": "sidewalk", "traffic sign": "sidewalk", "trash bin": "sidewalk", "bench": "sidewalk",
+        "tree": "verge", "building": "facade"}
 
 
 def street_structure(path_xy: np.ndarray) -> list[tuple[trimesh.Trimesh, tuple[int, int, int]]]:
@@ -42,9 +43,10 @@ class _Street:
         seg = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
         self.s = np.concatenate([[0.0], np.cumsum(seg)])
         self.road = cKDTree(np.vstack([path_xy, offset_path(path_xy, lane_offset_m)]))  # both lanes
-        self._pts: dict[str, list[np.ndarray]] = {"facade": [], "kerb": []}
-        self._radii: dict[str, list[float]] = {"facade": [], "kerb": []}
-        self._trees: dict[str, cKDTree | None] = {"facade": None, "kerb": None}
+        lines = set(LINE.values())
+        self._pts: dict[str, list[np.ndarray]] = {ln: [] for ln in lines}
+        self._radii: dict[str, list[float]] = {ln: [] for ln in lines}
+        self._trees: dict[str, cKDTree | None] = {ln: None for ln in lines}
         self.objects: list[SceneObject] = []
         self.looks: dict[str, list[tuple[Look, int]]] = {}
         self.next_group = 1
@@ -95,38 +97,37 @@ class _Street:
         return True
 
 
-def place_street(path_xy: np.ndarray, rng: np.random.Generator, lane_offset_m: float, density: float = 1.6,
+def place_street(path_xy: np.ndarray, rng: np.random.Generator, lane_offset_m: float, density: float = 1.0,
                  ) -> list[SceneObject]:
-    """Furnish both sides of the path (the left side beyond the other lane, `lane_offset_m` to the left):
-    parked-car runs, street lights, tree rows, façades, bins, signs, benches. `density` scales how much of
-    the kerb is used."""
+    """Furnish both sides of the path (the left side beyond the other lane, `lane_offset_m` to the left), in
+    lines along the street: parked-car runs at the kerb; street lights, signs, bins and benches on the
+    sidewalk; rows of trees on the verge; façades behind. `density` shortens the gaps."""
     st = _Street(path_xy, rng, lane_offset_m)
     length = st.s[-1]
+    gap = 1.0 / max(density, 1e-3)
     for side in (-1, 1):
-        # façades first (they are the largest), then the kerb-side runs
         along = rng.uniform(0, 8)
-        while along < length - 4:
-            look = st.look("building", 4)
-            st.add("building", along, side, look if rng.random() < 0.7 else None, jitter=1.0)
-            along += rng.uniform(17.0, 24.0)
-        along = rng.uniform(0, 30)
-        while along < length - 4:  # street lights of one design
-            st.add("pole", along, side, st.look("pole", 1))
-            along += rng.uniform(25.0, 35.0)
+        while along < length - 4:  # façades, a few colours repeated
+            st.add("building", along, side, st.look("building", 4) if rng.random() < 0.7 else None, jitter=1.0)
+            along += rng.uniform(11.0, 16.0)
         along = rng.uniform(2, 10)
-        while along < length - 4:  # runs of parked cars (few models) and rows of trees
-            if rng.random() < 0.45 * density:
-                for _ in range(int(rng.integers(3, 9))):
+        while along < length - 4:  # runs of parked cars of a few models
+            if rng.random() < 0.6:
+                for _ in range(int(rng.integers(3, 10))):
                     st.add("car", along, side, st.look("car", 5), jitter=0.2)
-                    along += rng.uniform(5.2, 6.2)
-            elif rng.random() < 0.5 * density:
+                    along += rng.uniform(5.3, 6.3)
+            along += rng.uniform(3.0, 12.0) * gap
+        along = rng.uniform(0, 30)
+        while along < length - 4:  # the sidewalk: street lights of one design, signs, bins, benches
+            cls = str(rng.choice(["pole", "pole", "trash bin", "traffic sign", "bench"]))
+            st.add(cls, along, side, st.look(cls, 1 if cls == "pole" else 2) if rng.random() < 0.8 else None)
+            along += rng.uniform(6.0, 16.0) * gap
+        along = rng.uniform(0, 10)
+        while along < length - 4:  # rows of identical trees
+            if rng.random() < 0.6:
                 tree = st.look("tree", 2)
-                for _ in range(int(rng.integers(3, 7))):
+                for _ in range(int(rng.integers(3, 8))):
                     st.add("tree", along, side, tree, jitter=0.4)
-                    along += rng.uniform(7.0, 9.0)
-            else:
-                cls = str(rng.choice(["trash bin", "traffic sign", "bench", "trash bin", "tree"]))
-                st.add(cls, along, side, st.look(cls, 2) if rng.random() < 0.6 else None)
-                along += rng.uniform(4.0, 9.0)
-            along += rng.uniform(2.0, 8.0) / max(density, 1e-3)
+                    along += rng.uniform(6.5, 8.5)
+            along += rng.uniform(4.0, 15.0) * gap
     return st.objects

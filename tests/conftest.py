@@ -18,8 +18,19 @@ from ssrloc.compression import load_text_embedder  # noqa: E402
 def small_replica(tmp_path_factory):
     from ssrloc.scenes import SceneConfig, make_scene, write_scene
 
-    scene = make_scene("replica", 3, SceneConfig(replica_map_frames=8, replica_query_frames=5))
+    scene = make_scene("replica", 3, SceneConfig(objects=24, frames=10))
     out = tmp_path_factory.mktemp("scenes") / "replica_small"
+    write_scene(scene, out)
+    return scene, out
+
+
+@pytest.fixture(scope="session")
+def ideal_replica(tmp_path_factory):
+    """A tiny room seen by ideal sensors (no odometry drift, gravity, depth or detector noise)."""
+    from ssrloc.scenes import SceneConfig, make_scene, write_scene
+
+    scene = make_scene("replica", 3, SceneConfig(objects=24, frames=10, ideal=("all",)))
+    out = tmp_path_factory.mktemp("scenes") / "replica_ideal"
     write_scene(scene, out)
     return scene, out
 

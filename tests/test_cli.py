@@ -27,30 +27,38 @@ def test_cli_pipeline(tmp_path, capsys, small_replica):
     i = _json(capsys)
     assert i["ok"] and i["objects"] == s["objects"] and i["dims"] == 8
     assert main(["localize", str(data), "--map", str(tmp_path / "m.ssrz"), "--dims", "4", "--particles", "200",
-                 "--traj-out", str(tmp_path / "t"), "--rrd", str(tmp_path / "r.rrd"), "--json"]) == 0
+                 "--mode", "tracking", "--traj-out", str(tmp_path / "t"), "--rrd", str(tmp_path / "r.rrd"), "--json"]) == 0
     loc = _json(capsys)
-    assert loc["frames"] == 5 and loc["dims"] == 4
-    assert 0 <= loc["ape_rmse_m"] < 1.0 and loc["mode"] == "tracking"  # a 5-frame track starting at the true pose
+    assert loc["frames"] == 8 and loc["dims"] == 4 and loc["tilt_source"] == "gravity"
+    assert 0 <= loc["ape_rmse_m"] < 1.0 and loc["mode"] == "tracking"  # an 8-frame track starting at the true pose
     assert (tmp_path / "t.est.tum").is_file() and (tmp_path / "t.gt.kitti").is_file() and (tmp_path / "r.rrd").is_file()
 
 
 def test_cli_eval_small(tmp_path, capsys, small_replica):
+    import csv
+
     _, data = small_replica
     assert main(["eval", str(data), "--methods", "full,pca-image,ae-image", "--dims", "4", "--seeds", "1",
-                 "--particles", "200", "--out", str(tmp_path / "rep"), "--json"]) == 0
+                 "--particles", "200", "--mode", "tracking,global", "--out", str(tmp_path / "rep"), "--json"]) == 0
     s = _json(capsys)
     rep = tmp_path / "rep"
-    assert s["report_dir"] == str(rep)
-    assert (rep / "ape_vs_kb.png").stat().st_size > 1000 and (rep / "results.md").is_file()
-    header = (rep / "results.csv").read_text().splitlines()[0].split(",")
-    for col in ["method", "dims", "bits", "bytes_per_object", "ape_rmse_m", "ape_std_m", "success_rate", "recall_at_1", "map_at_k", "seeds"]:
-        assert col in header
+    assert s["report_dir"] == str(rep) and "tracking/full" in s["methods"] and s["cells"] == 2 * 5
+    for name in ("ape_vs_bytes_global.png", "ape_vs_bytes_global.svg", "r1_vs_bytes.png", "success_vs_bytes_global.png"):
+        assert (rep / name).stat().st_size > 1000, name
+    rows = list(csv.DictReader(open(rep / "results.csv")))
+    for col in ["method", "dims", "bits", "bytes_per_object", "ape_rmse_m", "ape_std_m", "success_rate", "recall_at_1",
+                "map_at_k", "seeds", "mode", "scene_seed", "ape_ci95_m", "file_bytes_per_object", "codec", "discriminated"]:
+        assert col in rows[0], col
+    for mode in ("tracking", "global"):  # the controls are always listed, per mode, per scene and aggregated
+        for control in ("odometry-only", "geometry-only", "full"):
+            assert {r["scene_seed"] for r in rows if r["mode"] == mode and r["method"] == control} == {"3", "all"}
 
 
 @pytest.mark.parametrize("argv,needle", [
     (["inspect", "/nonexistent.ssrz"], "file not found"),
     (["compress", "/nonexistent_map", "--method", "pca-image", "--dims", "4", "--out", "/tmp/x.ssrz"], "objects.json: missing"),
     (["localize", "/nonexistent_ds", "--map", "/nonexistent.ssrz"], "not found"),
+    (["eval", "/nonexistent_ds", "--out", "/tmp/ssrloc-test-never"], "not found"),
 ])
 def test_cli_errors_are_one_line(argv, needle, capsys):
     assert main(argv + ["--json"]) == 1

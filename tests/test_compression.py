@@ -153,7 +153,7 @@ def test_image_codec_baseline_reextracts_features(method, quality, small_replica
     omap, _ = map_dataset(dataset=data, out=tmp_path / "m", features="efficientnet-lite0")
     blob, info = compress_map(map_dir=tmp_path / "m", method=method, dims=[quality])
     cont = from_bytes(blob)
-    assert info.bytes_per_object[quality] == np.mean([len(r.vector) for r in cont.records])
+    assert info.bytes_per_object[quality] == pytest.approx(np.mean([len(r.vector) for r in cont.records]), abs=1e-3)
     dec = decode_map(cont)
     assert dec.vectors is None and dec.match.shape == omap.features.shape
     cos = np.sum(dec.match * omap.features, axis=1)  # re-extracted vs fused multi-view features

@@ -27,19 +27,61 @@ def test_yaw_tilt_round_trip(rng):
     np.testing.assert_allclose(invert(poses) @ poses, np.broadcast_to(np.eye(4), poses.shape), atol=1e-12)
 
 
-def test_replica_scene_has_enough_objects_and_classes():
-    for seed in range(3):
-        scene = make_scene("replica", seed, SceneConfig(replica_map_frames=4, replica_query_frames=4))
-        assert len(scene.objects) >= 20
-        assert len({o.cls for o in scene.objects}) >= 8
-    from ssrloc.scenes.objects import INDOOR_CLASSES
-    assert len(INDOOR_CLASSES) >= 12
-    layouts = {make_scene("replica", s, SceneConfig(replica_map_frames=4, replica_query_frames=4)).layout for s in range(12)}
-    assert len(layouts) >= 3
+def _groups(scene):
+    from collections import defaultdict
+
+    g = defaultdict(list)
+    for o in scene.objects:
+        if o.group:
+            g[o.group].append(o)
+    return g
 
 
-def test_write_read_round_trip(small_replica):
-    scene, root = small_replica
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_default_room_holds_about_90_objects_in_look_alike_groups(seed):
+    scene = make_scene("replica", seed)
+    assert 60 <= len(scene.objects) <= 120
+    assert len({o.cls for o in scene.objects}) >= 8
+    groups = [m for m in _groups(scene).values() if len(m) >= 3]
+    for members in groups:  # a group shares class, colour and material
+        assert len({(o.cls, o.colour, o.material) for o in members}) == 1
+    assert sum(len(m) for m in groups) >= 0.3 * len(scene.objects)
+    # nothing stands on the camera's path
+    from scipy.spatial import cKDTree
+
+    cams = np.vstack([t.world_from_cam[:, :2, 3] for t in scene.traversals])
+    d, _ = cKDTree(cams).query(np.array([o.position[:2] for o in scene.objects]))
+    assert d.min() > 0.4
+
+
+def test_apartment_has_connected_rooms_and_a_mirror_pair():
+    scene = make_scene("apartment", 0, SceneConfig(objects=60))
+    rooms = scene.extra["rooms"]
+    assert len(rooms) >= 2 and rooms[0]["type"] == rooms[1]["type"]
+    # room 1 mirrors room 0: for each object of room 0, a look-alike at the mirrored position in room 1
+    c0, c1 = np.array(rooms[0]["centre"]), np.array(rooms[1]["centre"])
+    a = [o for o in scene.objects if abs(o.position[0] - c0[0]) < rooms[0]["size"][0] / 2]
+    b = np.array([o.position[:2] for o in scene.objects if abs(o.position[0] - c1[0]) < rooms[1]["size"][0] / 2])
+    mirrored = np.array([[c1[0] - (o.position[0] - c0[0]), o.position[1]] for o in a])
+    assert np.median(np.min(np.linalg.norm(mirrored[:, None] - b[None], axis=2), axis=1)) < 1e-3  # centres rounded to 0.1 mm
+    # the camera walks through every room
+    xs = scene.traversals[0].world_from_cam[:, 0, 3]
+    assert all(np.any(np.abs(xs - r["centre"][0]) < r["size"][0] / 2 - 1.0) for r in rooms)
+
+
+def test_street_window_and_whole_kitti_path():
+    s500 = make_scene("kitti", 0)
+    assert s500.traversals[0].length_m >= 500 - 1
+    assert len(s500.objects) / s500.traversals[0].length_m >= 0.25  # street-like density, both sides
+    whole = make_scene("kitti", 0, SceneConfig(length_m=float("inf")))
+    assert len(whole.traversals[0].world_from_cam) == (4541 + 1) // 2
+    assert len(whole.objects) >= 2000
+    groups = [m for m in _groups(whole).values() if len(m) >= 3]
+    assert sum(len(m) for m in groups) >= 0.3 * len(whole.objects)  # the same cars, poles, trees again and again
+
+
+def test_write_read_round_trip(ideal_replica):
+    scene, root = ideal_replica
     ds = load_dataset(root)
     assert list(ds.traversals) == ["map", "query"]
     for trav in scene.traversals:
@@ -58,19 +100,25 @@ def test_write_read_round_trip(small_replica):
 
 
 def test_kitti_write_read_round_trip(tmp_path):
-    scene = make_scene("kitti", 1, SceneConfig(kitti_frames=12, kitti_stride=2))
+    scene = make_scene("kitti", 1, SceneConfig(frames=12, kitti_start=500))
     write_scene(scene, tmp_path / "k")
     ds = load_dataset(tmp_path / "k")
-    np.testing.assert_allclose(ds.traversals["map"].world_from_cam, scene.traversals[0].world_from_cam, atol=1e-6)
+    for trav in scene.traversals:  # 10 significant digits on disk, poses ~250 m from the origin
+        np.testing.assert_allclose(ds.traversals[trav.name].world_from_cam, trav.world_from_cam, atol=1e-5)
+    # real KITTI conventions: every poses file starts at the identity; Tr is a real velodyne calibration
+    for seq in ("00", "01"):
+        np.testing.assert_allclose(fmt.read_kitti_poses(tmp_path / "k" / "poses" / f"{seq}.txt")[0], np.eye(4), atol=1e-9)
+    tr = [ln for ln in (tmp_path / "k" / "sequences" / "00" / "calib.txt").read_text().splitlines() if ln.startswith("Tr:")]
+    assert len(tr) == 1 and not np.allclose(np.array(tr[0].split()[1:], float).reshape(3, 4)[:, :3], np.eye(3))
     f = ds.traversals["query"][2]
-    assert np.abs(f.depth_m[f.depth_m > 0]).max() <= scene.max_depth_m + 1 / 256
+    assert np.abs(f.depth_m[f.depth_m > 0]).max() <= scene.max_depth_m * 1.5
 
 
-def test_backprojection_recovers_surface(small_replica):
-    """Mask + depth + pose back-projects onto the object's mesh within one voxel (0.025 m)."""
+def test_backprojection_recovers_surface(ideal_replica):
+    """Mask + depth + pose back-projects onto the object's mesh within one voxel (0.025 m), with ideal depth."""
     import open3d as o3d
 
-    scene, root = small_replica
+    scene, root = ideal_replica
     f = load_dataset(root).traversals["map"][3]
     ids, counts = np.unique(f.instance_id[f.instance_id > 0], return_counts=True)
     checked = 0
@@ -102,7 +150,7 @@ def test_kitti_axes_forward_motion_is_world_x(tmp_path):
 
 
 def test_same_seed_same_bytes_different_seed_differs(tmp_path):
-    cfg = SceneConfig(replica_map_frames=3, replica_query_frames=2)
+    cfg = SceneConfig(objects=15, frames=3)
     write_scene(make_scene("replica", 5, cfg), tmp_path / "a")
     write_scene(make_scene("replica", 5, cfg), tmp_path / "b")
     write_scene(make_scene("replica", 6, cfg), tmp_path / "c")

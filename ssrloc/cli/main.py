@@ -25,6 +25,7 @@ from ssrloc.experiments.localize import localize_dataset
 from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
 from ssrloc.experiments.settings import DEFAULTS
+from ssrloc.experiments.sweep import make_runner
 
 from .output import Bars, emit, fmt_bytes, results_table
 
@@ -64,10 +65,31 @@ def _csv(values) -> str:
 
 
 # ---------------------------------------------------------------- commands
-def cmd_scene(args) -> tuple[object, list[str]]:
+def _length(text: str) -> float:
+    if text == "all":
+        return float("inf")
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected metres or 'all', got {text!r}") from None
+    if not 1.0 <= v <= 1e6:
+        raise argparse.ArgumentTypeError(f"must be in 1..1e6 metres or 'all', got {text!r}")
+    return v
 
+
+def _modes(text: str) -> list[str]:
+    vals = _name_list(text)
+    bad = [v for v in vals if v not in ("tracking", "global", "kidnapped")]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown mode {bad[0]!r}; choose from tracking, global, kidnapped")
+    return vals
+
+
+def cmd_scene(args) -> tuple[object, list[str]]:
     s = make_dataset(kind=args.kind, seed=args.seed, out=Path(args.out), path=Path(args.path) if args.path else None,
-                     full_resolution=args.full_resolution, overwrite=args.overwrite, progress=args.bars)
+                     full_resolution=args.full_resolution, objects=args.objects, frames=args.frames,
+                     length_m=args.length_m, start=args.start, rooms=args.rooms, ideal=tuple(args.ideal or ()),
+                     overwrite=args.overwrite, progress=args.bars)
     return s, [f"wrote {s.kind} scene (seed {s.seed}, {s.objects} objects, {s.width}x{s.height}) to {s.out}",
                "  traversals: " + ", ".join(f"{k} ({v} frames, {s.length_m[k]:.0f} m)" for k, v in s.frames.items()),
                f"  top-down view: {s.topdown}  ({s.seconds:.1f} s)"]
@@ -110,14 +132,15 @@ def cmd_localize(args):
 
     s = localize_dataset(dataset=Path(args.dataset), map_path=Path(args.map), dims=args.dims, particles=args.particles,
                          features=args.features, captions=args.captions, segmenter=args.segmenter,
-                         traversal=args.traversal, seed=args.seed, global_init=args.global_init,
+                         traversal=args.traversal, seed=args.seed, mode=args.mode,
                          rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn,
                          traj_out=Path(args.traj_out) if args.traj_out else None, lm=args.lm, text_model=args.text_model,
                          profile=args.profile, overwrite=args.overwrite, progress=args.bars)
+    conv = f"converged at frame {s.convergence_frame}" if s.convergence_frame >= 0 else "never converged"
     lines = [f"localized {s.frames} frames of '{s.traversal}' ({s.mode}) with {s.method}@{s.dims} "
              f"({s.bytes_per_object:.1f} B/object payload, {s.file_bytes_per_object:.1f} B/object file)",
              f"  APE RMSE {s.ape_rmse_m:.3f} m, rotation error {s.rot_err_deg:.2f} deg, success {100 * s.success_rate:.1f}%, "
-             f"converged at frame {s.convergence_frame}, {s.ms_per_update:.2f} ms/update"]
+             f"{conv}, {s.ms_per_update:.2f} ms/update (roll/pitch from {s.tilt_source})"]
     if s.note:
         lines.append(f"  note: {s.note}")
     if s.trajectories:
@@ -127,35 +150,60 @@ def cmd_localize(args):
     return s, lines
 
 
-def cmd_eval(args):
+def _eval_lines(s) -> list[str]:
+    agg = [r for r in s.rows if r["scene_seed"] == "all"]
+    lines = []
+    for mode in dict.fromkeys(r["mode"] for r in agg):
+        lines += [f"{mode}:"] + results_table([r for r in agg if r["mode"] == mode])
+    if s.frontier:
+        lines.append("frontier (fewest bytes/object within 10 % of the full map's APE): " + "; ".join(
+            f"{f['mode']} {f['method']}: {f['payload_bytes_per_object']} B payload, {f['file_bytes_per_object']} B file"
+            if f["reached"] == "yes" else f"{f['mode']} {f['method']}: not reached" for f in s.frontier))
+    return lines
 
-    s = evaluate(dataset=Path(args.dataset), out=Path(args.out), methods=args.methods, dims=args.dims,
-                 features=args.features, captions=args.captions, segmenter=args.segmenter, bits=args.bits,
-                 seeds=args.seeds, particles=args.particles, global_init=args.global_init, lm=args.lm,
-                 text_model=args.text_model, overwrite=args.overwrite, progress=args.bars)
-    summary = {"report_dir": s.report_dir, "seconds": s.seconds, "caption_decodes": s.caption_decodes, "rows": s.rows}
-    return summary, results_table(s.rows) + [f"report: {s.report_dir}/results.md, results.csv, ape_vs_kb.png "
-                                             f"({s.seconds:.0f} s)"]
+
+def _eval_json(s) -> dict:
+    agg = [r for r in s.rows if r["scene_seed"] == "all"]
+    best = {}
+    for r in agg:
+        key = f"{r['mode']}/{r['method']}"
+        if key not in best or r["ape_rmse_m"] < best[key]["best_ape_m"]:
+            best[key] = {"best_ape_m": r["ape_rmse_m"], "at_dims": r["dims"], "recall_at_1": r["recall_at_1"],
+                         "success_rate": r["success_rate"]}
+    return {"report_dir": s.report_dir, "seconds": s.seconds, "cells": s.cells, "caption_decodes": s.caption_decodes,
+            "methods": best, "frontier": s.frontier, "rrd": s.rrd}
+
+
+def cmd_eval(args):
+    s = evaluate(out=Path(args.out), dataset=Path(args.dataset) if args.dataset else None,
+                 kind=args.kind if not args.dataset else None, scenes=args.scenes, scene_seed=args.scene_seed,
+                 objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
+                 modes=args.mode, features=args.features, captions=args.captions, segmenter=args.segmenter,
+                 bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
+                 overwrite=args.overwrite, runner=make_runner(args.workers, args.ray), progress=args.bars)
+    return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
+                                            f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs)"]
 
 
 def cmd_demo(args):
     t0 = time.perf_counter()
     out = Path(args.out)
     if args.quick:
-        methods, dims, seeds, particles, rrd = ["full", "pca-image"], [8, 32], 1, 500, ("pca-image", 8)
+        methods, dims, seeds, particles, objects = ["full", "pca-image"], [8, 32], 1, 1000, 40
     else:
-        methods, dims, seeds, particles, rrd = ["full", "ssr", "pca-image", "pca-image+llmzip"], [4, 8, 16, 32], 2, 1000, ("ssr", 16)
+        methods, dims, seeds, particles, objects = ["full", "ssr", "pca-image", "pca-image+llmzip"], [4, 8, 16, 32], 2, 2000, None
     with atomic_output(out, what="--out", overwrite=args.overwrite, folder=True) as tmp:
-        make_dataset(kind="replica", seed=args.seed, out=tmp / "dataset", progress=args.bars)
+        make_dataset(kind="replica", seed=args.seed, out=tmp / "dataset", objects=objects, progress=args.bars)
         s = evaluate(dataset=tmp / "dataset", out=tmp / "report", methods=methods, dims=dims, seeds=seeds,
-                     particles=particles, global_init=args.global_init, rrd_for=rrd, progress=args.bars)
+                     modes=args.mode, particles=particles, rrd_for=(methods[1], dims[0], args.mode[0]),
+                     runner=make_runner(args.workers, None), progress=args.bars)
     secs = time.perf_counter() - t0
-    rrd_path = out / "report" / Path(s.rrd).name if s.rrd else None
-    summary = {"report_dir": str(out / "report"), "rrd": None if rrd_path is None else str(rrd_path),
-               "seconds": round(secs, 1), "rows": s.rows}
-    return summary, ([f"demo: replica scene (seed {args.seed}) in {out / 'dataset'}"] + results_table(s.rows) +
-                     [f"report: {out / 'report'}/results.md, results.csv, ape_vs_kb.png",
-                      f"rerun recording: {rrd_path}  (open with: rerun {rrd_path})", f"done in {secs:.0f} s"])
+    s.report_dir = str(out / "report")
+    s.rrd = str(out / "report" / Path(s.rrd).name) if s.rrd else None
+    summary = dict(_eval_json(s), seconds=round(secs, 1))
+    return summary, ([f"demo: replica scene (seed {args.seed}, {s.maps[0].objects} mapped objects) in {out / 'dataset'}"]
+                     + _eval_lines(s) + [f"report: {out / 'report'}/results.md, results.csv, ape_vs_bytes_*.png",
+                                         f"rerun recording: {s.rrd}  (open with: rerun {s.rrd})", f"done in {secs:.0f} s"])
 
 
 # ---------------------------------------------------------------- parser
@@ -178,8 +226,9 @@ def _common(sp: argparse.ArgumentParser, seed_help: str = "random seed") -> argp
 def _backends(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--features", default=DEFAULTS.features, help="image features: sim | efficientnet-lite0 | hf:<id or path>")
     sp.add_argument("--captions", default=DEFAULTS.captions, help="captioner: sim | hf:<id or path>")
-    sp.add_argument("--segmenter", default=DEFAULTS.segmenter, choices=["gt", "geometric"],
-                    help="gt: the dataset's instance masks; geometric: planes + DBSCAN on depth")
+    sp.add_argument("--segmenter", default=DEFAULTS.segmenter, choices=["auto", "sim", "gt", "geometric"],
+                    help="sim: a detector with scene.json's error rates over the instance masks; gt: the masks as they "
+                         "are; geometric: planes + DBSCAN on depth; auto: sim for generated data, else gt or geometric")
     sp.add_argument("--traversal", default=None,
                     help="traversal name (default: map -> the first, localize/eval -> the second, or the first)")
     sp.add_argument("--profile", type=Path, default=None, help="TOML file overriding the per-kind settings")
@@ -200,9 +249,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = _common(sub.add_parser("scene", help="generate a dataset in the standard layouts", formatter_class=fmt),
                 "scene seed (layout, objects, paths, sensor noise)")
-    s.add_argument("--kind", required=True, choices=["replica", "kitti"], help="scene kind")
+    s.add_argument("--kind", required=True, choices=["replica", "apartment", "kitti"], help="scene kind")
     s.add_argument("--path", default=None, help="KITTI poses, Replica traj.txt or TUM file to build the scene around")
     s.add_argument("--out", required=True, help="dataset folder to write")
+    s.add_argument("--objects", type=_int_in(1, 5000), default=None, help="objects (replica: 90, apartment: 150)")
+    s.add_argument("--rooms", type=_int_in(2, 8), default=3, help="apartment: rooms (the first two mirror each other)")
+    s.add_argument("--frames", type=_int_in(4, 100_000), default=None,
+                   help="frames of the map traversal (kitti: instead of --length-m)")
+    s.add_argument("--length-m", type=_length, default=None, help="kitti: metres of KITTI 00 from --start (default 500), or 'all'")
+    s.add_argument("--start", type=_int_in(0, 4500), default=0, help="kitti: first KITTI 00 pose of the window")
+    s.add_argument("--ideal", type=_name_list, default=None,
+                   help="sensor parts to make ideal (ablation): odometry,gravity,depth,detector or all")
     s.add_argument("--full-resolution", action="store_true", help="render at the real cameras' resolution")
     s.set_defaults(func=cmd_scene)
 
@@ -237,22 +294,35 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--map", required=True, help=".ssrz container to localize against")
     s.add_argument("--dims", type=_int_in(1, 65535), default=None, help="prefix size to decode (nested methods; default: stored)")
     s.add_argument("--particles", type=_int_in(1, DEFAULTS.max_particles), default=DEFAULTS.particles, help="particles")
-    s.add_argument("--global", dest="global_init", action="store_true", help="global localization (no initial pose)")
+    s.add_argument("--mode", default=DEFAULTS.mode, choices=["tracking", "global", "kidnapped"],
+                   help="tracking: start at the true pose; global: no initial pose; kidnapped: carried away unseen")
+    s.add_argument("--global", dest="mode", action="store_const", const="global", help="alias of --mode global")
     s.add_argument("--rrd", default=None, help="write a rerun recording here")
     s.add_argument("--spawn", action="store_true", help="stream to a spawned rerun viewer")
     s.add_argument("--traj-out", default=None, help="write PREFIX.{est,gt}.{tum,kitti} (evo_ape reproduces the APE)")
     _models(s)
     s.set_defaults(func=cmd_localize)
 
-    s = _common(sub.add_parser("eval", help="sweep methods x dims x seeds: APE vs bytes per object", formatter_class=fmt))
-    s.add_argument("dataset", help="dataset folder")
+    s = _common(sub.add_parser("eval", help="sweep methods x dims x modes x seeds (x scenes): APE vs bytes per object",
+                               formatter_class=fmt))
+    s.add_argument("dataset", nargs="?", default=None, help="dataset folder (or generate scenes with --kind)")
+    s.add_argument("--kind", choices=["replica", "apartment", "kitti"], default=None,
+                   help="generate --scenes scenes of this kind instead of a DATASET")
+    s.add_argument("--scenes", type=_int_in(1, 1000), default=DEFAULTS.scenes, help="scene seeds (with --kind)")
+    s.add_argument("--scene-seed", type=_int_in(0, 2**31), default=0, help="first scene seed (with --kind)")
+    s.add_argument("--objects", type=_int_in(1, 5000), default=None, help="objects per generated scene (with --kind)")
+    s.add_argument("--frames", type=_int_in(4, 100_000), default=None, help="map-traversal frames (with --kind)")
+    s.add_argument("--length-m", type=_length, default=None, help="kitti window metres or 'all' (with --kind)")
+    s.add_argument("--mode", type=_modes, default=[DEFAULTS.mode], help="modes, comma-separated: tracking,global,kidnapped")
+    s.add_argument("--global", dest="mode", action="store_const", const=["global"], help="alias of --mode global")
+    s.add_argument("--workers", type=_int_in(1, 256), default=1, help="worker processes for the localization runs")
+    s.add_argument("--ray", default=None, help="run the localization runs as Ray tasks: auto (a running cluster, else local) or ADDRESS")
     _backends(s)
     s.add_argument("--methods", type=_name_list, default=list(DEFAULTS.methods), help="methods, comma-separated: " + _csv(METHODS))
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
-    s.add_argument("--seeds", type=_int_in(1, 1000), default=DEFAULTS.seeds, help="filter seeds per (method, dims)")
+    s.add_argument("--seeds", type=_int_in(1, 1000), default=DEFAULTS.seeds, help="filter seeds per (scene, method, dims, mode)")
     s.add_argument("--particles", type=_int_in(1, DEFAULTS.max_particles), default=DEFAULTS.particles, help="particles")
-    s.add_argument("--global", dest="global_init", action="store_true", help="global localization (no initial pose)")
     s.add_argument("--out", required=True, help="report folder to write")
     _models(s)
     s.set_defaults(func=cmd_eval)
@@ -260,8 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = _common(sub.add_parser("demo", help="scene -> map -> compress -> localize -> report, offline defaults",
                                formatter_class=fmt), "scene seed")
     s.add_argument("--out", default="ssrloc-demo", help="folder for the dataset and the report")
-    s.add_argument("--quick", action="store_true", help="two methods, two sizes, one seed (seconds)")
-    s.add_argument("--global", dest="global_init", action="store_true", help="global localization (no initial pose)")
+    s.add_argument("--quick", action="store_true", help="a 40-object room, two methods, two sizes, one seed")
+    s.add_argument("--mode", type=_modes, default=[DEFAULTS.mode], help="modes, comma-separated: tracking,global,kidnapped")
+    s.add_argument("--workers", type=_int_in(1, 256), default=1, help="worker processes for the localization runs")
     s.set_defaults(func=cmd_demo)
     return p
 

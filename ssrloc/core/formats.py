@@ -269,4 +269,6 @@ def kitti_relative_poses(world_from_cam2: np.ndarray, cam0_from_cam2: np.ndarray
     """Inverse of kitti_world_from_cam2 for the writer: (world_from_kitti0 (4, 4), poses (N, 4, 4)) with row 0
     the identity, as in real KITTI poses files."""
     world_from_cam0 = world_from_cam2 @ invert(cam0_from_cam2)
-    return world_from_cam0[0].copy(), invert(world_from_cam0[0]) @ world_from_cam0
+    rel = invert(world_from_cam0[0]) @ world_from_cam0
+    rel[0] = np.eye(4)  # exactly, as KITTI writes it (the product carries the poses' 1e-7 rounding)
+    return world_from_cam0[0].copy(), rel

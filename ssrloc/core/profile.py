@@ -36,6 +36,7 @@ class PerceptionProfile:
 @dataclass(frozen=True)
 class MappingProfile:
     min_detections: int = 3
+    sim_threshold: float = 1.2  # association: spatial + visual similarity above this (ConceptGraphs: 1.2)
 
 
 @dataclass(frozen=True)
@@ -73,8 +74,10 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, **_INDOOR),
     SceneKind.KITTI: KindProfile(
         SceneKind.KITTI,
-        perception=PerceptionProfile(voxel_m=0.2, cluster_m=0.4, overlap_m=0.4, min_points=10, max_depth_m=40.0),
-        mapping=MappingProfile(min_detections=2),
+        # chosen on validation scene kitti seed 100 (benchmarks/tune_mapper.py): stereo depth noise needs a
+        # looser spatial match than RGB-D
+        perception=PerceptionProfile(voxel_m=0.2, cluster_m=0.4, overlap_m=1.0, min_points=10, max_depth_m=40.0),
+        mapping=MappingProfile(min_detections=2, sim_threshold=1.0),
         filter=FilterProfile(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
                              init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0),
         eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0)),

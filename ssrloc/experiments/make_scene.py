@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrloc.core.errors import UsageError
+from ssrloc.core.io import check_output
 from ssrloc.core.types import Progress, SceneKind, progress_for
 from ssrloc.scenes import SceneConfig, make_scene, write_scene
 
@@ -27,9 +29,20 @@ class SceneSummary:
 
 
 def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | None = None, full_resolution: bool = False,
-                 overwrite: bool = False, progress: Progress = None) -> SceneSummary:
+                 objects: int | None = None, frames: int | None = None, length_m: float | None = None, start: int = 0,
+                 rooms: int = 3, ideal: tuple[str, ...] = (), overwrite: bool = False,
+                 progress: Progress = None) -> SceneSummary:
+    """Generate and write a dataset. objects: replica / apartment size; frames: map-traversal frames; length_m:
+    kitti window (inf: the whole KITTI 00 path); start: first KITTI pose; ideal: sensor parts switched off."""
     t0 = time.perf_counter()
-    scene = make_scene(SceneKind.parse(kind), seed, SceneConfig(full_resolution=full_resolution), path)
+    if frames is not None and not 4 <= frames <= 100_000:
+        raise UsageError(f"--frames: must be in 4..100000, got {frames}")
+    if path is not None and not Path(path).is_file():
+        raise UsageError(f"--path: {path} is not a file")
+    check_output(Path(out), what="--out", overwrite=overwrite, inputs=[path] if path else [])
+    cfg = SceneConfig(full_resolution=full_resolution, objects=objects, frames=frames, length_m=length_m,
+                      kitti_start=start, rooms=rooms, ideal=tuple(ideal))
+    scene = make_scene(SceneKind.parse(kind), seed, cfg, path)
     write_scene(scene, Path(out), overwrite=overwrite, progress=progress_for(progress, "render"))
     lengths = {t.name: round(float(np.linalg.norm(np.diff(t.world_from_cam[:, :3, 3], axis=0), axis=1).sum()), 2)
                for t in scene.traversals}

@@ -43,7 +43,8 @@ def perception_config(profile: KindProfile) -> PerceptionConfig:
 
 def mapper_config(profile: KindProfile) -> MapperConfig:
     p = profile.perception
-    return MapperConfig(voxel_m=p.voxel_m, overlap_m=p.overlap_m, min_detections=profile.mapping.min_detections)
+    return MapperConfig(voxel_m=p.voxel_m, overlap_m=p.overlap_m, min_detections=profile.mapping.min_detections,
+                        sim_threshold=profile.mapping.sim_threshold)
 
 
 def mcl_config(profile: KindProfile, particles: int) -> MCLConfig:

@@ -1,18 +1,26 @@
 """How the cells of an evaluation run: serially, in worker processes on this machine (`--workers N`), or
-as Ray tasks on a cluster (`--ray auto|ADDRESS`). Every cell is deterministic, so all three give the same
-results, cell by cell."""
+as Ray tasks on a cluster (`--ray auto|ADDRESS`; Ray is the one distributed engine, no scheduler of our own).
+Every cell is deterministic, so all three give the same results, cell by cell."""
 
 from __future__ import annotations
 
+import os
+import pickle
+import tempfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Callable
 
+from ssrloc.core.errors import BackendError, UsageError
+
 from .cells import SceneBundle, run_cell
+
+Cells = list[tuple[int, str, int]]
 
 
 class SerialRunner:
     name = "serial"
 
-    def run(self, bundle: SceneBundle, cells: list[tuple[int, str, int]], particles: int,
+    def run(self, bundle: SceneBundle, cells: Cells, particles: int,
             progress: Callable[[int, int], None] | None = None) -> dict:
         out = {}
         for i, (k, mode, seed) in enumerate(cells):
@@ -20,3 +28,109 @@ class SerialRunner:
             if progress:
                 progress(i + 1, len(cells))
         return out
+
+
+_WORKER_BUNDLE: dict[str, SceneBundle] = {}
+
+
+def _worker_init() -> None:
+    import numba
+
+    numba.set_num_threads(1)  # one process per core: no oversubscription
+
+
+def _worker_cell(path: str, k: int, mode: str, seed: int, particles: int) -> tuple[tuple, dict]:
+    if path not in _WORKER_BUNDLE:
+        _WORKER_BUNDLE.clear()
+        with open(path, "rb") as f:
+            _WORKER_BUNDLE[path] = pickle.load(f)
+    return (k, mode, seed), run_cell(_WORKER_BUNDLE[path], k, mode, seed, particles)
+
+
+class ProcessRunner:
+    """Cells in `workers` processes (spawned: no inherited threads); the scene is pickled once to a temporary
+    file each worker loads once."""
+
+    name = "processes"
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise UsageError(f"--workers: must be >= 1, got {workers}")
+        import multiprocessing as mp
+
+        self.workers = workers
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+
+    def run(self, bundle: SceneBundle, cells: Cells, particles: int,
+            progress: Callable[[int, int], None] | None = None) -> dict:
+        fd, path = tempfile.mkstemp(prefix="ssrloc-scene-", suffix=".pkl")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                pickle.dump(bundle, f, protocol=pickle.HIGHEST_PROTOCOL)
+            futures = [self.pool.submit(_worker_cell, path, k, mode, seed, particles) for k, mode, seed in cells]
+            out = {}
+            for i, fut in enumerate(as_completed(futures)):
+                key, res = fut.result()
+                out[key] = res
+                if progress:
+                    progress(i + 1, len(cells))
+            return out
+        finally:
+            os.unlink(path)
+
+    def __del__(self):
+        pool = getattr(self, "pool", None)
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+
+class RayRunner:
+    """Cells as Ray tasks. `address`: 'auto' joins a running cluster (`ray start --head`) or, when none runs,
+    starts a local one; anything else is a cluster address (ray://host:port or host:port)."""
+
+    name = "ray"
+
+    def __init__(self, address: str):
+        try:
+            import ray
+        except ImportError:
+            raise BackendError("--ray: Ray is not installed (pip install 'ray>=2.9')") from None
+        self.ray = ray
+        if not ray.is_initialized():
+            kw = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+            if address == "auto":
+                try:
+                    ray.init(address="auto", **kw)
+                except (ConnectionError, RuntimeError, ValueError):
+                    ray.init(**kw)  # no cluster running: a local one on this machine
+            else:
+                ray.init(address=address, **kw)
+        self._task = ray.remote(num_cpus=1)(_ray_cell)
+
+    def run(self, bundle: SceneBundle, cells: Cells, particles: int,
+            progress: Callable[[int, int], None] | None = None) -> dict:
+        ray = self.ray
+        ref = ray.put(bundle)
+        pending = {self._task.remote(ref, k, mode, seed, particles): (k, mode, seed) for k, mode, seed in cells}
+        out = {}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for d in done:
+                out[pending.pop(d)] = ray.get(d)
+            if progress:
+                progress(len(out), len(cells))
+        return out
+
+
+def _ray_cell(bundle: SceneBundle, k: int, mode: str, seed: int, particles: int) -> dict:
+    import numba
+
+    numba.set_num_threads(1)
+    return run_cell(bundle, k, mode, seed, particles)
+
+
+def make_runner(workers: int = 1, ray: str | None = None):
+    """serial (workers 1), a process pool on this machine, or Ray tasks."""
+    if ray:
+        return RayRunner(ray)
+    return SerialRunner() if workers <= 1 else ProcessRunner(workers)
