@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.ssrloc-setup
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test test-all lint bench clean
 
 $(STAMP): pyproject.toml
 	@if command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
@@ -22,6 +22,9 @@ demo: setup
 	$(BIN)/ssrloc demo
 
 test: setup
+	$(BIN)/python -m pytest -q -m "not slow" tests
+
+test-all: setup
 	$(BIN)/python -m pytest -q tests
 
 lint: setup

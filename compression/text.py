@@ -46,8 +46,20 @@ class _StdCodec(RawCodec):
     def decode(self, data: bytes) -> str:
         try:
             return self._d(bytes(data)).decode("utf-8")
+        except BackendError:
+            raise
         except Exception as e:  # each library raises its own error type
             raise CodecError(f"{self.name}: corrupt stream ({type(e).__name__}: {e})") from None
+
+
+def _module(name: str):
+    """An optional reference-codec package, or a BackendError that says how to install it."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        raise BackendError(f"text codec {name}: the package {name!r} is not installed (pip install {name})") from None
 
 
 class ZlibCodec(_StdCodec):
@@ -60,24 +72,20 @@ class BrotliCodec(_StdCodec):
     name = identity = "brotli"
 
     def _c(self, b):
-        import brotli
-        return brotli.compress(b, quality=11)
+        return _module("brotli").compress(b, quality=11)
 
     def _d(self, b):
-        import brotli
-        return brotli.decompress(b)
+        return _module("brotli").decompress(b)
 
 
 class ZstdCodec(_StdCodec):
     name = identity = "zstd"
 
     def _c(self, b):
-        import zstandard
-        return zstandard.ZstdCompressor(level=19, write_content_size=True, write_checksum=False).compress(b)
+        return _module("zstandard").ZstdCompressor(level=19, write_content_size=True, write_checksum=False).compress(b)
 
     def _d(self, b):
-        import zstandard
-        return zstandard.ZstdDecompressor().decompress(b)
+        return _module("zstandard").ZstdDecompressor().decompress(b)
 
 
 TEXT_CODECS = ("llmzip", "raw", "zlib", "brotli", "zstd")

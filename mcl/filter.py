@@ -40,7 +40,11 @@ class MCLConfig:
     obs_sigma_extent: float = 0.2  # sigma grows with the map object's size
     obs_sigma_range: float = 0.02  # and with the observation's range
     top_k: int = 5
-    tau: float = 0.05  # softmax temperature of semantic association
+    tau: float = 0.05  # softmax temperature of semantic association (used as is when tau_spread is None)
+    # τ = tau_spread × std of the map's own pairwise match similarities: every codec's similarity space gets
+    # the same relative temperature (PCA cosines spread over [-1, 1], CNN features over ~0.55 ± 0.08). 0.6
+    # reproduces the τ = 0.05 chosen for full features on validation scenes (benchmarks/tune_filter.py).
+    tau_spread: float | None = 0.6
     prior: str = "relative"  # association prior normalisation (kernel.associate)
     outlier_logp: float = -9.0  # log density of the outlier term
     truncation_sigmas: float = 6.0  # dense candidates: within this many σ (the spatial grid's cell)
@@ -54,6 +58,17 @@ class MCLConfig:
     estimate_radius_m: float = 1.0  # the estimate is the weighted mean of the particles this close to the best
 
 
+def association_temperature(map_match: np.ndarray, tau: float, spread: float | None, sample: int = 2000) -> float:
+    """τ of the association softmax: `tau`, or `spread` × the std of the map's off-diagonal match similarities
+    (on up to `sample` objects, deterministic). Maps whose descriptors are all alike keep `tau`."""
+    if spread is None or len(map_match) < 3:
+        return tau
+    m = map_match[np.linspace(0, len(map_match) - 1, min(sample, len(map_match))).astype(int)]
+    s = m @ m.T
+    std = float(s[np.triu_indices(len(s), 1)].std())
+    return spread * std if std > 1e-6 else tau
+
+
 class ParticleFilter:
     """Particles as arrays: xyz (P, 3), yaw (P,), log-weights (P,)."""
 
@@ -65,6 +80,7 @@ class ParticleFilter:
         self.map_match = np.asarray(map_match, np.float32)
         sig = float(np.quantile(self.map_sigma, 0.9)) if len(self.map_sigma) else cfg.obs_sigma_m
         self.grid = build_grid(self.map_c, cfg.truncation_sigmas * (sig + cfg.obs_sigma_range * cfg.typical_range_m))
+        self.tau = association_temperature(self.map_match, cfg.tau, cfg.tau_spread)
         self.xyz = np.zeros((cfg.particles, 3))
         self.yaw = np.zeros(cfg.particles)
         self.logw = np.full(cfg.particles, -np.log(cfg.particles))
@@ -123,7 +139,7 @@ class ParticleFilter:
             self.xyz, self.yaw = self._uniform(P)
         else:
             g, _ = self._gravity_frame(centroids_cam, tilt)
-            assoc = associate(query_match @ self.map_match.T, c.tau, c.top_k, prior=c.prior)
+            assoc = associate(query_match @ self.map_match.T, self.tau, c.top_k, prior=c.prior)
             n_obs = P - int(round(c.global_uniform * P))
             xyz_o, yaw_o = self._from_observations(n_obs, g, assoc)
             xyz_u, yaw_u = self._uniform(P - n_obs)
@@ -166,7 +182,7 @@ class ParticleFilter:
             self._last = None
             return np.zeros(c.particles)
         g, rng_m = self._gravity_frame(centroids_cam, tilt)
-        assoc = associate(np.asarray(query_match, np.float32) @ self.map_match.T, c.tau, c.top_k, prior=c.prior)
+        assoc = associate(np.asarray(query_match, np.float32) @ self.map_match.T, self.tau, c.top_k, prior=c.prior)
         self._last = (g, assoc)
         rterm = c.obs_sigma_range * rng_m
         # log a_jn + log N(r; σ_nj): r² · (−1/2σ²) + log a_jn − 3 log σ − 1.5 log 2π

@@ -26,8 +26,11 @@ def _captions(n, seed=0):
 
     objs = [{"id": i + 1, "class": c, "colour": str(rng.choice(sorted(COLOURS))), "material": str(rng.choice(MATERIALS))}
             for i, c in enumerate(sorted(INDOOR_CLASSES))]
+    from ssrloc.mapping.captions import View
+
     cap = SimCaptioner({"objects": objs, "kind": "replica"})
-    return [cap.caption_object(int(rng.integers(len(objs))) + 1, rng) for _ in range(n)]
+    return [cap.caption_view(View(int(rng.integers(len(objs))) + 1, int(rng.integers(100, 5000)),
+                                  float(rng.uniform(0.5, 8)), bool(rng.random() < 0.2)), rng) for _ in range(n)]
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +38,13 @@ def fast_codec():
     return load_text_codec("llmzip", block=64)
 
 
+def test_round_trip_varied_captions(fast_codec):
+    """Every special case and 50 scene captions, exactly (the 1000-caption version is marked slow)."""
+    texts = SPECIAL + _captions(50, seed=7)
+    assert fast_codec.decode_many(fast_codec.encode_many(texts)) == texts
+
+
+@pytest.mark.slow
 def test_round_trip_1000_varied_captions(fast_codec):
     texts = SPECIAL + _captions(1000 - len(SPECIAL))
     assert len(texts) >= 1000
@@ -47,6 +57,7 @@ def test_single_encode_decode(llmzip):
         assert llmzip.decode(llmzip.encode(t)) == t
 
 
+@pytest.mark.slow
 def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
     import torch
 
@@ -69,6 +80,7 @@ def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
     assert "ok" in res  # coding pins its own thread count, so the ambient count does not matter
 
 
+@pytest.mark.slow
 def test_decoder_with_other_coding_threads_is_exact_or_codec_error(llmzip):
     texts = _captions(8, seed=4)
     streams = llmzip.encode_many(texts)
@@ -90,6 +102,7 @@ def test_size_close_to_ideal_code_length(llmzip):
     assert actual.mean() + CHECKSUM_BYTES < raw / 3
 
 
+@pytest.mark.slow
 def test_flipped_bits_and_truncation_never_give_wrong_text(llmzip):
     rng = np.random.default_rng(0)
     text = "A grey fabric sofa.\nIt is placed in the corner of the room."

@@ -25,7 +25,7 @@ def _random_filter(rng, n_map=300, m=32, particles=500, prior="softmax"):
     ext = rng.uniform(0.2, 2, (n_map, 3))
     match = rng.standard_normal((n_map, m)).astype(np.float32)
     match /= np.linalg.norm(match, axis=1, keepdims=True)
-    pf = ParticleFilter(MCLConfig(particles=particles, prior=prior), rng, cent, ext, match)
+    pf = ParticleFilter(MCLConfig(particles=particles, prior=prior, tau_spread=None), rng, cent, ext, match)
     pf.xyz = rng.uniform(-20, 20, (particles, 3))
     pf.yaw = rng.uniform(-np.pi, np.pi, particles)
     return pf, cent, ext, match
@@ -130,15 +130,6 @@ def test_kidnapped_robot_recovers(replica_full):
         assert m.from_frame > 0
         ok += m.converged and m.frames_to_converge <= 40
     assert ok >= 3, ok
-
-
-def test_tracking_kitti_full(default_kitti):
-    root, omap, _ = default_kitti
-    perceived = perceived_of(root)
-    decoded = decoded_of(omap, "full", [1], 32)
-    full = run_localization(perceived, decoded, particles=2000, seed=0, mode="tracking").metrics
-    odo = run_localization(perceived, decoded, particles=2000, seed=0, mode="tracking", observe=False).metrics
-    assert full.ape_rmse_m <= 1.5 and full.ape_rmse_m <= odo.ape_rmse_m / 3, (full.ape_rmse_m, odo.ape_rmse_m)
 
 
 def test_outliers_and_empty_frames_do_not_break_tracking(replica_full):

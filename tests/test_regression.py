@@ -3,47 +3,69 @@
 Each bound is at most 25 % over the value measured on 2026-12-15 (2-core CPU) and each test states the
 control it must beat, so a filter that ignores the map cannot pass:
 
-    scene            method        dims  measured APE [m]   bound   control it must beat
-    replica seed 0   full          512   MEASURED_R_FULL    BOUND   <= 0.5 x odometry-only (MEASURED_R_ODO m)
-    replica seed 0   pca-image     16    MEASURED_R_PCA     BOUND   <= 0.5 x odometry-only
-    kitti seed 0     full          512   MEASURED_K_FULL    BOUND   <= 0.5 x odometry-only (MEASURED_K_ODO m)
+    scene            method      dims  bits  APE seeds 0 / 1 [m]   mean     bound   control it must beat
+    replica seed 0   full        512   32    0.1077 / 0.1060       0.1069   0.133   <= 0.5 x odometry-only (1.118 m)
+    replica seed 0   pca-image   16    8     0.1090 / 0.1088       0.1089   0.136   <= 0.5 x odometry-only
+    replica seed 0   ssr         16    8     0.1085 / 0.2994       0.2039   0.255   <= 0.5 x odometry-only
+    kitti seed 0     full        512   32    0.8858 / 0.8741       0.8799   1.10    <= 0.5 x odometry-only (30.52 m)
+    kitti seed 0     pca-image   16    8     0.9807 / 0.9961       0.9884   1.23    <= 0.5 x odometry-only
+    kitti seed 0     ssr         16    8     0.9317 / 0.9255       0.9286   1.16    <= 0.5 x odometry-only
 
-Broken variants, checked once when the bounds were set: observation updates switched off (odometry-only)
-and the map's descriptors shuffled among its objects both exceed every bound (values in BROKEN below).
-The SSR value per kind needs the language model: tests/test_regression_ssr.py (marked slow).
+The SSR rows store their captions as UTF-8 here: LLMZip is lossless (tests/test_llmzip.py), so the decoded
+captions, their embeddings and the APE are the same as with the LLMZip container, minus minutes of LM work.
+
+Broken variants, checked once when the bounds were set and kept as a test: observation updates switched off
+(odometry-only: 1.118 m / 30.52 m) and the map's descriptors shuffled among its objects (4.99 m / 143.8 m)
+both exceed every bound of their kind.
 """
 
 import numpy as np
 import pytest
 
-from helpers import decoded_of, perceived_of
+from helpers import perceived_of
+from ssrloc.compression import from_bytes
+from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.controls import shuffled
-from ssrloc.experiments.localize import run_localization
+from ssrloc.experiments.localize import decode_map, run_localization
 
-BOUNDS = {("replica", "full", None): 0.15, ("replica", "pca-image", 16): 0.6, ("kitti", "full", None): 1.3}
+BOUNDS = {("replica", "full", None): 0.133, ("replica", "pca-image", 16): 0.136, ("replica", "ssr", 16): 0.255,
+          ("kitti", "full", None): 1.10, ("kitti", "pca-image", 16): 1.23, ("kitti", "ssr", 16): 1.16}
 
 
-def _ape(perceived, decoded, observe=True):
+def _ape(perceived, decoded, seeds=(0, 1), observe=True):
     return float(np.mean([run_localization(perceived, decoded, particles=2000, seed=s, mode="tracking",
-                                           observe=observe).metrics.ape_rmse_m for s in (0, 1)]))
+                                           observe=observe).metrics.ape_rmse_m for s in seeds]))
+
+
+@pytest.fixture(scope="module")
+def scenes(default_replica, default_kitti):
+    """Per kind: the perceived query (with caption embeddings), the map, and odometry-only's APE."""
+    out = {}
+    for kind, (root, omap, _) in (("replica", default_replica), ("kitti", default_kitti)):
+        perceived = perceived_of(root, needs_text=True)
+        full = _decoded(omap, "full", None)
+        out[kind] = (perceived, omap, _ape(perceived, full, observe=False))
+    return out
+
+
+def _decoded(omap, method, dims):
+    data, _ = compress_map(object_map=omap, method=method, dims=[dims or 1], bits=32 if method == "full" else 8,
+                           text_codec="raw")
+    return decode_map(from_bytes(data))
 
 
 @pytest.mark.parametrize("kind,method,dims", list(BOUNDS))
-def test_ape_regression(kind, method, dims, request):
-    root, omap, _ = request.getfixturevalue(f"default_{kind}")
-    decoded = decoded_of(omap, method, [dims or 1], 8)
-    perceived = perceived_of(root)
-    ape = _ape(perceived, decoded)
-    odometry_only = _ape(perceived, decoded, observe=False)
+def test_ape_regression(kind, method, dims, scenes):
+    perceived, omap, odometry_only = scenes[kind]
+    ape = _ape(perceived, _decoded(omap, method, dims))
     assert ape <= BOUNDS[(kind, method, dims)], ape
     assert ape <= 0.5 * odometry_only, (ape, odometry_only)
 
 
 @pytest.mark.parametrize("kind", ["replica", "kitti"])
-def test_bounds_catch_a_map_that_is_wrong(kind, request):
-    """The regression bound fails for a filter whose map descriptors are shuffled among its objects."""
-    root, omap, _ = request.getfixturevalue(f"default_{kind}")
-    decoded = decoded_of(omap, "full", [1], 8)
-    ape = float(np.mean([run_localization(perceived_of(root), shuffled(decoded, np.random.default_rng(s)), particles=2000,
-                                          seed=s, mode="tracking").metrics.ape_rmse_m for s in (0, 1)]))
+def test_bounds_catch_a_map_that_is_wrong(kind, scenes):
+    """The bound fails for the full map with its descriptors shuffled among its objects, and for no updates."""
+    perceived, omap, odometry_only = scenes[kind]
+    assert odometry_only > BOUNDS[(kind, "full", None)]
+    ape = _ape(perceived, shuffled(_decoded(omap, "full", None), np.random.default_rng(0)), seeds=(0,))
     assert ape > BOUNDS[(kind, "full", None)], ape

@@ -36,8 +36,10 @@ class CompressSummary:
 def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = None, method: str = DEFAULTS.method,
                  dims: list[int] = list(DEFAULTS.dims), bits: int = DEFAULTS.bits, out: Path | None = None,
                  seed: int = DEFAULTS.seed, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
-                 overwrite: bool = False, progress: Progress = None) -> tuple[bytes, CompressSummary]:
-    """Fit `method` on the map once for every size in `dims` and encode the map at the largest."""
+                 text_codec: str = "llmzip", overwrite: bool = False,
+                 progress: Progress = None) -> tuple[bytes, CompressSummary]:
+    """Fit `method` on the map once for every size in `dims` and encode the map at the largest. Captions go
+    through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations)."""
     m = get_method(method)
     if not m.image and not m.nested and len(dims) > 1:
         raise UsageError(f"--dims: {method} trains one model per size; give one size per container")
@@ -57,8 +59,9 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     text_emb = embedder.embed(omap.captions) if embedder else None
     codec = fit(method, omap.features, text_emb, dims, bits, seed=seed, progress=progress_for(progress, f"fit {method}"))
     stored = max(codec.dims)
-    text_codec = load_text_codec("llmzip", lm=lm) if m.uses_caption else None
-    data = build_container(omap, codec, stored, text_codec, embedder, text_emb)
+    tc = (load_text_codec("llmzip", lm=lm) if text_codec == "llmzip" else load_text_codec(text_codec)) \
+        if m.uses_caption else None
+    data = build_container(omap, codec, stored, tc, embedder, text_emb)
     if out is not None:
         write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     cont = from_bytes(data)

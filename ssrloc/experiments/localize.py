@@ -84,7 +84,10 @@ def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAU
                text_model: str = DEFAULTS.text_model, cache: CaptionCache | None = None, name: str = "map") -> DecodedMap:
     """Decode with the models the container needs (LLMZip + text embedder, a pixel backend), loaded once."""
     m = container.method
-    text_codec = load_text_codec("llmzip", lm=lm) if m.uses_caption else None
+    text_codec = None
+    if m.uses_caption:
+        named = {"raw-utf8": "raw", "zlib": "zlib", "brotli": "brotli", "zstd": "zstd"}.get(container.header["text_codec"])
+        text_codec = load_text_codec(named) if named else load_text_codec("llmzip", lm=lm)
     embedder = load_text_embedder(text_model) if m.uses_caption else None
     extractor = None
     if m.image:

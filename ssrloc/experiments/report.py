@@ -103,6 +103,37 @@ def _plot(rows: list[dict], mode: str, ycol: str, ylabel: str, path: Path, logy:
     plt.close(fig)
 
 
+def _plot_frontier(front: list[dict], path: Path) -> None:
+    """Per method and mode: the fewest payload and file bytes per object within 10 % of the full map's APE."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    modes = list(dict.fromkeys(f["mode"] for f in front))
+    fig, axes = plt.subplots(1, len(modes), figsize=(6.4 * len(modes), 4.2), squeeze=False)
+    for ax, mode in zip(axes[0], modes):
+        fs = [f for f in front if f["mode"] == mode]
+        x = np.arange(len(fs))
+        for off, col, label in ((-0.2, "payload_bytes_per_object", "payload (vector + caption)"),
+                                (0.2, "file_bytes_per_object", "whole file / objects")):
+            v = np.array([f[col] if np.isfinite(f[col]) else np.nan for f in fs], float)
+            ax.bar(x + off, np.nan_to_num(v, nan=0.0), width=0.38, label=label)
+            for xi, vi, f in zip(x + off, v, fs):
+                ax.annotate("not reached" if not np.isfinite(vi) else f"{vi:.0f}", (xi, max(np.nan_to_num(vi), 1)),
+                            ha="center", va="bottom", fontsize=6, rotation=90)
+        ax.set_xticks(x, [f["method"] for f in fs], rotation=30, ha="right", fontsize=8)
+        ax.set_yscale("log")
+        ax.set_ylabel("bytes per object [B]")
+        ax.set_title(f"{mode}: fewest bytes within 10 % of full APE ({fs[0]['full_ape_m']:.3g} m)" if fs else mode, fontsize=9)
+        ax.grid(True, axis="y", which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    for ext in ("png", "svg"):
+        fig.savefig(path.with_suffix(f".{ext}"), dpi=200, metadata={"Software": None} if ext == "png" else None)
+    plt.close(fig)
+
+
 def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes: list[str]) -> list[Path]:
     """results.md and the figures, into `folder`. Returns the figure paths (PNG)."""
     folder = Path(folder)
@@ -118,4 +149,8 @@ def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes:
     p = folder / "r1_vs_bytes.png"
     _plot(rows, modes[0], "recall_at_1", "R@1 (query views → map objects)", p, False)
     figs.append(p)
+    if front:
+        p = folder / "frontier.png"
+        _plot_frontier(front, p)
+        figs.append(p)
     return figs
