@@ -1,21 +1,82 @@
-"""ms per filter update at 1k / 10k particles x 30 observations x 1k map objects; replay speed."""
+"""ms per observation update of the particle filter, against the first wave's kernel in the same run.
+
+Map objects at street density (one per ~25 m² over an area that grows with the map), 30 observations of
+real map objects 2-15 m from the robot, particles spread 3 m around it; descriptors 64-d. `distinct`:
+queries are noisy copies of their objects' descriptors (sparse candidates); `geometry-only`: all equal
+(every observation dense, candidates from the spatial grid).
+
+    python benchmarks/bench_mcl.py
+"""
+
+from __future__ import annotations
+
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from ssrloc.mcl import MCLConfig, ParticleFilter
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from reference_kernel import observation_loglik_topk  # noqa: E402
 
-rng = np.random.default_rng(0)
-n_map, m = 1000, 64
-cent = rng.uniform(-50, 50, (n_map, 3)); ext = rng.uniform(0.2, 2, (n_map, 3))
-match = rng.standard_normal((n_map, m)); match /= np.linalg.norm(match, axis=1, keepdims=True)
-obs_c = rng.uniform(-5, 5, (30, 3)); q = match[rng.integers(n_map, size=30)]
-odom = np.eye(4); odom[2, 3] = 0.1
-for P in (1000, 10000):
-    pf = ParticleFilter(MCLConfig(particles=P), rng, cent, ext, match)
-    pf.init_tracking(np.eye(4))
-    t = time.perf_counter()
-    for _ in range(10):
-        pf.predict(odom, np.eye(3), np.eye(3)); pf.update(obs_c, q, np.eye(3)); pf.estimate()
-    ms = (time.perf_counter() - t) / 10 * 1000
-    print(f"particles={P}: x 30 obs x {n_map} map objects: {ms:7.2f} ms/update ({100 / ms:.1f}x a 10 Hz sensor)")
+from ssrloc.mcl import MCLConfig, ParticleFilter  # noqa: E402
+
+
+def setup(n_map: int, particles: int, rng, geometry_only: bool = False):
+    side = np.sqrt(25.0 * n_map)
+    cent = np.column_stack([rng.uniform(0, side, (n_map, 2)), rng.uniform(0, 3, n_map)])
+    ext = rng.uniform(0.3, 2.0, (n_map, 3))
+    m = 64
+    match = rng.standard_normal((n_map, m)).astype(np.float32)
+    match /= np.linalg.norm(match, axis=1, keepdims=True)
+    robot = np.array([side / 2, side / 2, 1.5])
+    near = np.flatnonzero(np.linalg.norm(cent[:, :2] - robot[:2], axis=1) < 15)
+    picks = rng.choice(near, 30, replace=len(near) < 30)
+    obs = cent[picks] - robot  # in a level camera at yaw 0: camera z forward = world x, camera x = -world y
+    obs_cam = np.column_stack([-obs[:, 1], -obs[:, 2], obs[:, 0]])
+    q = match[picks] + 0.3 * rng.standard_normal((30, m)).astype(np.float32) / np.sqrt(m)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    if geometry_only:
+        match, q = np.ones((n_map, 1), np.float32), np.ones((30, 1), np.float32)
+    pf = ParticleFilter(MCLConfig(particles=particles, typical_range_m=8.0), rng, cent, ext, match)
+    pf.xyz = robot + rng.standard_normal((particles, 3)) * [3.0, 3.0, 0.05]
+    pf.yaw = rng.normal(0, 0.3, particles)
+    return pf, obs_cam, q
+
+
+def time_it(fn, reps: int = 5) -> float:
+    fn()  # warm up (compilation, caches)
+    best = np.inf
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return 1000 * best
+
+
+def main() -> None:
+    rng = np.random.default_rng(0)
+    tilt = np.eye(3)
+    print(f"{'case':<28}{'new [ms]':>10}{'first wave [ms]':>17}{'ratio':>8}")
+    for n_map, particles in ((1000, 1000), (1000, 10000), (10000, 10000)):
+        for geo in (False, True):
+            pf, obs, q = setup(n_map, particles, rng, geo)
+            new = time_it(lambda: pf.observation_loglik(obs, q, tilt))
+            old = time_it(lambda: observation_loglik_topk(pf.xyz, pf.yaw, pf.map_c, pf.map_sigma, pf.map_match, obs, q, tilt))
+            label = f"{particles // 1000}k particles, {n_map // 1000}k obj{' geo' if geo else ''}"
+            print(f"{label:<28}{new:>10.2f}{old:>17.2f}{old / new:>8.2f}")
+    # a whole filter step (predict + update + estimate), the figure the issue's goal is about
+    pf, obs, q = setup(1000, 10000, rng)
+    odom = np.eye(4)
+    odom[2, 3] = 0.1
+
+    def step():
+        pf.predict(odom, tilt, tilt)
+        pf.update(obs, q, tilt)
+        pf.estimate()
+
+    print(f"full step (predict + update + estimate), 10k particles x 30 obs x 1k objects: {time_it(step):.2f} ms")
+
+
+if __name__ == "__main__":
+    main()

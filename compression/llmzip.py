@@ -1,5 +1,5 @@
 """LLMZip (Valmeekam et al. 2023): lossless text coding with a causal LM's next-token distribution
-driving a range coder (the `constriction` package).
+driving an arithmetic coder (`arith.py`: exact, byte-terminated).
 
 Determinism is the whole game. Logits differ between a full forward pass and a cached incremental one
 (|Δ| ~ 4e-5) and between torch thread counts, so:
@@ -10,9 +10,10 @@ Determinism is the whole game. Logits differ between a full forward pass and a c
 - every stream carries a 16-bit checksum of its text; a decode that does not reproduce it raises
   `CodecError`. Wrong text is never returned.
 
-Stream layout: 2 bytes checksum (big-endian, low 16 bits of CRC32 of the UTF-8 text), then the range
-coder's 32-bit words as little-endian bytes with trailing zero bytes dropped (the decoder pads zeros).
-The end of text is coded as the LM's end-of-sequence token: no length field.
+Stream layout: 2 bytes checksum (big-endian, low 16 bits of CRC32 of the UTF-8 text), then the arithmetic
+coder's bytes (`arith.py`; the decoder reads zeros past the end). The end of text is
+coded as the LM's end-of-sequence token: no length field. A corrupt stream is stopped as soon as its
+decoder reads more than 32 bits past the end of the data (a valid one reads at most 31), or at the token budget.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import numpy as np
 
 from ssrloc.core.errors import CodecError, UsageError
 
+from .arith import PRECISION as ARITH_BITS
+from .arith import Decoder, Encoder
 from .lm import CausalLM, load_lm
 
 DEFAULT_CONTEXT = "Describe the object in the image in two lines.\n"
@@ -118,7 +121,8 @@ class LLMZip:
     def identity(self) -> str:
         """Fingerprint of everything that must match between encoder and decoder."""
         c = self.cfg
-        s = f"llmzip|{self.lm.fingerprint}|{hashlib.sha256(c.context.encode()).hexdigest()}|b{c.block}|t{c.threads}|p{c.precision}"
+        s = (f"llmzip|arith-wnc32|{self.lm.fingerprint}|{hashlib.sha256(c.context.encode()).hexdigest()}|b{c.block}"
+             f"|t{c.threads}|p{c.precision}")
         return hashlib.sha256(s.encode()).hexdigest()[:32]
 
     def tokens(self, text: str) -> list[int]:
@@ -153,60 +157,55 @@ class LLMZip:
             if t + 1 < steps:
                 lm.step(np.array([tk[t] if t < len(tk) else self.lm.eos_id for tk in toks]))
 
-    def encode_many(self, texts: list[str]) -> list[bytes]:
-        import constriction
-
+    def encode_many(self, texts: list[str], progress=None) -> list[bytes]:
         out: list[bytes] = []
         with _torch_threads(self.cfg.threads):
             for s, e in self._blocks(len(texts)):
                 toks = [self.tokens(t) for t in texts[s:e]]
-                encoders = [constriction.stream.queue.RangeEncoder() for _ in toks]
+                encoders = [Encoder() for _ in toks]
                 for t, probs in self._teacher_forced(toks):
-                    freq = quantize(probs, self.cfg.precision)
+                    cum = _cumulative(quantize(probs, self.cfg.precision))
                     for r, tk in enumerate(toks):
                         if t < len(tk):
-                            encoders[r].encode(tk[t], _model(freq[r]))
+                            encoders[r].encode(int(cum[r, tk[t]]), int(cum[r, tk[t] + 1]), int(cum[r, -1]))
                 for r, text in enumerate(texts[s:e]):
-                    payload = encoders[r].get_compressed().astype("<u4").tobytes().rstrip(b"\x00")
+                    payload = encoders[r].finish()
                     if len(toks[r]) > self._token_budget(len(payload)):
                         raise CodecError(f"llmzip: text {s + r} is {len(toks[r])} tokens in {len(payload)} bytes, more "
                                          f"than the decoder's budget of {self.cfg.tokens_per_byte} tokens per byte")
                     out.append(_checksum(text) + payload)
+                if progress:
+                    progress(e, len(texts))
         return out
 
-    def decode_many(self, streams: list[bytes]) -> list[str]:
-        import constriction
-
+    def decode_many(self, streams: list[bytes], progress=None) -> list[str]:
         texts: list[str] = []
         with _torch_threads(self.cfg.threads):
             for s, e in self._blocks(len(streams)):
                 block = streams[s:e]
-                decoders = []
                 for k, data in enumerate(block):
                     if len(data) < CHECKSUM_BYTES:
                         raise CodecError(f"llmzip: stream {s + k} is {len(data)} bytes, shorter than its checksum")
-                    payload = data[CHECKSUM_BYTES:]
-                    payload += b"\x00" * (-len(payload) % 4)
-                    words = np.frombuffer(payload, dtype="<u4").astype(np.uint32)
-                    decoders.append(constriction.stream.queue.RangeDecoder(words))
+                decoders = [Decoder(d[CHECKSUM_BYTES:]) for d in block]
                 lm = _LockstepLM(self.lm, self._context_ids, e - s)
                 toks: list[list[int]] = [[] for _ in block]
                 done = [False] * len(block)
                 budget = [self._token_budget(len(d) - CHECKSUM_BYTES) for d in block]
                 for t in range(self.cfg.max_tokens):
-                    freq = quantize(lm.probs(), self.cfg.precision)
+                    cum = _cumulative(quantize(lm.probs(), self.cfg.precision))
                     step_tokens = []
                     for r in range(len(block)):
                         if done[r]:
                             step_tokens.append(self.lm.eos_id)
                             continue
-                        try:
-                            tk = int(decoders[r].decode(_model(freq[r])))
-                        except Exception as ex:  # constriction reports invalid data as various errors
-                            raise CodecError(f"llmzip: stream {s + r} is corrupt ({ex})") from None
+                        tk = decoders[r].decode(cum[r])
+                        if decoders[r].overrun > ARITH_BITS:
+                            raise CodecError(f"llmzip: stream {s + r} is corrupt (it decodes past the end of its data)")
                         toks[r].append(tk)
                         done[r] = tk == self.lm.eos_id
-                        if not done[r] and len(toks[r]) >= budget[r]:
+                        if done[r]:
+                            self._check(toks[r], block[r], s + r)
+                        elif len(toks[r]) >= budget[r]:
                             raise CodecError(f"llmzip: stream {s + r} decodes past its token budget (corrupt)")
                         step_tokens.append(tk)
                     if all(done):
@@ -214,13 +213,25 @@ class LLMZip:
                     lm.step(np.array(step_tokens))
                 else:
                     raise CodecError(f"llmzip: a stream in block {s}..{e - 1} ran past {self.cfg.max_tokens} tokens (corrupt)")
-                for r, data in enumerate(block):
-                    text = self.lm.tokenizer.decode(toks[r][:-1], clean_up_tokenization_spaces=False)
-                    if _checksum(text) != data[:CHECKSUM_BYTES]:
-                        raise CodecError(f"llmzip: stream {s + r} failed its checksum (corrupt data, or another "
-                                         f"model / thread count / block size than the encoder's)")
-                    texts.append(text)
+                texts += [self.lm.tokenizer.decode(tk[:-1], clean_up_tokenization_spaces=False) for tk in toks]
+                if progress:
+                    progress(e, len(streams))
         return texts
+
+    def decode_at(self, streams: list[bytes], index: int) -> str:
+        """One caption of a map without decoding the others: only its lockstep block (at most `block`
+        streams, the same grouping the encoder used) is decoded."""
+        if not 0 <= index < len(streams):
+            raise IndexError(f"caption {index} of {len(streams)}")
+        s = index - index % self.cfg.block
+        return self.decode_many(streams[s:s + self.cfg.block])[index - s]
+
+    def _check(self, toks: list[int], data: bytes, index: int) -> None:
+        """A stream's checksum, verified the moment its end-of-text token decodes."""
+        text = self.lm.tokenizer.decode(toks[:-1], clean_up_tokenization_spaces=False)
+        if _checksum(text) != data[:CHECKSUM_BYTES]:
+            raise CodecError(f"llmzip: stream {index} failed its checksum (corrupt data, or another "
+                             f"model / thread count / block size than the encoder's)")
 
     def ideal_bits(self, texts: list[str]) -> np.ndarray:
         """Per text: sum of -log2 p(token) under the LM (the same lockstep computation as coding)."""
@@ -235,7 +246,8 @@ class LLMZip:
         return bits
 
 
-def _model(freq: np.ndarray):
-    import constriction
-
-    return constriction.stream.model.Categorical(freq.astype(np.float64) / float(freq.sum()), perfect=False)
+def _cumulative(freq: np.ndarray) -> np.ndarray:
+    """(B, V) frequencies -> (B, V + 1) cumulative, column 0 zero (Python ints fit: totals are 2^24)."""
+    cum = np.zeros((freq.shape[0], freq.shape[1] + 1), np.int64)
+    np.cumsum(freq, axis=1, out=cum[:, 1:])
+    return cum

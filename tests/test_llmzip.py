@@ -97,7 +97,8 @@ def test_size_close_to_ideal_code_length(llmzip):
     streams = llmzip.encode_many(texts)
     ideal_bytes = llmzip.ideal_bits(texts) / 8
     actual = np.array([len(s) - CHECKSUM_BYTES for s in streams])
-    assert actual.mean() <= 1.01 * ideal_bytes.mean() + 2.0, (actual.mean(), ideal_bytes.mean())
+    # WNC coder: <= 2 termination bits + byte padding -> within 1 B of ideal on average
+    assert actual.mean() <= ideal_bytes.mean() + 1.0, (actual.mean(), ideal_bytes.mean())
     raw = np.mean([len(t.encode()) for t in texts])
     assert actual.mean() + CHECKSUM_BYTES < raw / 3
 
