@@ -1,29 +1,121 @@
-"""Mean bytes per caption (llmzip, zlib, zstd, brotli, raw) on scene captions; whole-map tokens/s."""
-import time
+"""LLMZip: bytes per caption against the ideal code length and other codecs, whole-map tokens/s, one caption's
+random-access cost, LM load time, and tokens/s on a busy machine (this script starts the competing process).
+
+    python benchmarks/bench_llmzip.py                 # captions of the replica seed 0 and 1 maps
+    python benchmarks/bench_llmzip.py --busy-only     # only the idle-vs-busy table (64 captions)
+
+Busy: each configuration codes the same captions in a fresh process (OpenMP reads its wait policy at load),
+once on an idle machine and once beside a CPU-bound Python loop (one core's worth of competition); the
+slowdown is busy time / idle time in the same run. ACTIVE is OpenMP's spin-waiting default, PASSIVE what
+the `ssrloc` CLI sets.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
-from ssrloc import pipeline
-from ssrloc.compression import load_text_codec
-from ssrloc.compression.llmzip import CHECKSUM_BYTES
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI sets it
 
-with tempfile.TemporaryDirectory() as d:
+
+def _map_captions(seeds=(0, 1)) -> list[str]:
+    from ssrloc.experiments.make_map import map_dataset
+    from ssrloc.experiments.make_scene import make_dataset
+
     caps = []
-    for kind, seed in (("replica", 0), ("replica", 1), ("kitti", 0)):
-        pipeline.make_dataset(kind, seed, Path(d) / f"{kind}{seed}")
-        omap, _ = pipeline.map_dataset(Path(d) / f"{kind}{seed}", None)
-        caps += omap.captions
-z = load_text_codec("llmzip")
-ntok = sum(len(z.tokens(c)) for c in caps)
-t = time.perf_counter(); streams = z.encode_many(caps); te = time.perf_counter() - t
-t = time.perf_counter(); back = z.decode_many(streams); td = time.perf_counter() - t
-assert back == caps
-ideal = z.ideal_bits(caps) / 8
-print(f"{len(caps)} captions, mean {np.mean([len(c.encode()) for c in caps]):.1f} chars")
-print(f"llmzip  {np.mean([len(s) for s in streams]):6.2f} B/caption (ideal {ideal.mean():.2f} + {CHECKSUM_BYTES} checksum)")
-for name in ("zlib", "zstd", "brotli", "raw"):
-    c = load_text_codec(name)
-    print(f"{name:7s} {np.mean([len(c.encode(x)) for x in caps]):6.2f} B/caption")
-print(f"encode {ntok / te:.0f} tokens/s, decode {ntok / td:.0f} tokens/s ({ntok} tokens)")
+    with tempfile.TemporaryDirectory() as d:
+        for seed in seeds:
+            make_dataset(kind="replica", seed=seed, out=Path(d) / f"r{seed}")
+            omap, _ = map_dataset(dataset=Path(d) / f"r{seed}", out=None)
+            caps += omap.captions
+    return caps
+
+
+def _worker(captions_file: str, threads: int) -> None:
+    from ssrloc.compression import load_text_codec
+
+    caps = json.loads(Path(captions_file).read_text())
+    t = time.perf_counter(); z = load_text_codec("llmzip", threads=threads); load = time.perf_counter() - t
+    n = sum(len(z.tokens(c)) for c in caps)
+    t = time.perf_counter(); s = z.encode_many(caps); te = time.perf_counter() - t
+    t = time.perf_counter(); back = z.decode_many(s); td = time.perf_counter() - t
+    assert back == caps
+    print(json.dumps({"load_s": load, "tokens": n, "encode_tok_s": n / te, "decode_tok_s": n / td}))
+
+
+def _run_worker(captions_file: str, threads: int, policy: str, competitors: int) -> dict:
+    env = dict(os.environ, OMP_WAIT_POLICY=policy)
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(competitors)]
+    try:
+        out = subprocess.run([sys.executable, __file__, "--worker", captions_file, "--threads", str(threads)], env=env,
+                             capture_output=True, text=True, check=True).stdout
+    finally:
+        for h in hogs:
+            h.kill(); h.wait()
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def busy_table(caps: list[str]) -> None:
+    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
+        json.dump(caps, f)
+    print(f"\nbusy machine: {len(caps)} captions, blocks of 16, {os.cpu_count()} cores; competitor = 1 CPU-bound process")
+    print(f"{'threads':>7s} {'OMP wait':>8s} | {'idle enc':>8s} {'dec':>6s} | {'busy enc':>8s} {'dec':>6s} | slowdown enc / dec")
+    for threads, policy in ((2, "ACTIVE"), (2, "PASSIVE"), (1, "PASSIVE")):
+        idle = _run_worker(f.name, threads, policy, 0)
+        busy = _run_worker(f.name, threads, policy, 1)
+        print(f"{threads:7d} {policy:>8s} | {idle['encode_tok_s']:8.1f} {idle['decode_tok_s']:6.1f} | "
+              f"{busy['encode_tok_s']:8.1f} {busy['decode_tok_s']:6.1f} | "
+              f"{idle['encode_tok_s'] / busy['encode_tok_s']:.2f}x / {idle['decode_tok_s'] / busy['decode_tok_s']:.2f}x",
+              flush=True)
+    os.unlink(f.name)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--worker", metavar="CAPTIONS_JSON", help=argparse.SUPPRESS)
+    ap.add_argument("--threads", type=int, default=2, help=argparse.SUPPRESS)
+    ap.add_argument("--busy-only", action="store_true", help="skip the size / speed table")
+    ap.add_argument("--busy-captions", type=int, default=64, help="captions coded per busy-table cell (default 64)")
+    a = ap.parse_args()
+    if a.worker:
+        return _worker(a.worker, a.threads)
+
+    from ssrloc.compression import load_text_codec
+    from ssrloc.compression.llmzip import CHECKSUM_BYTES
+
+    caps = _map_captions()
+    if not a.busy_only:
+        t = time.perf_counter(); z = load_text_codec("llmzip"); load = time.perf_counter() - t
+        ntok = sum(len(z.tokens(c)) for c in caps)
+        t = time.perf_counter(); streams = z.encode_many(caps); te = time.perf_counter() - t
+        t = time.perf_counter(); back = z.decode_many(streams); td = time.perf_counter() - t
+        assert back == caps
+        k = len(caps) // 2
+        t = time.perf_counter(); one = z.decode_at(streams, k); t1 = time.perf_counter() - t
+        assert one == caps[k]
+        ideal = z.ideal_bits(caps) / 8
+        payload = np.array([len(s) - CHECKSUM_BYTES for s in streams])
+        print(f"{len(caps)} map captions (replica seeds 0, 1), mean {np.mean([len(c.encode()) for c in caps]):.1f} "
+              f"bytes of UTF-8, {ntok / len(caps):.1f} tokens")
+        print(f"llmzip  {np.mean([len(s) for s in streams]):6.2f} B/caption = coder {payload.mean():.2f} B "
+              f"(ideal code length {ideal.mean():.2f} B, overhead {payload.mean() - ideal.mean():+.2f} B) "
+              f"+ {CHECKSUM_BYTES} B checksum")
+        for name in ("brotli", "zstd", "zlib", "raw"):
+            c = load_text_codec(name)
+            print(f"{name:7s} {np.mean([len(c.encode(x)) for x in caps]):6.2f} B/caption")
+        print(f"LM load {load:.1f} s; whole map: encode {ntok / te:.0f} tokens/s, decode {ntok / td:.0f} tokens/s "
+              f"({ntok} tokens, 2 threads); random access to caption {k}: {t1 * 1e3:.0f} ms "
+              f"(decodes its block of {z.cfg.block}, not the {len(caps)} captions: {td * 1e3:.0f} ms)")
+    busy_table(caps[: a.busy_captions])
+
+
+if __name__ == "__main__":
+    main()

@@ -209,8 +209,8 @@ def validate_header(header, name: str) -> dict:
     tw = header["text_weight"]
     if not isinstance(tw, (int, float)) or isinstance(tw, bool) or not 0.0 <= tw <= 1.0:
         bad(f"text_weight {tw!r} is not in [0, 1]")
-    if not _is_int(header["objects"]) or header["objects"] < 0:
-        bad(f"objects {header['objects']!r} is not a count")
+    if not _is_int(header["objects"]) or header["objects"] < 1:
+        bad(f"objects {header['objects']!r} is not a count of at least one object (an empty map cannot localize)")
     if not isinstance(header["weights_hash"], str) or len(header["weights_hash"]) != 64:
         bad("weights_hash is not a sha256 hex digest")
     if m.uses_caption and not (isinstance(header["text_codec"], str) and isinstance(header["text_model"], str)):
@@ -355,7 +355,7 @@ class MapLike(Protocol):
 
 
 def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=None, text_embedder=None,
-                    map_text_emb: np.ndarray | None = None) -> bytes:
+                    map_text_emb: np.ndarray | None = None, progress=None) -> bytes:
     """Encode a map with a fitted codec at `dims` (image methods: the quality level); captions through
     `text_codec` when the method stores them."""
     m = codec.method
@@ -368,7 +368,7 @@ def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=
     if m.uses_caption:
         if text_codec is None or text_embedder is None:
             raise UsageError(f"{m.name} stores captions: pass a text codec and a text embedder")
-        captions = text_codec.encode_many(object_map.captions)
+        captions = text_codec.encode_many(object_map.captions, progress=progress)
     else:
         captions = [b""] * len(object_map.objects)
     header = {
@@ -403,8 +403,8 @@ class DecodedMap:
         return self.codec.query(features, caption_emb, self.dims)
 
 
-def decode_captions(container: Container, text_codec, name: str = "container") -> list[str]:
-    """The container's captions as text (methods that store them), or empty strings."""
+def decode_captions(container: Container, text_codec, name: str = "container", progress=None) -> list[str]:
+    """The container's captions as text (methods that store them), or empty strings. progress(done, total)."""
     if not container.method.uses_caption:
         return [""] * len(container.records)
     if text_codec is None:
@@ -413,7 +413,7 @@ def decode_captions(container: Container, text_codec, name: str = "container") -
         raise ContainerError(f"{name}: captions were coded by text codec {container.header['text_codec']}, this decoder is "
                              f"{text_codec.identity} (another LM, context or settings); refusing to decode")
     try:
-        return text_codec.decode_many([r.caption for r in container.records])
+        return text_codec.decode_many([r.caption for r in container.records], progress=progress)
     except CodecError as e:
         raise ContainerError(f"{name}: {e}") from None
 

@@ -29,10 +29,10 @@ class RawCodec:
         except UnicodeDecodeError as e:
             raise CodecError(f"raw: not UTF-8 ({e})") from None
 
-    def encode_many(self, texts):
+    def encode_many(self, texts, progress=None):
         return [self.encode(t) for t in texts]
 
-    def decode_many(self, streams):
+    def decode_many(self, streams, progress=None):
         return [self.decode(s) for s in streams]
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ssrloc.core.errors import OutputError
 from ssrloc.core.geometry import transform_points
 
 WORLD = "world"
@@ -52,6 +53,7 @@ class RerunLogger:
         import rerun.blueprint as rrb
 
         self.rr, self.rrb = rr, rrb
+        self._rrd = rrd
         self.rec = rr.RecordingStream(app_id)
         if spawn:
             self.rec.spawn()
@@ -127,5 +129,8 @@ class RerunLogger:
         return links
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self.rec.flush()
+            self.rec.disconnect()
+        except RuntimeError as e:  # rerun's file writer failed (disk full, file too large, removed folder)
+            raise OutputError(f"{self._rrd or 'rerun'}: writing the recording failed ({e})") from None

@@ -74,3 +74,23 @@ def test_cli_bad_dims_and_corrupt_container(tmp_path, capsys):
     (tmp_path / "bad.ssrz").write_bytes(b"SSRZ\x02\x00garbage")
     assert main(["inspect", str(tmp_path / "bad.ssrz")]) == 1
     assert "bad.ssrz" in capsys.readouterr().err
+
+
+def test_every_option_of_every_command_has_help_and_one_default():
+    import argparse
+
+    from ssrloc.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == {"scene", "map", "compress", "inspect", "localize", "eval", "demo"}
+    for name, sp in sub.choices.items():
+        fmt = sp.formatter_class(prog=name)
+        for a in sp._actions:
+            if a.help is argparse.SUPPRESS or isinstance(a, argparse._HelpAction):
+                continue
+            assert a.help, f"{name} {a.option_strings or a.dest}: no help line"
+            text = fmt._get_help_string(a)
+            if a.option_strings and not isinstance(a, (argparse._StoreTrueAction, argparse._VersionAction)) and not a.required:
+                assert "default" in text, f"{name} {a.option_strings}: default not shown"
+            assert text.replace("%(default)s", "").count("default") <= 1, f"{name} {a.option_strings}: {text!r}"

@@ -31,6 +31,14 @@ from .output import Bars, emit, fmt_bytes, results_table
 
 
 # ---------------------------------------------------------------- argument types
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows '(default: X)' unless the help line already says what the default is."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        return h if "default" in h else super()._get_help_string(action)
+
+
 def _int_in(lo: int, hi: int | None = None):
     def parse(text: str) -> int:
         try:
@@ -122,8 +130,10 @@ def cmd_compress(args):
 
 def cmd_inspect(args):
 
-    s = inspect_container(Path(args.container))
-    return s, [f"{s.path}: OK, {s.objects} objects, method {s.method}, {s.dims} dims at {s.bits} bits",
+    s = inspect_container(Path(args.container), captions=not args.no_captions, lm=args.lm, progress=args.bars)
+    caps = ("; captions decoded and checked" if s.captions_verified else
+            "; captions NOT decoded (--no-captions)" if s.text_codec and args.no_captions else "")
+    return s, [f"{s.path}: OK, {s.objects} objects, method {s.method}, {s.dims} dims at {s.bits} bits{caps}",
                f"  {s.bytes_per_object:.1f} B/object payload ({s.vector_bytes:.1f} vector + {s.caption_bytes:.1f} caption), "
                f"file {fmt_bytes(s.file_bytes)} = {s.file_bytes_per_object:.1f} B/object"]
 
@@ -175,8 +185,10 @@ def _eval_json(s) -> dict:
 
 
 def cmd_eval(args):
+    if args.dataset and any(v is not None for v in (args.kind, args.objects, args.frames, args.length_m)):
+        raise UsageError("eval: --kind, --objects, --frames and --length-m generate scenes; with a DATASET give none")
     s = evaluate(out=Path(args.out), dataset=Path(args.dataset) if args.dataset else None,
-                 kind=args.kind if not args.dataset else None, scenes=args.scenes, scene_seed=args.scene_seed,
+                 kind=args.kind, scenes=args.scenes, scene_seed=args.scene_seed,
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
                  modes=args.mode, features=args.features, captions=args.captions, segmenter=args.segmenter,
                  bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
@@ -241,7 +253,7 @@ def _models(sp: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    fmt = _DefaultsFormatter
     p = _Parser(prog="ssrloc", formatter_class=fmt,
                                 description="Object-centric Monte-Carlo localization with text-aided map compression (SSR).")
     p.add_argument("--version", action="version", version=f"ssrloc {__version__}")
@@ -285,6 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = _common(sub.add_parser("inspect", help="validate and summarise a .ssrz container", formatter_class=fmt))
     s.add_argument("container", help=".ssrz container")
+    s.add_argument("--no-captions", action="store_true",
+                   help="skip decoding the caption streams (no LM load; their record CRCs are still checked)")
+    s.add_argument("--lm", default=DEFAULTS.lm, help="language model of the LLMZip captions")
     s.set_defaults(func=cmd_inspect)
 
     s = _common(sub.add_parser("localize", help="run MCL on a query traversal against a container", formatter_class=fmt),

@@ -212,7 +212,7 @@ def read_cam_params(path: Path) -> tuple[int, int, np.ndarray, float]:
         K = np.array([[float(cam["fx"]), 0.0, float(cam["cx"])], [0.0, float(cam["fy"]), float(cam["cy"])],
                       [0.0, 0.0, 1.0]], dtype=np.float64)
         width, height, scale = int(cam["w"]), int(cam["h"]), float(cam.get("scale", REPLICA_DEPTH_SCALE))
-    except (ValueError, KeyError, TypeError) as e:
+    except (ValueError, KeyError, TypeError, RecursionError) as e:
         raise DatasetError(f"{path}: malformed camera parameters ({type(e).__name__}: {e})") from None
     check_intrinsics(path, width, height, K)
     if not (np.isfinite(scale) and scale > 0):

@@ -5,13 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ssrloc.compression import (build_container, byte_stats, fit, from_bytes, get_method, load_text_codec,
-                                load_text_embedder, read_container)
+from ssrloc.compression import (build_container, byte_stats, decode_captions, fit, from_bytes, get_method,
+                                load_text_codec, load_text_embedder, read_container)
 from ssrloc.core.errors import ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
 
+from .localize import caption_codec, load_model
 from .settings import DEFAULTS
 
 
@@ -55,13 +56,13 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                          "(map with --features efficientnet-lite0 or hf:<model>)")
     if not m.image and m.name not in ("full", "pca-text") and max(dims) > omap.features.shape[1]:
         raise UsageError(f"--dims: {max(dims)} is more than the map's feature dimension {omap.features.shape[1]}")
-    embedder = load_text_embedder(text_model) if m.needs_text else None
+    embedder = load_model(load_text_embedder, text_model, progress) if m.needs_text else None
     text_emb = embedder.embed(omap.captions) if embedder else None
     codec = fit(method, omap.features, text_emb, dims, bits, seed=seed, progress=progress_for(progress, f"fit {method}"))
     stored = max(codec.dims)
-    tc = (load_text_codec("llmzip", lm=lm) if text_codec == "llmzip" else load_text_codec(text_codec)) \
-        if m.uses_caption else None
-    data = build_container(omap, codec, stored, tc, embedder, text_emb)
+    tc = (load_model(load_text_codec, "llmzip", progress, lm=lm) if text_codec == "llmzip" else
+          load_text_codec(text_codec)) if m.uses_caption else None
+    data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"))
     if out is not None:
         write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     cont = from_bytes(data)
@@ -93,15 +94,20 @@ class InspectSummary:
     weights_hash: str
     text_codec: str | None
     feature_backend: str
+    captions_verified: bool = False  # every caption stream decoded and its checksum matched
 
 
-def inspect_container(path: Path) -> InspectSummary:
-    """Validate a container exactly as decoding does (header, parameters, every record) and summarise it."""
+def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.lm, progress: Progress = None) -> InspectSummary:
+    """Validate a container exactly as decoding does (header, parameters, every record, and, with `captions`,
+    every caption stream through its text codec, which loads the LM) and summarise it."""
     c = read_container(Path(path))
     if c.codec().weights_hash != c.header["weights_hash"]:
         raise ContainerError(f"{path}: codec weights hash mismatch (the parameters do not belong to this header)")
+    if captions and c.method.uses_caption:
+        decode_captions(c, caption_codec(c, lm, progress), str(path), progress_for(progress, "decode captions"))
     s, h = byte_stats(c), c.header
     return InspectSummary(True, str(path), h["method"], len(c.records), h["stored_dims"], h["dims"], h["bits"],
                           round(s.payload_bytes, 3), round(s.vector_bytes, 3), round(s.caption_bytes, 3), s.file_bytes,
                           round(s.file_bytes_per_object, 3), s.record_overhead_bytes, s.fixed_bytes,
-                          h["weights_hash"][:16], h["text_codec"], h["feature_backend"])
+                          h["weights_hash"][:16], h["text_codec"], h["feature_backend"],
+                          captions and c.method.uses_caption)

@@ -77,7 +77,8 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                                    progress=progress)
             cont = from_bytes(data)
             for c in group:
-                decoded = decode_map(cont, None if method == "full" else c, lm=lm, text_model=text_model, cache=cache)
+                decoded = decode_map(cont, None if method == "full" else c, lm=lm, text_model=text_model, cache=cache,
+                                     progress=progress)
                 ret = retrieval_metrics(decoded.query(qf, qe), qg, decoded.match, map_gt, k=5)
                 b = decoded.bytes
                 queries = [decoded.query(o.features, o.caption_emb) if len(o) else np.zeros((0, decoded.match.shape[1]),

@@ -72,30 +72,47 @@ class CaptionCache:
     captions: dict[str, list[str]] = field(default_factory=dict)
     decodes: int = 0
 
-    def get(self, container: Container, text_codec, name: str) -> list[str]:
+    def get(self, container: Container, text_codec, name: str, progress: Progress = None) -> list[str]:
         key = container.caption_key()
         if key not in self.captions:
-            self.captions[key] = decode_captions(container, text_codec, name)
+            self.captions[key] = decode_captions(container, text_codec, name, progress_for(progress, "decode captions"))
             self.decodes += 1
         return self.captions[key]
 
 
+def load_model(loader, name: str, progress: Progress = None, **kw):
+    """loader(name, **kw) under a one-step progress bar (model loads are one opaque call; the LM takes ~20 s)."""
+    bar = progress_for(progress, f"load {kw.get('lm', name)}")
+    if bar:
+        bar(0, 1)
+    model = loader(name, **kw)
+    if bar:
+        bar(1, 1)
+    return model
+
+
+def caption_codec(container: Container, lm: str = DEFAULTS.lm, progress: Progress = None):
+    """The text codec a container's captions were coded with (None when it stores none)."""
+    if not container.method.uses_caption:
+        return None
+    named = {"raw-utf8": "raw", "zlib": "zlib", "brotli": "brotli", "zstd": "zstd"}.get(container.header["text_codec"])
+    return load_text_codec(named) if named else load_model(load_text_codec, "llmzip", progress, lm=lm)
+
+
 def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAULTS.lm,
-               text_model: str = DEFAULTS.text_model, cache: CaptionCache | None = None, name: str = "map") -> DecodedMap:
+               text_model: str = DEFAULTS.text_model, cache: CaptionCache | None = None, name: str = "map",
+               progress: Progress = None) -> DecodedMap:
     """Decode with the models the container needs (LLMZip + text embedder, a pixel backend), loaded once."""
     m = container.method
-    text_codec = None
-    if m.uses_caption:
-        named = {"raw-utf8": "raw", "zlib": "zlib", "brotli": "brotli", "zstd": "zstd"}.get(container.header["text_codec"])
-        text_codec = load_text_codec(named) if named else load_text_codec("llmzip", lm=lm)
-    embedder = load_text_embedder(text_model) if m.uses_caption else None
+    text_codec = caption_codec(container, lm, progress)
+    embedder = load_model(load_text_embedder, text_model, progress) if m.uses_caption else None
     extractor = None
     if m.image:
         if container.header["feature_backend"] == "sim":
             raise UsageError(f"{name}: {m.name} re-extracts features from pixels; map with --features "
                              "efficientnet-lite0 or hf:<model> (the sim sensor model has no pixels to read)")
         extractor = make_feature_backend(container.header["feature_backend"])
-    captions = (cache or CaptionCache()).get(container, text_codec, name) if m.uses_caption else None
+    captions = (cache or CaptionCache()).get(container, text_codec, name, progress) if m.uses_caption else None
     return decode_container(container, dims, text_codec=text_codec, text_embedder=embedder, extractor=extractor,
                             captions=captions, name=name)
 
@@ -152,7 +169,7 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     container = read_container(Path(map_path))
     if dims is not None:
         container.truncated(dims)  # validates --dims before the models load
-    decoded = decode_map(container, dims, lm=lm, text_model=text_model, name=str(map_path))
+    decoded = decode_map(container, dims, lm=lm, text_model=text_model, name=str(map_path), progress=progress)
     if len(decoded.ids) == 0:
         raise ResultError(f"{map_path}: the container holds no objects; there is nothing to localize against")
     embedder = load_text_embedder(text_model) if container.method.needs_text else None
@@ -176,6 +193,11 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                           round(decoded.bytes.payload_bytes, 3), round(decoded.bytes.file_bytes_per_object, 3), seq.name,
                           LocalizationMode(mode).value, m.frames_to_converge, res.tilt_source, trajectories=written,
                           rrd=None if rrd is None else str(rrd))
+    notes = []
     if len(ds.traversals) == 1:
-        out.note = "the dataset has one traversal: the query is the same frames as the map"
+        notes.append("the dataset has one traversal: the query is the same frames as the map")
+    if "odometry synthesized" in seq.source:
+        notes.append(f"'{seq.name}' has no odometry.txt: odometry was synthesized from its ground-truth poses with "
+                     "the default drift (seed 0)")
+    out.note = "; ".join(notes) or None
     return out

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import socket
 import tempfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Callable
@@ -104,6 +105,7 @@ class RayRunner:
                 except (ConnectionError, RuntimeError, ValueError):
                     ray.init(**kw)  # no cluster running: a local one on this machine
             else:
+                _check_reachable(address)
                 ray.init(address=address, **kw)
         self._task = ray.remote(num_cpus=1)(_ray_cell)
 
@@ -120,6 +122,18 @@ class RayRunner:
             if progress:
                 progress(len(out), len(cells))
         return out
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail in seconds on an address nothing answers at (ray.init would retry for minutes)."""
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise UsageError(f"--ray: {address!r} is not auto or HOST:PORT (a Ray head's GCS address, e.g. 10.0.0.5:6379)")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise BackendError(f"--ray: no Ray head answers at {address} ({e.strerror or e})") from None
 
 
 def _ray_cell(bundle: SceneBundle, k: int, mode: str, seed: int, particles: int) -> dict:

@@ -1,0 +1,94 @@
+"""Bad input at the CLI: every case of tools/fuzz_cli.py that needs no language model (≈290: malformed
+datasets, forged containers, odd arguments, outputs that collide with inputs) ends in a one-line named
+error or a correct result, never a traceback, a silent success, a hang or a changed input. Then the
+faults: a disk that fills up (RLIMIT_FSIZE) and SIGKILL at random points leave the output absent or
+complete and no temporary beside it."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+import fuzz_cli  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def fuzz_fixtures(tmp_path_factory):
+    work = tmp_path_factory.mktemp("fuzz")
+    return work, fuzz_cli.build_fixtures(work / "fixtures", with_ssr=False)
+
+
+def test_every_fuzz_case_is_a_named_error_or_a_correct_result(fuzz_fixtures):
+    work, f = fuzz_fixtures
+    cases = fuzz_cli.cases(f, work / "cases")
+    (work / "cases").mkdir(exist_ok=True)
+    assert len(cases) >= 280
+    bad = [o for o in map(fuzz_cli.run_case, cases) if o.kind not in ("named", "ok")]
+    assert not bad, "\n".join(f"{o.kind}: {o.name}: {o.message}" for o in bad)
+
+
+def _cli(args: list[str], **kw) -> subprocess.Popen:
+    env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_WAIT_POLICY="PASSIVE")
+    return subprocess.Popen([sys.executable, "-m", "ssrloc.cli", *args, "--quiet"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _leftovers(parent: Path, name: str) -> list[str]:
+    return sorted(p.name for p in parent.iterdir() if p.name.startswith(f".{name}.tmp"))
+
+
+def _commands(f: dict[str, Path], out: Path) -> dict[str, list[str]]:
+    return {"scene": ["scene", "--kind", "replica", "--objects", "20", "--frames", "16", "--out", str(out)],
+            "map": ["map", str(f["ds"]), "--out", str(out)],
+            "compress": ["compress", str(f["map"]), "--method", "pca-image", "--dims", "8", "--out", str(out)],
+            "localize": ["localize", str(f["ds"]), "--map", str(f["pca"]), "--particles", "300", "--rrd", str(out)]}
+
+
+@pytest.mark.parametrize("command", ["scene", "map", "compress", "localize"])
+def test_a_full_disk_leaves_no_partial_output(fuzz_fixtures, command):
+    """RLIMIT_FSIZE makes every write past the limit fail with EFBIG (SIGXFSZ is ignored by Python), as a
+    full disk does: the command fails with one line and leaves neither the output nor a temporary."""
+    work, f = fuzz_fixtures
+    before = fuzz_cli._digest([f["ds"], f["map"], f["pca"]])
+    for limit in (0, 8_000):  # per file: every output here has a file larger than 8 kB
+        out = work / f"full-{command}-{limit}"
+        p = _cli(_commands(f, out)[command], preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)))
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 1, (command, limit, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in err, err
+        assert not out.exists() and not _leftovers(work, out.name), (command, limit, list(work.iterdir()))
+    assert fuzz_cli._digest([f["ds"], f["map"], f["pca"]]) == before
+
+
+@pytest.mark.parametrize("command", ["scene", "map"])
+def test_killed_at_random_points_output_absent_or_complete(fuzz_fixtures, command):
+    """SIGKILL cannot be cleaned up after: the output is absent (only a dot-temporary may stay, swept by the
+    next run into that folder) or complete, never partial; the inputs are unchanged."""
+    work, f = fuzz_fixtures
+    rng = np.random.default_rng(7)
+    before = fuzz_cli._digest([f["ds"]])
+    for k in range(2):
+        out = work / f"kill-{command}-{k}"
+        p = _cli(_commands(f, out)[command])
+        time.sleep(float(rng.uniform(2.5, 6.0)))  # after the imports, while it writes
+        p.send_signal(signal.SIGKILL)
+        p.communicate()
+        if out.exists():  # completed before the kill: it must be whole
+            _, err = _cli(["map" if command == "scene" else "compress", str(out), "--out", str(work / f"check-{command}-{k}"),
+                           *(["--method", "pca-image", "--dims", "4"] if command == "map" else [])]).communicate()
+            assert "error" not in err, err
+        p = _cli(_commands(f, out)[command] + ["--overwrite"])  # the next run sweeps the temporary and succeeds
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+        assert not _leftovers(work, out.name)
+    assert fuzz_cli._digest([f["ds"]]) == before

@@ -1,0 +1,506 @@
+"""Runs the CLI on malformed datasets, forged containers, odd arguments and output collisions, and counts
+the outcomes: a named one-line error, a traceback / internal error, a silent success where an error was due,
+a hang, and any input the command changed.
+
+    python tools/fuzz_cli.py [--work DIR] [--only SUBSTRING] [--json OUT]
+
+Each case runs `ssrloc.cli.main(argv)` in this process (one LM load for all of them) under a 120 s alarm.
+`cases()` is also what `tests/test_fuzz.py` samples from.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import io
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from ssrloc.cli import main as cli_main  # noqa: E402
+from ssrloc.compression import from_bytes, to_bytes  # noqa: E402
+
+HANG_S = 120
+# files a map traversal may lack: mapping uses the poses, not the odometry (real Replica ships no odometry.txt)
+OPTIONAL_FOR_MAPPING = {"map-odometry-missing"}
+# allowed with a warning: a query traversal without odometry.txt (real Replica) gets odometry synthesized
+WARNED = {"localize": {"query-odometry-missing": "odometry was synthesized"}}
+
+
+@dataclass
+class Case:
+    name: str
+    argv: list[str]
+    expect: str = "error"  # "error": must fail with a named error; "ok": must succeed
+    prepare: Callable[[], None] | None = None
+    inputs: list[Path] = field(default_factory=list)  # must be byte-identical afterwards
+    check_ok: Callable[[str], str | None] | None = None  # for "ok": output -> why the result is wrong, or None
+
+
+@dataclass
+class Outcome:
+    name: str
+    kind: str  # named | traceback | silent | hang | false-alarm | input-changed | ok
+    rc: int
+    seconds: float
+    message: str
+
+
+# ------------------------------------------------------------------ fixtures
+def build_fixtures(work: Path, with_ssr: bool = True) -> dict[str, Path]:
+    """A small room and street, their maps, a pca-image and (with_ssr, which loads the LM) an ssr container."""
+    work.mkdir(parents=True, exist_ok=True)
+    f = {"ds": work / "ds", "kds": work / "kds", "map": work / "map", "pca": work / "pca.ssrz", "ssr": work / "ssr.ssrz"}
+    quiet = ["--quiet"]
+    if not f["ds"].exists():
+        _must(["scene", "--kind", "replica", "--objects", "20", "--frames", "16", "--out", str(f["ds"])] + quiet)
+    if not f["kds"].exists():
+        _must(["scene", "--kind", "kitti", "--length-m", "40", "--frames", "10", "--out", str(f["kds"])] + quiet)
+    if not f["map"].exists():
+        _must(["map", str(f["ds"]), "--out", str(f["map"])] + quiet)
+    if not f["pca"].exists():
+        _must(["compress", str(f["map"]), "--method", "pca-image", "--dims", "8", "--out", str(f["pca"])] + quiet)
+    if not with_ssr:
+        del f["ssr"]
+    elif not f["ssr"].exists():
+        _must(["compress", str(f["map"]), "--method", "ssr", "--dims", "8", "--out", str(f["ssr"])] + quiet)
+    return f
+
+
+def _must(argv: list[str]) -> None:
+    rc, err = _call(argv)
+    if rc != 0:
+        raise SystemExit(f"fixture failed: ssrloc {' '.join(argv)}: {err}")
+
+
+def _call(argv: list[str]) -> tuple[int, str]:
+    """(exit code, stderr + stdout)."""
+    err, out = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        try:
+            rc = cli_main(argv)
+        except SystemExit as e:  # argparse
+            rc = e.code if isinstance(e.code, int) else 2
+    return rc, err.getvalue() + out.getvalue()
+
+
+def _digest(paths: list[Path]) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        files = sorted(p.rglob("*")) if p.is_dir() else [p]
+        for q in files:
+            if q.is_file():
+                h.update(str(q).encode()); h.update(q.read_bytes())
+    return h.hexdigest()
+
+
+def run_case(case: Case) -> Outcome:
+    if case.prepare:
+        case.prepare()
+    before = _digest(case.inputs)
+
+    def alarm(signum, frame):
+        raise TimeoutError
+
+    old = signal.signal(signal.SIGALRM, alarm)
+    signal.alarm(HANG_S)
+    t = time.perf_counter()
+    try:
+        rc, err = _call(case.argv)
+    except TimeoutError:
+        return Outcome(case.name, "hang", -1, time.perf_counter() - t, f"> {HANG_S} s")
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    dt = time.perf_counter() - t
+    lines = [x for x in err.strip().splitlines() if x.strip() and "error" in x]
+    msg = lines[-1] if lines else err.strip()[-200:]
+    if _digest(case.inputs) != before:
+        kind = "input-changed"
+    elif "Traceback" in err or "internal error" in err:
+        kind = "traceback"
+    elif rc == 0:
+        bad = case.check_ok(err) if (case.expect == "ok" and case.check_ok) else None
+        kind = "silent" if case.expect == "error" or bad else "ok"
+        msg = bad or msg
+    else:
+        kind = "named" if case.expect == "error" else "false-alarm"
+    return Outcome(case.name, kind, rc, dt, msg[:300])
+
+
+# ------------------------------------------------------------------ case builders
+def _copy(src: Path, dst: Path) -> Path:
+    if dst.exists():
+        shutil.rmtree(dst) if dst.is_dir() else dst.unlink()
+    shutil.copytree(src, dst) if src.is_dir() else shutil.copy(src, dst)
+    return dst
+
+
+def _edit_json(path: Path, fn) -> None:
+    d = json.loads(path.read_text())
+    fn(d)
+    path.write_text(json.dumps(d))
+
+
+def _set(d: dict, keys: str, value) -> None:
+    *head, last = keys.split(".")
+    for k in head:
+        d = d[k]
+    if value is KeyError:
+        del d[last]
+    else:
+        d[last] = value
+
+
+def _forge(src: Path, dst: Path, header_fn=None, records_fn=None, params_fn=None) -> None:
+    c = from_bytes(src.read_bytes(), str(src))
+    header, params, records = dict(c.header), dict(c.params), list(c.records)
+    if header_fn:
+        header_fn(header)
+    if params_fn:
+        params_fn(params)
+    if records_fn:
+        records = records_fn(records)
+    dst.write_bytes(to_bytes(header, params, records))
+
+
+def _raw_header(src: Path, dst: Path, header_bytes: bytes) -> None:
+    """Replace the header JSON by arbitrary bytes, with every checksum made valid again."""
+    import struct
+
+    data = src.read_bytes()
+    hlen = struct.unpack("<I", data[6:10])[0]
+    body = data[:6] + struct.pack("<I", len(header_bytes)) + header_bytes + struct.pack("<I", zlib.crc32(header_bytes))
+    rest = data[10 + hlen + 4:-4]
+    out = body + rest
+    dst.write_bytes(out + struct.pack("<I", zlib.crc32(out)))
+
+
+def cases(f: dict[str, Path], work: Path, seed: int = 0) -> list[Case]:
+    rng = np.random.default_rng(seed)
+    ds, kds, omap, pca, ssr = f["ds"], f["kds"], f["map"], f["pca"], f.get("ssr")
+    c: list[Case] = []
+    out = work / "out"
+
+    def fresh_out():
+        for p in [out, *out.parent.glob(out.name + ".*")]:  # --traj-out writes OUT.est.tum, OUT.gt.kitti, ...
+            if p.exists():
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+    # ---- malformed replica datasets: map (mapping) and localize (query) both read them
+    def ds_case(name, mutate, cmds=("map", "localize")):
+        bad = work / f"bad-{name}"
+
+        def prep():
+            _copy(ds, bad)
+            mutate(bad)
+            fresh_out()
+
+        for cmd in cmds:
+            argv = (["map", str(bad), "--out", str(out), "--quiet"] if cmd == "map" else
+                    ["localize", str(bad), "--map", str(pca), "--traj-out", str(out), "--quiet", "--particles", "300"])
+            tv = "map" if cmd == "map" else "query"
+            if tv in name or "scene" in name or "both" in name:
+                if name in WARNED.get(cmd, {}):  # allowed, but the output must say what was done
+                    said = WARNED[cmd][name]
+                    c.append(Case(f"dataset/{name}/{cmd}", argv, "ok", prep, [pca],
+                                  lambda text, said=said: None if said in text else f"no warning saying '{said}'"))
+                else:
+                    ok = name in OPTIONAL_FOR_MAPPING and cmd == "map"
+                    c.append(Case(f"dataset/{name}/{cmd}", argv, "ok" if ok else "error", prep, [pca]))
+
+    def txt(rel, content):
+        def m(root):
+            p = root / rel
+            p.write_bytes(content) if isinstance(content, bytes) else p.write_text(content)
+        return m
+
+    for tv in ("map", "query"):
+        good_row = (ds / tv / "traj.txt").read_text().splitlines()[0]
+        n = len((ds / tv / "traj.txt").read_text().splitlines())
+        ds_case(f"{tv}-traj-binary", txt(f"{tv}/traj.txt", bytes(rng.integers(0, 256, 400, dtype=np.uint8))))
+        ds_case(f"{tv}-traj-not-utf8", txt(f"{tv}/traj.txt", b"\xff\xfe" + good_row.encode() * 3))
+        ds_case(f"{tv}-traj-15-numbers", txt(f"{tv}/traj.txt", "\n".join([" ".join(good_row.split()[:15])] * n)))
+        ds_case(f"{tv}-traj-nan", txt(f"{tv}/traj.txt", "\n".join([good_row.replace(good_row.split()[3], "nan", 1)] * n)))
+        ds_case(f"{tv}-traj-non-rigid", txt(f"{tv}/traj.txt", "\n".join(["2 0 0 0 0 2 0 0 0 0 2 0 0 0 0 1"] * n)))
+        ds_case(f"{tv}-traj-empty", txt(f"{tv}/traj.txt", ""))
+        ds_case(f"{tv}-traj-short", txt(f"{tv}/traj.txt", good_row + "\n"))
+        ds_case(f"{tv}-traj-missing", lambda r, tv=tv: (r / tv / "traj.txt").unlink())
+        ds_case(f"{tv}-odometry-garbage", txt(f"{tv}/odometry.txt", "a b c\n"))
+        ds_case(f"{tv}-odometry-missing", lambda r, tv=tv: (r / tv / "odometry.txt").unlink())
+        ds_case(f"{tv}-gravity-garbage", txt(f"{tv}/gravity.txt", "1 2\n"))
+        ds_case(f"{tv}-times-garbage", txt(f"{tv}/times.txt", "x\n"))
+        for key, val in (("fx", 0), ("fx", -150.0), ("fy", float("nan")), ("scale", 0), ("w", 10), ("h", "a"),
+                         ("cx", None), ("fx", KeyError)):
+            ds_case(f"{tv}-cam-{key}-{val if val is not KeyError else 'missing'}",
+                    lambda r, tv=tv, key=key, val=val: _edit_json(r / tv / "cam_params.json",
+                                                                  lambda d: _set(d, f"camera.{key}", val)))
+        ds_case(f"{tv}-cam-not-json", txt(f"{tv}/cam_params.json", "{camera"))
+        ds_case(f"{tv}-cam-deep", txt(f"{tv}/cam_params.json", "[" * 200_000))
+        ds_case(f"{tv}-depth-8bit", lambda r, tv=tv: _image(r / tv / "results" / "depth000000.png", "L8"))
+        ds_case(f"{tv}-depth-wrong-size", lambda r, tv=tv: _image(r / tv / "results" / "depth000000.png", "small16"))
+        ds_case(f"{tv}-depth-truncated", lambda r, tv=tv: _truncate(r / tv / "results" / "depth000001.png"))
+        ds_case(f"{tv}-depth-missing", lambda r, tv=tv: (r / tv / "results" / "depth000002.png").unlink())
+        ds_case(f"{tv}-depth-bomb", lambda r, tv=tv: _image(r / tv / "results" / "depth000000.png", "bomb"))
+        ds_case(f"{tv}-rgb-wrong-size", lambda r, tv=tv: _image(r / tv / "results" / "frame000000.jpg", "smallrgb"))
+        ds_case(f"{tv}-rgb-garbage", txt(f"{tv}/results/frame000001.jpg", b"not a jpeg"))
+        ds_case(f"{tv}-rgb-missing", lambda r, tv=tv: (r / tv / "results" / "frame000003.jpg").unlink())
+        ds_case(f"{tv}-instances-missing", lambda r, tv=tv: shutil.rmtree(r / tv / "instances"))
+        ds_case(f"{tv}-folder-missing", lambda r, tv=tv: shutil.rmtree(r / tv))
+    for key, val in (("kind", "mars"), ("objects", "x"), ("objects", KeyError), ("kind", KeyError), ("objects", [{"id": "a"}])):
+        ds_case(f"scene-json-{key}-{'missing' if val is KeyError else str(val)[:10]}",
+                lambda r, key=key, val=val: _edit_json(r / "scene.json", lambda d: _set(d, key, val)))
+    ds_case("scene-json-not-json", txt("scene.json", "{"))
+    ds_case("scene-json-deep", txt("scene.json", "[" * 200_000))
+    ds_case("scene-json-binary", txt("scene.json", bytes(range(256))))
+    ds_case("scene-json-list", txt("scene.json", "[1, 2]"))
+
+    # ---- malformed KITTI datasets
+    def k_case(name, mutate):
+        bad = work / f"kbad-{name}"
+
+        def prep():
+            _copy(kds, bad)
+            mutate(bad)
+            fresh_out()
+
+        c.append(Case(f"kitti/{name}/map", ["map", str(bad), "--out", str(out), "--quiet"], prepare=prep))
+
+    calib = (kds / "sequences/00/calib.txt").read_text()
+    p2 = next(line for line in calib.splitlines() if line.startswith("P2:"))
+    k_case("p2-nan", lambda r: (r / "sequences/00/calib.txt").write_text(calib.replace(p2, "P2: " + " ".join(["nan"] * 12))))
+    k_case("p2-singular", lambda r: (r / "sequences/00/calib.txt").write_text(calib.replace(p2, "P2: " + " ".join(["0"] * 12))))
+    k_case("p2-missing", lambda r: (r / "sequences/00/calib.txt").write_text(calib.replace(p2, "")))
+    k_case("p2-short", lambda r: (r / "sequences/00/calib.txt").write_text(calib.replace(p2, "P2: 1 2 3")))
+    k_case("calib-missing", lambda r: (r / "sequences/00/calib.txt").unlink())
+    k_case("poses-garbage", lambda r: (r / "poses/00.txt").write_text("1 2 3\n"))
+    k_case("poses-binary", lambda r: (r / "poses/00.txt").write_bytes(bytes(range(256)) * 3))
+    k_case("poses-missing", lambda r: (r / "poses/00.txt").unlink())
+    k_case("depth-wrong-size", lambda r: _image(next(iter(sorted((r / "sequences/00/depth_2").iterdir()))), "small16"))
+    k_case("depth-8bit", lambda r: _image(next(iter(sorted((r / "sequences/00/depth_2").iterdir()))), "L8"))
+    k_case("image-missing", lambda r: next(iter(sorted((r / "sequences/00/image_2").iterdir()))).unlink())
+
+    # ---- forged / damaged containers: inspect and localize both
+    def ctr_case(name, make, src=pca, expect="error"):
+        if src is None:  # no ssr fixture
+            return
+        bad = work / f"ctr-{name}.ssrz"
+
+        def prep():
+            make(src, bad)
+            fresh_out()
+
+        c.append(Case(f"container/{name}/inspect", ["inspect", str(bad), "--quiet"], expect, prep, [bad]))
+        c.append(Case(f"container/{name}/localize", ["localize", str(ds), "--map", str(bad), "--traj-out", str(out), "--quiet",
+                                                     "--particles", "300"], expect, prep, [bad]))
+
+    data = pca.read_bytes()
+    for n in sorted({0, 3, 4, 8, 12, len(data) // 3, len(data) // 2, len(data) - 5, len(data) - 1}):
+        ctr_case(f"truncated-{n}", lambda s, d, n=n: d.write_bytes(s.read_bytes()[:n]))
+    flips = np.concatenate([rng.choice(len(data), 6, replace=False), len(data) - 1 - rng.choice(300, 6, replace=False)])
+    for i, pos in enumerate(flips):  # anywhere, and in the records / file checksum at the end
+        def flip(s, d, pos=int(pos), bit=int(rng.integers(8))):
+            b = bytearray(s.read_bytes()); b[pos] ^= 1 << bit; d.write_bytes(bytes(b))
+        ctr_case(f"bitflip-{i}", flip)
+    ctr_case("appended", lambda s, d: d.write_bytes(s.read_bytes() + b"\0"))
+    ctr_case("empty-file", lambda s, d: d.write_bytes(b""))
+    ctr_case("not-a-container", lambda s, d: d.write_bytes(b"PK\x03\x04" + bytes(100)))
+    for key, val in (("bits", 0), ("bits", 3), ("bits", 64), ("bits", "x"), ("dims", []), ("dims", [0]),
+                     ("dims", [100000]), ("dims", "x"), ("stored_dims", 0), ("stored_dims", 100000), ("feature_dim", 0),
+                     ("feature_dim", -1), ("feature_dim", 10**9), ("method", "nope"), ("method", "jpeg"), ("method", 7),
+                     ("objects", 0), ("objects", -1), ("objects", 10**9), ("bits", None)):
+        ctr_case(f"header-{key}-{str(val)[:8]}", lambda s, d, key=key, val=val: _forge(s, d, lambda h: h.__setitem__(key, val)))
+    for key in ("bits", "dims", "method", "objects", "feature_dim", "stored_dims"):
+        ctr_case(f"header-missing-{key}", lambda s, d, key=key: _forge(s, d, lambda h: h.pop(key, None)))
+    ctr_case("header-deep", lambda s, d: _raw_header(s, d, b"[" * 200_000))
+    ctr_case("header-not-json", lambda s, d: _raw_header(s, d, b"{method"))
+    ctr_case("header-list", lambda s, d: _raw_header(s, d, b"[1,2,3]"))
+    ctr_case("header-binary", lambda s, d: _raw_header(s, d, bytes(range(256))))
+    ctr_case("params-dropped", lambda s, d: _forge(s, d, params_fn=lambda p: p.clear()))
+    ctr_case("params-wrong-shape", lambda s, d: _forge(s, d, params_fn=lambda p: [p.__setitem__(k, np.zeros((2, 2), v.dtype))
+                                                                                for k, v in list(p.items())]))
+    ctr_case("params-nan", lambda s, d: _forge(s, d, params_fn=lambda p: [p.__setitem__(k, np.full_like(v, np.nan))
+                                                                         for k, v in list(p.items()) if v.dtype.kind == "f"]))
+    ctr_case("zero-records", lambda s, d: _forge(s, d, lambda h: h.__setitem__("objects", 0), lambda r: []))
+    ctr_case("duplicate-ids", _dup_ids)
+    ctr_case("short-vector", lambda s, d: _forge(s, d, records_fn=lambda r: [_rec(x, vector=x.vector[:-1]) for x in r]))
+    ctr_case("caption-garbage", lambda s, d: _forge(s, d, records_fn=lambda r: [
+        _rec(x, caption=bytes(np.random.default_rng(1).integers(0, 256, max(2, len(x.caption)), dtype=np.uint8))) for x in r]),
+        src=ssr)
+    ctr_case("caption-truncated", lambda s, d: _forge(s, d, records_fn=lambda r: [_rec(x, caption=x.caption[:3]) for x in r]),
+             src=ssr)
+    ctr_case("caption-missing", lambda s, d: _forge(s, d, records_fn=lambda r: [_rec(x, caption=b"") for x in r]), src=ssr)
+    ctr_case("ssr-weights-dropped", lambda s, d: _forge(s, d, params_fn=lambda p: p.clear()), src=ssr)
+    ctr_case("valid-pca", lambda s, d: shutil.copy(s, d), expect="ok")
+    ctr_case("valid-ssr", lambda s, d: shutil.copy(s, d), src=ssr, expect="ok")
+
+    # ---- arguments
+    def arg(name, argv, expect="error", inputs=(), prepare=None):
+        c.append(Case(f"args/{name}", argv, expect, prepare or fresh_out, list(inputs)))
+
+    loc = ["localize", str(ds), "--map", str(pca), "--traj-out", str(out), "--quiet"]
+    for v in ("0", "-5", "1e7", "1e8", "10000000", "x", ""):
+        arg(f"localize-particles-{v}", loc + ["--particles", v], inputs=[ds, pca])
+    arg("localize-particles-300", loc + ["--particles", "300"], "ok", [ds, pca])
+    for v in ("0", "-1", "9", "10000", "x"):
+        arg(f"localize-dims-{v}", loc + ["--dims", v], inputs=[ds, pca])
+    arg("localize-traversal-nope", loc + ["--traversal", "nope"], inputs=[ds, pca])
+    arg("localize-mode-nope", loc + ["--mode", "nope"], inputs=[ds, pca])
+    arg("localize-seed--1", loc + ["--seed", "-1"], inputs=[ds, pca])
+    arg("localize-map-missing", ["localize", str(ds), "--map", str(work / "nope.ssrz")])
+    arg("localize-map-is-dir", ["localize", str(ds), "--map", str(omap)], inputs=[omap])
+    arg("localize-dataset-missing", ["localize", str(work / "nope"), "--map", str(pca)])
+    arg("localize-rrd-is-input", loc + ["--rrd", str(pca)], inputs=[ds, pca])
+    arg("localize-rrd-is-dataset-file", loc + ["--rrd", str(ds / "scene.json")], inputs=[ds, pca])
+    arg("localize-traj-out-is-input", ["localize", str(ds), "--map", str(pca), "--traj-out", str(ds / "query" / "traj"),
+                                       "--quiet", "--overwrite"], inputs=[ds, pca])
+    arg("localize-traj-out-is-dataset-prefix", ["localize", str(ds), "--map", str(pca), "--traj-out", str(ds), "--quiet", "--overwrite",
+                                                "--particles", "300"], "ok", [ds, pca])  # writes DS.est.tum beside it
+    arg("localize-rrd-parent-is-file", loc + ["--rrd", str(pca) + "/x.rrd"], inputs=[ds, pca])
+    cmp = ["compress", str(omap), "--quiet"]
+    for v in ("0", "-1", "10000", "x", "4,0"):
+        arg(f"compress-dims-{v}", cmp + ["--method", "pca-image", "--dims", v, "--out", str(work / "o.ssrz")], inputs=[omap])
+    for v in ("0", "3", "64", "x"):
+        arg(f"compress-bits-{v}", cmp + ["--bits", v, "--out", str(work / "o.ssrz")], inputs=[omap])
+    arg("compress-method-nope", cmp + ["--method", "nope", "--out", str(work / "o.ssrz")], inputs=[omap])
+    arg("compress-out-is-input-file", cmp + ["--out", str(omap / "objects.json")], inputs=[omap])
+    arg("compress-out-is-input", cmp + ["--out", str(omap)], inputs=[omap])
+    arg("compress-map-missing", ["compress", str(work / "nomap"), "--out", str(work / "o.ssrz")])
+    arg("compress-map-is-dataset", ["compress", str(ds), "--out", str(work / "o.ssrz")], inputs=[ds])
+    arg("compress-out-parent-missing", cmp + ["--method", "pca-image", "--dims", "8", "--out",
+                                              str(work / "no" / "such" / "o.ssrz")], "ok", [omap],  # parents are made
+        prepare=lambda: shutil.rmtree(work / "no", ignore_errors=True))
+    arg("compress-out-exists", cmp + ["--method", "pca-image", "--dims", "8", "--out", str(pca)], inputs=[omap, pca])
+    arg("compress-out-exists-is-dir", cmp + ["--method", "pca-image", "--dims", "8", "--out", str(ds)], inputs=[omap, ds])
+    arg("map-out-is-dataset", ["map", str(ds), "--out", str(ds), "--quiet"], inputs=[ds])
+    arg("map-out-inside-dataset", ["map", str(ds), "--out", str(ds / "map"), "--quiet"], inputs=[ds])
+    arg("map-out-exists", ["map", str(ds), "--out", str(omap), "--quiet"], inputs=[ds, omap])
+    arg("map-dataset-missing", ["map", str(work / "nope"), "--out", str(out)])
+    arg("map-dataset-is-file", ["map", str(pca), "--out", str(out)], inputs=[pca])
+    arg("map-features-nope", ["map", str(ds), "--out", str(out), "--features", "nope"], inputs=[ds])
+    arg("map-captions-nope", ["map", str(ds), "--out", str(out), "--captions", "hf:/no/such/model"], inputs=[ds])
+    arg("map-traversal-nope", ["map", str(ds), "--out", str(out), "--traversal", "nope"], inputs=[ds])
+    arg("map-seed--1", ["map", str(ds), "--out", str(out), "--seed", "-1"], inputs=[ds])
+    sc = ["scene", "--quiet", "--kind", "replica", "--out", str(out)]  # a later --kind in the flags wins
+    for flags in (["--kind", "mars"], ["--objects", "0"], ["--objects", "100000"], ["--frames", "1"], ["--frames", "x"],
+                  ["--length-m", "-1"], ["--length-m", "0"], ["--length-m", "nan"], ["--seed", "-1"], ["--seed", "x"],
+                  ["--rooms", "0"], ["--rooms", "1000"], ["--start", "-1"], ["--start", "100000", "--kind", "kitti"],
+                  ["--ideal", "nope"], ["--path", str(work / "no-such-path.txt")], ["--path", str(pca)]):
+        arg("scene" + "".join(flags).replace("/", "_")[:60], sc + flags)
+    arg("scene-out-exists", ["scene", "--quiet", "--kind", "replica", "--out", str(ds)], inputs=[ds])
+    arg("scene-out-is-file", ["scene", "--quiet", "--kind", "replica", "--out", str(pca)], inputs=[pca])
+    arg("scene-out-parent-missing", ["scene", "--quiet", "--kind", "replica", "--objects", "20", "--frames", "8", "--out",
+                                     str(work / "a" / "b" / "c")], expect="ok",
+        prepare=lambda: shutil.rmtree(work / "a", ignore_errors=True))
+    ev = ["eval", str(ds), "--out", str(out), "--quiet", "--methods", "pca-image", "--dims", "4", "--seeds", "1"]
+    for flags in (["--particles", "0"], ["--particles", "1e7"], ["--scenes", "0"], ["--workers", "0"], ["--dims", "0"],
+                  ["--methods", "nope"], ["--mode", "nope"], ["--seeds", "0"], ["--kind", "mars"], ["--bits", "5"],
+                  ["--ray", "nosuchhost:1"]):
+        arg("eval" + "".join(flags)[:50], ev + flags, inputs=[ds])
+    arg("eval-out-is-input", ["eval", str(ds), "--out", str(ds), "--quiet"], inputs=[ds])
+    arg("eval-dataset-and-kind", ev + ["--kind", "kitti"], inputs=[ds])
+    arg("inspect-missing", ["inspect", str(work / "nope.ssrz")])
+    arg("inspect-dir", ["inspect", str(ds)], inputs=[ds])
+    arg("demo-out-is-file", ["demo", "--quick", "--out", str(pca), "--quiet"], inputs=[pca])
+    arg("unknown-command", ["frobnicate"])
+    arg("no-command", [])
+    return c
+
+
+def _rec(r, **kw):
+    from dataclasses import replace
+
+    return replace(r, **kw)
+
+
+def _dup_ids(src: Path, dst: Path) -> None:
+    c = from_bytes(src.read_bytes())
+    recs = list(c.records)
+    recs[1] = _rec(recs[1], id=recs[0].id)
+    dst.write_bytes(to_bytes(c.header, c.params, recs))
+
+
+def _truncate(p: Path) -> None:
+    b = p.read_bytes()
+    p.write_bytes(b[: len(b) // 2])
+
+
+def _image(p: Path, how: str) -> None:
+    from PIL import Image
+
+    im = Image.open(p)
+    w, h = im.size
+    if how == "L8":
+        Image.new("L", (w, h), 100).save(p, format="PNG")
+    elif how == "small16":
+        Image.fromarray(np.full((h // 2, w // 2), 3000, np.uint16)).save(p, format="PNG")
+    elif how == "smallrgb":
+        Image.new("RGB", (w // 2, h // 2), (10, 20, 30)).save(p, format="JPEG")
+    elif how == "bomb":  # a tiny file that decodes to 40000 x 40000 pixels
+        import struct
+
+        def chunk(t, d):
+            return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d))
+        raw = zlib.compress(b"\0" * ((40000 * 2 + 1) * 400), 9)
+        p.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 40000, 40000, 16, 0, 0, 0, 0))
+                      + chunk(b"IDAT", raw) + chunk(b"IEND", b""))
+
+
+def _caption_rejection_s(cases_dir: Path) -> float:
+    """Decode time of the forged-caption container, LM already loaded (what a user waits for the error)."""
+    from ssrloc import CodecError, ContainerError
+    from ssrloc.compression import decode_captions, read_container
+    from ssrloc.experiments.localize import caption_codec
+
+    c = read_container(cases_dir / "ctr-caption-garbage.ssrz")
+    codec = caption_codec(c)
+    t = time.perf_counter()
+    try:
+        decode_captions(c, codec)
+    except (CodecError, ContainerError):
+        return time.perf_counter() - t
+    raise SystemExit("a forged caption stream decoded")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", default="/tmp/ssrloc-fuzz", help="scratch folder (fixtures are reused)")
+    ap.add_argument("--only", default="", help="run the cases whose name contains this")
+    ap.add_argument("--json", help="write every outcome here")
+    a = ap.parse_args()
+    work = Path(a.work)
+    f = build_fixtures(work / "fixtures")
+    todo = [x for x in cases(f, work / "cases") if a.only in x.name]
+    (work / "cases").mkdir(parents=True, exist_ok=True)
+    outcomes = []
+    for i, case in enumerate(todo):
+        o = run_case(case)
+        outcomes.append(o)
+        if o.kind not in ("named", "ok"):
+            print(f"[{i + 1}/{len(todo)}] {o.kind:13s} {o.name}  rc={o.rc}  {o.message}", flush=True)
+    counts = {k: sum(o.kind == k for o in outcomes) for k in
+              ("named", "ok", "traceback", "silent", "hang", "false-alarm", "input-changed")}
+    slow = max(outcomes, key=lambda o: o.seconds)
+    print(f"{len(outcomes)} cases: " + ", ".join(f"{k} {v}" for k, v in counts.items())
+          + f"; slowest {slow.name} {slow.seconds:.1f} s")
+    if "ssr" in f:
+        print(f"corrupt caption streams (LM loaded): rejected in {_caption_rejection_s(work / 'cases'):.2f} s")
+    if a.json:
+        Path(a.json).write_text(json.dumps([o.__dict__ for o in outcomes], indent=1))
+    return 0 if counts["named"] + counts["ok"] == len(outcomes) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
