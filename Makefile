@@ -32,7 +32,7 @@ lint: setup
 	$(BIN)/python tools/import_graph.py
 
 bench: setup
-	for b in benchmarks/*.py; do $(BIN)/python $$b; done
+	for b in benchmarks/bench_*.py; do $(BIN)/python $$b; done
 
 clean:
 	rm -rf $(VENV) ssrloc-demo

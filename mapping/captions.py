@@ -17,7 +17,7 @@ from ssrloc.core.errors import BackendError, UsageError
 from ssrloc.core.types import Frame, SceneKind
 from ssrloc.core.vocabulary import COLOURS, CONFUSABLE
 
-from .features import crop
+from .features import crop, torch_device
 from .segment import Detection
 
 DEFAULT_PROMPT = "describe the image in two lines"
@@ -132,7 +132,8 @@ class SimCaptioner:
 class HFCaptioner:
     """A transformers image-to-text model by id or local path (offline)."""
 
-    def __init__(self, model_id: str, prompt: str = DEFAULT_PROMPT, max_new_tokens: int = 40):
+    def __init__(self, model_id: str, prompt: str = DEFAULT_PROMPT, max_new_tokens: int = 40, device: str = "cpu"):
+        self.device = torch_device(device)
         try:
             import torch
             from transformers import (AutoConfig, AutoImageProcessor, AutoModelForImageTextToText, AutoProcessor,
@@ -142,10 +143,10 @@ class HFCaptioner:
             if cfg.model_type == "vision-encoder-decoder":
                 self.processor = AutoImageProcessor.from_pretrained(model_id, local_files_only=True)
                 self.tokenizer = AutoTokenizer.from_pretrained(model_id, local_files_only=True)
-                self.model = VisionEncoderDecoderModel.from_pretrained(model_id, local_files_only=True).eval()
+                self.model = VisionEncoderDecoderModel.from_pretrained(model_id, local_files_only=True).eval().to(self.device)
             else:
                 self.processor = AutoProcessor.from_pretrained(model_id, local_files_only=True)
-                self.model = AutoModelForImageTextToText.from_pretrained(model_id, local_files_only=True).eval()
+                self.model = AutoModelForImageTextToText.from_pretrained(model_id, local_files_only=True).eval().to(self.device)
         except (OSError, ValueError, ImportError) as e:
             raise BackendError(f"--captions hf:{model_id}: cannot load offline ({type(e).__name__}: {str(e)[:200]})") from None
         self.torch, self.prompt, self.max_new_tokens, self.name = torch, prompt, max_new_tokens, f"hf:{model_id}"
@@ -162,10 +163,11 @@ class HFCaptioner:
         images = [Image.fromarray(c) for c in crops]
         with self.torch.inference_mode():
             if self._encoder_decoder:
-                inputs = self.processor(images=images, return_tensors="pt")
+                inputs = self.processor(images=images, return_tensors="pt").to(self.device)
                 ids = self.model.generate(pixel_values=inputs["pixel_values"], max_new_tokens=self.max_new_tokens, do_sample=False)
                 return [t.strip() for t in self.tokenizer.batch_decode(ids, skip_special_tokens=True)]
-            inputs = self.processor(images=images, text=[self.prompt] * len(images), return_tensors="pt", padding=True)
+            inputs = self.processor(images=images, text=[self.prompt] * len(images), return_tensors="pt",
+                                    padding=True).to(self.device)
             ids = self.model.generate(**inputs, max_new_tokens=self.max_new_tokens, do_sample=False)
             ids = ids[:, inputs["input_ids"].shape[1]:]
             return [t.strip() for t in self.processor.batch_decode(ids, skip_special_tokens=True)]
@@ -177,11 +179,11 @@ class HFCaptioner:
 CAPTION_BACKENDS = ("sim", "hf:<id or path>")
 
 
-def make_caption_backend(name: str, scene_json: dict | None = None, prompt: str = DEFAULT_PROMPT):
+def make_caption_backend(name: str, scene_json: dict | None = None, prompt: str = DEFAULT_PROMPT, device: str = "cpu"):
     if name == "sim":
         return SimCaptioner(scene_json)
     if name.startswith("hf:") and len(name) > 3:
-        return HFCaptioner(name[3:], prompt)
+        return HFCaptioner(name[3:], prompt, device=device)
     raise BackendError(f"--captions: unknown caption backend {name!r}; choose one of {', '.join(CAPTION_BACKENDS)}")
 
 

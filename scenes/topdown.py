@@ -1,4 +1,5 @@
-"""Top-down PNG of a scene: object footprints by class, map and query camera paths."""
+"""Top-down PNG of a scene: object footprints (fill = the object's colour, edge = its class), their ids
+(rooms; streets hold too many to read), map and query camera paths with heading arrows."""
 
 from __future__ import annotations
 
@@ -26,7 +27,9 @@ def plot_topdown(scene, out: Path) -> None:
         except Exception:  # degenerate footprint
             hull = v
         ax.add_patch(Polygon(hull, closed=True, fc=np.asarray(o.rgb) / 255, ec=cmap(classes.index(o.cls) % 20), lw=2, alpha=0.8))
-        ax.text(*v.mean(0), f"{o.id}", fontsize=6, ha="center", va="center")
+        if len(scene.objects) <= 150:
+            ax.text(*v.mean(0), f"{o.id}", fontsize=5, ha="center", va="center",
+                    bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none", alpha=0.6))
     styles = {"map": ("tab:blue", "-"), "query": ("tab:red", "--")}
     for t in scene.traversals:
         p = t.world_from_cam[:, :3, 3]
@@ -35,8 +38,9 @@ def plot_topdown(scene, out: Path) -> None:
         fwd = t.world_from_cam[::max(1, len(p) // 20), :3, 2]
         q = p[::max(1, len(p) // 20)]
         ax.quiver(q[:, 0], q[:, 1], fwd[:, 0], fwd[:, 1], color=colour, scale=25, width=0.003)
+    ax.plot([], [], " ", label="fill: object colour; edge: class" + ("; number: object id" if len(scene.objects) <= 150 else ""))
     for c in classes:
-        ax.plot([], [], "s", color=cmap(classes.index(c) % 20), label=c)
+        ax.plot([], [], "s", mfc="none", mec=cmap(classes.index(c) % 20), mew=2, label=c)
     ax.set_aspect("equal")
     ax.autoscale_view()
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]")

@@ -200,3 +200,21 @@ def test_hf_backends_with_tiny_randomly_initialised_models(tmp_path, small_repli
     caps = cb.caption(f, dets[:3], rng)
     assert len(caps) == 3 and all(isinstance(c, str) for c in caps)
     assert all(set(c.split()) <= set(words) for c in caps)
+
+
+def test_device_option_names_a_missing_gpu_and_matches_cpu_where_one_exists():
+    import torch
+
+    from ssrloc import BackendError
+    from ssrloc.mapping.features import EfficientNetFeatures, torch_device
+
+    with pytest.raises(BackendError, match="--device"):
+        torch_device("gpu0")
+    if not torch.cuda.is_available():
+        with pytest.raises(BackendError, match="no CUDA device"):
+            torch_device("cuda")
+        pytest.skip("no CUDA device: the cuda path itself runs only where one exists")
+    crops = [np.random.default_rng(i).integers(0, 255, (60, 40, 3), dtype=np.uint8) for i in range(4)]
+    cpu = EfficientNetFeatures(device="cpu").embed_crops(crops)
+    gpu = EfficientNetFeatures(device="cuda").embed_crops(crops)
+    assert np.abs(cpu - gpu).max() < 1e-3

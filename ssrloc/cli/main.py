@@ -105,7 +105,7 @@ def cmd_scene(args) -> tuple[object, list[str]]:
 
 def cmd_map(args):
 
-    _, s = map_dataset(dataset=Path(args.dataset), out=Path(args.out), features=args.features, captions=args.captions,
+    _, s = map_dataset(dataset=Path(args.dataset), out=Path(args.out), features=args.features, captions=args.captions, device=args.device,
                        segmenter=args.segmenter, traversal=args.traversal, seed=args.seed, with_points=args.ply,
                        overwrite=args.overwrite, profile=args.profile, progress=args.bars)
     lines = [f"mapped {s.frames} frames of '{s.traversal}' -> {s.objects} objects in {s.out} ({s.frames_per_s} frames/s)"]
@@ -141,7 +141,7 @@ def cmd_inspect(args):
 def cmd_localize(args):
 
     s = localize_dataset(dataset=Path(args.dataset), map_path=Path(args.map), dims=args.dims, particles=args.particles,
-                         features=args.features, captions=args.captions, segmenter=args.segmenter,
+                         features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
                          traversal=args.traversal, seed=args.seed, mode=args.mode,
                          rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn,
                          traj_out=Path(args.traj_out) if args.traj_out else None, lm=args.lm, text_model=args.text_model,
@@ -156,7 +156,7 @@ def cmd_localize(args):
     if s.trajectories:
         lines.append(f"  trajectories: {args.traj_out}.{{est,gt}}.{{tum,kitti}}")
     if s.rrd:
-        lines.append(f"  rerun recording: {s.rrd}")
+        lines.append(f"  rerun recording: {s.rrd} ({s.rrd_bytes_per_frame / 1024:.1f} KiB/frame; open with: rerun {s.rrd})")
     return s, lines
 
 
@@ -190,7 +190,7 @@ def cmd_eval(args):
     s = evaluate(out=Path(args.out), dataset=Path(args.dataset) if args.dataset else None,
                  kind=args.kind, scenes=args.scenes, scene_seed=args.scene_seed,
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
-                 modes=args.mode, features=args.features, captions=args.captions, segmenter=args.segmenter,
+                 modes=args.mode, features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
                  bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
                  overwrite=args.overwrite, runner=make_runner(args.workers, args.ray), progress=args.bars)
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
@@ -244,6 +244,8 @@ def _backends(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--traversal", default=None,
                     help="traversal name (default: map -> the first, localize/eval -> the second, or the first)")
     sp.add_argument("--profile", type=Path, default=None, help="TOML file overriding the per-kind settings")
+    sp.add_argument("--device", default=DEFAULTS.device,
+                    help="torch device of the pixel backends: cpu | cuda | cuda:N (LLMZip always codes on the CPU)")
 
 
 def _models(sp: argparse.ArgumentParser) -> None:

@@ -24,6 +24,7 @@ from ssrloc.compression import METHODS, from_bytes, get_method, load_text_embedd
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import Progress, SceneKind, Sequence
+from ssrloc.mapping.features import torch_device
 from ssrloc.scenes import SceneConfig, make_scene, write_scene
 
 from .cells import MapEntry, SceneBundle, no_frames
@@ -52,17 +53,18 @@ def _sizes(method: str, dims: list[int], feature_dim: int, qualities: dict[str, 
 
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
                   qualities: dict[str, list[int]], features: str, captions: str, segmenter: str, bits: int, lm: str,
-                  text_model: str, cache: CaptionCache, progress: Progress = None, keep: tuple[str, int] | None = None):
+                  text_model: str, cache: CaptionCache, device: str = DEFAULTS.device, progress: Progress = None,
+                  keep: tuple[str, int] | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording."""
     ds, seq, prof = open_query(dataset, None)
     omap, map_summary = map_dataset(dataset=dataset, out=None, features=features, captions=captions, segmenter=segmenter,
-                                    progress=progress)
+                                    device=device, progress=progress)
     map_gt = np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects])
     needs_text = any(METHODS[m].needs_text for m in methods)
     embedder = load_text_embedder(text_model) if needs_text else None
     perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter, embedder=embedder,
-                               progress=progress)
+                               device=device, progress=progress)
     obs = perceived.observations
     seen = [o for o in obs if len(o)]
     qf = np.concatenate([o.features for o in seen], 0)
@@ -78,7 +80,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
             cont = from_bytes(data)
             for c in group:
                 decoded = decode_map(cont, None if method == "full" else c, lm=lm, text_model=text_model, cache=cache,
-                                     progress=progress)
+                                     device=device, progress=progress)
                 ret = retrieval_metrics(decoded.query(qf, qe), qg, decoded.match, map_gt, k=5)
                 b = decoded.bytes
                 queries = [decoded.query(o.features, o.caption_emb) if len(o) else np.zeros((0, decoded.match.shape[1]),
@@ -216,7 +218,7 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
              segmenter: str = DEFAULTS.segmenter, bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds,
              particles: int = DEFAULTS.particles, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
              text_model: str = DEFAULTS.text_model, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False,
-             runner=None, progress: Progress = None) -> EvalSummary:
+             runner=None, device: str = DEFAULTS.device, progress: Progress = None) -> EvalSummary:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET or on `scenes` generated
     scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py)."""
     qualities = {"jpeg": list(DEFAULTS.jpeg_qualities), "jp2": list(DEFAULTS.jp2_qualities), **(qualities or {})}
@@ -228,6 +230,8 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
     if seeds < 1:
         raise UsageError(f"--seeds: must be >= 1, got {seeds}")
     check_particles(particles)
+    if device != "cpu" and features != "sim":
+        torch_device(device)  # fail now, not after the scenes are rendered
     if (dataset is None) == (kind is None):
         raise UsageError("eval: give a DATASET or --kind (with --scenes N), not both")
     if dataset is None and not 1 <= scenes <= 1000:
@@ -256,7 +260,7 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
         for si, (root, sseed) in enumerate(targets):
             bundle, perceived, decoded_by_key = prepare_scene(
                 root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
-                segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, progress=progress,
+                segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, device=device, progress=progress,
                 keep=None if rrd_for is None or si else rrd_for[:2])
             maps.append(bundle.map_summary)
             cells = [(k, mode, s) for mode in modes for k in range(len(bundle.entries)) for s in range(seeds)]

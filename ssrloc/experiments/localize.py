@@ -55,9 +55,10 @@ def open_query(dataset: Path, traversal: str | None, profile: Path | None = None
 
 def perceive_query(ds: Dataset, seq: Sequence, prof: KindProfile, *, features: str = DEFAULTS.features,
                    captions: str = DEFAULTS.captions, segmenter: str = DEFAULTS.segmenter, seed: int = DEFAULTS.seed,
-                   embedder=None, progress: Progress = None) -> Perceived:
-    obs = perceive_sequence(seq, make_segmenter(segmenter, ds.scene_json, seq.name), make_feature_backend(features, ds.scene_json),
-                            make_caption_backend(captions, ds.scene_json), perception_config(prof),
+                   embedder=None, device: str = DEFAULTS.device, progress: Progress = None) -> Perceived:
+    obs = perceive_sequence(seq, make_segmenter(segmenter, ds.scene_json, seq.name),
+                            make_feature_backend(features, ds.scene_json, device),
+                            make_caption_backend(captions, ds.scene_json, device=device), perception_config(prof),
                             np.random.default_rng(seed + 1000), embedder=embedder, progress=progress_for(progress, "observe"))
     if not any(len(o) for o in obs):
         raise ResultError(f"{ds.root}: no detections in any frame of '{seq.name}' (check depth, intrinsics, segmenter)")
@@ -101,7 +102,7 @@ def caption_codec(container: Container, lm: str = DEFAULTS.lm, progress: Progres
 
 def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAULTS.lm,
                text_model: str = DEFAULTS.text_model, cache: CaptionCache | None = None, name: str = "map",
-               progress: Progress = None) -> DecodedMap:
+               device: str = DEFAULTS.device, progress: Progress = None) -> DecodedMap:
     """Decode with the models the container needs (LLMZip + text embedder, a pixel backend), loaded once."""
     m = container.method
     text_codec = caption_codec(container, lm, progress)
@@ -111,7 +112,7 @@ def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAU
         if container.header["feature_backend"] == "sim":
             raise UsageError(f"{name}: {m.name} re-extracts features from pixels; map with --features "
                              "efficientnet-lite0 or hf:<model> (the sim sensor model has no pixels to read)")
-        extractor = make_feature_backend(container.header["feature_backend"])
+        extractor = make_feature_backend(container.header["feature_backend"], device=device)
     captions = (cache or CaptionCache()).get(container, text_codec, name, progress) if m.uses_caption else None
     return decode_container(container, dims, text_codec=text_codec, text_embedder=embedder, extractor=extractor,
                             captions=captions, name=name)
@@ -148,6 +149,7 @@ class LocalizeSummary:
     note: str | None = None
     trajectories: list[str] | None = None
     rrd: str | None = None
+    rrd_bytes_per_frame: float | None = None
 
 
 def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, particles: int = DEFAULTS.particles,
@@ -155,7 +157,8 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                      segmenter: str = DEFAULTS.segmenter, traversal: str | None = None, seed: int = DEFAULTS.seed,
                      mode: LocalizationMode | str = DEFAULTS.mode, rrd: Path | None = None, spawn: bool = False,
                      traj_out: Path | None = None, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
-                     profile: Path | None = None, overwrite: bool = False, progress: Progress = None) -> LocalizeSummary:
+                     profile: Path | None = None, overwrite: bool = False, device: str = DEFAULTS.device,
+                     progress: Progress = None) -> LocalizeSummary:
     """Arguments, outputs and the dataset are validated before any model is loaded."""
     check_particles(particles)
     mode = parse_mode(mode)
@@ -169,12 +172,13 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     container = read_container(Path(map_path))
     if dims is not None:
         container.truncated(dims)  # validates --dims before the models load
-    decoded = decode_map(container, dims, lm=lm, text_model=text_model, name=str(map_path), progress=progress)
+    decoded = decode_map(container, dims, lm=lm, text_model=text_model, name=str(map_path), device=device,
+                         progress=progress)
     if len(decoded.ids) == 0:
         raise ResultError(f"{map_path}: the container holds no objects; there is nothing to localize against")
     embedder = load_text_embedder(text_model) if container.method.needs_text else None
     perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter, seed=seed,
-                               embedder=embedder, progress=progress)
+                               embedder=embedder, device=device, progress=progress)
     if rrd is not None:
         with atomic_output(Path(rrd), what="--rrd", overwrite=overwrite, inputs=inputs) as tmp:
             res = run_localization(perceived, decoded, particles=particles, seed=seed, mode=mode,
@@ -192,7 +196,8 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                           m.frames, round(res.ms_per_update, 3), decoded.codec.name, decoded.dims,
                           round(decoded.bytes.payload_bytes, 3), round(decoded.bytes.file_bytes_per_object, 3), seq.name,
                           LocalizationMode(mode).value, m.frames_to_converge, res.tilt_source, trajectories=written,
-                          rrd=None if rrd is None else str(rrd))
+                          rrd=None if rrd is None else str(rrd),
+                          rrd_bytes_per_frame=None if rrd is None else round(Path(rrd).stat().st_size / m.frames, 1))
     notes = []
     if len(ds.traversals) == 1:
         notes.append("the dataset has one traversal: the query is the same frames as the map")

@@ -39,7 +39,7 @@ class MapSummary:
 def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
                 segmenter: str = DEFAULTS.segmenter, traversal: str | None = None, seed: int = DEFAULTS.seed,
                 with_points: bool = False, overwrite: bool = False, profile: Path | None = None,
-                progress: Progress = None) -> tuple[ObjectMap, MapSummary]:
+                device: str = DEFAULTS.device, progress: Progress = None) -> tuple[ObjectMap, MapSummary]:
     """Map the dataset's map traversal (or `traversal`); write the map folder `out` atomically."""
     dataset = Path(dataset)
     if out is not None:
@@ -48,7 +48,8 @@ def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.fea
     seq = ds.traversal(traversal, "map")
     prof = load_profile(ds.kind, profile)
     seg = make_segmenter(segmenter, ds.scene_json, seq.name)
-    fb, cb = make_feature_backend(features, ds.scene_json), make_caption_backend(captions, ds.scene_json)
+    fb = make_feature_backend(features, ds.scene_json, device)
+    cb = make_caption_backend(captions, ds.scene_json, device=device)
     t0 = time.perf_counter()
     omap = build_map(seq, seg, fb, cb, np.random.default_rng(seed), mapper_config(prof), perception_config(prof),
                      progress_for(progress, "map"))

@@ -16,6 +16,7 @@ class Defaults:
     features: str = "sim"
     captions: str = "sim"
     segmenter: str = "auto"
+    device: str = "cpu"  # torch pixel backends (efficientnet-lite0, hf:); LLMZip always codes on the CPU
     lm: str = "smollm2"
     text_model: str = "all-minilm-l6-v2"
     method: str = "ssr"
