@@ -9,9 +9,14 @@ where the axis says so).
 
 from __future__ import annotations
 
+import csv
+import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
+
+from ssrloc.core.errors import ResultError
 
 CONTROL_STYLE = {"odometry-only": ("grey", ":"), "geometry-only": ("black", "--"), "full": ("tab:blue", "-.")}
 
@@ -59,13 +64,26 @@ def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]
     return "\n".join(lines)
 
 
-def _plot(rows: list[dict], mode: str, ycol: str, ylabel: str, path: Path, logy: bool, xcols=("bytes_per_object",)) -> None:
+def _band(rows: list[dict], r: dict, ycol: str) -> tuple[float, float]:
+    """The shaded band of an aggregate row: the range over scenes (several scenes), else mean ± 95 % CI over
+    filter seeds with the lower edge kept positive for a log axis."""
+    same = [x[ycol] for x in rows if x["scene_seed"] != "all" and x["mode"] == r["mode"] and x["method"] == r["method"]
+            and x["dims"] == r["dims"] and x["quality"] == r["quality"] and np.isfinite(x[ycol])]
+    if len(same) > 1:
+        return float(min(same)), float(max(same))
+    ci = r["ape_ci95_m"] if ycol == "ape_rmse_m" and np.isfinite(r["ape_ci95_m"]) else 0.0
+    return max(r[ycol] - ci, r[ycol] / 10), r[ycol] + ci
+
+
+def _plot(rows: list[dict], mode: str | None, ycol: str, ylabel: str, path: Path, logy: bool,
+          xcols=("bytes_per_object",)) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    agg = [r for r in rows if r["scene_seed"] == "all" and r["mode"] == mode]
+    shown = mode or rows[0]["mode"]  # R@1 does not depend on the mode: any mode's rows carry it
+    agg = [r for r in rows if r["scene_seed"] == "all" and r["mode"] == shown]
     fig, axes = plt.subplots(1, len(xcols), figsize=(6.4 * len(xcols), 4.6), squeeze=False)
     for ax, xcol in zip(axes[0], xcols):
         for method in dict.fromkeys(r["method"] for r in agg):
@@ -76,14 +94,14 @@ def _plot(rows: list[dict], mode: str, ycol: str, ylabel: str, path: Path, logy:
                     continue
                 colour, ls = CONTROL_STYLE[method]
                 ax.axhline(y[0], color=colour, ls=ls, lw=1.2, label=f"{method} ({y[0]:.3g})")
-                if ycol == "ape_rmse_m" and np.isfinite(rs[0]["ape_ci95_m"]):
-                    ax.axhspan(y[0] - rs[0]["ape_ci95_m"], y[0] + rs[0]["ape_ci95_m"], color=colour, alpha=0.08)
+                if ycol == "ape_rmse_m":
+                    ax.axhspan(*_band(rows, rs[0], ycol), color=colour, alpha=0.08)
                 continue
             x = np.array([max(r[xcol], 1e-3) for r in rs], float)
             line, = ax.plot(x, y, marker="o", ms=4, label=method)
-            if ycol == "ape_rmse_m":
-                ci = np.array([r["ape_ci95_m"] if np.isfinite(r["ape_ci95_m"]) else 0.0 for r in rs])
-                ax.fill_between(x, np.maximum(y - ci, 1e-3), y + ci, color=line.get_color(), alpha=0.15)
+            if ycol in ("ape_rmse_m", "success_rate"):
+                lo, hi = np.array([_band(rows, r, ycol) for r in rs]).T
+                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.12, lw=0)
             for r, xi, yi in zip(rs, x, y):
                 size = r["dims"] if r["dims"] != "-" else f"q{r['quality']}"
                 ax.annotate(str(size), (xi, yi), textcoords="offset points", xytext=(3, 4), fontsize=6, color=line.get_color())
@@ -94,9 +112,10 @@ def _plot(rows: list[dict], mode: str, ycol: str, ylabel: str, path: Path, logy:
                       else "bytes per object, whole container / objects [B]")
         ax.set_ylabel(ylabel)
         ax.grid(True, which="both", alpha=0.3)
-    axes[0][-1].legend(fontsize=7, loc="best")
+    axes[0][-1].legend(fontsize=7, loc="best", title="band: range over scenes" if ycol != "recall_at_1" else None,
+                       title_fontsize=7)
     kind = agg[0]["kind"] if agg else ""
-    fig.suptitle(f"{kind}, {mode} localization: {ylabel} against memory per object")
+    fig.suptitle(f"{kind}{', ' + mode if mode else ''}: {ylabel.split(' (')[0]} vs bytes per object", fontsize=10)
     fig.tight_layout()
     for ext in ("png", "svg"):
         fig.savefig(path.with_suffix(f".{ext}"), dpi=200, metadata={"Software": None} if ext == "png" else None)
@@ -123,7 +142,8 @@ def _plot_frontier(front: list[dict], path: Path) -> None:
                 ax.annotate("not reached" if not np.isfinite(vi) else f"{vi:.0f}", (xi, max(np.nan_to_num(vi), 1)),
                             ha="center", va="bottom", fontsize=6, rotation=90)
         ax.set_xticks(x, [f["method"] for f in fs], rotation=30, ha="right", fontsize=8)
-        ax.set_yscale("log")
+        if any(np.isfinite(f["payload_bytes_per_object"]) for f in fs):
+            ax.set_yscale("log")
         ax.set_ylabel("bytes per object [B]")
         ax.set_title(f"{mode}: fewest bytes within 10 % of full APE ({fs[0]['full_ape_m']:.3g} m)" if fs else mode, fontsize=9)
         ax.grid(True, axis="y", which="both", alpha=0.3)
@@ -147,10 +167,38 @@ def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes:
         _plot(rows, mode, "success_rate", "success rate (frames localized)", p, False)
         figs.append(p)
     p = folder / "r1_vs_bytes.png"
-    _plot(rows, modes[0], "recall_at_1", "R@1 (query views → map objects)", p, False)
+    _plot(rows, None, "recall_at_1", "R@1 (query views → map objects)", p, False)
     figs.append(p)
     if front:
         p = folder / "frontier.png"
         _plot_frontier(front, p)
         figs.append(p)
     return figs
+
+
+_TEXT_COLUMNS = {"kind", "scene_seed", "mode", "method", "codec", "discriminated"}
+
+
+def _cell(key: str, v: str):
+    if key in _TEXT_COLUMNS or v == "-":
+        return v
+    try:
+        f = float(v)
+    except ValueError:
+        return v
+    return int(f) if key in ("dims", "quality", "seeds", "scenes", "objects") and f.is_integer() else f
+
+
+def replot(folder: Path) -> list[Path]:
+    """Redraw results.md and every figure of a report folder from its results.csv and summary.json (after a
+    change of plotting, or to restyle, without rerunning the sweep). Writes in place."""
+    folder = Path(folder)
+    for name in ("results.csv", "summary.json"):
+        if not (folder / name).is_file():
+            raise ResultError(f"{folder}: no {name} (not an `ssrloc eval` report folder)")
+    with open(folder / "results.csv", newline="") as f:
+        rows = [{k: _cell(k, v) for k, v in r.items()} for r in csv.DictReader(f)]
+    summary = json.loads((folder / "summary.json").read_text())
+    modes = list(dict.fromkeys(r["mode"] for r in rows))
+    maps = [SimpleNamespace(**m) for m in summary.get("maps", [])]
+    return write_report(folder, rows, summary.get("frontier", []), maps, modes)
