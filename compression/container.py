@@ -69,8 +69,26 @@ class Container:
     def method(self):
         return METHODS[self.header["method"]]
 
+    @property
+    def shared(self) -> bool:
+        """The codec is a shared `.ssrc` file the container references by identity (no weights inside)."""
+        return self.header.get("codec", "map") == "shared"
+
+    def with_codec(self, shared, name: str = "container") -> "Container":
+        """This container with its shared codec's parameters attached, after checking the identity."""
+        if not self.shared:
+            raise UsageError(f"--codec: {name} carries its own codec ({self.method.name}); it needs no codec file")
+        h, c = self.header, shared.codec
+        if shared.identity != h["weights_hash"]:
+            raise ContainerError(f"{name}: needs shared codec {h['weights_hash'][:16]}, the codec file is "
+                                 f"{shared.identity[:16]} ({c.name} {list(c.dims)} at {c.bits} bits)")
+        return Container(h, dict(c.params), self.records)
+
     def codec(self) -> MapCodec:
         h = self.header
+        if self.shared and not self.params:
+            raise ContainerError(f"container: its codec is the shared {h['method']} codec {h['weights_hash'][:16]}, "
+                                 "which it does not carry; pass the .ssrc file with --codec")
         return MapCodec(get_method(h["method"]), tuple(h["dims"]), int(h["bits"]), int(h["feature_dim"]), self.params,
                         float(h["text_weight"]))
 
@@ -120,7 +138,7 @@ class ByteStats:
 
 def byte_stats(container: Container) -> ByteStats:
     n = len(container.records)
-    data_len = len(to_bytes(container.header, container.params, container.records))
+    data_len = len(to_bytes(container.header, {} if container.shared else container.params, container.records))
     vec = float(np.mean([len(r.vector) for r in container.records])) if n else 0.0
     cap = float(np.mean([len(r.caption) for r in container.records])) if n else 0.0
     records = sum(RECORD_OVERHEAD + r.payload_bytes for r in container.records)
@@ -213,6 +231,8 @@ def validate_header(header, name: str) -> dict:
         bad(f"objects {header['objects']!r} is not a count of at least one object (an empty map cannot localize)")
     if not isinstance(header["weights_hash"], str) or len(header["weights_hash"]) != 64:
         bad("weights_hash is not a sha256 hex digest")
+    if header.get("codec", "map") not in ("map", "shared") or (header.get("codec") == "shared" and m.image):
+        bad(f"codec {header.get('codec')!r} is not 'map' or 'shared' (vector methods only)")
     if m.uses_caption and not (isinstance(header["text_codec"], str) and isinstance(header["text_model"], str)):
         bad(f"of a {m.name} container names no text codec / text model")
     for key in ("feature_backend", "caption_backend"):
@@ -286,6 +306,7 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
     except (ValueError, RecursionError):
         raise ContainerError(f"{name}: header is not JSON") from None
     validate_header(header, name)
+    shared = header.get("codec", "map") == "shared"
     pb = r.take(r.u32("params length"), "codec parameters")
     if zlib.crc32(pb) != r.u32("params checksum"):
         raise ContainerError(f"{name}: codec parameter checksum mismatch (corrupt)")
@@ -293,7 +314,10 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
         params = dict(load(pb)) if pb else {}
     except (SafetensorError, ValueError) as e:
         raise ContainerError(f"{name}: codec parameters unreadable ({e})") from None
-    validate_params(header, params, name)
+    if shared and params:
+        raise ContainerError(f"{name}: a container of a shared codec carries parameters (corrupt or forged)")
+    if not shared:
+        validate_params(header, params, name)
     n = r.u32("record count")
     if n != header["objects"]:
         raise ContainerError(f"{name}: {n} records but the header says {header['objects']}")
@@ -355,9 +379,10 @@ class MapLike(Protocol):
 
 
 def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=None, text_embedder=None,
-                    map_text_emb: np.ndarray | None = None, progress=None) -> bytes:
+                    map_text_emb: np.ndarray | None = None, progress=None, shared: bool = False) -> bytes:
     """Encode a map with a fitted codec at `dims` (image methods: the quality level); captions through
-    `text_codec` when the method stores them."""
+    `text_codec` when the method stores them. shared: the codec is a `.ssrc` file the container references
+    by its weights hash instead of carrying the weights."""
     m = codec.method
     if m.image:
         if any(o.crop is None for o in object_map.objects):
@@ -377,10 +402,10 @@ def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=
         "text_codec": text_codec.identity if m.uses_caption else None,
         "text_model": text_embedder.fingerprint if m.uses_caption else None,
         "feature_backend": object_map.feature_backend, "caption_backend": object_map.caption_backend,
-        "objects": len(object_map.objects),
+        "objects": len(object_map.objects), "codec": "shared" if shared else "map",
     }
     records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vectors, captions)]
-    return to_bytes(header, codec.params, records)
+    return to_bytes(header, {} if shared else codec.params, records)
 
 
 @dataclass

@@ -41,6 +41,7 @@ class ObjectMap:
     feature_backend: str
     caption_backend: str
     source: str = ""
+    scene: dict | None = None  # {"kind", "seed"} of a generated dataset: a shared codec's training provenance
 
     def __post_init__(self):
         if self.features.ndim != 2 or self.features.shape[0] != len(self.objects):
@@ -73,7 +74,7 @@ class ObjectMap:
         save_file({"features": np.ascontiguousarray(self.features, dtype=np.float32)}, str(folder / "features.safetensors"),
                   metadata={"format": FORMAT, "n": str(len(self.objects))})
         meta = {"format": FORMAT, "feature_backend": self.feature_backend, "caption_backend": self.caption_backend,
-                "feature_dim": int(self.features.shape[1]), "source": self.source,
+                "feature_dim": int(self.features.shape[1]), "source": self.source, "scene": self.scene,
                 "features_sha256": _sha256(folder / "features.safetensors"), "objects": records}
         (folder / "objects.json").write_text(json.dumps(meta, indent=1) + "\n")
         crops = [o for o in self.objects if o.crop is not None]
@@ -152,7 +153,12 @@ class ObjectMap:
                             o.crop = np.asarray(im.convert("RGB"))
                     except (OSError, ValueError) as e:
                         raise MapError(f"{cp}: unreadable crop ({e})") from None
-        return ObjectMap(objs, feats.astype(np.float32), meta["feature_backend"], meta["caption_backend"], meta.get("source", ""))
+        scene = meta.get("scene")
+        if scene is not None and not (isinstance(scene, dict) and isinstance(scene.get("kind"), str)
+                                      and isinstance(scene.get("seed"), int)):
+            raise MapError(f"{jpath}: 'scene' must be {{\"kind\": str, \"seed\": int}} or null")
+        return ObjectMap(objs, feats.astype(np.float32), meta["feature_backend"], meta["caption_backend"],
+                         meta.get("source", ""), scene)
 
 
 def _sha256(path: Path) -> str:

@@ -16,9 +16,10 @@ import warnings
 from pathlib import Path
 
 from ssrloc import __version__
-from ssrloc.compression import METHODS
+from ssrloc.compression import METHODS, read_codec
 from ssrloc.core.errors import SsrlocError, UsageError
 from ssrloc.core.io import atomic_output
+from ssrloc.experiments.codecs import make_corpus, train_codec
 from ssrloc.experiments.compress import compress_map, inspect_container
 from ssrloc.experiments.evaluate import evaluate
 from ssrloc.experiments.localize import localize_dataset
@@ -49,6 +50,20 @@ def _int_in(lo: int, hi: int | None = None):
             raise argparse.ArgumentTypeError(f"must be in {lo}..{hi if hi is not None else '∞'}, got {v}")
         return v
     return parse
+
+
+def _seed_range(text: str) -> list[int]:
+    try:
+        if ".." in text:
+            a, b = (int(x) for x in text.split(".."))
+            seeds = list(range(a, b + 1))
+        else:
+            seeds = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected A..B or A,B,C, got {text!r}") from None
+    if not seeds or min(seeds) < 0 or len(seeds) > 1000 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected 1..1000 distinct seeds >= 0, got {text!r}")
+    return seeds
 
 
 def _int_list(text: str) -> list[int]:
@@ -118,10 +133,12 @@ def cmd_map(args):
 def cmd_compress(args):
 
     sizes = [args.quality] if args.quality is not None else args.dims
+    shared = read_codec(Path(args.codec)) if args.codec else None
     _, s = compress_map(map_dir=Path(args.map), method=args.method, dims=sizes, bits=args.bits, out=Path(args.out),
                         seed=args.seed, lm=args.lm, text_model=args.text_model, overwrite=args.overwrite,
-                        progress=args.bars)
-    return s, [f"{s.method} container: {s.out} ({fmt_bytes(s.file_bytes)}, {s.objects} objects, trained in {s.train_s:.2f} s)",
+                        codec=shared, progress=args.bars)
+    how = f"shared codec {shared.identity[:16]}" if shared else f"trained in {s.train_s:.2f} s"
+    return s, [f"{s.method} container: {s.out} ({fmt_bytes(s.file_bytes)}, {s.objects} objects, {how})",
                "  payload per object (vector + caption): " + ", ".join(
                    f"{c}: {b:.1f} B" for c, b in s.bytes_per_object.items()),
                f"  file per object: {s.file_bytes_per_object:.1f} B (fixed {fmt_bytes(s.fixed_bytes)} of header and codec "
@@ -130,7 +147,8 @@ def cmd_compress(args):
 
 def cmd_inspect(args):
 
-    s = inspect_container(Path(args.container), captions=not args.no_captions, lm=args.lm, progress=args.bars)
+    s = inspect_container(Path(args.container), captions=not args.no_captions, lm=args.lm,
+                          codec=Path(args.codec) if args.codec else None, progress=args.bars)
     caps = ("; captions decoded and checked" if s.captions_verified else
             "; captions NOT decoded (--no-captions)" if s.text_codec and args.no_captions else "")
     return s, [f"{s.path}: OK, {s.objects} objects, method {s.method}, {s.dims} dims at {s.bits} bits{caps}",
@@ -145,7 +163,8 @@ def cmd_localize(args):
                          traversal=args.traversal, seed=args.seed, mode=args.mode,
                          rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn,
                          traj_out=Path(args.traj_out) if args.traj_out else None, lm=args.lm, text_model=args.text_model,
-                         profile=args.profile, overwrite=args.overwrite, progress=args.bars)
+                         profile=args.profile, overwrite=args.overwrite,
+                         codec=Path(args.codec) if args.codec else None, progress=args.bars)
     conv = f"converged at frame {s.convergence_frame}" if s.convergence_frame >= 0 else "never converged"
     lines = [f"localized {s.frames} frames of '{s.traversal}' ({s.mode}) with {s.method}@{s.dims} "
              f"({s.bytes_per_object:.1f} B/object payload, {s.file_bytes_per_object:.1f} B/object file)",
@@ -192,9 +211,25 @@ def cmd_eval(args):
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
                  modes=args.mode, features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
                  bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
-                 overwrite=args.overwrite, runner=make_runner(args.workers, args.ray), progress=args.bars)
+                 overwrite=args.overwrite, runner=make_runner(args.workers, args.ray),
+                 codec=Path(args.codec) if args.codec else None, progress=args.bars)
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
                                             f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs)"]
+
+
+def cmd_corpus(args):
+    s = make_corpus(kind=args.kind, seeds=args.seeds, out=Path(args.out), overwrite=args.overwrite, progress=args.bars)
+    return s, [f"corpus: {len(s.maps)} {s.kind} scenes (seeds {s.seeds[0]}..{s.seeds[-1]}), {s.objects} mapped objects "
+               f"in {s.out} ({s.seconds:.0f} s)"]
+
+
+def cmd_train_codec(args):
+    s = train_codec(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
+                    out=Path(args.out), seed=args.seed, text_model=args.text_model, overwrite=args.overwrite,
+                    progress=args.bars)
+    seeds = "; ".join(f"{k} {v}" for k, v in s.scene_seeds.items()) or "unknown (maps not from `ssrloc scene`)"
+    return s, [f"{s.method} codec {s.identity[:16]}: {s.out} ({fmt_bytes(s.file_bytes)}), dims {s.dims} at {s.bits} bits, "
+               f"fitted on {s.objects} objects of {s.maps} maps in {s.train_s:.1f} s", f"  training scene seeds: {seeds}"]
 
 
 def cmd_demo(args):
@@ -295,13 +330,33 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
     s.add_argument("--out", required=True, help=".ssrz container to write")
     _models(s)
+    s.add_argument("--codec", default=None, help="a shared .ssrc codec (train-codec) instead of fitting on this map: method, dims and bits are its own; the container references it and carries no weights")
     s.set_defaults(func=cmd_compress)
+
+    s = _common(sub.add_parser("corpus", help="generate and map a training corpus of scenes (for train-codec)",
+                               formatter_class=fmt))
+    s.add_argument("--kind", required=True, choices=["replica", "apartment", "kitti"], help="scene kind")
+    s.add_argument("--seeds", type=_seed_range, required=True, help="scene seeds A..B (inclusive) or A,B,C")
+    s.add_argument("--out", required=True, help="corpus folder to write (<kind>-<seed>/{dataset,map}, corpus.json)")
+    s.set_defaults(func=cmd_corpus)
+
+    s = _common(sub.add_parser("train-codec", help="fit one vector codec on many maps: a shared .ssrc file",
+                               formatter_class=fmt))
+    s.add_argument("--maps", nargs="+", required=True, help="map folders or corpus folders")
+    s.add_argument("--method", default=DEFAULTS.method, choices=[m for m in METHODS if m != "full" and not METHODS[m].image],
+                   help="vector method")
+    s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
+    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
+    s.add_argument("--out", required=True, help=".ssrc codec file to write")
+    s.add_argument("--text-model", default=DEFAULTS.text_model, help="caption embedder (methods that use captions)")
+    s.set_defaults(func=cmd_train_codec)
 
     s = _common(sub.add_parser("inspect", help="validate and summarise a .ssrz container", formatter_class=fmt))
     s.add_argument("container", help=".ssrz container")
     s.add_argument("--no-captions", action="store_true",
                    help="skip decoding the caption streams (no LM load; their record CRCs are still checked)")
     s.add_argument("--lm", default=DEFAULTS.lm, help="language model of the LLMZip captions")
+    s.add_argument("--codec", default=None, help="the .ssrc file of a container that references a shared codec")
     s.set_defaults(func=cmd_inspect)
 
     s = _common(sub.add_parser("localize", help="run MCL on a query traversal against a container", formatter_class=fmt),
@@ -318,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--spawn", action="store_true", help="stream to a spawned rerun viewer")
     s.add_argument("--traj-out", default=None, help="write PREFIX.{est,gt}.{tum,kitti} (evo_ape reproduces the APE)")
     _models(s)
+    s.add_argument("--codec", default=None, help="the .ssrc file of a container that references a shared codec")
     s.set_defaults(func=cmd_localize)
 
     s = _common(sub.add_parser("eval", help="sweep methods x dims x modes x seeds (x scenes): APE vs bytes per object",
@@ -342,6 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--particles", type=_int_in(1, DEFAULTS.max_particles), default=DEFAULTS.particles, help="particles")
     s.add_argument("--out", required=True, help="report folder to write")
     _models(s)
+    s.add_argument("--codec", default=None, help="a shared .ssrc codec, evaluated beside the per-map fits (rows 'METHOD:shared'); refused on its training seeds")
     s.set_defaults(func=cmd_eval)
 
     s = _common(sub.add_parser("demo", help="scene -> map -> compress -> localize -> report, offline defaults",

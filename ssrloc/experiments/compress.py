@@ -5,14 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ssrloc.compression import (build_container, byte_stats, decode_captions, fit, from_bytes, get_method,
+from ssrloc.compression import (SharedCodec, build_container, byte_stats, decode_captions, fit, from_bytes, get_method,
                                 load_text_codec, load_text_embedder, read_container)
 from ssrloc.core.errors import ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
 
-from .localize import caption_codec, load_model
+from .localize import attach_codec, caption_codec, load_model
 from .settings import DEFAULTS
 
 
@@ -37,10 +37,14 @@ class CompressSummary:
 def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = None, method: str = DEFAULTS.method,
                  dims: list[int] = list(DEFAULTS.dims), bits: int = DEFAULTS.bits, out: Path | None = None,
                  seed: int = DEFAULTS.seed, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
-                 text_codec: str = "llmzip", overwrite: bool = False,
+                 text_codec: str = "llmzip", overwrite: bool = False, codec: SharedCodec | None = None,
                  progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest. Captions go
-    through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations)."""
+    through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations). codec: a shared `.ssrc` codec
+    (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
+    it by identity instead of carrying its weights."""
+    if codec is not None:
+        method, dims, bits = codec.codec.name, list(codec.codec.dims), codec.codec.bits
     m = get_method(method)
     if not m.image and not m.nested and len(dims) > 1:
         raise UsageError(f"--dims: {method} trains one model per size; give one size per container")
@@ -58,14 +62,22 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         raise UsageError(f"--dims: {max(dims)} is more than the map's feature dimension {omap.features.shape[1]}")
     embedder = load_model(load_text_embedder, text_model, progress) if m.needs_text else None
     text_emb = embedder.embed(omap.captions) if embedder else None
-    codec = fit(method, omap.features, text_emb, dims, bits, seed=seed, progress=progress_for(progress, f"fit {method}"))
+    shared = codec
+    if shared is not None:
+        check_shared_codec(shared, omap.feature_backend, omap.features.shape[1], embedder)
+        codec = shared.codec
+    else:
+        codec = fit(method, omap.features, text_emb, dims, bits, seed=seed, progress=progress_for(progress, f"fit {method}"))
     stored = max(codec.dims)
     tc = (load_model(load_text_codec, "llmzip", progress, lm=lm) if text_codec == "llmzip" else
           load_text_codec(text_codec)) if m.uses_caption else None
-    data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"))
+    data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
+                           shared=shared is not None)
     if out is not None:
         write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     cont = from_bytes(data)
+    if shared is not None:
+        cont = cont.with_codec(shared)
     full = byte_stats(cont)
     sizes = {int(c): byte_stats(cont.truncated(c)) for c in codec.dims} if m.nested else {stored: full}
     return data, CompressSummary(
@@ -95,12 +107,26 @@ class InspectSummary:
     text_codec: str | None
     feature_backend: str
     captions_verified: bool = False  # every caption stream decoded and its checksum matched
+    codec: str = "map"  # "map": the weights are inside; "shared": the .ssrc file it references
 
 
-def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.lm, progress: Progress = None) -> InspectSummary:
+def check_shared_codec(shared: SharedCodec, feature_backend: str, feature_dim: int, embedder) -> None:
+    """A shared codec applies only to features (and caption embeddings) from the backends it was trained on."""
+    h = shared.header
+    if h["feature_backend"] != feature_backend or h["feature_dim"] != feature_dim:
+        raise UsageError(f"--codec: trained on {h['feature_backend']} features ({h['feature_dim']}-d); this map has "
+                         f"{feature_backend} features ({feature_dim}-d)")
+    if embedder is not None and h["text_model"] != embedder.fingerprint:
+        raise UsageError(f"--codec: trained with caption embeddings {str(h['text_model'])[:40]}, this is "
+                         f"{embedder.fingerprint[:40]}")
+
+
+def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.lm, codec: Path | None = None,
+                      progress: Progress = None) -> InspectSummary:
     """Validate a container exactly as decoding does (header, parameters, every record, and, with `captions`,
-    every caption stream through its text codec, which loads the LM) and summarise it."""
-    c = read_container(Path(path))
+    every caption stream through its text codec, which loads the LM) and summarise it. A container of a
+    shared codec needs that codec (`codec`) to be checked whole."""
+    c = attach_codec(read_container(Path(path)), codec, str(path))
     if c.codec().weights_hash != c.header["weights_hash"]:
         raise ContainerError(f"{path}: codec weights hash mismatch (the parameters do not belong to this header)")
     if captions and c.method.uses_caption:
@@ -110,4 +136,4 @@ def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.l
                           round(s.payload_bytes, 3), round(s.vector_bytes, 3), round(s.caption_bytes, 3), s.file_bytes,
                           round(s.file_bytes_per_object, 3), s.record_overhead_bytes, s.fixed_bytes,
                           h["weights_hash"][:16], h["text_codec"], h["feature_backend"],
-                          captions and c.method.uses_caption)
+                          captions and c.method.uses_caption, c.header.get("codec", "map"))

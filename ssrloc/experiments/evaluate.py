@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import METHODS, from_bytes, get_method, load_text_embedder, retrieval_metrics, similarity_replication
+from ssrloc.compression import (METHODS, SharedCodec, from_bytes, get_method, load_text_embedder, read_codec,
+                                retrieval_metrics, similarity_replication)
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import Progress, SceneKind, Sequence
@@ -54,7 +55,7 @@ def _sizes(method: str, dims: list[int], feature_dim: int, qualities: dict[str, 
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
                   qualities: dict[str, list[int]], features: str, captions: str, segmenter: str, bits: int, lm: str,
                   text_model: str, cache: CaptionCache, device: str = DEFAULTS.device, progress: Progress = None,
-                  keep: tuple[str, int] | None = None):
+                  keep: tuple[str, int] | None = None, shared: SharedCodec | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording."""
     ds, seq, prof = open_query(dataset, None)
@@ -72,29 +73,40 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     qg = np.concatenate([o.gt_ids for o in seen], 0)
     entries = []
     full_entry = kept = None
+
+    def add(label: str, cont, c: int, codec: str):
+        m = cont.method
+        decoded = decode_map(cont, None if m.name == "full" else c, lm=lm, text_model=text_model, cache=cache,
+                             device=device, progress=progress)
+        ret = retrieval_metrics(decoded.query(qf, qe), qg, decoded.match, map_gt, k=5)
+        b = decoded.bytes
+        queries = [decoded.query(o.features, o.caption_emb) if len(o) else np.zeros((0, decoded.match.shape[1]),
+                                                                                    np.float32) for o in obs]
+        entries.append(MapEntry(label, "-" if m.image else decoded.dims, c if m.image else "-",
+                                "-" if m.image else decoded.codec.bits, decoded.centroids, decoded.extents, decoded.match,
+                                queries, round(b.payload_bytes, 3), round(b.file_bytes_per_object, 3),
+                                round(b.vector_bytes, 3), round(b.caption_bytes, 3), round(ret["recall_at_1"], 4),
+                                round(ret["map_at_5"], 4), round(similarity_replication(omap.features, decoded.match), 4),
+                                decoded.captions, codec=codec))
+        return decoded
+
     for method in methods:
-        m = METHODS[method]
         for group in _sizes(method, dims, omap.features.shape[1], qualities):
             data, _ = compress_map(object_map=omap, method=method, dims=group, bits=bits, lm=lm, text_model=text_model,
                                    progress=progress)
             cont = from_bytes(data)
             for c in group:
-                decoded = decode_map(cont, None if method == "full" else c, lm=lm, text_model=text_model, cache=cache,
-                                     device=device, progress=progress)
-                ret = retrieval_metrics(decoded.query(qf, qe), qg, decoded.match, map_gt, k=5)
-                b = decoded.bytes
-                queries = [decoded.query(o.features, o.caption_emb) if len(o) else np.zeros((0, decoded.match.shape[1]),
-                                                                                            np.float32) for o in obs]
-                e = MapEntry(method, "-" if m.image else decoded.dims, c if m.image else "-", "-" if m.image else decoded.codec.bits,
-                             decoded.centroids, decoded.extents, decoded.match, queries, round(b.payload_bytes, 3),
-                             round(b.file_bytes_per_object, 3), round(b.vector_bytes, 3), round(b.caption_bytes, 3),
-                             round(ret["recall_at_1"], 4), round(ret["map_at_5"], 4),
-                             round(similarity_replication(omap.features, decoded.match), 4), decoded.captions)
-                entries.append(e)
+                decoded = add(method, cont, c, "map")
                 if method == "full":
-                    full_entry = e
+                    full_entry = entries[-1]
                 if keep is not None and (method, c) == tuple(keep):
                     kept = decoded
+    if shared is not None:  # the shared codec beside the per-map fits, on the same scene
+        data, _ = compress_map(object_map=omap, codec=shared, lm=lm, text_model=text_model, progress=progress)
+        cont = from_bytes(data).with_codec(shared)
+        sc = shared.codec
+        for c in ([c for c in dims if c <= max(sc.dims)] or [max(sc.dims)]) if sc.method.nested else list(sc.dims):
+            add(f"{sc.name}:shared", cont, c, "shared")
     if full_entry is None:  # the controls need the map's geometry: take it from the full map
         data, _ = compress_map(object_map=omap, method="full", dims=[1], bits=32)
         d = decode_map(from_bytes(data))
@@ -148,10 +160,10 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
 def aggregate(rows: list[dict]) -> list[dict]:
     """One row per (mode, method, dims, quality) over scenes: means, std and 95 % CI across scenes (across
     filter seeds when there is one scene), and `discriminated` against geometry-only."""
-    keys = list(dict.fromkeys((r["mode"], r["method"], r["dims"], r["quality"]) for r in rows))
+    keys = list(dict.fromkeys((r["mode"], r["method"], r["dims"], r["quality"], r["codec"]) for r in rows))
     out = []
     for key in keys:
-        rs = [r for r in rows if (r["mode"], r["method"], r["dims"], r["quality"]) == key]
+        rs = [r for r in rows if (r["mode"], r["method"], r["dims"], r["quality"], r["codec"]) == key]
         if len(rs) == 1:
             a = dict(rs[0], scene_seed="all")
         else:
@@ -218,7 +230,8 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
              segmenter: str = DEFAULTS.segmenter, bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds,
              particles: int = DEFAULTS.particles, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
              text_model: str = DEFAULTS.text_model, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False,
-             runner=None, device: str = DEFAULTS.device, progress: Progress = None) -> EvalSummary:
+             runner=None, device: str = DEFAULTS.device, codec: Path | None = None,
+             progress: Progress = None) -> EvalSummary:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET or on `scenes` generated
     scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py)."""
     qualities = {"jpeg": list(DEFAULTS.jpeg_qualities), "jp2": list(DEFAULTS.jp2_qualities), **(qualities or {})}
@@ -234,6 +247,21 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
         torch_device(device)  # fail now, not after the scenes are rendered
     if (dataset is None) == (kind is None):
         raise UsageError("eval: give a DATASET or --kind (with --scenes N), not both")
+    shared = read_codec(Path(codec)) if codec is not None else None
+    if shared is not None:  # never report on the scenes the codec was trained on
+        trained = shared.training_seeds
+        if dataset is not None:
+            try:
+                sj = json.loads((Path(dataset) / "scene.json").read_text())
+                tested = {str(sj["kind"]): [sj["seed"]]}
+            except (OSError, ValueError, KeyError, TypeError, RecursionError):  # not generated: no seed to refuse
+                tested = {}
+        else:
+            tested = {SceneKind.parse(kind).value: list(range(scene_seed, scene_seed + scenes))}
+        overlap = sorted(s for k, v in tested.items() for s in v if s in trained.get(k, []))
+        if overlap:
+            raise UsageError(f"--codec: {codec} was trained on scene seeds {trained}; {overlap} would be tested on "
+                             "its own training data: evaluate on disjoint seeds")
     if dataset is None and not 1 <= scenes <= 1000:
         raise UsageError(f"--scenes: must be in 1..1000, got {scenes}")
     out = Path(out)
@@ -261,6 +289,7 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
             bundle, perceived, decoded_by_key = prepare_scene(
                 root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
                 segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, device=device, progress=progress,
+                shared=shared,
                 keep=None if rrd_for is None or si else rrd_for[:2])
             maps.append(bundle.map_summary)
             cells = [(k, mode, s) for mode in modes for k in range(len(bundle.entries)) for s in range(seeds)]

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import Container, DecodedMap, decode_captions, decode_container, load_text_codec, load_text_embedder, read_container
-from ssrloc.core.errors import ResultError, UsageError
+from ssrloc.compression import (Container, DecodedMap, decode_captions, decode_container, load_text_codec, load_text_embedder,
+                                read_codec, read_container)
+from ssrloc.core.errors import ContainerError, ResultError, UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.profile import KindProfile, load_profile
 from ssrloc.core.types import FrameObservations, LocalizationMode, Progress, Sequence, progress_for
@@ -79,6 +80,17 @@ class CaptionCache:
             self.captions[key] = decode_captions(container, text_codec, name, progress_for(progress, "decode captions"))
             self.decodes += 1
         return self.captions[key]
+
+
+def attach_codec(container: Container, codec: Path | None, name: str) -> Container:
+    """A container with its shared codec attached (--codec), or as it is; a shared container without its
+    codec, or a codec given to a container that carries its own, is a named error."""
+    if codec is not None:
+        return container.with_codec(read_codec(Path(codec)), name)
+    if container.shared:
+        raise ContainerError(f"{name}: its codec is the shared {container.method.name} codec "
+                             f"{container.header['weights_hash'][:16]}, which it does not carry; pass --codec FILE.ssrc")
+    return container
 
 
 def load_model(loader, name: str, progress: Progress = None, **kw):
@@ -158,7 +170,7 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                      mode: LocalizationMode | str = DEFAULTS.mode, rrd: Path | None = None, spawn: bool = False,
                      traj_out: Path | None = None, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
                      profile: Path | None = None, overwrite: bool = False, device: str = DEFAULTS.device,
-                     progress: Progress = None) -> LocalizeSummary:
+                     codec: Path | None = None, progress: Progress = None) -> LocalizeSummary:
     """Arguments, outputs and the dataset are validated before any model is loaded."""
     check_particles(particles)
     mode = parse_mode(mode)
@@ -169,7 +181,7 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     for p in traj_paths:
         check_output(p, what="--traj-out", overwrite=overwrite, inputs=inputs)
     ds, seq, prof = open_query(Path(dataset), traversal, profile)
-    container = read_container(Path(map_path))
+    container = attach_codec(read_container(Path(map_path)), codec, str(map_path))
     if dims is not None:
         container.truncated(dims)  # validates --dims before the models load
     decoded = decode_map(container, dims, lm=lm, text_model=text_model, name=str(map_path), device=device,

@@ -54,6 +54,8 @@ def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.fea
     omap = build_map(seq, seg, fb, cb, np.random.default_rng(seed), mapper_config(prof), perception_config(prof),
                      progress_for(progress, "map"))
     dt = time.perf_counter() - t0
+    if ds.scene_json is not None and isinstance(ds.scene_json.get("seed"), int):
+        omap.scene = {"kind": str(ds.scene_json["kind"]), "seed": int(ds.scene_json["seed"])}
     if len(omap) == 0:
         raise ResultError(f"{dataset}: mapping '{seq.name}' found no objects (no detections survived: check depth, "
                           "intrinsics and the segmenter)")

@@ -1,0 +1,88 @@
+"""Shared codecs (`.ssrc`): fitted once on several maps, referenced by containers by identity; containers
+then carry no weights, decode only with their codec, and evaluation refuses the codec's training scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ssrloc import ContainerError, UsageError
+from ssrloc.compression import byte_stats, codec_from_bytes, decode_container, from_bytes, read_codec
+from ssrloc.compression.container import RECORD_OVERHEAD
+from ssrloc.experiments.codecs import train_codec
+from ssrloc.experiments.compress import compress_map
+from ssrloc.experiments.evaluate import evaluate
+from ssrloc.mapping import MapObject, ObjectMap
+
+
+def _map(rng, n, seed, d=64):
+    centres = rng.normal(0, 1, (8, d))  # 8 classes shared by every map, as real scenes share object classes
+    feats = centres[rng.integers(0, 8, n)] + 0.3 * rng.normal(0, 1, (n, d))
+    objs = [MapObject(i + 1, "", rng.uniform(-5, 5, 3), rng.uniform(0.2, 1.0, 3), 3) for i in range(n)]
+    feats /= np.linalg.norm(feats, axis=1, keepdims=True)
+    return ObjectMap(objs, feats.astype(np.float32), "sim", "sim", "", {"kind": "replica", "seed": seed})
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory):
+    d = tmp_path_factory.mktemp("codecs")
+    rng = np.random.default_rng(0)
+    paths = []
+    for seed in (100, 101, 102):
+        p = d / f"map{seed}"
+        _map(rng, 150, seed).save(p)
+        paths.append(p)
+    s = train_codec(maps=paths, method="pca-image", dims=[4, 8, 16], bits=8, out=d / "c.ssrc")
+    test_map = _map(rng, 120, 0)
+    return d, s, read_codec(d / "c.ssrc"), test_map
+
+
+def test_shared_codec_container_carries_no_weights_and_decodes_with_its_codec(shared):
+    d, summary, codec, omap = shared
+    assert summary.objects == 450 and summary.scene_seeds == {"replica": [100, 101, 102]}
+    data, s = compress_map(object_map=omap, codec=codec, out=d / "x.ssrz")
+    cont = from_bytes(data)
+    assert cont.shared and cont.params == {}
+    stats = byte_stats(cont)
+    # the file is the records plus a header: no PCA basis inside
+    assert stats.file_bytes == stats.objects * (RECORD_OVERHEAD + stats.payload_bytes) + stats.fixed_bytes
+    assert stats.fixed_bytes < 600, stats.fixed_bytes
+    per_map, _ = compress_map(object_map=omap, method="pca-image", dims=[4, 8, 16])
+    assert len(per_map) > len(data) + 16 * 64 * 4  # the per-map container carries its 16 x 64 float32 basis
+    with pytest.raises(ContainerError, match="shared"):
+        decode_container(cont, 8)
+    dec = decode_container(cont.with_codec(codec), 8)
+    ref = codec.codec.decode_vectors(codec.codec.encode_vectors(omap.features, None, 8), 8)
+    np.testing.assert_allclose(dec.vectors, ref, atol=1e-6)
+
+
+def test_other_codec_and_corrupt_codec_files_are_refused(shared):
+    d, _, codec, omap = shared
+    data, _ = compress_map(object_map=omap, codec=codec)
+    other = train_codec(maps=[d / "map100"], method="pca-image", dims=[4, 8, 16], bits=8, out=d / "other.ssrc")
+    with pytest.raises(ContainerError, match="needs shared codec"):
+        from_bytes(data).with_codec(read_codec(other.out))
+    raw = (d / "c.ssrc").read_bytes()
+    rng = np.random.default_rng(3)
+    accepted = 0
+    for _ in range(1000):
+        b = bytearray(raw)
+        if rng.random() < 0.5:
+            b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
+        else:
+            b = b[:int(rng.integers(len(b)))]
+        try:
+            codec_from_bytes(bytes(b))
+            accepted += 1
+        except ContainerError:
+            pass
+    assert accepted == 0
+
+
+def test_codec_for_other_features_and_eval_on_training_seeds_are_refused(shared, tmp_path):
+    d, _, codec, omap = shared
+    wrong = ObjectMap(omap.objects, np.ones((len(omap), 32), np.float32) / np.sqrt(32), "sim", "sim")
+    with pytest.raises(UsageError, match="trained on sim features"):
+        compress_map(object_map=wrong, codec=codec)
+    with pytest.raises(UsageError, match="training data"):
+        evaluate(out=tmp_path / "r", kind="replica", scenes=2, scene_seed=101, codec=d / "c.ssrc")
