@@ -21,7 +21,7 @@ import numpy as np
 
 from ssrloc.core.errors import ContainerError
 
-from .container import validate_params  # the same parameter checks as a container's
+from .container import read_bytes, validate_params  # the same file and parameter checks as a container's
 from .methods import METHODS, MapCodec, get_method
 
 MAGIC = b"SSRC"
@@ -141,11 +141,4 @@ def _validate_header(h, name: str) -> None:
 
 
 def read_codec(path: Path) -> SharedCodec:
-    path = Path(path)
-    if not path.is_file():
-        raise ContainerError(f"{path}: codec file not found")
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise ContainerError(f"{path}: unreadable ({e.strerror or e})") from None
-    return codec_from_bytes(data, str(path))
+    return codec_from_bytes(read_bytes(path, "codec file"), str(path))

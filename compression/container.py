@@ -356,15 +356,19 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
     return Container(header, params, records)
 
 
-def read_container(path: Path) -> Container:
+def read_bytes(path: Path, what: str = "file") -> bytes:
+    """A container or codec file's bytes, or a ContainerError naming it."""
     path = Path(path)
     if not path.is_file():
-        raise ContainerError(f"{path}: file not found")
+        raise ContainerError(f"{path}: {what} not found")
     try:
-        data = path.read_bytes()
+        return path.read_bytes()
     except OSError as e:
         raise ContainerError(f"{path}: unreadable ({e.strerror or e})") from None
-    return from_bytes(data, str(path))
+
+
+def read_container(path: Path) -> Container:
+    return from_bytes(read_bytes(path), str(path))
 
 
 # ------------------------------------------------------------------ building and decoding whole maps

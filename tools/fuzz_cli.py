@@ -62,7 +62,8 @@ class Outcome:
 def build_fixtures(work: Path, with_ssr: bool = True) -> dict[str, Path]:
     """A small room and street, their maps, a pca-image and (with_ssr, which loads the LM) an ssr container."""
     work.mkdir(parents=True, exist_ok=True)
-    f = {"ds": work / "ds", "kds": work / "kds", "map": work / "map", "pca": work / "pca.ssrz", "ssr": work / "ssr.ssrz"}
+    f = {"ds": work / "ds", "kds": work / "kds", "map": work / "map", "pca": work / "pca.ssrz", "ssr": work / "ssr.ssrz",
+         "codec": work / "codec.ssrc", "shared": work / "shared.ssrz"}
     quiet = ["--quiet"]
     if not f["ds"].exists():
         _must(["scene", "--kind", "replica", "--objects", "20", "--frames", "16", "--out", str(f["ds"])] + quiet)
@@ -72,6 +73,10 @@ def build_fixtures(work: Path, with_ssr: bool = True) -> dict[str, Path]:
         _must(["map", str(f["ds"]), "--out", str(f["map"])] + quiet)
     if not f["pca"].exists():
         _must(["compress", str(f["map"]), "--method", "pca-image", "--dims", "8", "--out", str(f["pca"])] + quiet)
+    if not f["codec"].exists():
+        _must(["train-codec", "--maps", str(f["map"]), "--method", "pca-image", "--dims", "4,8", "--out", str(f["codec"])] + quiet)
+    if not f["shared"].exists():
+        _must(["compress", str(f["map"]), "--codec", str(f["codec"]), "--out", str(f["shared"])] + quiet)
     if not with_ssr:
         del f["ssr"]
     elif not f["ssr"].exists():
@@ -345,6 +350,43 @@ def cases(f: dict[str, Path], work: Path, seed: int = 0) -> list[Case]:
     ctr_case("ssr-weights-dropped", lambda s, d: _forge(s, d, params_fn=lambda p: p.clear()), src=ssr)
     ctr_case("valid-pca", lambda s, d: shutil.copy(s, d), expect="ok")
     ctr_case("valid-ssr", lambda s, d: shutil.copy(s, d), src=ssr, expect="ok")
+
+    # ---- shared codecs
+    codec, shared = f["codec"], f["shared"]
+    sloc = ["localize", str(ds), "--map", str(shared), "--quiet", "--particles", "300"]
+    c.append(Case("codec/localize-without-codec", sloc, inputs=[shared]))
+    c.append(Case("codec/localize-with-codec", sloc + ["--codec", str(codec)], "ok", inputs=[shared, codec]))
+    c.append(Case("codec/localize-codec-is-container", sloc + ["--codec", str(pca)], inputs=[shared, pca]))
+    c.append(Case("codec/localize-codec-missing", sloc + ["--codec", str(work / "nope.ssrc")], inputs=[shared]))
+    c.append(Case("codec/own-codec-container-with-codec", ["localize", str(ds), "--map", str(pca), "--codec", str(codec),
+                                                           "--quiet"], inputs=[pca, codec]))
+    c.append(Case("codec/inspect-without-codec", ["inspect", str(shared), "--quiet"], inputs=[shared]))
+    c.append(Case("codec/inspect-with-codec", ["inspect", str(shared), "--codec", str(codec), "--quiet"], "ok",
+                  inputs=[shared, codec]))
+    raw_codec = codec.read_bytes()
+    for i, n in enumerate(sorted({0, 4, 10, len(raw_codec) // 2, len(raw_codec) - 1})):
+        bad = work / f"codec-trunc-{i}.ssrc"
+        c.append(Case(f"codec/truncated-{n}", sloc + ["--codec", str(bad)],
+                      prepare=lambda bad=bad, n=n: bad.write_bytes(raw_codec[:n]), inputs=[shared]))
+    for i, pos in enumerate(rng.choice(len(raw_codec), 6, replace=False)):
+        bad = work / f"codec-flip-{i}.ssrc"
+
+        def flip(bad=bad, pos=int(pos), bit=int(rng.integers(8))):
+            b = bytearray(raw_codec); b[pos] ^= 1 << bit; bad.write_bytes(bytes(b))
+        c.append(Case(f"codec/bitflip-{i}", sloc + ["--codec", str(bad)], prepare=flip, inputs=[shared]))
+    tc = ["train-codec", "--maps", str(omap), "--quiet", "--out", str(work / "t.ssrc")]
+    for flags in (["--method", "full"], ["--method", "jpeg"], ["--dims", "0"], ["--dims", "4,8", "--method", "ae-image"],
+                  ["--dims", "100000"], ["--bits", "3"]):
+        c.append(Case("codec/train" + "".join(flags), tc + flags, prepare=lambda: (work / "t.ssrc").unlink(missing_ok=True),
+                      inputs=[omap]))
+    c.append(Case("codec/train-maps-missing", ["train-codec", "--maps", str(work / "nomap"), "--out", str(work / "t.ssrc")]))
+    c.append(Case("codec/train-out-is-input", ["train-codec", "--maps", str(omap), "--out", str(omap / "objects.json")],
+                  inputs=[omap]))
+    c.append(Case("codec/compress-codec-garbage", ["compress", str(omap), "--codec", str(pca), "--out", str(work / "o.ssrz")],
+                  prepare=lambda: (work / "o.ssrz").unlink(missing_ok=True), inputs=[omap, pca]))
+    for v in ("x", "5..1", "-1", "1..2000", "3,3"):
+        c.append(Case(f"codec/corpus-seeds-{v}", ["corpus", "--kind", "replica", "--seeds", v, "--out", str(out)],
+                      prepare=fresh_out))
 
     # ---- arguments
     def arg(name, argv, expect="error", inputs=(), prepare=None):
