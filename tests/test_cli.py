@@ -94,3 +94,24 @@ def test_every_option_of_every_command_has_help_and_one_default():
             if a.option_strings and not isinstance(a, (argparse._StoreTrueAction, argparse._VersionAction)) and not a.required:
                 assert "default" in text, f"{name} {a.option_strings}: default not shown"
             assert text.replace("%(default)s", "").count("default") <= 1, f"{name} {a.option_strings}: {text!r}"
+
+
+def test_eval_workers_and_ray_give_the_serial_results_cell_by_cell(tmp_path, capsys, small_replica):
+    """The same cells run serially, on 2 worker processes and (where Ray is installed) as local Ray tasks:
+    results.csv byte-identical (a wall-time ratio is a benchmark figure, never asserted)."""
+    _, data = small_replica
+    base = ["eval", str(data), "--methods", "full,pca-image", "--dims", "4", "--seeds", "2", "--particles", "200",
+            "--mode", "tracking", "--quiet"]
+    runs = {"serial": [], "workers": ["--workers", "2"]}
+    try:
+        import ray  # noqa: F401
+
+        runs["ray"] = ["--ray", "auto"]
+    except ImportError:
+        pass
+    csvs = {}
+    for name, extra in runs.items():
+        assert main(base + extra + ["--out", str(tmp_path / name)]) == 0
+        csvs[name] = (tmp_path / name / "results.csv").read_bytes()
+    capsys.readouterr()
+    assert all(v == csvs["serial"] for v in csvs.values()), [k for k, v in csvs.items() if v != csvs["serial"]]
