@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI sets it
+if "--worker" not in sys.argv:  # a worker runs under exactly the OpenMP settings its parent gave it
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI sets it
 
 
 def _map_captions(seeds=(0, 1)) -> list[str]:
@@ -51,8 +52,9 @@ def _worker(captions_file: str, threads: int) -> None:
     print(json.dumps({"load_s": load, "tokens": n, "encode_tok_s": n / te, "decode_tok_s": n / td}))
 
 
-def _run_worker(captions_file: str, threads: int, policy: str, competitors: int) -> dict:
-    env = dict(os.environ, OMP_WAIT_POLICY=policy)
+def _run_worker(captions_file: str, threads: int, omp_env: dict, competitors: int) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    env.update(omp_env)
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(competitors)]
     try:
         out = subprocess.run([sys.executable, __file__, "--worker", captions_file, "--threads", str(threads)], env=env,
@@ -63,15 +65,23 @@ def _run_worker(captions_file: str, threads: int, policy: str, competitors: int)
     return json.loads(out.strip().splitlines()[-1])
 
 
+# libgomp: unset = spin ~300k iterations then sleep; ACTIVE = spin (nearly) forever; PASSIVE = sleep at once;
+# GOMP_SPINCOUNT = spin that many iterations then sleep.
+OMP_CONFIGS = [(2, {}), (2, {"OMP_WAIT_POLICY": "ACTIVE"}), (2, {"OMP_WAIT_POLICY": "PASSIVE"}),
+               (2, {"GOMP_SPINCOUNT": "10000"}), (2, {"GOMP_SPINCOUNT": "100000"}), (1, {"OMP_WAIT_POLICY": "PASSIVE"})]
+
+
 def busy_table(caps: list[str]) -> None:
     with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
         json.dump(caps, f)
     print(f"\nbusy machine: {len(caps)} captions, blocks of 16, {os.cpu_count()} cores; competitor = 1 CPU-bound process")
-    print(f"{'threads':>7s} {'OMP wait':>8s} | {'idle enc':>8s} {'dec':>6s} | {'busy enc':>8s} {'dec':>6s} | slowdown enc / dec")
-    for threads, policy in ((2, "ACTIVE"), (2, "PASSIVE"), (1, "PASSIVE")):
-        idle = _run_worker(f.name, threads, policy, 0)
-        busy = _run_worker(f.name, threads, policy, 1)
-        print(f"{threads:7d} {policy:>8s} | {idle['encode_tok_s']:8.1f} {idle['decode_tok_s']:6.1f} | "
+    print(f"{'threads':>7s} {'OpenMP waiting':>22s} | {'idle enc':>8s} {'dec':>6s} | {'busy enc':>8s} {'dec':>6s} | "
+          "slowdown enc / dec")
+    for threads, omp_env in OMP_CONFIGS:
+        label = " ".join(f"{k}={v}" for k, v in omp_env.items()) or "libgomp default"
+        idle = _run_worker(f.name, threads, omp_env, 0)
+        busy = _run_worker(f.name, threads, omp_env, 1)
+        print(f"{threads:7d} {label[-22:]:>22s} | {idle['encode_tok_s']:8.1f} {idle['decode_tok_s']:6.1f} | "
               f"{busy['encode_tok_s']:8.1f} {busy['decode_tok_s']:6.1f} | "
               f"{idle['encode_tok_s'] / busy['encode_tok_s']:.2f}x / {idle['decode_tok_s'] / busy['decode_tok_s']:.2f}x",
               flush=True)
