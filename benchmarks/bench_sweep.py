@@ -10,25 +10,31 @@ from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from ssrloc.cli import main  # noqa: E402
+from ssrloc.cli import main as cli  # noqa: E402
 
-with tempfile.TemporaryDirectory() as d:
-    main(["scene", "--kind", "replica", "--objects", "40", "--out", f"{d}/ds", "--quiet"])
-    base = ["eval", f"{d}/ds", "--methods", "full,pca-image,ssr", "--dims", "8,32", "--seeds", "2", "--particles", "2000",
-            "--mode", "tracking,global", "--quiet"]
-    runs = {"serial": [], "workers 2": ["--workers", "2"]}
-    try:
-        import ray  # noqa: F401
 
-        runs["ray auto"] = ["--ray", "auto"]
-    except ImportError:
-        print("ray not installed: pip install '.[ray]' for the Ray row")
-    times, csvs = {}, {}
-    for name, extra in runs.items():
-        t = time.perf_counter()
-        main(base + extra + ["--out", f"{d}/{name.replace(' ', '_')}"])
-        times[name] = time.perf_counter() - t
-        csvs[name] = Path(f"{d}/{name.replace(' ', '_')}/results.csv").read_bytes()
-    for name in runs:
-        print(f"{name:10s} {times[name]:7.1f} s  ratio to serial {times[name] / times['serial']:.2f}  "
-              f"results.csv {'identical' if csvs[name] == csvs['serial'] else 'DIFFERS'}")
+def main() -> None:
+    with tempfile.TemporaryDirectory() as d:
+        cli(["scene", "--kind", "replica", "--objects", "40", "--out", f"{d}/ds", "--quiet"])
+        base = ["eval", f"{d}/ds", "--methods", "full,pca-image,ssr", "--dims", "8,32", "--seeds", "2", "--particles", "2000",
+                "--mode", "tracking,global", "--quiet"]
+        runs = {"serial": [], "workers 2": ["--workers", "2"]}
+        try:
+            import ray  # noqa: F401
+
+            runs["ray auto"] = ["--ray", "auto"]
+        except ImportError:
+            print("ray not installed: pip install '.[ray]' for the Ray row")
+        times, csvs = {}, {}
+        for name, extra in runs.items():
+            t = time.perf_counter()
+            cli(base + extra + ["--out", f"{d}/{name.replace(' ', '_')}"])
+            times[name] = time.perf_counter() - t
+            csvs[name] = Path(f"{d}/{name.replace(' ', '_')}/results.csv").read_bytes()
+        for name in runs:
+            print(f"{name:10s} {times[name]:7.1f} s  ratio to serial {times[name] / times['serial']:.2f}  "
+                  f"results.csv {'identical' if csvs[name] == csvs['serial'] else 'DIFFERS'}")
+
+
+if __name__ == "__main__":  # spawned workers import this module: no work at import time
+    main()
