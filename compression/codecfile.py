@@ -21,7 +21,7 @@ import numpy as np
 
 from ssrloc.core.errors import ContainerError
 
-from .container import read_bytes, validate_params  # the same file and parameter checks as a container's
+from .container import check_codec_fields, read_bytes, validate_params  # the checks a container gets
 from .methods import METHODS, MapCodec, get_method
 
 MAGIC = b"SSRC"
@@ -120,18 +120,7 @@ def _validate_header(h, name: str) -> None:
             bad(f"has no {key!r}")
     if h["method"] not in METHODS or METHODS[h["method"]].image:
         bad(f"method {h['method']!r} is not a vector method")
-    dims = h["dims"]
-    if not isinstance(dims, list) or not dims or not all(isinstance(c, int) and 1 <= c <= 65535 for c in dims) \
-            or dims != sorted(set(dims)):
-        bad(f"dims {str(dims)[:40]} are not increasing integers in 1..65535")
-    if h["bits"] not in (32, 16, 8, 6, 4):
-        bad(f"bits {h['bits']!r} not in (32, 16, 8, 6, 4)")
-    if not isinstance(h["feature_dim"], int) or not 1 <= h["feature_dim"] <= 1 << 16:
-        bad(f"feature_dim {h['feature_dim']!r} is impossible")
-    if not isinstance(h["text_weight"], (int, float)) or not 0.0 <= h["text_weight"] <= 1.0:
-        bad(f"text_weight {h['text_weight']!r} is not in [0, 1]")
-    if not isinstance(h["weights_hash"], str) or len(h["weights_hash"]) != 64:
-        bad("weights_hash is not a sha256 hex digest")
+    check_codec_fields(h, bad)
     if not isinstance(h["provenance"], dict):
         bad("provenance is not an object")
     seeds = h["provenance"].get("scene_seeds", {})

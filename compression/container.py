@@ -196,6 +196,24 @@ def _is_int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
+def check_codec_fields(h: dict, bad) -> None:
+    """The codec identity fields a container header and a `.ssrc` header share; bad(msg) raises."""
+    dims = h["dims"]
+    if not isinstance(dims, list) or not dims or not all(_is_int(c) and 1 <= c <= MAX_DIMS for c in dims) \
+            or dims != sorted(set(dims)):
+        bad(f"dims {str(dims)[:40]} are not increasing integers in 1..{MAX_DIMS}")
+    if h["bits"] not in BITS or not _is_int(h["bits"]):
+        bad(f"bits {h['bits']!r} not in {BITS}")
+    fd = h["feature_dim"]
+    if not _is_int(fd) or not 1 <= fd <= 1 << 16:
+        bad(f"feature_dim {fd!r} is impossible")
+    tw = h["text_weight"]
+    if not isinstance(tw, (int, float)) or isinstance(tw, bool) or not 0.0 <= tw <= 1.0:
+        bad(f"text_weight {tw!r} is not in [0, 1]")
+    if not isinstance(h["weights_hash"], str) or len(h["weights_hash"]) != 64:
+        bad("weights_hash is not a sha256 hex digest")
+
+
 def validate_header(header, name: str) -> dict:
     """Types, ranges and required keys of a container header; raises ContainerError naming the field."""
     def bad(msg):
@@ -210,27 +228,15 @@ def validate_header(header, name: str) -> dict:
     if header["method"] not in METHODS:
         bad(f"method {header['method']!r} is unknown (known: {', '.join(METHODS)})")
     m = METHODS[header["method"]]
-    dims = header["dims"]
-    if not isinstance(dims, list) or not dims or not all(_is_int(c) and 1 <= c <= MAX_DIMS for c in dims) \
-            or dims != sorted(set(dims)):
-        bad(f"dims {str(dims)[:40]} are not increasing integers in 1..{MAX_DIMS}")
+    check_codec_fields(header, bad)
+    dims, fd = header["dims"], header["feature_dim"]
     sd = header["stored_dims"]
     if not _is_int(sd) or not (sd in dims or (m.nested and 1 <= sd <= max(dims))):
         bad(f"stored_dims {sd!r} is not one of the fitted sizes {dims}")
-    if header["bits"] not in BITS or not _is_int(header["bits"]):
-        bad(f"bits {header['bits']!r} not in {BITS}")
-    fd = header["feature_dim"]
-    if not _is_int(fd) or not 1 <= fd <= 1 << 16:
-        bad(f"feature_dim {fd!r} is impossible")
     if not m.image and m.name != "pca-text" and max(dims) > fd:
         bad(f"dims {max(dims)} exceed feature_dim {fd}")
-    tw = header["text_weight"]
-    if not isinstance(tw, (int, float)) or isinstance(tw, bool) or not 0.0 <= tw <= 1.0:
-        bad(f"text_weight {tw!r} is not in [0, 1]")
     if not _is_int(header["objects"]) or header["objects"] < 1:
         bad(f"objects {header['objects']!r} is not a count of at least one object (an empty map cannot localize)")
-    if not isinstance(header["weights_hash"], str) or len(header["weights_hash"]) != 64:
-        bad("weights_hash is not a sha256 hex digest")
     if header.get("codec", "map") not in ("map", "shared") or (header.get("codec") == "shared" and m.image):
         bad(f"codec {header.get('codec')!r} is not 'map' or 'shared' (vector methods only)")
     if m.uses_caption and not (isinstance(header["text_codec"], str) and isinstance(header["text_model"], str)):
