@@ -110,8 +110,14 @@ def test_eval_workers_and_ray_give_the_serial_results_cell_by_cell(tmp_path, cap
     except ImportError:
         pass
     csvs = {}
-    for name, extra in runs.items():
-        assert main(base + extra + ["--out", str(tmp_path / name)]) == 0
-        csvs[name] = (tmp_path / name / "results.csv").read_bytes()
+    try:
+        for name, extra in runs.items():
+            assert main(base + extra + ["--out", str(tmp_path / name)]) == 0
+            csvs[name] = (tmp_path / name / "results.csv").read_bytes()
+    finally:
+        if "ray" in runs:
+            import ray
+
+            ray.shutdown()
     capsys.readouterr()
     assert all(v == csvs["serial"] for v in csvs.values()), [k for k, v in csvs.items() if v != csvs["serial"]]

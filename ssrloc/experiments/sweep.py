@@ -97,6 +97,8 @@ class RayRunner:
         except ImportError:
             raise BackendError("--ray: Ray is not installed (pip install 'ray>=2.9')") from None
         self.ray = ray
+        if address != "auto":
+            _check_reachable(address)  # also when this process already runs Ray: an explicit address must answer
         if not ray.is_initialized():
             kw = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
             if address == "auto":
@@ -105,7 +107,6 @@ class RayRunner:
                 except (ConnectionError, RuntimeError, ValueError):
                     ray.init(**kw)  # no cluster running: a local one on this machine
             else:
-                _check_reachable(address)
                 ray.init(address=address, **kw)
         self._task = ray.remote(num_cpus=1)(_ray_cell)
 
