@@ -21,7 +21,7 @@ import numpy as np
 
 from ssrloc.core.errors import ContainerError
 
-from .container import check_codec_fields, read_bytes, validate_params  # the checks a container gets
+from .container import check_codec_fields, header_checker, read_bytes, validate_params  # the checks a container gets
 from .methods import METHODS, MapCodec, get_method
 
 MAGIC = b"SSRC"
@@ -109,15 +109,8 @@ def codec_from_bytes(data: bytes, name: str = "<codec>") -> SharedCodec:
 
 
 def _validate_header(h, name: str) -> None:
-    def bad(msg):
-        raise ContainerError(f"{name}: header {msg}")
-
-    if not isinstance(h, dict):
-        bad("is not a JSON object")
-    for key in ("method", "dims", "bits", "feature_dim", "text_weight", "weights_hash", "feature_backend", "text_model",
-                "provenance"):
-        if key not in h:
-            bad(f"has no {key!r}")
+    bad = header_checker(h, name, ("method", "dims", "bits", "feature_dim", "text_weight", "weights_hash",
+                                   "feature_backend", "text_model", "provenance"))
     if h["method"] not in METHODS or METHODS[h["method"]].image:
         bad(f"method {h['method']!r} is not a vector method")
     check_codec_fields(h, bad)

@@ -214,17 +214,24 @@ def check_codec_fields(h: dict, bad) -> None:
         bad("weights_hash is not a sha256 hex digest")
 
 
-def validate_header(header, name: str) -> dict:
-    """Types, ranges and required keys of a container header; raises ContainerError naming the field."""
+def header_checker(header, name: str, keys: tuple[str, ...]):
+    """-> bad(msg), which raises ContainerError naming the file; first checks `header` is an object with `keys`."""
     def bad(msg):
         raise ContainerError(f"{name}: header {msg}")
 
     if not isinstance(header, dict):
         bad("is not a JSON object")
-    for key in ("method", "dims", "stored_dims", "bits", "feature_dim", "text_weight", "weights_hash", "objects",
-                "text_codec", "text_model", "feature_backend", "caption_backend"):
+    for key in keys:
         if key not in header:
             bad(f"has no {key!r}")
+    return bad
+
+
+def validate_header(header, name: str) -> dict:
+    """Types, ranges and required keys of a container header; raises ContainerError naming the field."""
+    bad = header_checker(header, name, ("method", "dims", "stored_dims", "bits", "feature_dim", "text_weight",
+                                        "weights_hash", "objects", "text_codec", "text_model", "feature_backend",
+                                        "caption_backend"))
     if header["method"] not in METHODS:
         bad(f"method {header['method']!r} is unknown (known: {', '.join(METHODS)})")
     m = METHODS[header["method"]]
