@@ -307,10 +307,8 @@ class MapCodec:
         return self.match_vectors(self.project(features, caption_emb, c), caption_emb)
 
 
-def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int = 32,
-        ssr_cfg: SSRConfig | None = None, seed: int | None = None, progress=None) -> MapCodec:
-    """Fit `method` once on features (N, D) and caption embeddings (N, T) for all `dims` (image methods:
-    quality levels). `seed` overrides `ssr_cfg.seed` when given."""
+def check_fit_args(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int):
+    """Validate a fit request -> (method, unit features, sorted dims, bits)."""
     m = get_method(method)
     check_bits(bits)
     dims = tuple(sorted({int(c) for c in dims}))
@@ -319,7 +317,7 @@ def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bi
     features = unit_rows(np.asarray(features, np.float32))
     if features.ndim != 2 or len(features) == 0:
         raise UsageError(f"{method}: nothing to fit (features of shape {features.shape})")
-    n, d = features.shape
+    d = features.shape[1]
     if m.name == "full":  # the float32 reference: every dimension, no quantization
         dims, bits = (d,), 32
     elif not m.image and max(dims) > d and m.name != "pca-text":
@@ -328,19 +326,40 @@ def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bi
         raise UsageError(f"{method} needs caption embeddings")
     if m.name == "pca-text" and max(dims) > text_emb.shape[1]:
         raise UsageError(f"--dims: {max(dims)} is more than the text embedding dimension {text_emb.shape[1]}")
+    return m, features, dims, bits
+
+
+def vector_ranges(m: Method, params: dict, features: np.ndarray, text_emb: np.ndarray | None,
+                  dims: tuple[int, ...]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Per stored size key: the (min, max) of the projected vectors of these objects (one key for a nested
+    method). Federated training reduces these over the nodes before `set_ranges`."""
+    out = {}
+    for c in ((max(dims),) if m.nested else dims):
+        v = m.project(params, features, text_emb, c)
+        out[c] = (v.min(0), v.max(0))
+    return out
+
+
+def set_ranges(name: str, params: dict, ranges: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+    """Quantization ranges q.lo{c}, q.hi{c} from the vectors' (min, max) with a 1 % margin."""
+    for c, (lo, hi) in ranges.items():
+        pad = 0.01 * np.maximum(hi - lo, 1e-6)
+        params[f"q.lo{c}"], params[f"q.hi{c}"] = (lo - pad).astype(np.float32), (hi + pad).astype(np.float32)
+        if not (np.all(np.isfinite(params[f"q.lo{c}"])) and np.all(np.isfinite(params[f"q.hi{c}"]))):
+            raise CodecError(f"{name}: non-finite vectors after fitting (diverged training?)")
+
+
+def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int = 32,
+        ssr_cfg: SSRConfig | None = None, seed: int | None = None, progress=None) -> MapCodec:
+    """Fit `method` once on features (N, D) and caption embeddings (N, T) for all `dims` (image methods:
+    quality levels). `seed` overrides `ssr_cfg.seed` when given."""
+    m, features, dims, bits = check_fit_args(method, features, text_emb, dims, bits)
     cfg = ssr_cfg or SSRConfig()
     seed = cfg.seed if seed is None else int(seed)
     t0 = time.perf_counter()
     params = m.fit_params(features, text_emb, dims, seed, cfg, progress)
-    codec = MapCodec(m, dims, bits, d, params, cfg.text_weight if m.name == "ssr" else TEXT_WEIGHT)
-    if not m.image:
-        # quantization ranges from the map's own vectors (1 % margin); one range for a nested method
-        for c in ((max(dims),) if m.nested else dims):
-            v = m.project(params, features, text_emb, c)
-            lo, hi = v.min(0), v.max(0)
-            pad = 0.01 * np.maximum(hi - lo, 1e-6)
-            params[f"q.lo{c}"], params[f"q.hi{c}"] = (lo - pad).astype(np.float32), (hi + pad).astype(np.float32)
-            if not (np.all(np.isfinite(params[f"q.lo{c}"])) and np.all(np.isfinite(params[f"q.hi{c}"]))):
-                raise CodecError(f"{method}: non-finite vectors after fitting (diverged training?)")
+    codec = MapCodec(m, dims, bits, features.shape[1], params, cfg.text_weight if m.name == "ssr" else TEXT_WEIGHT)
+    if not m.image:  # quantization ranges from the map's own vectors; one range for a nested method
+        set_ranges(method, params, vector_ranges(m, params, features, text_emb, dims))
     codec.train_s = time.perf_counter() - t0
     return codec

@@ -31,3 +31,28 @@ def similarity_replication(features: np.ndarray, match: np.ndarray) -> float:
     if len(iu[0]) < 2:
         return float("nan")
     return float(np.corrcoef(t[iu], s[iu])[0, 1])
+
+
+def ranking_metrics(sim: np.ndarray, positives: np.ndarray, ks: tuple[int, ...] = (1, 5, 10)) -> dict[str, float]:
+    """Image retrieval / place recognition metrics. sim (K, N) query-database similarities, positives (K, N)
+    bool. For each k: recall@k (a positive among the top k) and mAP@k = mean over queries of
+    (1 / min(#positives, k)) Σ_{i ≤ k} precision@i · rel_i. Ties keep database order. Queries without any
+    positive are skipped (counted in "queries_without_positive")."""
+    sim, positives = np.asarray(sim), np.asarray(positives, bool)
+    if sim.shape != positives.shape:
+        raise ValueError(f"sim {sim.shape} and positives {positives.shape} differ")
+    keep = positives.any(1)
+    out: dict[str, float] = {"queries": int(keep.sum()), "queries_without_positive": int((~keep).sum())}
+    if not keep.any():
+        return out | {f"{m}@{k}": float("nan") for k in ks for m in ("recall", "map")}
+    s, p = sim[keep], positives[keep]
+    kmax = min(max(ks), s.shape[1])
+    order = np.argsort(-s, axis=1, kind="stable")[:, :kmax]
+    rel = np.take_along_axis(p, order, 1)
+    prec = np.cumsum(rel, 1) / np.arange(1, kmax + 1)
+    n_pos = p.sum(1)
+    for k in ks:
+        kk = min(k, kmax)
+        out[f"recall@{k}"] = float(rel[:, :kk].any(1).mean())
+        out[f"map@{k}"] = float(((prec[:, :kk] * rel[:, :kk]).sum(1) / np.minimum(n_pos, k)).mean())
+    return out

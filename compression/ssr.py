@@ -8,7 +8,8 @@ pushed towards the teacher T = n(z) n(z)ᵀ row by row:
 
     L = Σ_c Σ_i KL( softmax(T_i / τ_t) ‖ softmax(S_c,i / τ_s) )          # SSR eq. (1)-(2)
 
-Choices: forward KL (teacher ‖ student: the student must put mass wherever the teacher does); the
+Choices: forward KL (teacher ‖ student: the student must put mass wherever the teacher does; the paper
+writes KL(student ‖ teacher), `kl="reverse"`, compared in docs/codec_study/); the
 diagonal is excluded from both softmaxes (self-similarity is 1 for both and carries no information).
 Mini-batches of `batch` objects, so memory grows with batch², not N². Student inputs get feature noise
 (augmentation) so G generalises from the map's fused features to single-view query features.
@@ -33,7 +34,24 @@ class SSRConfig:
     lr: float = 2e-3
     weight_decay: float = 1e-4
     noise: float = 0.3  # augmentation: noise norm relative to the feature norm
+    kl: str = "forward"  # "forward" KL(teacher ‖ student) or "reverse" KL(student ‖ teacher), the paper's
     seed: int = 0
+
+    def __post_init__(self):
+        if self.kl not in ("forward", "reverse"):
+            raise ValueError(f"kl must be 'forward' or 'reverse', got {self.kl!r}")
+        if not (self.tau_teacher > 0 and self.tau_student > 0):
+            raise ValueError(f"temperatures must be positive, got {self.tau_teacher}, {self.tau_student}")
+        if not 0.0 <= self.text_weight <= 1.0:
+            raise ValueError(f"text weight must be in [0, 1], got {self.text_weight}")
+        if self.epochs < 1 or self.batch < 2:
+            raise ValueError(f"need epochs >= 1 and batch >= 2, got {self.epochs}, {self.batch}")
+
+    def hyperparameters(self) -> dict:
+        """What a codec file records about how G was trained."""
+        return {"hidden": self.hidden, "text_weight": self.text_weight, "tau_teacher": self.tau_teacher,
+                "tau_student": self.tau_student, "epochs": self.epochs, "batch": self.batch, "lr": self.lr,
+                "weight_decay": self.weight_decay, "noise": self.noise, "kl": self.kl}
 
 
 def build_mlp(d_in: int, hidden: int, d_out: int):
@@ -78,7 +96,10 @@ def ssr_loss(z, z_hat, text, dims, cfg: SSRConfig):
         s = student_vectors(z_hat, text, c, cfg.text_weight)
         student = (s @ s.T / cfg.tau_student).masked_fill(eye, -1e9)
         log_q = F.log_softmax(student, dim=-1)
-        loss = loss + F.kl_div(log_q, log_p, log_target=True, reduction="batchmean")  # KL(p ‖ q)
+        if cfg.kl == "forward":
+            loss = loss + F.kl_div(log_q, log_p, log_target=True, reduction="batchmean")  # KL(p ‖ q)
+        else:
+            loss = loss + F.kl_div(log_p, log_q, log_target=True, reduction="batchmean")  # KL(q ‖ p)
     return loss
 
 
@@ -95,37 +116,59 @@ def mlp_forward(params: dict[str, np.ndarray], prefix: str, x: np.ndarray) -> np
     return h.astype(np.float32)
 
 
-def train_ssr(features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig = SSRConfig(), progress=None):
-    """Fit G on a map: features (N, D) float32, text_emb (N, T) -> (state_dict, loss history).
-    Deterministic for a given cfg.seed (torch.Generator), single code path on CPU."""
-    import torch
+class SSRTrainer:
+    """G, its optimiser and the data of one node: `epoch()` runs one pass over the node's objects. Used by
+    `train_ssr` (one node holds everything) and by federated training (`federated.py`: each node runs local
+    epochs, then the nodes average G's weights). Deterministic for a given cfg.seed and `data_seed`."""
 
-    g = torch.Generator().manual_seed(cfg.seed)
-    n, d = features.shape
-    with torch.random.fork_rng():  # nn.Linear init draws from the default generator: seed it without leaking
-        torch.manual_seed(cfg.seed)
-        model = build_mlp(d, cfg.hidden, max(cfg.dims))
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    z = torch.from_numpy(np.ascontiguousarray(features, np.float32))
-    t = torch.from_numpy(np.ascontiguousarray(text_emb, np.float32))
-    history = []
-    steps_per_epoch = max(1, int(np.ceil(n / cfg.batch)))
-    for epoch in range(cfg.epochs):
-        perm = torch.randperm(n, generator=g)
+    def __init__(self, features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig, data_seed: int | None = None):
+        import torch
+
+        self.cfg = cfg
+        self.g = torch.Generator().manual_seed(cfg.seed if data_seed is None else data_seed)
+        self.n, d = features.shape
+        with torch.random.fork_rng():  # nn.Linear init draws from the default generator: seed it without leaking
+            torch.manual_seed(cfg.seed)
+            self.model = build_mlp(d, cfg.hidden, max(cfg.dims))
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.z = torch.from_numpy(np.ascontiguousarray(features, np.float32))
+        self.t = torch.from_numpy(np.ascontiguousarray(text_emb, np.float32))
+        self.d = d
+
+    def epoch(self) -> float:
+        """One pass in mini-batches of cfg.batch (the similarity loss within each batch) -> the mean loss."""
+        import torch
+
+        cfg, n = self.cfg, self.n
+        self.model.train()
+        perm = torch.randperm(n, generator=self.g)
+        steps = max(1, int(np.ceil(n / cfg.batch)))
         total = 0.0
-        for s in range(steps_per_epoch):
+        for s in range(steps):
             idx = perm[s * cfg.batch:(s + 1) * cfg.batch]
             if len(idx) < 2:
                 continue
-            zb = z[idx]
-            noisy = zb + cfg.noise * zb.norm(dim=-1, keepdim=True) * torch.randn(zb.shape, generator=g) / np.sqrt(d)
-            loss = ssr_loss(zb, model(noisy), t[idx], cfg.dims, cfg)
-            opt.zero_grad()
+            zb = self.z[idx]
+            noisy = zb + cfg.noise * zb.norm(dim=-1, keepdim=True) * torch.randn(zb.shape, generator=self.g) / np.sqrt(self.d)
+            loss = ssr_loss(zb, self.model(noisy), self.t[idx], cfg.dims, cfg)
+            self.opt.zero_grad()
             loss.backward()
-            opt.step()
+            self.opt.step()
             total += loss.item()
-        history.append(total / steps_per_epoch)
+        return total / steps
+
+    def state(self) -> dict:
+        self.model.eval()
+        return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+
+
+def train_ssr(features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig = SSRConfig(), progress=None):
+    """Fit G on one node's objects: features (N, D) float32, text_emb (N, T) -> (state_dict, loss history).
+    Deterministic for a given cfg.seed (torch.Generator), single code path on CPU."""
+    trainer = SSRTrainer(features, text_emb, cfg)
+    history = []
+    for epoch in range(cfg.epochs):
+        history.append(trainer.epoch())
         if progress:
             progress(epoch + 1, cfg.epochs)
-    model.eval()
-    return {k: v.detach().clone() for k, v in model.state_dict().items()}, history
+    return trainer.state(), history

@@ -115,6 +115,26 @@ class SimCaptioner:
     def caption_views(self, views: list[View], rng: np.random.Generator) -> list[str]:
         return [self.caption_view(v, rng) for v in views]
 
+    def caption_image(self, frame: Frame, rng: np.random.Generator, top: int = 3) -> str:
+        """A whole-image caption (place recognition): the first lines of the `top` largest visible objects'
+        view captions, with the same view-dependent errors, and where the camera is."""
+        if frame.instance_id is None:
+            raise UsageError("--captions sim needs ground-truth instance masks to caption an image")
+        ids, area = np.unique(frame.instance_id[frame.instance_id > 0], return_counts=True)
+        keep = [(int(a), int(i)) for i, a in zip(ids, area) if int(i) in self._objs]
+        keep.sort(reverse=True)
+        if not keep:
+            return f"An empty view of a {self._place}."
+        h, w = frame.instance_id.shape
+        parts = []
+        for a, i in keep[:top]:
+            m = frame.instance_id == i
+            rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+            cut = rows[0] == 0 or cols[0] == 0 or rows[-1] == h - 1 or cols[-1] == w - 1
+            d = float(np.linalg.norm(np.asarray(self._objs[i]["centroid"]) - frame.world_from_cam[:3, 3]))
+            parts.append(self.caption_view(View(i, a, d, bool(cut)), rng).split("\n", 1)[0])
+        return f"A view of a {self._place}: " + " ".join(parts)
+
     def caption(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> list[str]:
         views = []
         for d in detections:
@@ -174,6 +194,9 @@ class HFCaptioner:
 
     def caption(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> list[str]:
         return self.caption_crops([crop(frame.rgb, d.bbox) for d in detections])
+
+    def caption_image(self, frame: Frame, rng: np.random.Generator) -> str:
+        return self.caption_crops([frame.rgb])[0]
 
 
 CAPTION_BACKENDS = ("sim", "hf:<id or path>")

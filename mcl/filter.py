@@ -53,6 +53,10 @@ class MCLConfig:
     alpha_slow: float = 0.02
     alpha_fast: float = 0.3
     max_inject: float = 0.2
+    # log prior weight of an injected particle relative to a surviving one (0: the same weight, plain augmented
+    # MCL). Negative: the prior odds of having been carried away; an injected hypothesis must explain the
+    # observations that much better before it takes the estimate (a single frame of look-alikes should not).
+    inject_logweight: float = 0.0
     global_uniform: float = 0.2  # share of the global initialisation drawn uniformly over the map
     global_margin_m: float = 1.0
     estimate_radius_m: float = 1.0  # the estimate is the weighted mean of the particles this close to the best
@@ -228,6 +232,9 @@ class ParticleFilter:
                     self.xyz[sel], self.yaw[sel] = self._from_observations(n, *self._last)
                 else:
                     self.xyz[sel], self.yaw[sel] = self._uniform(n)
+                if c.inject_logweight:
+                    self.logw[sel] += c.inject_logweight
+                    self.logw -= logsumexp(self.logw)
             info["injected"] = n
         return info
 

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from ssrloc.compression import from_bytes, load_text_embedder
 from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.localize import decode_map, open_query, perceive_query
+from ssrloc.mapping import MapObject, ObjectMap
 
 
 def container_of(omap, method: str, dims: list[int], bits: int = 8):
@@ -19,3 +22,18 @@ def decoded_of(omap, method: str, dims: list[int], bits: int = 8, at: int | None
 def perceived_of(root, needs_text: bool = False):
     ds, seq, prof = open_query(root, None)
     return perceive_query(ds, seq, prof, embedder=load_text_embedder() if needs_text else None)
+
+
+CLASSES = ["chair", "table", "lamp", "sofa", "plant", "shelf", "vase", "rug"]
+
+
+def synthetic_map(rng, n, seed, d=64, captions: bool = False):
+    """An n-object map of 8 classes shared by every such map (as real scenes share object classes), with
+    `sim`-style features of dimension d; captions name the class when asked."""
+    cls = rng.integers(0, 8, n)
+    centres = np.random.default_rng(12345).normal(0, 1, (8, d))
+    feats = centres[cls] + 0.3 * rng.normal(0, 1, (n, d))
+    objs = [MapObject(i + 1, f"a {CLASSES[c]}" if captions else "", rng.uniform(-5, 5, 3), rng.uniform(0.2, 1.0, 3), 3)
+            for i, c in enumerate(cls)]
+    feats /= np.linalg.norm(feats, axis=1, keepdims=True)
+    return ObjectMap(objs, feats.astype(np.float32), "sim", "sim", "", {"kind": "replica", "seed": seed})

@@ -12,15 +12,9 @@ from ssrloc.compression.container import RECORD_OVERHEAD
 from ssrloc.experiments.codecs import train_codec
 from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.evaluate import evaluate
-from ssrloc.mapping import MapObject, ObjectMap
+from ssrloc.mapping import ObjectMap
 
-
-def _map(rng, n, seed, d=64):
-    centres = rng.normal(0, 1, (8, d))  # 8 classes shared by every map, as real scenes share object classes
-    feats = centres[rng.integers(0, 8, n)] + 0.3 * rng.normal(0, 1, (n, d))
-    objs = [MapObject(i + 1, "", rng.uniform(-5, 5, 3), rng.uniform(0.2, 1.0, 3), 3) for i in range(n)]
-    feats /= np.linalg.norm(feats, axis=1, keepdims=True)
-    return ObjectMap(objs, feats.astype(np.float32), "sim", "sim", "", {"kind": "replica", "seed": seed})
+from helpers import synthetic_map as _map
 
 
 @pytest.fixture(scope="module")

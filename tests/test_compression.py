@@ -37,6 +37,32 @@ def _queries(feats, rng, noise=0.35):
     return (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)
 
 
+@pytest.mark.parametrize("kl", ["forward", "reverse"])
+def test_ssr_loss_is_the_stated_kl_direction(kl, rng):
+    """forward: KL(teacher || student) = Σ p log(p/q); reverse (the paper's): KL(student || teacher) = Σ q log(q/p);
+    rows of softmax(·/τ) without the diagonal, mean over rows; both differentiable in the student."""
+    import torch
+
+    from ssrloc.compression.ssr import ssr_loss, student_vectors
+
+    z = torch.from_numpy(rng.standard_normal((6, 10)).astype(np.float32))
+    z_hat = torch.from_numpy(rng.standard_normal((6, 4)).astype(np.float32)).requires_grad_()
+    t = torch.from_numpy(rng.standard_normal((6, 5)).astype(np.float32))
+    cfg = SSRConfig(kl=kl, tau_teacher=0.1, tau_student=0.2, text_weight=0.3)
+    loss = ssr_loss(z, z_hat, t, (4,), cfg)
+    zn = torch.nn.functional.normalize(z, dim=-1)
+    s = student_vectors(z_hat, t, 4, 0.3).detach()
+    off = ~torch.eye(6, dtype=torch.bool)
+    p = torch.softmax((zn @ zn.T / 0.1)[off].view(6, 5), -1)
+    q = torch.softmax((s @ s.T / 0.2)[off].view(6, 5), -1)
+    want = (p * (p / q).log()).sum(1).mean() if kl == "forward" else (q * (q / p).log()).sum(1).mean()
+    assert loss.item() == pytest.approx(want.item(), rel=1e-5)
+    loss.backward()
+    assert z_hat.grad is not None and float(z_hat.grad.abs().sum()) > 0
+    with pytest.raises(ValueError, match="kl must be"):
+        SSRConfig(kl="both")
+
+
 def test_ssr_matryoshka_recall_does_not_fall_with_c(rng):
     feats, text, _ = _synthetic_map(rng)
     dims = (2, 4, 8, 16, 32)

@@ -6,6 +6,7 @@ import pytest
 from ssrloc import BackendError, MapError
 from ssrloc.mapping import MapperConfig, ObjectMap, ObjectMapper, make_caption_backend, make_feature_backend
 from ssrloc.mapping.captions import unify_captions
+from ssrloc.mapping.features import EfficientNetFeatures
 from ssrloc.mapping.mapper import Observation
 from ssrloc.mapping.segment import Detection
 
@@ -133,17 +134,26 @@ def test_sim_features_have_cnn_like_structure(default_replica):
 
 
 def test_efficientnet_features_real_cnn(small_replica, rng):
+    """The three offline backbones: 1280-d unit rows, deterministic, and three different networks (same crops,
+    features of one instance agree better with each other than with another class's)."""
     from ssrloc.mapping import make_segmenter
     from ssrloc.scenes import load_dataset
 
     _, root = small_replica
     f = load_dataset(root).traversals["map"][2]
     dets = make_segmenter("gt")(f)
-    fb = make_feature_backend("efficientnet-lite0")
-    x = fb.extract(f, dets, rng)
-    assert x.shape == (len(dets), 1280) and x.dtype == np.float32
-    np.testing.assert_allclose(np.linalg.norm(x, axis=1), 1, atol=1e-5)
-    np.testing.assert_allclose(fb.extract(f, dets, rng), x, atol=1e-6)  # deterministic
+    out = {}
+    for variant, size in (("lite0", 224), ("lite1", 240), ("lite2", 260)):
+        fb = make_feature_backend(f"efficientnet-{variant}")
+        assert fb.name == f"efficientnet-{variant}" and fb.size == size
+        x = fb.extract(f, dets, rng)
+        assert x.shape == (len(dets), 1280) and x.dtype == np.float32
+        np.testing.assert_allclose(np.linalg.norm(x, axis=1), 1, atol=1e-5)
+        np.testing.assert_allclose(fb.extract(f, dets, rng), x, atol=1e-6)  # deterministic
+        out[variant] = x
+    assert np.abs(out["lite0"] - out["lite1"]).max() > 0.05 and np.abs(out["lite1"] - out["lite2"]).max() > 0.05
+    with pytest.raises(BackendError, match="efficientnet-lite0, efficientnet-lite1"):
+        EfficientNetFeatures("lite7")
 
 
 def test_geometric_segmenter_finds_objects(small_replica):
@@ -206,7 +216,7 @@ def test_device_option_names_a_missing_gpu_and_matches_cpu_where_one_exists():
     import torch
 
     from ssrloc import BackendError
-    from ssrloc.mapping.features import EfficientNetFeatures, torch_device
+    from ssrloc.mapping.features import torch_device
 
     with pytest.raises(BackendError, match="--device"):
         torch_device("gpu0")

@@ -20,12 +20,12 @@ def replica_full(default_replica):
     return perceived_of(root), decoded_of(omap, "full", [1], 32)
 
 
-def _random_filter(rng, n_map=300, m=32, particles=500, prior="softmax"):
+def _random_filter(rng, n_map=300, m=32, particles=500, prior="softmax", **cfg):
     cent = rng.uniform(-20, 20, (n_map, 3))
     ext = rng.uniform(0.2, 2, (n_map, 3))
     match = rng.standard_normal((n_map, m)).astype(np.float32)
     match /= np.linalg.norm(match, axis=1, keepdims=True)
-    pf = ParticleFilter(MCLConfig(particles=particles, prior=prior, tau_spread=None), rng, cent, ext, match)
+    pf = ParticleFilter(MCLConfig(particles=particles, prior=prior, tau_spread=None, **cfg), rng, cent, ext, match)
     pf.xyz = rng.uniform(-20, 20, (particles, 3))
     pf.yaw = rng.uniform(-np.pi, np.pi, particles)
     return pf, cent, ext, match
@@ -92,6 +92,25 @@ def test_association_candidates():
     b = associate(np.array([[0.9, 0.1, 0.1], [0.8, 0.1, 0.1], [0.2, 0.1, 0.1]]), tau=0.05, top_k=3)
     assert b.sp_logprior[2].max() == pytest.approx((0.2 - 0.8) / 0.05)
     assert a.sp_n[1] == 0 and np.all(a.dense_la[a.dense_row[1]] == 0.0)  # ambiguous: dense, relative prior 1
+
+
+@pytest.mark.parametrize("logw", [0.0, -4.0])
+def test_injected_particles_carry_the_inject_logweight(logw):
+    """When the short-term likelihood collapses, augmented MCL injects particles after resampling; with
+    inject_logweight they start that much lighter than the survivors (0: plain augmented MCL, all equal)."""
+    rng = np.random.default_rng(5)
+    pf, _, _, match = _random_filter(rng, particles=400, inject_logweight=logw)
+    pf.logw = np.log(np.r_[0.9, np.full(399, 0.1 / 399)])  # a degenerate posterior: resampling is due
+    pf.w_slow, pf.w_fast = 1.0, 0.0  # a collapsed short-term likelihood average: inject the maximum share
+    info = pf.update(np.zeros((0, 3)), np.zeros((0, match.shape[1]), np.float32), np.eye(3))
+    assert 0.1 * 400 < info["injected"] < 0.3 * 400  # max_inject 0.2, binomial
+    w = np.sort(np.unique(np.round(pf.logw, 9)))
+    if logw == 0.0:
+        assert len(w) == 1
+    else:
+        assert len(w) == 2 and w[1] - w[0] == pytest.approx(4.0, abs=1e-6)
+        assert (np.round(pf.logw, 9) == w[0]).sum() == info["injected"]
+    np.testing.assert_allclose(np.exp(pf.logw).sum(), 1.0, rtol=1e-9)
 
 
 def test_convergence_frame_definition():

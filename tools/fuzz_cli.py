@@ -379,7 +379,22 @@ def cases(f: dict[str, Path], work: Path, seed: int = 0) -> list[Case]:
                   ["--dims", "100000"], ["--bits", "3"]):
         c.append(Case("codec/train" + "".join(flags), tc + flags, prepare=lambda: (work / "t.ssrc").unlink(missing_ok=True),
                       inputs=[omap]))
+    for flags in (["--federated", "0"], ["--federated", "2", "--method", "pca-image"], ["--federated", "5"],
+                  ["--rank", "1"], ["--init-method", "tcp://127.0.0.1:1"], ["--tau", "-1"], ["--tau", "0"],
+                  ["--text-weight", "1.5"], ["--kl", "sideways"], ["--epochs", "0"], ["--local-epochs", "0"],
+                  ["--federated", "2", "--init-method", "tcp://127.0.0.1:1", "--rank", "0", "--world-size", "2"],
+                  ["--val", str(omap)], ["--val", str(work / "nomap")]):
+        c.append(Case("codec/train" + "".join(flags).replace("/", "_").replace(":", "_"), tc + flags,
+                      prepare=lambda: (work / "t.ssrc").unlink(missing_ok=True), inputs=[omap]))
     c.append(Case("codec/train-maps-missing", ["train-codec", "--maps", str(work / "nomap"), "--out", str(work / "t.ssrc")]))
+    vpr = ["vpr", str(ds), "--out", str(out), "--quiet"]
+    for name, flags in (("features-sim", ["--features", "sim"]), ("qualities-bad", ["--qualities", "png:3"]),
+                        ("qualities-empty", ["--qualities", "jpeg:"]), ("method-bad", ["--methods", "zip"]),
+                        ("stride-0", ["--stride", "0"]), ("features-bad", ["--features", "efficientnet-lite9"])):
+        c.append(Case(f"vpr/{name}", vpr + flags, prepare=fresh_out, inputs=[ds]))
+    c.append(Case("vpr/not-a-dataset", ["vpr", str(omap), "--out", str(out)], prepare=fresh_out, inputs=[omap]))
+    c.append(Case("vpr/missing", ["vpr", str(work / "nothing"), "--out", str(out)], prepare=fresh_out))
+    c.append(Case("vpr/out-is-input", ["vpr", str(ds), "--out", str(ds)], inputs=[ds]))
     c.append(Case("codec/train-out-is-input", ["train-codec", "--maps", str(omap), "--out", str(omap / "objects.json")],
                   inputs=[omap]))
     c.append(Case("codec/compress-codec-garbage", ["compress", str(omap), "--codec", str(pca), "--out", str(work / "o.ssrz")],

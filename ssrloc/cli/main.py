@@ -16,10 +16,11 @@ import warnings
 from pathlib import Path
 
 from ssrloc import __version__
-from ssrloc.compression import METHODS, read_codec
+from ssrloc.compression import METHODS, SSRConfig, read_codec
 from ssrloc.core.errors import SsrlocError, UsageError
 from ssrloc.core.io import atomic_output
-from ssrloc.experiments.codecs import make_corpus, train_codec
+from ssrloc.experiments.codecs import check_validation, make_corpus, train_codec, training_seeds, validate_codec
+from ssrloc.experiments.federated import train_codec_federated
 from ssrloc.experiments.compress import compress_map, inspect_container
 from ssrloc.experiments.evaluate import evaluate
 from ssrloc.experiments.localize import localize_dataset
@@ -27,6 +28,7 @@ from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
 from ssrloc.experiments.settings import DEFAULTS
 from ssrloc.experiments.sweep import make_runner
+from ssrloc.experiments.vpr import VPR_METHODS, run_vpr
 
 from .output import Bars, emit, fmt_bytes, results_table
 
@@ -223,13 +225,69 @@ def cmd_corpus(args):
                f"in {s.out} ({s.seconds:.0f} s)"]
 
 
+def _ssr_config(args) -> SSRConfig:
+    try:
+        return SSRConfig(text_weight=args.text_weight, tau_teacher=args.tau, tau_student=args.tau, epochs=args.epochs,
+                         noise=args.noise, kl=args.kl)
+    except ValueError as e:
+        raise UsageError(f"train-codec: {e} (--tau, --text-weight, --epochs, --noise, --kl)") from None
+
+
 def cmd_train_codec(args):
-    s = train_codec(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
-                    out=Path(args.out), seed=args.seed, text_model=args.text_model, overwrite=args.overwrite,
-                    progress=args.bars)
+    cfg = _ssr_config(args)
+    fed = args.federated is not None or args.init_method is not None
+    if not fed and (args.rank is not None or args.world_size is not None):
+        raise UsageError("--rank/--world-size: only with --init-method (a multi-machine federated job)")
+    if args.init_method is not None and (args.rank is None or args.world_size is None or args.federated is not None):
+        raise UsageError("--init-method: give --rank and --world-size (and not --federated, which starts local nodes)")
+    if fed and args.method != "ssr":
+        raise UsageError(f"--method {args.method}: federated training is SSR-FL; use --method ssr")
+    val = [Path(v) for v in args.val] if args.val else None
+    check_validation(val, training_seeds([Path(m) for m in args.maps]))  # before training: a bad --val loses nothing
+    if fed:
+        s = train_codec_federated(maps=[Path(m) for m in args.maps], world_size=args.federated or args.world_size,
+                                  dims=args.dims, bits=args.bits, out=Path(args.out), seed=args.seed,
+                                  text_model=args.text_model, ssr_cfg=cfg, local_epochs=args.local_epochs,
+                                  init_method=args.init_method, rank=args.rank, timeout_s=args.timeout,
+                                  overwrite=args.overwrite, progress=args.bars)
+        if not s.out:
+            return s, [f"rank {args.rank}: done; rank 0 writes the codec"]
+    else:
+        s = train_codec(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
+                        out=Path(args.out), seed=args.seed, text_model=args.text_model, ssr_cfg=cfg,
+                        overwrite=args.overwrite, progress=args.bars)
+    s = validate_codec(s, val, args.text_model, args.bars)
     seeds = "; ".join(f"{k} {v}" for k, v in s.scene_seeds.items()) or "unknown (maps not from `ssrloc scene`)"
     return s, [f"{s.method} codec {s.identity[:16]}: {s.out} ({fmt_bytes(s.file_bytes)}), dims {s.dims} at {s.bits} bits, "
-               f"fitted on {s.objects} objects of {s.maps} maps in {s.train_s:.1f} s", f"  training scene seeds: {seeds}"]
+               f"fitted on {s.objects} objects of {s.maps} maps in {s.train_s:.1f} s", f"  training scene seeds: {seeds}"] + (
+        [f"  validation R@1 (seeds {s.val_seeds}): " + ", ".join(f"{c} dims {r:.3f}" for c, r in s.recall_at_1_val_by_dims.items())]
+        if s.recall_at_1_val is not None else [])
+
+
+def _qualities(text: str) -> dict[str, list[int]]:
+    """jpeg:5,15,40;jp2:22,30 -> {"jpeg": [5, 15, 40], "jp2": [22, 30]}."""
+    out = {}
+    for part in (p for p in str(text).split(";") if p.strip()):
+        name, _, vals = part.partition(":")
+        if name.strip() not in ("jpeg", "jp2") or not vals:
+            raise argparse.ArgumentTypeError(f"expected jpeg:Q,Q;jp2:Q,Q, got {text!r}")
+        out[name.strip()] = _int_list(vals)
+    return out
+
+
+def cmd_vpr(args):
+    s = run_vpr(dataset=Path(args.dataset), out=Path(args.out), features=args.features, captions=args.captions,
+                methods=args.methods, dims=args.dims, bits=args.bits, qualities=args.qualities, stride=args.stride,
+                split=args.split, lm=args.lm, text_codec=args.text_codec, text_model=args.text_model, seed=args.seed,
+                device=args.device, overwrite=args.overwrite, progress=args.bars)
+    best = {}
+    for r in s.rows:
+        best.setdefault(r["method"], r)
+    lines = [f"{s.dataset}: {s.database} database images, {s.queries} queries "
+             f"({s.queries_without_positive} without a positive) in {s.seconds:.0f} s -> {s.out}/results.md"]
+    lines += [f"  {r['method']:18s} {str(r['dims'] if r['quality'] == '-' else 'q' + str(r['quality'])):>6s} "
+              f"{r['bytes_per_element'] / 1000:9.3f} KB  R@1 {r['recall_at_1']:.3f}  mAP@{r['k']} {r['map_at_k']:.3f}" for r in s.rows]
+    return s, lines
 
 
 def cmd_demo(args):
@@ -271,7 +329,7 @@ def _common(sp: argparse.ArgumentParser, seed_help: str = "random seed") -> argp
 
 
 def _backends(sp: argparse.ArgumentParser) -> None:
-    sp.add_argument("--features", default=DEFAULTS.features, help="image features: sim | efficientnet-lite0 | hf:<id or path>")
+    sp.add_argument("--features", default=DEFAULTS.features, help="image features: sim | efficientnet-lite0 | efficientnet-lite1 | efficientnet-lite2 | hf:<id or path>")
     sp.add_argument("--captions", default=DEFAULTS.captions, help="captioner: sim | hf:<id or path>")
     sp.add_argument("--segmenter", default=DEFAULTS.segmenter, choices=["auto", "sim", "gt", "geometric"],
                     help="sim: a detector with scene.json's error rates over the instance masks; gt: the masks as they "
@@ -349,6 +407,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
     s.add_argument("--out", required=True, help=".ssrc codec file to write")
     s.add_argument("--text-model", default=DEFAULTS.text_model, help="caption embedder (methods that use captions)")
+    d = SSRConfig()
+    s.add_argument("--tau", type=float, default=d.tau_teacher, help="SSR: teacher and student softmax temperature")
+    s.add_argument("--text-weight", type=float, default=d.text_weight, help="SSR: share of the similarity from the caption")
+    s.add_argument("--kl", default=d.kl, choices=["forward", "reverse"],
+                   help="SSR: KL(teacher||student) (forward) or KL(student||teacher) (reverse, the paper's)")
+    s.add_argument("--epochs", type=_int_in(1, 100000), default=d.epochs, help="SSR: training epochs")
+    s.add_argument("--noise", type=float, default=d.noise, help="SSR: feature-noise augmentation (relative norm)")
+    s.add_argument("--val", nargs="+", default=None, help="validation corpus folders (not training scenes): "
+                                                          "recall_at_1_val of the codec on their query traversals")
+    s.add_argument("--federated", type=_int_in(1, 64), default=None, metavar="N",
+                   help="SSR-FL: N local worker processes (torch.distributed, gloo), maps split round-robin, FedAvg")
+    s.add_argument("--local-epochs", type=_int_in(1, 100000), default=1, help="SSR-FL: epochs on each node between averagings")
+    s.add_argument("--init-method", default=None, help="SSR-FL across machines: tcp://HOST:PORT of rank 0 (with --rank, --world-size)")
+    s.add_argument("--rank", type=_int_in(0, 1023), default=None, help="SSR-FL across machines: this node's rank")
+    s.add_argument("--world-size", type=_int_in(1, 1024), default=None, help="SSR-FL across machines: number of nodes")
+    s.add_argument("--timeout", type=float, default=300.0, help="SSR-FL: seconds to wait for a peer before giving up")
     s.set_defaults(func=cmd_train_codec)
 
     s = _common(sub.add_parser("inspect", help="validate and summarise a .ssrz container", formatter_class=fmt))
@@ -400,6 +474,27 @@ def build_parser() -> argparse.ArgumentParser:
     _models(s)
     s.add_argument("--codec", default=None, help="a shared .ssrc codec, evaluated beside the per-map fits (rows 'METHOD:shared'); refused on its training seeds")
     s.set_defaults(func=cmd_eval)
+
+    s = _common(sub.add_parser("vpr", help="place recognition / image retrieval: codecs vs bytes per image",
+                               formatter_class=fmt))
+    s.add_argument("dataset", help="an ssrloc/Replica/KITTI dataset (map vs query traversal), or a Pittsburgh30k, "
+                                   "Tokyo 24/7, DeepFashion In-Shop or Stanford Online Products folder")
+    s.add_argument("--out", required=True, help="report folder to write")
+    s.add_argument("--features", default="efficientnet-lite0",
+                   help="per-image features: efficientnet-lite0 | efficientnet-lite1 | efficientnet-lite2 | hf:<id or path>")
+    s.add_argument("--captions", default=DEFAULTS.captions, help="per-image captions: sim (simulated scenes) | hf:<id or path> | none")
+    s.add_argument("--methods", type=_name_list, default=list(VPR_METHODS), help="methods, comma-separated: " + _csv(METHODS))
+    s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
+    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
+    s.add_argument("--qualities", type=_qualities, default=None,
+                   help="image codec levels, e.g. 'jpeg:5,15,40,80;jp2:22,26,30,36' (JPEG quality; JPEG 2000 PSNR dB)")
+    s.add_argument("--stride", type=_int_in(1, 1000), default=2, help="every N-th frame of a simulated traversal")
+    s.add_argument("--split", default="test", choices=["train", "val", "test"], help="Pittsburgh .mat / SoP list split")
+    s.add_argument("--text-codec", default="llmzip", choices=["llmzip", "zlib", "brotli", "zstd", "raw"],
+                   help="how the captions are stored (their bytes count in the payload)")
+    s.add_argument("--device", default=DEFAULTS.device, help="torch device of the pixel backends: cpu | cuda | cuda:N")
+    _models(s)
+    s.set_defaults(func=cmd_vpr)
 
     s = _common(sub.add_parser("demo", help="scene -> map -> compress -> localize -> report, offline defaults",
                                formatter_class=fmt), "scene seed")

@@ -40,3 +40,7 @@ class OutputError(SsrlocError):
 
 class ResultError(SsrlocError):
     """A computation produced no usable result (an empty map, no detections, a NaN): never reported as success."""
+
+
+class FederatedError(SsrlocError):
+    """Federated training lost a node (killed, crashed, unreachable) or the nodes disagree: no codec is written."""

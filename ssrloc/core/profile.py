@@ -49,6 +49,8 @@ class FilterProfile:
     global_margin_m: float = 1.0
     estimate_radius_m: float = 1.0
     typical_range_m: float = 4.0
+    alpha_fast: float = 0.3  # augmented MCL: the short-term likelihood average (injection when it drops)
+    inject_logweight: float = 0.0  # log prior weight of an injected particle (MCLConfig.inject_logweight)
 
 
 @dataclass(frozen=True)
@@ -78,8 +80,12 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         # looser spatial match than RGB-D
         perception=PerceptionProfile(voxel_m=0.2, cluster_m=0.4, overlap_m=1.0, min_points=10, max_depth_m=40.0),
         mapping=MappingProfile(min_detections=2, sim_threshold=1.0),
+        # inject_logweight chosen on validation scenes kitti 100-103 (benchmarks/tune_filter.py --param
+        # inject_logweight --values 0,-5,-10): with 0, particles injected at look-alike cars took the estimate in
+        # 2 of 8 tracking runs (APE 31.9 m); with -10 none diverged (0.90 m), global 0.89 success vs 0.84
         filter=FilterProfile(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
-                             init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0),
+                             init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
+                             inject_logweight=-10.0),
         eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0)),
 }
 

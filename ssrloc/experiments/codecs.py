@@ -10,12 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import codec_to_bytes, fit, get_method, load_text_embedder
+from ssrloc.compression import (SSRConfig, codec_to_bytes, fit, get_method, load_text_embedder, read_codec,
+                                retrieval_metrics)
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
 
+from .localize import open_query, perceive_query
 from .make_map import map_dataset
 from .make_scene import make_dataset
 from .settings import DEFAULTS
@@ -66,13 +68,49 @@ class TrainCodecSummary:
     scene_seeds: dict[str, list[int]]
     file_bytes: int
     train_s: float
+    recall_at_1_val: float | None = None  # R@1 at the largest size on the --val scenes (None: none given)
+    recall_at_1_val_by_dims: dict[int, float] | None = None
+    val_seeds: list[int] | None = None
 
 
-def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[int] = list(DEFAULTS.dims),
-                bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed, text_model: str = DEFAULTS.text_model,
-                overwrite: bool = False, progress: Progress = None) -> TrainCodecSummary:
-    """Fit `method` once on the objects of every map in `maps` (map folders, or corpus folders holding
-    corpus.json) and write the `.ssrc` codec with its provenance."""
+def check_validation(val: list[Path] | None, train_seeds: dict[str, list[int]]) -> list[Path]:
+    """The validation maps of `val` (corpus folders: each map beside its dataset); none may be a training
+    scene. Cheap (no model): run it before training."""
+    if not val:
+        return []
+    paths = expand_maps(val)
+    vs = scene_seeds([ObjectMap.load(p) for p in paths])
+    clash = {k: sorted(set(v) & set(train_seeds.get(k, []))) for k, v in vs.items()}
+    if any(clash.values()):
+        raise UsageError(f"--val: scene seeds {clash} are training scenes of this codec")
+    for p in paths:
+        if not (p.parent / "dataset").is_dir():
+            raise UsageError(f"--val: {p} has no dataset beside it ({p.parent / 'dataset'}); give corpus folders")
+    return paths
+
+
+def training_seeds(maps: list[Path]) -> dict[str, list[int]]:
+    return scene_seeds([ObjectMap.load(p) for p in expand_maps(maps)])
+
+
+def validate_codec(summary: TrainCodecSummary, val: list[Path] | None, text_model: str = DEFAULTS.text_model,
+                   progress: Progress = None) -> TrainCodecSummary:
+    """R@1 of the written codec on the validation scenes' query traversals (see check_validation). Fills the
+    summary's recall_at_1_val fields."""
+    paths = check_validation(val, summary.scene_seeds)
+    if not paths:
+        return summary
+    codec = read_codec(Path(summary.out)).codec
+    embedder = load_text_embedder(text_model)
+    sets = [retrieval_set(p.parent / "dataset", p, embedder, progress) for p in paths]
+    dims = [c for c in (4, 8, 16, 32, 64, 128) if c <= max(codec.dims)] if codec.method.nested else list(codec.dims)
+    by = {c: round(float(np.mean([codec_retrieval(codec, rs, c)["recall_at_1"] for rs in sets])), 4) for c in dims}
+    summary.recall_at_1_val, summary.recall_at_1_val_by_dims = by[max(by)], by
+    summary.val_seeds = [s for v in scene_seeds([ObjectMap.load(p) for p in paths]).values() for s in v]
+    return summary
+
+
+def check_codec_method(method: str, dims: list[int]):
     m = get_method(method)
     if m.image:
         raise UsageError(f"--method {method}: image codecs have nothing to train; shared codecs are vector methods")
@@ -80,22 +118,49 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
         raise UsageError("--method full: the uncompressed map has no codec to share")
     if not m.nested and len(dims) > 1:
         raise UsageError(f"--dims: {method} trains one model per size; give one size per codec")
-    paths = _expand(maps)
-    check_output(Path(out), what="--out", overwrite=overwrite, inputs=paths)
+    return m
+
+
+def load_training_maps(paths: list[Path]) -> list[ObjectMap]:
     omaps = [ObjectMap.load(p) for p in paths]
     backends = {(o.feature_backend, o.features.shape[1]) for o in omaps}
     if len(backends) > 1:
         raise UsageError(f"--maps: the maps mix feature backends {sorted(backends)}; a codec is for one")
-    features = np.concatenate([o.features for o in omaps])
-    embedder = load_text_embedder(text_model) if m.needs_text else None
-    text_emb = embedder.embed([c for o in omaps for c in o.captions]) if embedder else None
-    codec = fit(method, features, text_emb, dims, bits, seed=seed, progress=progress_for(progress, f"fit {method}"))
+    return omaps
+
+
+def scene_seeds(omaps: list[ObjectMap]) -> dict[str, list[int]]:
+    """kind -> the scene seeds of the maps made by `ssrloc scene` (others carry none)."""
     seeds: dict[str, list[int]] = {}
     for o in omaps:
         if o.scene is not None:
             seeds.setdefault(o.scene["kind"], []).append(int(o.scene["seed"]))
+    return seeds
+
+
+def hyperparameters(method: str, ssr_cfg: SSRConfig) -> dict:
+    """What the codec file records about its training settings."""
+    return ssr_cfg.hyperparameters() if method == "ssr" else {}
+
+
+def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[int] = list(DEFAULTS.dims),
+                bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed, text_model: str = DEFAULTS.text_model,
+                ssr_cfg: SSRConfig = SSRConfig(), overwrite: bool = False, progress: Progress = None) -> TrainCodecSummary:
+    """Fit `method` once on the objects of every map in `maps` (map folders, or corpus folders holding
+    corpus.json) and write the `.ssrc` codec with its provenance and training settings."""
+    m = check_codec_method(method, dims)
+    paths = expand_maps(maps)
+    check_output(Path(out), what="--out", overwrite=overwrite, inputs=paths)
+    omaps = load_training_maps(paths)
+    features = np.concatenate([o.features for o in omaps])
+    embedder = load_text_embedder(text_model) if m.needs_text else None
+    text_emb = embedder.embed([c for o in omaps for c in o.captions]) if embedder else None
+    codec = fit(method, features, text_emb, dims, bits, ssr_cfg=ssr_cfg, seed=seed,
+                progress=progress_for(progress, f"fit {method}"))
+    seeds = scene_seeds(omaps)
     provenance = {"maps": [str(p) for p in paths], "objects": int(len(features)), "scene_seeds": seeds,
-                  "seed": int(seed), "train_s": round(codec.train_s, 3)}
+                  "seed": int(seed), "train_s": round(codec.train_s, 3), "training": "centralized",
+                  "hyperparameters": hyperparameters(m.name, ssr_cfg)}
     data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend,
                           text_model=embedder.fingerprint if embedder else None, provenance=provenance)
     write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=paths)
@@ -103,7 +168,7 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
                              codec.weights_hash, seeds, len(data), round(codec.train_s, 3))
 
 
-def _expand(maps: list[Path]) -> list[Path]:
+def expand_maps(maps: list[Path]) -> list[Path]:
     """Map folders; a corpus folder stands for all of its maps."""
     out = []
     for p in map(Path, maps):
@@ -118,3 +183,53 @@ def _expand(maps: list[Path]) -> list[Path]:
     if not out:
         raise UsageError("--maps: give at least one map or corpus folder")
     return out
+
+
+@dataclass
+class RetrievalSet:
+    """One scene's map objects and its query traversal's observations, for codec retrieval studies: a query
+    is relevant to the map object with its ground-truth instance."""
+
+    name: str
+    map_features: np.ndarray  # (N, D)
+    map_text: np.ndarray  # (N, T) caption embeddings
+    map_gt: np.ndarray  # (N,)
+    captions: list[str]
+    query_features: np.ndarray  # (K, D)
+    query_text: np.ndarray  # (K, T)
+    query_gt: np.ndarray  # (K,)
+
+    def save(self, path: Path) -> None:
+        np.savez_compressed(path, name=self.name, map_features=self.map_features, map_text=self.map_text,
+                            map_gt=self.map_gt, captions=np.array(self.captions), query_features=self.query_features,
+                            query_text=self.query_text, query_gt=self.query_gt)
+
+    @classmethod
+    def load(cls, path: Path) -> "RetrievalSet":
+        with np.load(path) as z:
+            return cls(str(z["name"]), z["map_features"], z["map_text"], z["map_gt"], [str(c) for c in z["captions"]],
+                       z["query_features"], z["query_text"], z["query_gt"])
+
+
+def retrieval_set(dataset: Path, map_dir: Path, embedder, progress: Progress = None) -> RetrievalSet:
+    """Perceive the dataset's query traversal (the map's feature and caption backends) and pair it with the map."""
+    omap = ObjectMap.load(map_dir)
+    ds, seq, prof = open_query(dataset, None)
+    per = perceive_query(ds, seq, prof, features=omap.feature_backend, captions=omap.caption_backend, embedder=embedder,
+                         progress=progress)
+    seen = [o for o in per.observations if len(o)]
+    return RetrievalSet(f"{ds.kind.value}-{omap.scene['seed'] if omap.scene else dataset.name}", omap.features,
+                        embedder.embed(omap.captions),
+                        np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects]), list(omap.captions),
+                        np.concatenate([o.features for o in seen]), np.concatenate([o.caption_emb for o in seen]),
+                        np.concatenate([o.gt_ids for o in seen]))
+
+
+def codec_retrieval(codec, rs: RetrievalSet, c: int, k: int = 5) -> dict[str, float]:
+    """Recall@1, recall@k and mAP@k of rs's queries against its map stored with `codec` at c dims (the
+    stored vectors quantized and decoded, as a container holds them)."""
+    text = rs.map_text if codec.method.needs_text else None
+    vec = codec.decode_vectors(codec.encode_vectors(rs.map_features, text, c), c)
+    mapm = codec.match_vectors(vec, rs.map_text if codec.method.uses_caption else None)
+    q = codec.query(rs.query_features, rs.query_text if codec.method.needs_text or codec.method.uses_caption else None, c)
+    return retrieval_metrics(q, rs.query_gt, mapm, rs.map_gt, k=k)

@@ -53,4 +53,5 @@ def mcl_config(profile: KindProfile, particles: int) -> MCLConfig:
     return MCLConfig(particles=particles, planar=f.planar, obs_sigma_m=f.obs_sigma_m, obs_sigma_range=f.obs_sigma_range,
                      init_sigma_xy_m=f.init_sigma_xy_m, init_sigma_yaw_rad=f.init_sigma_yaw_rad,
                      global_margin_m=f.global_margin_m, estimate_radius_m=f.estimate_radius_m,
-                     typical_range_m=f.typical_range_m)
+                     typical_range_m=f.typical_range_m, alpha_fast=f.alpha_fast,
+                     inject_logweight=f.inject_logweight)

@@ -1,0 +1,175 @@
+"""`train-codec --federated`: SSR-FL over torch.distributed (gloo).
+
+Local: N worker processes on this machine (torch.multiprocessing, spawn), each loading only its own
+shard of the training maps (maps round-robin over the ranks); rank 0 hands the averaged codec to the
+parent, which writes the `.ssrc` file only when every worker finished. A worker that dies (killed,
+crashed) stops the job with a `FederatedError` naming it; the output is never written.
+
+Across machines: each node runs `train-codec --init-method tcp://HOST:PORT --rank R --world-size N` with
+its own maps; rank 0 writes the codec.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import socket
+import tempfile
+import time
+from datetime import timedelta
+from pathlib import Path
+
+import numpy as np
+
+from ssrloc.compression import SSRConfig, codec_from_bytes, codec_to_bytes, load_text_embedder
+from ssrloc.compression.federated import Channel, fit_ssr_federated
+from ssrloc.core.errors import ContainerError, FederatedError, UsageError
+from ssrloc.core.io import check_output, write_bytes_atomic
+from ssrloc.core.types import Progress
+
+from .codecs import (TrainCodecSummary, check_codec_method, expand_maps, hyperparameters, load_training_maps,
+                     scene_seeds)
+from .settings import DEFAULTS
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims: list[int], bits: int, seed: int,
+             text_model: str, cfg: SSRConfig, local_epochs: int, timeout_s: float, result: str | None,
+             log_dir: str | None = None, progress_q=None) -> None:
+    """One node: join the group, load its own maps, train, and (rank 0) write the codec bytes to `result`.
+    `log_dir`: each rank writes what it sent (Channel.log) to log_dir/rank<R>.json."""
+    import torch
+    import torch.distributed as dist
+
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // world_size))
+    try:
+        dist.init_process_group("gloo", init_method=init_method, rank=rank, world_size=world_size,
+                                timeout=timedelta(seconds=timeout_s))
+    except (RuntimeError, ValueError) as e:
+        raise FederatedError(f"rank {rank}: cannot join the process group at {init_method} ({e})") from None
+    try:
+        omaps = load_training_maps([Path(m) for m in maps])
+        features = np.concatenate([o.features for o in omaps])
+        embedder = load_text_embedder(text_model)
+        text_emb = embedder.embed([c for o in omaps for c in o.captions])
+        ch = Channel(rank, world_size)
+        report = (lambda i, n: progress_q.put(("rounds", i, n))) if progress_q is not None and rank == 0 else None
+        t0 = time.perf_counter()
+        codec, info = fit_ssr_federated(features, text_emb, dims, bits, ch, cfg, local_epochs, report)
+        train_s = time.perf_counter() - t0
+        mine = {"maps": list(maps), "objects": int(len(features)), "scene_seeds": scene_seeds(omaps),
+                "feature_backend": omaps[0].feature_backend, "identity": codec.weights_hash}
+        nodes = ch.all_gather_object("provenance", mine)
+        if len({n["identity"] for n in nodes}) != 1 or len({n["feature_backend"] for n in nodes}) != 1:
+            raise FederatedError("the nodes ended with different codecs or feature backends: "
+                                 + ", ".join(f"rank {i}: {n['feature_backend']} {n['identity'][:12]}" for i, n in enumerate(nodes)))
+        if log_dir is not None:
+            Path(log_dir, f"rank{rank}.json").write_text(json.dumps({"sent": ch.log, "param_count": int(sum(
+                v.size for k, v in codec.params.items() if k.startswith("g."))), "objects": int(len(features))}))
+        if rank == 0:
+            seeds: dict[str, list[int]] = {}
+            for n in nodes:
+                for k, v in n["scene_seeds"].items():
+                    seeds.setdefault(k, []).extend(v)
+            provenance = {"maps": [m for n in nodes for m in n["maps"]], "objects": info["objects"],
+                          "scene_seeds": seeds, "seed": int(seed), "train_s": round(train_s, 3),
+                          "training": f"federated ({world_size} nodes, FedAvg every {local_epochs} epoch(s), "
+                                      f"{info['rounds']} rounds)",
+                          "node_objects": [n["objects"] for n in nodes], "hyperparameters": hyperparameters("ssr", cfg)}
+            data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend, text_model=embedder.fingerprint,
+                                  provenance=provenance)
+            write_bytes_atomic(Path(result), data, overwrite=True)
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _worker(rank: int, world_size: int, init_method: str, shards: list[list[str]], kw: dict) -> None:
+    run_node(rank, world_size, init_method, shards[rank], **kw)
+
+
+def train_codec_federated(*, maps: list[Path], world_size: int, dims: list[int] = list(DEFAULTS.dims),
+                          bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed,
+                          text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig = SSRConfig(),
+                          local_epochs: int = 1, init_method: str | None = None, rank: int | None = None,
+                          timeout_s: float = 300.0, overwrite: bool = False, log_dir: Path | None = None,
+                          progress: Progress = None) -> TrainCodecSummary:
+    """SSR-FL: `world_size` nodes, each with a disjoint shard of `maps`. Without `init_method`, all of them are
+    local processes (maps split round-robin); with it, this process is node `rank` holding all of `maps`."""
+    check_codec_method("ssr", dims)
+    if world_size < 1:
+        raise UsageError(f"--federated/--world-size: need >= 1 node, got {world_size}")
+    if local_epochs < 1:
+        raise UsageError(f"--local-epochs: need >= 1, got {local_epochs}")
+    paths = expand_maps(maps)
+    out = Path(out)
+    check_output(out, what="--out", overwrite=overwrite, inputs=paths)
+    kw = dict(dims=list(dims), bits=bits, seed=seed, text_model=text_model, cfg=ssr_cfg, local_epochs=local_epochs,
+              timeout_s=timeout_s, log_dir=None if log_dir is None else str(log_dir))
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="ssrloc-fl-") as tmp:
+        result = Path(tmp) / "codec.ssrc"
+        if init_method is not None:  # one node of a multi-machine job
+            if rank is None or not 0 <= rank < world_size:
+                raise UsageError(f"--rank: need 0 <= rank < --world-size {world_size}, got {rank}")
+            run_node(rank, world_size, init_method, [str(p) for p in paths], result=str(result), **kw)
+            if rank != 0:
+                return TrainCodecSummary("", "ssr", list(dims), bits, len(paths), 0, "", {}, 0,
+                                         round(time.perf_counter() - t0, 3))
+        else:
+            if len(paths) < world_size:
+                raise UsageError(f"--federated {world_size}: only {len(paths)} maps; each node needs at least one")
+            shards = [[str(p) for p in paths[r::world_size]] for r in range(world_size)]
+            _spawn(world_size, f"tcp://127.0.0.1:{_free_port()}", shards, dict(kw, result=str(result)), progress)
+        if not result.is_file():
+            raise FederatedError("rank 0 finished without writing the codec")
+        data = result.read_bytes()
+    try:
+        shared = codec_from_bytes(data, str(out))
+    except ContainerError as e:
+        raise FederatedError(f"the federated codec does not validate: {e}") from None
+    write_bytes_atomic(out, data, overwrite=overwrite, inputs=paths)
+    c, prov = shared.codec, shared.header["provenance"]
+    return TrainCodecSummary(str(out), c.name, list(c.dims), c.bits, len(paths), int(prov["objects"]), shared.identity,
+                             shared.training_seeds, len(data), round(time.perf_counter() - t0, 3))
+
+
+def _spawn(world_size: int, init_method: str, shards: list[list[str]], kw: dict, progress: Progress) -> None:
+    """Start the local workers and wait; a worker that dies or raises becomes a FederatedError."""
+    import torch.multiprocessing as mp
+
+    q = mp.get_context("spawn").SimpleQueue()
+    kw = dict(kw, progress_q=q)
+    ctx = mp.start_processes(_worker, args=(world_size, init_method, shards, kw), nprocs=world_size, join=False,
+                             start_method="spawn")
+    try:
+        while True:
+            try:
+                done = ctx.join(timeout=0.5)
+            except mp.ProcessExitedException as e:
+                how = f"killed by signal {e.signal_name}" if e.signal_name else f"exited with code {e.exit_code}"
+                raise FederatedError(f"worker rank {e.error_index} (pid {e.error_pid}) {how}; the job stopped and "
+                                     f"no codec was written") from None
+            except mp.ProcessRaisedException as e:
+                last = [ln for ln in str(e).strip().splitlines() if ln.strip()][-1]
+                raise FederatedError(f"worker rank {e.error_index} failed: {last}; no codec was written") from None
+            while progress and not q.empty():
+                try:
+                    label, i, n = q.get()
+                except queue.Empty:
+                    break
+                progress(f"federated {label}", i, n)
+            if done:
+                return
+    finally:
+        for p in ctx.processes:
+            if p.is_alive():
+                p.kill()
+        for p in ctx.processes:
+            p.join(5)
