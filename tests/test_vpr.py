@@ -5,12 +5,14 @@ back and run end to end through `run_vpr` (efficientnet-lite0 on the fixture's J
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ssrloc import DatasetError, UsageError
+from ssrloc.cli import main
 from ssrloc.compression import ranking_metrics
 from ssrloc.experiments.vpr import run_vpr
 from ssrloc.scenes.vpr import read_vpr_dataset
@@ -124,7 +126,7 @@ LAYOUTS = {"pitts30k": make_pitts, "tokyo247": lambda r: make_pitts(r, tokyo=Tru
 
 
 @pytest.mark.parametrize("layout", list(LAYOUTS))
-def test_real_layout_fixture_loads_and_runs_end_to_end(layout, tmp_path):
+def test_real_layout_fixture_loads_and_runs_end_to_end_through_ssrloc_vpr(layout, tmp_path, capsys):
     root = LAYOUTS[layout](tmp_path / layout)
     v = read_vpr_dataset(root)
     assert v.layout == layout
@@ -132,8 +134,10 @@ def test_real_layout_fixture_loads_and_runs_end_to_end(layout, tmp_path):
     assert (len(v.db), len(v.queries)) == (n_db, n_q) and v.positives.shape == (n_q, n_db)
     assert v.positives.sum(1).tolist() == [2] * n_q if layout != "sop" else v.positives.sum(1).tolist() == [1] * 8
     assert v.db[0]().dtype == np.uint8 and v.db[0]().shape == (64, 64, 3)
-    s = run_vpr(dataset=root, out=tmp_path / "report", captions="none", methods=["full", "pca-image", "ssr", "jpeg"],
-                dims=[2, 4], qualities={"jpeg": [20, 90]}, text_codec="zlib")
+    assert main(["vpr", str(root), "--out", str(tmp_path / "report"), "--captions", "none", "--methods",
+                 "full,pca-image,ssr,jpeg", "--dims", "2,4", "--qualities", "jpeg:20,90", "--text-codec", "zlib",
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     rows = list(csv.DictReader(open(tmp_path / "report" / "results.csv")))
     assert {r["method"] for r in rows} == {"full", "pca-image", "ssr", "jpeg"}
     full = next(r for r in rows if r["method"] == "full")
@@ -143,7 +147,7 @@ def test_real_layout_fixture_loads_and_runs_end_to_end(layout, tmp_path):
     assert jpeg[0] < jpeg[1]  # quality 20 is smaller than 90
     for f in ("results.md", "map_vs_kb.png", "r1_vs_kb.png"):
         assert (tmp_path / "report" / f).stat().st_size > 100
-    assert s.database == n_db and s.queries == n_q
+    assert s["database"] == n_db and s["queries"] == n_q and len(s["rows"]) == len(rows)
 
 
 def test_missing_files_are_named_dataset_errors(tmp_path):
