@@ -243,7 +243,8 @@ def cmd_train_codec(args):
     if fed and args.method != "ssr":
         raise UsageError(f"--method {args.method}: federated training is SSR-FL; use --method ssr")
     val = [Path(v) for v in args.val] if args.val else None
-    check_validation(val, training_seeds([Path(m) for m in args.maps]))  # before training: a bad --val loses nothing
+    if val:  # before training: a bad --val loses nothing
+        check_validation(val, training_seeds([Path(m) for m in args.maps]))
     if fed:
         s = train_codec_federated(maps=[Path(m) for m in args.maps], world_size=args.federated or args.world_size,
                                   dims=args.dims, bits=args.bits, out=Path(args.out), seed=args.seed,

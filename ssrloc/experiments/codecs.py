@@ -73,11 +73,11 @@ class TrainCodecSummary:
     val_seeds: list[int] | None = None
 
 
-def check_validation(val: list[Path] | None, train_seeds: dict[str, list[int]]) -> list[Path]:
-    """The validation maps of `val` (corpus folders: each map beside its dataset); none may be a training
-    scene. Cheap (no model): run it before training."""
+def check_validation(val: list[Path] | None, train_seeds: dict[str, list[int]]) -> tuple[list[Path], list[int]]:
+    """The validation maps of `val` (corpus folders: each map beside its dataset) and their scene seeds; none
+    may be a training scene. Cheap (no model): run it before training."""
     if not val:
-        return []
+        return [], []
     paths = expand_maps(val)
     vs = scene_seeds([ObjectMap.load(p) for p in paths])
     clash = {k: sorted(set(v) & set(train_seeds.get(k, []))) for k, v in vs.items()}
@@ -86,7 +86,7 @@ def check_validation(val: list[Path] | None, train_seeds: dict[str, list[int]]) 
     for p in paths:
         if not (p.parent / "dataset").is_dir():
             raise UsageError(f"--val: {p} has no dataset beside it ({p.parent / 'dataset'}); give corpus folders")
-    return paths
+    return paths, [s for v in vs.values() for s in v]
 
 
 def training_seeds(maps: list[Path]) -> dict[str, list[int]]:
@@ -97,7 +97,7 @@ def validate_codec(summary: TrainCodecSummary, val: list[Path] | None, text_mode
                    progress: Progress = None) -> TrainCodecSummary:
     """R@1 of the written codec on the validation scenes' query traversals (see check_validation). Fills the
     summary's recall_at_1_val fields."""
-    paths = check_validation(val, summary.scene_seeds)
+    paths, seeds = check_validation(val, summary.scene_seeds)
     if not paths:
         return summary
     codec = read_codec(Path(summary.out)).codec
@@ -106,7 +106,7 @@ def validate_codec(summary: TrainCodecSummary, val: list[Path] | None, text_mode
     dims = [c for c in (4, 8, 16, 32, 64, 128) if c <= max(codec.dims)] if codec.method.nested else list(codec.dims)
     by = {c: round(float(np.mean([codec_retrieval(codec, rs, c)["recall_at_1"] for rs in sets])), 4) for c in dims}
     summary.recall_at_1_val, summary.recall_at_1_val_by_dims = by[max(by)], by
-    summary.val_seeds = [s for v in scene_seeds([ObjectMap.load(p) for p in paths]).values() for s in v]
+    summary.val_seeds = seeds
     return summary
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import socket
 import tempfile
 import time
@@ -159,11 +158,8 @@ def _spawn(world_size: int, init_method: str, shards: list[list[str]], kw: dict,
             except mp.ProcessRaisedException as e:
                 last = [ln for ln in str(e).strip().splitlines() if ln.strip()][-1]
                 raise FederatedError(f"worker rank {e.error_index} failed: {last}; no codec was written") from None
-            while progress and not q.empty():
-                try:
-                    label, i, n = q.get()
-                except queue.Empty:
-                    break
+            while progress and not q.empty():  # only rank 0 reports, so an item seen is an item to get
+                label, i, n = q.get()
                 progress(f"federated {label}", i, n)
             if done:
                 return

@@ -199,12 +199,12 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
                 qm = codec.query(q_f, q_t if (m.needs_text or m.uses_caption) else None, c)
                 payload = codec.vector_bytes(c) + (cap_bytes if m.uses_caption else 0.0)
                 add(method, c, "-", payload, payload + params_b / n, qm @ mapm.T, codec.bits)
-    r0 = ranking_metrics(np.zeros((len(q_f), n)), v.positives, KS)
+    no_positive = int((~v.positives.any(1)).sum())
     table = [asdict(r) for r in rows]
     out = Path(out)
     with atomic_output(out, what="--out", overwrite=overwrite, folder=True) as tmp:
-        _write(tmp, table, v, fb.name, captions, cap_bytes, r0)
-    return VPRSummary(str(out), v.name, n, len(q_f), r0["queries_without_positive"], table,
+        _write(tmp, table, v, fb.name, captions, cap_bytes, no_positive)
+    return VPRSummary(str(out), v.name, n, len(q_f), no_positive, table,
                       round(time.perf_counter() - t0, 2))
 
 
@@ -213,14 +213,14 @@ def _kb_to_reach(rows: list[dict], method: str, target: float, metric: str) -> f
     return min(ok) / 1000 if ok else None
 
 
-def _write(tmp: Path, rows: list[dict], v: VPRDataset, features: str, captions: str, cap_bytes: float, r0: dict) -> None:
+def _write(tmp: Path, rows: list[dict], v: VPRDataset, features: str, captions: str, cap_bytes: float, no_positive: int) -> None:
     with open(tmp / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
     full = next((r for r in rows if r["method"] == "full"), None)
     lines = [f"# Place recognition: {v.name} ({features}, captions {captions})", "",
-             f"{len(v.db)} database images, {len(v.queries)} queries ({r0['queries_without_positive']} without a positive, "
+             f"{len(v.db)} database images, {len(v.queries)} queries ({no_positive} without a positive, "
              f"skipped); positives: {json.dumps({k: x for k, x in v.notes.items() if k != 'scene_json'})}. Caption "
              f"{cap_bytes:.1f} B/element (LLMZip) in the payload of caption methods.", "",
              "| method | dims | quality | payload KB/el | file KB/el | R@1 | R@5 | R@10 | mAP@5 | mAP@10 |",
