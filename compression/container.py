@@ -1,16 +1,28 @@
-"""The `.ssrz` map container: what a robot receives.
+"""The `.ssrz` map container: what a robot receives. Two layouts share the records:
 
-    magic "SSRZ" | u16 version | u32 header length | header JSON (UTF-8) | u32 CRC32(header)
+version 2, a container that carries its own codec (fitted on this map):
+
+    magic "SSRZ" | u16 2 | u32 header length | header JSON (UTF-8) | u32 CRC32(header)
     u32 params length | params (safetensors bytes: the codec's weights and quantization ranges) | u32 CRC32
-    u32 n records, then per record:
+    RECORDS | u32 CRC32 of every byte before it
+
+version 3, a container of a shared `.ssrc` codec (codecfile.py), which holds everything the codec already
+states (method, fitted dims, bits, feature dim, text weight, feature backend, text embedder) only once, in
+the codec file, so a map pays 34 fixed bytes + 8 for an LLMZip identity + its caption backend's name:
+
+    magic "SSRZ" | u16 3 | 16 B codec identity (the first 128 bits of its weights hash) | u16 stored dims
+    | u8 text codec (0 none, 1 llmzip followed by the first 64 bits of its identity, 2 raw-utf8, 3 zlib,
+    4 brotli, 5 zstd) | u8 length + caption backend (ASCII) | RECORDS | u32 CRC32 of every byte before it
+
+    RECORDS = u32 n records, then per record:
         u32 record length | payload | u32 CRC32(payload)
         payload = u32 id | 3 x i32 centroid (mm) | 3 x u16 extent (cm) | u16 vector length | vector bytes
                   | u16 caption length | caption bytes
-    u32 CRC32 of every byte before it
 
-The header carries the codec identity (method, dims, bits, feature dim, SSR/PCA/AE weights hash, the
-LLMZip identity with its LM fingerprint, the text embedder fingerprint). The reader validates every
-length, checksum and header field (the same validation `inspect` runs) and raises `ContainerError`
+A version-2 header carries the codec identity (method, dims, bits, feature dim, SSR/PCA/AE weights hash,
+the LLMZip identity with its LM fingerprint, the text embedder fingerprint); a version-3 container gets
+the same header from its codec (`Container.with_codec`, which checks the identity). The reader validates
+every length, checksum and header field (the same validation `inspect` runs) and raises `ContainerError`
 naming the record; `decode_container` refuses a container whose codec identity differs from the
 decoder's models. Byte statistics are computed in one place, `byte_stats`.
 """
@@ -33,7 +45,11 @@ from .methods import METHODS, MapCodec, get_method
 from .quantize import BITS, vector_bytes
 
 MAGIC = b"SSRZ"
-VERSION = 2
+VERSION = 2  # carries its codec
+SHARED_VERSION = 3  # references a shared codec
+SHARED_ID_BYTES = 16  # of the codec's weights hash
+TEXT_ID_BYTES = 8  # of the LLMZip identity
+_TEXT_TAGS = {None: 0, "llmzip": 1, "raw-utf8": 2, "zlib": 3, "brotli": 4, "zstd": 5}
 _REC = struct.Struct("<I3i3HH")  # id, centroid mm, extent cm, vector length
 RECORD_OVERHEAD = 4 + _REC.size + 2 + 4  # record length, fixed fields, caption length, CRC32
 MAX_HEADER_BYTES = 1 << 20
@@ -67,6 +83,9 @@ class Container:
 
     @property
     def method(self):
+        if "method" not in self.header:
+            raise ContainerError(f"container: its codec is the shared codec {self.header['weights_hash'][:16]}, "
+                                 "which states the method; pass the .ssrc file with --codec")
         return METHODS[self.header["method"]]
 
     @property
@@ -79,16 +98,32 @@ class Container:
         if not self.shared:
             raise UsageError(f"--codec: {name} carries its own codec ({self.method.name}); it needs no codec file")
         h, c = self.header, shared.codec
-        if shared.identity != h["weights_hash"]:
+        if not shared.identity.startswith(h["weights_hash"]):
             raise ContainerError(f"{name}: needs shared codec {h['weights_hash'][:16]}, the codec file is "
                                  f"{shared.identity[:16]} ({c.name} {list(c.dims)} at {c.bits} bits)")
-        return Container(h, dict(c.params), self.records)
+        m = c.method
+        if m.uses_caption != (h["text_codec"] is not None):
+            raise ContainerError(f"{name}: the shared {m.name} codec {'stores' if m.uses_caption else 'has no'} "
+                                 f"captions, the container {'has none' if m.uses_caption else 'has a text codec'}")
+        if not (h["stored_dims"] in c.dims or (m.nested and 1 <= h["stored_dims"] <= max(c.dims))):
+            raise ContainerError(f"{name}: stored_dims {h['stored_dims']} is not one of the codec's sizes {list(c.dims)}")
+        sh = shared.header
+        full = dict(h, method=c.name, dims=list(c.dims), bits=c.bits, feature_dim=c.feature_dim,
+                    text_weight=c.text_weight, weights_hash=shared.identity, text_model=sh["text_model"],
+                    feature_backend=sh["feature_backend"])
+        validate_header(full, name)
+        want = vector_bytes(h["stored_dims"], c.bits)
+        for i, rec in enumerate(self.records):
+            if len(rec.vector) != want:
+                raise ContainerError(f"{name}: record {i} (object {rec.id}) vector is {len(rec.vector)} bytes, the "
+                                     f"codec implies {want}")
+        return Container(full, dict(c.params), self.records)
 
     def codec(self) -> MapCodec:
         h = self.header
         if self.shared and not self.params:
-            raise ContainerError(f"container: its codec is the shared {h['method']} codec {h['weights_hash'][:16]}, "
-                                 "which it does not carry; pass the .ssrc file with --codec")
+            raise ContainerError(f"container: its codec is the shared codec {h['weights_hash'][:16]}, which it does "
+                                 "not carry; pass the .ssrc file with --codec")
         return MapCodec(get_method(h["method"]), tuple(h["dims"]), int(h["bits"]), int(h["feature_dim"]), self.params,
                         float(h["text_weight"]))
 
@@ -159,11 +194,40 @@ def _params_bytes(params: dict[str, np.ndarray]) -> bytes:
     return save({k: np.ascontiguousarray(v) for k, v in sorted(params.items())}) if params else b""
 
 
+def text_codec_matches(stored: str, identity: str) -> bool:
+    """A container's text codec field against a decoder's identity (a version-3 container stores a prefix)."""
+    return identity == stored or (len(stored) == 2 * TEXT_ID_BYTES and identity.startswith(stored))
+
+
+def _shared_prelude(header: dict) -> bytes:
+    """Version 3: what a container of a shared codec states beyond its codec (module docstring)."""
+    try:
+        ident = bytes.fromhex(header["weights_hash"])[:SHARED_ID_BYTES]
+    except ValueError:
+        raise ContainerError(f"weights_hash {header['weights_hash']!r} is not hex") from None
+    tc = header["text_codec"]
+    if tc is None or tc in _TEXT_TAGS:
+        text = bytes([_TEXT_TAGS[tc]])
+    else:  # an LLMZip identity (hex)
+        text = bytes([_TEXT_TAGS["llmzip"]]) + bytes.fromhex(tc)[:TEXT_ID_BYTES]
+    cb = header["caption_backend"].encode("ascii", "replace")
+    if len(cb) > 255 or len(ident) != SHARED_ID_BYTES or not 1 <= header["stored_dims"] <= MAX_DIMS:
+        raise ContainerError(f"caption backend {header['caption_backend'][:40]!r} (over 255 bytes), weights hash or "
+                             f"stored dims {header['stored_dims']} do not fit a shared-codec container")
+    return (MAGIC + struct.pack("<H", SHARED_VERSION) + ident + struct.pack("<H", header["stored_dims"]) + text
+            + bytes([len(cb)]) + cb)
+
+
 def to_bytes(header: dict, params: dict[str, np.ndarray], records: list[Record]) -> bytes:
-    hb = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
-    pb = _params_bytes(params)
-    out = bytearray(MAGIC + struct.pack("<HI", VERSION, len(hb)) + hb + struct.pack("<I", zlib.crc32(hb)))
-    out += struct.pack("<I", len(pb)) + pb + struct.pack("<I", zlib.crc32(pb))
+    if header.get("codec", "map") == "shared":
+        if params:
+            raise ContainerError("a container of a shared codec carries no codec parameters")
+        out = bytearray(_shared_prelude(header))
+    else:
+        hb = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
+        pb = _params_bytes(params)
+        out = bytearray(MAGIC + struct.pack("<HI", VERSION, len(hb)) + hb + struct.pack("<I", zlib.crc32(hb)))
+        out += struct.pack("<I", len(pb)) + pb + struct.pack("<I", zlib.crc32(pb))
     out += struct.pack("<I", len(records))
     for r in records:
         c, e = quantize_centroid(r.centroid), quantize_extent(r.extent)
@@ -296,18 +360,11 @@ def validate_params(header: dict, params: dict[str, np.ndarray], name: str) -> N
                 raise ContainerError(f"{name}: {prefix}* outputs {d_in} dims, the header needs {need}")
 
 
-def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
+def _read_own_codec(r: _Reader, name: str) -> tuple[dict, dict[str, np.ndarray]]:
+    """Version 2: the JSON header and the codec parameters."""
     from safetensors import SafetensorError
     from safetensors.numpy import load
 
-    r = _Reader(data, name)
-    if r.take(4, "magic") != MAGIC:
-        raise ContainerError(f"{name}: not an .ssrz container (bad magic)")
-    version = struct.unpack("<H", r.take(2, "version"))[0]
-    if version != VERSION:
-        raise ContainerError(f"{name}: container version {version}, this reader knows {VERSION}")
-    # the whole-file check first, so a corruption anywhere is reported even if it hits a length field
-    whole_bad = len(data) < 4 or zlib.crc32(data[:-4]) != struct.unpack("<I", data[-4:])[0]
     hlen = r.u32("header length")
     if hlen > MAX_HEADER_BYTES:
         raise ContainerError(f"{name}: header length {hlen} is more than {MAX_HEADER_BYTES} bytes (corrupt)")
@@ -319,7 +376,8 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
     except (ValueError, RecursionError):
         raise ContainerError(f"{name}: header is not JSON") from None
     validate_header(header, name)
-    shared = header.get("codec", "map") == "shared"
+    if header.get("codec", "map") == "shared":
+        raise ContainerError(f"{name}: a version-{VERSION} container names a shared codec (corrupt or forged)")
     pb = r.take(r.u32("params length"), "codec parameters")
     if zlib.crc32(pb) != r.u32("params checksum"):
         raise ContainerError(f"{name}: codec parameter checksum mismatch (corrupt)")
@@ -327,15 +385,51 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
         params = dict(load(pb)) if pb else {}
     except (SafetensorError, ValueError) as e:
         raise ContainerError(f"{name}: codec parameters unreadable ({e})") from None
-    if shared and params:
-        raise ContainerError(f"{name}: a container of a shared codec carries parameters (corrupt or forged)")
-    if not shared:
-        validate_params(header, params, name)
+    validate_params(header, params, name)
+    return header, params
+
+
+def _read_shared_prelude(r: _Reader, name: str) -> dict:
+    """Version 3: the fields a container of a shared codec states (the rest comes with the codec)."""
+    ident = r.take(SHARED_ID_BYTES, "codec identity").hex()
+    sd = struct.unpack("<H", r.take(2, "stored dims"))[0]
+    tag = r.take(1, "text codec")[0]
+    names = {v: k for k, v in _TEXT_TAGS.items()}
+    if tag not in names:
+        raise ContainerError(f"{name}: text codec tag {tag} is unknown (corrupt)")
+    text = r.take(TEXT_ID_BYTES, "text codec identity").hex() if names[tag] == "llmzip" else names[tag]
+    cb = r.take(r.take(1, "caption backend length")[0], "caption backend")
+    if sd < 1:
+        raise ContainerError(f"{name}: stored_dims 0 (corrupt)")
+    return {"format": "ssrz", "codec": "shared", "weights_hash": ident, "stored_dims": sd, "text_codec": text,
+            "caption_backend": cb.decode("ascii", "replace")}
+
+
+def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
+    r = _Reader(data, name)
+    if r.take(4, "magic") != MAGIC:
+        raise ContainerError(f"{name}: not an .ssrz container (bad magic)")
+    version = struct.unpack("<H", r.take(2, "version"))[0]
+    if version not in (VERSION, SHARED_VERSION):
+        raise ContainerError(f"{name}: container version {version}, this reader knows {VERSION} and {SHARED_VERSION}")
+    # the whole-file check first, so a corruption anywhere is reported even if it hits a length field
+    whole_bad = len(data) < 4 or zlib.crc32(data[:-4]) != struct.unpack("<I", data[-4:])[0]
+    if version == SHARED_VERSION:
+        if whole_bad:  # its prelude has no checksum of its own
+            raise ContainerError(f"{name}: file checksum mismatch (corrupt or truncated)")
+        header, params = _read_shared_prelude(r, name), {}
+    else:
+        header, params = _read_own_codec(r, name)
     n = r.u32("record count")
-    if n != header["objects"]:
+    if version == SHARED_VERSION:
+        if n < 1:
+            raise ContainerError(f"{name}: no records (an empty map cannot localize)")
+        header["objects"] = n
+    elif n != header["objects"]:
         raise ContainerError(f"{name}: {n} records but the header says {header['objects']}")
-    m = METHODS[header["method"]]
-    want_vec = None if m.image else vector_bytes(header["stored_dims"], header["bits"])
+    # vector lengths are checked against the header here when it states the method, else by with_codec
+    m = METHODS.get(header.get("method"))
+    want_vec = None if m is None or m.image else vector_bytes(header["stored_dims"], header["bits"])
     records, ids = [], set()
     for i in range(n):
         what = f"record {i}"
@@ -355,7 +449,7 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
         cap = payload[p:p + clen]
         if len(cap) != clen or p + clen != len(payload):
             raise ContainerError(f"{name}: {what} (object {oid}) caption length {clen} does not fit the record")
-        if m.uses_caption and clen < 2:
+        if header["text_codec"] is not None and (m is None or m.uses_caption) and clen < 2:
             raise ContainerError(f"{name}: {what} (object {oid}) has no caption stream")
         if oid in ids:
             raise ContainerError(f"{name}: {what}: object id {oid} appears twice")
@@ -451,7 +545,7 @@ def decode_captions(container: Container, text_codec, name: str = "container", p
         return [""] * len(container.records)
     if text_codec is None:
         raise ContainerError(f"{name}: method {container.method.name} needs a text codec to decode")
-    if container.header["text_codec"] != text_codec.identity:
+    if not text_codec_matches(container.header["text_codec"], text_codec.identity):
         raise ContainerError(f"{name}: captions were coded by text codec {container.header['text_codec']}, this decoder is "
                              f"{text_codec.identity} (another LM, context or settings); refusing to decode")
     try:

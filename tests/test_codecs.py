@@ -8,7 +8,7 @@ import pytest
 
 from ssrloc import ContainerError, UsageError
 from ssrloc.compression import byte_stats, codec_from_bytes, decode_container, from_bytes, read_codec
-from ssrloc.compression.container import RECORD_OVERHEAD
+from ssrloc.compression.container import RECORD_OVERHEAD, Record, text_codec_matches, to_bytes
 from ssrloc.experiments.codecs import train_codec
 from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.evaluate import evaluate
@@ -40,7 +40,9 @@ def test_shared_codec_container_carries_no_weights_and_decodes_with_its_codec(sh
     stats = byte_stats(cont)
     # the file is the records plus a header: no PCA basis inside
     assert stats.file_bytes == stats.objects * (RECORD_OVERHEAD + stats.payload_bytes) + stats.fixed_bytes
-    assert stats.fixed_bytes < 600, stats.fixed_bytes
+    # a version-3 container states only the codec identity, stored dims, text codec and caption backend:
+    # magic 4 + version 2 + identity 16 + dims 2 + text codec 1 + backend 1 + "sim" 3 + count 4 + file CRC 4
+    assert stats.fixed_bytes == 37 and stats.file_bytes == len(data)
     per_map, _ = compress_map(object_map=omap, method="pca-image", dims=[4, 8, 16])
     assert len(per_map) > len(data) + 16 * 64 * 4  # the per-map container carries its 16 x 64 float32 basis
     with pytest.raises(ContainerError, match="shared"):
@@ -80,3 +82,43 @@ def test_codec_for_other_features_and_eval_on_training_seeds_are_refused(shared,
         compress_map(object_map=wrong, codec=codec)
     with pytest.raises(UsageError, match="training data"):
         evaluate(out=tmp_path / "r", kind="replica", scenes=2, scene_seed=101, codec=d / "c.ssrc")
+
+
+def test_shared_container_layout_round_trips_every_text_codec_and_refuses_1000_corruptions(shared):
+    """The version-3 prelude (a prefix of the codec identity, stored dims, the text codec as a tag and, for
+    LLMZip, the first 64 bits of its identity): written and read back for each text codec; any flipped bit
+    or truncation of a shared container is refused, and the refused file never decodes."""
+    d, _, codec, omap = shared
+    base = {"codec": "shared", "weights_hash": codec.identity, "stored_dims": 8, "caption_backend": "hf:some/vlm",
+            "objects": 2}
+    recs = [Record(1, np.array([1.0, -2.0, 0.5]), np.array([0.3, 0.2, 0.1]), b"\x01" * 8, b"ab"),
+            Record(7, np.array([0.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0]), b"\x02" * 8, b"cd")]
+    llmzip_id = "0123456789abcdef" * 2
+    for tc, fixed in ((None, 45), ("zlib", 45), ("raw-utf8", 45), (llmzip_id, 53)):
+        data = to_bytes(dict(base, text_codec=tc), {}, recs)
+        assert len(data) == fixed + sum(RECORD_OVERHEAD + 10 for _ in recs)
+        c = from_bytes(data, "x.ssrz")
+        assert c.shared and c.header["stored_dims"] == 8 and c.header["caption_backend"] == "hf:some/vlm"
+        assert [r.id for r in c.records] == [1, 7] and c.records[1].vector == b"\x02" * 8
+        stored = c.header["text_codec"]
+        assert stored == (llmzip_id[:16] if tc == llmzip_id else tc)
+        if tc is not None:
+            assert text_codec_matches(stored, tc) and not text_codec_matches(stored, "f" * 32)
+        assert to_bytes(c.header, {}, c.records) == data  # what was read writes back identically
+    with pytest.raises(ContainerError, match="method"):  # without its codec it cannot say what it holds
+        from_bytes(data).method
+    data, _ = compress_map(object_map=omap, codec=codec)
+    rng = np.random.default_rng(5)
+    accepted = 0
+    for _ in range(1000):
+        b = bytearray(data)
+        if rng.random() < 0.5:
+            b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
+        else:
+            b = b[:int(rng.integers(len(b)))]
+        try:
+            decode_container(from_bytes(bytes(b)).with_codec(codec), 8)
+            accepted += 1
+        except ContainerError:
+            pass
+    assert accepted == 0

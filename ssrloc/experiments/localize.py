@@ -88,8 +88,8 @@ def attach_codec(container: Container, codec: Path | None, name: str) -> Contain
     if codec is not None:
         return container.with_codec(read_codec(Path(codec)), name)
     if container.shared:
-        raise ContainerError(f"{name}: its codec is the shared {container.method.name} codec "
-                             f"{container.header['weights_hash'][:16]}, which it does not carry; pass --codec FILE.ssrc")
+        raise ContainerError(f"{name}: its codec is the shared codec {container.header['weights_hash'][:16]}, "
+                             "which it does not carry; pass --codec FILE.ssrc")
     return container
 
 
