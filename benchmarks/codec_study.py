@@ -152,27 +152,40 @@ def _plot_efficiency(rows, path: Path) -> None:
     plt.close(fig)
 
 
-def federated(corpus: Path, test, out: Path, command: str, nodes: int) -> None:
-    rows = []
+def federated(corpus: Path, test, out: Path, command: str, nodes: int, seeds: list[int]) -> None:
+    """Centralized vs SSR-FL, each trained once per seed in `seeds` (initialisation and batch order): the
+    seed-to-seed spread of centralized training is the noise the difference is read against."""
+    rc, rf, t_c, t_f = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        c = train_codec(maps=[corpus], method="ssr", dims=list(DIMS), bits=BITS, out=Path(tmp) / "central.ssrc")
-        t_c = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        f = train_codec_federated(maps=[corpus], world_size=nodes, dims=list(DIMS), bits=BITS, out=Path(tmp) / "fl.ssrc")
-        t_f = time.perf_counter() - t0
-        sc = score(read_codec(Path(c.out)).codec, test, DIMS)
-        sf = score(read_codec(Path(f.out)).codec, test, DIMS)
-        prov = read_codec(Path(f.out)).header["provenance"]
+        for seed in tqdm(seeds, desc="SSR-FL vs centralized"):
+            t0 = time.perf_counter()
+            c = train_codec(maps=[corpus], method="ssr", dims=list(DIMS), bits=BITS, seed=seed,
+                            out=Path(tmp) / f"central{seed}.ssrc")
+            t_c.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            f = train_codec_federated(maps=[corpus], world_size=nodes, dims=list(DIMS), bits=BITS, seed=seed,
+                                      out=Path(tmp) / f"fl{seed}.ssrc")
+            t_f.append(time.perf_counter() - t0)
+            rc.append(score(read_codec(Path(c.out)).codec, test, DIMS))
+            rf.append(score(read_codec(Path(f.out)).codec, test, DIMS))
+            prov = read_codec(Path(f.out)).header["provenance"]
+    rows = []
     for d in DIMS:
-        rows.append([d, sc[d][0], sf[d][0], sf[d][0] - sc[d][0], sc[d][1], sf[d][1]])
-    write_table(out / "federated", ["dims", "R@1 centralized", f"R@1 SSR-FL ({nodes} nodes)", "delta R@1",
+        a, b = np.array([r[d][0] for r in rc]), np.array([r[d][0] for r in rf])
+        rows.append([d, round(a.mean(), 4), round(b.mean(), 4), round((b - a).mean(), 4),
+                     round(float(np.abs(b - a).max()), 4), round(float(a.std(ddof=1)) if len(a) > 1 else float("nan"), 4),
+                     round(float(np.mean([r[d][1] for r in rc])), 4), round(float(np.mean([r[d][1] for r in rf])), 4)])
+    write_table(out / "federated", ["dims", "R@1 centralized", f"R@1 SSR-FL ({nodes} nodes)", "mean delta R@1",
+                                    "max |delta| (one seed)", "std R@1 centralized over seeds",
                                     "mAP@5 centralized", "mAP@5 SSR-FL"], rows,
                 f"SSR-FL ({nodes} processes, gloo) vs centralized training on the same corpus (test scenes)",
                 [f"Command: `{command}`", "",
                  f"Same corpus ({c.objects} objects, {c.maps} maps), same hyperparameters and epochs; SSR-FL: maps "
                  f"round-robin over {nodes} nodes (objects per node {prov['node_objects']}), FedAvg after every epoch. "
-                 f"Wall time: centralized {t_c:.0f} s, SSR-FL {t_f:.0f} s (one 2-core machine)."])
+                 f"Each trained once per seed {seeds} (initialisation, batch order); R@1 and mAP@5 are means over the "
+                 "seeds, delta = SSR-FL − centralized of the same seed; the centralized std over seeds is the "
+                 f"training noise. Wall time per training: centralized {np.mean(t_c):.0f} s, SSR-FL {np.mean(t_f):.0f} s "
+                 "(one 2-core machine)."])
 
 
 def main() -> None:
@@ -185,6 +198,7 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--studies", default="sensitivity,data-efficiency,federated")
     ap.add_argument("--nodes", type=int, default=4)
+    ap.add_argument("--fl-seeds", default="0,1,2", help="training seeds of the SSR-FL vs centralized comparison")
     args = ap.parse_args()
     command = "python benchmarks/codec_study.py --corpus CORPUS --work WORK --out docs/codec_study" + (
         f" --studies {args.studies}" if args.studies != ap.get_default("studies") else "")
@@ -205,7 +219,7 @@ def main() -> None:
     if "data-efficiency" in studies:
         data_efficiency(train, test, caption_bytes(test, work), out, command)
     if "federated" in studies:
-        federated(Path(args.corpus), test, out, command, args.nodes)
+        federated(Path(args.corpus), test, out, command, args.nodes, [int(x) for x in args.fl_seeds.split(",")])
     for f in sorted(out.glob("*.md")):
         print(f.read_text())
 

@@ -2,7 +2,8 @@
 
 For each value of `--param` (a field of MCLConfig: tau_spread, alpha_fast, max_inject, ...), the full
 (uncompressed) map and, with `--controls`, geometry-only, in each mode, 2 filter seeds per scene; prints
-APE, success rate, the share of diverged runs (APE > 10 × the success threshold) and ms/update. The chosen
+APE, success rate, the share of diverged runs (APE > 10 × the success threshold), the converged runs
+(mcl.metrics.convergence_frame) and ms/update. The chosen
 values live in the kind's FilterProfile (ssrloc/core/profile.py).
 
     python benchmarks/tune_filter.py --kind kitti --param alpha_fast --values 0.3,0.1 \
@@ -59,7 +60,7 @@ def main() -> None:
         for value in (float(v) for v in args.values.split(",")):
             for name in ("full", "geometry-only") if args.controls else ("full",):
                 for mode in args.modes.split(","):
-                    ape, succ, ms, div = [], [], [], []
+                    ape, succ, ms, div, conv = [], [], [], [], []
                     for per, full in scenes:
                         m = full if name == "full" else geometry_only(full)
                         cfg = replace(mcl_config(per.profile, args.particles), **{args.param: value})
@@ -69,9 +70,10 @@ def main() -> None:
                                          mode=mode, success_threshold_m=thr)
                             ape.append(r.metrics.ape_rmse_m); succ.append(r.metrics.success_rate)
                             ms.append(r.ms_per_update); div.append(r.metrics.ape_rmse_m > 10 * thr)
+                            conv.append(r.metrics.converged)
                     print(f"{args.param} {value:<6} {name:14s} {mode:9s} APE {np.mean(ape):7.3f} m  "
                           f"(median {np.median(ape):.3f}, max {np.max(ape):.3f})  success {np.mean(succ):.2f}  "
-                          f"diverged {np.mean(div):.2f}  {np.mean(ms):6.2f} ms/update", flush=True)
+                          f"diverged {np.mean(div):.2f}  converged {sum(conv)}/{len(conv)}  {np.mean(ms):6.2f} ms/update", flush=True)
 
 
 if __name__ == "__main__":

@@ -102,18 +102,15 @@ class ParticleFilter:
         self.logw = np.full(P, -np.log(P))
         self.z_ref = float(pos[2])
 
-    def _uniform(self, n: int, z_ref: float) -> tuple[np.ndarray, np.ndarray]:
+    def _uniform(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         lo = self.map_c[:, :2].min(0) - self.cfg.global_margin_m
         hi = self.map_c[:, :2].max(0) + self.cfg.global_margin_m
         xy = self.rng.uniform(lo, hi, (n, 2))
-        z = z_ref + self.rng.standard_normal(n) * self.cfg.init_sigma_z_m
+        z = self.z_ref + self.rng.standard_normal(n) * self.cfg.init_sigma_z_m
         return np.column_stack([xy, z]), self.rng.uniform(-np.pi, np.pi, n)
 
-    def _from_observations(self, n: int, g: np.ndarray, assoc: Association,
-                           z: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """n particles placed where observation j would land on a candidate object (sensor resetting). z: the
-        height to put them at (planar filters at initialisation, where it is known); None: the height the
-        observation implies (m_n,z − g_j,z), which follows the terrain wherever the robot has been carried."""
+    def _from_observations(self, n: int, g: np.ndarray, assoc: Association) -> tuple[np.ndarray, np.ndarray]:
+        """n particles placed where observation j would land on a candidate object (sensor resetting)."""
         J = len(g)
         js = self.rng.integers(J, size=n)
         objs = np.empty(n, np.int64)
@@ -132,8 +129,8 @@ class ParticleFilter:
         gj = g[js]
         xyz = self.map_c[objs] - np.column_stack([c * gj[:, 0] - s * gj[:, 1], s * gj[:, 0] + c * gj[:, 1], gj[:, 2]])
         xyz += self.rng.standard_normal((n, 3)) * self.map_sigma[objs, None] * [1.0, 1.0, 0.3]
-        if z is not None:
-            xyz[:, 2] = z
+        if self.cfg.planar:
+            xyz[:, 2] = self.z_ref
         return xyz, yaw
 
     def init_global(self, camera_height_m: float, centroids_cam: np.ndarray | None = None,
@@ -143,13 +140,13 @@ class ParticleFilter:
         c, P = self.cfg, self.cfg.particles
         self.z_ref = camera_height_m
         if centroids_cam is None or len(centroids_cam) == 0 or len(self.map_c) == 0:
-            self.xyz, self.yaw = self._uniform(P, self.z_ref)
+            self.xyz, self.yaw = self._uniform(P)
         else:
             g, _ = self._gravity_frame(centroids_cam, tilt)
             assoc = associate(query_match @ self.map_match.T, self.tau, c.top_k, prior=c.prior)
             n_obs = P - int(round(c.global_uniform * P))
-            xyz_o, yaw_o = self._from_observations(n_obs, g, assoc, self.z_ref if c.planar else None)
-            xyz_u, yaw_u = self._uniform(P - n_obs, self.z_ref)
+            xyz_o, yaw_o = self._from_observations(n_obs, g, assoc)
+            xyz_u, yaw_u = self._uniform(P - n_obs)
             self.xyz, self.yaw = np.vstack([xyz_o, xyz_u]), np.concatenate([yaw_o, yaw_u])
         self.logw = np.full(P, -np.log(P))
 
@@ -231,12 +228,10 @@ class ParticleFilter:
             n = int(self.rng.binomial(c.particles, inject)) if inject > 0 else 0
             if n:
                 sel = self.rng.choice(c.particles, n, replace=False)
-                # heights: the observations' (planar filters too: after a while, or a kidnapping, the road is no
-                # longer at the starting height); with no observations, the survivors' mean height
                 if self._last is not None:
                     self.xyz[sel], self.yaw[sel] = self._from_observations(n, *self._last)
                 else:
-                    self.xyz[sel], self.yaw[sel] = self._uniform(n, float(self.xyz[:, 2].mean()))
+                    self.xyz[sel], self.yaw[sel] = self._uniform(n)
                 if c.inject_logweight:
                     self.logw[sel] += c.inject_logweight
                     self.logw -= logsumexp(self.logw)
