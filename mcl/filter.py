@@ -28,6 +28,9 @@ from .resampling import effective_sample_size, systematic_resample
 class MCLConfig:
     particles: int = 2000
     planar: bool = False
+    # planar filters: vertical motion noise as a share of the horizontal (0: the height follows odometry alone,
+    # and nothing the filter sees corrects its drift)
+    planar_z_noise: float = 0.0
     init_sigma_xy_m: float = 0.3
     init_sigma_z_m: float = 0.05
     init_sigma_yaw_rad: float = 0.15
@@ -167,7 +170,7 @@ class ParticleFilter:
         sig_r = c.motion_rot_per_rad * ang + c.motion_rot_per_m * dist + c.motion_rot_floor_rad
         noise = self.rng.standard_normal((P, 3)) * sig_t
         if c.planar:
-            noise[:, 2] = 0.0
+            noise[:, 2] *= c.planar_z_noise
         self.xyz = self.xyz + noise
         self.yaw = wrap_angle(yaw + self.rng.standard_normal(P) * sig_r)
         self._estimate = None

@@ -113,6 +113,20 @@ def test_injected_particles_carry_the_inject_logweight(logw):
     np.testing.assert_allclose(np.exp(pf.logw).sum(), 1.0, rtol=1e-9)
 
 
+@pytest.mark.parametrize("share", [0.0, 0.3, 1.0])
+def test_planar_vertical_motion_noise_is_the_stated_share_of_the_horizontal(share):
+    """A planar filter's height follows odometry; planar_z_noise lets it diffuse (so observations can correct
+    the odometry's vertical drift) with that share of the horizontal motion noise: σ_t = 0.08 × 1 m + 0.01."""
+    pf, _, _, _ = _random_filter(np.random.default_rng(2), particles=20000, planar=True, planar_z_noise=share)
+    pf.xyz[:], pf.yaw[:] = 0.0, 0.0
+    odom = np.eye(4)
+    odom[2, 3] = 1.0  # 1 m forward along the camera's optical axis (horizontal for an untilted camera)
+    pf.predict(odom, np.eye(3), np.eye(3))
+    sig_t = 0.08 * 1.0 + 0.01
+    assert pf.xyz[:, 0].mean() == pytest.approx(1.0, abs=0.01) and pf.xyz[:, 1].std() == pytest.approx(sig_t, rel=0.05)
+    assert pf.xyz[:, 2].std() == pytest.approx(share * sig_t, rel=0.05, abs=1e-12)
+
+
 def test_convergence_frame_definition():
     ok = np.array([0, 0, 1, 1, 1, 1, 1, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1], bool)
     assert convergence_frame(ok) == 2  # one relapse in 20 frames is within the 95 % rule

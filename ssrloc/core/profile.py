@@ -51,6 +51,7 @@ class FilterProfile:
     typical_range_m: float = 4.0
     alpha_fast: float = 0.3  # augmented MCL: the short-term likelihood average (injection when it drops)
     inject_logweight: float = 0.0  # log prior weight of an injected particle (MCLConfig.inject_logweight)
+    planar_z_noise: float = 0.0  # planar filters: vertical motion noise / horizontal (MCLConfig.planar_z_noise)
 
 
 @dataclass(frozen=True)
@@ -82,10 +83,13 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         mapping=MappingProfile(min_detections=2, sim_threshold=1.0),
         # inject_logweight chosen on validation scenes kitti 100-103 (benchmarks/tune_filter.py --param
         # inject_logweight --values 0,-5,-10): with 0, particles injected at look-alike cars took the estimate in
-        # 2 of 8 tracking runs (APE 31.9 m); with -10 none diverged (0.90 m), global 0.89 success vs 0.84
+        # 2 of 8 tracking runs (APE 31.9 m); with -10 none diverged (0.90 m), global 0.89 success vs 0.84.
+        # planar_z_noise on the same scenes (--param planar_z_noise --values 0,0.3,1): with 0 the height follows
+        # odometry alone and drifts (tracking 0.90 m, global success 0.89); 0.3: 0.58 m, 0.95, no run diverged;
+        # 1: one of 8 tracking runs diverged (3.63 m)
         filter=FilterProfile(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
                              init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
-                             inject_logweight=-10.0),
+                             inject_logweight=-10.0, planar_z_noise=0.3),
         eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0)),
 }
 

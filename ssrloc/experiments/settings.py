@@ -54,4 +54,4 @@ def mcl_config(profile: KindProfile, particles: int) -> MCLConfig:
                      init_sigma_xy_m=f.init_sigma_xy_m, init_sigma_yaw_rad=f.init_sigma_yaw_rad,
                      global_margin_m=f.global_margin_m, estimate_radius_m=f.estimate_radius_m,
                      typical_range_m=f.typical_range_m, alpha_fast=f.alpha_fast,
-                     inject_logweight=f.inject_logweight)
+                     inject_logweight=f.inject_logweight, planar_z_noise=f.planar_z_noise)
