@@ -1,17 +1,17 @@
 """APE regression bounds on fixed seeds (default scenes, seed 0; tracking; 2000 particles; filter seeds 0, 1).
 
-Each bound is at most 25 % over the value measured on 2026-12-15 (2-core CPU; the KITTI rows re-measured
-after the KITTI filter profile got inject_logweight = -10, in `ssrloc eval --kind kitti --scenes 3`,
-docs/kitti/results.csv, scene 0) and each test states the control it must beat, so a filter that ignores
-the map cannot pass:
+Each bound is at most 25 % over the value measured on 2026-12-15 (2-core CPU; the KITTI rows re-measured on
+2026-12-16 after the KITTI filter profile got inject_logweight = -10 and planar_z_noise = 0.3, in
+`ssrloc eval --kind kitti --scenes 3`, docs/kitti/results.csv, scene 0) and each test states the control it
+must beat, so a filter that ignores the map cannot pass:
 
     scene            method      dims  bits  APE seeds 0 / 1 [m]   mean     bound   control it must beat
     replica seed 0   full        512   32    0.1077 / 0.1060       0.1069   0.133   <= 0.5 x odometry-only (1.118 m)
     replica seed 0   pca-image   16    8     0.1090 / 0.1088       0.1089   0.136   <= 0.5 x odometry-only
     replica seed 0   ssr         16    8     0.1085 / 0.2994       0.2039   0.255   <= 0.5 x odometry-only
-    kitti seed 0     full        512   32    (mean of seeds 0, 1)  0.8777   1.09    <= 0.5 x odometry-only (30.52 m)
-    kitti seed 0     pca-image   16    8     (mean of seeds 0, 1)  0.9906   1.23    <= 0.5 x odometry-only
-    kitti seed 0     ssr         16    8     (mean of seeds 0, 1)  0.8958   1.11    <= 0.5 x odometry-only
+    kitti seed 0     full        512   32    (mean of seeds 0, 1)  0.7275   0.90    <= 0.5 x odometry-only (30.52 m)
+    kitti seed 0     pca-image   16    8     (mean of seeds 0, 1)  0.8721   1.09    <= 0.5 x odometry-only
+    kitti seed 0     ssr         16    8     (mean of seeds 0, 1)  0.7438   0.92    <= 0.5 x odometry-only
 
 The SSR rows store their captions as UTF-8 here: LLMZip is lossless (tests/test_llmzip.py), so the decoded
 captions, their embeddings and the APE are the same as with the LLMZip container, minus minutes of LM work.
@@ -31,7 +31,7 @@ from ssrloc.experiments.controls import shuffled
 from ssrloc.experiments.localize import decode_map, run_localization
 
 BOUNDS = {("replica", "full", None): 0.133, ("replica", "pca-image", 16): 0.136, ("replica", "ssr", 16): 0.255,
-          ("kitti", "full", None): 1.09, ("kitti", "pca-image", 16): 1.23, ("kitti", "ssr", 16): 1.11}
+          ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 1.09, ("kitti", "ssr", 16): 0.92}
 
 
 def _ape(perceived, decoded, seeds=(0, 1), observe=True):
