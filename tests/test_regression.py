@@ -17,7 +17,8 @@ The SSR rows store their captions as UTF-8 here: LLMZip is lossless (tests/test_
 captions, their embeddings and the APE are the same as with the LLMZip container, minus minutes of LM work.
 
 Broken variants, checked once when the bounds were set and kept as a test: observation updates switched off
-(odometry-only: 1.118 m / 30.52 m) and the map's descriptors shuffled among its objects (4.99 m / 143.8 m)
+(odometry-only: 1.118 m / 30.52 m) and the map's descriptors shuffled among its objects (4.99 m / 143.8 m,
+the KITTI figure from before planar_z_noise; the test re-checks both on every run)
 both exceed every bound of their kind.
 """
 
