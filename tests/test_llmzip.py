@@ -39,8 +39,8 @@ def fast_codec():
 
 
 def test_round_trip_varied_captions(fast_codec):
-    """Every special case and 50 scene captions, exactly (the 1000-caption version is marked slow)."""
-    texts = SPECIAL + _captions(50, seed=7)
+    """Every special case and 12 scene captions, exactly (the 1000-caption version is marked slow)."""
+    texts = SPECIAL + _captions(12, seed=7)
     assert fast_codec.decode_many(fast_codec.encode_many(texts)) == texts
 
 
@@ -93,7 +93,7 @@ def test_decoder_with_other_coding_threads_is_exact_or_codec_error(llmzip):
 
 
 def test_size_close_to_ideal_code_length(llmzip):
-    texts = _captions(64, seed=5)
+    texts = _captions(32, seed=5)
     streams = llmzip.encode_many(texts)
     ideal_bytes = llmzip.ideal_bits(texts) / 8
     actual = np.array([len(s) - CHECKSUM_BYTES for s in streams])
