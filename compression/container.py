@@ -50,6 +50,7 @@ SHARED_VERSION = 3  # references a shared codec
 SHARED_ID_BYTES = 16  # of the codec's weights hash
 TEXT_ID_BYTES = 8  # of the LLMZip identity
 _TEXT_TAGS = {None: 0, "llmzip": 1, "raw-utf8": 2, "zlib": 3, "brotli": 4, "zstd": 5}
+_TEXT_NAMES = {v: k for k, v in _TEXT_TAGS.items()}
 _REC = struct.Struct("<I3i3HH")  # id, centroid mm, extent cm, vector length
 RECORD_OVERHEAD = 4 + _REC.size + 2 + 4  # record length, fixed fields, caption length, CRC32
 MAX_HEADER_BYTES = 1 << 20
@@ -105,13 +106,11 @@ class Container:
         if m.uses_caption != (h["text_codec"] is not None):
             raise ContainerError(f"{name}: the shared {m.name} codec {'stores' if m.uses_caption else 'has no'} "
                                  f"captions, the container {'has none' if m.uses_caption else 'has a text codec'}")
-        if not (h["stored_dims"] in c.dims or (m.nested and 1 <= h["stored_dims"] <= max(c.dims))):
-            raise ContainerError(f"{name}: stored_dims {h['stored_dims']} is not one of the codec's sizes {list(c.dims)}")
         sh = shared.header
         full = dict(h, method=c.name, dims=list(c.dims), bits=c.bits, feature_dim=c.feature_dim,
                     text_weight=c.text_weight, weights_hash=shared.identity, text_model=sh["text_model"],
                     feature_backend=sh["feature_backend"])
-        validate_header(full, name)
+        validate_header(full, name)  # the stored size against the codec's sizes among the rest
         want = vector_bytes(h["stored_dims"], c.bits)
         for i, rec in enumerate(self.records):
             if len(rec.vector) != want:
@@ -394,10 +393,9 @@ def _read_shared_prelude(r: _Reader, name: str) -> dict:
     ident = r.take(SHARED_ID_BYTES, "codec identity").hex()
     sd = struct.unpack("<H", r.take(2, "stored dims"))[0]
     tag = r.take(1, "text codec")[0]
-    names = {v: k for k, v in _TEXT_TAGS.items()}
-    if tag not in names:
+    if tag not in _TEXT_NAMES:
         raise ContainerError(f"{name}: text codec tag {tag} is unknown (corrupt)")
-    text = r.take(TEXT_ID_BYTES, "text codec identity").hex() if names[tag] == "llmzip" else names[tag]
+    text = r.take(TEXT_ID_BYTES, "text codec identity").hex() if _TEXT_NAMES[tag] == "llmzip" else _TEXT_NAMES[tag]
     cb = r.take(r.take(1, "caption backend length")[0], "caption backend")
     if sd < 1:
         raise ContainerError(f"{name}: stored_dims 0 (corrupt)")

@@ -17,6 +17,24 @@ from ssrloc.mapping import ObjectMap
 from helpers import synthetic_map as _map
 
 
+def accepted_corruptions(data: bytes, read, rng, n: int = 1000) -> int:
+    """How many of n random corruptions of `data` (one flipped bit, or a truncation, half each) `read`
+    accepts instead of raising ContainerError."""
+    accepted = 0
+    for _ in range(n):
+        b = bytearray(data)
+        if rng.random() < 0.5:
+            b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
+        else:
+            b = b[:int(rng.integers(len(b)))]
+        try:
+            read(bytes(b))
+            accepted += 1
+        except ContainerError:
+            pass
+    return accepted
+
+
 @pytest.fixture(scope="module")
 def shared(tmp_path_factory):
     d = tmp_path_factory.mktemp("codecs")
@@ -58,21 +76,7 @@ def test_other_codec_and_corrupt_codec_files_are_refused(shared):
     other = train_codec(maps=[d / "map100"], method="pca-image", dims=[4, 8, 16], bits=8, out=d / "other.ssrc")
     with pytest.raises(ContainerError, match="needs shared codec"):
         from_bytes(data).with_codec(read_codec(other.out))
-    raw = (d / "c.ssrc").read_bytes()
-    rng = np.random.default_rng(3)
-    accepted = 0
-    for _ in range(1000):
-        b = bytearray(raw)
-        if rng.random() < 0.5:
-            b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
-        else:
-            b = b[:int(rng.integers(len(b)))]
-        try:
-            codec_from_bytes(bytes(b))
-            accepted += 1
-        except ContainerError:
-            pass
-    assert accepted == 0
+    assert accepted_corruptions((d / "c.ssrc").read_bytes(), codec_from_bytes, np.random.default_rng(3)) == 0
 
 
 def test_codec_for_other_features_and_eval_on_training_seeds_are_refused(shared, tmp_path):
@@ -108,17 +112,5 @@ def test_shared_container_layout_round_trips_every_text_codec_and_refuses_1000_c
     with pytest.raises(ContainerError, match="method"):  # without its codec it cannot say what it holds
         from_bytes(data).method
     data, _ = compress_map(object_map=omap, codec=codec)
-    rng = np.random.default_rng(5)
-    accepted = 0
-    for _ in range(1000):
-        b = bytearray(data)
-        if rng.random() < 0.5:
-            b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
-        else:
-            b = b[:int(rng.integers(len(b)))]
-        try:
-            decode_container(from_bytes(bytes(b)).with_codec(codec), 8)
-            accepted += 1
-        except ContainerError:
-            pass
-    assert accepted == 0
+    assert accepted_corruptions(data, lambda b: decode_container(from_bytes(b).with_codec(codec), 8),
+                                np.random.default_rng(5)) == 0
