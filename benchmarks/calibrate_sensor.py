@@ -48,8 +48,7 @@ class Views:
 def collect(root: Path, traversal: str, stride: int) -> Views:
     ds = load_dataset(root)
     seq = ds.traversals[traversal]
-    seg = make_segmenter("sim", ds.scene_json, traversal)
-    objs = {o["id"]: o for o in ds.scene_json["objects"]}
+    seg = make_segmenter("sim", ds.truth, traversal)
     cfg = PerceptionConfig()
     frames, dets = [], []
     for i in range(0, len(seq), stride):
@@ -60,7 +59,8 @@ def collect(root: Path, traversal: str, stride: int) -> Views:
             frames.append(f)
             dets.append(d)
     gt = np.array([d.gt_id for d in dets])
-    return Views(frames, dets, gt, np.array([objs[g].get("group", 0) or -g for g in gt]), [objs[g]["class"] for g in gt])
+    return Views(frames, dets, gt, np.array([ds.truth.object(g).group or -g for g in gt]),
+                 [ds.truth.object(g).cls for g in gt])
 
 
 def extract(backend, v: Views, rng) -> np.ndarray:
@@ -184,7 +184,7 @@ def main() -> None:
                 cfg = replace(base, **dict(zip(grid, values)))
                 total = 0.0
                 for seed, (root, mv, qv, ref) in cache.items():
-                    sj = load_dataset(root).scene_json
+                    sj = load_dataset(root).truth
                     sim = SimFeatures(sj, cfg)
                     total += loss(stats(mv, extract(sim, mv, np.random.default_rng(0)), qv,
                                         extract(sim, qv, np.random.default_rng(1))), ref)
@@ -195,7 +195,7 @@ def main() -> None:
             return
         results = {}
         for seed, (root, mv, qv, ref) in cache.items():
-            sim = SimFeatures(load_dataset(root).scene_json)
+            sim = SimFeatures(load_dataset(root).truth)
             results[seed] = {"sim": stats(mv, extract(sim, mv, np.random.default_rng(0)), qv,
                                           extract(sim, qv, np.random.default_rng(1))), "efficientnet-lite0": ref}
             print(f"seed {seed}: sim " + ", ".join(f"{k} {results[seed]['sim'][k]:.3f}" for k in KEYS))

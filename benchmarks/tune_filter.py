@@ -4,7 +4,7 @@ For each value of `--param` (a field of MCLConfig: tau_spread, alpha_fast, max_i
 (uncompressed) map and, with `--controls`, geometry-only, in each mode, 2 filter seeds per scene; prints
 APE, success rate, the share of diverged runs (APE > 10 × the success threshold), the converged runs
 (mcl.metrics.convergence_frame) and ms/update. The chosen
-values live in the kind's FilterProfile (ssrloc/core/profile.py).
+values live in the kind's profile (ssrloc/experiments/profile.py).
 
     python benchmarks/tune_filter.py --kind kitti --param alpha_fast --values 0.3,0.1 \
         --seeds 100,101,102,103 --modes tracking,global,kidnapped
@@ -19,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import from_bytes
+from ssrloc.compression import REFERENCE, from_bytes
 from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.controls import geometry_only
-from ssrloc.experiments.localize import decode_map, open_query, perceive_query
+from ssrloc.experiments.localize import decode_map, filter_map, open_query, perceive_query, query_frames
 from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
-from ssrloc.experiments.settings import mcl_config
+from ssrloc.experiments.profile import with_particles
 from ssrloc.mapping import ObjectMap
 from ssrloc.mcl import MCLConfig, localize
 
@@ -54,7 +54,7 @@ def main() -> None:
             root = root / "dataset"
             ds, seq, prof = open_query(root, None)
             per = perceive_query(ds, seq, prof)
-            data, _ = compress_map(object_map=omap, method="full", dims=[1], bits=32)
+            data, _ = compress_map(object_map=omap, method=REFERENCE)
             scenes.append((per, decode_map(from_bytes(data))))
             print(f"scene {args.kind} {seed}: {len(omap)} objects", flush=True)
         for value in (float(v) for v in args.values.split(",")):
@@ -63,11 +63,12 @@ def main() -> None:
                     ape, succ, ms, div, conv = [], [], [], [], []
                     for per, full in scenes:
                         m = full if name == "full" else geometry_only(full)
-                        cfg = replace(mcl_config(per.profile, args.particles), **{args.param: value})
+                        cfg = replace(with_particles(per.profile, args.particles), **{args.param: value})
                         thr = per.profile.eval.success_threshold_m
+                        frames, fmap = query_frames(m, per.observations), filter_map(m)
                         for s in range(args.filter_seeds):
-                            r = localize(per.sequence, per.observations, m, m.query, cfg, np.random.default_rng(s),
-                                         mode=mode, success_threshold_m=thr)
+                            r = localize(per.sequence, frames, fmap, cfg, np.random.default_rng(s), mode=mode,
+                                         success_threshold_m=thr)
                             ape.append(r.metrics.ape_rmse_m); succ.append(r.metrics.success_rate)
                             ms.append(r.ms_per_update); div.append(r.metrics.ape_rmse_m > 10 * thr)
                             conv.append(r.metrics.converged)

@@ -12,7 +12,7 @@ The optimiser state stays on its node.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -63,7 +63,8 @@ class Channel:
 
 
 def fit_ssr_federated(features: np.ndarray, text_emb: np.ndarray, dims, bits: int, channel: Channel,
-                      cfg: SSRConfig = SSRConfig(), local_epochs: int = 1, progress=None) -> tuple[MapCodec, dict]:
+                      cfg: SSRConfig = SSRConfig(), local_epochs: int = 1, seed: int = 0,
+                      progress=None) -> tuple[MapCodec, dict]:
     """This node's part of SSR-FL. features (N, D) and text_emb (N, T) are the node's own objects.
     cfg.epochs epochs in all, averaged every `local_epochs`. -> (the same MapCodec on every node,
     {"objects": total objects, "rounds": rounds, "loss": per-round mean loss over the nodes})."""
@@ -72,9 +73,8 @@ def fit_ssr_federated(features: np.ndarray, text_emb: np.ndarray, dims, bits: in
 
     if local_epochs < 1:
         raise ValueError(f"local_epochs must be >= 1, got {local_epochs}")
-    m, features, dims, bits = check_fit_args("ssr", features, text_emb, dims, bits)
-    cfg = replace(cfg, dims=dims)
-    trainer = SSRTrainer(features, text_emb, cfg, data_seed=cfg.seed + 7919 * channel.rank)  # rank 0 draws as centralized training does
+    m, features, dims, bits = check_fit_args(SSR.name, features, text_emb, dims, bits)
+    trainer = SSRTrainer(features, text_emb, dims, cfg, seed, data_seed=seed + 7919 * channel.rank)  # rank 0 draws as centralized training does
     params = list(trainer.model.parameters())
     with torch.no_grad():  # every node starts from rank 0's G
         vector_to_parameters(channel.broadcast("G initial weights", parameters_to_vector(params).detach().clone()), params)
@@ -95,9 +95,9 @@ def fit_ssr_federated(features: np.ndarray, text_emb: np.ndarray, dims, bits: in
             progress(r + 1, rounds)
     state = trainer.state()
     p = {f"g.{k}": v.numpy() for k, v in state.items()}
-    for c, (lo, hi) in vector_ranges(SSR(), p, features, text_emb, dims).items():
+    for c, (lo, hi) in vector_ranges(m, p, features, text_emb, dims).items():
         lo_t = channel.all_reduce(f"q.lo{c}", torch.from_numpy(lo.astype(np.float32)).clone(), op="min")
         hi_t = channel.all_reduce(f"q.hi{c}", torch.from_numpy(hi.astype(np.float32)).clone(), op="max")
-        set_ranges("ssr", p, {c: (lo_t.numpy(), hi_t.numpy())})
+        set_ranges(m, p, {c: (lo_t.numpy(), hi_t.numpy())})
     codec = MapCodec(m, dims, bits, features.shape[1], p, cfg.text_weight)
     return codec, {"objects": int(total), "rounds": rounds, "loss": history}

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -68,16 +68,99 @@ def _train_ae(x: np.ndarray, c: int, seed: int, epochs: int = 400) -> dict[str, 
 
 
 class Method:
-    """A compression method: how it is fitted and how a feature becomes its stored c-vector."""
+    """A compression method: how it is fitted and how a feature becomes its stored c-vector. The one owner of
+    every rule about the method (DESIGN §9, STYLE §15): which sizes it fits and how they group into fitted
+    codecs, its dims limit, its bit policy, the parameter tensors a container must carry, what it needs to fit
+    and the training settings it records. Code elsewhere asks the method; it never compares its name."""
 
     name: ClassVar[str]
     nested: ClassVar[bool] = False
     uses_caption: ClassVar[bool] = False
     needs_text: ClassVar[bool] = False
     image: ClassVar[bool] = False
+    reference: ClassVar[bool] = False  # the uncompressed map every result is compared with
+    federated: ClassVar[bool] = False  # can be trained by SSR-FL nodes (compression/federated.py)
+    fixed_bits: ClassVar[int | None] = None  # stores at this bit depth whatever is asked
+    default_qualities: ClassVar[tuple[int, ...]] = ()  # image methods: the quality levels a sweep uses
+    quality_help: ClassVar[str] = ""
+
+    @property
+    def shareable(self) -> bool:
+        """Has trained parameters a fleet can share as a `.ssrc` codec."""
+        return not self.image and not self.reference
+
+    # ---------------------------------------------------------------- sizes
+    def max_dims(self, feature_dim: int, text_dim: int | None = None) -> int | None:
+        """The largest size it can store (None: sizes are quality levels, not dims)."""
+        return None if self.image else feature_dim
+
+    def fit_sizes(self, dims, feature_dim: int, text_dim: int | None = None) -> tuple[int, ...]:
+        """The sizes one fit covers, checked: sorted, positive, within `max_dims`. UsageError names `dims`."""
+        dims = tuple(sorted({int(c) for c in dims}))
+        if not dims or dims[0] < 1:
+            raise UsageError(f"need positive sizes, got {list(dims)}", param="dims")
+        limit = self.max_dims(feature_dim, text_dim)
+        if limit is not None and dims[-1] > limit:
+            raise UsageError(f"{dims[-1]} is more than {self.name}'s limit of {limit} (the "
+                             f"{'text embedding' if self.needs_text and not self.uses_caption else 'feature'} "
+                             "dimension)", param="dims")
+        return dims
+
+    def size_groups(self, sizes: tuple[int, ...]) -> list[tuple[int, ...]]:
+        """Sizes that share one fitted codec: all of them for a nested method, one each otherwise."""
+        return [tuple(sizes)] if self.nested else [(c,) for c in sizes]
+
+    def sweep(self, dims, feature_dim: int, text_dim: int | None = None,
+              qualities: dict[str, list[int]] | None = None) -> list[tuple[int, ...]]:
+        """The groups of sizes a sweep over `dims` fits (sizes past the limit dropped; image methods sweep
+        their quality levels, `qualities[name]` or the defaults)."""
+        if self.image:
+            return self.size_groups(tuple((qualities or {}).get(self.name) or self.default_qualities))
+        limit = self.max_dims(feature_dim, text_dim)
+        sizes = tuple(sorted({int(c) for c in dims if limit is None or int(c) <= limit}))
+        return self.size_groups(sizes) if sizes else []
+
+    def bits_for(self, bits: int) -> int:
+        return self.fixed_bits or bits
+
+    def range_keys(self, dims: tuple[int, ...]) -> tuple[int, ...]:
+        """Sizes whose quantization range is stored: one range for a nested method (prefixes share it)."""
+        return (max(dims),) if self.nested else tuple(dims)
+
+    # ---------------------------------------------------------------- parameters
+    def param_shapes(self, dims: tuple[int, ...], feature_dim: int) -> dict[str, tuple[int, ...] | None]:
+        """The parameter tensors a fitted codec carries (shape, or None where only the name is known)."""
+        if self.image:
+            return {}
+        return {f"q.{b}{c}": (c,) for c in self.range_keys(dims) for b in ("lo", "hi")}
+
+    def check_params(self, params: dict[str, np.ndarray], dims: tuple[int, ...], feature_dim: int) -> str | None:
+        """What is wrong with a codec's parameters (names, shapes, finite values, ordered ranges), or None."""
+        for key, shape in self.param_shapes(dims, feature_dim).items():
+            if key not in params:
+                return f"lack {key!r} for {self.name}"
+            if shape is not None and tuple(params[key].shape) != shape:
+                return f"{key!r} has shape {tuple(params[key].shape)}, expected {shape}"
+        for key, v in params.items():
+            if v.dtype.kind != "f" or not np.all(np.isfinite(v)):
+                return f"{key!r} is not finite floating point"
+        for c in self.range_keys(dims) if not self.image else ():
+            lo, hi = params[f"q.lo{c}"], params[f"q.hi{c}"]
+            if not np.all(hi > lo) or np.abs(np.concatenate([lo, hi])).max(initial=0) > MAX_VECTOR_ABS:
+                return f"quantization range q.lo{c}/q.hi{c} is empty, inverted or beyond ±{MAX_VECTOR_ABS:g}"
+        return None
+
+    # ---------------------------------------------------------------- fitting
+    def text_weight(self, cfg: SSRConfig) -> float:
+        """Share of the match similarity that comes from the caption (caption methods)."""
+        return TEXT_WEIGHT
+
+    def hyperparameters(self, cfg: SSRConfig) -> dict:
+        """What a codec file records about how the method was trained."""
+        return {}
 
     def fit_params(self, features: np.ndarray, text_emb: np.ndarray | None, dims: tuple[int, ...], seed: int,
-                   ssr_cfg: SSRConfig | None, progress) -> dict[str, np.ndarray]:
+                   ssr_cfg: SSRConfig, progress) -> dict[str, np.ndarray]:
         return {}
 
     def project(self, params: dict, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> np.ndarray:
@@ -85,10 +168,37 @@ class Method:
         raise NotImplementedError
 
 
+MAX_VECTOR_ABS = 1e4  # projections of unit features stay far inside this; a range beyond it is forged or diverged
+
+
+def _check_mlp(params: dict[str, np.ndarray], prefix: str, d_in: int, need: int) -> str | None:
+    """A Linear-GELU-...-Linear stored as prefix{0,2,...}.weight/bias: layers present, shapes chained from d_in,
+    at least `need` outputs."""
+    layers = sorted(int(k[len(prefix):].split(".")[0]) for k in params if k.startswith(prefix) and k.endswith(".weight"))
+    if not layers or layers != list(range(0, 2 * len(layers), 2)):
+        return f"lack the {prefix}* network layers"
+    for i in layers:
+        w, b = params[f"{prefix}{i}.weight"], params.get(f"{prefix}{i}.bias")
+        if w.ndim != 2 or w.shape[1] != d_in or b is None or b.shape != (w.shape[0],):
+            return f"{prefix}{i}.weight/bias has the wrong shape"
+        d_in = w.shape[0]
+    if d_in < need:
+        return f"{prefix}* outputs {d_in} dims, {need} are needed"
+    return None
+
+
 class Full(Method):
-    """The float32 reference: every dimension of the feature, unquantized."""
+    """The float32 reference: every dimension of the feature, unquantized, whatever size is asked."""
 
     name = "full"
+    reference = True
+    fixed_bits = 32
+
+    def fit_sizes(self, dims, feature_dim, text_dim=None):
+        return (int(feature_dim),)
+
+    def sweep(self, dims, feature_dim, text_dim=None, qualities=None):
+        return [(int(feature_dim),)]
 
     def project(self, params, features, text_emb, c):
         return features[:, :c]
@@ -98,11 +208,19 @@ class SSR(Method):
     """Similarity Space Replication: a Matryoshka MLP trained to replicate the feature similarities (§3.3)."""
 
     name = "ssr"
-    nested = uses_caption = needs_text = True
+    nested = uses_caption = needs_text = federated = True
+
+    def text_weight(self, cfg):
+        return cfg.text_weight
+
+    def hyperparameters(self, cfg):
+        return cfg.hyperparameters()
+
+    def check_params(self, params, dims, feature_dim):
+        return super().check_params(params, dims, feature_dim) or _check_mlp(params, "g.", feature_dim, max(dims))
 
     def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
-        cfg = replace(ssr_cfg or SSRConfig(), dims=dims, seed=seed)
-        state, _ = train_ssr(features, text_emb, cfg, progress)
+        state, _ = train_ssr(features, text_emb, dims, ssr_cfg, seed, progress)
         return {f"g.{k}": v.numpy() for k, v in state.items()}
 
     def project(self, params, features, text_emb, c):
@@ -112,6 +230,10 @@ class SSR(Method):
 class PCAImage(Method):
     name = "pca-image"
     nested = True
+
+    def param_shapes(self, dims, feature_dim):
+        return {**super().param_shapes(dims, feature_dim), "pca.mean": (feature_dim,),
+                "pca.components": (max(dims), feature_dim)}
 
     def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
         mean, comps = _pca(features, max(dims))
@@ -129,10 +251,25 @@ class PCAImageLLMZip(PCAImage):
 
 
 class PCAText(Method):
-    """PCA of the caption's text embedding alone (no image part)."""
+    """PCA of the caption's text embedding alone (no image part): its sizes are limited by the text embedding."""
 
     name = "pca-text"
     nested = needs_text = True
+
+    def max_dims(self, feature_dim, text_dim=None):
+        return text_dim
+
+    def param_shapes(self, dims, feature_dim):
+        return {**super().param_shapes(dims, feature_dim), "pca.mean": None, "pca.components": None}
+
+    def check_params(self, params, dims, feature_dim):
+        bad = super().check_params(params, dims, feature_dim)
+        if bad:
+            return bad
+        mean, comps = params["pca.mean"], params["pca.components"]
+        if mean.ndim != 1 or comps.shape != (max(dims), len(mean)):
+            return f"'pca.components' has shape {comps.shape}, expected ({max(dims)}, {len(mean)})"
+        return None
 
     def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
         mean, comps = _pca(np.asarray(text_emb, np.float32), max(dims))
@@ -140,7 +277,7 @@ class PCAText(Method):
 
     def project(self, params, features, text_emb, c):
         if text_emb is None:
-            raise UsageError("pca-text needs caption embeddings")
+            raise UsageError("pca-text needs caption embeddings", param="text_emb")
         return ((text_emb - params["pca.mean"]) @ params["pca.components"][:c].T).astype(np.float32)
 
 
@@ -148,6 +285,12 @@ class AEImage(Method):
     """A denoising autoencoder per size, as in the paper (not nested)."""
 
     name = "ae-image"
+
+    def check_params(self, params, dims, feature_dim):
+        bad = super().check_params(params, dims, feature_dim)
+        for c in dims:
+            bad = bad or _check_mlp(params, f"ae{c}.", feature_dim, c)
+        return bad
 
     def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
         params: dict[str, np.ndarray] = {}
@@ -162,10 +305,17 @@ class AEImage(Method):
 
 
 class ImageCrop(Method):
-    """Stores each object's best crop as an image; the decoder re-extracts features from the pixels."""
+    """Stores each object's best crop as an image; the decoder re-extracts features from the pixels. Sizes are
+    quality levels, one per container."""
 
     image = True
-    quality_help: ClassVar[str] = ""
+    nested = False
+
+    def fit_sizes(self, dims, feature_dim, text_dim=None):
+        dims = tuple(sorted({int(c) for c in dims}))
+        if not dims or dims[0] < 1:
+            raise UsageError(f"need positive quality levels, got {list(dims)}", param="quality")
+        return dims
 
     def encode_image(self, crop: np.ndarray, quality: int) -> bytes:
         raise NotImplementedError
@@ -177,6 +327,7 @@ class ImageCrop(Method):
 class JPEG(ImageCrop):
     name = "jpeg"
     quality_help = "JPEG quality 1..100"
+    default_qualities = (5, 15, 40, 80)
 
     def encode_image(self, crop, quality):
         import imagecodecs
@@ -192,6 +343,7 @@ class JPEG(ImageCrop):
 class JPEG2000(ImageCrop):
     name = "jp2"
     quality_help = "JPEG 2000 target PSNR in dB"
+    default_qualities = (22, 26, 30, 36)
 
     def encode_image(self, crop, quality):
         import imagecodecs
@@ -210,11 +362,20 @@ VECTOR_METHODS = tuple(n for n, m in METHODS.items() if not m.image)
 IMAGE_METHODS = tuple(n for n, m in METHODS.items() if m.image)
 
 
-def get_method(name: str, what: str = "--method") -> Method:
+REFERENCE = Full.name  # the uncompressed map: the row every compressed method is compared with
+
+
+def get_method(name: str, param: str = "method") -> Method:
     try:
         return METHODS[name]
-    except KeyError:
-        raise UsageError(f"{what}: unknown method {name!r}; choose one of {', '.join(METHODS)}") from None
+    except (KeyError, TypeError):
+        raise UsageError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}", param=param) from None
+
+
+def is_reference(name: str) -> bool:
+    """Whether a result row's method is the uncompressed reference map."""
+    m = METHODS.get(name)
+    return m is not None and m.reference
 
 
 def combine_image_text(img: np.ndarray, text_emb: np.ndarray, text_weight: float) -> np.ndarray:
@@ -246,20 +407,21 @@ class MapCodec:
             h.update(k.encode()); h.update(np.ascontiguousarray(self.params[k]).tobytes())
         return h.hexdigest()
 
-    def check_size(self, c: int, what: str = "--dims") -> None:
+    def check_size(self, c: int) -> None:
         if self.method.image:
             if c not in self.dims:
-                raise UsageError(f"--quality: {self.name} was fitted for qualities {list(self.dims)}, not {c}")
+                raise UsageError(f"{self.name} was fitted for qualities {list(self.dims)}, not {c}", param="quality")
         elif c not in self.dims and not (self.method.nested and 1 <= c <= max(self.dims)):
-            raise UsageError(f"{what}: {self.name} was fitted for dims {list(self.dims)}, not {c}")
+            raise UsageError(f"{self.name} was fitted for dims {list(self.dims)}, not {c}", param="dims")
 
     def project(self, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> np.ndarray:
         """The unquantized c-dim vector part of each object: (N, c) float32."""
         if self.method.image:
-            raise UsageError(f"{self.name} stores images, not vectors")
+            raise UsageError(f"{self.name} stores images, not vectors", param="method")
         self.check_size(c)
         if features.ndim != 2 or features.shape[1] != self.feature_dim:
-            raise UsageError(f"features have shape {features.shape}, the {self.name} codec expects (N, {self.feature_dim})")
+            raise UsageError(f"have shape {features.shape}, the {self.name} codec expects (N, {self.feature_dim})",
+                             param="features")
         return self.method.project(self.params, unit_rows(features), text_emb, c)
 
     def _range(self, c: int) -> tuple[np.ndarray, np.ndarray]:
@@ -308,25 +470,16 @@ class MapCodec:
 
 
 def check_fit_args(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int):
-    """Validate a fit request -> (method, unit features, sorted dims, bits)."""
+    """Validate a fit request -> (method, unit features, its fitted sizes, its bit depth)."""
     m = get_method(method)
     check_bits(bits)
-    dims = tuple(sorted({int(c) for c in dims}))
-    if not dims or dims[0] < 1:
-        raise UsageError(f"--dims: need positive sizes, got {list(dims)}")
     features = unit_rows(np.asarray(features, np.float32))
     if features.ndim != 2 or len(features) == 0:
-        raise UsageError(f"{method}: nothing to fit (features of shape {features.shape})")
-    d = features.shape[1]
-    if m.name == "full":  # the float32 reference: every dimension, no quantization
-        dims, bits = (d,), 32
-    elif not m.image and max(dims) > d and m.name != "pca-text":
-        raise UsageError(f"--dims: {max(dims)} is more than the feature dimension {d}")
+        raise UsageError(f"nothing to fit (features of shape {features.shape})", param="features")
     if m.needs_text and text_emb is None:
-        raise UsageError(f"{method} needs caption embeddings")
-    if m.name == "pca-text" and max(dims) > text_emb.shape[1]:
-        raise UsageError(f"--dims: {max(dims)} is more than the text embedding dimension {text_emb.shape[1]}")
-    return m, features, dims, bits
+        raise UsageError(f"{method} needs caption embeddings", param="text_emb")
+    text_dim = None if text_emb is None else int(np.shape(text_emb)[1])
+    return m, features, m.fit_sizes(dims, features.shape[1], text_dim), m.bits_for(bits)
 
 
 def vector_ranges(m: Method, params: dict, features: np.ndarray, text_emb: np.ndarray | None,
@@ -334,32 +487,32 @@ def vector_ranges(m: Method, params: dict, features: np.ndarray, text_emb: np.nd
     """Per stored size key: the (min, max) of the projected vectors of these objects (one key for a nested
     method). Federated training reduces these over the nodes before `set_ranges`."""
     out = {}
-    for c in ((max(dims),) if m.nested else dims):
+    for c in m.range_keys(dims):
         v = m.project(params, features, text_emb, c)
         out[c] = (v.min(0), v.max(0))
     return out
 
 
-def set_ranges(name: str, params: dict, ranges: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+def set_ranges(m: Method, params: dict, ranges: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
     """Quantization ranges q.lo{c}, q.hi{c} from the vectors' (min, max) with a 1 % margin."""
     for c, (lo, hi) in ranges.items():
         pad = 0.01 * np.maximum(hi - lo, 1e-6)
         params[f"q.lo{c}"], params[f"q.hi{c}"] = (lo - pad).astype(np.float32), (hi + pad).astype(np.float32)
         if not (np.all(np.isfinite(params[f"q.lo{c}"])) and np.all(np.isfinite(params[f"q.hi{c}"]))):
-            raise CodecError(f"{name}: non-finite vectors after fitting (diverged training?)")
+            raise CodecError(f"{m.name}: non-finite vectors after fitting (diverged training?)")
 
 
 def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int = 32,
-        ssr_cfg: SSRConfig | None = None, seed: int | None = None, progress=None) -> MapCodec:
+        ssr_cfg: SSRConfig | None = None, seed: int = 0, progress=None) -> MapCodec:
     """Fit `method` once on features (N, D) and caption embeddings (N, T) for all `dims` (image methods:
-    quality levels). `seed` overrides `ssr_cfg.seed` when given."""
+    quality levels); `seed` seeds every random draw of the fit, `ssr_cfg` how the learned methods train."""
     m, features, dims, bits = check_fit_args(method, features, text_emb, dims, bits)
     cfg = ssr_cfg or SSRConfig()
-    seed = cfg.seed if seed is None else int(seed)
+    seed = int(seed)
     t0 = time.perf_counter()
     params = m.fit_params(features, text_emb, dims, seed, cfg, progress)
-    codec = MapCodec(m, dims, bits, features.shape[1], params, cfg.text_weight if m.name == "ssr" else TEXT_WEIGHT)
+    codec = MapCodec(m, dims, bits, features.shape[1], params, m.text_weight(cfg))
     if not m.image:  # quantization ranges from the map's own vectors; one range for a nested method
-        set_ranges(method, params, vector_ranges(m, params, features, text_emb, dims))
+        set_ranges(m, params, vector_ranges(m, params, features, text_emb, dims))
     codec.train_s = time.perf_counter() - t0
     return codec

@@ -12,7 +12,7 @@ BITS = (32, 16, 8, 6, 4)
 
 def check_bits(bits: int) -> int:
     if bits not in BITS:
-        raise UsageError(f"--bits: {bits} not supported; choose one of {', '.join(map(str, BITS))}")
+        raise UsageError(f"{bits} not supported; choose one of {', '.join(map(str, BITS))}", param="bits")
     return bits
 
 

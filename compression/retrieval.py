@@ -7,9 +7,10 @@ import numpy as np
 
 def retrieval_metrics(query: np.ndarray, query_gt: np.ndarray, mapm: np.ndarray, map_gt: np.ndarray,
                       k: int = 5) -> dict[str, float]:
-    """query (K, M), mapm (N, M) unit match vectors; *_gt ground-truth ids -> recall@1, recall@k, mAP@k.
-    Queries whose object is not in the map are skipped."""
-    keep = np.isin(query_gt, map_gt)
+    """query (K, M), mapm (N, M) unit match vectors; *_gt ground-truth ids (-1: no ground-truth object: a false
+    detection, a spurious map object) -> recall@1, recall@k, mAP@k. Queries whose object is not in the map are
+    skipped, false detections among them (a false detection matched to a spurious map object is no hit)."""
+    keep = np.isin(query_gt, map_gt) & (np.asarray(query_gt) >= 0)
     if not keep.any() or len(mapm) == 0:
         return {"recall_at_1": float("nan"), f"recall_at_{k}": float("nan"), f"map_at_{k}": float("nan"), "queries": 0}
     q, qg = query[keep], query_gt[keep]

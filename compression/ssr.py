@@ -21,10 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ssrloc.core.config import Rule, check_fields
+
 
 @dataclass(frozen=True)
 class SSRConfig:
-    dims: tuple[int, ...] = (4, 8, 16, 32, 64, 128)
+    """How G is trained (the sizes it serves and the seed are the fit's arguments, not settings)."""
+
     hidden: int = 512
     text_weight: float = 0.5  # w_t: share of the student (and match) similarity that comes from the caption
     tau_teacher: float = 0.05
@@ -35,17 +38,13 @@ class SSRConfig:
     weight_decay: float = 1e-4
     noise: float = 0.3  # augmentation: noise norm relative to the feature norm
     kl: str = "forward"  # "forward" KL(teacher ‖ student) or "reverse" KL(student ‖ teacher), the paper's
-    seed: int = 0
 
     def __post_init__(self):
-        if self.kl not in ("forward", "reverse"):
-            raise ValueError(f"kl must be 'forward' or 'reverse', got {self.kl!r}")
-        if not (self.tau_teacher > 0 and self.tau_student > 0):
-            raise ValueError(f"temperatures must be positive, got {self.tau_teacher}, {self.tau_student}")
-        if not 0.0 <= self.text_weight <= 1.0:
-            raise ValueError(f"text weight must be in [0, 1], got {self.text_weight}")
-        if self.epochs < 1 or self.batch < 2:
-            raise ValueError(f"need epochs >= 1 and batch >= 2, got {self.epochs}, {self.batch}")
+        check_fields(self, {"hidden": Rule(int, 0, 65536), "text_weight": Rule(float, 0.0, 1.0),
+                            "tau_teacher": Rule(float, 1e-6, 1e6), "tau_student": Rule(float, 1e-6, 1e6),
+                            "epochs": Rule(int, 1, 100_000), "batch": Rule(int, 2, 1 << 20), "lr": Rule(float, 0.0, 10.0),
+                            "weight_decay": Rule(float, 0.0, 10.0), "noise": Rule(float, 0.0, 100.0),
+                            "kl": Rule(str, choices=("forward", "reverse"))})
 
     def hyperparameters(self) -> dict:
         """What a codec file records about how G was trained."""
@@ -119,17 +118,18 @@ def mlp_forward(params: dict[str, np.ndarray], prefix: str, x: np.ndarray) -> np
 class SSRTrainer:
     """G, its optimiser and the data of one node: `epoch()` runs one pass over the node's objects. Used by
     `train_ssr` (one node holds everything) and by federated training (`federated.py`: each node runs local
-    epochs, then the nodes average G's weights). Deterministic for a given cfg.seed and `data_seed`."""
+    epochs, then the nodes average G's weights). Deterministic for a given `seed` and `data_seed`."""
 
-    def __init__(self, features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig, data_seed: int | None = None):
+    def __init__(self, features: np.ndarray, text_emb: np.ndarray, dims: tuple[int, ...], cfg: SSRConfig, seed: int,
+                 data_seed: int | None = None):
         import torch
 
-        self.cfg = cfg
-        self.g = torch.Generator().manual_seed(cfg.seed if data_seed is None else data_seed)
+        self.cfg, self.dims = cfg, tuple(dims)
+        self.g = torch.Generator().manual_seed(seed if data_seed is None else data_seed)
         self.n, d = features.shape
         with torch.random.fork_rng():  # nn.Linear init draws from the default generator: seed it without leaking
-            torch.manual_seed(cfg.seed)
-            self.model = build_mlp(d, cfg.hidden, max(cfg.dims))
+            torch.manual_seed(seed)
+            self.model = build_mlp(d, cfg.hidden, max(self.dims))
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.z = torch.from_numpy(np.ascontiguousarray(features, np.float32))
         self.t = torch.from_numpy(np.ascontiguousarray(text_emb, np.float32))
@@ -150,7 +150,7 @@ class SSRTrainer:
                 continue
             zb = self.z[idx]
             noisy = zb + cfg.noise * zb.norm(dim=-1, keepdim=True) * torch.randn(zb.shape, generator=self.g) / np.sqrt(self.d)
-            loss = ssr_loss(zb, self.model(noisy), self.t[idx], cfg.dims, cfg)
+            loss = ssr_loss(zb, self.model(noisy), self.t[idx], self.dims, cfg)
             self.opt.zero_grad()
             loss.backward()
             self.opt.step()
@@ -162,10 +162,11 @@ class SSRTrainer:
         return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
 
 
-def train_ssr(features: np.ndarray, text_emb: np.ndarray, cfg: SSRConfig = SSRConfig(), progress=None):
-    """Fit G on one node's objects: features (N, D) float32, text_emb (N, T) -> (state_dict, loss history).
-    Deterministic for a given cfg.seed (torch.Generator), single code path on CPU."""
-    trainer = SSRTrainer(features, text_emb, cfg)
+def train_ssr(features: np.ndarray, text_emb: np.ndarray, dims: tuple[int, ...], cfg: SSRConfig = SSRConfig(),
+              seed: int = 0, progress=None):
+    """Fit G for the nested sizes `dims` on one node's objects: features (N, D) float32, text_emb (N, T) ->
+    (state_dict, loss history). Deterministic for a given seed (torch.Generator), single code path on CPU."""
+    trainer = SSRTrainer(features, text_emb, dims, cfg, seed)
     history = []
     for epoch in range(cfg.epochs):
         history.append(trainer.epoch())

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ssrloc.core.errors import BackendError, UsageError
-from ssrloc.core.types import Frame, SceneKind
+from ssrloc.core.truth import SceneTruth
+from ssrloc.core.types import Frame
 from ssrloc.core.vocabulary import COLOURS, CONFUSABLE
 
 from .features import crop, torch_device
@@ -72,31 +73,30 @@ class SimCaptioner:
 
     name = "sim"
 
-    def __init__(self, scene_json: dict | None, cfg: SimCaptionConfig = SimCaptionConfig()):
-        if scene_json is None:
-            raise UsageError("--captions sim needs a simulated dataset (a scene.json of ground-truth objects)")
+    def __init__(self, truth: SceneTruth | None, cfg: SimCaptionConfig = SimCaptionConfig()):
+        if truth is None:
+            raise UsageError("sim needs a simulated dataset (a scene.json of ground-truth objects)", param="captions")
         self.cfg = cfg
-        self._objs = {int(o["id"]): o for o in scene_json["objects"]}
-        self._place = "street" if SceneKind(scene_json["kind"]).outdoor else "room"
+        self._objs = {o.id: o for o in truth.objects}
+        self._place = truth.place
         self._colours = sorted(COLOURS)
-        self._classes = sorted({o["class"] for o in scene_json["objects"]}) or ["object"]
+        self._classes = sorted({o.cls for o in truth.objects}) or ["object"]
 
     def caption_view(self, view: View, rng: np.random.Generator) -> str:
         c = self.cfg
         if view.gt_id is None:  # a false positive: a vague description of some background
-            o = {"class": self._classes[int(rng.integers(len(self._classes)))],
-                 "colour": self._colours[int(rng.integers(len(self._colours)))], "material": "plastic"}
+            cls = self._classes[int(rng.integers(len(self._classes)))]
+            colour, material = self._colours[int(rng.integers(len(self._colours)))], "plastic"
         else:
             o = self._objs[view.gt_id]
+            cls, colour, material = o.cls, o.colour, o.material
         small = view.area < 600
-        cls = o["class"]
         if CONFUSABLE.get(cls) and rng.random() < c.confuse_class + (c.small_confuse if small else 0.0):
             cls = CONFUSABLE[cls][int(rng.integers(len(CONFUSABLE[cls])))]
         noun = SYNONYMS[cls][int(rng.integers(len(SYNONYMS[cls])))] if rng.random() < c.synonym else cls
-        colour = o["colour"]
         if rng.random() < c.wrong_colour + c.far_colour * min(1.0, view.distance_m / 6.0):
             colour = self._colours[int(rng.integers(len(self._colours)))]
-        mat = MATERIAL_ADJ[o["material"]]
+        mat = MATERIAL_ADJ[material]
         drop = rng.random() < c.missing_attribute + (c.cut_missing if view.cut else 0.0)
         form = int(rng.integers(3))
         if drop:
@@ -104,9 +104,9 @@ class SimCaptioner:
         elif form == 0:
             first = f"A {colour} {mat} {noun}."
         elif form == 1:
-            first = f"A {noun} made of {o['material']}, {colour} in colour."
+            first = f"A {noun} made of {material}, {colour} in colour."
         else:
-            first = f"This is a {colour} {noun} of {o['material']}."
+            first = f"This is a {colour} {noun} of {material}."
         tmpl = SECOND_LINES[int(rng.integers(len(SECOND_LINES)))]
         second = tmpl.format(where=WHERE[int(rng.integers(len(WHERE)))], place=self._place, noun=noun.split()[-1],
                              state=STATE[int(rng.integers(len(STATE)))])
@@ -119,7 +119,7 @@ class SimCaptioner:
         """A whole-image caption (place recognition): the first lines of the `top` largest visible objects'
         view captions, with the same view-dependent errors, and where the camera is."""
         if frame.instance_id is None:
-            raise UsageError("--captions sim needs ground-truth instance masks to caption an image")
+            raise UsageError("sim needs ground-truth instance masks to caption an image", param="captions")
         ids, area = np.unique(frame.instance_id[frame.instance_id > 0], return_counts=True)
         keep = [(int(a), int(i)) for i, a in zip(ids, area) if int(i) in self._objs]
         keep.sort(reverse=True)
@@ -131,7 +131,7 @@ class SimCaptioner:
             m = frame.instance_id == i
             rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
             cut = rows[0] == 0 or cols[0] == 0 or rows[-1] == h - 1 or cols[-1] == w - 1
-            d = float(np.linalg.norm(np.asarray(self._objs[i]["centroid"]) - frame.world_from_cam[:3, 3]))
+            d = float(np.linalg.norm(self._objs[i].centroid - frame.world_from_cam[:3, 3]))
             parts.append(self.caption_view(View(i, a, d, bool(cut)), rng).split("\n", 1)[0])
         return f"A view of a {self._place}: " + " ".join(parts)
 
@@ -139,8 +139,8 @@ class SimCaptioner:
         views = []
         for d in detections:
             if not d.spurious and (d.gt_id is None or d.gt_id not in self._objs):
-                raise UsageError("--captions sim needs ground-truth instance ids (--segmenter sim or gt)")
-            centroid = np.asarray(self._objs[d.gt_id]["centroid"]) if not d.spurious else frame.world_from_cam[:3, 3]
+                raise UsageError("sim needs ground-truth instance ids (`segmenter` sim or gt)", param="captions")
+            centroid = self._objs[d.gt_id].centroid if not d.spurious else frame.world_from_cam[:3, 3]
             r0, c0, r1, c1 = d.bbox
             h, w = d.mask.shape
             views.append(View(None if d.spurious else d.gt_id, d.area,
@@ -168,7 +168,7 @@ class HFCaptioner:
                 self.processor = AutoProcessor.from_pretrained(model_id, local_files_only=True)
                 self.model = AutoModelForImageTextToText.from_pretrained(model_id, local_files_only=True).eval().to(self.device)
         except (OSError, ValueError, ImportError) as e:
-            raise BackendError(f"--captions hf:{model_id}: cannot load offline ({type(e).__name__}: {str(e)[:200]})") from None
+            raise BackendError(f"hf:{model_id}: cannot load offline ({type(e).__name__}: {str(e)[:200]})", param="captions") from None
         self.torch, self.prompt, self.max_new_tokens, self.name = torch, prompt, max_new_tokens, f"hf:{model_id}"
         self._encoder_decoder = cfg.model_type == "vision-encoder-decoder"
 
@@ -202,12 +202,12 @@ class HFCaptioner:
 CAPTION_BACKENDS = ("sim", "hf:<id or path>")
 
 
-def make_caption_backend(name: str, scene_json: dict | None = None, prompt: str = DEFAULT_PROMPT, device: str = "cpu"):
+def make_caption_backend(name: str, truth: SceneTruth | None = None, prompt: str = DEFAULT_PROMPT, device: str = "cpu"):
     if name == "sim":
-        return SimCaptioner(scene_json)
+        return SimCaptioner(truth)
     if name.startswith("hf:") and len(name) > 3:
         return HFCaptioner(name[3:], prompt, device=device)
-    raise BackendError(f"--captions: unknown caption backend {name!r}; choose one of {', '.join(CAPTION_BACKENDS)}")
+    raise BackendError(f"unknown caption backend {name!r}; choose one of {', '.join(CAPTION_BACKENDS)}", param="captions")
 
 
 def unify_captions(captions: list[str]) -> str:

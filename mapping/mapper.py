@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ssrloc.core.config import Rule, check_fields
 from ssrloc.core.geometry import transform_points
 from ssrloc.core.types import Sequence
 
@@ -29,7 +30,8 @@ from .segment import Detection
 
 @dataclass(frozen=True)
 class MapperConfig:
-    voxel_m: float = 0.025
+    """Association, fusion and pruning (the voxel size is the perception's: `PerceptionConfig.voxel_m`)."""
+
     overlap_m: float = 0.05  # a point overlaps an object within this distance of its points (~2 voxels: depth noise)
     sim_threshold: float = 1.2  # ConceptGraphs: spatial overlap + visual similarity > 1.2
     merge_every: int = 20
@@ -39,6 +41,13 @@ class MapperConfig:
     min_detections: int = 3
     max_points: int = 6000
     caption_views: int = 3
+
+    def __post_init__(self):
+        check_fields(self, {"overlap_m": Rule(float, 0.0, 100.0), "sim_threshold": Rule(float, -10.0, 10.0),
+                            "merge_every": Rule(int, 0, 10**6), "merge_overlap": Rule(float, 0.0, 1.0),
+                            "merge_iou": Rule(float, 0.0, 1.0), "merge_visual": Rule(float, -1.0, 1.0),
+                            "min_detections": Rule(int, 1, 10**6), "max_points": Rule(int, 10, 10**7),
+                            "caption_views": Rule(int, 1, 100)})
 
 
 @dataclass
@@ -118,8 +127,8 @@ def _intersecting(box: np.ndarray, boxes: np.ndarray, margin: float) -> np.ndarr
 class ObjectMapper:
     """Incremental mapper; `add(observations)` per frame, `finish(...)` for the ObjectMap."""
 
-    def __init__(self, cfg: MapperConfig = MapperConfig()):
-        self.cfg = cfg
+    def __init__(self, cfg: MapperConfig = MapperConfig(), voxel_m: float = PerceptionConfig().voxel_m):
+        self.cfg, self.voxel_m = cfg, voxel_m
         self.objects: list[_Object] = []
         self.frames = 0
 
@@ -135,7 +144,7 @@ class ObjectMapper:
         a.feature_sum = a.feature_sum + b.feature_sum
         a.n += b.n
         a.gt_ids += b.gt_ids
-        a.points = self._cap(voxel_downsample(np.vstack([a.points, b.points]), self.cfg.voxel_m))
+        a.points = self._cap(voxel_downsample(np.vstack([a.points, b.points]), self.voxel_m))
         a._tree = None
         a.box = robust_box(a.points)
         a.views = sorted(a.views + b.views, key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
@@ -220,7 +229,7 @@ def build_map(sequence: Sequence, segmenter, feature_backend, captioner, rng: np
               cfg: MapperConfig = MapperConfig(), perception: PerceptionConfig = PerceptionConfig(),
               progress: Callable[[int, int], None] | None = None) -> ObjectMap:
     """Map a whole traversal (known poses): perceive -> to world -> associate/fuse -> caption."""
-    mapper = ObjectMapper(cfg)
+    mapper = ObjectMapper(cfg, perception.voxel_m)
     for i, frame in enumerate(sequence):
         # best-view crops feed pixel captioners and the JPEG / JPEG 2000 map baselines
         percepts = perceive(frame, segmenter, feature_backend, perception, rng, keep_crops=True)

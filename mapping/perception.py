@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 from scipy import ndimage
 
+from ssrloc.core.config import Rule, check_fields
 from ssrloc.core.geometry import backproject
 from ssrloc.core.types import Frame, FrameObservations, Sequence
 
@@ -26,10 +27,16 @@ from .segment import Detection
 
 @dataclass(frozen=True)
 class PerceptionConfig:
+    """Detections -> object observations, the same for the mapper and the robot."""
+
     voxel_m: float = 0.025
     cluster_m: float = 0.05  # connectivity grid of the denoising (DBSCAN-like, eps ~ 2 cells): tolerates depth noise
     min_points: int = 20
     max_depth_m: float = 8.0
+
+    def __post_init__(self):
+        check_fields(self, {"voxel_m": Rule(float, 1e-4, 10.0), "cluster_m": Rule(float, 1e-4, 100.0),
+                            "min_points": Rule(int, 1, 10**7), "max_depth_m": Rule(float, 0.01, 10_000.0)})
 
 
 @dataclass

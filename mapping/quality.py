@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ssrloc.core.truth import SceneTruth
+
 from .objectmap import ObjectMap
 
 
@@ -21,13 +23,13 @@ class MapQuality:
     median_centroid_error_m: float
 
 
-def map_quality(object_map: ObjectMap, scene_json: dict, match_radius_m: float,
+def map_quality(object_map: ObjectMap, truth: SceneTruth, match_radius_m: float,
                 observable_ids: set[int] | None = None) -> MapQuality:
     """Match map objects to ground truth: by the majority instance id of their detections when known,
     else the nearest ground-truth centroid within `match_radius_m`. Extra matches of one ground-truth
     object and unmatched map objects count as spurious. `observable_ids`: the ground-truth objects the
     traversal actually saw (default: all)."""
-    gt = {int(o["id"]): np.asarray(o["centroid"]) for o in scene_json["objects"]}
+    gt = {o.id: o.centroid for o in truth.objects}
     ids = set(gt) if observable_ids is None else set(observable_ids) & set(gt)
     radius = match_radius_m
     gt_ids = np.array(sorted(gt))

@@ -19,7 +19,8 @@ from scipy import ndimage
 
 from ssrloc.core.errors import BackendError, UsageError
 from ssrloc.core.geometry import backproject
-from ssrloc.core.sensing import DetectorNoise, Sensing
+from ssrloc.core.sensing import DetectorNoise
+from ssrloc.core.truth import SceneTruth
 from ssrloc.core.types import Frame
 
 DETECTOR_SALT = 7949
@@ -47,7 +48,7 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
 
 def segment_gt(frame: Frame, min_pixels: int = 60) -> list[Detection]:
     if frame.instance_id is None:
-        raise UsageError(f"--segmenter gt: frame {frame.index} has no instance masks; use --segmenter geometric")
+        raise UsageError(f"gt: frame {frame.index} has no instance masks; use `segmenter` geometric", param="segmenter")
     ids, counts = np.unique(frame.instance_id, return_counts=True)
     out = []
     for i, c in zip(ids, counts):
@@ -194,20 +195,19 @@ class SimDetector:
 SEGMENTERS = ("auto", "sim", "gt", "geometric")
 
 
-def make_segmenter(name: str, scene_json: dict | None = None, stream: str = ""):
+def make_segmenter(name: str, truth: SceneTruth | None = None, stream: str = ""):
     """Name -> function(frame) -> list[Detection]. `stream` names the traversal (it seeds `sim`)."""
     if name == "auto":
-        name = "sim" if scene_json is not None else "gt_or_geometric"
+        name = "sim" if truth is not None else "gt_or_geometric"
     if name == "sim":
-        if scene_json is None:
-            raise UsageError("--segmenter sim simulates a detector over a generated dataset's instance masks "
-                             "(a scene.json is needed); use --segmenter gt or geometric")
-        noise = Sensing.from_json(scene_json.get("sensing", {})).detector
-        return SimDetector(noise, int(scene_json.get("seed", 0)), stream)
+        if truth is None:
+            raise UsageError("sim simulates a detector over a generated dataset's instance masks "
+                             "(a scene.json is needed); use gt or geometric", param="segmenter")
+        return SimDetector(truth.sensing.detector, truth.seed, stream)
     if name == "gt":
         return segment_gt
     if name == "geometric":
         return segment_geometric
     if name == "gt_or_geometric":
         return lambda frame: segment_gt(frame) if frame.instance_id is not None else segment_geometric(frame)
-    raise BackendError(f"--segmenter: unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS)}")
+    raise BackendError(f"unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS)}", param="segmenter")

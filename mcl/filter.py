@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
+from ssrloc.core.config import Rule, check_fields
 from ssrloc.core.geometry import BODY_FROM_CV, rot_z, rotation_angle, split_yaw_tilt, wrap_angle
 
 from .kernel import Association, associate, build_grid, loglik_kernel
@@ -63,6 +64,24 @@ class MCLConfig:
     global_uniform: float = 0.2  # share of the global initialisation drawn uniformly over the map
     global_margin_m: float = 1.0
     estimate_radius_m: float = 1.0  # the estimate is the weighted mean of the particles this close to the best
+
+    def __post_init__(self):
+        check_fields(self, MCL_RULES)
+
+
+_POS, _FRAC = Rule(float, 0.0, 1e6), Rule(float, 0.0, 1.0)
+MCL_RULES = {
+    "particles": Rule(int, 1, 200_000), "planar": Rule(bool), "planar_z_noise": Rule(float, 0.0, 100.0),
+    "init_sigma_xy_m": _POS, "init_sigma_z_m": _POS, "init_sigma_yaw_rad": Rule(float, 0.0, 10.0),
+    "motion_trans_per_m": _POS, "motion_trans_floor_m": _POS, "motion_rot_per_rad": _POS, "motion_rot_per_m": _POS,
+    "motion_rot_floor_rad": _POS, "obs_sigma_m": Rule(float, 1e-4, 1e6), "obs_sigma_extent": _POS,
+    "obs_sigma_range": _POS, "top_k": Rule(int, 1, 1000), "tau": Rule(float, 1e-6, 1e6),
+    "tau_spread": Rule(float, 1e-6, 1e6, optional=True), "prior": Rule(str, choices=("relative", "softmax")),
+    "outlier_logp": Rule(float, -1e6, 1e6), "truncation_sigmas": Rule(float, 0.5, 100.0),
+    "typical_range_m": Rule(float, 0.01, 1e6), "resample_ess": _FRAC, "alpha_slow": _FRAC, "alpha_fast": _FRAC,
+    "max_inject": _FRAC, "inject_logweight": Rule(float, -1e6, 0.0), "global_uniform": _FRAC,
+    "global_margin_m": _POS, "estimate_radius_m": Rule(float, 1e-3, 1e6),
+}
 
 
 def association_temperature(map_match: np.ndarray, tau: float, spread: float | None, sample: int = 2000) -> float:

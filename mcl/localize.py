@@ -12,12 +12,42 @@ import numpy as np
 from ssrloc.core.formats import write_kitti_poses, write_tum
 from ssrloc.core.geometry import compose_yaw_tilt, split_yaw_tilt, tilt_from_gravity
 from ssrloc.core.io import atomic_output
-from ssrloc.core.types import FrameObservations, LocalizationMode
+from ssrloc.core.types import LocalizationMode
 
 from .filter import MCLConfig, ParticleFilter
 from .metrics import TrajectoryMetrics, trajectory_metrics
 
 from .viz import NullLogger
+
+
+@dataclass(frozen=True)
+class FilterMap:
+    """What the filter matches against. centroids, extents : (N, 3) metres, world frame; match : (N, M) unit
+    match vectors; captions : N strings (shown in the viewer only)."""
+
+    centroids: np.ndarray
+    extents: np.ndarray
+    match: np.ndarray
+    captions: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        n = len(self.centroids)
+        if self.centroids.shape != (n, 3) or self.extents.shape != (n, 3) or self.match.ndim != 2 \
+                or len(self.match) != n:
+            raise ValueError(f"FilterMap: centroids {self.centroids.shape}, extents {self.extents.shape} and match "
+                             f"{self.match.shape} must be (N, 3), (N, 3), (N, M)")
+
+
+@dataclass(frozen=True)
+class QueryFrame:
+    """One frame's observations as the filter reads them. centroids_cam : (J, 3) metres, OpenCV camera frame;
+    match : (J, M) unit match vectors comparable with the map's."""
+
+    centroids_cam: np.ndarray
+    match: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.centroids_cam)
 
 
 @dataclass
@@ -42,11 +72,10 @@ def kidnap_plan(n: int, at: float = 1 / 3, skip: float = 0.25) -> tuple[np.ndarr
     return np.r_[np.arange(k), np.arange(k + s, n)], k
 
 
-def localize(sequence, observations: list[FrameObservations], decoded_map, codec_query: Callable, cfg: MCLConfig,
-             rng: np.random.Generator, mode: LocalizationMode | str = LocalizationMode.TRACKING, logger=None,
-             success_threshold_m: float = 0.5, observe: bool = True,
-             progress: Callable[[int, int], None] | None = None) -> LocalizationResult:
-    """Run the filter over a traversal. codec_query(features (J, D), caption_emb (J, T) | None) -> (J, M).
+def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLConfig, rng: np.random.Generator,
+             mode: LocalizationMode | str = LocalizationMode.TRACKING, logger=None, success_threshold_m: float = 0.5,
+             observe: bool = True, progress: Callable[[int, int], None] | None = None) -> LocalizationResult:
+    """Run the filter over a traversal: one QueryFrame per frame of `sequence`, matched against `fmap`.
     mode: tracking (start at the true first pose ± noise), global (no initial pose), kidnapped (tracking,
     then carried a quarter of the traversal ahead unseen by odometry; metrics count from the jump).
     observe=False: no observation updates (the odometry-only control)."""
@@ -62,19 +91,17 @@ def localize(sequence, observations: list[FrameObservations], decoded_map, codec
         tilts, tilt_source = tilt_from_gravity(sequence.gravity_cam[frames]), "gravity"
     else:
         tilts, tilt_source = split_yaw_tilt(gt)[2], "ground truth"
-    obs = [observations[f] for f in frames]
-    pf = ParticleFilter(cfg, rng, decoded_map.centroids, decoded_map.extents, decoded_map.match)
-    empty_q = np.zeros((0, decoded_map.match.shape[1]), np.float32)
-
-    def query(ob):
-        return codec_query(ob.features, ob.caption_emb) if len(ob) and observe else empty_q
+    if len(frames_obs) != n_all:
+        raise ValueError(f"{len(frames_obs)} query frames for a traversal of {n_all} frames")
+    none = QueryFrame(np.zeros((0, 3)), np.zeros((0, fmap.match.shape[1]), np.float32))
+    obs = [frames_obs[f] if observe and len(frames_obs[f]) else none for f in frames]
+    pf = ParticleFilter(cfg, rng, fmap.centroids, fmap.extents, fmap.match)
 
     if mode is LocalizationMode.GLOBAL:
-        q0 = query(obs[0])
-        pf.init_global(float(gt[0, 2, 3]), obs[0].centroids_cam if len(q0) else None, q0, tilts[0])
+        pf.init_global(float(gt[0, 2, 3]), obs[0].centroids_cam if len(obs[0]) else None, obs[0].match, tilts[0])
     else:
         pf.init_tracking(gt[0])
-    logger.log_map(decoded_map.centroids, decoded_map.extents, decoded_map.captions)
+    logger.log_map(fmap.centroids, fmap.extents, list(fmap.captions) or [""] * len(fmap.centroids))
     n = len(frames)
     est = np.zeros_like(gt)
     injected, ess = np.zeros(n, int), np.zeros(n)
@@ -83,8 +110,7 @@ def localize(sequence, observations: list[FrameObservations], decoded_map, codec
         t0 = time.perf_counter()
         if i > 0:
             pf.predict(odom[i], tilts[i - 1], tilts[i])
-        q = query(obs[i])
-        info = pf.update(obs[i].centroids_cam if len(q) else np.zeros((0, 3)), q, tilts[i])
+        info = pf.update(obs[i].centroids_cam, obs[i].match, tilts[i])
         pos, yaw = pf.estimate()
         t_update += time.perf_counter() - t0
         injected[i], ess[i] = info["injected"], info.get("ess", cfg.particles)
@@ -107,7 +133,7 @@ def write_trajectories(prefix: str | Path, result: LocalizationResult, overwrite
     for tag, poses in (("est", result.estimate), ("gt", result.ground_truth)):
         for ext, write in (("tum", lambda p, x: write_tum(p, result.timestamps_s, x)), ("kitti", write_kitti_poses)):
             path = Path(f"{prefix}.{tag}.{ext}")
-            with atomic_output(path, what="--traj-out", overwrite=overwrite) as tmp:
+            with atomic_output(path, what="traj_out", overwrite=overwrite) as tmp:
                 write(tmp, poses)
             paths.append(path)
     return paths

@@ -28,9 +28,11 @@ from ssrloc.core import formats as fmt
 from ssrloc.core.camera import KITTI_DEPTH_SCALE, REPLICA_DEPTH_SCALE, REPLICA_FULL, intrinsics
 from ssrloc.core.errors import DatasetError, UsageError
 from ssrloc.core.io import atomic_output
+from ssrloc.core.truth import FORMAT, SceneTruth
 from ssrloc.core.types import Frame, SceneKind, Sequence
 
 from .generate import Scene
+from .layouts import KittiLayout, ReplicaLayout
 from .odometry import measured_gravity, noisy_depth, noisy_odometry
 from .render import Renderer
 from .topdown import plot_topdown
@@ -43,11 +45,11 @@ ODOMETRY_SALT, GRAVITY_SALT, DEPTH_SALT = 7919, 7927, 7933
 @dataclass
 class Dataset:
     """A loaded dataset: its traversals by name, its kind (read once, here) and, for generated scenes, the
-    ground truth of `scene.json`."""
+    ground truth of `scene.json`, parsed once."""
 
     root: Path
     traversals: dict[str, Sequence]
-    scene_json: dict | None
+    truth: SceneTruth | None
     kind: SceneKind
 
     def traversal(self, name: str | None, role: str) -> Sequence:
@@ -55,7 +57,7 @@ class Dataset:
         names = list(self.traversals)
         if name is not None:
             if name not in self.traversals:
-                raise UsageError(f"--traversal: {self.root} has no traversal {name!r} (has {', '.join(names)})")
+                raise UsageError(f"{self.root} has no traversal {name!r} (has {', '.join(names)})", param="traversal")
             return self.traversals[name]
         if role == "query" and len(names) > 1:
             return self.traversals[names[1]]
@@ -87,7 +89,7 @@ def _instance_u16(instance_id: np.ndarray) -> np.ndarray:
 
 def scene_json(scene: Scene) -> dict:
     return {
-        "format": "ssrloc-scene/1",
+        "format": FORMAT,
         "kind": scene.kind.value, "seed": scene.seed, "layout": scene.layout,
         "width": scene.width, "height": scene.height, "K": np.round(scene.K, 9).tolist(),
         "max_depth_m": scene.max_depth_m,
@@ -107,55 +109,51 @@ def write_scene(scene: Scene, out: Path, overwrite: bool = False,
     done = 0
     renderer = Renderer(scene)
     sensing = scene.sensing
-    kitti_frames: dict[str, list] = {}
-    with atomic_output(out, what="--out", overwrite=overwrite, folder=True) as tmp:
-        (tmp / "scene.json").write_text(json.dumps(scene_json(scene), indent=1, sort_keys=True) + "\n")
+    meta = scene_json(scene)
+    with atomic_output(out, what="out", overwrite=overwrite, folder=True) as tmp:
         for ti, trav in enumerate(scene.traversals):
             odom = noisy_odometry(trav.world_from_cam, np.random.default_rng([scene.seed, ti, ODOMETRY_SALT]),
                                   sensing.odometry)
             gravity = measured_gravity(trav.world_from_cam, np.random.default_rng([scene.seed, ti, GRAVITY_SALT]),
                                        sensing.gravity)
             if scene.kind is not SceneKind.KITTI:
-                d = tmp / trav.name
-                (d / "results").mkdir(parents=True)
-                (d / "instances").mkdir()
-                fmt.write_replica_traj(d / "traj.txt", trav.world_from_cam)
-                fmt.write_cam_params(d / "cam_params.json", scene.width, scene.height, scene.K, REPLICA_DEPTH_SCALE)
+                lay = ReplicaLayout(tmp / trav.name)
+                _mkdirs(lay)
+                fmt.write_replica_traj(lay.traj, trav.world_from_cam)
+                fmt.write_cam_params(lay.cam_params, scene.width, scene.height, scene.K, REPLICA_DEPTH_SCALE)
                 depth_scale = REPLICA_DEPTH_SCALE
-                names = ("results/frame{:06d}.jpg", "results/depth{:06d}.png", "instances/instance{:06d}.png")
             else:
-                seq = f"{ti:02d}"
-                d = tmp / "sequences" / seq
-                for sub in ("image_2", "depth_2", "instance_2"):
-                    (d / sub).mkdir(parents=True)
-                (tmp / "poses").mkdir(exist_ok=True)
-                fmt.write_kitti_calib(d / "calib.txt", scene.K)
-                _, cam0_from_cam2 = fmt.read_kitti_calib(d / "calib.txt")
+                lay = KittiLayout(tmp, f"{ti:02d}")
+                _mkdirs(lay)
+                lay.poses.parent.mkdir(exist_ok=True)
+                fmt.write_kitti_calib(lay.calib, scene.K)
+                _, cam0_from_cam2 = fmt.read_kitti_calib(lay.calib)
                 world_from_kitti0, rel = fmt.kitti_relative_poses(trav.world_from_cam, cam0_from_cam2)
-                fmt.write_kitti_poses(tmp / "poses" / f"{seq}.txt", rel)
-                kitti_frames[seq] = np.round(world_from_kitti0, 12).tolist()
+                fmt.write_kitti_poses(lay.poses, rel)
+                meta.setdefault("kitti_world_from_first_cam0", {})[lay.seq] = np.round(world_from_kitti0, 12).tolist()
                 depth_scale = KITTI_DEPTH_SCALE
-                names = ("image_2/{:06d}.png", "depth_2/{:06d}.png", "instance_2/{:06d}.png")
-            fmt.write_times(d / "times.txt", trav.timestamps_s)
-            fmt.write_odometry(d / "odometry.txt", odom)
-            fmt.write_gravity(d / "gravity.txt", gravity)
+            fmt.write_times(lay.times, trav.timestamps_s)
+            fmt.write_odometry(lay.odometry, odom)
+            fmt.write_gravity(lay.gravity, gravity)
             for i, pose in enumerate(trav.world_from_cam):
                 r = renderer.render(pose, scene.K, scene.width, scene.height)
                 depth = noisy_depth(r.depth_m, np.random.default_rng([scene.seed, ti, i, DEPTH_SALT]), sensing.depth,
                                     float(scene.K[0, 0]))
-                rgb_bytes = _jpg_bytes(r.rgb) if names[0].endswith(".jpg") else _png_bytes(r.rgb)
-                (d / names[0].format(i)).write_bytes(rgb_bytes)
-                (d / names[1].format(i)).write_bytes(_png_bytes(_depth_u16(depth, depth_scale)))
-                (d / names[2].format(i)).write_bytes(_png_bytes(_instance_u16(r.instance_id)))
+                rgb_path = lay.rgb(i)
+                rgb_path.write_bytes(_jpg_bytes(r.rgb) if rgb_path.suffix == ".jpg" else _png_bytes(r.rgb))
+                lay.depth(i).write_bytes(_png_bytes(_depth_u16(depth, depth_scale)))
+                lay.instance(i).write_bytes(_png_bytes(_instance_u16(r.instance_id)))
                 done += 1
                 if progress:
                     progress(done, total)
-        if kitti_frames:
-            meta = json.loads((tmp / "scene.json").read_text())
-            meta["kitti_world_from_first_cam0"] = kitti_frames
-            (tmp / "scene.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+        (tmp / "scene.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
         plot_topdown(scene, tmp / "topdown.png")
     return out
+
+
+def _mkdirs(layout) -> None:
+    for d in layout.image_dirs:
+        d.mkdir(parents=True, exist_ok=True)
 
 
 # ------------------------------------------------------------------ reading
@@ -189,38 +187,39 @@ def _check_files(paths: list[Path], what: str) -> None:
         raise DatasetError(f"{missing[0]}: {what} file not found ({len(missing)} of {len(paths)} missing)")
 
 
-def _odometry_for(d: Path, poses: np.ndarray) -> tuple[np.ndarray, str]:
-    if (d / "odometry.txt").is_file():
-        return fmt.read_odometry(d / "odometry.txt", len(poses)), "odometry.txt"
+def _odometry_for(path: Path, poses: np.ndarray) -> tuple[np.ndarray, str]:
+    if path.is_file():
+        return fmt.read_odometry(path, len(poses)), "odometry.txt"
     return noisy_odometry(poses, np.random.default_rng(0)), "odometry synthesized from ground truth (seed 0, default drift)"
 
 
-def _gravity_for(d: Path, n: int) -> np.ndarray | None:
-    return fmt.read_gravity(d / "gravity.txt", n) if (d / "gravity.txt").is_file() else None
+def _gravity_for(path: Path, n: int) -> np.ndarray | None:
+    return fmt.read_gravity(path, n) if path.is_file() else None
 
 
 def load_replica_sequence(d: Path, name: str | None = None, kind: SceneKind = SceneKind.REPLICA) -> Sequence:
     """A Replica (NICE-SLAM / ConceptGraphs) scene folder: results/, traj.txt, cam_params.json here or above."""
-    d = Path(d)
-    poses = fmt.read_replica_traj(d / "traj.txt")
+    lay = ReplicaLayout(Path(d))
+    d = lay.dir
+    poses = fmt.read_replica_traj(lay.traj)
     n = len(poses)
-    cam = next((p / "cam_params.json" for p in (d, d.parent) if (p / "cam_params.json").is_file()), None)
+    cam = next((p / lay.cam_params.name for p in (d, d.parent) if (p / lay.cam_params.name).is_file()), None)
     if cam is not None:
         width, height, K, scale = fmt.read_cam_params(cam)
     else:
         width, height, K = intrinsics(REPLICA_FULL, 1.0)
         scale = REPLICA_DEPTH_SCALE
-    rgb_paths = [d / "results" / f"frame{i:06d}.jpg" for i in range(n)]
-    depth_paths = [d / "results" / f"depth{i:06d}.png" for i in range(n)]
-    inst_paths = [d / "instances" / f"instance{i:06d}.png" for i in range(n)]
+    rgb_paths = [lay.rgb(i) for i in range(n)]
+    depth_paths = [lay.depth(i) for i in range(n)]
+    inst_paths = [lay.instance(i) for i in range(n)]
     _check_files(rgb_paths, "RGB")
     _check_files(depth_paths, "depth")
-    has_inst = (d / "instances").is_dir()
+    has_inst = lay.instance_dir.is_dir()
     if has_inst:
         _check_files(inst_paths, "instance")
-    odom, odom_src = _odometry_for(d, poses)
-    gravity = _gravity_for(d, n)
-    times = fmt.read_times(d / "times.txt", n, 1.0 / 30)
+    odom, odom_src = _odometry_for(lay.odometry, poses)
+    gravity = _gravity_for(lay.gravity, n)
+    times = fmt.read_times(lay.times, n, 1.0 / 30)
     shape = (height, width)
 
     def load(i: int) -> Frame:
@@ -237,26 +236,25 @@ def load_replica_sequence(d: Path, name: str | None = None, kind: SceneKind = Sc
 def load_kitti_sequence(root: Path, seq: str, name: str | None = None,
                         world_from_kitti0: np.ndarray | None = None) -> Sequence:
     """A KITTI odometry sequence: root/sequences/XX/{image_2,calib.txt,times.txt}, root/poses/XX.txt."""
-    root = Path(root)
-    d = root / "sequences" / seq
-    K, cam0_from_cam2 = fmt.read_kitti_calib(d / "calib.txt")
-    rel = fmt.read_kitti_poses(root / "poses" / f"{seq}.txt")
+    lay = KittiLayout(Path(root), seq)
+    K, cam0_from_cam2 = fmt.read_kitti_calib(lay.calib)
+    rel = fmt.read_kitti_poses(lay.poses)
     poses = fmt.kitti_world_from_cam2(rel, cam0_from_cam2, *(() if world_from_kitti0 is None else (world_from_kitti0,)))
     n = len(poses)
-    times = fmt.read_times(d / "times.txt", n, 0.1)
-    rgb_paths = [d / "image_2" / f"{i:06d}.png" for i in range(n)]
+    times = fmt.read_times(lay.times, n, 0.1)
+    rgb_paths = [lay.rgb(i) for i in range(n)]
     _check_files(rgb_paths, "image_2")
-    has_depth, has_inst = (d / "depth_2").is_dir(), (d / "instance_2").is_dir()
-    depth_paths = [d / "depth_2" / f"{i:06d}.png" for i in range(n)]
-    inst_paths = [d / "instance_2" / f"{i:06d}.png" for i in range(n)]
+    has_depth, has_inst = lay.depth_dir.is_dir(), lay.instance_dir.is_dir()
+    depth_paths = [lay.depth(i) for i in range(n)]
+    inst_paths = [lay.instance(i) for i in range(n)]
     if has_depth:
         _check_files(depth_paths, "depth_2")
     if has_inst:
         _check_files(inst_paths, "instance_2")
     height, width = _read_image(rgb_paths[0], None, "image_2").shape[:2]
-    fmt.check_intrinsics(d / "calib.txt", width, height, K)
-    odom, odom_src = _odometry_for(d, poses)
-    gravity = _gravity_for(d, n)
+    fmt.check_intrinsics(lay.calib, width, height, K)
+    odom, odom_src = _odometry_for(lay.odometry, poses)
+    gravity = _gravity_for(lay.gravity, n)
     shape = (height, width)
 
     def load(i: int) -> Frame:
@@ -266,7 +264,7 @@ def load_kitti_sequence(root: Path, seq: str, name: str | None = None,
         inst = _read_image(inst_paths[i], shape, "instance_2").astype(np.int32) if has_inst else None
         return Frame(i, float(times[i]), rgb, depth, K, poses[i], inst, odom[i], None if gravity is None else gravity[i])
 
-    return Sequence(name or seq, times, poses, K, width, height, odom, load, f"kitti:{d} ({odom_src})",
+    return Sequence(name or seq, times, poses, K, width, height, odom, load, f"kitti:{lay.dir} ({odom_src})",
                     SceneKind.KITTI, gravity, rgb_paths.__getitem__)
 
 
@@ -276,76 +274,54 @@ def load_dataset(path: Path) -> Dataset:
     root = Path(path)
     if not root.is_dir():
         raise DatasetError(f"{root}: dataset folder not found")
-    meta = None
+    truth, meta = None, {}
     if (root / "scene.json").is_file():
-        meta = validate_scene_json(root / "scene.json")
+        truth, meta = read_scene_truth(root / "scene.json")
     trav: dict[str, Sequence] = {}
     if (root / "sequences").is_dir():
         kind = SceneKind.KITTI
         seqs = sorted(p.name for p in (root / "sequences").iterdir() if p.is_dir())
-        names = meta["traversals"] if meta else seqs
-        if meta and len(names) != len(seqs):
+        names = list(truth.traversals) if truth else seqs
+        if truth and len(names) != len(seqs):
             raise DatasetError(f"{root / 'scene.json'}: lists {len(names)} traversals, {root / 'sequences'} has {len(seqs)}")
-        frames = (meta or {}).get("kitti_world_from_first_cam0", {})
+        frames = meta.get("kitti_world_from_first_cam0", {})
+        if not isinstance(frames, dict):
+            raise DatasetError(f"{root / 'scene.json'}: 'kitti_world_from_first_cam0' is not an object")
         for seq, name in zip(seqs, names):
-            w0 = np.asarray(frames[seq], np.float64) if seq in frames else None
+            w0 = _pose_4x4(frames[seq], root / "scene.json") if seq in frames else None
             trav[name] = load_kitti_sequence(root, seq, name, w0)
     else:
-        kind = SceneKind.parse(meta["kind"], f"{root / 'scene.json'}: kind") if meta else SceneKind.REPLICA
+        kind = truth.kind if truth else SceneKind.REPLICA
         if kind is SceneKind.KITTI:
             raise DatasetError(f"{root}: scene.json says kitti but there is no sequences/ folder")
-        if (root / "traj.txt").is_file():
+        if ReplicaLayout(root).traj.is_file():
             trav[root.name] = load_replica_sequence(root, kind=kind)
         else:
-            names = meta["traversals"] if meta else sorted(p.name for p in root.iterdir() if (p / "traj.txt").is_file())
+            names = list(truth.traversals) if truth else sorted(p.name for p in root.iterdir() if ReplicaLayout(p).traj.is_file())
             for name in names:
                 trav[name] = load_replica_sequence(root / name, name, kind)
     if not trav:
         raise DatasetError(f"{root}: no Replica traj.txt or KITTI sequences/ found")
-    if meta and SceneKind.parse(meta["kind"], f"{root / 'scene.json'}: kind") is not kind:
-        raise DatasetError(f"{root / 'scene.json'}: kind {meta['kind']!r} does not match the {kind.value} layout")
-    return Dataset(root, trav, meta, kind)
+    if truth and truth.kind is not kind:
+        raise DatasetError(f"{root / 'scene.json'}: kind {truth.kind.value!r} does not match the {kind.value} layout")
+    return Dataset(root, trav, truth, kind)
 
 
-# ------------------------------------------------------------------ scene.json schema
-_OBJECT_KEYS = {"id": int, "class": str, "colour": str, "material": str, "pattern": str, "latent": list,
-                "centroid": list, "extent": list, "position": list, "yaw": (int, float)}
+def _pose_4x4(value, where: Path) -> np.ndarray:
+    try:
+        a = np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.shape != (4, 4) or not np.all(np.isfinite(a)):
+        raise DatasetError(f"{where}: a kitti_world_from_first_cam0 entry is not a finite 4x4 matrix")
+    return a
 
 
-def validate_scene_json(path: Path) -> dict:
-    """scene.json -> dict, checked: required keys with the right types, finite numbers, unique object ids."""
+def read_scene_truth(path: Path) -> tuple[SceneTruth, dict]:
+    """scene.json -> (its typed, checked ground truth, the raw object for layout extras)."""
     path = Path(path)
     try:
         meta = json.loads(fmt.read_text(path))
     except (ValueError, RecursionError) as e:
         raise DatasetError(f"{path}: not JSON ({type(e).__name__}: {str(e)[:80]})") from None
-    if not isinstance(meta, dict):
-        raise DatasetError(f"{path}: expected a JSON object at the top")
-    for key, typ in (("kind", str), ("traversals", list), ("objects", list)):
-        if key not in meta:
-            raise DatasetError(f"{path}: missing key {key!r}")
-        if not isinstance(meta[key], typ):
-            raise DatasetError(f"{path}: {key!r} must be a {typ.__name__}")
-    SceneKind.parse(meta["kind"], f"{path}: kind")
-    if not meta["traversals"] or not all(isinstance(t, str) and t and "/" not in t and not t.startswith(".")
-                                         for t in meta["traversals"]):
-        raise DatasetError(f"{path}: 'traversals' must be a non-empty list of folder names")
-    seen = set()
-    for i, o in enumerate(meta["objects"]):
-        if not isinstance(o, dict):
-            raise DatasetError(f"{path}: object {i} is not a JSON object")
-        for key, typ in _OBJECT_KEYS.items():
-            if key not in o:
-                raise DatasetError(f"{path}: object {i} has no {key!r}")
-            if not isinstance(o[key], typ) or isinstance(o[key], bool):
-                raise DatasetError(f"{path}: object {i} {key!r} has the wrong type")
-        for key in ("centroid", "extent", "position"):
-            v = o[key]
-            if len(v) != 3 or not all(isinstance(x, (int, float)) and np.isfinite(x) for x in v):
-                raise DatasetError(f"{path}: object {i} {key!r} must be 3 finite numbers")
-        if not all(isinstance(x, (int, float)) and np.isfinite(x) for x in o["latent"]):
-            raise DatasetError(f"{path}: object {i} 'latent' must be finite numbers")
-        if o["id"] in seen or o["id"] < 1:
-            raise DatasetError(f"{path}: object {i} id {o['id']} is not a unique positive integer")
-        seen.add(o["id"])
-    return meta
+    return SceneTruth.parse(meta, str(path)), meta

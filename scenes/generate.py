@@ -107,7 +107,7 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
     rng = np.random.default_rng(seed)
     n_obj = cfg.objects if cfg.objects is not None else DEFAULT_OBJECTS[kind]
     if n_obj < 1 or n_obj > 5000:
-        raise UsageError(f"--objects: must be in 1..5000, got {n_obj}")
+        raise UsageError(f"must be in 1..5000, got {n_obj}", param="objects")
     types = list(indoor.ROOM_TYPES)
     mirror: list[tuple[int, int]] = []
     if path_world_from_cam is not None:
@@ -192,14 +192,14 @@ def kitti_window(poses: np.ndarray, cfg: SceneConfig) -> np.ndarray:
     """The window of KITTI poses (KITTI axes) the street is built along: from `kitti_start`, `length_m`
     of driving (default 500 m; inf: to the end) or `frames` frames at `kitti_stride`."""
     if not 0 <= cfg.kitti_start < len(poses) - 4:
-        raise UsageError(f"--start: must be in 0..{len(poses) - 5}, got {cfg.kitti_start}")
+        raise UsageError(f"must be in 0..{len(poses) - 5}, got {cfg.kitti_start}", param="start")
     rest = poses[cfg.kitti_start:]
     if cfg.frames is not None:
         n = cfg.frames * cfg.kitti_stride
     else:
         length = DEFAULT_KITTI_LENGTH_M if cfg.length_m is None else cfg.length_m
         if not length > 0:
-            raise UsageError(f"--length-m: must be positive or 'all', got {length}")
+            raise UsageError(f"must be positive or 'all', got {length}", param="length_m")
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(rest[:, :3, 3], axis=0), axis=1))])
         n = int(np.searchsorted(s, length)) + 1
     return rest[:n:cfg.kitti_stride]
@@ -214,7 +214,7 @@ def make_kitti(seed: int, cfg: SceneConfig, path_world_from_cam: np.ndarray | No
         path_times = np.arange(len(path_world_from_cam)) * KITTI_FRAME_DT_S * cfg.kitti_stride
     n = len(path_world_from_cam)
     if n < 4:
-        raise UsageError(f"--path: a kitti scene needs at least 4 poses, got {n}")
+        raise UsageError(f"a kitti scene needs at least 4 poses, got {n}", param="path")
     w, h, K = intrinsics(KITTI_FULL, 1.0 if cfg.full_resolution else cfg.kitti_scale)
     path_xy = path_world_from_cam[:, :2, 3]
     objects = street.place_street(path_xy, rng, cfg.kitti_lane_offset_m)

@@ -92,7 +92,10 @@ def test_every_option_of_every_command_has_help_and_one_default():
                 continue
             assert a.help, f"{name} {a.option_strings or a.dest}: no help line"
             text = fmt._get_help_string(a)
-            if a.option_strings and not isinstance(a, (argparse._StoreTrueAction, argparse._VersionAction)) and not a.required:
+            shown = (text % {"default": a.default}) if "%(default)" in text else text
+            if a.required or a.default is None:  # nothing to show: never "(default: None)"
+                assert "(default: None)" not in shown and "%(default)" not in text, f"{name} {a.option_strings}: {text!r}"
+            elif a.option_strings and not isinstance(a, (argparse._StoreTrueAction, argparse._VersionAction)):
                 assert "default" in text, f"{name} {a.option_strings}: default not shown"
             assert text.replace("%(default)s", "").count("default") <= 1, f"{name} {a.option_strings}: {text!r}"
 

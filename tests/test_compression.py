@@ -59,7 +59,7 @@ def test_ssr_loss_is_the_stated_kl_direction(kl, rng):
     assert loss.item() == pytest.approx(want.item(), rel=1e-5)
     loss.backward()
     assert z_hat.grad is not None and float(z_hat.grad.abs().sum()) > 0
-    with pytest.raises(ValueError, match="kl must be"):
+    with pytest.raises(ValueError, match="^kl: expected one of forward, reverse"):
         SSRConfig(kl="both")
 
 
@@ -92,10 +92,12 @@ def test_ssr_beats_pca_image_with_text_at_small_dims(rng):
 
 
 def test_unknown_method_and_bad_bits():
-    with pytest.raises(UsageError, match="--method"):
+    with pytest.raises(UsageError, match="^method: unknown method 'magic'") as e:
         fit("magic", np.eye(3, dtype=np.float32), None, [2])
-    with pytest.raises(UsageError, match="--bits"):
+    assert e.value.param == "method"
+    with pytest.raises(UsageError, match="^bits: 5 not supported") as e:
         fit("pca-image", np.eye(3, dtype=np.float32), None, [2], bits=5)
+    assert e.value.param == "bits"
 
 
 def _objmap(rng, n=12, d=32):
@@ -226,10 +228,10 @@ def test_custom_text_weight_trains_and_matches_the_same_way(rng, embedder):
     np.testing.assert_allclose(np.sum(dec.match[:, 8:] ** 2, axis=1), 0.25, atol=1e-5)
 
 
-def test_seed_overrides_the_config_seed(rng):
+def test_the_seed_decides_the_fit(rng):
     feats, text, _ = _synthetic_map(rng, n=24)
-    cfg = SSRConfig(epochs=3, seed=5)
-    a, b, c = (fit("ssr", feats, text, (4,), ssr_cfg=cfg, seed=s) for s in (None, 5, 6))
+    cfg = SSRConfig(epochs=3)
+    a, b, c = (fit("ssr", feats, text, (4,), ssr_cfg=cfg, seed=s) for s in (5, 5, 6))
     assert a.weights_hash == b.weights_hash != c.weights_hash
 
 

@@ -73,7 +73,7 @@ def test_one_node_federated_equals_centralized_training(maps, tmp_path):
 
 def test_federated_refuses_more_nodes_than_maps(maps, tmp_path):
     _, paths = maps
-    with pytest.raises(UsageError, match="--federated 5: only 4 maps"):
+    with pytest.raises(UsageError, match="^federated: 5: only 4 maps"):
         train_codec_federated(maps=paths, world_size=5, dims=[4], bits=8, out=tmp_path / "x.ssrc", ssr_cfg=CFG)
     assert not (tmp_path / "x.ssrc").exists()
 

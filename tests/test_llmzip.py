@@ -11,6 +11,8 @@ import pytest
 from ssrloc import CodecError
 from ssrloc.compression import load_text_codec
 from ssrloc.compression.llmzip import CHECKSUM_BYTES
+from ssrloc.core.truth import SceneTruth, TruthObject
+from ssrloc.core.types import SceneKind
 
 SPECIAL = ["", "a", " ", "\t", "  leading and trailing  ", "tabs\tinside\tthe\ttext", "repeat " * 80,
            "Ein grüner Stuhl steht neben dem Fenster.", "Une chaise bleue près de la fenêtre, très élégante.",
@@ -28,7 +30,9 @@ def _captions(n, seed=0):
             for i, c in enumerate(sorted(INDOOR_CLASSES))]
     from ssrloc.mapping.captions import View
 
-    cap = SimCaptioner({"objects": objs, "kind": "replica"})
+    cap = SimCaptioner(SceneTruth(SceneKind.REPLICA, 0, ("map",), tuple(
+        TruthObject(o["id"], o["class"], o["colour"], o["material"], "plain", np.zeros(4), np.zeros(3), np.ones(3),
+                    np.zeros(3), 0.0) for o in objs)))
     return [cap.caption_view(View(int(rng.integers(len(objs))) + 1, int(rng.integers(100, 5000)),
                                   float(rng.uniform(0.5, 8)), bool(rng.random() < 0.2)), rng) for _ in range(n)]
 

@@ -9,6 +9,7 @@ from ssrloc.mapping.captions import unify_captions
 from ssrloc.mapping.features import EfficientNetFeatures
 from ssrloc.mapping.mapper import Observation
 from ssrloc.mapping.segment import Detection
+from ssrloc.scenes import load_dataset
 
 
 def _obs(points, feature, frame=0, gt=1):
@@ -38,9 +39,9 @@ def test_fusion_of_ten_views_is_count_weighted_mean(rng):
     from scipy.spatial import cKDTree
 
     d, _ = cKDTree(m.objects[0].points).query(union)
-    assert d.max() <= cfg.voxel_m * np.sqrt(3)  # every input point is within one voxel of the fused cloud
+    assert d.max() <= m.voxel_m * np.sqrt(3)  # every input point is within one voxel of the fused cloud
     lo, hi = m.objects[0].box
-    assert np.all(lo <= union.min(0) + cfg.voxel_m) and np.all(hi >= union.max(0) - cfg.voxel_m)
+    assert np.all(lo <= union.min(0) + m.voxel_m) and np.all(hi >= union.max(0) - m.voxel_m)
 
 
 def test_two_identical_class_objects_side_by_side_stay_two(rng):
@@ -104,10 +105,10 @@ def test_objectmap_round_trip_and_bad_folders(default_replica, tmp_path):
 
 
 def test_unknown_backends_are_named():
-    with pytest.raises(BackendError, match="--features: unknown feature backend 'clip-xl'"):
-        make_feature_backend("clip-xl", {})
-    with pytest.raises(BackendError, match="--captions: unknown caption backend 'gpt'"):
-        make_caption_backend("gpt", {})
+    with pytest.raises(BackendError, match="^features: unknown feature backend 'clip-xl'"):
+        make_feature_backend("clip-xl")
+    with pytest.raises(BackendError, match="^captions: unknown caption backend 'gpt'"):
+        make_caption_backend("gpt")
     with pytest.raises(BackendError, match="cannot load offline"):
         make_feature_backend("hf:/nonexistent/model")
 
@@ -121,14 +122,14 @@ def test_sim_features_have_cnn_like_structure(default_replica):
     """Clean features: look-alikes (same group) closer than other instances of the class, closer than other
     classes; every pair shares a common part (real CNN features of object crops are far from orthogonal)."""
     root, omap, _ = default_replica
-    scene = json.loads((root / "scene.json").read_text())
-    fb = make_feature_backend("sim", scene)
-    objs = scene["objects"]
+    truth = load_dataset(root).truth
+    fb = make_feature_backend("sim", truth)
+    objs = truth.objects
     pairs = [(a, b) for i, a in enumerate(objs) for b in objs[i + 1:]]
-    cos = lambda a, b: float(fb.clean_feature(a["id"]) @ fb.clean_feature(b["id"]))  # noqa: E731
-    look = [cos(a, b) for a, b in pairs if a["group"] and a["group"] == b["group"]]
-    same_cls = [cos(a, b) for a, b in pairs if a["class"] == b["class"] and not (a["group"] and a["group"] == b["group"])]
-    other = [cos(a, b) for a, b in pairs if a["class"] != b["class"]]
+    cos = lambda a, b: float(fb.clean_feature(a.id) @ fb.clean_feature(b.id))  # noqa: E731
+    look = [cos(a, b) for a, b in pairs if a.group and a.group == b.group]
+    same_cls = [cos(a, b) for a, b in pairs if a.cls == b.cls and not (a.group and a.group == b.group)]
+    other = [cos(a, b) for a, b in pairs if a.cls != b.cls]
     assert np.mean(look) > np.mean(same_cls) + 0.05 > np.mean(other) + 0.1
     assert np.mean(other) > 0.3
 
@@ -218,7 +219,7 @@ def test_device_option_names_a_missing_gpu_and_matches_cpu_where_one_exists():
     from ssrloc import BackendError
     from ssrloc.mapping.features import torch_device
 
-    with pytest.raises(BackendError, match="--device"):
+    with pytest.raises(BackendError, match="^device: "):
         torch_device("gpu0")
     if not torch.cuda.is_available():
         with pytest.raises(BackendError, match="no CUDA device"):

@@ -99,5 +99,5 @@ def test_ablation_flags_make_an_ideal_scene():
     scene = make_scene("replica", 0, SceneConfig(objects=10, frames=4, ideal=("odometry", "depth")))
     assert not scene.sensing.odometry.enabled and not scene.sensing.depth.enabled
     assert scene.sensing.gravity.enabled and scene.sensing.detector.enabled
-    with pytest.raises(Exception, match="--ideal: unknown sensor part"):
+    with pytest.raises(Exception, match="^ideal: unknown sensor part"):
         make_scene("replica", 0, SceneConfig(objects=10, frames=4, ideal=("lidar",)))

@@ -166,6 +166,6 @@ def test_missing_files_are_named_dataset_errors(tmp_path):
         read_vpr_dataset(sop)
     with pytest.raises(DatasetError, match="not a place-recognition dataset layout"):
         read_vpr_dataset(tmp_path)
-    with pytest.raises(UsageError, match="--captions sim"):
+    with pytest.raises(UsageError, match="^captions: sim"):
         run_vpr(dataset=make_inshop(tmp_path / "i"), out=tmp_path / "r", captions="sim", methods=["ssr"], dims=[2])
     assert not (tmp_path / "r").exists()

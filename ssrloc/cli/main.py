@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import sys
 import time
@@ -16,9 +17,13 @@ import warnings
 from pathlib import Path
 
 from ssrloc import __version__
-from ssrloc.compression import METHODS, SSRConfig, read_codec
+from ssrloc.compression import BITS, IMAGE_METHODS, METHODS, TEXT_CODECS, SSRConfig, read_codec
 from ssrloc.core.errors import SsrlocError, UsageError
 from ssrloc.core.io import atomic_output
+from ssrloc.core.types import LocalizationMode, SceneKind
+from ssrloc.mapping.segment import SEGMENTERS
+from ssrloc.mcl import MCLConfig
+from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.experiments.codecs import check_validation, make_corpus, train_codec, training_seeds, validate_codec
 from ssrloc.experiments.federated import train_codec_federated
 from ssrloc.experiments.compress import compress_map, inspect_container
@@ -28,18 +33,22 @@ from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
 from ssrloc.experiments.settings import DEFAULTS
 from ssrloc.experiments.sweep import make_runner
-from ssrloc.experiments.vpr import VPR_METHODS, run_vpr
+from ssrloc.experiments.vpr import run_vpr
 
 from .output import Bars, emit, fmt_bytes, results_table
 
 
 # ---------------------------------------------------------------- argument types
 class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows '(default: X)' unless the help line already says what the default is."""
+    """Shows '(default: X)' unless the help line already says what the default is, the option is required, or
+    it has no default (None) or is a switch."""
 
     def _get_help_string(self, action):
         h = action.help or ""
-        return h if "default" in h else super()._get_help_string(action)
+        if "default" in h or action.required or action.default is None or action.default is False \
+                or action.default is argparse.SUPPRESS or not action.option_strings:
+            return h
+        return super()._get_help_string(action)
 
 
 def _int_in(lo: int, hi: int | None = None):
@@ -102,11 +111,15 @@ def _length(text: str) -> float:
     return v
 
 
+MODES = [m.value for m in LocalizationMode]
+KINDS = [k.value for k in SceneKind]
+
+
 def _modes(text: str) -> list[str]:
     vals = _name_list(text)
-    bad = [v for v in vals if v not in ("tracking", "global", "kidnapped")]
+    bad = [v for v in vals if v not in MODES]
     if bad:
-        raise argparse.ArgumentTypeError(f"unknown mode {bad[0]!r}; choose from tracking, global, kidnapped")
+        raise argparse.ArgumentTypeError(f"unknown mode {bad[0]!r}; choose from {', '.join(MODES)}")
     return vals
 
 
@@ -137,8 +150,8 @@ def cmd_compress(args):
     sizes = [args.quality] if args.quality is not None else args.dims
     shared = read_codec(Path(args.codec)) if args.codec else None
     _, s = compress_map(map_dir=Path(args.map), method=args.method, dims=sizes, bits=args.bits, out=Path(args.out),
-                        seed=args.seed, lm=args.lm, text_model=args.text_model, overwrite=args.overwrite,
-                        codec=shared, progress=args.bars)
+                        seed=args.seed, lm=args.lm, text_model=args.text_model, ssr_cfg=_ssr_config(args),
+                        overwrite=args.overwrite, codec=shared, progress=args.bars)
     how = f"shared codec {shared.identity[:16]}" if shared else f"trained in {s.train_s:.2f} s"
     return s, [f"{s.method} container: {s.out} ({fmt_bytes(s.file_bytes)}, {s.objects} objects, {how})",
                "  payload per object (vector + caption): " + ", ".join(
@@ -206,14 +219,13 @@ def _eval_json(s) -> dict:
 
 
 def cmd_eval(args):
-    if args.dataset and any(v is not None for v in (args.kind, args.objects, args.frames, args.length_m)):
-        raise UsageError("eval: --kind, --objects, --frames and --length-m generate scenes; with a DATASET give none")
     s = evaluate(out=Path(args.out), dataset=Path(args.dataset) if args.dataset else None,
                  kind=args.kind, scenes=args.scenes, scene_seed=args.scene_seed,
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
                  modes=args.mode, features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
                  bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
-                 overwrite=args.overwrite, runner=make_runner(args.workers, args.ray),
+                 ssr_cfg=_ssr_config(args), profile=args.profile, overwrite=args.overwrite,
+                 runner=make_runner(args.workers, args.ray),
                  codec=Path(args.codec) if args.codec else None, progress=args.bars)
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
                                             f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs)"]
@@ -225,29 +237,39 @@ def cmd_corpus(args):
                f"in {s.out} ({s.seconds:.0f} s)"]
 
 
-def _ssr_config(args) -> SSRConfig:
+# SSR training settings a command takes: flag dest -> SSRConfig fields (--tau sets both temperatures)
+SSR_FLAGS = {"tau": ("tau_teacher", "tau_student"), "text_weight": ("text_weight",), "kl": ("kl",),
+             "epochs": ("epochs",), "noise": ("noise",)}
+
+
+def _ssr_config(args) -> SSRConfig | None:
+    """SSRConfig with the SSR flags the user gave over the defaults (None: none given, the profile's applies).
+    Each value is checked by SSRConfig's own rules; an error names the flag."""
+    given = {f: getattr(args, dest) for dest, fields in SSR_FLAGS.items() for f in fields
+             if getattr(args, dest, None) is not None}
+    if not given:
+        return None
     try:
-        return SSRConfig(text_weight=args.text_weight, tau_teacher=args.tau, tau_student=args.tau, epochs=args.epochs,
-                         noise=args.noise, kl=args.kl)
-    except ValueError as e:
-        raise UsageError(f"train-codec: {e} (--tau, --text-weight, --epochs, --noise, --kl)") from None
+        return SSRConfig(**given)
+    except UsageError as e:
+        dest = next((d for d, fields in SSR_FLAGS.items() if e.param in fields), e.param)
+        raise UsageError(e.message, param=dest) from None
 
 
 def cmd_train_codec(args):
-    cfg = _ssr_config(args)
+    cfg = _ssr_config(args) or SSRConfig()
     fed = args.federated is not None or args.init_method is not None
     if not fed and (args.rank is not None or args.world_size is not None):
-        raise UsageError("--rank/--world-size: only with --init-method (a multi-machine federated job)")
+        raise UsageError("only with `init_method` (a multi-machine federated job)", param="rank")
     if args.init_method is not None and (args.rank is None or args.world_size is None or args.federated is not None):
-        raise UsageError("--init-method: give --rank and --world-size (and not --federated, which starts local nodes)")
-    if fed and args.method != "ssr":
-        raise UsageError(f"--method {args.method}: federated training is SSR-FL; use --method ssr")
+        raise UsageError("give `rank` and `world_size` (and not `federated`, which starts local nodes)",
+                         param="init_method")
     val = [Path(v) for v in args.val] if args.val else None
     if val:  # before training: a bad --val loses nothing
         check_validation(val, training_seeds([Path(m) for m in args.maps]))
     if fed:
         s = train_codec_federated(maps=[Path(m) for m in args.maps], world_size=args.federated or args.world_size,
-                                  dims=args.dims, bits=args.bits, out=Path(args.out), seed=args.seed,
+                                  method=args.method, dims=args.dims, bits=args.bits, out=Path(args.out), seed=args.seed,
                                   text_model=args.text_model, ssr_cfg=cfg, local_epochs=args.local_epochs,
                                   init_method=args.init_method, rank=args.rank, timeout_s=args.timeout,
                                   overwrite=args.overwrite, progress=args.bars)
@@ -270,8 +292,9 @@ def _qualities(text: str) -> dict[str, list[int]]:
     out = {}
     for part in (p for p in str(text).split(";") if p.strip()):
         name, _, vals = part.partition(":")
-        if name.strip() not in ("jpeg", "jp2") or not vals:
-            raise argparse.ArgumentTypeError(f"expected jpeg:Q,Q;jp2:Q,Q, got {text!r}")
+        if name.strip() not in IMAGE_METHODS or not vals:
+            raise argparse.ArgumentTypeError(f"expected METHOD:Q,Q;... with METHOD one of {', '.join(IMAGE_METHODS)}, "
+                                             f"got {text!r}")
         out[name.strip()] = _int_list(vals)
     return out
 
@@ -280,7 +303,7 @@ def cmd_vpr(args):
     s = run_vpr(dataset=Path(args.dataset), out=Path(args.out), features=args.features, captions=args.captions,
                 methods=args.methods, dims=args.dims, bits=args.bits, qualities=args.qualities, stride=args.stride,
                 split=args.split, lm=args.lm, text_codec=args.text_codec, text_model=args.text_model, seed=args.seed,
-                device=args.device, overwrite=args.overwrite, progress=args.bars)
+                ssr_cfg=_ssr_config(args), device=args.device, overwrite=args.overwrite, progress=args.bars)
     best = {}
     for r in s.rows:
         best.setdefault(r["method"], r)
@@ -295,9 +318,10 @@ def cmd_demo(args):
     t0 = time.perf_counter()
     out = Path(args.out)
     if args.quick:
-        methods, dims, seeds, particles, objects = ["full", "pca-image"], [8, 32], 1, 1000, 40
+        methods, dims, seeds, particles, objects = list(DEFAULTS.quick_methods), [8, 32], 1, 1000, 40
     else:
-        methods, dims, seeds, particles, objects = ["full", "ssr", "pca-image", "pca-image+llmzip"], [4, 8, 16, 32], 2, 2000, None
+        methods, dims, seeds, particles, objects = (list(DEFAULTS.demo_methods), list(DEFAULTS.dims), DEFAULTS.seeds,
+                                                    MCLConfig.particles, None)
     with atomic_output(out, what="--out", overwrite=args.overwrite, folder=True) as tmp:
         make_dataset(kind="replica", seed=args.seed, out=tmp / "dataset", objects=objects, progress=args.bars)
         s = evaluate(dataset=tmp / "dataset", out=tmp / "report", methods=methods, dims=dims, seeds=seeds,
@@ -332,7 +356,7 @@ def _common(sp: argparse.ArgumentParser, seed_help: str = "random seed") -> argp
 def _backends(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--features", default=DEFAULTS.features, help="image features: sim | efficientnet-lite0 | efficientnet-lite1 | efficientnet-lite2 | hf:<id or path>")
     sp.add_argument("--captions", default=DEFAULTS.captions, help="captioner: sim | hf:<id or path>")
-    sp.add_argument("--segmenter", default=DEFAULTS.segmenter, choices=["auto", "sim", "gt", "geometric"],
+    sp.add_argument("--segmenter", default=DEFAULTS.segmenter, choices=list(SEGMENTERS),
                     help="sim: a detector with scene.json's error rates over the instance masks; gt: the masks as they "
                          "are; geometric: planes + DBSCAN on depth; auto: sim for generated data, else gt or geometric")
     sp.add_argument("--traversal", default=None,
@@ -340,6 +364,19 @@ def _backends(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--profile", type=Path, default=None, help="TOML file overriding the per-kind settings")
     sp.add_argument("--device", default=DEFAULTS.device,
                     help="torch device of the pixel backends: cpu | cuda | cuda:N (LLMZip always codes on the CPU)")
+
+
+def _ssr_args(sp: argparse.ArgumentParser) -> None:
+    """SSR's training settings (checked by SSRConfig's rules; unset: the kind profile's, or SSRConfig's defaults)."""
+    d = SSRConfig()
+    sp.add_argument("--tau", type=float, default=None, help=f"SSR: teacher and student softmax temperature (default {d.tau_teacher})")
+    sp.add_argument("--text-weight", type=float, default=None,
+                    help=f"SSR: share of the similarity from the caption (default {d.text_weight})")
+    sp.add_argument("--kl", default=None, choices=["forward", "reverse"],
+                    help=f"SSR: KL(teacher||student) (forward) or KL(student||teacher) (reverse, the paper's) (default {d.kl})")
+    sp.add_argument("--epochs", type=_int_in(1, 100000), default=None, help=f"SSR: training epochs (default {d.epochs})")
+    sp.add_argument("--noise", type=float, default=None,
+                    help=f"SSR: feature-noise augmentation (relative norm) (default {d.noise})")
 
 
 def _models(sp: argparse.ArgumentParser) -> None:
@@ -357,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = _common(sub.add_parser("scene", help="generate a dataset in the standard layouts", formatter_class=fmt),
                 "scene seed (layout, objects, paths, sensor noise)")
-    s.add_argument("--kind", required=True, choices=["replica", "apartment", "kitti"], help="scene kind")
+    s.add_argument("--kind", required=True, choices=KINDS, help="scene kind")
     s.add_argument("--path", default=None, help="KITTI poses, Replica traj.txt or TUM file to build the scene around")
     s.add_argument("--out", required=True, help="dataset folder to write")
     s.add_argument("--objects", type=_int_in(1, 5000), default=None, help="objects (replica: 90, apartment: 150)")
@@ -386,15 +423,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes (nested methods: all at once)")
     s.add_argument("--quality", type=_int_in(1, 100), default=None,
                    help="jpeg: JPEG quality 1..100; jp2: target PSNR in dB (image methods, instead of --dims)")
-    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
+    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--out", required=True, help=".ssrz container to write")
     _models(s)
+    _ssr_args(s)
     s.add_argument("--codec", default=None, help="a shared .ssrc codec (train-codec) instead of fitting on this map: method, dims and bits are its own; the container references it and carries no weights")
     s.set_defaults(func=cmd_compress)
 
     s = _common(sub.add_parser("corpus", help="generate and map a training corpus of scenes (for train-codec)",
                                formatter_class=fmt))
-    s.add_argument("--kind", required=True, choices=["replica", "apartment", "kitti"], help="scene kind")
+    s.add_argument("--kind", required=True, choices=KINDS, help="scene kind")
     s.add_argument("--seeds", type=_seed_range, required=True, help="scene seeds A..B (inclusive) or A,B,C")
     s.add_argument("--out", required=True, help="corpus folder to write (<kind>-<seed>/{dataset,map}, corpus.json)")
     s.set_defaults(func=cmd_corpus)
@@ -402,19 +440,13 @@ def build_parser() -> argparse.ArgumentParser:
     s = _common(sub.add_parser("train-codec", help="fit one vector codec on many maps: a shared .ssrc file",
                                formatter_class=fmt))
     s.add_argument("--maps", nargs="+", required=True, help="map folders or corpus folders")
-    s.add_argument("--method", default=DEFAULTS.method, choices=[m for m in METHODS if m != "full" and not METHODS[m].image],
+    s.add_argument("--method", default=DEFAULTS.method, choices=[n for n, m in METHODS.items() if m.shareable],
                    help="vector method")
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
-    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
+    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--out", required=True, help=".ssrc codec file to write")
     s.add_argument("--text-model", default=DEFAULTS.text_model, help="caption embedder (methods that use captions)")
-    d = SSRConfig()
-    s.add_argument("--tau", type=float, default=d.tau_teacher, help="SSR: teacher and student softmax temperature")
-    s.add_argument("--text-weight", type=float, default=d.text_weight, help="SSR: share of the similarity from the caption")
-    s.add_argument("--kl", default=d.kl, choices=["forward", "reverse"],
-                   help="SSR: KL(teacher||student) (forward) or KL(student||teacher) (reverse, the paper's)")
-    s.add_argument("--epochs", type=_int_in(1, 100000), default=d.epochs, help="SSR: training epochs")
-    s.add_argument("--noise", type=float, default=d.noise, help="SSR: feature-noise augmentation (relative norm)")
+    _ssr_args(s)
     s.add_argument("--val", nargs="+", default=None, help="validation corpus folders (not training scenes): "
                                                           "recall_at_1_val of the codec on their query traversals")
     s.add_argument("--federated", type=_int_in(1, 64), default=None, metavar="N",
@@ -440,8 +472,8 @@ def build_parser() -> argparse.ArgumentParser:
     _backends(s)
     s.add_argument("--map", required=True, help=".ssrz container to localize against")
     s.add_argument("--dims", type=_int_in(1, 65535), default=None, help="prefix size to decode (nested methods; default: stored)")
-    s.add_argument("--particles", type=_int_in(1, DEFAULTS.max_particles), default=DEFAULTS.particles, help="particles")
-    s.add_argument("--mode", default=DEFAULTS.mode, choices=["tracking", "global", "kidnapped"],
+    s.add_argument("--particles", type=_int_in(1, int(MCL_RULES["particles"].hi)), default=MCLConfig.particles, help="particles")
+    s.add_argument("--mode", default=DEFAULTS.mode, choices=MODES,
                    help="tracking: start at the true pose; global: no initial pose; kidnapped: carried away unseen")
     s.add_argument("--global", dest="mode", action="store_const", const="global", help="alias of --mode global")
     s.add_argument("--rrd", default=None, help="write a rerun recording here")
@@ -454,7 +486,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = _common(sub.add_parser("eval", help="sweep methods x dims x modes x seeds (x scenes): APE vs bytes per object",
                                formatter_class=fmt))
     s.add_argument("dataset", nargs="?", default=None, help="dataset folder (or generate scenes with --kind)")
-    s.add_argument("--kind", choices=["replica", "apartment", "kitti"], default=None,
+    s.add_argument("--kind", choices=KINDS, default=None,
                    help="generate --scenes scenes of this kind instead of a DATASET")
     s.add_argument("--scenes", type=_int_in(1, 1000), default=DEFAULTS.scenes, help="scene seeds (with --kind)")
     s.add_argument("--scene-seed", type=_int_in(0, 2**31), default=0, help="first scene seed (with --kind)")
@@ -468,11 +500,12 @@ def build_parser() -> argparse.ArgumentParser:
     _backends(s)
     s.add_argument("--methods", type=_name_list, default=list(DEFAULTS.methods), help="methods, comma-separated: " + _csv(METHODS))
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
-    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
+    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--seeds", type=_int_in(1, 1000), default=DEFAULTS.seeds, help="filter seeds per (scene, method, dims, mode)")
-    s.add_argument("--particles", type=_int_in(1, DEFAULTS.max_particles), default=DEFAULTS.particles, help="particles")
+    s.add_argument("--particles", type=_int_in(1, int(MCL_RULES["particles"].hi)), default=MCLConfig.particles, help="particles")
     s.add_argument("--out", required=True, help="report folder to write")
     _models(s)
+    _ssr_args(s)
     s.add_argument("--codec", default=None, help="a shared .ssrc codec, evaluated beside the per-map fits (rows 'METHOD:shared'); refused on its training seeds")
     s.set_defaults(func=cmd_eval)
 
@@ -484,17 +517,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--features", default="efficientnet-lite0",
                    help="per-image features: efficientnet-lite0 | efficientnet-lite1 | efficientnet-lite2 | hf:<id or path>")
     s.add_argument("--captions", default=DEFAULTS.captions, help="per-image captions: sim (simulated scenes) | hf:<id or path> | none")
-    s.add_argument("--methods", type=_name_list, default=list(VPR_METHODS), help="methods, comma-separated: " + _csv(METHODS))
+    s.add_argument("--methods", type=_name_list, default=list(DEFAULTS.vpr_methods), help="methods, comma-separated: " + _csv(METHODS))
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
-    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=[32, 16, 8, 6, 4], help="bits per vector dimension")
+    s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--qualities", type=_qualities, default=None,
                    help="image codec levels, e.g. 'jpeg:5,15,40,80;jp2:22,26,30,36' (JPEG quality; JPEG 2000 PSNR dB)")
     s.add_argument("--stride", type=_int_in(1, 1000), default=2, help="every N-th frame of a simulated traversal")
     s.add_argument("--split", default="test", choices=["train", "val", "test"], help="Pittsburgh .mat / SoP list split")
-    s.add_argument("--text-codec", default="llmzip", choices=["llmzip", "zlib", "brotli", "zstd", "raw"],
+    s.add_argument("--text-codec", default=DEFAULTS.text_codec, choices=list(TEXT_CODECS),
                    help="how the captions are stored (their bytes count in the payload)")
     s.add_argument("--device", default=DEFAULTS.device, help="torch device of the pixel backends: cpu | cuda | cuda:N")
     _models(s)
+    _ssr_args(s)
     s.set_defaults(func=cmd_vpr)
 
     s = _common(sub.add_parser("demo", help="scene -> map -> compress -> localize -> report, offline defaults",
@@ -519,9 +553,29 @@ def _sigterm(signum, frame):  # turn SIGTERM into an exception so outputs in pro
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+def _flags(parser: argparse.ArgumentParser, command: str) -> dict[str, str]:
+    """Library parameter names -> the command's flags (`dims` -> `--dims`), from the parser itself."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    out = {}
+    for action in sub._actions:
+        if action.option_strings:
+            out.setdefault(action.dest, max(action.option_strings, key=len))
+        elif action.dest not in ("help",):
+            out.setdefault(action.dest, action.dest.upper())
+    return out
+
+
+def error_line(e: SsrlocError, flags: dict[str, str]) -> str:
+    """An error as the command line's user reads it: its parameter shown as the flag they typed, and any
+    `name` it mentions as that name's flag. Parameters the command has no flag for keep their name."""
+    msg = re.sub(r"`([a-z_]+)`", lambda m: flags.get(m.group(1), m.group(1)), e.message if e.param else str(e))
+    return f"{flags.get(e.param, e.param)}: {msg}" if e.param else msg
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    flags = _flags(parser, args.command)
     _quiet_libraries()
     args.bars = Bars(enabled=not args.quiet)
     if hasattr(signal, "SIGTERM") and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
@@ -538,10 +592,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             traceback.print_exc()
         if isinstance(e, UsageError):
-            print(f"{prog}: error: {e}", file=sys.stderr)
+            print(f"{prog}: error: {error_line(e, flags)}", file=sys.stderr)
             return 2
         if isinstance(e, SsrlocError):
-            msg = str(e)
+            msg = error_line(e, flags)
         elif isinstance(e, OSError):
             msg = f"{e.filename + ': ' if getattr(e, 'filename', None) else ''}{e.strerror or e}"
         elif isinstance(e, MemoryError):

@@ -7,7 +7,12 @@ from __future__ import annotations
 
 
 class SsrlocError(Exception):
-    """Base of every error ssrloc raises on purpose."""
+    """Base of every error ssrloc raises on purpose. `param`: the parameter it is about, by its library name
+    (`dims`, `obs_sigma_m`); the CLI shows it as the flag the user typed (`--dims`)."""
+
+    def __init__(self, message: str = "", param: str | None = None):
+        self.param, self.message = param, message
+        super().__init__(f"{param}: {message}" if param else message)
 
 
 class UsageError(SsrlocError, ValueError):

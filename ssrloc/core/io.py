@@ -29,13 +29,13 @@ def check_output(path: Path, *, what: str, overwrite: bool, inputs: Iterable[Pat
     resolved = path.resolve()
     for inp in inputs:
         if inp is not None and _overlaps(resolved, Path(inp).resolve()):
-            raise UsageError(f"{what}: {path} is (or overlaps) the input {inp}; refusing to write over an input")
+            raise UsageError(f"{path} is (or overlaps) the input {inp}; refusing to write over an input", param=what)
     if path.is_symlink() or path.exists():
         if path.is_dir() and not path.is_symlink():
             if any(path.iterdir()) and not overwrite:
-                raise UsageError(f"{what}: {path} exists and is not empty (pass --overwrite to replace it)")
+                raise UsageError(f"{path} exists and is not empty (pass `overwrite` to replace it)", param=what)
         elif not overwrite:
-            raise UsageError(f"{what}: {path} exists (pass --overwrite to replace it)")
+            raise UsageError(f"{path} exists (pass `overwrite` to replace it)", param=what)
     return path
 
 
@@ -82,7 +82,7 @@ def _fsync_tree(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_output(path: Path, *, what: str = "--out", overwrite: bool = False, inputs: Iterable[Path] = (),
+def atomic_output(path: Path, *, what: str = "out", overwrite: bool = False, inputs: Iterable[Path] = (),
                   folder: bool = False) -> Iterator[Path]:
     """Write `path` through a temporary sibling (a folder if `folder`), renamed into place on success."""
     path = check_output(path, what=what, overwrite=overwrite, inputs=inputs)
@@ -98,7 +98,7 @@ def atomic_output(path: Path, *, what: str = "--out", overwrite: bool = False, i
             os.close(fd)
             tmp = Path(name)
     except OSError as e:
-        raise OutputError(f"{what}: cannot write {path} ({e.strerror or e})") from None
+        raise OutputError(f"cannot write {path} ({e.strerror or e})", param=what) from None
     try:
         yield tmp
         _fsync_tree(tmp)
@@ -114,11 +114,11 @@ def atomic_output(path: Path, *, what: str = "--out", overwrite: bool = False, i
         else:
             os.chmod(tmp, 0o644)
             if path.is_dir() and not path.is_symlink():
-                raise OutputError(f"{what}: {path} is a folder, expected a file path")
+                raise OutputError(f"{path} is a folder, expected a file path", param=what)
             os.replace(tmp, path)
     except OSError as e:
         _remove(tmp)
-        raise OutputError(f"{what}: cannot write {path} ({e.strerror or e})") from None
+        raise OutputError(f"cannot write {path} ({e.strerror or e})", param=what) from None
     except BaseException:
         _remove(tmp)
         raise
@@ -132,7 +132,7 @@ def _remove(tmp: Path) -> None:
             tmp.unlink()
 
 
-def write_bytes_atomic(path: Path, data: bytes, *, what: str = "--out", overwrite: bool = False,
+def write_bytes_atomic(path: Path, data: bytes, *, what: str = "out", overwrite: bool = False,
                        inputs: Iterable[Path] = ()) -> Path:
     with atomic_output(path, what=what, overwrite=overwrite, inputs=inputs) as tmp:
         tmp.write_bytes(data)

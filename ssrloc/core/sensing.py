@@ -118,7 +118,7 @@ class Sensing:
         parts = set(parts)
         unknown = parts - set(self.PARTS) - {"all"}
         if unknown:
-            raise UsageError(f"--ideal: unknown sensor part(s) {sorted(unknown)}; choose from {', '.join(self.PARTS)}, all")
+            raise UsageError(f"unknown sensor part(s) {sorted(unknown)}; choose from {', '.join(self.PARTS)}, all", param="ideal")
         if "all" in parts:
             parts = set(self.PARTS)
         return replace(self, **{p: replace(getattr(self, p), enabled=False) for p in parts})

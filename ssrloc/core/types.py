@@ -24,12 +24,12 @@ class SceneKind(str, enum.Enum):
         return self is SceneKind.KITTI
 
     @classmethod
-    def parse(cls, value: "str | SceneKind", what: str = "--kind") -> "SceneKind":
+    def parse(cls, value: "str | SceneKind", param: str = "kind") -> "SceneKind":
         try:
             return cls(value)
         except ValueError:
-            raise UsageError(f"{what}: unknown scene kind {value!r}; choose one of "
-                             f"{', '.join(k.value for k in cls)}") from None
+            raise UsageError(f"unknown scene kind {value!r}; choose one of {', '.join(k.value for k in cls)}",
+                             param=param) from None
 
 
 class LocalizationMode(str, enum.Enum):

@@ -3,39 +3,37 @@ processes or Ray tasks and give the numbers of the serial run)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ssrloc.core.types import Sequence
-from ssrloc.mcl import localize
+from ssrloc.mcl import FilterMap, QueryFrame, localize
 
 from .make_map import MapSummary
-from .settings import mcl_config
+from .profile import KindProfile, with_particles
 
 
 @dataclass
 class MapEntry:
-    """A decoded map as the filter and the report need it (picklable: arrays only)."""
+    """A decoded map as the filter and the report need it (picklable: arrays only). queries: per query frame,
+    the (J, M) match vectors of its observations."""
 
     method: str
-    dims: int | str
-    quality: int | str
-    bits: int | str
-    centroids: np.ndarray
-    extents: np.ndarray
-    match: np.ndarray
-    queries: list[np.ndarray]  # per query frame: (J, M) match vectors of the observations
-    bytes_per_object: float
-    file_bytes_per_object: float
-    vector_bytes: float
-    caption_bytes: float
-    recall_at_1: float
-    map_at_k: float
-    similarity_corr: float
-    captions: list[str] = field(default_factory=list)
-    observe: bool = True
+    fmap: FilterMap
+    queries: list[np.ndarray]
+    dims: int | str = "-"
+    quality: int | str = "-"
+    bits: int | str = "-"
     codec: str = "map"
+    bytes_per_object: float = 0.0
+    file_bytes_per_object: float = 0.0
+    vector_bytes: float = 0.0
+    caption_bytes: float = 0.0
+    recall_at_1: float = float("nan")
+    map_at_k: float = float("nan")
+    similarity_corr: float = float("nan")
+    observe: bool = True
 
 
 @dataclass
@@ -48,7 +46,7 @@ class SceneBundle:
     sequence: Sequence
     centroids_cam: list[np.ndarray]
     entries: list[MapEntry]
-    profile: object
+    profile: KindProfile
     objects: int
     map_summary: MapSummary
 
@@ -57,25 +55,11 @@ def no_frames(i: int):
     raise RuntimeError("the evaluation replays no images")
 
 
-class _Obs:
-    """The observations as `mcl.localize` reads them, with precomputed query match vectors."""
-
-    def __init__(self, centroids_cam: np.ndarray, queries: np.ndarray):
-        self.centroids_cam, self.features, self.caption_emb = centroids_cam, queries, None
-
-    def __len__(self) -> int:
-        return len(self.centroids_cam)
-
-
-def _identity_query(features, caption_emb):
-    return features
-
-
 def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, particles: int) -> dict:
     """One localization run: (scene, method, dims, mode, filter seed) -> its metrics."""
     e = bundle.entries[entry_index]
-    obs = [_Obs(c, q) for c, q in zip(bundle.centroids_cam, e.queries)]
-    res = localize(bundle.sequence, obs, e, _identity_query, mcl_config(bundle.profile, particles),
+    frames = [QueryFrame(c, q) for c, q in zip(bundle.centroids_cam, e.queries)]
+    res = localize(bundle.sequence, frames, e.fmap, with_particles(bundle.profile, particles),
                    np.random.default_rng(seed), mode=mode, success_threshold_m=bundle.profile.eval.success_threshold_m,
                    observe=e.observe)
     m = res.metrics

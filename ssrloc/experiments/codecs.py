@@ -37,11 +37,11 @@ def make_corpus(*, kind: str, seeds: list[int], out: Path, overwrite: bool = Fal
                 progress: Progress = None) -> CorpusSummary:
     """Scenes and maps of `kind` for scene `seeds` into OUT/<kind>-<seed>/{dataset,map}, with corpus.json."""
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-        raise UsageError(f"--seeds: need distinct seeds >= 0, got {seeds}")
+        raise UsageError(f"need distinct seeds >= 0, got {seeds}", param="seeds")
     t0 = time.perf_counter()
     out = Path(out)
-    check_output(out, what="--out", overwrite=overwrite)
-    with atomic_output(out, what="--out", overwrite=overwrite, folder=True) as tmp:
+    check_output(out, what="out", overwrite=overwrite)
+    with atomic_output(out, what="out", overwrite=overwrite, folder=True) as tmp:
         maps, objects = [], 0
         for i, seed in enumerate(seeds):
             root = tmp / f"{kind}-{seed}"
@@ -82,10 +82,10 @@ def check_validation(val: list[Path] | None, train_seeds: dict[str, list[int]]) 
     vs = scene_seeds([ObjectMap.load(p) for p in paths])
     clash = {k: sorted(set(v) & set(train_seeds.get(k, []))) for k, v in vs.items()}
     if any(clash.values()):
-        raise UsageError(f"--val: scene seeds {clash} are training scenes of this codec")
+        raise UsageError(f"scene seeds {clash} are training scenes of this codec", param="val")
     for p in paths:
         if not (p.parent / "dataset").is_dir():
-            raise UsageError(f"--val: {p} has no dataset beside it ({p.parent / 'dataset'}); give corpus folders")
+            raise UsageError(f"{p} has no dataset beside it ({p.parent / 'dataset'}); give corpus folders", param="val")
     return paths, [s for v in vs.values() for s in v]
 
 
@@ -112,12 +112,11 @@ def validate_codec(summary: TrainCodecSummary, val: list[Path] | None, text_mode
 
 def check_codec_method(method: str, dims: list[int]):
     m = get_method(method)
-    if m.image:
-        raise UsageError(f"--method {method}: image codecs have nothing to train; shared codecs are vector methods")
-    if m.name == "full":
-        raise UsageError("--method full: the uncompressed map has no codec to share")
-    if not m.nested and len(dims) > 1:
-        raise UsageError(f"--dims: {method} trains one model per size; give one size per codec")
+    if not m.shareable:
+        raise UsageError(f"{method} has no trained parameters to share (shared codecs are vector codecs)",
+                         param="method")
+    if len(m.size_groups(tuple(sorted(set(dims))))) > 1:
+        raise UsageError(f"{method} trains one model per size; give one size per codec", param="dims")
     return m
 
 
@@ -125,7 +124,7 @@ def load_training_maps(paths: list[Path]) -> list[ObjectMap]:
     omaps = [ObjectMap.load(p) for p in paths]
     backends = {(o.feature_backend, o.features.shape[1]) for o in omaps}
     if len(backends) > 1:
-        raise UsageError(f"--maps: the maps mix feature backends {sorted(backends)}; a codec is for one")
+        raise UsageError(f"the maps mix feature backends {sorted(backends)}; a codec is for one", param="maps")
     return omaps
 
 
@@ -138,11 +137,6 @@ def scene_seeds(omaps: list[ObjectMap]) -> dict[str, list[int]]:
     return seeds
 
 
-def hyperparameters(method: str, ssr_cfg: SSRConfig) -> dict:
-    """What the codec file records about its training settings."""
-    return ssr_cfg.hyperparameters() if method == "ssr" else {}
-
-
 def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[int] = list(DEFAULTS.dims),
                 bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed, text_model: str = DEFAULTS.text_model,
                 ssr_cfg: SSRConfig = SSRConfig(), overwrite: bool = False, progress: Progress = None) -> TrainCodecSummary:
@@ -150,7 +144,7 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
     corpus.json) and write the `.ssrc` codec with its provenance and training settings."""
     m = check_codec_method(method, dims)
     paths = expand_maps(maps)
-    check_output(Path(out), what="--out", overwrite=overwrite, inputs=paths)
+    check_output(Path(out), what="out", overwrite=overwrite, inputs=paths)
     omaps = load_training_maps(paths)
     features = np.concatenate([o.features for o in omaps])
     embedder = load_text_embedder(text_model) if m.needs_text else None
@@ -160,7 +154,7 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
     seeds = scene_seeds(omaps)
     provenance = {"maps": [str(p) for p in paths], "objects": int(len(features)), "scene_seeds": seeds,
                   "seed": int(seed), "train_s": round(codec.train_s, 3), "training": "centralized",
-                  "hyperparameters": hyperparameters(m.name, ssr_cfg)}
+                  "hyperparameters": m.hyperparameters(ssr_cfg)}
     data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend,
                           text_model=embedder.fingerprint if embedder else None, provenance=provenance)
     write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=paths)
@@ -181,7 +175,7 @@ def expand_maps(maps: list[Path]) -> list[Path]:
         else:
             out.append(p)
     if not out:
-        raise UsageError("--maps: give at least one map or corpus folder")
+        raise UsageError("give at least one map or corpus folder", param="maps")
     return out
 
 

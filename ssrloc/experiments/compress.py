@@ -5,14 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ssrloc.compression import (SharedCodec, build_container, byte_stats, decode_captions, fit, from_bytes, get_method,
-                                load_text_codec, load_text_embedder, read_container)
+from ssrloc.compression import (SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit, from_bytes,
+                                get_method, load_text_codec, load_text_embedder, read_container)
 from ssrloc.core.errors import ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
 
-from .localize import attach_codec, caption_codec, load_model
+from .localize import CaptionCache, attach_codec, caption_codec, load_model
 from .settings import DEFAULTS
 
 
@@ -37,42 +37,46 @@ class CompressSummary:
 def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = None, method: str = DEFAULTS.method,
                  dims: list[int] = list(DEFAULTS.dims), bits: int = DEFAULTS.bits, out: Path | None = None,
                  seed: int = DEFAULTS.seed, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
-                 text_codec: str = "llmzip", overwrite: bool = False, codec: SharedCodec | None = None,
+                 text_codec: str = DEFAULTS.text_codec, ssr_cfg: SSRConfig | None = None, overwrite: bool = False,
+                 codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
                  progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest. Captions go
-    through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations). codec: a shared `.ssrc` codec
+    through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations), encoded once per caption set when a
+    `caption_cache` is given. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
     (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
     it by identity instead of carrying its weights."""
     if codec is not None:
         method, dims, bits = codec.codec.name, list(codec.codec.dims), codec.codec.bits
     m = get_method(method)
-    if not m.image and not m.nested and len(dims) > 1:
-        raise UsageError(f"--dims: {method} trains one model per size; give one size per container")
-    if m.image and len(dims) > 1:
-        raise UsageError(f"--quality: give one {method} quality per container")
     if out is not None:
-        check_output(Path(out), what="--out", overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
+        check_output(Path(out), what="out", overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     omap = object_map if object_map is not None else ObjectMap.load(Path(map_dir))
     if len(omap) == 0:
         raise ResultError(f"{map_dir or 'the map'}: the object map has no objects; nothing to compress")
     if m.image and omap.feature_backend == "sim":
-        raise UsageError(f"--method {method}: re-extracting features from decoded crops needs a pixel feature backend "
-                         "(map with --features efficientnet-lite0 or hf:<model>)")
-    if not m.image and m.name not in ("full", "pca-text") and max(dims) > omap.features.shape[1]:
-        raise UsageError(f"--dims: {max(dims)} is more than the map's feature dimension {omap.features.shape[1]}")
+        raise UsageError(f"{method}: re-extracting features from decoded crops needs a pixel feature backend "
+                         "(map with `features` efficientnet-lite0 or hf:<model>)", param="method")
     embedder = load_model(load_text_embedder, text_model, progress) if m.needs_text else None
+    sizes = m.fit_sizes(dims, omap.features.shape[1], embedder.dim if embedder else None)
+    if len(m.size_groups(sizes)) > 1:
+        raise UsageError(f"{method} fits one {'quality' if m.image else 'model'} per size; give one size per container",
+                         param="quality" if m.image else "dims")
     text_emb = embedder.embed(omap.captions) if embedder else None
     shared = codec
     if shared is not None:
         check_shared_codec(shared, omap.feature_backend, omap.features.shape[1], embedder)
         codec = shared.codec
     else:
-        codec = fit(method, omap.features, text_emb, dims, bits, seed=seed, progress=progress_for(progress, f"fit {method}"))
+        codec = fit(method, omap.features, text_emb, sizes, bits, ssr_cfg=ssr_cfg, seed=seed,
+                    progress=progress_for(progress, f"fit {method}"))
     stored = max(codec.dims)
-    tc = (load_model(load_text_codec, "llmzip", progress, lm=lm) if text_codec == "llmzip" else
-          load_text_codec(text_codec)) if m.uses_caption else None
+    tc = streams = None
+    if m.uses_caption:
+        tc = load_model(load_text_codec, "llmzip", progress, lm=lm) if text_codec == "llmzip" else load_text_codec(text_codec)
+        if caption_cache is not None:
+            streams = caption_cache.encode(tc, omap.captions, progress)
     data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
-                           shared=shared is not None)
+                           shared=shared is not None, caption_streams=streams)
     if out is not None:
         write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     cont = from_bytes(data)
@@ -114,11 +118,11 @@ def check_shared_codec(shared: SharedCodec, feature_backend: str, feature_dim: i
     """A shared codec applies only to features (and caption embeddings) from the backends it was trained on."""
     h = shared.header
     if h["feature_backend"] != feature_backend or h["feature_dim"] != feature_dim:
-        raise UsageError(f"--codec: trained on {h['feature_backend']} features ({h['feature_dim']}-d); this map has "
-                         f"{feature_backend} features ({feature_dim}-d)")
+        raise UsageError(f"trained on {h['feature_backend']} features ({h['feature_dim']}-d); this map has "
+                         f"{feature_backend} features ({feature_dim}-d)", param="codec")
     if embedder is not None and h["text_model"] != embedder.fingerprint:
-        raise UsageError(f"--codec: trained with caption embeddings {str(h['text_model'])[:40]}, this is "
-                         f"{embedder.fingerprint[:40]}")
+        raise UsageError(f"trained with caption embeddings {str(h['text_model'])[:40]}, this is "
+                         f"{embedder.fingerprint[:40]}", param="codec")
 
 
 def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.lm, codec: Path | None = None,

@@ -3,7 +3,8 @@
 - `odometry-only`: no observation updates at all (dead reckoning through the particle filter);
 - `geometry-only`: every map and query descriptor equal, so association is by position alone;
 - `shuffled`: the map's descriptors permuted among its objects (a wrong map with the right statistics).
-A compressed map is only worth its bytes where it beats these.
+A compressed map is only worth its bytes where it beats these. `control_map` builds any of them from the
+reference map: the one place a control is made.
 """
 
 from __future__ import annotations
@@ -42,3 +43,15 @@ def shuffled(decoded, rng: np.random.Generator) -> ControlMap:
     perm = rng.permutation(len(decoded.centroids))
     return ControlMap(decoded.centroids, decoded.extents, decoded.captions, decoded.match[perm], "shuffled",
                       decoded.query)
+
+
+def control_map(name: str, reference, rng: np.random.Generator | None = None) -> tuple[object, bool]:
+    """The control `name` built from the reference map -> (map, observe): odometry-only keeps the map but makes
+    no observation update; geometry-only and shuffled replace the descriptors."""
+    if name == "odometry-only":
+        return geometry_only(reference), False
+    if name == "geometry-only":
+        return geometry_only(reference), True
+    if name == "shuffled":
+        return shuffled(reference, rng if rng is not None else np.random.default_rng(0)), True
+    raise ValueError(f"unknown control {name!r}")

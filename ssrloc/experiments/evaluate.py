@@ -20,18 +20,20 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import (METHODS, SharedCodec, from_bytes, get_method, load_text_embedder, read_codec,
-                                retrieval_metrics, similarity_replication)
+from ssrloc.compression import (METHODS, REFERENCE, SharedCodec, SSRConfig, from_bytes, get_method, is_reference,
+                                load_text_embedder, read_codec, retrieval_metrics, similarity_replication)
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import Progress, SceneKind, Sequence
 from ssrloc.mapping.features import torch_device
-from ssrloc.scenes import SceneConfig, make_scene, write_scene
+from ssrloc.mcl import MCLConfig
+from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 
 from .cells import MapEntry, SceneBundle, no_frames
 from .compress import compress_map
-from .controls import CONTROLS
-from .localize import CaptionCache, check_particles, decode_map, open_query, parse_mode, perceive_query, run_localization
+from .controls import CONTROLS, control_map
+from .localize import (CaptionCache, check_particles, decode_map, filter_map, open_query, parse_mode, perceive_query,
+                       query_frames, run_localization)
 from .make_map import MapSummary, map_dataset
 from .report import write_report
 from .settings import DEFAULTS
@@ -43,26 +45,18 @@ CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits"
                "discriminated", "seeds", "scenes", "objects"]
 
 
-def _sizes(method: str, dims: list[int], feature_dim: int, qualities: dict[str, list[int]]) -> list[list[int]]:
-    """Groups of sizes that share one fitted codec: a nested method fits all dims at once."""
-    m = get_method(method, "--methods")
-    if method == "full":
-        return [[feature_dim]]
-    sizes = qualities[method] if m.image else dims
-    return [list(sizes)] if m.nested else [[c] for c in sizes]
-
-
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
-                  qualities: dict[str, list[int]], features: str, captions: str, segmenter: str, bits: int, lm: str,
-                  text_model: str, cache: CaptionCache, device: str = DEFAULTS.device, progress: Progress = None,
-                  keep: tuple[str, int] | None = None, shared: SharedCodec | None = None):
+                  qualities: dict[str, list[int]] | None, features: str, captions: str, segmenter: str, bits: int,
+                  lm: str, text_model: str, cache: CaptionCache, ssr_cfg: SSRConfig | None = None,
+                  profile: Path | None = None, device: str = DEFAULTS.device, progress: Progress = None, keep: tuple[str, int] | None = None,
+                  shared: SharedCodec | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording."""
-    ds, seq, prof = open_query(dataset, None)
+    ds, seq, prof = open_query(dataset, None, profile)
     omap, map_summary = map_dataset(dataset=dataset, out=None, features=features, captions=captions, segmenter=segmenter,
-                                    device=device, progress=progress)
+                                    device=device, profile=profile, progress=progress)
     map_gt = np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects])
-    needs_text = any(METHODS[m].needs_text for m in methods)
+    needs_text = any(METHODS[m].needs_text for m in methods) or (shared is not None and shared.codec.method.needs_text)
     embedder = load_text_embedder(text_model) if needs_text else None
     perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter, embedder=embedder,
                                device=device, progress=progress)
@@ -71,52 +65,52 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     qf = np.concatenate([o.features for o in seen], 0)
     qe = np.concatenate([o.caption_emb for o in seen], 0) if needs_text else None
     qg = np.concatenate([o.gt_ids for o in seen], 0)
-    entries = []
-    full_entry = kept = None
+    ssr_cfg = ssr_cfg or prof.ssr
+    entries: list[MapEntry] = []
+    reference = kept = None
 
     def add(label: str, cont, c: int, codec: str):
-        m = cont.method
-        decoded = decode_map(cont, None if m.name == "full" else c, lm=lm, text_model=text_model, cache=cache,
-                             device=device, progress=progress)
+        decoded = decode_map(cont, c, lm=lm, text_model=text_model, cache=cache, device=device, progress=progress)
+        m = decoded.codec.method
         ret = retrieval_metrics(decoded.query(qf, qe), qg, decoded.match, map_gt, k=5)
         b = decoded.bytes
-        queries = [decoded.query(o.features, o.caption_emb) if len(o) else np.zeros((0, decoded.match.shape[1]),
-                                                                                    np.float32) for o in obs]
-        entries.append(MapEntry(label, "-" if m.image else decoded.dims, c if m.image else "-",
-                                "-" if m.image else decoded.codec.bits, decoded.centroids, decoded.extents, decoded.match,
-                                queries, round(b.payload_bytes, 3), round(b.file_bytes_per_object, 3),
-                                round(b.vector_bytes, 3), round(b.caption_bytes, 3), round(ret["recall_at_1"], 4),
-                                round(ret["map_at_5"], 4), round(similarity_replication(omap.features, decoded.match), 4),
-                                decoded.captions, codec=codec))
+        entries.append(MapEntry(
+            method=label, fmap=filter_map(decoded), queries=[q.match for q in query_frames(decoded, obs)],
+            dims="-" if m.image else decoded.dims, quality=c if m.image else "-", bits="-" if m.image else decoded.codec.bits,
+            codec=codec, bytes_per_object=round(b.payload_bytes, 3), file_bytes_per_object=round(b.file_bytes_per_object, 3),
+            vector_bytes=round(b.vector_bytes, 3), caption_bytes=round(b.caption_bytes, 3),
+            recall_at_1=round(ret["recall_at_1"], 4), map_at_k=round(ret["map_at_5"], 4),
+            similarity_corr=round(similarity_replication(omap.features, decoded.match), 4)))
         return decoded
 
+    text_dim = embedder.dim if embedder is not None else None
     for method in methods:
-        for group in _sizes(method, dims, omap.features.shape[1], qualities):
-            data, _ = compress_map(object_map=omap, method=method, dims=group, bits=bits, lm=lm, text_model=text_model,
-                                   progress=progress)
+        m = METHODS[method]
+        for group in m.sweep(dims, omap.features.shape[1], text_dim, qualities):
+            data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm, text_model=text_model,
+                                   ssr_cfg=ssr_cfg, caption_cache=cache, progress=progress)
             cont = from_bytes(data)
             for c in group:
                 decoded = add(method, cont, c, "map")
-                if method == "full":
-                    full_entry = entries[-1]
+                if m.reference:
+                    reference = decoded
                 if keep is not None and (method, c) == tuple(keep):
                     kept = decoded
     if shared is not None:  # the shared codec beside the per-map fits, on the same scene
-        data, _ = compress_map(object_map=omap, codec=shared, lm=lm, text_model=text_model, progress=progress)
+        data, _ = compress_map(object_map=omap, codec=shared, lm=lm, text_model=text_model, caption_cache=cache,
+                               progress=progress)
         cont = from_bytes(data).with_codec(shared)
         sc = shared.codec
-        for c in ([c for c in dims if c <= max(sc.dims)] or [max(sc.dims)]) if sc.method.nested else list(sc.dims):
+        sizes = [c for g in sc.method.sweep(dims, sc.feature_dim, text_dim) for c in g if c <= max(sc.dims)]
+        for c in (sizes or [max(sc.dims)]) if sc.method.nested else list(sc.dims):
             add(f"{sc.name}:shared", cont, c, "shared")
-    if full_entry is None:  # the controls need the map's geometry: take it from the full map
-        data, _ = compress_map(object_map=omap, method="full", dims=[1], bits=32)
-        d = decode_map(from_bytes(data))
-        full_entry = MapEntry("full", d.dims, "-", 32, d.centroids, d.extents, d.match, [], 0, 0, 0, 0, 1, 1, 1)
-    ones_q = [np.ones((len(o), 1), np.float32) for o in obs]
+    if reference is None:  # the controls need the map's geometry: take it from the reference map
+        data, _ = compress_map(object_map=omap, method=REFERENCE)
+        reference = decode_map(from_bytes(data))
     for control in CONTROLS:
-        entries.append(MapEntry(control, "-", "-", "-", full_entry.centroids, full_entry.extents,
-                                np.ones((len(full_entry.centroids), 1), np.float32), ones_q, 0.0, 0.0, 0.0, 0.0,
-                                float("nan"), float("nan"), float("nan"), full_entry.captions,
-                                observe=control != "odometry-only", codec="-"))
+        cmap, observe = control_map(control, reference)
+        entries.append(MapEntry(method=control, fmap=filter_map(cmap), queries=[q.match for q in query_frames(cmap, obs)],
+                                observe=observe, codec="-"))
     light = Sequence(seq.name, seq.timestamps_s, seq.world_from_cam, seq.K, seq.width, seq.height, seq.odom_prev_from_cur,
                      no_frames, seq.source, seq.kind, seq.gravity_cam)
     return (SceneBundle(ds.kind.value, scene_seed, light, [o.centroids_cam for o in obs], entries, prof, len(omap),
@@ -191,13 +185,13 @@ def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]
     """Per method: the fewest payload bytes/object (and, separately, file bytes/object) whose APE is within
     `tolerance` of the full map's, in `mode` (aggregate rows)."""
     agg = [r for r in rows if r["scene_seed"] == "all" and r["mode"] == mode]
-    full = next((r for r in agg if r["method"] == "full"), None)
+    full = next((r for r in agg if is_reference(r["method"])), None)
     if full is None:
         return []
     limit = full["ape_rmse_m"] * (1 + tolerance)
     out = []
     for method in dict.fromkeys(r["method"] for r in agg):
-        if method in CONTROLS or method == "full":
+        if method in CONTROLS or is_reference(method):
             continue
         ok = [r for r in agg if r["method"] == method and r["ape_rmse_m"] <= limit]
         best_p = min(ok, key=lambda r: r["bytes_per_object"]) if ok else None
@@ -221,6 +215,13 @@ class EvalSummary:
     caption_decodes: int
     cells: int
     rrd: str | None = None
+    caption_encodes: int = 0
+
+
+def _scene_seed(root: Path) -> int | str:
+    """The scene seed of a generated dataset (from its validated scene.json), '-' for others."""
+    truth = load_dataset(root).truth
+    return truth.seed if truth is not None else "-"
 
 
 def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None, scenes: int = DEFAULTS.scenes,
@@ -228,56 +229,57 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
              methods: list[str] = list(DEFAULTS.methods), dims: list[int] = list(DEFAULTS.dims),
              modes: list[str] = list(DEFAULTS.modes), features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
              segmenter: str = DEFAULTS.segmenter, bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds,
-             particles: int = DEFAULTS.particles, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
-             text_model: str = DEFAULTS.text_model, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False,
-             runner=None, device: str = DEFAULTS.device, codec: Path | None = None,
-             progress: Progress = None) -> EvalSummary:
+             particles: int = MCLConfig.particles, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
+             text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, profile: Path | None = None,
+             rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
+             device: str = DEFAULTS.device, codec: Path | None = None, progress: Progress = None) -> EvalSummary:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET or on `scenes` generated
-    scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py)."""
-    qualities = {"jpeg": list(DEFAULTS.jpeg_qualities), "jp2": list(DEFAULTS.jp2_qualities), **(qualities or {})}
+    scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
+    ssr_cfg: SSR's training settings (default: the kind's profile, `profile` a TOML override of it)."""
     for m in methods:
-        get_method(m, "--methods")
-    modes = [parse_mode(m).value for m in modes]
+        get_method(m, "methods")
+    modes = [parse_mode(m, "mode").value for m in modes]
     if not modes:
-        raise UsageError("--modes: give at least one of tracking, global, kidnapped")
-    if seeds < 1:
-        raise UsageError(f"--seeds: must be >= 1, got {seeds}")
+        raise UsageError("give at least one of tracking, global, kidnapped", param="mode")
+    if not isinstance(seeds, int) or seeds < 1:
+        raise UsageError(f"must be >= 1, got {seeds}", param="seeds")
     check_particles(particles)
     if device != "cpu" and features != "sim":
         torch_device(device)  # fail now, not after the scenes are rendered
     if (dataset is None) == (kind is None):
-        raise UsageError("eval: give a DATASET or --kind (with --scenes N), not both")
+        raise UsageError("give a DATASET or `kind` (with `scenes` N), not both", param="dataset")
+    if dataset is not None and (scenes != DEFAULTS.scenes or scene_seed != 0 or
+                                any(v is not None for v in (objects, frames, length_m))):
+        raise UsageError("`scenes`, `scene_seed`, `objects`, `frames` and `length_m` generate scenes; a DATASET is "
+                         "one scene as it is", param="dataset")
+    k = SceneKind.parse(kind) if kind is not None else None
     shared = read_codec(Path(codec)) if codec is not None else None
+    if dataset is not None:
+        open_query(Path(dataset), None, profile)  # validate the dataset and the profile before any model loads
     if shared is not None:  # never report on the scenes the codec was trained on
         trained = shared.training_seeds
         if dataset is not None:
-            try:
-                sj = json.loads((Path(dataset) / "scene.json").read_text())
-                tested = {str(sj["kind"]): [sj["seed"]]}
-            except (OSError, ValueError, KeyError, TypeError, RecursionError):  # not generated: no seed to refuse
-                tested = {}
+            truth = load_dataset(Path(dataset)).truth
+            tested = {truth.kind.value: [truth.seed]} if truth is not None else {}
         else:
-            tested = {SceneKind.parse(kind).value: list(range(scene_seed, scene_seed + scenes))}
-        overlap = sorted(s for k, v in tested.items() for s in v if s in trained.get(k, []))
+            tested = {k.value: list(range(scene_seed, scene_seed + scenes))}
+        overlap = sorted(s for kk, v in tested.items() for s in v if s in trained.get(kk, []))
         if overlap:
-            raise UsageError(f"--codec: {codec} was trained on scene seeds {trained}; {overlap} would be tested on "
-                             "its own training data: evaluate on disjoint seeds")
+            raise UsageError(f"{codec} was trained on scene seeds {trained}; {overlap} would be tested on "
+                             "its own training data: evaluate on disjoint seeds", param="codec")
     if dataset is None and not 1 <= scenes <= 1000:
-        raise UsageError(f"--scenes: must be in 1..1000, got {scenes}")
+        raise UsageError(f"must be in 1..1000, got {scenes}", param="scenes")
     out = Path(out)
-    check_output(out, what="--out", overwrite=overwrite, inputs=[dataset] if dataset else [])
-    if dataset is not None:
-        open_query(Path(dataset), None)  # validate the dataset before any model loads
+    check_output(out, what="out", overwrite=overwrite, inputs=[dataset] if dataset else [])
     t0 = time.perf_counter()
     cache = CaptionCache()
     rows, maps, rrd_path, n_cells = [], [], None, 0
     runner = runner or SerialRunner()
-    with atomic_output(out, what="--out", overwrite=overwrite, inputs=[dataset] if dataset else [], folder=True) as tmp, \
+    with atomic_output(out, what="out", overwrite=overwrite, inputs=[dataset] if dataset else [], folder=True) as tmp, \
             tempfile.TemporaryDirectory(prefix="ssrloc-scenes-") as scene_dir:
         if dataset is not None:
-            targets = [(Path(dataset), _seed_of(Path(dataset)))]
+            targets = [(Path(dataset), _scene_seed(Path(dataset)))]
         else:
-            k = SceneKind.parse(kind)
             cfg = SceneConfig(objects=objects, frames=frames, length_m=length_m)
             targets = []
             for i in range(scenes):
@@ -288,11 +290,11 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
         for si, (root, sseed) in enumerate(targets):
             bundle, perceived, decoded_by_key = prepare_scene(
                 root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
-                segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, device=device, progress=progress,
-                shared=shared,
+                segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, ssr_cfg=ssr_cfg,
+                profile=profile, device=device, progress=progress, shared=shared,
                 keep=None if rrd_for is None or si else rrd_for[:2])
             maps.append(bundle.map_summary)
-            cells = [(k, mode, s) for mode in modes for k in range(len(bundle.entries)) for s in range(seeds)]
+            cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
             results = runner.run(bundle, cells, particles,
                                  (lambda a, b, si=si: progress(f"localize scene {si + 1}/{len(targets)}", a, b)) if progress else None)
             n_cells += len(cells)
@@ -316,11 +318,4 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
         (tmp / "summary.json").write_text(json.dumps({"frontier": front, "maps": [m.__dict__ for m in maps]},
                                                      indent=1, default=str) + "\n")
     return EvalSummary(str(out), rows, front, maps, round(time.perf_counter() - t0, 2), cache.decodes, n_cells,
-                       None if rrd_path is None else str(out / rrd_path))
-
-
-def _seed_of(root: Path) -> int | str:
-    try:
-        return int(json.loads((root / "scene.json").read_text())["seed"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return "-"
+                       None if rrd_path is None else str(out / rrd_path), cache.encodes)

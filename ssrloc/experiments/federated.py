@@ -27,7 +27,7 @@ from ssrloc.core.errors import ContainerError, FederatedError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress
 
-from .codecs import (TrainCodecSummary, check_codec_method, expand_maps, hyperparameters, load_training_maps,
+from .codecs import (TrainCodecSummary, check_codec_method, expand_maps, load_training_maps,
                      scene_seeds)
 from .settings import DEFAULTS
 
@@ -60,7 +60,7 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
         ch = Channel(rank, world_size)
         report = (lambda i, n: progress_q.put(("rounds", i, n))) if progress_q is not None and rank == 0 else None
         t0 = time.perf_counter()
-        codec, info = fit_ssr_federated(features, text_emb, dims, bits, ch, cfg, local_epochs, report)
+        codec, info = fit_ssr_federated(features, text_emb, dims, bits, ch, cfg, local_epochs, seed, report)
         train_s = time.perf_counter() - t0
         mine = {"maps": list(maps), "objects": int(len(features)), "scene_seeds": scene_seeds(omaps),
                 "feature_backend": omaps[0].feature_backend, "identity": codec.weights_hash}
@@ -80,7 +80,7 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
                           "scene_seeds": seeds, "seed": int(seed), "train_s": round(train_s, 3),
                           "training": f"federated ({world_size} nodes, FedAvg every {local_epochs} epoch(s), "
                                       f"{info['rounds']} rounds)",
-                          "node_objects": [n["objects"] for n in nodes], "hyperparameters": hyperparameters("ssr", cfg)}
+                          "node_objects": [n["objects"] for n in nodes], "hyperparameters": codec.method.hyperparameters(cfg)}
             data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend, text_model=embedder.fingerprint,
                                   provenance=provenance)
             write_bytes_atomic(Path(result), data, overwrite=True)
@@ -93,7 +93,8 @@ def _worker(rank: int, world_size: int, init_method: str, shards: list[list[str]
     run_node(rank, world_size, init_method, shards[rank], **kw)
 
 
-def train_codec_federated(*, maps: list[Path], world_size: int, dims: list[int] = list(DEFAULTS.dims),
+def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DEFAULTS.method,
+                          dims: list[int] = list(DEFAULTS.dims),
                           bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed,
                           text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig = SSRConfig(),
                           local_epochs: int = 1, init_method: str | None = None, rank: int | None = None,
@@ -101,14 +102,16 @@ def train_codec_federated(*, maps: list[Path], world_size: int, dims: list[int] 
                           progress: Progress = None) -> TrainCodecSummary:
     """SSR-FL: `world_size` nodes, each with a disjoint shard of `maps`. Without `init_method`, all of them are
     local processes (maps split round-robin); with it, this process is node `rank` holding all of `maps`."""
-    check_codec_method("ssr", dims)
+    m = check_codec_method(method, dims)
+    if not m.federated:
+        raise UsageError(f"{method} has no federated trainer (SSR-FL trains {DEFAULTS.method})", param="method")
     if world_size < 1:
-        raise UsageError(f"--federated/--world-size: need >= 1 node, got {world_size}")
+        raise UsageError(f"need >= 1 node, got {world_size}", param="federated")
     if local_epochs < 1:
-        raise UsageError(f"--local-epochs: need >= 1, got {local_epochs}")
+        raise UsageError(f"need >= 1, got {local_epochs}", param="local_epochs")
     paths = expand_maps(maps)
     out = Path(out)
-    check_output(out, what="--out", overwrite=overwrite, inputs=paths)
+    check_output(out, what="out", overwrite=overwrite, inputs=paths)
     kw = dict(dims=list(dims), bits=bits, seed=seed, text_model=text_model, cfg=ssr_cfg, local_epochs=local_epochs,
               timeout_s=timeout_s, log_dir=None if log_dir is None else str(log_dir))
     t0 = time.perf_counter()
@@ -116,14 +119,14 @@ def train_codec_federated(*, maps: list[Path], world_size: int, dims: list[int] 
         result = Path(tmp) / "codec.ssrc"
         if init_method is not None:  # one node of a multi-machine job
             if rank is None or not 0 <= rank < world_size:
-                raise UsageError(f"--rank: need 0 <= rank < --world-size {world_size}, got {rank}")
+                raise UsageError(f"need 0 <= rank < `world_size` {world_size}, got {rank}", param="rank")
             run_node(rank, world_size, init_method, [str(p) for p in paths], result=str(result), **kw)
             if rank != 0:
-                return TrainCodecSummary("", "ssr", list(dims), bits, len(paths), 0, "", {}, 0,
+                return TrainCodecSummary("", m.name, list(dims), bits, len(paths), 0, "", {}, 0,
                                          round(time.perf_counter() - t0, 3))
         else:
             if len(paths) < world_size:
-                raise UsageError(f"--federated {world_size}: only {len(paths)} maps; each node needs at least one")
+                raise UsageError(f"{world_size}: only {len(paths)} maps; each node needs at least one", param="federated")
             shards = [[str(p) for p in paths[r::world_size]] for r in range(world_size)]
             _spawn(world_size, f"tcp://127.0.0.1:{_free_port()}", shards, dict(kw, result=str(result)), progress)
         if not result.is_file():

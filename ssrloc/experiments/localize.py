@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -10,31 +11,32 @@ import numpy as np
 
 from ssrloc.compression import (Container, DecodedMap, decode_captions, decode_container, load_text_codec, load_text_embedder,
                                 read_codec, read_container)
+from ssrloc.core.config import check_value
 from ssrloc.core.errors import ContainerError, ResultError, UsageError
 from ssrloc.core.io import atomic_output, check_output
-from ssrloc.core.profile import KindProfile, load_profile
 from ssrloc.core.types import FrameObservations, LocalizationMode, Progress, Sequence, progress_for
 from ssrloc.mapping import make_caption_backend, make_feature_backend, make_segmenter, perceive_sequence
-from ssrloc.mcl import LocalizationResult, localize, write_trajectories
+from ssrloc.mcl import FilterMap, LocalizationResult, MCLConfig, QueryFrame, localize, write_trajectories
+from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.mcl.viz import RerunLogger
 from ssrloc.scenes import Dataset, load_dataset
 
-from .settings import DEFAULTS, mcl_config, perception_config
+from .profile import KindProfile, load_profile, with_particles
+from .settings import DEFAULTS
 
 
-def parse_mode(mode: LocalizationMode | str, what: str = "--mode") -> LocalizationMode:
+def parse_mode(mode: LocalizationMode | str, param: str = "mode") -> LocalizationMode:
     try:
         return LocalizationMode(mode)
     except ValueError:
-        raise UsageError(f"{what}: unknown mode {mode!r}; choose one of "
-                         f"{', '.join(m.value for m in LocalizationMode)}") from None
+        raise UsageError(f"unknown mode {mode!r}; choose one of {', '.join(m.value for m in LocalizationMode)}",
+                         param=param) from None
 
 
-def check_particles(particles: int, what: str = "--particles") -> int:
-    if not isinstance(particles, int) or isinstance(particles, bool) or not 1 <= particles <= DEFAULTS.max_particles:
-        raise UsageError(f"{what}: must be an integer in 1..{DEFAULTS.max_particles} (the filter's working memory grows "
-                         f"with particles x observations x candidates), got {particles!r}")
-    return particles
+def check_particles(particles: int) -> int:
+    """The filter's own rule for `particles` (its working memory grows with particles x observations x
+    candidates)."""
+    return check_value("particles", particles, MCL_RULES["particles"])
 
 
 @dataclass
@@ -57,9 +59,9 @@ def open_query(dataset: Path, traversal: str | None, profile: Path | None = None
 def perceive_query(ds: Dataset, seq: Sequence, prof: KindProfile, *, features: str = DEFAULTS.features,
                    captions: str = DEFAULTS.captions, segmenter: str = DEFAULTS.segmenter, seed: int = DEFAULTS.seed,
                    embedder=None, device: str = DEFAULTS.device, progress: Progress = None) -> Perceived:
-    obs = perceive_sequence(seq, make_segmenter(segmenter, ds.scene_json, seq.name),
-                            make_feature_backend(features, ds.scene_json, device),
-                            make_caption_backend(captions, ds.scene_json, device=device), perception_config(prof),
+    obs = perceive_sequence(seq, make_segmenter(segmenter, ds.truth, seq.name),
+                            make_feature_backend(features, ds.truth, device),
+                            make_caption_backend(captions, ds.truth, device=device), prof.perception,
                             np.random.default_rng(seed + 1000), embedder=embedder, progress=progress_for(progress, "observe"))
     if not any(len(o) for o in obs):
         raise ResultError(f"{ds.root}: no detections in any frame of '{seq.name}' (check depth, intrinsics, segmenter)")
@@ -68,11 +70,22 @@ def perceive_query(ds: Dataset, seq: Sequence, prof: KindProfile, *, features: s
 
 @dataclass
 class CaptionCache:
-    """Decoded captions by container caption identity: each container's captions are decoded once and reused
-    across dims, modes and seeds. `decodes` counts the real decodes."""
+    """Caption streams by caption set, and decoded captions by container caption identity: a scene's captions
+    are encoded once per text codec (every caption method stores the same streams) and each container's
+    captions are decoded once, reused across dims, modes and seeds. `encodes` / `decodes` count the real work."""
 
+    streams: dict[tuple[str, str], list[bytes]] = field(default_factory=dict)
     captions: dict[str, list[str]] = field(default_factory=dict)
+    encodes: int = 0
     decodes: int = 0
+
+    def encode(self, text_codec, texts: list[str], progress: Progress = None) -> list[bytes]:
+
+        key = (text_codec.identity, hashlib.sha256("\x00".join(texts).encode()).hexdigest())
+        if key not in self.streams:
+            self.streams[key] = text_codec.encode_many(texts, progress=progress_for(progress, "encode captions"))
+            self.encodes += 1
+        return self.streams[key]
 
     def get(self, container: Container, text_codec, name: str, progress: Progress = None) -> list[str]:
         key = container.caption_key()
@@ -130,15 +143,32 @@ def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAU
                             captions=captions, name=name)
 
 
-def run_localization(perceived: Perceived, decoded, *, particles: int = DEFAULTS.particles,
+def filter_map(decoded) -> FilterMap:
+    """A decoded map (or a control's) as the filter reads it."""
+    return FilterMap(np.asarray(decoded.centroids, np.float64).reshape(-1, 3),
+                     np.asarray(decoded.extents, np.float64).reshape(-1, 3), np.asarray(decoded.match, np.float32),
+                     tuple(decoded.captions))
+
+
+def query_frames(decoded, observations: list[FrameObservations]) -> list[QueryFrame]:
+    """Every frame's observations turned into match vectors comparable with `decoded`'s, once."""
+    m = decoded.match.shape[1]
+    return [QueryFrame(o.centroids_cam, decoded.query(o.features, o.caption_emb) if len(o)
+                       else np.zeros((0, m), np.float32)) for o in observations]
+
+
+def run_localization(perceived: Perceived, decoded, *, particles: int = MCLConfig.particles,
                      seed: int = DEFAULTS.seed, mode: LocalizationMode | str = DEFAULTS.mode, observe: bool = True,
-                     rrd: str | None = None, spawn: bool = False, progress: Progress = None) -> LocalizationResult:
-    """One filter run. `decoded`: a DecodedMap or a control map (controls.py); observe=False: odometry only."""
+                     rrd: str | None = None, spawn: bool = False, frames: list[QueryFrame] | None = None,
+                     progress: Progress = None) -> LocalizationResult:
+    """One filter run. `decoded`: a DecodedMap or a control map (controls.py); `frames`: its query frames when
+    already computed; observe=False: odometry only."""
     prof = perceived.profile
     logger = RerunLogger(rrd, spawn) if (rrd or spawn) else None
-    return localize(perceived.sequence, perceived.observations, decoded, decoded.query,
-                    mcl_config(prof, check_particles(particles)), np.random.default_rng(seed), mode=mode,
-                    logger=logger, success_threshold_m=prof.eval.success_threshold_m, observe=observe,
+    frames = frames if frames is not None else query_frames(decoded, perceived.observations)
+    return localize(perceived.sequence, frames, filter_map(decoded), with_particles(prof, check_particles(particles)),
+                    np.random.default_rng(seed), mode=mode, logger=logger,
+                    success_threshold_m=prof.eval.success_threshold_m, observe=observe,
                     progress=progress_for(progress, "localize"))
 
 
@@ -164,7 +194,7 @@ class LocalizeSummary:
     rrd_bytes_per_frame: float | None = None
 
 
-def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, particles: int = DEFAULTS.particles,
+def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, particles: int = MCLConfig.particles,
                      features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
                      segmenter: str = DEFAULTS.segmenter, traversal: str | None = None, seed: int = DEFAULTS.seed,
                      mode: LocalizationMode | str = DEFAULTS.mode, rrd: Path | None = None, spawn: bool = False,
@@ -176,10 +206,10 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     mode = parse_mode(mode)
     inputs = [Path(dataset), Path(map_path)]
     if rrd is not None:
-        check_output(Path(rrd), what="--rrd", overwrite=overwrite, inputs=inputs)
+        check_output(Path(rrd), what="rrd", overwrite=overwrite, inputs=inputs)
     traj_paths = [Path(f"{traj_out}.{t}.{f}") for t in ("est", "gt") for f in ("tum", "kitti")] if traj_out else []
     for p in traj_paths:
-        check_output(p, what="--traj-out", overwrite=overwrite, inputs=inputs)
+        check_output(p, what="traj_out", overwrite=overwrite, inputs=inputs)
     ds, seq, prof = open_query(Path(dataset), traversal, profile)
     container = attach_codec(read_container(Path(map_path)), codec, str(map_path))
     if dims is not None:
@@ -192,7 +222,7 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter, seed=seed,
                                embedder=embedder, device=device, progress=progress)
     if rrd is not None:
-        with atomic_output(Path(rrd), what="--rrd", overwrite=overwrite, inputs=inputs) as tmp:
+        with atomic_output(Path(rrd), what="rrd", overwrite=overwrite, inputs=inputs) as tmp:
             res = run_localization(perceived, decoded, particles=particles, seed=seed, mode=mode,
                                    rrd=str(tmp), spawn=spawn, progress=progress)
     else:

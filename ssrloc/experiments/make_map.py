@@ -10,13 +10,13 @@ import numpy as np
 
 from ssrloc.core.errors import ResultError
 from ssrloc.core.io import atomic_output, check_output
-from ssrloc.core.profile import load_profile
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import (ObjectMap, build_map, make_caption_backend, make_feature_backend, make_segmenter,
                             map_quality, observable_objects)
 from ssrloc.scenes import load_dataset
 
-from .settings import DEFAULTS, mapper_config, perception_config
+from .profile import load_profile
+from .settings import DEFAULTS
 
 
 @dataclass
@@ -43,29 +43,29 @@ def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.fea
     """Map the dataset's map traversal (or `traversal`); write the map folder `out` atomically."""
     dataset = Path(dataset)
     if out is not None:
-        check_output(Path(out), what="--out", overwrite=overwrite, inputs=[dataset])
+        check_output(Path(out), what="out", overwrite=overwrite, inputs=[dataset])
     ds = load_dataset(dataset)
     seq = ds.traversal(traversal, "map")
     prof = load_profile(ds.kind, profile)
-    seg = make_segmenter(segmenter, ds.scene_json, seq.name)
-    fb = make_feature_backend(features, ds.scene_json, device)
-    cb = make_caption_backend(captions, ds.scene_json, device=device)
+    seg = make_segmenter(segmenter, ds.truth, seq.name)
+    fb = make_feature_backend(features, ds.truth, device)
+    cb = make_caption_backend(captions, ds.truth, device=device)
     t0 = time.perf_counter()
-    omap = build_map(seq, seg, fb, cb, np.random.default_rng(seed), mapper_config(prof), perception_config(prof),
+    omap = build_map(seq, seg, fb, cb, np.random.default_rng(seed), prof.mapper, prof.perception,
                      progress_for(progress, "map"))
     dt = time.perf_counter() - t0
-    if ds.scene_json is not None and isinstance(ds.scene_json.get("seed"), int):
-        omap.scene = {"kind": str(ds.scene_json["kind"]), "seed": int(ds.scene_json["seed"])}
+    if ds.truth is not None:
+        omap.scene = {"kind": ds.truth.kind.value, "seed": ds.truth.seed}
     if len(omap) == 0:
         raise ResultError(f"{dataset}: mapping '{seq.name}' found no objects (no detections survived: check depth, "
                           "intrinsics and the segmenter)")
     if out is not None:
-        with atomic_output(Path(out), what="--out", overwrite=overwrite, inputs=[dataset], folder=True) as tmp:
+        with atomic_output(Path(out), what="out", overwrite=overwrite, inputs=[dataset], folder=True) as tmp:
             omap.save(tmp, with_points=with_points)
     summary = MapSummary(None if out is None else str(out), len(omap), len(seq), round(len(seq) / dt, 2), seq.name,
                          features, captions)
-    if ds.scene_json is not None and seq[0].instance_id is not None:
-        q = map_quality(omap, ds.scene_json, prof.eval.match_radius_m, observable_objects(seq, stride=2))
+    if ds.truth is not None and seq[0].instance_id is not None:
+        q = map_quality(omap, ds.truth, prof.eval.match_radius_m, observable_objects(seq, stride=2))
         summary.recovered, summary.spurious = round(q.recovered, 4), round(q.spurious_frac, 4)
         summary.median_centroid_error_m = round(q.median_centroid_error_m, 4)
         summary.gt_objects, summary.observable, summary.found = q.gt_objects, q.observable, q.found

@@ -36,10 +36,10 @@ def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | No
     kitti window (inf: the whole KITTI 00 path); start: first KITTI pose; ideal: sensor parts switched off."""
     t0 = time.perf_counter()
     if frames is not None and not 4 <= frames <= 100_000:
-        raise UsageError(f"--frames: must be in 4..100000, got {frames}")
+        raise UsageError(f"must be in 4..100000, got {frames}", param="frames")
     if path is not None and not Path(path).is_file():
-        raise UsageError(f"--path: {path} is not a file")
-    check_output(Path(out), what="--out", overwrite=overwrite, inputs=[path] if path else [])
+        raise UsageError(f"{path} is not a file", param="path")
+    check_output(Path(out), what="out", overwrite=overwrite, inputs=[path] if path else [])
     cfg = SceneConfig(full_resolution=full_resolution, objects=objects, frames=frames, length_m=length_m,
                       kitti_start=start, rooms=rooms, ideal=tuple(ideal))
     scene = make_scene(SceneKind.parse(kind), seed, cfg, path)

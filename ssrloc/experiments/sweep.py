@@ -56,7 +56,7 @@ class ProcessRunner:
 
     def __init__(self, workers: int):
         if workers < 1:
-            raise UsageError(f"--workers: must be >= 1, got {workers}")
+            raise UsageError(f"must be >= 1, got {workers}", param="workers")
         import multiprocessing as mp
 
         self.workers = workers
@@ -95,7 +95,7 @@ class RayRunner:
         try:
             import ray
         except ImportError:
-            raise BackendError("--ray: Ray is not installed (pip install 'ray>=2.9')") from None
+            raise BackendError("Ray is not installed (pip install 'ray>=2.9')", param="ray") from None
         self.ray = ray
         if address != "auto":
             _check_reachable(address)  # also when this process already runs Ray: an explicit address must answer
@@ -130,11 +130,11 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     hostport = address.split("://", 1)[-1]
     host, _, port = hostport.rpartition(":")
     if not host or not port.isdigit():
-        raise UsageError(f"--ray: {address!r} is not auto or HOST:PORT (a Ray head's GCS address, e.g. 10.0.0.5:6379)")
+        raise UsageError(f"{address!r} is not auto or HOST:PORT (a Ray head's GCS address, e.g. 10.0.0.5:6379)", param="ray")
     try:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
     except OSError as e:
-        raise BackendError(f"--ray: no Ray head answers at {address} ({e.strerror or e})") from None
+        raise BackendError(f"no Ray head answers at {address} ({e.strerror or e})", param="ray") from None
 
 
 def _ray_cell(bundle: SceneBundle, k: int, mode: str, seed: int, particles: int) -> dict:

@@ -13,20 +13,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import METHODS, fit, get_method, load_text_codec, load_text_embedder, ranking_metrics
+from ssrloc.compression import (METHODS, SSRConfig, build_container, decode_container, fit, from_bytes, get_method,
+                                is_reference, load_text_codec, load_text_embedder, ranking_metrics)
 from ssrloc.core.errors import DatasetError, UsageError
 from ssrloc.core.io import atomic_output, check_output
-from ssrloc.core.profile import load_profile
 from ssrloc.core.types import Progress
 from ssrloc.mapping import make_caption_backend, make_feature_backend
 from ssrloc.scenes import load_dataset
 from ssrloc.scenes.vpr import VPRDataset, read_vpr_dataset
 
+from .localize import CaptionCache
+from .profile import load_profile
 from .settings import DEFAULTS
 
 KS = (1, 5, 10)
-VPR_METHODS = ("full", "ssr", "pca-image", "ae-image", "pca-text", "pca-image+llmzip", "jpeg", "jp2")
-VPR_QUALITIES = {"jpeg": [5, 15, 40, 80], "jp2": [22, 26, 30, 36]}
+KB_TABLE_METHODS = ("ssr", "pca-image+llmzip", "pca-image", "jpeg", "jp2")  # the columns of the KB-to-reach table
 
 
 def _heading(world_from_cam: np.ndarray) -> np.ndarray:
@@ -62,7 +63,7 @@ def scene_vpr_dataset(root: Path, stride: int = 2) -> VPRDataset:
                    notes={"positive_m": prof.eval.vpr_positive_m, "positive_deg": prof.eval.vpr_positive_deg,
                           "stride": stride, "kind": ds.kind.value})
     v.db_captions, v.query_captions = captions(m, mi), captions(q, qi)
-    v.notes["scene_json"] = ds.scene_json
+    v.notes["truth"] = ds.truth
     return v
 
 
@@ -78,7 +79,7 @@ def _captions(v: VPRDataset, backend: str, device: str, rng: np.random.Generator
     if backend == "none":
         return [""] * len(v.db), [""] * len(v.queries)
     if backend == "sim":
-        cb = make_caption_backend("sim", v.notes["scene_json"])
+        cb = make_caption_backend("sim", v.notes["truth"])
         return v.db_captions(cb, rng), v.query_captions(cb, rng)
     cb = make_caption_backend(backend, None, device=device)
     out = []
@@ -131,26 +132,48 @@ class VPRSummary:
     seconds: float
 
 
+@dataclass
+class _Element:
+    id: int
+    centroid: np.ndarray
+    extent: np.ndarray
+    crop: np.ndarray | None = None
+
+
+@dataclass
+class _ElementSet:
+    """The database as a map of elements (one per image) for `build_container`: its byte accounting is the
+    container's, header and per-record overhead included."""
+
+    objects: list[_Element]
+    features: np.ndarray
+    captions: list[str]
+    feature_backend: str
+    caption_backend: str
+
+
 def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", captions: str = DEFAULTS.captions,
-            methods: list[str] = list(VPR_METHODS), dims: list[int] = list(DEFAULTS.dims), bits: int = DEFAULTS.bits,
-            qualities: dict[str, list[int]] | None = None, stride: int = 2, split: str = "test", lm: str = DEFAULTS.lm,
-            text_codec: str = "llmzip", text_model: str = DEFAULTS.text_model, seed: int = DEFAULTS.seed,
+            methods: list[str] = list(DEFAULTS.vpr_methods), dims: list[int] = list(DEFAULTS.dims),
+            bits: int = DEFAULTS.bits, qualities: dict[str, list[int]] | None = None, stride: int = 2,
+            split: str = "test", lm: str = DEFAULTS.lm, text_codec: str = DEFAULTS.text_codec,
+            text_model: str = DEFAULTS.text_model, seed: int = DEFAULTS.seed, ssr_cfg: SSRConfig | None = None,
             device: str = DEFAULTS.device, overwrite: bool = False, progress: Progress = None) -> VPRSummary:
+    """Every method fitted on the database images, stored in a real container (vector methods) or image files
+    (image methods), decoded and matched against the queries. ssr_cfg: how SSR trains (default SSRConfig())."""
     t0 = time.perf_counter()
-    check_output(Path(out), what="--out", overwrite=overwrite, inputs=[Path(dataset)])
+    check_output(Path(out), what="out", overwrite=overwrite, inputs=[Path(dataset)])
     for m in methods:
-        get_method(m, "--methods")
+        get_method(m, "methods")
     if features == "sim":
-        raise UsageError("--features sim: the sim sensor describes objects, not images; use efficientnet-lite0/1/2 "
-                         "or hf:<model>")
-    qualities = {**VPR_QUALITIES, **(qualities or {})}
+        raise UsageError("sim: the sim sensor describes objects, not images; use efficientnet-lite0/1/2 "
+                         "or hf:<model>", param="features")
     v = open_vpr(dataset, stride, split)
     if len(v.db) < 2 or not len(v.queries):
         raise DatasetError(f"{dataset}: {len(v.db)} database and {len(v.queries)} query images; need >= 2 and >= 1")
     needs_text = any(METHODS[m].needs_text or METHODS[m].uses_caption for m in methods)
     if needs_text and captions == "sim" and v.db_captions is None:
-        raise UsageError(f"--captions sim: {v.name} is a real dataset with no ground truth to caption from; "
-                         "use --captions hf:<model> or none")
+        raise UsageError(f"sim: {v.name} is a real dataset with no ground truth to caption from; "
+                         "use hf:<model> or none", param="captions")
     rng = np.random.default_rng(seed)
     fb = make_feature_backend(features, None, device)
     db_img = [load() for load in v.db]
@@ -161,10 +184,12 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
     emb = load_text_embedder(text_model) if needs_text else None
     db_t = emb.embed(db_cap) if emb else None
     q_t = emb.embed(q_cap) if emb else None
-    cap_bytes = 0.0
+    tc = None
     if any(METHODS[m].uses_caption for m in methods):
         tc = load_text_codec(text_codec, lm=lm) if text_codec == "llmzip" else load_text_codec(text_codec)
-        cap_bytes = float(np.mean([len(b) for b in tc.encode_many(db_cap)]))
+    cache = CaptionCache()
+    elements = _ElementSet([_Element(i + 1, np.zeros(3), np.zeros(3)) for i in range(len(db_f))], db_f,
+                           db_cap or [""] * len(db_f), fb.name, captions)
     rows: list[VPRRow] = []
 
     def add(method, c, quality, payload, file_b, sim, nbits):
@@ -177,34 +202,32 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
                            *(round(r[f"map@{k}"], 4) for k in KS[:-1])))
         return r
 
-    n = len(db_f)
+    text_dim = emb.dim if emb is not None else None
     for method in methods:
         m = METHODS[method]
-        if m.image:
-            codec = fit(method, db_f, None, qualities[method], bits)
-            for qual in qualities[method]:
-                blobs = codec.encode_images(db_img, qual)
-                dec = _features(fb, codec.decode_images(blobs), f"{method} q{qual}", progress)
-                size = float(np.mean([len(b) for b in blobs]))
-                add(method, "-", qual, size, size, q_f @ dec.T, "-")
-            continue
-        sizes = [db_f.shape[1]] if method == "full" else [c for c in dims if method == "pca-text" or c <= db_f.shape[1]]
-        groups = [sizes] if m.nested or method == "full" else [[c] for c in sizes]
-        for group in groups:
-            codec = fit(method, db_f, db_t, group, bits, seed=seed)
-            params_b = sum(np.asarray(p).nbytes for p in codec.params.values())
+        for group in m.sweep(dims, db_f.shape[1], text_dim, qualities):
+            codec = fit(method, db_f, db_t, group, bits, ssr_cfg=ssr_cfg, seed=seed)
+            if m.image:  # a whole image per element, stored as its own file: its bytes are the payload and the file
+                for qual in group:
+                    blobs = codec.encode_images(db_img, qual)
+                    dec = _features(fb, codec.decode_images(blobs), f"{method} q{qual}", progress)
+                    size = float(np.mean([len(b) for b in blobs]))
+                    add(method, "-", qual, size, size, q_f @ dec.T, "-")
+                continue
+            streams = cache.encode(tc, elements.captions, progress) if m.uses_caption else None
+            cont = from_bytes(build_container(elements, codec, max(group), tc, emb, db_t, caption_streams=streams))
+            caps = cache.get(cont, tc, str(dataset), progress) if m.uses_caption else None
             for c in group:
-                vec = codec.decode_vectors(codec.encode_vectors(db_f, db_t, c), c)
-                mapm = codec.match_vectors(vec, db_t if m.uses_caption else None)
+                dec = decode_container(cont, c, text_codec=tc, text_embedder=emb, captions=caps)
                 qm = codec.query(q_f, q_t if (m.needs_text or m.uses_caption) else None, c)
-                payload = codec.vector_bytes(c) + (cap_bytes if m.uses_caption else 0.0)
-                add(method, c, "-", payload, payload + params_b / n, qm @ mapm.T, codec.bits)
+                add(method, c, "-", dec.bytes.payload_bytes, dec.bytes.file_bytes_per_object, qm @ dec.match.T, codec.bits)
     no_positive = int((~v.positives.any(1)).sum())
     table = [asdict(r) for r in rows]
     out = Path(out)
-    with atomic_output(out, what="--out", overwrite=overwrite, folder=True) as tmp:
-        _write(tmp, table, v, fb.name, captions, cap_bytes, no_positive)
-    return VPRSummary(str(out), v.name, n, len(q_f), no_positive, table,
+    with atomic_output(out, what="out", overwrite=overwrite, folder=True) as tmp:
+        cap_bytes = float(np.mean([len(b) for b in next(iter(cache.streams.values()))])) if cache.streams else 0.0
+        _write(tmp, table, v, fb.name, captions, cap_bytes, no_positive, text_codec)
+    return VPRSummary(str(out), v.name, len(db_f), len(q_f), no_positive, table,
                       round(time.perf_counter() - t0, 2))
 
 
@@ -213,16 +236,19 @@ def _kb_to_reach(rows: list[dict], method: str, target: float, metric: str) -> f
     return min(ok) / 1000 if ok else None
 
 
-def _write(tmp: Path, rows: list[dict], v: VPRDataset, features: str, captions: str, cap_bytes: float, no_positive: int) -> None:
+def _write(tmp: Path, rows: list[dict], v: VPRDataset, features: str, captions: str, cap_bytes: float, no_positive: int,
+           text_codec: str) -> None:
     with open(tmp / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    full = next((r for r in rows if r["method"] == "full"), None)
+    full = next((r for r in rows if is_reference(r["method"])), None)
     lines = [f"# Place recognition: {v.name} ({features}, captions {captions})", "",
              f"{len(v.db)} database images, {len(v.queries)} queries ({no_positive} without a positive, "
-             f"skipped); positives: {json.dumps({k: x for k, x in v.notes.items() if k != 'scene_json'})}. Caption "
-             f"{cap_bytes:.1f} B/element (LLMZip) in the payload of caption methods.", "",
+             f"skipped); positives: {json.dumps({k: x for k, x in v.notes.items() if k != 'truth'})}. Caption "
+             f"{cap_bytes:.1f} B/element ({text_codec}) in the payload of caption methods; vector methods are stored "
+             "in a .ssrz container (file bytes: the whole container over its elements), image methods as one file "
+             "per image.", "",
              "| method | dims | quality | payload KB/el | file KB/el | R@1 | R@5 | R@10 | mAP@5 | mAP@10 |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
@@ -231,11 +257,11 @@ def _write(tmp: Path, rows: list[dict], v: VPRDataset, features: str, captions: 
                      f"{r['recall_at_10']:.3f} | {r['map_at_5']:.3f} | {r['map_at_k']:.3f} |")
     if full is not None:
         lines += ["", "## KB per element to reach a share of the full feature's mAP@10 (payload)", "",
-                  "| target mAP@10 | " + " | ".join(m for m in ("ssr", "pca-image+llmzip", "pca-image", "jpeg", "jp2")) +
+                  "| target mAP@10 | " + " | ".join(KB_TABLE_METHODS) +
                   " | jpeg / ssr | jp2 / ssr |", "|---|" + "---:|" * 7]
         for share in (0.8, 0.9, 0.95):
             t = share * full["map_at_k"]
-            kb = {m: _kb_to_reach(rows, m, t, "map_at_k") for m in ("ssr", "pca-image+llmzip", "pca-image", "jpeg", "jp2")}
+            kb = {m: _kb_to_reach(rows, m, t, "map_at_k") for m in KB_TABLE_METHODS}
 
             def f(x):
                 return "not reached" if x is None else f"{x:.3f}"

@@ -1,0 +1,101 @@
+"""Per-kind settings in one typed place: what differs between a room and a street.
+
+A kind's profile holds the stage configs themselves (perception, mapper, filter, SSR training) plus the
+evaluation's thresholds; every default is written once, in the stage's own config dataclass, and a kind
+states only where it differs. One optional TOML file overrides any field (`--profile FILE`); the command line
+writes into the same objects, and each field is checked by its config's own rule either way:
+
+    [kitti.filter]
+    obs_sigma_m = 1.0
+    [replica.perception]
+    voxel_m = 0.04
+    [replica.ssr]
+    tau_teacher = 0.5
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from ssrloc.compression import SSRConfig
+from ssrloc.core.config import Rule, check_fields, override
+from ssrloc.core.errors import UsageError
+from ssrloc.core.types import SceneKind
+from ssrloc.mapping import MapperConfig, PerceptionConfig
+from ssrloc.mcl import MCLConfig
+
+
+@dataclass(frozen=True)
+class EvalProfile:
+    success_threshold_m: float = 0.5  # a frame is localized when its position error is below this
+    match_radius_m: float = 0.5  # map-quality matching of objects without instance ids
+    vpr_positive_m: float = 1.5  # place recognition: a database image within this distance ...
+    vpr_positive_deg: float = 45.0  # ... and this heading difference is a positive
+
+    def __post_init__(self):
+        check_fields(self, {"success_threshold_m": Rule(float, 1e-3, 1e6), "match_radius_m": Rule(float, 1e-3, 1e6),
+                            "vpr_positive_m": Rule(float, 1e-3, 1e6), "vpr_positive_deg": Rule(float, 0.0, 180.0)})
+
+
+@dataclass(frozen=True)
+class KindProfile:
+    kind: SceneKind
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    mapper: MapperConfig = field(default_factory=MapperConfig)
+    filter: MCLConfig = field(default_factory=MCLConfig)
+    ssr: SSRConfig = field(default_factory=SSRConfig)
+    eval: EvalProfile = field(default_factory=EvalProfile)
+
+
+DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
+    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA),
+    SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT),
+    SceneKind.KITTI: KindProfile(
+        SceneKind.KITTI,
+        # chosen on validation scene kitti seed 100 (benchmarks/tune_mapper.py): stereo depth noise needs a
+        # looser spatial match than RGB-D
+        perception=PerceptionConfig(voxel_m=0.2, cluster_m=0.4, min_points=10, max_depth_m=40.0),
+        mapper=MapperConfig(overlap_m=1.0, min_detections=2, sim_threshold=1.0),
+        # inject_logweight chosen on validation scenes kitti 100-103 (benchmarks/tune_filter.py --param
+        # inject_logweight --values 0,-5,-10): with 0, particles injected at look-alike cars took the estimate in
+        # 2 of 8 tracking runs (APE 31.9 m); with -10 none diverged (0.90 m), global 0.89 success vs 0.84.
+        # planar_z_noise on the same scenes (--param planar_z_noise --values 0,0.3,1): with 0 the height follows
+        # odometry alone and drifts (tracking 0.90 m, global success 0.89); 0.3: 0.58 m, 0.95, no run diverged;
+        # 1: one of 8 tracking runs diverged (3.63 m)
+        filter=MCLConfig(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
+                         init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
+                         inject_logweight=-10.0, planar_z_noise=0.3),
+        eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0)),
+}
+
+
+def load_profile(kind: SceneKind, path: Path | None = None) -> KindProfile:
+    """The default profile of `kind`, with the `[<kind>.*]` tables of a TOML file applied on top. Every kind's
+    table in the file is checked, not only this kind's (a typo in another table is an error too)."""
+    profile = DEFAULT_PROFILES[SceneKind(kind)]
+    if path is None:
+        return profile
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise UsageError(f"cannot read {path} ({e.strerror or e})", param="profile") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise UsageError(f"{path} is not TOML ({e})", param="profile") from None
+    unknown = set(data) - {k.value for k in SceneKind}
+    if unknown:
+        raise UsageError(f"{path}: unknown scene kind table(s) {sorted(unknown)}", param="profile")
+    out = profile
+    for k in SceneKind:
+        if k.value in data:
+            applied = override(DEFAULT_PROFILES[k], data[k.value], f"{path}:[{k.value}]")
+            if k is profile.kind:
+                out = applied
+    return out
+
+
+def with_particles(profile: KindProfile, particles: int) -> MCLConfig:
+    """The kind's filter config with the run's particle count."""
+    return replace(profile.filter, particles=particles)
