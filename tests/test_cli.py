@@ -1,6 +1,7 @@
 """Every command runs end to end with small arguments; --json puts one JSON object on the last line."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -52,6 +53,54 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
     for mode in ("tracking", "global"):  # the controls are always listed, per mode, per scene and aggregated
         for control in ("odometry-only", "geometry-only", "full"):
             assert {r["scene_seed"] for r in rows if r["mode"] == mode and r["method"] == control} == {"3", "all"}
+    # the numbers are the runs': one scene, so the aggregate row repeats it; the json reports the same APE
+    agg = {(r["mode"], r["method"], r["dims"]): r for r in rows if r["scene_seed"] == "all"}
+    one = {(r["mode"], r["method"], r["dims"]): r for r in rows if r["scene_seed"] == "3"}
+    assert agg.keys() == one.keys()
+    for k, r in agg.items():
+        assert float(r["ape_rmse_m"]) == float(one[k]["ape_rmse_m"]) and 0 <= float(r["success_rate"]) <= 1
+    assert float(agg[("tracking", "full", "512")]["ape_rmse_m"]) == s["methods"]["tracking/full"]["best_ape_m"]
+    full = agg[("tracking", "full", "512")]
+    assert float(full["bytes_per_object"]) == 2048.0 and full["bits"] == "32"  # 512 float32 per object, no caption
+    assert float(agg[("tracking", "pca-image", "4")]["bytes_per_object"]) == 4.0  # 4 dims at 8 bits
+    for control in ("odometry-only", "geometry-only"):  # controls store nothing and retrieve nothing
+        assert float(agg[("tracking", control, "-")]["bytes_per_object"]) == 0.0
+        assert agg[("tracking", control, "-")]["recall_at_1"] == "nan"
+    assert float(agg[("tracking", "full", "512")]["success_rate"]) > 0.5  # tracking from the true start holds on
+
+
+def test_compress_full_with_the_default_dims(tmp_path, capsys, small_replica):
+    """The reference method stores every feature dimension at 32 bits whatever --dims / --bits say (it used to
+    refuse the default four sizes)."""
+    _, data = small_replica
+    assert main(["map", str(data), "--out", str(tmp_path / "map"), "--quiet"]) == 0
+    assert main(["compress", str(tmp_path / "map"), "--method", "full", "--out", str(tmp_path / "f.ssrz"), "--json"]) == 0
+    c = _json(capsys)
+    d = json.loads((tmp_path / "map" / "objects.json").read_text())["feature_dim"]
+    assert c["method"] == "full" and c["dims"] == [d] and c["bits"] == 32 and c["bytes_per_object"] == {str(d): 4.0 * d}
+
+
+def test_demo_quick_runs(tmp_path, capsys):
+    """`ssrloc demo --quick` end to end (a smaller room than its default, for the suite)."""
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--objects", "16", "--frames", "24", "--out", str(out), "--quiet", "--json"]) == 0
+    s = _json(capsys)
+    rows = (out / "report" / "results.csv").read_text()
+    assert s["report_dir"] == str(out / "report") and "global/full" in s["methods"] and "global/pca-image" in s["methods"]
+    assert (out / "dataset" / "scene.json").is_file() and "odometry-only" in rows and "geometry-only" in rows
+    assert s["rrd"] and (out / "report" / Path(s["rrd"]).name).stat().st_size > 1000
+
+
+def test_corpus_of_two_scenes(tmp_path, capsys):
+    out = tmp_path / "corpus"
+    assert main(["corpus", "--kind", "replica", "--seeds", "300,301", "--objects", "12", "--frames", "12",
+                 "--out", str(out), "--quiet", "--json"]) == 0
+    s = _json(capsys)
+    meta = json.loads((out / "corpus.json").read_text())
+    assert s["seeds"] == [300, 301] and meta["maps"] == ["replica-300/map", "replica-301/map"] and s["objects"] > 4
+    for seed in (300, 301):  # each map is a real map of its own scene
+        objs = json.loads((out / f"replica-{seed}" / "map" / "objects.json").read_text())
+        assert objs["scene"] == {"kind": "replica", "seed": seed} and len(objs["objects"]) >= 2
 
 
 @pytest.mark.parametrize("argv,needle", [

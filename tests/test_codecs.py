@@ -56,8 +56,7 @@ def test_shared_codec_container_carries_no_weights_and_decodes_with_its_codec(sh
     cont = from_bytes(data)
     assert cont.shared and cont.params == {}
     stats = byte_stats(cont)
-    # the file is the records plus a header: no PCA basis inside
-    assert stats.file_bytes == stats.objects * (RECORD_OVERHEAD + stats.payload_bytes) + stats.fixed_bytes
+    assert stats.file_bytes == len(data) and stats.payload_bytes == codec.codec.vector_bytes(16)
     # a version-3 container states only the codec identity, stored dims, text codec and caption backend:
     # magic 4 + version 2 + identity 16 + dims 2 + text codec 1 + backend 1 + "sim" 3 + count 4 + file CRC 4
     assert stats.fixed_bytes == 37 and stats.file_bytes == len(data)

@@ -109,6 +109,28 @@ def _objmap(rng, n=12, d=32):
     return ObjectMap(objs, feats, "sim", "sim")
 
 
+def _walk_layout(data: bytes) -> tuple[int, list[int]]:
+    """A version-2 container read by its length fields alone -> (bytes outside the records, per-record bytes
+    beyond vector + caption)."""
+    import struct
+
+    pos = 6  # magic, version
+    for _ in range(2):  # header, parameters: u32 length | bytes | u32 CRC
+        pos += 8 + struct.unpack_from("<I", data, pos)[0]
+    n = struct.unpack_from("<I", data, pos)[0]
+    pos += 4
+    start, overhead = pos, []
+    for _ in range(n):
+        length = struct.unpack_from("<I", data, pos)[0]
+        payload = data[pos + 4:pos + 4 + length]
+        vlen = struct.unpack_from("<H", payload, 22)[0]  # id, 3 x i32, 3 x u16, then the vector length
+        clen = struct.unpack_from("<H", payload, 24 + vlen)[0]
+        overhead.append(8 + length - vlen - clen)
+        pos += 8 + length
+    assert pos + 4 == len(data)  # then the file CRC
+    return len(data) - (pos - start), overhead
+
+
 @pytest.mark.parametrize("method,dims", [("full", [1]), ("pca-image", [4, 8]), ("ae-image", [6])])
 def test_container_round_trip_exact_and_byte_accounting(method, dims, rng):
     omap = _objmap(rng)
@@ -126,7 +148,9 @@ def test_container_round_trip_exact_and_byte_accounting(method, dims, rng):
     payload = sum(len(r.vector) + len(r.caption) for r in cont.records)
     assert dec.bytes.payload_bytes == payload / len(omap)
     assert dec.bytes.file_bytes == len(data)
-    assert dec.bytes.fixed_bytes + len(omap) * (RECORD_OVERHEAD + dec.bytes.payload_bytes) == len(data)
+    # fixed and per-record bytes counted by walking the file's own length fields (the layout, not byte_stats)
+    fixed, per_record = _walk_layout(data)
+    assert dec.bytes.fixed_bytes == fixed and set(per_record) == {RECORD_OVERHEAD}
     assert len(cont.records[0].vector) == codec.vector_bytes(c)
     # each record stores exactly that object's encoded vector
     assert cont.records[3].vector == codec.encode_vectors(omap.features[3:4], None, c)[0]
@@ -190,15 +214,31 @@ def test_image_codec_baseline_reextracts_features(method, quality, small_replica
         compress_map(object_map=_objmap(np.random.default_rng(0)), method=method, dims=[quality])
 
 
-def test_methods_declare_what_they_are():
-    flags = {n: (m.nested, m.uses_caption, m.needs_text, m.image) for n, m in METHODS.items()}
-    assert flags["full"] == (False, False, False, False)
-    assert flags["ssr"] == (True, True, True, False)
-    assert flags["pca-image"] == (True, False, False, False)
-    assert flags["pca-image+llmzip"] == (True, True, True, False)
-    assert flags["pca-text"] == (True, False, True, False)
-    assert flags["ae-image"] == (False, False, False, False)
-    assert flags["jpeg"][3] and flags["jp2"][3]
+@pytest.mark.parametrize("method", [n for n, m in METHODS.items() if not m.image])
+def test_each_method_behaves_as_its_class_declares(method, rng, embedder):
+    """The registry's rules hold in what each method does: a nested method's prefix is the same vector a
+    container truncated to it decodes; a caption method's match vector moves with its caption and no other
+    method's does; the reference stores the whole feature at 32 bits whatever is asked."""
+    m = METHODS[method]
+    feats, _, _ = _synthetic_map(rng, n=40, d=16)
+    captions = [f"a {c} thing" for c in ("red", "blue", "green", "grey") * 10]
+    text = embedder.embed(captions)
+    codec = fit(method, feats, text, [4, 8] if m.nested else [4], bits=8, ssr_cfg=SSRConfig(epochs=3), seed=1)
+    if m.reference:
+        assert codec.dims == (16,) and codec.bits == 32
+    c = max(codec.dims)
+    vec = codec.decode_vectors(codec.encode_vectors(feats, text, c), c)
+    if m.nested:  # the first 4 of the 8 stored dims are the 4-dim vector (within one quantization step)
+        v4 = codec.decode_vectors(codec.encode_vectors(feats, text, 4), 4)
+        step = (codec.params["q.hi8"] - codec.params["q.lo8"])[:4] / 255
+        assert np.all(np.abs(vec[:, :4] - v4) <= step + 1e-6)
+    other = text[::-1].copy()
+    moved = np.linalg.norm(codec.match_vectors(vec, text) - codec.match_vectors(vec, other), axis=1).max() \
+        if m.uses_caption else 0.0
+    assert (moved > 0.1) == m.uses_caption, moved
+    q_same = codec.query(feats[:5], text[:5], c)
+    q_other = codec.query(feats[:5], other[:5], c)
+    assert (np.abs(q_same - q_other).max() > 1e-3) == (m.uses_caption or m.needs_text)
 
 
 def test_custom_text_weight_trains_and_matches_the_same_way(rng, embedder):

@@ -232,7 +232,8 @@ def cmd_eval(args):
 
 
 def cmd_corpus(args):
-    s = make_corpus(kind=args.kind, seeds=args.seeds, out=Path(args.out), overwrite=args.overwrite, progress=args.bars)
+    s = make_corpus(kind=args.kind, seeds=args.seeds, out=Path(args.out), objects=args.objects, frames=args.frames,
+                    overwrite=args.overwrite, progress=args.bars)
     return s, [f"corpus: {len(s.maps)} {s.kind} scenes (seeds {s.seeds[0]}..{s.seeds[-1]}), {s.objects} mapped objects "
                f"in {s.out} ({s.seconds:.0f} s)"]
 
@@ -318,12 +319,13 @@ def cmd_demo(args):
     t0 = time.perf_counter()
     out = Path(args.out)
     if args.quick:
-        methods, dims, seeds, particles, objects = list(DEFAULTS.quick_methods), [8, 32], 1, 1000, 40
+        methods, dims, seeds, particles, objects = list(DEFAULTS.quick_methods), [8, 32], 1, 1000, args.objects or 40
     else:
         methods, dims, seeds, particles, objects = (list(DEFAULTS.demo_methods), list(DEFAULTS.dims), DEFAULTS.seeds,
-                                                    MCLConfig.particles, None)
+                                                    MCLConfig.particles, args.objects)
     with atomic_output(out, what="--out", overwrite=args.overwrite, folder=True) as tmp:
-        make_dataset(kind="replica", seed=args.seed, out=tmp / "dataset", objects=objects, progress=args.bars)
+        make_dataset(kind="replica", seed=args.seed, out=tmp / "dataset", objects=objects, frames=args.frames,
+                     progress=args.bars)
         s = evaluate(dataset=tmp / "dataset", out=tmp / "report", methods=methods, dims=dims, seeds=seeds,
                      modes=args.mode, particles=particles, rrd_for=(methods[1], dims[0], args.mode[0]),
                      runner=make_runner(args.workers, None), progress=args.bars)
@@ -377,6 +379,12 @@ def _ssr_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--epochs", type=_int_in(1, 100000), default=None, help=f"SSR: training epochs (default {d.epochs})")
     sp.add_argument("--noise", type=float, default=None,
                     help=f"SSR: feature-noise augmentation (relative norm) (default {d.noise})")
+
+
+def _scene_size(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--objects", type=_int_in(1, 5000), default=None,
+                    help="objects per generated scene (replica 90, apartment 150; demo --quick 40)")
+    sp.add_argument("--frames", type=_int_in(4, 100_000), default=None, help="frames of each map traversal")
 
 
 def _models(sp: argparse.ArgumentParser) -> None:
@@ -435,6 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--kind", required=True, choices=KINDS, help="scene kind")
     s.add_argument("--seeds", type=_seed_range, required=True, help="scene seeds A..B (inclusive) or A,B,C")
     s.add_argument("--out", required=True, help="corpus folder to write (<kind>-<seed>/{dataset,map}, corpus.json)")
+    _scene_size(s)
     s.set_defaults(func=cmd_corpus)
 
     s = _common(sub.add_parser("train-codec", help="fit one vector codec on many maps: a shared .ssrc file",
@@ -535,6 +544,7 @@ def build_parser() -> argparse.ArgumentParser:
                                formatter_class=fmt), "scene seed")
     s.add_argument("--out", default="ssrloc-demo", help="folder for the dataset and the report")
     s.add_argument("--quick", action="store_true", help="a 40-object room, two methods, two sizes, one seed")
+    _scene_size(s)
     s.add_argument("--mode", type=_modes, default=[DEFAULTS.mode], help="modes, comma-separated: tracking,global,kidnapped")
     s.add_argument("--workers", type=_int_in(1, 256), default=1, help="worker processes for the localization runs")
     s.set_defaults(func=cmd_demo)

@@ -33,26 +33,27 @@ class CorpusSummary:
     seconds: float
 
 
-def make_corpus(*, kind: str, seeds: list[int], out: Path, overwrite: bool = False,
-                progress: Progress = None) -> CorpusSummary:
-    """Scenes and maps of `kind` for scene `seeds` into OUT/<kind>-<seed>/{dataset,map}, with corpus.json."""
+def make_corpus(*, kind: str, seeds: list[int], out: Path, objects: int | None = None, frames: int | None = None,
+                overwrite: bool = False, progress: Progress = None) -> CorpusSummary:
+    """Scenes and maps of `kind` for scene `seeds` into OUT/<kind>-<seed>/{dataset,map}, with corpus.json.
+    objects, frames: the scene size (make_dataset's; None: the kind's default)."""
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise UsageError(f"need distinct seeds >= 0, got {seeds}", param="seeds")
     t0 = time.perf_counter()
     out = Path(out)
     check_output(out, what="out", overwrite=overwrite)
     with atomic_output(out, what="out", overwrite=overwrite, folder=True) as tmp:
-        maps, objects = [], 0
+        maps, mapped = [], 0
         for i, seed in enumerate(seeds):
             root = tmp / f"{kind}-{seed}"
-            make_dataset(kind=kind, seed=seed, out=root / "dataset")
+            make_dataset(kind=kind, seed=seed, out=root / "dataset", objects=objects, frames=frames)
             omap, _ = map_dataset(dataset=root / "dataset", out=root / "map")
             maps.append(f"{kind}-{seed}/map")
-            objects += len(omap)
+            mapped += len(omap)
             if progress:
                 progress("corpus", i + 1, len(seeds))
         (tmp / "corpus.json").write_text(json.dumps({"kind": kind, "seeds": seeds, "maps": maps}, indent=1) + "\n")
-    return CorpusSummary(str(out), kind, list(seeds), [str(out / m) for m in maps], objects,
+    return CorpusSummary(str(out), kind, list(seeds), [str(out / m) for m in maps], mapped,
                          round(time.perf_counter() - t0, 2))
 
 

@@ -16,9 +16,14 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from ssrloc.compression import REFERENCE
 from ssrloc.core.errors import ResultError
 
-CONTROL_STYLE = {"odometry-only": ("grey", ":"), "geometry-only": ("black", "--"), "full": ("tab:blue", "-.")}
+from .controls import CONTROLS
+
+# the reference lines of every plot: the controls and the uncompressed reference map
+CONTROL_STYLE = {CONTROLS[0]: ("grey", ":"), CONTROLS[1]: ("black", "--"), REFERENCE: ("tab:blue", "-.")}
+ROW_ORDER = {name: i for i, name in enumerate(CONTROL_STYLE)}  # controls first, then the reference, then methods
 
 
 def _fmt(x, nd=3) -> str:
@@ -33,8 +38,7 @@ def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]
     lines = []
     for mode in modes:
         rs = [r for r in agg if r["mode"] == mode]
-        order = {"odometry-only": 0, "geometry-only": 1, "full": 2}
-        rs.sort(key=lambda r: (order.get(r["method"], 3), r["method"], r["bytes_per_object"]))
+        rs.sort(key=lambda r: (ROW_ORDER.get(r["method"], len(ROW_ORDER)), r["method"], r["bytes_per_object"]))
         lines += [f"## {mode} ({n_scenes} scene{'s' if n_scenes > 1 else ''}, {rs[0]['seeds'] if rs else 0} filter seeds each)", "",
                   "| method | dims | B/object (payload) | B/object (file) | APE [m] | ±95% CI | success | converged | "
                   "frames to converge | R@1 | discriminated |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
