@@ -1,5 +1,6 @@
-"""LLMZip: bytes per caption against the ideal code length and other codecs, whole-map tokens/s, one caption's
-random-access cost, LM load time, and tokens/s on a busy machine (this script starts the competing process).
+"""LLMZip: bytes per caption against the ideal code length and other codecs, whole-map tokens/s (the batched coder
+against the first one, block by block, in the same run, and its streams byte for byte against that one's), one
+caption's cost, LM load time, and tokens/s on a busy machine (this script starts the competing process).
 
     python benchmarks/bench_llmzip.py                 # captions of the replica seed 0 and 1 maps
     python benchmarks/bench_llmzip.py --busy-only     # only the idle-vs-busy table (64 captions)
@@ -101,16 +102,27 @@ def main() -> None:
     from ssrloc.compression import load_text_codec
     from ssrloc.compression.llmzip import CHECKSUM_BYTES
 
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from reference_llmzip import encode_blockwise
+
     caps = _map_captions()
     if not a.busy_only:
         t = time.perf_counter(); z = load_text_codec("llmzip"); load = time.perf_counter() - t
         ntok = sum(len(z.tokens(c)) for c in caps)
+        z.encode(caps[0]); z.encode_many(caps[:16])  # warm up: the context passes are computed once per codec
+        t = time.perf_counter(); ref = encode_blockwise(z, caps); tr = time.perf_counter() - t
         t = time.perf_counter(); streams = z.encode_many(caps); te = time.perf_counter() - t
         t = time.perf_counter(); back = z.decode_many(streams); td = time.perf_counter() - t
         assert back == caps
+        same = sum(x == y for x, y in zip(ref, streams))
+        print(f"batched coder vs the block-by-block coder, same run: {ntok / tr:.0f} -> {ntok / te:.0f} tokens/s encode "
+              f"({tr / te:.2f}x); decode {ntok / td:.0f} tokens/s; identical streams {same}/{len(caps)}")
         k = len(caps) // 2
         t = time.perf_counter(); one = z.decode_at(streams, k); t1 = time.perf_counter() - t
         assert one == caps[k]
+        t = time.perf_counter(); s1 = z.encode(caps[k]); t_enc1 = time.perf_counter() - t
+        t = time.perf_counter(); assert z.decode(s1) == caps[k]; t_dec1 = time.perf_counter() - t
+        print(f"one caption ({len(z.tokens(caps[k]))} tokens): encode {t_enc1 * 1e3:.0f} ms, decode {t_dec1 * 1e3:.0f} ms")
         ideal = z.ideal_bits(caps) / 8
         payload = np.array([len(s) - CHECKSUM_BYTES for s in streams])
         print(f"{len(caps)} map captions (replica seeds 0, 1), mean {np.mean([len(c.encode()) for c in caps]):.1f} "

@@ -1,13 +1,14 @@
-"""Choose a filter parameter on validation scenes (seeds 100.. : never reported).
+"""Choose filter settings on validation scenes (seeds 100.. : never reported).
 
-For each value of `--param` (a field of MCLConfig: tau_spread, alpha_fast, max_inject, ...), the full
-(uncompressed) map and, with `--controls`, geometry-only, in each mode, 2 filter seeds per scene; prints
-APE, success rate, the share of diverged runs (APE > 10 × the success threshold), the converged runs
-(mcl.metrics.convergence_frame) and ms/update. The chosen
-values live in the kind's profile (ssrloc/experiments/profile.py).
+Each `--set` is one candidate: comma-separated MCLConfig fields over the kind's profile (`-` = the profile as
+it is). For every validation scene (`KIND:MOTION:SEED[:FRAMES]`, rendered and mapped once under --work), the
+full (uncompressed) map in each mode with `--filter-seeds` seeds, beside odometry-only in tracking: APE, its
+ratio to dead reckoning (per scene, the worst), success, the share of diverged runs (APE > 10 × the success
+threshold), converged runs, estimate jumps > 2 m, coverage and the share of frames updated. The chosen values
+live in the kind's profile (ssrloc/experiments/profile.py).
 
-    python benchmarks/tune_filter.py --kind kitti --param alpha_fast --values 0.3,0.1 \
-        --seeds 100,101,102,103 --modes tracking,global,kidnapped
+    python benchmarks/tune_filter.py --scenes replica:walk:100 replica:handheld:100:900 kitti:walk:100 \
+        --set - obs_box=1,obs_sigma_extent=0 obs_box=1,obs_sigma_extent=0,update_min_d=0.2 --work W
 """
 
 from __future__ import annotations
@@ -29,13 +30,41 @@ from ssrloc.experiments.profile import with_particles
 from ssrloc.mapping import ObjectMap
 from ssrloc.mcl import MCLConfig, localize
 
+FIELDS = {f.name: f for f in fields(MCLConfig)}
+
+
+def parse_set(text: str) -> dict:
+    if text == "-":
+        return {}
+    out = {}
+    for kv in text.split(","):
+        k, v = kv.split("=")
+        if k not in FIELDS:
+            raise SystemExit(f"--set: {k} is not an MCLConfig field")
+        out[k] = v.lower() in ("1", "true") if FIELDS[k].type in ("bool", bool) else float(v)
+    return out
+
+
+def load_scene(spec: str, work: Path):
+    parts = spec.split(":")
+    kind, motion, seed = parts[0], parts[1], int(parts[2])
+    frames = int(parts[3]) if len(parts) > 3 else None
+    root = work / spec.replace(":", "-")
+    if not (root / "dataset" / "scene.json").is_file():
+        make_dataset(kind=kind, seed=seed, motion=motion, frames=frames, out=root / "dataset", overwrite=True)
+    if not (root / "map" / "objects.json").is_file():
+        map_dataset(dataset=root / "dataset", out=root / "map", overwrite=True)
+    omap = ObjectMap.load(root / "map")
+    ds, seq, prof = open_query(root / "dataset", None)
+    per = perceive_query(ds, seq, prof)
+    full = decode_map(from_bytes(compress_map(object_map=omap, method=REFERENCE)[0]))
+    return spec, per, full
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--kind", default="replica")
-    ap.add_argument("--seeds", default="100,101")
-    ap.add_argument("--param", default="tau_spread", choices=[f.name for f in fields(MCLConfig)])
-    ap.add_argument("--values", default="0.3,0.6,1.0")
+    ap.add_argument("--scenes", nargs="+", default=["replica:walk:100", "replica:walk:101"])
+    ap.add_argument("--set", nargs="+", default=["-"], help="candidate settings (FIELD=V,FIELD=V or - for the profile)")
     ap.add_argument("--modes", default="tracking,global")
     ap.add_argument("--controls", action="store_true", help="also run geometry-only")
     ap.add_argument("--filter-seeds", type=int, default=2)
@@ -43,38 +72,44 @@ def main() -> None:
     ap.add_argument("--work", default=None, help="keep the validation scenes and maps here (reused when present)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
+        work = Path(args.work or tmp)
         scenes = []
-        for seed in (int(s) for s in args.seeds.split(",")):
-            root = Path(args.work or tmp) / f"{args.kind}{seed}"
-            if not (root / "dataset" / "scene.json").is_file():
-                make_dataset(kind=args.kind, seed=seed, out=root / "dataset", overwrite=True)
-            if not (root / "map").is_dir():
-                map_dataset(dataset=root / "dataset", out=root / "map")
-            omap = ObjectMap.load(root / "map")
-            root = root / "dataset"
-            ds, seq, prof = open_query(root, None)
-            per = perceive_query(ds, seq, prof)
-            data, _ = compress_map(object_map=omap, method=REFERENCE)
-            scenes.append((per, decode_map(from_bytes(data))))
-            print(f"scene {args.kind} {seed}: {len(omap)} objects", flush=True)
-        for value in (float(v) for v in args.values.split(",")):
+        for spec in args.scenes:
+            spec, per, full = load_scene(spec, work)
+            dr = []
+            for s in range(args.filter_seeds):
+                r = localize(per.sequence, query_frames(full, per.observations), filter_map(full),
+                             with_particles(per.profile, args.particles), np.random.default_rng(s), mode="tracking",
+                             success_threshold_m=per.profile.eval.success_threshold_m, observe=False)
+                dr.append(r.metrics.ape_rmse_m)
+            scenes.append((spec, per, full, float(np.mean(dr))))
+            print(f"scene {spec}: {len(full.centroids)} map objects, {len(per.sequence)} query frames, dead reckoning "
+                  f"APE {np.mean(dr):.3f} m", flush=True)
+        for text in args.set:
+            over = parse_set(text)
             for name in ("full", "geometry-only") if args.controls else ("full",):
                 for mode in args.modes.split(","):
-                    ape, succ, ms, div, conv = [], [], [], [], []
-                    for per, full in scenes:
+                    ape, succ, div, conv, jumps, cov, upd, ratio = [], [], [], [], [], [], [], []
+                    for spec, per, full, dr in scenes:
                         m = full if name == "full" else geometry_only(full)
-                        cfg = replace(with_particles(per.profile, args.particles), **{args.param: value})
+                        cfg = replace(with_particles(per.profile, args.particles), **over)
                         thr = per.profile.eval.success_threshold_m
                         frames, fmap = query_frames(m, per.observations), filter_map(m)
+                        scene_ape = []
                         for s in range(args.filter_seeds):
                             r = localize(per.sequence, frames, fmap, cfg, np.random.default_rng(s), mode=mode,
                                          success_threshold_m=thr)
-                            ape.append(r.metrics.ape_rmse_m); succ.append(r.metrics.success_rate)
-                            ms.append(r.ms_per_update); div.append(r.metrics.ape_rmse_m > 10 * thr)
-                            conv.append(r.metrics.converged)
-                    print(f"{args.param} {value:<6} {name:14s} {mode:9s} APE {np.mean(ape):7.3f} m  "
-                          f"(median {np.median(ape):.3f}, max {np.max(ape):.3f})  success {np.mean(succ):.2f}  "
-                          f"diverged {np.mean(div):.2f}  converged {sum(conv)}/{len(conv)}  {np.mean(ms):6.2f} ms/update", flush=True)
+                            mt = r.metrics
+                            ape.append(mt.ape_rmse_m); succ.append(mt.success_rate); div.append(mt.ape_rmse_m > 10 * thr)
+                            conv.append(mt.converged); jumps.append(mt.jumps); cov.append(mt.coverage)
+                            upd.append(r.updated.mean()); scene_ape.append(mt.ape_rmse_m)
+                        ratio.append(np.mean(scene_ape) / dr)
+                        print(f"    {text} {name} {mode} {spec}: APE {np.mean(scene_ape):.3f} m ({np.mean(scene_ape) / dr:.2f} "
+                              f"x dead reckoning)", flush=True)
+                    print(f"{text:40s} {name:13s} {mode:9s} APE {np.mean(ape):7.3f} m (max {np.max(ape):.3f})  "
+                          f"vs dead reckoning: mean {np.mean(ratio):.2f}x, worst {np.max(ratio):.2f}x  success "
+                          f"{np.mean(succ):.2f}  diverged {np.mean(div):.2f}  converged {sum(conv)}/{len(conv)}  jumps "
+                          f"{sum(jumps)}  coverage {np.mean(cov):.2f}  updated {np.mean(upd):.2f}", flush=True)
 
 
 if __name__ == "__main__":

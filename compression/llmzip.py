@@ -19,10 +19,12 @@ decoder reads more than 32 bits past the end of the data (a valid one reads at m
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import hashlib
 import zlib
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ssrloc.core.errors import CodecError, UsageError
@@ -102,6 +104,96 @@ class _LockstepLM:
         self._logits = self._call(self.torch.as_tensor(tokens.reshape(-1, 1), dtype=self.torch.long))
 
 
+_BLOCK_SIZES: contextvars.ContextVar[tuple[int, ...] | None] = contextvars.ContextVar("llmzip_blocks", default=None)
+
+
+def _blocked_sdpa(original):
+    """transformers' SDPA attention, run block by block when a lockstep batch of several blocks is active: each
+    block's attention is then the very call it would be alone (SDPA's kernel splits its work by the batch, so
+    its numbers depend on it; the matrix products and element-wise ops of the rest of the model do not)."""
+    def attention(module, query, key, value, attention_mask, *args, **kwargs):
+        import torch
+
+        sizes = _BLOCK_SIZES.get()
+        if sizes is None or len(sizes) < 2 or sum(sizes) != query.shape[0]:
+            return original(module, query, key, value, attention_mask, *args, **kwargs)
+        outs, s = [], 0
+        for b in sizes:
+            m = attention_mask[s:s + b] if attention_mask is not None and attention_mask.shape[0] > 1 else attention_mask
+            outs.append(original(module, query[s:s + b], key[s:s + b], value[s:s + b], m, *args, **kwargs)[0])
+            s += b
+        return torch.cat(outs, 0), None
+    return attention
+
+
+@contextlib.contextmanager
+def _lockstep_attention():
+    """While coding: the model's SDPA attention dispatches per lockstep block (`_blocked_sdpa`)."""
+    from transformers.modeling_utils import AttentionInterface
+
+    table = AttentionInterface._global_mapping
+    original = table["sdpa"]
+    table["sdpa"] = _blocked_sdpa(original)
+    try:
+        yield
+    finally:
+        table["sdpa"] = original
+
+
+class _Batch:
+    """The lockstep blocks of one coding call advanced together: one forward per step over the rows of every
+    block still running, each block computed exactly as `_LockstepLM` computes it alone (the same context pass
+    at its own batch size, reused; the same incremental calls; attention per block). Blocks of fewer than
+    `SOLO_BELOW` rows run alone: the matrix products of so few rows take another kernel."""
+
+    SOLO_BELOW = 8
+
+    def __init__(self, zipper: "LLMZip", sizes: list[int]):
+        import torch
+        from transformers import DynamicCache
+
+        self.torch, self.lm = torch, zipper.lm
+        self.sizes = list(sizes)
+        ctx = [zipper._context(b) for b in self.sizes]
+        self.pos = len(zipper._context_ids)
+        self.cache = DynamicCache()
+        for i in range(len(ctx[0][0])):
+            self.cache.update(torch.cat([c[0][i][0] for c in ctx], 0), torch.cat([c[0][i][1] for c in ctx], 0), i)
+        self._logits = torch.cat([c[1] for c in ctx], 0)
+
+    def probs(self) -> np.ndarray:
+        """(R, V) float64 next-token probabilities of every running row."""
+        return self.torch.softmax(self._logits.double(), dim=-1).numpy()
+
+    def step(self, tokens: np.ndarray) -> None:
+        """Feed one token per running row; the next `probs` are for the position after it."""
+        torch = self.torch
+        ids = torch.as_tensor(tokens.reshape(-1, 1), dtype=torch.long)
+        positions = torch.full((ids.shape[0], 1), self.pos, dtype=torch.long)
+        token = _BLOCK_SIZES.set(tuple(self.sizes))
+        try:
+            with torch.inference_mode():
+                out = self.lm.model(input_ids=ids, past_key_values=self.cache, use_cache=True, position_ids=positions)
+        finally:
+            _BLOCK_SIZES.reset(token)
+        self.cache = out.past_key_values
+        self.pos += 1
+        self._logits = out.logits[:, -1, :]
+
+    def drop(self, blocks: list[int]) -> None:
+        """Stop running the blocks at these positions of `sizes` (their rows leave the batch)."""
+        keep_rows, r = [], 0
+        for b, size in enumerate(self.sizes):
+            if b not in blocks:
+                keep_rows += range(r, r + size)
+            r += size
+        idx = self.torch.as_tensor(keep_rows, dtype=self.torch.long)
+        for layer in self.cache.layers:
+            layer.batch_select_indices(idx)
+        self._logits = self._logits.index_select(0, idx)
+        self.sizes = [size for b, size in enumerate(self.sizes) if b not in blocks]
+
+
 class LLMZip:
     """`encode(text) -> bytes`, `decode(bytes) -> text`; batched `encode_many` / `decode_many`."""
 
@@ -112,6 +204,7 @@ class LLMZip:
             raise UsageError(f"llmzip: impossible settings {cfg}")
         self.lm = lm or load_lm()
         self.cfg = cfg
+        self._contexts: dict[tuple[int, int], tuple] = {}
         self._context_ids = self.lm.tokenizer.encode(cfg.context, add_special_tokens=False)
         if not self._context_ids:
             bos = self.lm.tokenizer.bos_token_id
@@ -148,75 +241,112 @@ class LLMZip:
     def _token_budget(self, payload_bytes: int) -> int:
         return min(self.cfg.max_tokens, 16 + self.cfg.tokens_per_byte * payload_bytes)
 
-    def _teacher_forced(self, toks: list[list[int]]):
-        """Yield (t, probs (B, V)) for every position of a block whose tokens are known (encoder side)."""
-        lm = _LockstepLM(self.lm, self._context_ids, len(toks))
-        steps = max(len(t) for t in toks)
-        for t in range(steps):
-            yield t, lm.probs()
-            if t + 1 < steps:
-                lm.step(np.array([tk[t] if t < len(tk) else self.lm.eos_id for tk in toks]))
+    def _context(self, batch: int):
+        """The shared context's pass at this batch size, computed once per codec: (per layer (keys, values),
+        logits (batch, V)). Exactly `_LockstepLM`'s first call, so reusing it changes no bit."""
+        key = (batch, self.cfg.threads)
+        if key not in self._contexts:
+            lm = _LockstepLM(self.lm, self._context_ids, batch)
+            self._contexts[key] = ([(layer.keys, layer.values) for layer in lm.past.layers], lm._logits)
+        # (the tensors are never written to: a cache update concatenates into new ones)
+        return self._contexts[key]
+
+    def _groups(self, n: int) -> list[list[tuple[int, int]]]:
+        """The lockstep blocks of n texts, grouped into what runs as one batch: every block of at least
+        `_Batch.SOLO_BELOW` rows together, a smaller (last) block alone."""
+        blocks = list(self._blocks(n))
+        big = [b for b in blocks if b[1] - b[0] >= _Batch.SOLO_BELOW]
+        return ([big] if big else []) + [[b] for b in blocks if b[1] - b[0] < _Batch.SOLO_BELOW]
 
     def encode_many(self, texts: list[str], progress=None) -> list[bytes]:
-        out: list[bytes] = []
-        with _torch_threads(self.cfg.threads):
-            for s, e in self._blocks(len(texts)):
-                toks = [self.tokens(t) for t in texts[s:e]]
-                encoders = [Encoder() for _ in toks]
-                for t, probs in self._teacher_forced(toks):
-                    cum = _cumulative(quantize(probs, self.cfg.precision))
-                    for r, tk in enumerate(toks):
-                        if t < len(tk):
-                            encoders[r].encode(int(cum[r, tk[t]]), int(cum[r, tk[t] + 1]), int(cum[r, -1]))
-                for r, text in enumerate(texts[s:e]):
-                    payload = encoders[r].finish()
-                    if len(toks[r]) > self._token_budget(len(payload)):
-                        raise CodecError(f"llmzip: text {s + r} is {len(toks[r])} tokens in {len(payload)} bytes, more "
-                                         f"than the decoder's budget of {self.cfg.tokens_per_byte} tokens per byte")
-                    out.append(_checksum(text) + payload)
-                if progress:
-                    progress(e, len(texts))
+        """Every text coded in its lockstep block (`block` texts in order); all blocks advance together."""
+        toks = [self.tokens(t) for t in texts]
+        encoders = [Encoder() for _ in texts]
+        eos, done_texts = self.lm.eos_id, 0
+        with _torch_threads(self.cfg.threads), _lockstep_attention():
+            for group in self._groups(len(texts)):
+                run = _Batch(self, [e - s for s, e in group])
+                active = list(group)
+                steps = {blk: max(len(toks[i]) for i in range(*blk)) for blk in active}
+                t = 0
+                while active:
+                    rows = [i for s, e in active for i in range(s, e)]
+                    syms = np.array([toks[i][t] if t < len(toks[i]) else -1 for i in rows], np.int64)
+                    lo, hi = intervals(run.probs(), syms, self.cfg.precision)
+                    for r, i in enumerate(rows):
+                        if syms[r] >= 0:
+                            encoders[i].encode(int(lo[r]), int(hi[r]), 1 << self.cfg.precision)
+                    done = [k for k, blk in enumerate(active) if t + 1 >= steps[blk]]
+                    if done:
+                        done_texts += sum(active[k][1] - active[k][0] for k in done)
+                        active = [blk for k, blk in enumerate(active) if k not in done]
+                        if active:
+                            run.drop(done)
+                        if progress:
+                            progress(done_texts, len(texts))
+                    if active:
+                        run.step(np.array([toks[i][t] if t < len(toks[i]) else eos for s, e in active for i in range(s, e)]))
+                    t += 1
+        out = []
+        for i, text in enumerate(texts):
+            payload = encoders[i].finish()
+            if len(toks[i]) > self._token_budget(len(payload)):
+                raise CodecError(f"llmzip: text {i} is {len(toks[i])} tokens in {len(payload)} bytes, more "
+                                 f"than the decoder's budget of {self.cfg.tokens_per_byte} tokens per byte")
+            out.append(_checksum(text) + payload)
         return out
 
     def decode_many(self, streams: list[bytes], progress=None) -> list[str]:
-        texts: list[str] = []
-        with _torch_threads(self.cfg.threads):
-            for s, e in self._blocks(len(streams)):
-                block = streams[s:e]
-                for k, data in enumerate(block):
-                    if len(data) < CHECKSUM_BYTES:
-                        raise CodecError(f"llmzip: stream {s + k} is {len(data)} bytes, shorter than its checksum")
-                decoders = [Decoder(d[CHECKSUM_BYTES:]) for d in block]
-                lm = _LockstepLM(self.lm, self._context_ids, e - s)
-                toks: list[list[int]] = [[] for _ in block]
-                done = [False] * len(block)
-                budget = [self._token_budget(len(d) - CHECKSUM_BYTES) for d in block]
+        """The inverse of `encode_many`, block by block in the encoder's grouping; a stream that does not decode
+        to its checksum, reads past its data or runs past its token budget is a CodecError naming it."""
+        for k, data in enumerate(streams):
+            if len(data) < CHECKSUM_BYTES:
+                raise CodecError(f"llmzip: stream {k} is {len(data)} bytes, shorter than its checksum")
+        decoders = [Decoder(d[CHECKSUM_BYTES:]) for d in streams]
+        budget = [self._token_budget(len(d) - CHECKSUM_BYTES) for d in streams]
+        toks: list[list[int]] = [[] for _ in streams]
+        finished = [False] * len(streams)
+        eos, done_texts = self.lm.eos_id, 0
+        with _torch_threads(self.cfg.threads), _lockstep_attention():
+            for group in self._groups(len(streams)):
+                run = _Batch(self, [e - s for s, e in group])
+                active = list(group)
                 for t in range(self.cfg.max_tokens):
-                    cum = _cumulative(quantize(lm.probs(), self.cfg.precision))
-                    step_tokens = []
-                    for r in range(len(block)):
-                        if done[r]:
-                            step_tokens.append(self.lm.eos_id)
+                    rows = [i for s, e in active for i in range(s, e)]
+                    probs = run.probs()
+                    step = []
+                    for r, i in enumerate(rows):
+                        if finished[i]:
+                            step.append(eos)
                             continue
-                        tk = decoders[r].decode(cum[r])
-                        if decoders[r].overrun > ARITH_BITS:
-                            raise CodecError(f"llmzip: stream {s + r} is corrupt (it decodes past the end of its data)")
-                        toks[r].append(tk)
-                        done[r] = tk == self.lm.eos_id
-                        if done[r]:
-                            self._check(toks[r], block[r], s + r)
-                        elif len(toks[r]) >= budget[r]:
-                            raise CodecError(f"llmzip: stream {s + r} decodes past its token budget (corrupt)")
-                        step_tokens.append(tk)
-                    if all(done):
+                        tk = decode_symbol(decoders[i], probs[r], self.cfg.precision)
+                        if decoders[i].overrun > ARITH_BITS:
+                            raise CodecError(f"llmzip: stream {i} is corrupt (it decodes past the end of its data)")
+                        toks[i].append(tk)
+                        finished[i] = tk == eos
+                        if finished[i]:
+                            self._check(toks[i], streams[i], i)
+                        elif len(toks[i]) >= budget[i]:
+                            raise CodecError(f"llmzip: stream {i} decodes past its token budget (corrupt)")
+                        step.append(tk)
+                    done = [k for k, (s, e) in enumerate(active) if all(finished[s:e])]
+                    if done:
+                        done_texts += sum(active[k][1] - active[k][0] for k in done)
+                        keep = [k for k in range(len(active)) if k not in done]
+                        sizes = [active[k][1] - active[k][0] for k in range(len(active))]
+                        step = [tk for k in keep for tk in step[sum(sizes[:k]):sum(sizes[:k + 1])]]
+                        active = [active[k] for k in keep]
+                        if active:
+                            run.drop(done)
+                        if progress:
+                            progress(done_texts, len(streams))
+                    if not active:
                         break
-                    lm.step(np.array(step_tokens))
+                    run.step(np.array(step))
                 else:
-                    raise CodecError(f"llmzip: a stream in block {s}..{e - 1} ran past {self.cfg.max_tokens} tokens (corrupt)")
-                texts += [self.lm.tokenizer.decode(tk[:-1], clean_up_tokenization_spaces=False) for tk in toks]
-                if progress:
-                    progress(e, len(streams))
-        return texts
+                    raise CodecError(f"llmzip: a stream in blocks {active[0][0]}..{active[-1][1] - 1} ran past "
+                                     f"{self.cfg.max_tokens} tokens (corrupt)")
+        return [self.lm.tokenizer.decode(tk[:-1], clean_up_tokenization_spaces=False) for tk in toks]
 
     def decode_at(self, streams: list[bytes], index: int) -> str:
         """One caption of a map without decoding the others: only its lockstep block (at most `block`
@@ -236,14 +366,65 @@ class LLMZip:
     def ideal_bits(self, texts: list[str]) -> np.ndarray:
         """Per text: sum of -log2 p(token) under the LM (the same lockstep computation as coding)."""
         bits = np.zeros(len(texts))
-        with _torch_threads(self.cfg.threads):
-            for s, e in self._blocks(len(texts)):
-                toks = [self.tokens(t) for t in texts[s:e]]
-                for t, p in self._teacher_forced(toks):
-                    for r, tk in enumerate(toks):
-                        if t < len(tk):
-                            bits[s + r] -= np.log2(p[r, tk[t]])
+        toks = [self.tokens(t) for t in texts]
+        with _torch_threads(self.cfg.threads), _lockstep_attention():
+            for group in self._groups(len(texts)):
+                run = _Batch(self, [e - s for s, e in group])
+                rows = [i for s, e in group for i in range(s, e)]
+                for t in range(max(len(toks[i]) for i in rows)):
+                    p = run.probs()
+                    for r, i in enumerate(rows):
+                        if t < len(toks[i]):
+                            bits[i] -= np.log2(p[r, toks[i][t]])
+                    run.step(np.array([toks[i][t] if t < len(toks[i]) else self.lm.eos_id for i in rows]))
         return bits
+
+
+@numba.njit(parallel=True, cache=True, fastmath=False)
+def _intervals_kernel(probs, syms, precision):  # pragma: no cover (compiled)
+    """Per row r: the cumulative-frequency interval [lo, hi) of symbol syms[r] (-1: none) under `quantize`'s
+    frequencies of probs[r] (floor(p (2^precision − V)) + 1, the remainder to the first most probable symbol),
+    without materialising the table. The same integers as _cumulative(quantize(probs)), bit for bit."""
+    R, V = probs.shape
+    total = np.int64(1) << precision
+    scale = float(total - V)
+    lo = np.zeros(R, np.int64)
+    hi = np.zeros(R, np.int64)
+    for r in numba.prange(R):
+        sym = syms[r]
+        if sym < 0:
+            continue
+        acc = np.int64(0)
+        below = np.int64(0)
+        f_sym = np.int64(0)
+        best, arg = -1.0, 0
+        for v in range(V):
+            p = probs[r, v]
+            f = np.int64(np.floor(p * scale)) + 1
+            if v < sym:
+                below += f
+            elif v == sym:
+                f_sym = f
+            acc += f
+            if p > best:
+                best, arg = p, v
+        short = total - acc
+        if arg < sym:
+            below += short
+        elif arg == sym:
+            f_sym += short
+        lo[r], hi[r] = below, below + f_sym
+    return lo, hi
+
+
+def intervals(probs: np.ndarray, syms: np.ndarray, precision: int) -> tuple[np.ndarray, np.ndarray]:
+    """(R, V) float64 probabilities, (R,) symbols (-1: skip) -> their [lo, hi) of 2^precision, as the coder uses."""
+    return _intervals_kernel(np.ascontiguousarray(probs, np.float64), np.ascontiguousarray(syms, np.int64), precision)
+
+
+def decode_symbol(decoder: Decoder, probs: np.ndarray, precision: int) -> int:
+    """The next symbol of `decoder` under `quantize`'s frequencies of probs (V,)."""
+    return decoder.decode(_cumulative(quantize(probs[None, :], precision))[0])
 
 
 def _cumulative(freq: np.ndarray) -> np.ndarray:

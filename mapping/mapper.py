@@ -39,6 +39,14 @@ class MapperConfig:
     merge_iou: float = 0.4  # ... or their boxes overlap this much (IoU)
     merge_visual: float = 0.7  # and their features agree (ConceptGraphs: 0.7)
     min_detections: int = 3
+    # support: an object is kept only if it was detected in at least this share of the frames that saw it
+    # (its points projected inside the image, unoccluded, in range) from its first detection on: a 30 Hz camera
+    # sees everything many times, so a fixed count keeps what a lingering detector's false positives add up to.
+    # 0.35 chosen on validation scenes 100, 101 (benchmarks/tune_mapper.py --param min_support --values
+    # 0,0.25,0.35,0.5): recovered - spurious best for rooms walked (0.940 / 0.089 against 0.952 / 0.208 at 0),
+    # rooms handheld at 30 Hz (0.957 / 0.075 against 0.957 / 0.502) and streets (0.899 / 0.042 against 0.920 / 0.138)
+    min_support: float = 0.35
+    visibility_points: int = 64  # points of an object tested per frame for visibility
     max_points: int = 6000
     caption_views: int = 3
 
@@ -46,7 +54,8 @@ class MapperConfig:
         check_fields(self, {"overlap_m": Rule(float, 0.0, 100.0), "sim_threshold": Rule(float, -10.0, 10.0),
                             "merge_every": Rule(int, 0, 10**6), "merge_overlap": Rule(float, 0.0, 1.0),
                             "merge_iou": Rule(float, 0.0, 1.0), "merge_visual": Rule(float, -1.0, 1.0),
-                            "min_detections": Rule(int, 1, 10**6), "max_points": Rule(int, 10, 10**7),
+                            "min_detections": Rule(int, 1, 10**6), "min_support": Rule(float, 0.0, 1.0),
+                            "visibility_points": Rule(int, 1, 10**5), "max_points": Rule(int, 10, 10**7),
                             "caption_views": Rule(int, 1, 100)})
 
 
@@ -86,6 +95,8 @@ class _Object:
     n: int
     gt_ids: Counter
     views: list  # (area, frame_index, View) best views, largest first
+    frames: set = field(default_factory=set)  # frames with a detection fused into it
+    visible: int = 0  # frames that saw it (from its first detection on)
     _tree: cKDTree | None = field(default=None, repr=False)
     box: np.ndarray | None = field(default=None, repr=False)  # (2, 3) min/max of points, kept up to date
 
@@ -101,6 +112,43 @@ class _Object:
         if self._tree is None:
             self._tree = cKDTree(self.points)
         return self._tree
+
+    @property
+    def support(self) -> float:
+        """Share of the frames that saw it in which it was detected (1 when no visibility was recorded)."""
+        return len(self.frames) / max(self.visible, len(self.frames), 1) if self.visible else 1.0
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """What the mapper needs to tell which objects a frame saw: the pose, intrinsics and depth (metres)."""
+
+    world_from_cam: np.ndarray
+    K: np.ndarray
+    depth_m: np.ndarray
+    max_depth_m: float = 8.0
+
+    @staticmethod
+    def of(frame, max_depth_m: float) -> "CameraView":
+        return CameraView(frame.world_from_cam, frame.K, frame.depth_m, max_depth_m)
+
+
+def visible_share(points_world: np.ndarray, view: CameraView, tol_m: float) -> float:
+    """Share of the points (M, 3) a camera sees: in front, inside the image, within range, and not behind what the
+    depth image shows at their pixel (tolerance tol_m; pixels without depth count as unoccluded)."""
+    cam = transform_points(np.linalg.inv(view.world_from_cam), points_world)
+    z = cam[:, 2]
+    ok = (z > 0.1) & (z < view.max_depth_m)
+    if not ok.any():
+        return 0.0
+    uv = (cam[ok] @ view.K.T)[:, :2] / z[ok, None]
+    h, w = view.depth_m.shape
+    u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    seen = np.zeros(len(u), bool)
+    d = view.depth_m[v[inside], u[inside]]
+    seen[inside] = (d <= 0) | (d >= z[ok][inside] - tol_m)
+    return float(seen.sum() / len(points_world))
 
 
 def spatial_overlap(points: np.ndarray, obj: _Object, voxel: float) -> float:
@@ -134,7 +182,7 @@ class ObjectMapper:
 
     def _new(self, ob: Observation) -> _Object:
         return _Object(ob.points_world, ob.feature.astype(np.float64), 1, Counter([ob.detection.gt_id]),
-                       [(ob.area, ob.frame_index, ob.view)])
+                       [(ob.area, ob.frame_index, ob.view)], {ob.frame_index})
 
     def _fuse(self, obj: _Object, ob: Observation) -> None:
         self._absorb(obj, self._new(ob))
@@ -144,6 +192,8 @@ class ObjectMapper:
         a.feature_sum = a.feature_sum + b.feature_sum
         a.n += b.n
         a.gt_ids += b.gt_ids
+        a.frames |= b.frames
+        a.visible = max(a.visible, b.visible)  # the same object: the frames that saw one saw the other
         a.points = self._cap(voxel_downsample(np.vstack([a.points, b.points]), self.voxel_m))
         a._tree = None
         a.box = robust_box(a.points)
@@ -170,7 +220,8 @@ class ObjectMapper:
             scores[j] = spatial + float(obj.feature @ ob.feature)
         return scores
 
-    def add(self, observations: list[Observation]) -> None:
+    def add(self, observations: list[Observation], view: CameraView | None = None) -> None:
+        """One frame's observations; `view` (the frame's camera) counts which objects it saw, for the support rule."""
         # ConceptGraphs: score every detection against the map as it was before this frame
         boxes = self._boxes()  # the map as it was before this frame
         for ob in observations:
@@ -180,9 +231,18 @@ class ObjectMapper:
                 self._fuse(self.objects[j], ob)
             else:
                 self.objects.append(self._new(ob))
+        if view is not None and self.cfg.min_support > 0:
+            self._count_visible(view)
         self.frames += 1
         if self.cfg.merge_every and self.frames % self.cfg.merge_every == 0:
             self.merge_overlapping()
+
+    def _count_visible(self, view: CameraView) -> None:
+        k = self.cfg.visibility_points
+        for o in self.objects:
+            pts = o.points if len(o.points) <= k else o.points[np.linspace(0, len(o.points) - 1, k).astype(int)]
+            if visible_share(pts, view, 2 * self.cfg.overlap_m + 0.05) >= 0.2:
+                o.visible += 1
 
     def merge_overlapping(self) -> None:
         """Merge pairs that overlap strongly (either direction) and agree in visual feature, in passes over
@@ -213,7 +273,7 @@ class ObjectMapper:
 
     def finish(self, captioner, rng: np.random.Generator, feature_backend: str, source: str = "") -> ObjectMap:
         self.merge_overlapping()
-        kept = [o for o in self.objects if o.n >= self.cfg.min_detections]
+        kept = [o for o in self.objects if len(o.frames) >= self.cfg.min_detections and o.support >= self.cfg.min_support]
         objs, feats = [], []
         for k, o in enumerate(kept):
             caption = unify_captions(captioner.caption_views([v[2] for v in o.views], rng))
@@ -233,7 +293,8 @@ def build_map(sequence: Sequence, segmenter, feature_backend, captioner, rng: np
     for i, frame in enumerate(sequence):
         # best-view crops feed pixel captioners and the JPEG / JPEG 2000 map baselines
         percepts = perceive(frame, segmenter, feature_backend, perception, rng, keep_crops=True)
-        mapper.add([Observation.from_percept(p, frame.world_from_cam) for p in percepts])
+        mapper.add([Observation.from_percept(p, frame.world_from_cam) for p in percepts],
+                   CameraView.of(frame, perception.max_depth_m))
         if progress:
             progress(i + 1, len(sequence))
     return mapper.finish(captioner, rng, feature_backend.name, sequence.source)

@@ -60,15 +60,31 @@ def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     return np.floor(points / voxel).astype(np.int64)
 
 
+_KEY_BITS = 21  # per axis: one int64 per voxel whose order is the lexicographic order of (i, j, k)
+
+
+def packed_keys(keys: np.ndarray) -> np.ndarray | None:
+    """(N, 3) int64 voxel indices -> (N,) int64 keys in the same lexicographic order, or None when an index lies
+    outside ±2^20 (then callers sort the rows themselves)."""
+    half = 1 << (_KEY_BITS - 1)
+    if len(keys) and (keys.min() < -half or keys.max() >= half):
+        return None
+    k = keys + half
+    return (k[:, 0] << (2 * _KEY_BITS)) | (k[:, 1] << _KEY_BITS) | k[:, 2]
+
+
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """Mean point per occupied voxel: (N, 3) -> (M, 3), M <= N, ordered by voxel key (deterministic)."""
     if len(points) == 0:
         return points
     keys = voxel_keys(points, voxel)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    packed = packed_keys(keys)
+    if packed is not None:
+        _, inv, counts = np.unique(packed, return_inverse=True, return_counts=True)
+    else:
+        _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
-    out = np.zeros((len(counts), 3))
-    np.add.at(out, inv, points)
+    out = np.stack([np.bincount(inv, weights=points[:, a], minlength=len(counts)) for a in range(3)], 1)
     return out / counts[:, None]
 
 

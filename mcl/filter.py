@@ -21,6 +21,7 @@ from scipy.special import logsumexp
 from ssrloc.core.config import Rule, check_fields
 from ssrloc.core.geometry import BODY_FROM_CV, rot_z, rotation_angle, split_yaw_tilt, wrap_angle
 
+from .estimate import heaviest_mode
 from .kernel import Association, associate, build_grid, loglik_kernel
 from .resampling import effective_sample_size, systematic_resample
 
@@ -42,6 +43,7 @@ class MCLConfig:
     motion_rot_floor_rad: float = 0.005
     obs_sigma_m: float = 0.15
     obs_sigma_extent: float = 0.2  # sigma grows with the map object's size
+    obs_box: float = 0.0  # box model: residuals outside this share of each map object's half extent (0: its centre)
     obs_sigma_range: float = 0.02  # and with the observation's range
     top_k: int = 5
     tau: float = 0.05  # softmax temperature of semantic association (used as is when tau_spread is None)
@@ -64,6 +66,13 @@ class MCLConfig:
     global_uniform: float = 0.2  # share of the global initialisation drawn uniformly over the map
     global_margin_m: float = 1.0
     estimate_radius_m: float = 1.0  # the estimate is the weighted mean of the particles this close to the best
+    # AMCL's update gating: an observation update only once the robot has moved this far or turned this much
+    # since the last one (0, 0: every frame with observations)
+    update_min_d: float = 0.0
+    update_min_a: float = 0.0
+    obs_weight: float = 1.0  # power of each update's likelihood (1: frames are independent evidence)
+    switch_s: float = 0.0  # the estimate moves to another mode only after it has led this long (0: at once)
+    coverage_cell_m: float = 0.25  # the grid of the 95 % region the coverage check uses
 
     def __post_init__(self):
         check_fields(self, MCL_RULES)
@@ -75,12 +84,14 @@ MCL_RULES = {
     "init_sigma_xy_m": _POS, "init_sigma_z_m": _POS, "init_sigma_yaw_rad": Rule(float, 0.0, 10.0),
     "motion_trans_per_m": _POS, "motion_trans_floor_m": _POS, "motion_rot_per_rad": _POS, "motion_rot_per_m": _POS,
     "motion_rot_floor_rad": _POS, "obs_sigma_m": Rule(float, 1e-4, 1e6), "obs_sigma_extent": _POS,
-    "obs_sigma_range": _POS, "top_k": Rule(int, 1, 1000), "tau": Rule(float, 1e-6, 1e6),
+    "obs_sigma_range": _POS, "obs_box": Rule(float, 0.0, 1.0), "top_k": Rule(int, 1, 1000), "tau": Rule(float, 1e-6, 1e6),
     "tau_spread": Rule(float, 1e-6, 1e6, optional=True), "prior": Rule(str, choices=("relative", "softmax")),
     "outlier_logp": Rule(float, -1e6, 1e6), "truncation_sigmas": Rule(float, 0.5, 100.0),
     "typical_range_m": Rule(float, 0.01, 1e6), "resample_ess": _FRAC, "alpha_slow": _FRAC, "alpha_fast": _FRAC,
     "max_inject": _FRAC, "inject_logweight": Rule(float, -1e6, 0.0), "global_uniform": _FRAC,
-    "global_margin_m": _POS, "estimate_radius_m": Rule(float, 1e-3, 1e6),
+    "global_margin_m": _POS, "estimate_radius_m": Rule(float, 1e-3, 1e6), "update_min_d": _POS,
+    "update_min_a": Rule(float, 0.0, 2 * np.pi), "obs_weight": Rule(float, 1e-3, 1.0), "switch_s": Rule(float, 0.0, 1e6),
+    "coverage_cell_m": Rule(float, 1e-3, 1e3),
 }
 
 
@@ -104,8 +115,11 @@ class ParticleFilter:
         self.map_c = np.ascontiguousarray(map_centroids, np.float64).reshape(-1, 3)
         self.map_sigma = np.sqrt(cfg.obs_sigma_m**2 + (cfg.obs_sigma_extent * np.linalg.norm(map_extents, axis=1)) ** 2)
         self.map_match = np.asarray(map_match, np.float32)
+        self.map_h = np.ascontiguousarray(0.5 * cfg.obs_box * np.asarray(map_extents, np.float64).reshape(-1, 3))
         sig = float(np.quantile(self.map_sigma, 0.9)) if len(self.map_sigma) else cfg.obs_sigma_m
-        self.grid = build_grid(self.map_c, cfg.truncation_sigmas * (sig + cfg.obs_sigma_range * cfg.typical_range_m))
+        reach = float(np.quantile(np.linalg.norm(self.map_h[:, :2], axis=1), 0.9)) if len(self.map_h) else 0.0
+        self.grid = build_grid(self.map_c, cfg.truncation_sigmas * (sig + cfg.obs_sigma_range * cfg.typical_range_m)
+                               + reach)
         self.tau = association_temperature(self.map_match, cfg.tau, cfg.tau_spread)
         self.xyz = np.zeros((cfg.particles, 3))
         self.yaw = np.zeros(cfg.particles)
@@ -113,6 +127,7 @@ class ParticleFilter:
         self.w_slow = self.w_fast = None
         self.z_ref = 0.0
         self._estimate = None
+        self._posterior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last: tuple[np.ndarray, Association] | None = None
 
     # ------------------------------------------------------------- initialisation
@@ -176,13 +191,8 @@ class ParticleFilter:
     def predict(self, odom_prev_from_cur: np.ndarray, tilt_prev: np.ndarray, tilt_cur: np.ndarray) -> None:
         """Apply the noisy odometry increment to every particle, then add motion noise ∝ translation, rotation."""
         c, P = self.cfg, self.cfg.particles
-        # world_from_cam_prev per particle: Rz(yaw) · tilt_prev · body_from_cv
-        r_prev = rot_z(self.yaw) @ (tilt_prev @ BODY_FROM_CV[:3, :3])  # (P, 3, 3)
+        self.xyz, yaw = apply_odometry(self.xyz, self.yaw, odom_prev_from_cur, tilt_prev)
         t = odom_prev_from_cur[:3, 3]
-        self.xyz = self.xyz + r_prev @ t  # x_cur = x_prev + R_prev t
-        r_cur = r_prev @ odom_prev_from_cur[:3, :3]
-        world_from_body = r_cur @ BODY_FROM_CV[:3, :3].T
-        yaw = np.arctan2(world_from_body[:, 1, 0], world_from_body[:, 0, 0])
         dist = float(np.linalg.norm(t))
         ang = float(rotation_angle(odom_prev_from_cur[:3, :3]))
         sig_t = c.motion_trans_per_m * dist + c.motion_trans_floor_m
@@ -192,7 +202,7 @@ class ParticleFilter:
             noise[:, 2] *= c.planar_z_noise
         self.xyz = self.xyz + noise
         self.yaw = wrap_angle(yaw + self.rng.standard_normal(P) * sig_r)
-        self._estimate = None
+        self._estimate = self._posterior = None
 
     # ------------------------------------------------------------- observation
     @staticmethod
@@ -222,12 +232,14 @@ class ParticleFilter:
         gr = self.grid
         return loglik_kernel(self.xyz[:, 0].copy(), self.xyz[:, 1].copy(), self.xyz[:, 2].copy(), self.yaw, g,
                              assoc.sp_n, assoc.sp_idx, sp_scale, sp_const, assoc.dense_row, d_scale, d_const,
-                             self.map_c, gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start, gr.items,
+                             self.map_c, self.map_h, gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start, gr.items,
                              float(c.outlier_logp))
 
     def update(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> dict:
         c = self.cfg
         ll = self.observation_loglik(centroids_cam, query_match, tilt)
+        if c.obs_weight != 1.0:
+            ll = c.obs_weight * ll
         self.logw = self.logw + ll
         self.logw -= logsumexp(self.logw)
         info = {"observations": int(len(centroids_cam)), "injected": 0}
@@ -239,7 +251,8 @@ class ParticleFilter:
             self.w_slow += c.alpha_slow * (w_avg - self.w_slow)
             self.w_fast += c.alpha_fast * (w_avg - self.w_fast)
         w = np.exp(self.logw)
-        self._estimate = self._weighted_mean(w)  # the posterior before resampling / injecting particles
+        self._posterior = (self.xyz, self.yaw, w)  # before resampling / injecting particles
+        self._estimate = self._weighted_mean(w)
         ess = effective_sample_size(w)
         info["ess"] = ess
         if ess < c.resample_ess * c.particles:
@@ -267,20 +280,17 @@ class ParticleFilter:
 
     # ------------------------------------------------------------- estimate
     def _weighted_mean(self, w: np.ndarray) -> tuple[np.ndarray, float]:
-        """The main mode's mean: the weighted mean of the particles within estimate_radius_m of the centre of
-        the heaviest cell of a grid of that size (the plain mean of a multi-modal posterior lies between its
-        modes; with a single mode both agree)."""
-        r = self.cfg.estimate_radius_m
-        cells = np.floor(self.xyz[:, :2] / r).astype(np.int64)
-        _, inv = np.unique(cells, axis=0, return_inverse=True)
-        inv = inv.reshape(-1)
-        heaviest = int(np.argmax(np.bincount(inv, weights=w)))
-        sel = inv == heaviest
-        centre = (w[sel] @ self.xyz[sel, :2]) / w[sel].sum()
-        near = np.linalg.norm(self.xyz[:, :2] - centre, axis=1) <= r
-        wn = w * near
-        wn = wn / wn.sum()
-        return wn @ self.xyz, float(np.arctan2(wn @ np.sin(self.yaw), wn @ np.cos(self.yaw)))
+        """The main mode's mean (estimate.heaviest_mode)."""
+        pos, yaw, _ = heaviest_mode(self.xyz, self.yaw, w, self.cfg.estimate_radius_m)
+        return pos, yaw
+
+    @property
+    def posterior(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(xyz (P, 3), yaw (P,), normalised weights (P,)) of the last update before resampling, or of the
+        current particles when no update has run since the last motion."""
+        if self._posterior is not None:
+            return self._posterior
+        return self.xyz, self.yaw, np.exp(self.logw - logsumexp(self.logw))
 
     def estimate(self) -> tuple[np.ndarray, float]:
         """Weighted mean position (3,) and circular-mean yaw of the last update's posterior (before any
@@ -288,3 +298,13 @@ class ParticleFilter:
         if self._estimate is not None:
             return self._estimate
         return self._weighted_mean(np.exp(self.logw - logsumexp(self.logw)))
+
+
+def apply_odometry(xyz: np.ndarray, yaw: np.ndarray, odom_prev_from_cur: np.ndarray,
+                   tilt_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (xyz (P, 3), yaw (P,)) carried by one odometry increment without noise -> (xyz, yaw).
+    world_from_cam_prev = Rz(yaw) · tilt_prev · body_from_cv; x_cur = x_prev + R_prev t."""
+    r_prev = rot_z(yaw) @ (tilt_prev @ BODY_FROM_CV[:3, :3])  # (P, 3, 3)
+    xyz = xyz + r_prev @ odom_prev_from_cur[:3, 3]
+    world_from_body = r_prev @ odom_prev_from_cur[:3, :3] @ BODY_FROM_CV[:3, :3].T
+    return xyz, np.arctan2(world_from_body[..., 1, 0], world_from_body[..., 0, 0])

@@ -3,10 +3,13 @@
 For particle p and observation j (its position g_j in the gravity-aligned, yaw-free camera frame), the
 observation lands at w_pj = x_p + Rz(ψ_p) g_j and scores
 
-    ℓ_pj = log( Σ_{n ∈ C_pj} a_jn N(w_pj − m_n; σ_nj² I) + ε_out ),    ℓ_p = Σ_j ℓ_pj
+    ℓ_pj = log( Σ_{n ∈ C_pj} a_jn N(r_pjn; σ_nj² I) + ε_out ),    ℓ_p = Σ_j ℓ_pj
+    r_pjn,a = max(|w_pj,a − m_n,a| − h_n,a, 0)   per axis a (the residual outside the box of half size h_n)
 
 with a_jn the semantic association prior (a softmax of the match similarity over the candidates S_j of j),
-σ_nj = σ_n + σ_range |o_j| and ε_out the outlier density. Candidates C_pj:
+σ_nj = σ_n + σ_range |o_j| and ε_out the outlier density. h_n = 0 is the point (centroid) model; h_n = a share
+of the map object's half extent is the box model: an observation of a partly seen object has its centre
+somewhere on or inside the object, not at the fused centre. Candidates C_pj:
 - sparse observations (a clear semantic match: at most `top_k` objects within 1e-3 of the best prior):
   the top-k objects, for every particle (exact, no spatial truncation);
 - dense observations (an ambiguous match: look-alikes, or geometry-only where every object is alike):
@@ -65,10 +68,19 @@ def _lse_add(m: float, s: float, x: float) -> tuple[float, float]:
     return x, s * np.exp(m - x) + 1.0
 
 
+@numba.njit(cache=True, fastmath=False, inline="always")
+def _box_r2(wx: float, wy: float, wz: float, mc, mh, n: int) -> float:
+    """Squared distance from (wx, wy, wz) to the box of object n (centre mc[n], half sizes mh[n])."""
+    dx = max(abs(wx - mc[n, 0]) - mh[n, 0], 0.0)
+    dy = max(abs(wy - mc[n, 1]) - mh[n, 1], 0.0)
+    dz = max(abs(wz - mc[n, 2]) - mh[n, 2], 0.0)
+    return dx * dx + dy * dy + dz * dz
+
+
 @numba.njit(parallel=True, cache=True, fastmath=False)
-def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_row, dense_scale, dense_const, mc,
+def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_row, dense_scale, dense_const, mc, mh,
                   grid_origin, grid_cell, gx, gy, grid_start, grid_items, outlier):  # pragma: no cover (compiled)
-    """(P,) log-likelihoods. px, py, pz, yaw : (P,); g : (J, 3);
+    """(P,) log-likelihoods. px, py, pz, yaw : (P,); g : (J, 3); mh : (N, 3) half box sizes (0: point model);
     sp_n : (J,) sparse candidate count (0: dense); sp_idx, sp_scale, sp_const : (J, k);
     dense_row : (J,) row of the dense tables (−1: sparse); dense_scale, dense_const : (Jd, N) the Gaussian's
     −1/(2σ²) and log prior + normaliser (−inf: not a candidate); mc : (N, 3); grid: origin (2,), cell, shape,
@@ -87,7 +99,7 @@ def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_ro
             if sp_n[j] > 0:
                 for k in range(sp_n[j]):
                     n = sp_idx[j, k]
-                    r2 = (wx - mc[n, 0]) ** 2 + (wy - mc[n, 1]) ** 2 + (wz - mc[n, 2]) ** 2
+                    r2 = _box_r2(wx, wy, wz, mc, mh, n)
                     m, acc = _lse_add(m, acc, r2 * sp_scale[j, k] + sp_const[j, k])
             else:
                 row = dense_row[j]
@@ -101,7 +113,7 @@ def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_ro
                             const = dense_const[row, n]
                             if const == -np.inf:
                                 continue
-                            r2 = (wx - mc[n, 0]) ** 2 + (wy - mc[n, 1]) ** 2 + (wz - mc[n, 2]) ** 2
+                            r2 = _box_r2(wx, wy, wz, mc, mh, n)
                             m, acc = _lse_add(m, acc, r2 * dense_scale[row, n] + const)
             if m == -np.inf:
                 total += outlier

@@ -10,11 +10,12 @@ from typing import Callable
 import numpy as np
 
 from ssrloc.core.formats import write_kitti_poses, write_tum
-from ssrloc.core.geometry import compose_yaw_tilt, split_yaw_tilt, tilt_from_gravity
+from ssrloc.core.geometry import compose_yaw_tilt, rotation_angle, split_yaw_tilt, tilt_from_gravity
 from ssrloc.core.io import atomic_output
 from ssrloc.core.types import LocalizationMode
 
-from .filter import MCLConfig, ParticleFilter
+from .estimate import ModeTracker, covers
+from .filter import MCLConfig, ParticleFilter, apply_odometry
 from .metrics import TrajectoryMetrics, trajectory_metrics
 
 from .viz import NullLogger
@@ -61,6 +62,7 @@ class LocalizationResult:
     frames: np.ndarray  # (N,) indices into the traversal (kidnapped mode skips a stretch)
     tilt_source: str  # "gravity" (measured) or "ground truth" (the dataset has no gravity file)
     ess: np.ndarray  # (N,) effective sample size after each update
+    updated: np.ndarray | None = None  # (N,) bool: an observation update ran (AMCL gating, frames without detections)
 
 
 def kidnap_plan(n: int, at: float = 1 / 3, skip: float = 0.25) -> tuple[np.ndarray, int]:
@@ -103,17 +105,31 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
         pf.init_tracking(gt[0])
     logger.log_map(fmap.centroids, fmap.extents, list(fmap.captions) or [""] * len(fmap.centroids))
     n = len(frames)
+    times = sequence.timestamps_s[frames]
     est = np.zeros_like(gt)
-    injected, ess = np.zeros(n, int), np.zeros(n)
+    injected, ess = np.zeros(n, int), np.full(n, float(cfg.particles))
+    updated, covered = np.zeros(n, bool), np.zeros(n, bool)
+    tracker = ModeTracker(cfg.estimate_radius_m, cfg.switch_s)
+    moved_d = moved_a = np.inf  # motion since the last observation update (AMCL's gate): the first frame updates
+    prev: tuple[np.ndarray, float] | None = None
     t_update = 0.0
     for i in range(n):
         t0 = time.perf_counter()
         if i > 0:
             pf.predict(odom[i], tilts[i - 1], tilts[i])
-        info = pf.update(obs[i].centroids_cam, obs[i].match, tilts[i])
-        pos, yaw = pf.estimate()
+            moved_d += float(np.linalg.norm(odom[i][:3, 3]))
+            moved_a += float(rotation_angle(odom[i][:3, :3]))
+            p_xyz, p_yaw = apply_odometry(prev[0][None], np.array([prev[1]]), odom[i], tilts[i - 1])
+            prev = (p_xyz[0], float(p_yaw[0]))
+        if len(obs[i]) and (moved_d >= cfg.update_min_d or moved_a >= cfg.update_min_a):
+            info = pf.update(obs[i].centroids_cam, obs[i].match, tilts[i])
+            injected[i], ess[i], updated[i] = info["injected"], info.get("ess", cfg.particles), True
+            moved_d = moved_a = 0.0
+        xyz, yaw_p, w = pf.posterior
+        pos, yaw = tracker.estimate(float(times[i]), xyz, yaw_p, w, prev)
+        prev = (pos, yaw)
         t_update += time.perf_counter() - t0
-        injected[i], ess[i] = info["injected"], info.get("ess", cfg.particles)
+        covered[i] = covers(xyz[:, :2], w, gt[i, :2, 3], cfg.coverage_cell_m)
         est[i] = compose_yaw_tilt(pos, np.array(yaw), tilts[i])
         if not isinstance(logger, NullLogger):
             logger.log_frame(i, pf.xyz, pf.logw, est[i], gt[i], sequence, int(frames[i]), obs[i], pf.last_association,
@@ -121,9 +137,9 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
         if progress:
             progress(i + 1, n)
     logger.close()
-    return LocalizationResult(sequence.timestamps_s[frames].copy(), est, gt,
-                              trajectory_metrics(gt, est, success_threshold_m, from_frame=jump),
-                              1000 * t_update / n, injected, frames, tilt_source, ess)
+    return LocalizationResult(times.copy(), est, gt,
+                              trajectory_metrics(gt, est, success_threshold_m, from_frame=jump, covered=covered),
+                              1000 * t_update / n, injected, frames, tilt_source, ess, updated)
 
 
 def write_trajectories(prefix: str | Path, result: LocalizationResult, overwrite: bool = False) -> list[Path]:

@@ -20,6 +20,9 @@ class TrajectoryMetrics:
     success_rate: float  # share of frames (>= from_frame) with the position error under the threshold
     frames: int
     from_frame: int = 0  # 0, or the kidnapping frame
+    p95_m: float = float("nan")  # 95th percentile of the position error
+    jumps: int = 0  # frames where the estimate moved more than `jump_m` further than the robot did
+    coverage: float = float("nan")  # share of frames whose true position lies in the particle cloud's 95 % region
 
     @property
     def converged(self) -> bool:
@@ -52,10 +55,23 @@ def convergence_frame(ok: np.ndarray, start: int = 0, hold: int = 5, keep: float
     return -1
 
 
-def trajectory_metrics(gt: np.ndarray, est: np.ndarray, threshold_m: float = 0.5, from_frame: int = 0) -> TrajectoryMetrics:
+def estimate_jumps(gt: np.ndarray, est: np.ndarray, jump_m: float = 2.0, skip: int = 0) -> int:
+    """Frames where the estimate moved more than `jump_m` further than the robot did: |Δt_est − Δt_gt| > jump_m
+    (a teleport to another mode). `skip`: the frame of a kidnapping (the robot itself jumped unseen)."""
+    d = np.linalg.norm(np.diff(est[:, :3, 3], axis=0) - np.diff(gt[:, :3, 3], axis=0), axis=1)
+    if skip:
+        d[skip - 1] = 0.0
+    return int((d > jump_m).sum())
+
+
+def trajectory_metrics(gt: np.ndarray, est: np.ndarray, threshold_m: float = 0.5, from_frame: int = 0,
+                       covered: np.ndarray | None = None, jump_m: float = 2.0) -> TrajectoryMetrics:
+    """covered : (N,) bool, the true position inside the particle cloud's 95 % region per frame (None: unknown)."""
     e = translation_errors(gt, est)
     rot = np.degrees(rotation_angle(invert(est)[:, :3, :3] @ gt[:, :3, :3]))
     ok = e < threshold_m
     conv = convergence_frame(ok, from_frame)
+    cov = float(np.mean(covered[from_frame:])) if covered is not None and len(covered) else float("nan")
     return TrajectoryMetrics(float(np.sqrt(np.mean(e**2))), float(e.mean()), float(e.max()),
-                             float(np.sqrt(np.mean(rot**2))), conv, float(ok[from_frame:].mean()), len(e), from_frame)
+                             float(np.sqrt(np.mean(rot**2))), conv, float(ok[from_frame:].mean()), len(e), from_frame,
+                             float(np.percentile(e, 95)), estimate_jumps(gt, est, jump_m, from_frame), cov)

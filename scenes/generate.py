@@ -82,6 +82,11 @@ class SceneConfig:
     kitti_lane_offset_m: float = 3.0  # the query drives the other lane
     frame_spacing_m: float = indoor.FRAME_SPACING_M
     ideal: tuple[str, ...] = ()  # sensor parts switched off: odometry, gravity, depth, detector, all
+    motion: str = "walk"  # indoor camera motion: walk (10 Hz, 1 m/s) | handheld (indoor.HandheldMotion, 30 Hz)
+
+
+MOTIONS = ("walk", "handheld")
+HANDHELD_SALT = 104_729  # the handheld paths draw from their own stream: the same seed furnishes the same room
 
 
 DEFAULT_OBJECTS = {SceneKind.REPLICA: 90, SceneKind.APARTMENT: 150}
@@ -110,6 +115,11 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
         raise UsageError(f"must be in 1..5000, got {n_obj}", param="objects")
     types = list(indoor.ROOM_TYPES)
     mirror: list[tuple[int, int]] = []
+    if cfg.motion not in MOTIONS:
+        raise UsageError(f"unknown motion {cfg.motion!r}; choose one of {', '.join(MOTIONS)}", param="motion")
+    if path_world_from_cam is not None and cfg.motion != "walk":
+        raise UsageError("a path file is its own motion; give `motion` only for generated paths", param="motion")
+    motion = "path" if path_world_from_cam is not None else cfg.motion
     if path_world_from_cam is not None:
         path_world_from_cam = level_path(path_world_from_cam)
         xy = path_world_from_cam[:, :2, 3]
@@ -117,6 +127,7 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
         rooms = [indoor.Room((lo + hi) / 2, np.maximum(hi - lo, 3.0), types[int(rng.integers(len(types)))])]
         map_path, map_t = path_world_from_cam, np.asarray(path_times, float)
         query_path = reverse_offset_path(map_path, rng, 0.25)
+        query_t = map_t[-1] - map_t[::-1]  # the same pace, backwards
         walks = [xy, query_path[:, :2, 3]]
     else:
         if kind is SceneKind.APARTMENT:
@@ -148,15 +159,20 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
         map_path = _indoor_cameras(map_walk, rng, cfg, 1.5, cfg.frames)
         map_t = np.arange(len(map_path)) / 10.0
         query_path = _indoor_cameras(query_walk, rng, cfg, 1.35, None if cfg.frames is None else int(cfg.frames * 0.8))
+        query_t = np.arange(len(query_path)) / 10.0
+        if motion == "handheld":  # the walking paths above are drawn all the same: the room is the walking scene's
+            hrng = np.random.default_rng([seed, HANDHELD_SALT])
+            hm = indoor.HandheldMotion()
+            map_path, map_t, covered = indoor.handheld_path(map_walk, hrng, 1.5, hm, cfg.frames)
+            query_path, query_t, _ = indoor.handheld_path(indoor.offset_walk(covered[::-1], 0.3), hrng, 1.35, hm)
     objects = indoor.furnish(rooms, walks, n_obj, rng, mirror)
     structure = _structure(indoor.room_structure(rooms, rng))
     w, h, K = intrinsics(REPLICA_FULL, 1.0 if cfg.full_resolution else cfg.replica_scale)
-    query_t = np.arange(len(query_path)) / 10.0
     return Scene(kind, seed, "+".join(r.kind for r in rooms), objects, structure,
                  [Traversal("map", map_path, np.asarray(map_t, float)), Traversal("query", query_path, query_t)],
-                 w, h, K, 8.0, default_sensing(kind).without(cfg.ideal),
+                 w, h, K, 8.0, default_sensing(kind, motion).without(cfg.ideal),
                  {"rooms": [{"type": r.kind, "centre": np.round(r.centre, 4).tolist(), "size": np.round(r.size, 4).tolist()}
-                            for r in rooms]})
+                            for r in rooms], "motion": motion})
 
 
 def level_path(world_from_cam: np.ndarray) -> np.ndarray:
@@ -207,6 +223,8 @@ def kitti_window(poses: np.ndarray, cfg: SceneConfig) -> np.ndarray:
 
 def make_kitti(seed: int, cfg: SceneConfig, path_world_from_cam: np.ndarray | None = None,
                path_times: np.ndarray | None = None) -> Scene:
+    if cfg.motion != "walk":
+        raise UsageError(f"a street is driven; {cfg.motion!r} is an indoor camera motion", param="motion")
     rng = np.random.default_rng(seed)
     if path_world_from_cam is None:
         window = kitti_window(read_kitti_poses(DEFAULT_KITTI_POSES), cfg)
@@ -234,7 +252,7 @@ def make_kitti(seed: int, cfg: SceneConfig, path_world_from_cam: np.ndarray | No
     return Scene(SceneKind.KITTI, seed, "street", objects, structure,
                  [Traversal("map", path_world_from_cam, np.asarray(path_times, dtype=np.float64)),
                   Traversal("query", query, np.arange(len(query)) * dt / 0.9)],
-                 w, h, K, 40.0, default_sensing(SceneKind.KITTI).without(cfg.ideal))
+                 w, h, K, 40.0, default_sensing(SceneKind.KITTI).without(cfg.ideal), {"motion": "drive"})
 
 
 def make_scene(kind: SceneKind | str, seed: int, cfg: SceneConfig = SceneConfig(), path: Path | None = None) -> Scene:

@@ -153,6 +153,83 @@ def camera_path(walk_xy: np.ndarray, rng: np.random.Generator, height: float, sw
     return np.stack([camera_pose(xy[i, 0], xy[i, 1], z[i], yaw[i], pitch[i], roll[i]) for i in range(n)])
 
 
+@dataclass(frozen=True)
+class HandheldMotion:
+    """A person carrying an RGB-D camera (`scene --motion handheld`): slow walking with pauses, turning in place
+    and looking around at each pause, hand shake, at the camera's frame rate. Speeds in m/s, angles in rad."""
+
+    rate_hz: float = 30.0
+    speed_mps: float = 0.45
+    speed_wobble: float = 0.25  # relative, slow
+    pause_every_m: float = 5.0  # mean walking distance between pauses
+    pause_s: tuple[float, float] = (2.0, 5.0)
+    turn_rad: tuple[float, float] = (0.8, 2.2)  # turning in place at a pause: out to this angle and back
+    look_rad: float = 0.45  # slow look-around sweep while walking (amplitude)
+    shake_m: float = 0.004  # hand shake: position (per axis) and rotation, correlated over ~0.1 s
+    shake_rad: float = 0.006
+    bob_m: float = 0.008  # vertical bob at the step frequency
+    step_hz: float = 1.8
+
+
+def handheld_path(walk_xy: np.ndarray, rng: np.random.Generator, height: float, motion: HandheldMotion = HandheldMotion(),
+                  max_frames: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera poses of a person walking the walkway `walk_xy` (K, 2) with `motion`: (N, 4, 4) world_from_cam,
+    (N,) timestamps at the frame rate, and the walkway points covered (M, 2) (all of it unless `max_frames`
+    cuts the traversal short)."""
+    dt = 1.0 / motion.rate_hz
+    fine = _resample(walk_xy, 0.01)
+    seg = np.linalg.norm(np.diff(fine, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    total = float(arc[-1])
+    # the arc length travelled at each frame: walking with a slowly varying speed, pausing every few metres
+    s_of_t, turn_of_t = [0.0], [0.0]
+    s, next_pause = 0.0, float(rng.exponential(motion.pause_every_m))
+    phase = rng.uniform(0, 2 * PI)
+    while s < total and (max_frames is None or len(s_of_t) < max_frames):
+        if s >= next_pause:  # pause: turn in place out to an angle and back, then walk on
+            n = int(rng.uniform(*motion.pause_s) / dt)
+            ang = float(rng.uniform(*motion.turn_rad)) * float(rng.choice([-1.0, 1.0]))
+            prof = ang * 0.5 * (1 - np.cos(2 * PI * np.arange(1, n + 1) / n))
+            s_of_t += [s] * n
+            turn_of_t += list(prof)
+            next_pause = s + float(rng.exponential(motion.pause_every_m)) + 0.5
+            continue
+        v = motion.speed_mps * (1 + motion.speed_wobble * np.sin(phase + 2 * PI * 0.15 * len(s_of_t) * dt))
+        s = min(total, s + max(v, 0.05) * dt)
+        s_of_t.append(s)
+        turn_of_t.append(0.0)
+    s_t = np.asarray(s_of_t[:max_frames] if max_frames else s_of_t)
+    turn = np.asarray(turn_of_t[:len(s_t)])
+    n = len(s_t)
+    xy = np.column_stack([np.interp(s_t, arc, fine[:, 0]), np.interp(s_t, arc, fine[:, 1])])
+    tan = np.gradient(fine, axis=0)
+    heading_fine = np.unwrap(np.arctan2(tan[:, 1], tan[:, 0]))
+    heading_fine = np.convolve(np.pad(heading_fine, 40, mode="edge"), np.ones(81) / 81, mode="valid")  # ~0.8 m
+    heading = np.interp(s_t, arc, heading_fine)
+    t = np.arange(n) * dt
+    walking = np.r_[0.0, np.diff(s_t)] > 0
+    look = motion.look_rad * np.sin(2 * PI * t / 9.0 + rng.uniform(0, 2 * PI)) + _smooth(n, rng, 0.1, 45)
+    width = max(1, int(0.1 / dt))  # ~0.1 s correlation of the hand shake
+    xy = xy + np.stack([_smooth(n, rng, motion.shake_m, width) for _ in range(2)], 1) + \
+        np.stack([_smooth(n, rng, 0.02, 60) for _ in range(2)], 1)  # and a slow sway
+    yaw = heading + look + turn + _smooth(n, rng, motion.shake_rad, width)
+    z = height + motion.bob_m * np.sin(2 * PI * motion.step_hz * t) * walking + _smooth(n, rng, motion.shake_m, width) \
+        + _smooth(n, rng, 0.03, 90)
+    pitch = np.deg2rad(15.0) + 0.2 * np.sin(2 * PI * t / 13.0 + rng.uniform(0, 2 * PI)) * (1 - 0.5 * walking) \
+        + _smooth(n, rng, motion.shake_rad, width)
+    roll = _smooth(n, rng, 0.03, 45) + _smooth(n, rng, motion.shake_rad, width)
+    poses = np.stack([camera_pose(xy[i, 0], xy[i, 1], z[i], yaw[i], pitch[i], roll[i]) for i in range(n)])
+    covered = fine[: int(np.searchsorted(arc, s_t[-1], side="right"))]
+    return poses, t, covered
+
+
+def offset_walk(walk_xy: np.ndarray, offset_m: float) -> np.ndarray:
+    """The walkway (K, 2) shifted `offset_m` to its left (perpendicular to the direction of travel)."""
+    d = np.gradient(walk_xy, axis=0)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    return walk_xy + offset_m * np.column_stack([-d[:, 1], d[:, 0]])
+
+
 def _smooth(n: int, rng: np.random.Generator, scale: float, width: int = 9) -> np.ndarray:
     """Low-frequency noise (n,): white noise convolved with a Hann window, unit-ish amplitude * scale."""
     raw = rng.standard_normal(n + 2 * width)

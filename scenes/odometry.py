@@ -22,8 +22,9 @@ def noisy_odometry(world_from_cam: np.ndarray, rng: np.random.Generator, noise: 
     """Ground-truth poses (N, 4, 4) -> noisy prev_from_cur increments (N, 4, 4); row 0 the identity.
 
     Per step: translation t·(1 + scale bias) + N(0, σ_t²), rotation θ then a yaw (about gravity) error of
-    b·|t| (b the traversal's yaw drift per metre, a constant plus a random walk) and N(0, σ_r²) about
-    every axis. σ_t = trans_per_m |t| + trans_floor; σ_r = rot_per_rad |θ| + rot_per_m |t| + rot_floor."""
+    b·|t| + k·Δψ (b the traversal's yaw drift per metre, a constant plus a random walk; k its yaw scale error,
+    Δψ the step's turn about gravity) and N(0, σ_r²) about every axis.
+    σ_t = trans_per_m |t| + trans_floor; σ_r = rot_per_rad |θ| + rot_per_m |t| + rot_floor."""
     rel = relative_motions(world_from_cam)
     if not noise.enabled:
         return rel
@@ -37,17 +38,26 @@ def noisy_odometry(world_from_cam: np.ndarray, rng: np.random.Generator, noise: 
         + noise.yaw_bias_walk * np.cumsum(rng.standard_normal(n) * np.sqrt(np.maximum(t, 1e-9)))
     dt = rng.standard_normal((n, 3)) * sig_t[:, None]
     dr = rng.standard_normal((n, 3)) * sig_r[:, None]
+    yaw_scale = noise.yaw_scale_sigma * rng.standard_normal() if noise.yaw_scale_sigma > 0 else 0.0
     out = np.empty_like(rel)
     cam_up = BODY_FROM_CV[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the body's up axis in camera coordinates
+    turn = _yaw_steps(world_from_cam) if yaw_scale else np.zeros(n)
     for i in range(n):
         # yaw drift about the (body) up axis, expressed in the camera frame
-        r_bias = Rotation.from_rotvec(cam_up * yaw_rate[i] * t[i]).as_matrix()
+        r_bias = Rotation.from_rotvec(cam_up * (yaw_rate[i] * t[i] + yaw_scale * turn[i])).as_matrix()
         step = rel[i].copy()
         step[:3, 3] = step[:3, 3] * scale + dt[i]
         step[:3, :3] = step[:3, :3] @ r_bias @ Rotation.from_rotvec(dr[i]).as_matrix()
         out[i] = step
     out[0] = np.eye(4)
     return out
+
+
+def _yaw_steps(world_from_cam: np.ndarray) -> np.ndarray:
+    """(N,) the camera's turn about gravity at each step (row 0: 0), radians."""
+    fwd = world_from_cam[:, :2, 2]
+    yaw = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
+    return np.r_[0.0, np.diff(yaw)]
 
 
 def measured_gravity(world_from_cam: np.ndarray, rng: np.random.Generator, noise: GravityNoise = GravityNoise()) -> np.ndarray:

@@ -56,6 +56,20 @@ def test_round_trip_1000_varied_captions(fast_codec):
     assert fast_codec.decode_many(streams) == texts
 
 
+def test_batched_coder_gives_the_blockwise_streams_byte_for_byte(llmzip):
+    """All lockstep blocks advanced in one forward (attention per block, the context pass reused) code exactly
+    what the first coder, one block at a time, coded: 16 + 16 + 9 captions (a last block of >= 8 rows runs in
+    the batch) and 16 + 3 (a last block of < 8 rows runs alone), and one caption decodes alone (decode_at)."""
+    from reference_llmzip import encode_blockwise
+
+    for n in (41, 19):
+        texts = _captions(n, seed=21 + n)
+        streams = llmzip.encode_many(texts)
+        assert streams == encode_blockwise(llmzip, texts)
+        assert llmzip.decode_many(streams) == texts
+        assert llmzip.decode_at(streams, n - 1) == texts[-1]
+
+
 def test_single_encode_decode(llmzip):
     for t in ["A brown wooden table.\nIt stands near the wall.", "", "日本語のテキスト 🎉"]:
         assert llmzip.decode(llmzip.encode(t)) == t

@@ -23,6 +23,7 @@ from ssrloc.core.io import atomic_output
 from ssrloc.core.types import LocalizationMode, SceneKind
 from ssrloc.mapping.segment import SEGMENTERS
 from ssrloc.mcl import MCLConfig
+from ssrloc.scenes.generate import MOTIONS
 from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.experiments.codecs import check_validation, make_corpus, train_codec, training_seeds, validate_codec
 from ssrloc.experiments.federated import train_codec_federated
@@ -127,8 +128,9 @@ def cmd_scene(args) -> tuple[object, list[str]]:
     s = make_dataset(kind=args.kind, seed=args.seed, out=Path(args.out), path=Path(args.path) if args.path else None,
                      full_resolution=args.full_resolution, objects=args.objects, frames=args.frames,
                      length_m=args.length_m, start=args.start, rooms=args.rooms, ideal=tuple(args.ideal or ()),
+                     motion=args.motion,
                      overwrite=args.overwrite, progress=args.bars)
-    return s, [f"wrote {s.kind} scene (seed {s.seed}, {s.objects} objects, {s.width}x{s.height}) to {s.out}",
+    return s, [f"wrote {s.kind} scene (seed {s.seed}, {s.motion}, {s.objects} objects, {s.width}x{s.height}) to {s.out}",
                "  traversals: " + ", ".join(f"{k} ({v} frames, {s.length_m[k]:.0f} m)" for k, v in s.frames.items()),
                f"  top-down view: {s.topdown}  ({s.seconds:.1f} s)"]
 
@@ -183,8 +185,10 @@ def cmd_localize(args):
     conv = f"converged at frame {s.convergence_frame}" if s.convergence_frame >= 0 else "never converged"
     lines = [f"localized {s.frames} frames of '{s.traversal}' ({s.mode}) with {s.method}@{s.dims} "
              f"({s.bytes_per_object:.1f} B/object payload, {s.file_bytes_per_object:.1f} B/object file)",
-             f"  APE RMSE {s.ape_rmse_m:.3f} m, rotation error {s.rot_err_deg:.2f} deg, success {100 * s.success_rate:.1f}%, "
-             f"{conv}, {s.ms_per_update:.2f} ms/update (roll/pitch from {s.tilt_source})"]
+             f"  APE RMSE {s.ape_rmse_m:.3f} m (95th percentile {s.p95_error_m:.3f} m, {s.jumps} jumps > 2 m), rotation "
+             f"error {s.rot_err_deg:.2f} deg, success {100 * s.success_rate:.1f}%, {conv}",
+             f"  coverage {100 * s.coverage:.1f}% (true pose inside the particles' 95 % region), updates on "
+             f"{100 * s.updated:.0f}% of frames, {s.ms_per_update:.2f} ms/frame (roll/pitch from {s.tilt_source})"]
     if s.note:
         lines.append(f"  note: {s.note}")
     if s.trajectories:
@@ -413,6 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--start", type=_int_in(0, 4500), default=0, help="kitti: first KITTI 00 pose of the window")
     s.add_argument("--ideal", type=_name_list, default=None,
                    help="sensor parts to make ideal (ablation): odometry,gravity,depth,detector or all")
+    s.add_argument("--motion", default="walk", choices=list(MOTIONS),
+                   help="indoor camera motion: walk (10 Hz, ~1 m/s) or handheld (30 Hz, slow, pausing, turning in place)")
     s.add_argument("--full-resolution", action="store_true", help="render at the real cameras' resolution")
     s.set_defaults(func=cmd_scene)
 

@@ -16,10 +16,12 @@ from .types import SceneKind
 
 @dataclass(frozen=True)
 class OdometryNoise:
-    """Per step of translation t (m) and rotation θ (rad):
+    """Per step (frame) of translation t (m) and rotation θ (rad):
         σ_trans = trans_per_m·|t| + trans_floor_m,  σ_rot = rot_per_rad·|θ| + rot_per_m·|t| + rot_floor_rad,
-    plus a slow bias: a scale error on translation and a yaw drift per metre, each a constant drawn per
-    traversal (N(0, *_sigma)) plus a random walk (*_walk per √m)."""
+    plus slow biases: a scale error on translation and a yaw drift per metre (each a constant drawn per
+    traversal, N(0, *_sigma), plus a random walk, *_walk per √m), and a scale error on the yaw turned
+    (yaw_scale_sigma: visual-inertial odometry errs while the camera turns in place, where no metre is
+    travelled). The floors are per frame: a faster camera accumulates more of them per second."""
 
     enabled: bool = True
     trans_per_m: float = 0.02
@@ -30,6 +32,7 @@ class OdometryNoise:
     scale_bias_sigma: float = 0.02  # translation scale error (fraction)
     yaw_bias_sigma_rad_per_m: float = 0.006  # yaw drift per metre travelled
     yaw_bias_walk: float = 0.002  # random walk of that drift, per sqrt(metre)
+    yaw_scale_sigma: float = 0.0  # yaw error per radian turned (a constant per traversal)
 
 
 @dataclass(frozen=True)
@@ -124,9 +127,12 @@ class Sensing:
         return replace(self, **{p: replace(getattr(self, p), enabled=False) for p in parts})
 
 
-def default_sensing(kind: SceneKind) -> Sensing:
-    """Realistic defaults per kind: a handheld RGB-D camera with VIO indoors; a car with visual/wheel
-    odometry and a stereo camera outdoors."""
+def default_sensing(kind: SceneKind, motion: str = "walk") -> Sensing:
+    """Realistic defaults per kind: a handheld RGB-D camera with VIO indoors (10 Hz walking; at 30 Hz handheld
+    the per-frame floors are a third as large per frame and turning in place costs yaw); a car with
+    visual/wheel odometry and a stereo camera outdoors."""
+    if motion == "handheld":
+        return Sensing(odometry=OdometryNoise(trans_floor_m=0.0007, rot_floor_rad=0.0004, yaw_scale_sigma=0.015))
     if kind is SceneKind.KITTI:
         return Sensing(
             odometry=OdometryNoise(trans_per_m=0.01, trans_floor_m=0.005, rot_per_rad=0.01, rot_per_m=0.0002,

@@ -46,6 +46,7 @@ class SceneTruth:
     sensing: Sensing = field(default_factory=Sensing)
     sensor_strength: float = 1.0  # the sim feature sensor's instance-signal strength (1: efficientnet-lite0)
     caption_detail: str = "attributes"  # the sim captioner's detail level
+    motion: str = "walk"  # how the camera moved: walk | handheld (generated), path (a trajectory file), drive
     _by_id: dict = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
@@ -104,7 +105,10 @@ class SceneTruth:
         detail = meta.get("caption_detail", "attributes")
         if not isinstance(detail, str):
             bad(f"caption_detail {detail!r} is not a string")
-        return SceneTruth(kind, int(seed), tuple(trav), tuple(objects), sensing, float(strength), detail)
+        motion = meta.get("motion", "walk")
+        if motion not in ("walk", "handheld", "path", "drive"):
+            bad(f"motion {str(motion)[:40]!r} is not walk, handheld, path or drive")
+        return SceneTruth(kind, int(seed), tuple(trav), tuple(objects), sensing, float(strength), detail, motion)
 
 
 _OBJECT_KEYS = {"id": int, "class": str, "colour": str, "material": str, "pattern": str, "latent": list,

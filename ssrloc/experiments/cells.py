@@ -64,4 +64,5 @@ def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, partic
                    observe=e.observe)
     m = res.metrics
     return {"ape": m.ape_rmse_m, "success": m.success_rate, "converged": float(m.converged),
-            "frames_to_converge": m.frames_to_converge, "ms_per_update": res.ms_per_update}
+            "frames_to_converge": m.frames_to_converge, "ms_per_update": res.ms_per_update, "coverage": m.coverage,
+            "p95": m.p95_m, "jumps": m.jumps}

@@ -41,8 +41,8 @@ from .sweep import SerialRunner
 
 CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
                "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
-               "success_rate", "converged_rate", "frames_to_converge", "recall_at_1", "map_at_k", "similarity_corr",
-               "discriminated", "seeds", "scenes", "objects"]
+               "success_rate", "converged_rate", "frames_to_converge", "coverage", "p95_error_m", "jumps", "recall_at_1",
+               "map_at_k", "similarity_corr", "discriminated", "seeds", "scenes", "objects"]
 
 
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
@@ -145,7 +145,9 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
                 "caption_bytes": e.caption_bytes, "ape_rmse_m": _r(np.mean(apes)), "ape_std_m": _r(np.std(apes)),
                 "ape_ci95_m": _r(_ci95(apes)), "success_rate": _r(np.mean([c["success"] for c in cells])),
                 "converged_rate": _r(np.mean([c["converged"] for c in cells])),
-                "frames_to_converge": _r(np.mean(fc), 1) if fc else -1, "recall_at_1": e.recall_at_1,
+                "frames_to_converge": _r(np.mean(fc), 1) if fc else -1,
+                "coverage": _r(np.mean([c["coverage"] for c in cells])), "p95_error_m": _r(np.mean([c["p95"] for c in cells])),
+                "jumps": int(sum(c["jumps"] for c in cells)), "recall_at_1": e.recall_at_1,
                 "map_at_k": e.map_at_k, "similarity_corr": e.similarity_corr, "discriminated": "-", "seeds": seeds,
                 "scenes": 1, "objects": bundle.objects})
     return rows
@@ -164,8 +166,9 @@ def aggregate(rows: list[dict]) -> list[dict]:
             apes = [r["ape_rmse_m"] for r in rs]
             a = dict(rs[0], scene_seed="all", scenes=len(rs), ape_rmse_m=_r(np.mean(apes)), ape_std_m=_r(np.std(apes)),
                      ape_ci95_m=_r(_ci95(apes)), objects=int(np.mean([r["objects"] for r in rs])))
+            a["jumps"] = int(sum(r["jumps"] for r in rs))
             for col in ("bytes_per_object", "file_bytes_per_object", "vector_bytes", "caption_bytes", "success_rate",
-                        "converged_rate", "recall_at_1", "map_at_k", "similarity_corr"):
+                        "converged_rate", "coverage", "p95_error_m", "recall_at_1", "map_at_k", "similarity_corr"):
                 vals = [r[col] for r in rs if isinstance(r[col], (int, float)) and np.isfinite(r[col])]
                 a[col] = _r(np.mean(vals), 4) if vals else float("nan")
             fc = [r["frames_to_converge"] for r in rs if r["frames_to_converge"] >= 0]

@@ -188,6 +188,10 @@ class LocalizeSummary:
     mode: str
     frames_to_converge: int  # from the start (global) or the kidnapping (kidnapped); -1: never
     tilt_source: str  # roll/pitch from the measured gravity, or the ground truth when the dataset has none
+    coverage: float  # share of frames whose true position lies in the particle cloud's 95 % region
+    p95_error_m: float  # 95th percentile of the position error
+    jumps: int  # frames where the estimate moved > 2 m further than the camera did
+    updated: float  # share of frames with an observation update (AMCL gating, frames without detections)
     note: str | None = None
     trajectories: list[str] | None = None
     rrd: str | None = None
@@ -237,7 +241,8 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     out = LocalizeSummary(round(m.ape_rmse_m, 4), round(m.rot_err_deg, 3), round(m.success_rate, 4), m.convergence_frame,
                           m.frames, round(res.ms_per_update, 3), decoded.codec.name, decoded.dims,
                           round(decoded.bytes.payload_bytes, 3), round(decoded.bytes.file_bytes_per_object, 3), seq.name,
-                          LocalizationMode(mode).value, m.frames_to_converge, res.tilt_source, trajectories=written,
+                          LocalizationMode(mode).value, m.frames_to_converge, res.tilt_source, round(m.coverage, 4),
+                          round(m.p95_m, 4), m.jumps, round(float(res.updated.mean()), 4), trajectories=written,
                           rrd=None if rrd is None else str(rrd),
                           rrd_bytes_per_frame=None if rrd is None else round(Path(rrd).stat().st_size / m.frames, 1))
     notes = []

@@ -19,6 +19,7 @@ class SceneSummary:
     out: str
     kind: str
     seed: int
+    motion: str
     objects: int
     frames: dict[str, int]  # traversal name -> frames
     length_m: dict[str, float]  # traversal name -> path length
@@ -30,10 +31,11 @@ class SceneSummary:
 
 def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | None = None, full_resolution: bool = False,
                  objects: int | None = None, frames: int | None = None, length_m: float | None = None, start: int = 0,
-                 rooms: int = 3, ideal: tuple[str, ...] = (), overwrite: bool = False,
+                 rooms: int = 3, ideal: tuple[str, ...] = (), motion: str = "walk", overwrite: bool = False,
                  progress: Progress = None) -> SceneSummary:
-    """Generate and write a dataset. objects: replica / apartment size; frames: map-traversal frames; length_m:
-    kitti window (inf: the whole KITTI 00 path); start: first KITTI pose; ideal: sensor parts switched off."""
+    """Generate and write a dataset. objects: replica / apartment size; frames: map-traversal frames (handheld:
+    the map traversal is cut after this many); length_m: kitti window (inf: the whole KITTI 00 path); start:
+    first KITTI pose; ideal: sensor parts switched off; motion: walk | handheld (indoor kinds)."""
     t0 = time.perf_counter()
     if frames is not None and not 4 <= frames <= 100_000:
         raise UsageError(f"must be in 4..100000, got {frames}", param="frames")
@@ -41,11 +43,11 @@ def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | No
         raise UsageError(f"{path} is not a file", param="path")
     check_output(Path(out), what="out", overwrite=overwrite, inputs=[path] if path else [])
     cfg = SceneConfig(full_resolution=full_resolution, objects=objects, frames=frames, length_m=length_m,
-                      kitti_start=start, rooms=rooms, ideal=tuple(ideal))
+                      kitti_start=start, rooms=rooms, ideal=tuple(ideal), motion=motion)
     scene = make_scene(SceneKind.parse(kind), seed, cfg, path)
     write_scene(scene, Path(out), overwrite=overwrite, progress=progress_for(progress, "render"))
     lengths = {t.name: round(float(np.linalg.norm(np.diff(t.world_from_cam[:, :3, 3], axis=0), axis=1).sum()), 2)
                for t in scene.traversals}
-    return SceneSummary(str(out), scene.kind.value, seed, len(scene.objects),
+    return SceneSummary(str(out), scene.kind.value, seed, scene.extra.get("motion", "walk"), len(scene.objects),
                         {t.name: len(t.world_from_cam) for t in scene.traversals}, lengths, scene.width, scene.height,
                         round(time.perf_counter() - t0, 3), str(Path(out) / "topdown.png"))

@@ -40,14 +40,16 @@ def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]
         rs = [r for r in agg if r["mode"] == mode]
         rs.sort(key=lambda r: (ROW_ORDER.get(r["method"], len(ROW_ORDER)), r["method"], r["bytes_per_object"]))
         lines += [f"## {mode} ({n_scenes} scene{'s' if n_scenes > 1 else ''}, {rs[0]['seeds'] if rs else 0} filter seeds each)", "",
-                  "| method | dims | B/object (payload) | B/object (file) | APE [m] | ±95% CI | success | converged | "
-                  "frames to converge | R@1 | discriminated |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+                  "| method | dims | B/object (payload) | B/object (file) | APE [m] | ±95% CI | p95 [m] | success | converged | "
+                  "frames to converge | jumps > 2 m | coverage | R@1 | discriminated |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
         for r in rs:
             size = r["dims"] if r["dims"] != "-" else (f"q{r['quality']}" if r["quality"] != "-" else "-")
             lines.append(f"| {r['method']} | {size} | {_fmt(r['bytes_per_object'], 1)} | {_fmt(r['file_bytes_per_object'], 1)} "
-                         f"| {_fmt(r['ape_rmse_m'])} | {_fmt(r['ape_ci95_m'])} | {_fmt(r['success_rate'], 2)} "
-                         f"| {_fmt(r['converged_rate'], 2)} | {_fmt(r['frames_to_converge'], 1) if r['frames_to_converge'] != -1 else 'never'} "
-                         f"| {_fmt(r['recall_at_1'])} | {r['discriminated']} |")
+                         f"| {_fmt(r['ape_rmse_m'])} | {_fmt(r['ape_ci95_m'])} | {_fmt(r['p95_error_m'])} "
+                         f"| {_fmt(r['success_rate'], 2)} | {_fmt(r['converged_rate'], 2)} "
+                         f"| {_fmt(r['frames_to_converge'], 1) if r['frames_to_converge'] != -1 else 'never'} "
+                         f"| {r['jumps']} | {_fmt(r['coverage'], 2)} | {_fmt(r['recall_at_1'])} | {r['discriminated']} |")
         lines.append("")
     if front:
         lines += ["## Frontier: fewest bytes per object within 10 % of the full map's APE", "",
