@@ -13,17 +13,24 @@ feature_backend and text_model (what the features / caption embeddings must come
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
 from ssrloc.core.errors import ContainerError
 
 from .framing import Reader, Writer, read_bytes
-from .header import check_codec_fields, header_checker, is_int, validate_params  # the checks a container gets
+from .header import check_codec_fields, header_checker, is_int, validate_params, vector_code_of  # a container's checks
 from .methods import METHODS, MapCodec, get_method
 
 MAGIC = b"SSRC"
 VERSION = 1
+
+
+def codec_identity(weights_hash: str, feature_backend: str, text_model: str | None, vector_code: str) -> str:
+    """What a container of a shared codec references: the parameters and every field that changes how its
+    vectors are decoded or matched (the features they come from, the caption embedder, the vector code)."""
+    return hashlib.sha256(f"{weights_hash}|{feature_backend}|{text_model}|{vector_code}".encode()).hexdigest()
 
 
 @dataclass
@@ -33,7 +40,7 @@ class SharedCodec:
 
     @property
     def identity(self) -> str:
-        return self.header["weights_hash"]
+        return self.header["identity"]
 
     @property
     def training_seeds(self) -> dict[str, list[int]]:
@@ -46,7 +53,9 @@ def codec_to_bytes(codec: MapCodec, *, feature_backend: str, text_model: str | N
         raise ContainerError(f"{codec.name}: has no trained parameters to share")
     header = {"format": "ssrc", "method": codec.name, "dims": list(codec.dims), "bits": codec.bits,
               "feature_dim": codec.feature_dim, "text_weight": codec.text_weight, "weights_hash": codec.weights_hash,
-              "feature_backend": feature_backend, "text_model": text_model, "provenance": provenance}
+              "feature_backend": feature_backend, "text_model": text_model, "provenance": provenance,
+              "vector_code": codec.vector_code,
+              "identity": codec_identity(codec.weights_hash, feature_backend, text_model, codec.vector_code)}
     return Writer(MAGIC, VERSION).json(header).tensors(codec.params).finish()
 
 
@@ -61,15 +70,21 @@ def codec_from_bytes(data: bytes, name: str = "<codec>") -> SharedCodec:
     _validate_header(header, name)
     validate_params(header, params, name)
     codec = MapCodec(get_method(header["method"]), tuple(header["dims"]), int(header["bits"]), int(header["feature_dim"]),
-                     params, float(header["text_weight"]))
+                     params, float(header["text_weight"]), vector_code=vector_code_of(header))
     if codec.weights_hash != header["weights_hash"]:
         raise ContainerError(f"{name}: weights hash mismatch (the parameters do not belong to this header)")
+    if header["identity"] != codec_identity(header["weights_hash"], header["feature_backend"], header["text_model"],
+                                            codec.vector_code):
+        raise ContainerError(f"{name}: identity does not cover its header (feature backend, text model or vector code "
+                             "changed after it was made)")
     return SharedCodec(codec, header)
 
 
 def _validate_header(h, name: str) -> None:
     bad = header_checker(h, name, ("method", "dims", "bits", "feature_dim", "text_weight", "weights_hash",
-                                   "feature_backend", "text_model", "provenance"))
+                                   "feature_backend", "text_model", "provenance", "identity"))
+    if not isinstance(h["identity"], str) or len(h["identity"]) != 64:
+        bad("identity is not a sha256 hex digest")
     if h["method"] not in METHODS or not METHODS[h["method"]].shareable:
         bad(f"method {str(h['method'])[:40]!r} is not a shareable vector method")
     check_codec_fields(h, bad)

@@ -35,10 +35,11 @@ import numpy as np
 from ssrloc.core.errors import ContainerError, UsageError
 
 from .framing import Reader, Writer, read_bytes
-from .header import validate_header, validate_params
+from .header import validate_header, validate_params, vector_code_of
 from .methods import METHODS, MapCodec, get_method
 from .quantize import vector_bytes
 from .records import RECORD_OVERHEAD, Record, read_records, write_records
+from .vectorcode import FIXED, entropy_coded
 
 MAGIC = b"SSRZ"
 VERSION = 2  # carries its codec
@@ -67,8 +68,8 @@ class Container:
     @property
     def method(self):
         if "method" not in self.header:
-            raise ContainerError(f"container: its codec is the shared codec {self.header['weights_hash'][:16]}, "
-                                 "which states the method; pass the .ssrc file with --codec")
+            raise ContainerError(f"container: its codec is the shared codec {self.header['codec_identity'][:16]}, "
+                                 "which states the method; pass the .ssrc file as `codec`")
         return METHODS[self.header["method"]]
 
     @property
@@ -81,8 +82,8 @@ class Container:
         if not self.shared:
             raise UsageError(f"{name} carries its own codec ({self.method.name}); it needs no codec file", param="codec")
         h, c = self.header, shared.codec
-        if not shared.identity.startswith(h["weights_hash"]):
-            raise ContainerError(f"{name}: needs shared codec {h['weights_hash'][:16]}, the codec file is "
+        if not shared.identity.startswith(h["codec_identity"]):
+            raise ContainerError(f"{name}: needs shared codec {h['codec_identity'][:16]}, the codec file is "
                                  f"{shared.identity[:16]} ({c.name} {list(c.dims)} at {c.bits} bits)")
         m = c.method
         if m.uses_caption != (h["text_codec"] is not None):
@@ -90,12 +91,13 @@ class Container:
                                  f"captions, the container {'has none' if m.uses_caption else 'has a text codec'}")
         sh = shared.header
         full = dict(h, method=c.name, dims=list(c.dims), bits=c.bits, feature_dim=c.feature_dim,
-                    text_weight=c.text_weight, weights_hash=shared.identity, text_model=sh["text_model"],
-                    feature_backend=sh["feature_backend"])
+                    text_weight=c.text_weight, weights_hash=c.weights_hash, codec_identity=shared.identity,
+                    text_model=sh["text_model"], feature_backend=sh["feature_backend"])
+        full["vector_code"] = c.vector_code
         validate_header(full, name)  # the stored size against the codec's sizes among the rest
-        want = vector_bytes(h["stored_dims"], c.bits)
+        want = c.vector_bytes(h["stored_dims"])
         for i, rec in enumerate(self.records):
-            if len(rec.vector) != want:
+            if want is not None and len(rec.vector) != want:
                 raise ContainerError(f"{name}: record {i} (object {rec.id}) vector is {len(rec.vector)} bytes, the "
                                      f"codec implies {want}")
         return Container(full, dict(c.params), self.records)
@@ -103,10 +105,10 @@ class Container:
     def codec(self) -> MapCodec:
         h = self.header
         if self.shared and not self.params:
-            raise ContainerError(f"container: its codec is the shared codec {h['weights_hash'][:16]}, which it does "
-                                 "not carry; pass the .ssrc file with --codec")
+            raise ContainerError(f"container: its codec is the shared codec {h['codec_identity'][:16]}, which it does "
+                                 "not carry; pass the .ssrc file as `codec`")
         return MapCodec(get_method(h["method"]), tuple(h["dims"]), int(h["bits"]), int(h["feature_dim"]), self.params,
-                        float(h["text_weight"]))
+                        float(h["text_weight"]), vector_code=vector_code_of(h))
 
     def truncated(self, dims: int) -> "Container":
         """The container a robot would receive at `dims` (< stored) of a nested method: every vector cut to its
@@ -119,9 +121,17 @@ class Container:
                              f"{self.dims}", param="dims")
         if not 1 <= dims <= self.dims:
             raise UsageError(f"the container holds {self.dims} dims of {m.name}; cannot decode {dims}", param="dims")
+        header = dict(self.header, stored_dims=int(dims))
+        codec = self.codec() if self.params else None
+        if codec is not None and codec.entropy:  # an arithmetic code has no prefix: decode, keep the first dims, code
+            levels = codec.decode_levels([r.vector for r in self.records], self.dims)[:, :dims]
+            return Container(header, self.params, [replace(r, vector=v) for r, v in
+                                                   zip(self.records, codec.encode_levels(levels))])
+        if codec is None and vector_code_of(self.header) != FIXED:
+            raise ContainerError("container: its vectors are entropy-coded under its shared codec's prior; attach the "
+                                 "codec (`codec`) before cutting it to fewer dims")
         nb = vector_bytes(dims, int(self.header["bits"]))
-        return Container(dict(self.header, stored_dims=int(dims)), self.params,
-                         [replace(r, vector=r.vector[:nb]) for r in self.records])
+        return Container(header, self.params, [replace(r, vector=r.vector[:nb]) for r in self.records])
 
     def caption_key(self) -> str:
         """Identity of the caption streams (for caching decoded captions across dims, modes and seeds)."""
@@ -169,9 +179,9 @@ def text_codec_matches(stored: str, identity: str) -> bool:
 def _shared_prelude(header: dict) -> bytes:
     """Version 3: what a container of a shared codec states beyond its codec (module docstring)."""
     try:
-        ident = bytes.fromhex(header["weights_hash"])[:SHARED_ID_BYTES]
-    except ValueError:
-        raise ContainerError(f"weights_hash {header['weights_hash']!r} is not hex") from None
+        ident = bytes.fromhex(header["codec_identity"])[:SHARED_ID_BYTES]
+    except (ValueError, KeyError):
+        raise ContainerError(f"codec identity {header.get('codec_identity')!r} is not hex") from None
     tc = header["text_codec"]
     if tc is None or tc in _TEXT_TAGS:
         text = bytes([_TEXT_TAGS[tc]])
@@ -215,7 +225,7 @@ def _read_shared_prelude(r: Reader) -> dict:
     cb = r.take(r.u8("caption backend length"), "caption backend")
     if sd < 1:
         r.fail("stored_dims 0 (corrupt)")
-    return {"format": "ssrz", "codec": "shared", "weights_hash": ident, "stored_dims": sd, "text_codec": text,
+    return {"format": "ssrz", "codec": "shared", "codec_identity": ident, "stored_dims": sd, "text_codec": text,
             "caption_backend": cb.decode("ascii", "replace")}
 
 
@@ -235,9 +245,11 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
         header["objects"] = n
     elif n != header["objects"]:
         r.fail(f"{n} records but the header says {header['objects']}")
-    # vector lengths are checked against the header here when it states the method, else by with_codec
+    # vector lengths are checked against the header here when it states the method, else by with_codec;
+    # entropy-coded vectors have their own lengths (their decoder checks them)
     m = METHODS.get(header.get("method"))
-    want_vec = None if m is None or m.image else vector_bytes(header["stored_dims"], header["bits"])
+    want_vec = None if m is None or m.image or entropy_coded(vector_code_of(header), header["bits"]) \
+        else vector_bytes(header["stored_dims"], header["bits"])
     records = read_records(r, n, want_vec, header["text_codec"] is not None and (m is None or m.uses_caption))
     r.end()
     return Container(header, params, records)

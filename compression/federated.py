@@ -18,7 +18,8 @@ import numpy as np
 
 from ssrloc.core.errors import FederatedError
 
-from .methods import SSR, MapCodec, check_fit_args, set_ranges, vector_ranges
+from .methods import SSR, MapCodec, check_fit_args, level_histograms, set_priors, set_ranges, vector_ranges
+from .vectorcode import DEFAULT_CODE
 from .ssr import SSRConfig, SSRTrainer
 
 
@@ -64,7 +65,7 @@ class Channel:
 
 def fit_ssr_federated(features: np.ndarray, text_emb: np.ndarray, dims, bits: int, channel: Channel,
                       cfg: SSRConfig = SSRConfig(), local_epochs: int = 1, seed: int = 0,
-                      progress=None) -> tuple[MapCodec, dict]:
+                      vector_code: str = DEFAULT_CODE, progress=None) -> tuple[MapCodec, dict]:
     """This node's part of SSR-FL. features (N, D) and text_emb (N, T) are the node's own objects.
     cfg.epochs epochs in all, averaged every `local_epochs`. -> (the same MapCodec on every node,
     {"objects": total objects, "rounds": rounds, "loss": per-round mean loss over the nodes})."""
@@ -99,5 +100,9 @@ def fit_ssr_federated(features: np.ndarray, text_emb: np.ndarray, dims, bits: in
         lo_t = channel.all_reduce(f"q.lo{c}", torch.from_numpy(lo.astype(np.float32)).clone(), op="min")
         hi_t = channel.all_reduce(f"q.hi{c}", torch.from_numpy(hi.astype(np.float32)).clone(), op="max")
         set_ranges(m, p, {c: (lo_t.numpy(), hi_t.numpy())})
-    codec = MapCodec(m, dims, bits, features.shape[1], p, cfg.text_weight)
+    codec = MapCodec(m, dims, bits, features.shape[1], p, cfg.text_weight, vector_code=vector_code)
+    if codec.entropy:  # the prior from the level histograms summed over the nodes
+        hists = {c: channel.all_reduce(f"q.hist{c}", torch.from_numpy(h.astype(np.float64)).clone()).numpy().astype(np.int64)
+                 for c, h in level_histograms(codec, features, text_emb).items()}
+        set_priors(p, hists)
     return codec, {"objects": int(total), "rounds": rounds, "loss": history}

@@ -10,6 +10,7 @@ from ssrloc.core.errors import ContainerError
 
 from .methods import METHODS
 from .quantize import BITS
+from .vectorcode import FIXED, VECTOR_CODES, entropy_coded
 
 MAX_DIMS = 65535
 
@@ -53,6 +54,7 @@ def check_codec_fields(h: dict, bad) -> None:
         bad(f"text_weight {tw!r} is not in [0, 1]")
     if not isinstance(h["weights_hash"], str) or len(h["weights_hash"]) != 64:
         bad("weights_hash is not a sha256 hex digest")
+    vector_code_of(h, bad)
 
 
 CONTAINER_KEYS = ("method", "dims", "stored_dims", "bits", "feature_dim", "text_weight", "weights_hash", "objects",
@@ -79,9 +81,27 @@ def validate_header(header, name: str) -> dict:
     return header
 
 
+def vector_code_of(header: dict, bad=None) -> str:
+    """The header's vector code (fixed when absent: the layout before entropy-coded vectors)."""
+    code = header.get("vector_code", FIXED)
+    if code not in VECTOR_CODES and bad is not None:
+        bad(f"vector_code {str(code)[:20]!r} is not one of {', '.join(VECTOR_CODES)}")
+    return code
+
+
 def validate_params(header: dict, params: dict[str, np.ndarray], name: str) -> None:
-    """Every parameter the method needs is there, with the right shape and sane values (the method's rules)."""
+    """Every parameter the method needs is there, with the right shape and sane values (the method's rules), and
+    the entropy code's priors when the vectors are entropy-coded."""
     m = METHODS[header["method"]]
     problem = m.check_params(params, tuple(header["dims"]), header["feature_dim"])
+    if not problem and not m.image and entropy_coded(vector_code_of(header), header["bits"]):
+        levels = 1 << header["bits"]
+        for c in m.range_keys(tuple(header["dims"])):
+            mode, decay = params.get(f"q.mode{c}"), params.get(f"q.decay{c}")
+            if mode is None or decay is None or mode.shape != (c,) or decay.shape != (c,):
+                problem = f"lack the entropy code's prior q.mode{c} / q.decay{c} of shape ({c},)"
+            elif not (np.all(mode == np.round(mode)) and np.all((mode >= 0) & (mode < levels))
+                      and np.all(decay == np.round(decay)) and np.all((decay >= 1) & (decay < 1 << 16))):
+                problem = f"prior q.mode{c} / q.decay{c} is not integer levels / decays in range"
     if problem:
         raise ContainerError(f"{name}: codec parameters {problem}")

@@ -12,8 +12,15 @@ Determinism is the whole game. Logits differ between a full forward pass and a c
 
 Stream layout: 2 bytes checksum (big-endian, low 16 bits of CRC32 of the UTF-8 text), then the arithmetic
 coder's bytes (`arith.py`; the decoder reads zeros past the end). The end of text is
-coded as the LM's end-of-sequence token: no length field. A corrupt stream is stopped as soon as its
-decoder reads more than 32 bits past the end of the data (a valid one reads at most 31), or at the token budget.
+coded as the LM's end-of-sequence token: no length field. After every `check_every` (32) tokens that are not
+the text's last, the coder codes an 8-bit check of the tokens so far as a uniform symbol (exactly 8 bits; a
+caption of at most 32 tokens carries none).
+
+Bounded work on any stream: a corrupt stream is stopped as soon as its decoder reads more than 32 bits past the
+end of the data (a valid one reads at most 31), at the first in-stream check it fails (after 32 tokens; each
+check passes a corrupt stream with probability 1/256), at its final checksum, or at the token budget
+(min(1024, 16 + 16 per payload byte)). So a corrupt stream costs at most 32 LM steps with probability 255/256,
+64 with 1 − 2^-16, whatever its length.
 """
 
 from __future__ import annotations
@@ -45,6 +52,16 @@ class LLMZipConfig:
     precision: int = 24  # log2 of the frequency total
     max_tokens: int = 1024  # per text; a decode that runs past it is corrupt
     tokens_per_byte: int = 16  # and at most 16 + this many tokens per payload byte (bounds corrupt decodes)
+    check_every: int = 32  # after every this many tokens of a longer text, an 8-bit check of the tokens so far
+
+
+CHECK_LEVELS = 256
+_CHECK_CUM = np.arange(CHECK_LEVELS + 1, dtype=np.int64)  # the check symbol is uniform: exactly 8 bits
+
+
+def _token_check(tokens: list[int]) -> int:
+    """The 8-bit check of a text's tokens so far (the low byte of their CRC32)."""
+    return zlib.crc32(np.asarray(tokens, np.int64).tobytes()) & 0xFF
 
 
 def _checksum(text: str) -> bytes:
@@ -152,7 +169,7 @@ class _Batch:
         import torch
         from transformers import DynamicCache
 
-        self.torch, self.lm = torch, zipper.lm
+        self.torch, self.lm, self.zipper = torch, zipper.lm, zipper
         self.sizes = list(sizes)
         ctx = [zipper._context(b) for b in self.sizes]
         self.pos = len(zipper._context_ids)
@@ -179,6 +196,7 @@ class _Batch:
         self.cache = out.past_key_values
         self.pos += 1
         self._logits = out.logits[:, -1, :]
+        self.zipper.lm_steps += 1
 
     def drop(self, blocks: list[int]) -> None:
         """Stop running the blocks at these positions of `sizes` (their rows leave the batch)."""
@@ -200,11 +218,12 @@ class LLMZip:
     name = "llmzip"
 
     def __init__(self, lm: CausalLM | None = None, cfg: LLMZipConfig = LLMZipConfig()):
-        if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24:
+        if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24 or cfg.check_every < 1:
             raise UsageError(f"llmzip: impossible settings {cfg}")
         self.lm = lm or load_lm()
         self.cfg = cfg
         self._contexts: dict[tuple[int, int], tuple] = {}
+        self.lm_steps = 0  # incremental forward passes run (each advances every running row by one token)
         self._context_ids = self.lm.tokenizer.encode(cfg.context, add_special_tokens=False)
         if not self._context_ids:
             bos = self.lm.tokenizer.bos_token_id
@@ -215,7 +234,7 @@ class LLMZip:
         """Fingerprint of everything that must match between encoder and decoder."""
         c = self.cfg
         s = (f"llmzip|arith-wnc32|{self.lm.fingerprint}|{hashlib.sha256(c.context.encode()).hexdigest()}|b{c.block}"
-             f"|t{c.threads}|p{c.precision}")
+             f"|t{c.threads}|p{c.precision}|k{c.check_every}")
         return hashlib.sha256(s.encode()).hexdigest()[:32]
 
     def tokens(self, text: str) -> list[int]:
@@ -251,6 +270,11 @@ class LLMZip:
         # (the tensors are never written to: a cache update concatenates into new ones)
         return self._contexts[key]
 
+    def _checks_after(self, t: int, n_tokens: int) -> bool:
+        """A check symbol follows token t (0-based) of a text of n_tokens (its end-of-text included): after every
+        `check_every` tokens that are not the last. Texts of at most `check_every` tokens carry none."""
+        return (t + 1) % self.cfg.check_every == 0 and t + 1 < n_tokens
+
     def _groups(self, n: int) -> list[list[tuple[int, int]]]:
         """The lockstep blocks of n texts, grouped into what runs as one batch: every block of at least
         `_Batch.SOLO_BELOW` rows together, a smaller (last) block alone."""
@@ -276,6 +300,9 @@ class LLMZip:
                     for r, i in enumerate(rows):
                         if syms[r] >= 0:
                             encoders[i].encode(int(lo[r]), int(hi[r]), 1 << self.cfg.precision)
+                            if self._checks_after(t, len(toks[i])):
+                                v = _token_check(toks[i][:t + 1])
+                                encoders[i].encode(v, v + 1, CHECK_LEVELS)
                     done = [k for k, blk in enumerate(active) if t + 1 >= steps[blk]]
                     if done:
                         done_texts += sum(active[k][1] - active[k][0] for k in done)
@@ -328,6 +355,10 @@ class LLMZip:
                             self._check(toks[i], streams[i], i)
                         elif len(toks[i]) >= budget[i]:
                             raise CodecError(f"llmzip: stream {i} decodes past its token budget (corrupt)")
+                        elif len(toks[i]) % self.cfg.check_every == 0 and \
+                                decoders[i].decode(_CHECK_CUM) != _token_check(toks[i]):
+                            raise CodecError(f"llmzip: stream {i} is corrupt (its check after {len(toks[i])} tokens "
+                                             "does not match)")
                         step.append(tk)
                     done = [k for k, (s, e) in enumerate(active) if all(finished[s:e])]
                     if done:

@@ -26,12 +26,12 @@ class MapLike(Protocol):
 
 
 def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=None, text_embedder=None,
-                    map_text_emb: np.ndarray | None = None, progress=None, shared: bool = False,
+                    map_text_emb: np.ndarray | None = None, progress=None, shared_identity: str | None = None,
                     caption_streams: list[bytes] | None = None) -> bytes:
     """Encode a map with a fitted codec at `dims` (image methods: the quality level); captions through
     `text_codec` when the method stores them (or `caption_streams`, the same captions already encoded by that
-    codec). shared: the codec is a `.ssrc` file the container references by its weights hash instead of
-    carrying the weights."""
+    codec). shared_identity: the codec is this `.ssrc` file, which the container references by its identity
+    instead of carrying the weights."""
     m = codec.method
     if m.image:
         if any(o.crop is None for o in object_map.objects):
@@ -55,10 +55,13 @@ def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=
         "text_codec": text_codec.identity if m.uses_caption else None,
         "text_model": text_embedder.fingerprint if m.uses_caption else None,
         "feature_backend": object_map.feature_backend, "caption_backend": object_map.caption_backend,
-        "objects": len(object_map.objects), "codec": "shared" if shared else "map",
+        "objects": len(object_map.objects), "codec": "map" if shared_identity is None else "shared",
+        "vector_code": codec.vector_code,
     }
+    if shared_identity is not None:
+        header["codec_identity"] = shared_identity
     records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vectors, captions)]
-    return to_bytes(header, {} if shared else codec.params, records)
+    return to_bytes(header, {} if shared_identity is not None else codec.params, records)
 
 
 @dataclass

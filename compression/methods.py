@@ -26,7 +26,8 @@ import numpy as np
 from ssrloc.core.errors import CodecError, UsageError
 from ssrloc.core.geometry import unit_rows
 
-from .quantize import check_bits, pack, unpack, vector_bytes
+from .quantize import check_bits, from_levels, pack, pack_levels, to_levels, unpack, unpack_levels, vector_bytes
+from .vectorcode import DEFAULT_CODE, VECTOR_CODES, arith_decode, arith_encode, entropy_coded, fit_prior, level_histogram
 from .ssr import SSRConfig, mlp_forward, image_text_weights, train_ssr
 
 TEXT_WEIGHT = 0.5  # share of the match similarity that comes from the caption, for caption methods
@@ -144,6 +145,8 @@ class Method:
         for key, v in params.items():
             if v.dtype.kind != "f" or not np.all(np.isfinite(v)):
                 return f"{key!r} is not finite floating point"
+            if v.size and np.abs(v).max() > MAX_PARAM_ABS:
+                return f"{key!r} holds values beyond ±{MAX_PARAM_ABS:g} (forged or diverged)"
         for c in self.range_keys(dims) if not self.image else ():
             lo, hi = params[f"q.lo{c}"], params[f"q.hi{c}"]
             if not np.all(hi > lo) or np.abs(np.concatenate([lo, hi])).max(initial=0) > MAX_VECTOR_ABS:
@@ -169,6 +172,18 @@ class Method:
 
 
 MAX_VECTOR_ABS = 1e4  # projections of unit features stay far inside this; a range beyond it is forged or diverged
+MAX_PARAM_ABS = 1e6  # no trained weight of these small models comes near it
+
+
+def _check_pca(params: dict[str, np.ndarray], slack: float = 1e-3) -> str | None:
+    """A PCA of unit rows: the mean inside the unit ball, components of norm 1 (or 0 past the data's rank)."""
+    mean, comps = params["pca.mean"], params["pca.components"]
+    if np.linalg.norm(mean) > 1 + slack:
+        return "'pca.mean' lies outside the unit ball (the mean of unit features cannot)"
+    norms = np.linalg.norm(comps, axis=1)
+    if not np.all((norms < slack) | (np.abs(norms - 1) < slack)):
+        return "'pca.components' rows are not unit (or zero) vectors"
+    return None
 
 
 def _check_mlp(params: dict[str, np.ndarray], prefix: str, d_in: int, need: int) -> str | None:
@@ -235,6 +250,9 @@ class PCAImage(Method):
         return {**super().param_shapes(dims, feature_dim), "pca.mean": (feature_dim,),
                 "pca.components": (max(dims), feature_dim)}
 
+    def check_params(self, params, dims, feature_dim):
+        return super().check_params(params, dims, feature_dim) or _check_pca(params)
+
     def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
         mean, comps = _pca(features, max(dims))
         return {"pca.mean": mean, "pca.components": comps}
@@ -269,7 +287,7 @@ class PCAText(Method):
         mean, comps = params["pca.mean"], params["pca.components"]
         if mean.ndim != 1 or comps.shape != (max(dims), len(mean)):
             return f"'pca.components' has shape {comps.shape}, expected ({max(dims)}, {len(mean)})"
-        return None
+        return _check_pca(params)
 
     def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
         mean, comps = _pca(np.asarray(text_emb, np.float32), max(dims))
@@ -395,6 +413,12 @@ class MapCodec:
     params: dict[str, np.ndarray] = field(repr=False)
     text_weight: float = TEXT_WEIGHT
     train_s: float = 0.0
+    vector_code: str = DEFAULT_CODE  # how vectors are stored: arith (entropy-coded at 4-8 bits) or fixed (vectorcode.py)
+
+    @property
+    def entropy(self) -> bool:
+        """Its vectors are arithmetic-coded under the fitted per-dimension prior (variable length)."""
+        return not self.method.image and entropy_coded(self.vector_code, self.bits)
 
     @property
     def name(self) -> str:
@@ -424,23 +448,67 @@ class MapCodec:
                              param="features")
         return self.method.project(self.params, unit_rows(features), text_emb, c)
 
+    def _key(self, c: int) -> int:
+        return max(self.dims) if self.method.nested else c
+
     def _range(self, c: int) -> tuple[np.ndarray, np.ndarray]:
-        key = max(self.dims) if self.method.nested else c
+        key = self._key(c)
         return self.params[f"q.lo{key}"], self.params[f"q.hi{key}"]
 
-    def vector_bytes(self, c: int) -> int:
-        """Bytes of one stored vector of c dims (vector methods only)."""
-        return vector_bytes(c, self.bits)
+    def _prior(self, c: int) -> tuple[np.ndarray, np.ndarray]:
+        key = self._key(c)
+        return self.params[f"q.mode{key}"].astype(np.int64), self.params[f"q.decay{key}"].astype(np.int64)
+
+    def vector_bytes(self, c: int) -> int | None:
+        """Bytes of one stored vector of c dims (vector methods; None: entropy-coded, each its own length)."""
+        return None if self.entropy else vector_bytes(c, self.bits)
+
+    def levels(self, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> np.ndarray:
+        """The quantization levels (N, c) of the objects' c-dim vectors (bits < 16)."""
+        lo, hi = self._range(c)
+        return to_levels(self.project(features, text_emb, c), lo, hi, self.bits)
+
+    def encode_levels(self, levels: np.ndarray) -> list[bytes]:
+        """Entropy-coded vectors of levels (N, c) under the first c dimensions' priors; a vector whose arithmetic
+        code would not be shorter than its fixed-length code is stored fixed-length (the decoder tells the two
+        apart by the length), so the entropy code never costs more than the fixed one."""
+        c = levels.shape[1]
+        modes, decays = self._prior(c)
+        fixed = vector_bytes(c, self.bits)
+        out = []
+        for q in levels:
+            code = arith_encode(q, modes, decays, self.bits)
+            out.append(code if len(code) < fixed else pack_levels(q, self.bits))
+        return out
+
+    def decode_levels(self, blobs: list[bytes], c: int) -> np.ndarray:
+        """Stored vectors -> (N, c) int64 levels (bits < 16)."""
+        if not blobs:
+            return np.zeros((0, c), np.int64)
+        fixed = vector_bytes(c, self.bits)
+        if self.entropy:
+            modes, decays = self._prior(c)
+            for b in blobs:
+                if len(b) > fixed:
+                    raise CodecError(f"vector of {len(b)} bytes is longer than the {fixed}-byte fixed-length code of "
+                                     f"{c} dims (corrupt)")
+            return np.stack([unpack_levels(b, c, self.bits) if len(b) == fixed else
+                             arith_decode(b, c, modes, decays, self.bits) for b in blobs])
+        return np.stack([unpack_levels(b, c, self.bits) for b in blobs])
 
     def encode_vectors(self, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> list[bytes]:
+        if self.entropy:
+            return self.encode_levels(self.levels(features, text_emb, c))
         lo, hi = self._range(c)
         return [pack(v, lo, hi, self.bits) for v in self.project(features, text_emb, c)]
 
     def decode_vectors(self, blobs: list[bytes], c: int) -> np.ndarray:
         """Stored vector parts -> (N, c) float32 (vector methods only)."""
         if self.method.image:
-            raise UsageError(f"{self.name} stores images: use decode_images and re-extract features")
+            raise UsageError(f"{self.name} stores images: use decode_images and re-extract features", param="method")
         lo, hi = self._range(c)
+        if self.entropy:
+            return from_levels(self.decode_levels(blobs, c), lo, hi, self.bits)
         return np.stack([unpack(b, c, lo, hi, self.bits) for b in blobs]).astype(np.float32) if blobs \
             else np.zeros((0, c), np.float32)
 
@@ -502,17 +570,36 @@ def set_ranges(m: Method, params: dict, ranges: dict[int, tuple[np.ndarray, np.n
             raise CodecError(f"{m.name}: non-finite vectors after fitting (diverged training?)")
 
 
+def level_histograms(codec: MapCodec, features: np.ndarray, text_emb: np.ndarray | None) -> dict[int, np.ndarray]:
+    """Per stored size key: the histogram (c, 2^bits) of the objects' quantization levels (the prior's data;
+    federated training sums these over the nodes before `set_priors`)."""
+    return {c: level_histogram(codec.levels(features, text_emb, c), codec.bits) for c in codec.method.range_keys(codec.dims)}
+
+
+def set_priors(params: dict, hists: dict[int, np.ndarray]) -> None:
+    """The entropy code's per-dimension priors q.mode{c}, q.decay{c} fitted on level histograms."""
+    for c, h in hists.items():
+        modes, decays = fit_prior(h)
+        params[f"q.mode{c}"], params[f"q.decay{c}"] = modes.astype(np.float32), decays.astype(np.float32)
+
+
 def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int = 32,
-        ssr_cfg: SSRConfig | None = None, seed: int = 0, progress=None) -> MapCodec:
+        ssr_cfg: SSRConfig | None = None, seed: int = 0, progress=None, vector_code: str = DEFAULT_CODE) -> MapCodec:
     """Fit `method` once on features (N, D) and caption embeddings (N, T) for all `dims` (image methods:
-    quality levels); `seed` seeds every random draw of the fit, `ssr_cfg` how the learned methods train."""
+    quality levels); `seed` seeds every random draw of the fit, `ssr_cfg` how the learned methods train;
+    vector_code: arith (entropy-coded vectors, the prior fitted here) or fixed (bits per coefficient)."""
     m, features, dims, bits = check_fit_args(method, features, text_emb, dims, bits)
+    if vector_code not in VECTOR_CODES:
+        raise UsageError(f"unknown vector code {vector_code!r}; choose one of {', '.join(VECTOR_CODES)}",
+                         param="vector_code")
     cfg = ssr_cfg or SSRConfig()
     seed = int(seed)
     t0 = time.perf_counter()
     params = m.fit_params(features, text_emb, dims, seed, cfg, progress)
-    codec = MapCodec(m, dims, bits, features.shape[1], params, m.text_weight(cfg))
+    codec = MapCodec(m, dims, bits, features.shape[1], params, m.text_weight(cfg), vector_code=vector_code)
     if not m.image:  # quantization ranges from the map's own vectors; one range for a nested method
         set_ranges(m, params, vector_ranges(m, params, features, text_emb, dims))
+        if codec.entropy:
+            set_priors(params, level_histograms(codec, features, text_emb))
     codec.train_s = time.perf_counter() - t0
     return codec

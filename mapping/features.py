@@ -182,13 +182,19 @@ def _resize_batch(crops: list[np.ndarray], size: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=1)
+def check_device(device: str) -> str:
+    """The spelling of a torch device: 'cpu', 'cuda' or 'cuda:N' (whether it exists is torch_device's)."""
+    if not isinstance(device, str) or not (device == "cpu" or device == "cuda" or
+                                           (device.startswith("cuda:") and device[5:].isdigit())):
+        raise UsageError(f"expected cpu, cuda or cuda:N, got {device!r}", param="device")
+    return device
+
+
 def torch_device(device: str):
     """'cpu' | 'cuda' | 'cuda:N' -> torch.device, or a BackendError when torch sees no such device."""
     import torch
 
-    if not isinstance(device, str) or not (device == "cpu" or device == "cuda" or
-                                           (device.startswith("cuda:") and device[5:].isdigit())):
-        raise BackendError(f"expected cpu, cuda or cuda:N, got {device!r}", param="device")
+    check_device(device)
     if device.startswith("cuda"):
         if not torch.cuda.is_available():
             raise BackendError(f"{device}: torch sees no CUDA device (this torch build: "

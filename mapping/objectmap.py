@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ssrloc.core.errors import MapError
+from ssrloc.core.images import read_image
 
 FORMAT = "ssrloc-objectmap/2"
 
@@ -143,16 +144,10 @@ class ObjectMap:
         if len({o.id for o in objs}) != len(objs):
             raise MapError(f"{jpath}: object ids are not unique")
         if (folder / "crops").is_dir():
-            from PIL import Image
-
             for o in objs:
                 cp = folder / "crops" / f"{o.id}.png"
                 if cp.is_file():
-                    try:
-                        with Image.open(cp) as im:
-                            o.crop = np.asarray(im.convert("RGB"))
-                    except (OSError, ValueError) as e:
-                        raise MapError(f"{cp}: unreadable crop ({e})") from None
+                    o.crop = read_image(cp, "crop", rgb=True, error=MapError)
         scene = meta.get("scene")
         if scene is not None and not (isinstance(scene, dict) and isinstance(scene.get("kind"), str)
                                       and isinstance(scene.get("seed"), int)):

@@ -27,6 +27,7 @@ from PIL import Image
 from ssrloc.core import formats as fmt
 from ssrloc.core.camera import KITTI_DEPTH_SCALE, REPLICA_DEPTH_SCALE, REPLICA_FULL, intrinsics
 from ssrloc.core.errors import DatasetError, UsageError
+from ssrloc.core.images import read_image
 from ssrloc.core.io import atomic_output
 from ssrloc.core.truth import FORMAT, SceneTruth
 from ssrloc.core.types import Frame, SceneKind, Sequence
@@ -157,28 +158,9 @@ def _mkdirs(layout) -> None:
 
 
 # ------------------------------------------------------------------ reading
-MAX_IMAGE_PIXELS = 50_000_000  # larger images are refused before decoding (decompression bombs)
-
-
 def _read_image(path: Path, shape: tuple[int, int] | None, what: str, sixteen_bit: bool = False) -> np.ndarray:
-    """Decode one image file; its size is checked against `shape` (H, W) before the pixels are decoded."""
-    if not path.is_file():
-        raise DatasetError(f"{path}: {what} file not found")
-    try:
-        with Image.open(path) as im:
-            w, h = im.size
-            if w * h > MAX_IMAGE_PIXELS:
-                raise DatasetError(f"{path}: {w}x{h} pixels is more than the {MAX_IMAGE_PIXELS} an image may have")
-            if shape is not None and (h, w) != tuple(shape):
-                raise DatasetError(f"{path}: {what} image is {w}x{h}, the camera says {shape[1]}x{shape[0]}")
-            if sixteen_bit and im.mode not in ("I;16", "I;16B", "I;16L", "I"):
-                raise DatasetError(f"{path}: {what} must be a 16-bit PNG, got mode {im.mode!r}")
-            arr = np.asarray(im)
-    except DatasetError:
-        raise
-    except (OSError, ValueError, Image.DecompressionBombError) as e:
-        raise DatasetError(f"{path}: unreadable {what} image ({e})") from None
-    return arr
+    """Decode one frame image; its size is checked against `shape` (H, W) before the pixels are decoded."""
+    return read_image(path, what, shape, sixteen_bit)
 
 
 def _check_files(paths: list[Path], what: str) -> None:

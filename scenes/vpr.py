@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from ssrloc.core.errors import DatasetError
+from ssrloc.core.images import read_image
 
 VPR_LAYOUTS = ("ssrloc dataset", "pitts30k", "tokyo247", "inshop", "sop")
 
@@ -42,13 +43,7 @@ class VPRDataset:
 
 def _image_loader(path: Path) -> Callable[[], np.ndarray]:
     def load() -> np.ndarray:
-        from PIL import Image, UnidentifiedImageError
-
-        try:
-            with Image.open(path) as im:
-                return np.asarray(im.convert("RGB"))
-        except (OSError, UnidentifiedImageError) as e:
-            raise DatasetError(f"{path}: not a readable image ({type(e).__name__})") from None
+        return read_image(path, "dataset", rgb=True)
     return load
 
 
@@ -71,26 +66,56 @@ def _strings(cell) -> list[str]:
     return out
 
 
+DBSTRUCT_FIELDS = ("dbImage", "utmDb", "qImage", "utmQ", "posDistThr")
+
+
 def read_dbstruct(path: Path) -> dict:
-    """NetVLAD's dbStruct (.mat): whichSet, dbImage, utmDb (2, N), qImage, utmQ (2, K), numDb, numQ,
-    posDistThr, posDistSqThr, nonTrivPosDistSqThr."""
+    """NetVLAD's dbStruct (.mat), read by field name (whichSet, dbImage, utmDb (2, N), qImage, utmQ (2, K),
+    numDb, numQ, posDistThr, ...; the order of the fields is the file's business). Values are checked: finite
+    coordinates, a positive distance threshold, unique image names that stay inside the dataset folder."""
     from scipy.io import loadmat
 
     if not path.is_file():
         raise DatasetError(f"{path}: missing (the dataset's dbStruct .mat file)")
     try:
-        s = loadmat(str(path))["dbStruct"].item()
-        db, q = _strings(s[1]), _strings(s[3])
-        utm_db, utm_q = np.asarray(s[2], np.float64).T, np.asarray(s[4], np.float64).T
-        thr = float(np.asarray(s[7]).reshape(-1)[0])
-    except (KeyError, ValueError, IndexError, TypeError) as e:
-        raise DatasetError(f"{path}: not a NetVLAD dbStruct ({type(e).__name__}: {e})") from None
+        raw = loadmat(str(path))["dbStruct"]
+    except KeyError:
+        raise DatasetError(f"{path}: has no 'dbStruct' variable (not a NetVLAD dataset file)") from None
     except Exception as e:  # scipy raises its own errors on truncated / non-.mat files
         raise DatasetError(f"{path}: unreadable .mat file ({type(e).__name__})") from None
+    names = raw.dtype.names or ()
+    missing = [f for f in DBSTRUCT_FIELDS if f not in names]
+    if missing:
+        raise DatasetError(f"{path}: dbStruct lacks the field(s) {', '.join(missing)} (has {', '.join(names) or 'none'})")
+    try:
+        rec = raw.reshape(-1)[0]
+        db, q = _strings(rec["dbImage"]), _strings(rec["qImage"])
+        utm_db, utm_q = np.asarray(rec["utmDb"], np.float64).T, np.asarray(rec["utmQ"], np.float64).T
+        thr = np.asarray(rec["posDistThr"], np.float64).reshape(-1)
+    except (ValueError, IndexError, TypeError) as e:
+        raise DatasetError(f"{path}: dbStruct fields of the wrong kind ({type(e).__name__}: {e})") from None
     if utm_db.shape != (len(db), 2) or utm_q.shape != (len(q), 2):
         raise DatasetError(f"{path}: {len(db)} database / {len(q)} query names but UTM arrays "
                            f"{utm_db.shape} / {utm_q.shape}")
-    return {"db": db, "q": q, "utm_db": utm_db, "utm_q": utm_q, "pos_m": thr}
+    if len(thr) != 1 or not np.isfinite(thr[0]) or thr[0] <= 0:
+        raise DatasetError(f"{path}: posDistThr {thr.tolist()[:3]} is not one positive distance in metres")
+    if not (np.all(np.isfinite(utm_db)) and np.all(np.isfinite(utm_q))):
+        raise DatasetError(f"{path}: utmDb / utmQ hold non-finite coordinates")
+    for what, names_ in (("dbImage", db), ("qImage", q)):
+        check_image_names(names_, f"{path}: {what}")
+    return {"db": db, "q": q, "utm_db": utm_db, "utm_q": utm_q, "pos_m": float(thr[0])}
+
+
+def check_image_names(names: list[str], where: str) -> None:
+    """Image names of a dataset list: relative paths inside the dataset (no '..', not absolute), each once."""
+    seen = set()
+    for i, n in enumerate(names):
+        parts = Path(n).parts
+        if not n or Path(n).is_absolute() or ".." in parts:
+            raise DatasetError(f"{where}: entry {i} {n[:60]!r} is not a relative path inside the dataset")
+        if n in seen:
+            raise DatasetError(f"{where}: entry {i} {n[:60]!r} appears twice")
+        seen.add(n)
 
 
 def _geo_positives(utm_q: np.ndarray, utm_db: np.ndarray, radius_m: float) -> np.ndarray:
@@ -114,6 +139,8 @@ def read_inshop(root: Path) -> VPRDataset:
     g = [(n, item) for n, item, status in rows if status == "gallery"]
     if not q or not g:
         raise DatasetError(f"{path}: needs 'query' and 'gallery' rows (found {len(q)} / {len(g)})")
+    check_image_names([n for n, _ in q], f"{path}: query rows")
+    check_image_names([n for n, _ in g], f"{path}: gallery rows")
     pos = np.array([i for _, i in q])[:, None] == np.array([i for _, i in g])[None, :]
     return VPRDataset(f"inshop:{root.name}", "inshop", [_image_loader(_find(root, n, ("",), "gallery")) for n, _ in g],
                       [_image_loader(_find(root, n, ("",), "query")) for n, _ in q], pos, notes={"file": str(path)})
@@ -126,6 +153,7 @@ def read_sop(root: Path, split: str = "test") -> VPRDataset:
         labels = np.array([int(r[1]) for r in rows])
     except ValueError as e:
         raise DatasetError(f"{path}: class_id must be an integer ({e})") from None
+    check_image_names([r[3] for r in rows], str(path))
     images = [_image_loader(_find(root, r[3], ("",), "product")) for r in rows]
     pos = labels[:, None] == labels[None, :]
     np.fill_diagonal(pos, False)  # an image is not its own positive: leave-one-out retrieval

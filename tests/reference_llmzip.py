@@ -1,12 +1,14 @@
-"""The first LLMZip coder, one lockstep block at a time (as landed before the batched coder): the reference the
-batched coder must reproduce byte for byte (tests/test_llmzip.py, benchmarks/bench_llmzip.py)."""
+"""The first LLMZip coder, one lockstep block at a time (as landed before the batched coder), with the in-stream
+checks of texts longer than `check_every` tokens added since: the reference the batched coder must reproduce
+byte for byte (tests/test_llmzip.py, benchmarks/bench_llmzip.py). Texts of at most `check_every` tokens (every
+map caption here) carry no check, so for them this is the first coder exactly."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ssrloc.compression.arith import Encoder
-from ssrloc.compression.llmzip import _checksum, _cumulative, _LockstepLM, _torch_threads, quantize
+from ssrloc.compression.llmzip import CHECK_LEVELS, _checksum, _cumulative, _LockstepLM, _token_check, _torch_threads, quantize
 
 
 def encode_blockwise(z, texts: list[str]) -> list[bytes]:
@@ -23,6 +25,9 @@ def encode_blockwise(z, texts: list[str]) -> list[bytes]:
                 for r, tk in enumerate(toks):
                     if t < len(tk):
                         encoders[r].encode(int(cum[r, tk[t]]), int(cum[r, tk[t] + 1]), int(cum[r, -1]))
+                        if (t + 1) % z.cfg.check_every == 0 and t + 1 < len(tk):
+                            v = _token_check(tk[:t + 1])
+                            encoders[r].encode(v, v + 1, CHECK_LEVELS)
                 if t + 1 < steps:
                     lm.step(np.array([tk[t] if t < len(tk) else z.lm.eos_id for tk in toks]))
             out += [_checksum(text) + e.finish() for text, e in zip(block, encoders)]

@@ -19,9 +19,13 @@ def test_cli_pipeline(tmp_path, capsys, small_replica):
     s = _json(capsys)
     assert s["objects"] > 0 and "recovered" in s and "frames_per_s" in s
     assert main(["compress", str(tmp_path / "map"), "--method", "pca-image", "--dims", "4,8", "--bits", "8",
-                 "--out", str(tmp_path / "m.ssrz"), "--json"]) == 0
+                 "--fixed-length", "--out", str(tmp_path / "m.ssrz"), "--json"]) == 0
     c = _json(capsys)
     assert c["method"] == "pca-image" and c["bytes_per_object"] == {"4": 4.0, "8": 8.0}
+    assert main(["compress", str(tmp_path / "map"), "--method", "pca-image", "--dims", "4,8", "--bits", "8",
+                 "--out", str(tmp_path / "e.ssrz"), "--json"]) == 0
+    e = _json(capsys)  # entropy-coded by default: never more than the fixed-length code
+    assert e["bytes_per_object"]["4"] <= 4.0 and e["bytes_per_object"]["8"] <= 8.0
     assert c["file_bytes"] == (tmp_path / "m.ssrz").stat().st_size
     assert c["file_bytes_per_object"] == pytest.approx(c["file_bytes"] / s["objects"], abs=1e-3)
     assert main(["inspect", str(tmp_path / "m.ssrz"), "--json"]) == 0
@@ -62,7 +66,7 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
     assert float(agg[("tracking", "full", "512")]["ape_rmse_m"]) == s["methods"]["tracking/full"]["best_ape_m"]
     full = agg[("tracking", "full", "512")]
     assert float(full["bytes_per_object"]) == 2048.0 and full["bits"] == "32"  # 512 float32 per object, no caption
-    assert float(agg[("tracking", "pca-image", "4")]["bytes_per_object"]) == 4.0  # 4 dims at 8 bits
+    assert float(agg[("tracking", "pca-image", "4")]["bytes_per_object"]) <= 4.0  # 4 dims at 8 bits, entropy-coded
     for control in ("odometry-only", "geometry-only"):  # controls store nothing and retrieve nothing
         assert float(agg[("tracking", control, "-")]["bytes_per_object"]) == 0.0
         assert agg[("tracking", control, "-")]["recall_at_1"] == "nan"

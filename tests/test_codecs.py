@@ -56,7 +56,7 @@ def test_shared_codec_container_carries_no_weights_and_decodes_with_its_codec(sh
     cont = from_bytes(data)
     assert cont.shared and cont.params == {}
     stats = byte_stats(cont)
-    assert stats.file_bytes == len(data) and stats.payload_bytes == codec.codec.vector_bytes(16)
+    assert stats.file_bytes == len(data) and stats.payload_bytes <= 16  # entropy-coded 16 dims at 8 bits
     # a version-3 container states only the codec identity, stored dims, text codec and caption backend:
     # magic 4 + version 2 + identity 16 + dims 2 + text codec 1 + backend 1 + "sim" 3 + count 4 + file CRC 4
     assert stats.fixed_bytes == 37 and stats.file_bytes == len(data)
@@ -92,7 +92,7 @@ def test_shared_container_layout_round_trips_every_text_codec_and_refuses_1000_c
     LLMZip, the first 64 bits of its identity): written and read back for each text codec; any flipped bit
     or truncation of a shared container is refused, and the refused file never decodes."""
     d, _, codec, omap = shared
-    base = {"codec": "shared", "weights_hash": codec.identity, "stored_dims": 8, "caption_backend": "hf:some/vlm",
+    base = {"codec": "shared", "codec_identity": codec.identity, "stored_dims": 8, "caption_backend": "hf:some/vlm",
             "objects": 2}
     recs = [Record(1, np.array([1.0, -2.0, 0.5]), np.array([0.3, 0.2, 0.1]), b"\x01" * 8, b"ab"),
             Record(7, np.array([0.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0]), b"\x02" * 8, b"cd")]

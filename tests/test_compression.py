@@ -6,6 +6,7 @@ import pytest
 from ssrloc import ContainerError, UsageError
 from ssrloc.compression import METHODS, SSRConfig, load_text_codec, build_container, byte_stats, decode_container, fit, from_bytes, retrieval_metrics
 from ssrloc.compression.container import RECORD_OVERHEAD, to_bytes
+from ssrloc.core.errors import CodecError
 from ssrloc.compression.quantize import pack, unpack
 
 
@@ -134,7 +135,7 @@ def _walk_layout(data: bytes) -> tuple[int, list[int]]:
 @pytest.mark.parametrize("method,dims", [("full", [1]), ("pca-image", [4, 8]), ("ae-image", [6])])
 def test_container_round_trip_exact_and_byte_accounting(method, dims, rng):
     omap = _objmap(rng)
-    codec = fit(method, omap.features, None, dims, bits=8)
+    codec = fit(method, omap.features, None, dims, bits=8, vector_code="fixed")
     c = max(codec.dims)
     data = build_container(omap, codec, c)
     cont = from_bytes(data)
@@ -277,7 +278,7 @@ def test_the_seed_decides_the_fit(rng):
 
 def test_truncated_container_equals_one_built_at_that_size(rng):
     omap = _objmap(rng)
-    codec = fit("pca-image", omap.features, None, [4, 8, 16], bits=6)
+    codec = fit("pca-image", omap.features, None, [4, 8, 16], bits=6, vector_code="fixed")
     cont = from_bytes(build_container(omap, codec, 16))
     for c in (4, 8):
         small = cont.truncated(c)
@@ -295,3 +296,60 @@ def test_image_methods_have_no_vectors(rng):
     codec = fit("jpeg", rng.standard_normal((3, 8)).astype(np.float32), None, [50])
     with pytest.raises(UsageError, match="stores images"):
         codec.decode_vectors([b"x"], 50)
+
+
+@pytest.mark.parametrize("method,bits", [("pca-image", 8), ("pca-image", 4), ("ssr", 8), ("ae-image", 6)])
+def test_entropy_coded_vectors_decode_to_the_fixed_length_levels(method, bits, rng, embedder):
+    """The arithmetic code under the fitted prior stores exactly the levels the fixed-length code stores, is never
+    longer, survives truncation to fewer dims, and a corrupt vector is a CodecError, not other numbers."""
+    feats, _, _ = _synthetic_map(rng, n=80, d=32)
+    text = embedder.embed([f"a {c} thing" for c in ("red", "blue") * 40])
+    dims = [4, 16] if METHODS[method].nested else [16]
+    arith = fit(method, feats, text, dims, bits=bits, vector_code="arith", ssr_cfg=SSRConfig(epochs=3), seed=2)
+    fixed = fit(method, feats, text, dims, bits=bits, vector_code="fixed", ssr_cfg=SSRConfig(epochs=3), seed=2)
+    assert arith.entropy and not fixed.entropy
+    for c in arith.dims:
+        levels = fixed.levels(feats, text, c)
+        blobs = arith.encode_vectors(feats, text, c)
+        np.testing.assert_array_equal(arith.decode_levels(blobs, c), levels)
+        np.testing.assert_array_equal(arith.decode_vectors(blobs, c), fixed.decode_vectors(fixed.encode_vectors(feats, text, c), c))
+        assert max(len(b) for b in blobs) <= (c * bits + 7) // 8
+    omap = _objmap(rng, n=80, d=32)
+    omap.features[:] = feats
+    cont = from_bytes(build_container(omap, arith, max(arith.dims), map_text_emb=text)) if not arith.method.uses_caption \
+        else None
+    if cont is not None and arith.method.nested:  # an arithmetic code has no prefix: truncation re-codes the levels
+        small = cont.truncated(4)
+        np.testing.assert_array_equal(arith.decode_levels([r.vector for r in small.records], 4),
+                                      fixed.levels(feats, text, 16)[:, :4])
+        assert to_bytes(small.header, small.params, small.records) == to_bytes(*_roundtrip(small))
+    blob = arith.encode_vectors(feats[:1], text[:1], max(arith.dims))[0]
+    wrong = 0
+    for i in range(len(blob)):  # every single-byte change decodes to an error or to other levels, never silently
+        b = bytearray(blob); b[i] ^= 0x5A
+        try:
+            out = arith.decode_levels([bytes(b)], max(arith.dims))
+        except CodecError:
+            continue
+        wrong += int(np.array_equal(out, arith.decode_levels([blob], max(arith.dims))))
+    assert wrong == 0  # a changed code never decodes to the original levels (which would hide the change)
+
+
+def _roundtrip(cont):
+    again = from_bytes(to_bytes(cont.header, cont.params, cont.records))
+    return again.header, again.params, again.records
+
+
+def test_entropy_coding_saves_bytes_where_the_prior_fits(rng):
+    """Heavy-tailed coefficients (a few outlying objects stretch the quantization range, the rest sit near its
+    centre) cost well under the fixed-length code; uniform levels would save nothing (the prior is the saving)."""
+    centre = rng.standard_normal(32)
+    feats = centre + 0.02 * rng.standard_normal((200, 32))
+    feats[:8] = rng.standard_normal((8, 32))  # outliers
+    feats /= np.linalg.norm(feats, axis=1, keepdims=True)
+    codec = fit("pca-image", feats.astype(np.float32), None, [32], bits=8, vector_code="arith")
+    saved = 1 - np.mean([len(b) for b in codec.encode_vectors(feats, None, 32)]) / 32
+    assert saved > 0.2, saved
+    flat = rng.uniform(-1, 1, (200, 32)).astype(np.float32)
+    codec = fit("pca-image", flat, None, [32], bits=8, vector_code="arith")
+    assert np.mean([len(b) for b in codec.encode_vectors(flat, None, 32)]) > 0.9 * 32

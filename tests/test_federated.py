@@ -38,8 +38,9 @@ def maps(tmp_path_factory):
 
 def test_only_parameters_cross_the_process_group(maps):
     """Each rank logs every tensor it sends: G's flattened weights (initial broadcast and one FedAvg per round),
-    the object count, the round's loss, the quantization min / max and the provenance, nothing shaped
-    like the node's objects (N × 32 features or N × 384 caption embeddings)."""
+    the object count, the round's loss, the quantization min / max, the histogram of quantization levels per
+    dimension (the entropy code's prior: counts, not objects) and the provenance, nothing shaped like the
+    node's objects (N × 32 features or N × 384 caption embeddings)."""
     d, paths = maps
     logs = d / "logs"
     logs.mkdir()
@@ -53,7 +54,7 @@ def test_only_parameters_cross_the_process_group(maps):
         log = json.loads((logs / f"rank{rank}.json").read_text())
         p, n = log["param_count"], log["objects"]
         allowed = {"G initial weights": [p], "object counts": [1], "G weights": [p], "loss": [1], "q.lo8": [8],
-                   "q.hi8": [8], "provenance": []}
+                   "q.hi8": [8], "q.hist8": [8, 256], "provenance": []}
         names = [e[0] for e in log["sent"]]
         assert names.count("G weights") == 3  # 6 epochs, averaged every 2
         for name, shape, _ in log["sent"]:

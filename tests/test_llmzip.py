@@ -70,6 +70,18 @@ def test_batched_coder_gives_the_blockwise_streams_byte_for_byte(llmzip):
         assert llmzip.decode_at(streams, n - 1) == texts[-1]
 
 
+def test_any_corrupt_stream_costs_a_bounded_number_of_lm_steps(llmzip):
+    """Random streams of any length (up to the 65 535 bytes a record can hold) are refused within 64 LM steps:
+    the decoder overruns a short one's data, and a long one fails an in-stream check (every 32 tokens; each
+    passes a corrupt stream with probability 1/256). Without the checks a long one would run 1024 steps."""
+    rng = np.random.default_rng(9)
+    for n in (12, 300, 4000, 65535):
+        before = llmzip.lm_steps
+        with pytest.raises(CodecError):
+            llmzip.decode(rng.integers(0, 256, n, dtype=np.uint8).tobytes())
+        assert llmzip.lm_steps - before <= 64, (n, llmzip.lm_steps - before)
+
+
 def test_single_encode_decode(llmzip):
     for t in ["A brown wooden table.\nIt stands near the wall.", "", "日本語のテキスト 🎉"]:
         assert llmzip.decode(llmzip.encode(t)) == t

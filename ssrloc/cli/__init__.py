@@ -8,6 +8,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 # rerun's Rust side logs its own errors to stderr; the CLI reports them as one line (RerunLogger.close)
 os.environ.setdefault("RUST_LOG", "off")
+os.environ.setdefault("TORCH_CPP_LOG_LEVEL", "ERROR")  # torch.distributed's C++ warnings: the CLI says it in one line
 
 from .main import build_parser, main  # noqa: E402
 

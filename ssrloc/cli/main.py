@@ -17,7 +17,7 @@ import warnings
 from pathlib import Path
 
 from ssrloc import __version__
-from ssrloc.compression import BITS, IMAGE_METHODS, METHODS, TEXT_CODECS, SSRConfig, read_codec
+from ssrloc.compression import BITS, DEFAULT_VECTOR_CODE, IMAGE_METHODS, METHODS, TEXT_CODECS, SSRConfig, read_codec
 from ssrloc.core.errors import SsrlocError, UsageError
 from ssrloc.core.io import atomic_output
 from ssrloc.core.types import LocalizationMode, SceneKind
@@ -153,7 +153,7 @@ def cmd_compress(args):
     shared = read_codec(Path(args.codec)) if args.codec else None
     _, s = compress_map(map_dir=Path(args.map), method=args.method, dims=sizes, bits=args.bits, out=Path(args.out),
                         seed=args.seed, lm=args.lm, text_model=args.text_model, ssr_cfg=_ssr_config(args),
-                        overwrite=args.overwrite, codec=shared, progress=args.bars)
+                        vector_code=_vector_code(args), overwrite=args.overwrite, codec=shared, progress=args.bars)
     how = f"shared codec {shared.identity[:16]}" if shared else f"trained in {s.train_s:.2f} s"
     return s, [f"{s.method} container: {s.out} ({fmt_bytes(s.file_bytes)}, {s.objects} objects, {how})",
                "  payload per object (vector + caption): " + ", ".join(
@@ -228,7 +228,7 @@ def cmd_eval(args):
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
                  modes=args.mode, features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
                  bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
-                 ssr_cfg=_ssr_config(args), profile=args.profile, overwrite=args.overwrite,
+                 ssr_cfg=_ssr_config(args), profile=args.profile, vector_code=_vector_code(args), overwrite=args.overwrite,
                  runner=make_runner(args.workers, args.ray),
                  codec=Path(args.codec) if args.codec else None, progress=args.bars)
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
@@ -277,13 +277,13 @@ def cmd_train_codec(args):
                                   method=args.method, dims=args.dims, bits=args.bits, out=Path(args.out), seed=args.seed,
                                   text_model=args.text_model, ssr_cfg=cfg, local_epochs=args.local_epochs,
                                   init_method=args.init_method, rank=args.rank, timeout_s=args.timeout,
-                                  overwrite=args.overwrite, progress=args.bars)
+                                  vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)
         if not s.out:
             return s, [f"rank {args.rank}: done; rank 0 writes the codec"]
     else:
         s = train_codec(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
                         out=Path(args.out), seed=args.seed, text_model=args.text_model, ssr_cfg=cfg,
-                        overwrite=args.overwrite, progress=args.bars)
+                        vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)
     s = validate_codec(s, val, args.text_model, args.bars)
     seeds = "; ".join(f"{k} {v}" for k, v in s.scene_seeds.items()) or "unknown (maps not from `ssrloc scene`)"
     return s, [f"{s.method} codec {s.identity[:16]}: {s.out} ({fmt_bytes(s.file_bytes)}), dims {s.dims} at {s.bits} bits, "
@@ -308,7 +308,8 @@ def cmd_vpr(args):
     s = run_vpr(dataset=Path(args.dataset), out=Path(args.out), features=args.features, captions=args.captions,
                 methods=args.methods, dims=args.dims, bits=args.bits, qualities=args.qualities, stride=args.stride,
                 split=args.split, lm=args.lm, text_codec=args.text_codec, text_model=args.text_model, seed=args.seed,
-                ssr_cfg=_ssr_config(args), device=args.device, overwrite=args.overwrite, progress=args.bars)
+                ssr_cfg=_ssr_config(args), vector_code=_vector_code(args), device=args.device, overwrite=args.overwrite,
+                progress=args.bars)
     best = {}
     for r in s.rows:
         best.setdefault(r["method"], r)
@@ -372,8 +373,14 @@ def _backends(sp: argparse.ArgumentParser) -> None:
                     help="torch device of the pixel backends: cpu | cuda | cuda:N (LLMZip always codes on the CPU)")
 
 
+def _vector_code(args) -> str:
+    return "fixed" if args.fixed_length else DEFAULT_VECTOR_CODE
+
+
 def _ssr_args(sp: argparse.ArgumentParser) -> None:
     """SSR's training settings (checked by SSRConfig's rules; unset: the kind profile's, or SSRConfig's defaults)."""
+    sp.add_argument("--fixed-length", action="store_true",
+                    help="store vectors at a fixed bits per coefficient (default: entropy-coded, never longer)")
     d = SSRConfig()
     sp.add_argument("--tau", type=float, default=None, help=f"SSR: teacher and student softmax temperature (default {d.tau_teacher})")
     sp.add_argument("--text-weight", type=float, default=None,

@@ -176,9 +176,14 @@ def read_times(path: Path, n: int, default_dt: float) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         return np.arange(n) * default_dt
-    times = np.array([v[0] for _, v in read_rows(path, (1,))])
+    rows = read_rows(path, (1,))
+    times = np.array([v[0] for _, v in rows])
     if len(times) != n:
         raise DatasetError(f"{path}: {len(times)} timestamps for {n} poses")
+    if len(times) > 1 and np.any(np.diff(times) <= 0):
+        bad = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
+        raise DatasetError(f"{path}:{rows[bad][0]}: timestamp {times[bad]:g} does not follow {times[bad - 1]:g} "
+                           "(timestamps must increase)")
     return times
 
 
@@ -241,6 +246,8 @@ def read_kitti_calib(path: Path) -> tuple[np.ndarray, np.ndarray]:
         if ":" not in line:
             continue
         key, vals = line.split(":", 1)
+        if key.strip() in mats:
+            raise DatasetError(f"{path}:{lineno}: {key.strip()} is given twice")
         try:
             mats[key.strip()] = np.array([float(x) for x in vals.split()])
         except ValueError:

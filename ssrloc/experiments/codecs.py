@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import (SSRConfig, codec_to_bytes, fit, get_method, load_text_embedder, read_codec,
+from ssrloc.compression import (DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, fit, get_method, load_text_embedder, read_codec,
                                 retrieval_metrics)
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output, write_bytes_atomic
@@ -140,7 +140,8 @@ def scene_seeds(omaps: list[ObjectMap]) -> dict[str, list[int]]:
 
 def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[int] = list(DEFAULTS.dims),
                 bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed, text_model: str = DEFAULTS.text_model,
-                ssr_cfg: SSRConfig = SSRConfig(), overwrite: bool = False, progress: Progress = None) -> TrainCodecSummary:
+                ssr_cfg: SSRConfig = SSRConfig(), vector_code: str = DEFAULT_VECTOR_CODE, overwrite: bool = False,
+                progress: Progress = None) -> TrainCodecSummary:
     """Fit `method` once on the objects of every map in `maps` (map folders, or corpus folders holding
     corpus.json) and write the `.ssrc` codec with its provenance and training settings."""
     m = check_codec_method(method, dims)
@@ -151,7 +152,7 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
     embedder = load_text_embedder(text_model) if m.needs_text else None
     text_emb = embedder.embed([c for o in omaps for c in o.captions]) if embedder else None
     codec = fit(method, features, text_emb, dims, bits, ssr_cfg=ssr_cfg, seed=seed,
-                progress=progress_for(progress, f"fit {method}"))
+                progress=progress_for(progress, f"fit {method}"), vector_code=vector_code)
     seeds = scene_seeds(omaps)
     provenance = {"maps": [str(p) for p in paths], "objects": int(len(features)), "scene_seeds": seeds,
                   "seed": int(seed), "train_s": round(codec.train_s, 3), "training": "centralized",
@@ -160,7 +161,7 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
                           text_model=embedder.fingerprint if embedder else None, provenance=provenance)
     write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=paths)
     return TrainCodecSummary(str(out), m.name, list(codec.dims), codec.bits, len(omaps), int(len(features)),
-                             codec.weights_hash, seeds, len(data), round(codec.train_s, 3))
+                             codec_from_bytes(data, str(out)).identity, seeds, len(data), round(codec.train_s, 3))
 
 
 def expand_maps(maps: list[Path]) -> list[Path]:

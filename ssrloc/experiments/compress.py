@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ssrloc.compression import (SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit, from_bytes,
+from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit, from_bytes,
                                 get_method, load_text_codec, load_text_embedder, read_container)
 from ssrloc.core.errors import ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
@@ -39,10 +39,10 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  seed: int = DEFAULTS.seed, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
                  text_codec: str = DEFAULTS.text_codec, ssr_cfg: SSRConfig | None = None, overwrite: bool = False,
                  codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
-                 progress: Progress = None) -> tuple[bytes, CompressSummary]:
+                 vector_code: str = DEFAULT_VECTOR_CODE, progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest. Captions go
     through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations), encoded once per caption set when a
-    `caption_cache` is given. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
+    `caption_cache` is given. vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
     (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
     it by identity instead of carrying its weights."""
     if codec is not None:
@@ -68,7 +68,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         codec = shared.codec
     else:
         codec = fit(method, omap.features, text_emb, sizes, bits, ssr_cfg=ssr_cfg, seed=seed,
-                    progress=progress_for(progress, f"fit {method}"))
+                    progress=progress_for(progress, f"fit {method}"), vector_code=vector_code)
     stored = max(codec.dims)
     tc = streams = None
     if m.uses_caption:
@@ -76,7 +76,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         if caption_cache is not None:
             streams = caption_cache.encode(tc, omap.captions, progress)
     data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
-                           shared=shared is not None, caption_streams=streams)
+                           shared_identity=None if shared is None else shared.identity, caption_streams=streams)
     if out is not None:
         write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     cont = from_bytes(data)

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import (METHODS, REFERENCE, SharedCodec, SSRConfig, from_bytes, get_method, is_reference,
+from ssrloc.compression import (DEFAULT_VECTOR_CODE, METHODS, REFERENCE, SharedCodec, SSRConfig, from_bytes, get_method, is_reference,
                                 load_text_embedder, read_codec, retrieval_metrics, similarity_replication)
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import Progress, SceneKind, Sequence
-from ssrloc.mapping.features import torch_device
+from ssrloc.mapping.features import check_device, torch_device
 from ssrloc.mcl import MCLConfig
 from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 
@@ -48,7 +48,8 @@ CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits"
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
                   qualities: dict[str, list[int]] | None, features: str, captions: str, segmenter: str, bits: int,
                   lm: str, text_model: str, cache: CaptionCache, ssr_cfg: SSRConfig | None = None,
-                  profile: Path | None = None, device: str = DEFAULTS.device, progress: Progress = None, keep: tuple[str, int] | None = None,
+                  profile: Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
+                  progress: Progress = None, keep: tuple[str, int] | None = None,
                   shared: SharedCodec | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording."""
@@ -88,7 +89,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
         m = METHODS[method]
         for group in m.sweep(dims, omap.features.shape[1], text_dim, qualities):
             data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm, text_model=text_model,
-                                   ssr_cfg=ssr_cfg, caption_cache=cache, progress=progress)
+                                   ssr_cfg=ssr_cfg, caption_cache=cache, vector_code=vector_code, progress=progress)
             cont = from_bytes(data)
             for c in group:
                 decoded = add(method, cont, c, "map")
@@ -234,7 +235,7 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
              segmenter: str = DEFAULTS.segmenter, bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds,
              particles: int = MCLConfig.particles, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
              text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, profile: Path | None = None,
-             rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
+             vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, progress: Progress = None) -> EvalSummary:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET or on `scenes` generated
     scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
@@ -247,6 +248,7 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
     if not isinstance(seeds, int) or seeds < 1:
         raise UsageError(f"must be >= 1, got {seeds}", param="seeds")
     check_particles(particles)
+    check_device(device)
     if device != "cpu" and features != "sim":
         torch_device(device)  # fail now, not after the scenes are rendered
     if (dataset is None) == (kind is None):
@@ -294,7 +296,7 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
             bundle, perceived, decoded_by_key = prepare_scene(
                 root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
                 segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, ssr_cfg=ssr_cfg,
-                profile=profile, device=device, progress=progress, shared=shared,
+                profile=profile, vector_code=vector_code, device=device, progress=progress, shared=shared,
                 keep=None if rrd_for is None or si else rrd_for[:2])
             maps.append(bundle.map_summary)
             cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import SSRConfig, codec_from_bytes, codec_to_bytes, load_text_embedder
+from ssrloc.compression import DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, load_text_embedder
 from ssrloc.compression.federated import Channel, fit_ssr_federated
 from ssrloc.core.errors import ContainerError, FederatedError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
@@ -38,15 +38,48 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+CONNECT_S = 10.0  # a node that cannot reach rank 0's rendezvous in this long gives up (the job would hang)
+
+
+def _check_rendezvous(init_method: str, rank: int, within_s: float = CONNECT_S) -> None:
+    """A node other than rank 0 first checks that something listens at a tcp:// rendezvous (rank 0 opens it):
+    an unreachable one is one named error after `within_s` seconds, not torch's retries until `timeout`."""
+    if rank == 0 or not init_method.startswith("tcp://"):
+        return
+    host, _, port = init_method[len("tcp://"):].rpartition(":")
+    try:
+        port_n = int(port)
+    except ValueError:
+        raise UsageError(f"{init_method!r} is not tcp://HOST:PORT", param="init_method") from None
+    deadline = time.monotonic() + within_s
+    while True:
+        try:
+            with socket.create_connection((host.strip("[]") or "127.0.0.1", port_n), timeout=1.0):
+                return
+        except OSError as e:
+            if time.monotonic() >= deadline:
+                raise FederatedError(f"rank {rank}: no rank 0 answers at {init_method} after {within_s:.0f} s "
+                                     f"({e.strerror or e})") from None
+            time.sleep(0.25)
+
+
+def check_timeout(timeout_s) -> float:
+    """Seconds to wait for a peer: finite, positive, at most a day."""
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) or not (0 < timeout_s <= 86_400):
+        raise UsageError(f"must be a number of seconds in (0, 86400], got {timeout_s!r}", param="timeout")
+    return float(timeout_s)
+
+
 def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims: list[int], bits: int, seed: int,
              text_model: str, cfg: SSRConfig, local_epochs: int, timeout_s: float, result: str | None,
-             log_dir: str | None = None, progress_q=None) -> None:
+             log_dir: str | None = None, progress_q=None, vector_code: str = DEFAULT_VECTOR_CODE) -> None:
     """One node: join the group, load its own maps, train, and (rank 0) write the codec bytes to `result`.
     `log_dir`: each rank writes what it sent (Channel.log) to log_dir/rank<R>.json."""
     import torch
     import torch.distributed as dist
 
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // world_size))
+    _check_rendezvous(init_method, rank)
     try:
         dist.init_process_group("gloo", init_method=init_method, rank=rank, world_size=world_size,
                                 timeout=timedelta(seconds=timeout_s))
@@ -60,7 +93,7 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
         ch = Channel(rank, world_size)
         report = (lambda i, n: progress_q.put(("rounds", i, n))) if progress_q is not None and rank == 0 else None
         t0 = time.perf_counter()
-        codec, info = fit_ssr_federated(features, text_emb, dims, bits, ch, cfg, local_epochs, seed, report)
+        codec, info = fit_ssr_federated(features, text_emb, dims, bits, ch, cfg, local_epochs, seed, vector_code, report)
         train_s = time.perf_counter() - t0
         mine = {"maps": list(maps), "objects": int(len(features)), "scene_seeds": scene_seeds(omaps),
                 "feature_backend": omaps[0].feature_backend, "identity": codec.weights_hash}
@@ -98,6 +131,7 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
                           bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed,
                           text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig = SSRConfig(),
                           local_epochs: int = 1, init_method: str | None = None, rank: int | None = None,
+                          vector_code: str = DEFAULT_VECTOR_CODE,
                           timeout_s: float = 300.0, overwrite: bool = False, log_dir: Path | None = None,
                           progress: Progress = None) -> TrainCodecSummary:
     """SSR-FL: `world_size` nodes, each with a disjoint shard of `maps`. Without `init_method`, all of them are
@@ -109,10 +143,12 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
         raise UsageError(f"need >= 1 node, got {world_size}", param="federated")
     if local_epochs < 1:
         raise UsageError(f"need >= 1, got {local_epochs}", param="local_epochs")
+    timeout_s = check_timeout(timeout_s)
     paths = expand_maps(maps)
     out = Path(out)
     check_output(out, what="out", overwrite=overwrite, inputs=paths)
     kw = dict(dims=list(dims), bits=bits, seed=seed, text_model=text_model, cfg=ssr_cfg, local_epochs=local_epochs,
+              vector_code=vector_code,
               timeout_s=timeout_s, log_dir=None if log_dir is None else str(log_dir))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ssrloc-fl-") as tmp:

@@ -16,6 +16,7 @@ from ssrloc.core.errors import ContainerError, ResultError, UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import FrameObservations, LocalizationMode, Progress, Sequence, progress_for
 from ssrloc.mapping import make_caption_backend, make_feature_backend, make_segmenter, perceive_sequence
+from ssrloc.mapping.features import check_device
 from ssrloc.mcl import FilterMap, LocalizationResult, MCLConfig, QueryFrame, localize, write_trajectories
 from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.mcl.viz import RerunLogger
@@ -101,8 +102,8 @@ def attach_codec(container: Container, codec: Path | None, name: str) -> Contain
     if codec is not None:
         return container.with_codec(read_codec(Path(codec)), name)
     if container.shared:
-        raise ContainerError(f"{name}: its codec is the shared codec {container.header['weights_hash'][:16]}, "
-                             "which it does not carry; pass --codec FILE.ssrc")
+        raise ContainerError(f"{name}: its codec is the shared codec {container.header['codec_identity'][:16]}, "
+                             "which it does not carry; pass the .ssrc file as `codec`")
     return container
 
 
@@ -207,6 +208,7 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                      codec: Path | None = None, progress: Progress = None) -> LocalizeSummary:
     """Arguments, outputs and the dataset are validated before any model is loaded."""
     check_particles(particles)
+    check_device(device)
     mode = parse_mode(mode)
     inputs = [Path(dataset), Path(map_path)]
     if rrd is not None:
@@ -216,6 +218,9 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
         check_output(p, what="traj_out", overwrite=overwrite, inputs=inputs)
     ds, seq, prof = open_query(Path(dataset), traversal, profile)
     container = attach_codec(read_container(Path(map_path)), codec, str(map_path))
+    if container.header["feature_backend"] != features:
+        raise UsageError(f"{map_path} holds vectors of {container.header['feature_backend']} features; the query's "
+                         f"must come from the same backend, not {features}", param="features")
     if dims is not None:
         container.truncated(dims)  # validates --dims before the models load
     decoded = decode_map(container, dims, lm=lm, text_model=text_model, name=str(map_path), device=device,
@@ -248,6 +253,9 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     notes = []
     if len(ds.traversals) == 1:
         notes.append("the dataset has one traversal: the query is the same frames as the map")
+    elif seq is ds.traversal(None, "map"):
+        notes.append(f"'{seq.name}' is the traversal the map is built from: the filter sees the very frames that "
+                     "made the map (an optimistic APE, not a localization result)")
     if "odometry synthesized" in seq.source:
         notes.append(f"'{seq.name}' has no odometry.txt: odometry was synthesized from its ground-truth poses with "
                      "the default drift (seed 0)")

@@ -13,6 +13,7 @@ from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import (ObjectMap, build_map, make_caption_backend, make_feature_backend, make_segmenter,
                             map_quality, observable_objects)
+from ssrloc.mapping.features import check_device
 from ssrloc.scenes import load_dataset
 
 from .profile import load_profile
@@ -42,6 +43,7 @@ def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.fea
                 device: str = DEFAULTS.device, progress: Progress = None) -> tuple[ObjectMap, MapSummary]:
     """Map the dataset's map traversal (or `traversal`); write the map folder `out` atomically."""
     dataset = Path(dataset)
+    check_device(device)
     if out is not None:
         check_output(Path(out), what="out", overwrite=overwrite, inputs=[dataset])
     ds = load_dataset(dataset)

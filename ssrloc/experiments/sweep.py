@@ -146,6 +146,8 @@ def _ray_cell(bundle: SceneBundle, k: int, mode: str, seed: int, particles: int)
 
 def make_runner(workers: int = 1, ray: str | None = None):
     """serial (workers 1), a process pool on this machine, or Ray tasks."""
-    if ray:
+    if ray is not None:
+        if not ray.strip():
+            raise UsageError("give auto or HOST:PORT, not an empty address", param="ray")
         return RayRunner(ray)
     return SerialRunner() if workers <= 1 else ProcessRunner(workers)

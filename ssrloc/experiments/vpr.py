@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import (METHODS, SSRConfig, build_container, decode_container, fit, from_bytes, get_method,
+from ssrloc.compression import (DEFAULT_VECTOR_CODE, METHODS, SSRConfig, build_container, decode_container, fit, from_bytes, get_method,
                                 is_reference, load_text_codec, load_text_embedder, ranking_metrics)
-from ssrloc.core.errors import DatasetError, UsageError
+from ssrloc.core.errors import DatasetError, ResultError, UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import Progress
 from ssrloc.mapping import make_caption_backend, make_feature_backend
+from ssrloc.mapping.features import check_device
 from ssrloc.scenes import load_dataset
 from ssrloc.scenes.vpr import VPRDataset, read_vpr_dataset
 
@@ -157,19 +158,24 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
             bits: int = DEFAULTS.bits, qualities: dict[str, list[int]] | None = None, stride: int = 2,
             split: str = "test", lm: str = DEFAULTS.lm, text_codec: str = DEFAULTS.text_codec,
             text_model: str = DEFAULTS.text_model, seed: int = DEFAULTS.seed, ssr_cfg: SSRConfig | None = None,
-            device: str = DEFAULTS.device, overwrite: bool = False, progress: Progress = None) -> VPRSummary:
+            vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device, overwrite: bool = False,
+            progress: Progress = None) -> VPRSummary:
     """Every method fitted on the database images, stored in a real container (vector methods) or image files
     (image methods), decoded and matched against the queries. ssr_cfg: how SSR trains (default SSRConfig())."""
     t0 = time.perf_counter()
     check_output(Path(out), what="out", overwrite=overwrite, inputs=[Path(dataset)])
     for m in methods:
         get_method(m, "methods")
+    check_device(device)
     if features == "sim":
         raise UsageError("sim: the sim sensor describes objects, not images; use efficientnet-lite0/1/2 "
                          "or hf:<model>", param="features")
     v = open_vpr(dataset, stride, split)
     if len(v.db) < 2 or not len(v.queries):
         raise DatasetError(f"{dataset}: {len(v.db)} database and {len(v.queries)} query images; need >= 2 and >= 1")
+    if not v.positives.any():
+        raise ResultError(f"{dataset}: no query has a positive in the database ({v.notes}); recall and mAP would "
+                          "be undefined")
     needs_text = any(METHODS[m].needs_text or METHODS[m].uses_caption for m in methods)
     if needs_text and captions == "sim" and v.db_captions is None:
         raise UsageError(f"sim: {v.name} is a real dataset with no ground truth to caption from; "
@@ -206,7 +212,7 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
     for method in methods:
         m = METHODS[method]
         for group in m.sweep(dims, db_f.shape[1], text_dim, qualities):
-            codec = fit(method, db_f, db_t, group, bits, ssr_cfg=ssr_cfg, seed=seed)
+            codec = fit(method, db_f, db_t, group, bits, ssr_cfg=ssr_cfg, seed=seed, vector_code=vector_code)
             if m.image:  # a whole image per element, stored as its own file: its bytes are the payload and the file
                 for qual in group:
                     blobs = codec.encode_images(db_img, qual)
