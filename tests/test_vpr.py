@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,9 @@ from ssrloc.cli import main
 from ssrloc.compression import ranking_metrics
 from ssrloc.experiments.vpr import run_vpr
 from ssrloc.scenes.vpr import read_vpr_dataset
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+from vpr_fixtures import dbstruct, make_inshop, make_pitts, make_sop  # noqa: E402
 
 
 def test_ranking_metrics_on_a_hand_made_5x5_case():
@@ -49,77 +53,6 @@ def test_ranking_metrics_on_a_hand_made_5x5_case():
         assert rk[f"recall@{k}"] == pytest.approx(np.mean(hits)) and rk[f"map@{k}"] == pytest.approx(np.mean(aps))
     with pytest.raises(ValueError, match="differ"):
         ranking_metrics(sim, pos[:4])
-
-
-def _place_image(place: int, view: int, size: int = 64) -> np.ndarray:
-    """A textured image per place; views of one place differ by a shift and noise."""
-    g = np.random.default_rng(place)
-    tint = g.uniform(0, 255, 3)  # each place has its own colours and its own block texture
-    base = (0.6 * tint + 0.4 * g.uniform(0, 255, (size // 8, size // 8, 3))).repeat(8, 0).repeat(8, 1)
-    img = np.roll(base, view * 3, axis=1) + np.random.default_rng(1000 * place + view).normal(0, 12, base.shape)
-    return np.clip(img, 0, 255).astype(np.uint8)
-
-
-def _save(path: Path, img: np.ndarray) -> str:
-    from PIL import Image
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(img).save(path, quality=95)
-    return str(path)
-
-
-def _dbstruct(path: Path, db: list[str], utm_db: np.ndarray, q: list[str], utm_q: np.ndarray) -> None:
-    from scipy.io import savemat
-
-    cell = lambda names: np.array([[n] for n in names], dtype=object)  # noqa: E731
-    struct = {"whichSet": "test", "dbImage": cell(db), "utmDb": utm_db.T, "qImage": cell(q), "utmQ": utm_q.T,
-              "numImages": len(db), "numQueries": len(q), "posDistThr": 25.0, "posDistSqThr": 625.0,
-              "nonTrivPosDistSqThr": 100.0}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    savemat(str(path), {"dbStruct": struct})
-
-
-def make_pitts(root: Path, tokyo: bool = False) -> Path:
-    places = 4
-    db, q, utm_db, utm_q = [], [], [], []
-    for p in range(places):
-        xy = np.array([585000.0 + 100 * p, 4477000.0])
-        for v in range(2):
-            name = f"{p:03d}/{p:03d}{v}_pitch1_yaw{v + 1}.jpg"
-            _save(root / ("database_gsv_vga" if tokyo else "images") / name, _place_image(p, v))
-            db.append(name)
-            utm_db.append(xy + [v * 5.0, 0])
-        name = f"{p:03d}/q{p:03d}.jpg"
-        _save(root / "queries_real" / name, _place_image(p, 5))
-        q.append(name)
-        utm_q.append(xy + [3.0, 4.0])
-    mat = root / "tokyo247.mat" if tokyo else root / "datasets" / "pitts30k_test.mat"
-    _dbstruct(mat, db, np.array(utm_db), q, np.array(utm_q))
-    return root
-
-
-def make_inshop(root: Path) -> Path:
-    rows = []
-    for item in range(4):
-        for v, status in enumerate(("gallery", "gallery", "query")):
-            name = f"img/WOMEN/Dresses/id_{item:08d}/0{v}_1_front.jpg"
-            _save(root / name, _place_image(10 + item, v))
-            rows.append(f"{name} id_{item:08d} {status}")
-    (root / "list_eval_partition.txt").write_text(f"{len(rows)}\nimage_name item_id evaluation_status\n" + "\n".join(rows) + "\n")
-    return root
-
-
-def make_sop(root: Path) -> Path:
-    rows = ["image_id class_id super_class_id path"]
-    i = 0
-    for cls in range(4):
-        for v in range(2):
-            i += 1
-            name = f"bicycle_final/{111085122871 + cls}_{v}.JPG"
-            _save(root / name, _place_image(20 + cls, v))
-            rows.append(f"{i} {cls + 1} 1 {name}")
-    (root / "Ebay_test.txt").write_text("\n".join(rows) + "\n")
-    return root
 
 
 LAYOUTS = {"pitts30k": make_pitts, "tokyo247": lambda r: make_pitts(r, tokyo=True), "inshop": make_inshop, "sop": make_sop}
@@ -169,3 +102,30 @@ def test_missing_files_are_named_dataset_errors(tmp_path):
     with pytest.raises(UsageError, match="^captions: sim"):
         run_vpr(dataset=make_inshop(tmp_path / "i"), out=tmp_path / "r", captions="sim", methods=["ssr"], dims=[2])
     assert not (tmp_path / "r").exists()
+
+
+def test_dbstruct_is_read_by_field_name_and_its_values_are_checked(tmp_path):
+    """A dbStruct whose fields come in another order reads the same (it used to be read by position: a distance
+    threshold taken for the radius made every method score R@1 1.00); a missing field, a NaN or negative
+    threshold, non-finite coordinates and names leaving the dataset are named errors."""
+    from ssrloc.scenes.vpr import read_dbstruct
+
+    db, q = ["a/1.jpg", "a/2.jpg"], ["q/1.jpg"]
+    utm_db, utm_q = np.array([[0.0, 0.0], [100.0, 0.0]]), np.array([[3.0, 4.0]])
+    dbstruct(tmp_path / "ok.mat", db, utm_db, q, utm_q)
+    dbstruct(tmp_path / "rev.mat", db, utm_db, q, utm_q, reverse_fields=True)
+    a, b = read_dbstruct(tmp_path / "ok.mat"), read_dbstruct(tmp_path / "rev.mat")
+    assert a["db"] == b["db"] == db and a["pos_m"] == b["pos_m"] == 25.0
+    np.testing.assert_array_equal(a["utm_db"], b["utm_db"])
+    for name, kw, needle in (("drop", dict(drop="posDistThr"), "lacks the field"), ("nan", dict(pos_m=float("nan")), "posDistThr"),
+                             ("neg", dict(pos_m=-1.0), "posDistThr")):
+        dbstruct(tmp_path / f"{name}.mat", db, utm_db, q, utm_q, **kw)
+        with pytest.raises(DatasetError, match=needle):
+            read_dbstruct(tmp_path / f"{name}.mat")
+    dbstruct(tmp_path / "inf.mat", db, np.array([[0.0, np.inf], [1.0, 0.0]]), q, utm_q)
+    with pytest.raises(DatasetError, match="non-finite"):
+        read_dbstruct(tmp_path / "inf.mat")
+    for names, needle in ((["../x.jpg", "a/2.jpg"], "inside the dataset"), (["a/1.jpg", "a/1.jpg"], "twice")):
+        dbstruct(tmp_path / "n.mat", names, utm_db, q, utm_q)
+        with pytest.raises(DatasetError, match=needle):
+            read_dbstruct(tmp_path / "n.mat")

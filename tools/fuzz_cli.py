@@ -473,7 +473,173 @@ def cases(f: dict[str, Path], work: Path, seed: int = 0) -> list[Case]:
     arg("demo-out-is-file", ["demo", "--quick", "--out", str(pca), "--quiet"], inputs=[pca])
     arg("unknown-command", ["frobnicate"])
     arg("no-command", [])
+    lies(c, f, work, fresh_out, ctr_case, ds_case, k_case, arg, out)
     return c
+
+
+def _forge_codec(src: Path, dst: Path, header_fn=None, params_fn=None) -> None:
+    """A `.ssrc` codec with its header / parameters changed and every checksum made valid again."""
+    from ssrloc.compression.codecfile import MAGIC, VERSION
+    from ssrloc.compression.framing import Reader, Writer
+
+    r = Reader(src.read_bytes(), str(src))
+    r.start(MAGIC, (VERSION,), "codec")
+    header, params = r.json("header"), r.tensors()
+    if header_fn:
+        header_fn(header)
+    if params_fn:
+        params_fn(params)
+    dst.write_bytes(Writer(MAGIC, VERSION).json(header).tensors(params).finish())
+
+
+def _strict_json(text: str) -> str | None:
+    """Every JSON line a command printed parses with a strict parser (no bare NaN / Infinity), else why not."""
+    def refuse(constant):
+        raise ValueError(f"bare {constant}")
+
+    for line in text.splitlines():
+        if line.startswith("{"):
+            try:
+                json.loads(line, parse_constant=refuse)
+            except ValueError as e:
+                return f"--json line is not strict JSON ({e})"
+    return None
+
+
+def lies(c: list[Case], f: dict[str, Path], work: Path, fresh_out, ctr_case, ds_case, k_case, arg, out: Path) -> None:
+    """Inputs that are well-formed but wrong (valid checksums, lying contents), work that must stay bounded,
+    and settings every command validates the same way."""
+    import vpr_fixtures
+
+    ds, omap, pca, codec, shared = f["ds"], f["map"], f["pca"], f["codec"], f["shared"]
+
+    def lie(name, fn):
+        ctr_case(f"lie-{name}", lambda s, d: _forge(s, d, params_fn=fn))
+
+    def swap(p):
+        for k in [k for k in p if k.startswith("q.lo")]:
+            hk = "q.hi" + k[4:]
+            p[k], p[hk] = p[hk].copy(), p[k].copy()
+
+    lie("range-empty", lambda p: [p.__setitem__("q.hi" + k[4:], p[k].copy()) for k in list(p) if k.startswith("q.lo")])
+    lie("range-inverted", swap)
+    lie("components-1e30", lambda p: p.__setitem__("pca.components", p["pca.components"] * np.float32(1e30)))
+    lie("mean-3e38", lambda p: p.__setitem__("pca.mean", np.full_like(p["pca.mean"], 3e38)))
+    lie("range-1e30", lambda p: [p.__setitem__(k, p[k] * np.float32(1e30)) for k in list(p) if k.startswith("q.")])
+    lie("prior-mode-out-of-range", lambda p: [p.__setitem__(k, p[k] + 1000) for k in list(p) if k.startswith("q.mode")])
+    for name, fn in (("feature-backend", lambda h: h.__setitem__("feature_backend", "efficientnet-lite0")),
+                     ("text-model", lambda h: h.__setitem__("text_model", "f" * 64)),
+                     ("vector-code", lambda h: h.__setitem__("vector_code", "fixed")),
+                     ("range-empty", None)):
+        bad = work / f"lie-codec-{name}.ssrc"
+        pf = (lambda p: [p.__setitem__("q.hi" + k[4:], p[k].copy()) for k in list(p) if k.startswith("q.lo")]) \
+            if name == "range-empty" else None
+        c.append(Case(f"lie/codec-{name}", ["localize", str(ds), "--map", str(shared), "--codec", str(bad), "--quiet",
+                                            "--particles", "200"],
+                      prepare=lambda bad=bad, fn=fn, pf=pf: _forge_codec(codec, bad, fn, pf), inputs=[shared]))
+    # datasets whose every file parses but whose contents are impossible
+    ds_case("query-times-decreasing", lambda r: (r / "query" / "times.txt").write_text(
+        "".join(f"{t}\n" for t in reversed(range(len((r / "query" / "times.txt").read_text().split()))))))
+    ds_case("scene-json-seed-string", lambda r: _edit_json(r / "scene.json", lambda d: _set(d, "seed", "seven")))
+    ds_case("scene-json-traversal-dotdot", lambda r: _edit_json(r / "scene.json", lambda d: _set(d, "traversals",
+                                                                                                ["../map", "query"])))
+    calib = (f["kds"] / "sequences/00/calib.txt").read_text()
+    p2 = next(line for line in calib.splitlines() if line.startswith("P2:"))
+    k_case("calib-p2-twice", lambda r: (r / "sequences/00/calib.txt").write_text(calib + p2.replace("P2:", "P2:") + "\n"))
+    bomb_map = work / "lie-map-crop-bomb"
+
+    def bomb_crop():
+        _copy(omap, bomb_map)
+        crop = next(iter(sorted((bomb_map / "crops").glob("*.png"))))
+        _image(crop, "bomb")
+    arg("lie-map-crop-bomb", ["compress", str(bomb_map), "--method", "pca-image", "--dims", "4", "--out",
+                              str(work / "o.ssrz"), "--overwrite"], prepare=bomb_crop)
+    # localizing on the traversal the map was built from: allowed, but said
+    c.append(Case("lie/localize-on-the-map-traversal", ["localize", str(ds), "--map", str(pca), "--traversal", "map",
+                                                        "--quiet", "--particles", "200", "--json"], "ok", fresh_out,
+                  [ds, pca], lambda text: None if "the traversal the map is built from" in text else "no note"))
+    c.append(Case("lie/localize-other-features", ["localize", str(ds), "--map", str(pca), "--features",
+                                                  "efficientnet-lite0", "--quiet"], prepare=fresh_out, inputs=[ds, pca]))
+    # place-recognition sets: read by name, values checked, positives required
+    vpr = ["--features", "efficientnet-lite0", "--methods", "pca-image", "--dims", "4", "--quiet", "--json"]
+
+    def pitts(name, **kw):
+        root = work / f"lie-pitts-{name}"
+
+        def prep():
+            shutil.rmtree(root, ignore_errors=True)
+            vpr_fixtures.make_pitts(root)
+            if kw:
+                import scipy.io
+
+                mat = root / "datasets" / "pitts30k_test.mat"
+                s = scipy.io.loadmat(str(mat))["dbStruct"].reshape(-1)[0]
+                names = lambda cell: [str(np.asarray(x).reshape(-1)[0]) for x in np.asarray(cell).reshape(-1)]  # noqa: E731
+                vpr_fixtures.dbstruct(mat, names(s["dbImage"]), np.asarray(s["utmDb"]).T, names(s["qImage"]),
+                                      np.asarray(s["utmQ"]).T + kw.get("shift", 0.0), **{k: v for k, v in kw.items()
+                                                                                         if k != "shift"})
+            fresh_out()
+        return root, prep
+
+    for name, kw, expect in (("reversed-fields", dict(reverse_fields=True), "ok"), ("thr-nan", dict(pos_m=float("nan")), "error"),
+                             ("thr-negative", dict(pos_m=-5.0), "error"), ("no-threshold", dict(drop="posDistThr"), "error"),
+                             ("no-positive", dict(shift=1e5), "error")):
+        root, prep = pitts(name, **kw)
+        c.append(Case(f"lie/vpr-pitts-{name}", ["vpr", str(root), "--out", str(out)] + vpr, expect, prep, [],
+                      (lambda text: _strict_json(text)) if expect == "ok" else None))
+    for name, edit in (("dotdot", lambda t: t.replace("img/WOMEN", "../WOMEN", 1)),
+                       ("duplicate", lambda t: t + t.splitlines()[-1] + "\n")):
+        root = work / f"lie-inshop-{name}"
+
+        def prep(root=root, edit=edit):
+            shutil.rmtree(root, ignore_errors=True)
+            vpr_fixtures.make_inshop(root)
+            lst = root / "list_eval_partition.txt"
+            lst.write_text(edit(lst.read_text()))
+            fresh_out()
+        c.append(Case(f"lie/vpr-inshop-{name}", ["vpr", str(root), "--out", str(out)] + vpr, prepare=prep))
+    sop = work / "lie-sop-singletons"
+
+    def prep_sop():
+        shutil.rmtree(sop, ignore_errors=True)
+        vpr_fixtures.make_sop(sop)
+        lst = sop / "Ebay_test.txt"
+        rows = lst.read_text().splitlines()
+        lst.write_text("\n".join(rows[:1] + [" ".join([r.split()[0], r.split()[0], *r.split()[2:]]) for r in rows[1:]]) + "\n")
+        fresh_out()
+    c.append(Case("lie/vpr-sop-every-class-one-image", ["vpr", str(sop), "--out", str(out)] + vpr, prepare=prep_sop))
+    # distributed training fails fast and in one line
+    tc = ["train-codec", "--maps", str(omap), "--quiet", "--out", str(work / "t.ssrc")]
+    c.append(Case("lie/train-rendezvous-unreachable", tc + ["--init-method", "tcp://127.0.0.1:9", "--rank", "1",
+                                                            "--world-size", "2"], inputs=[omap]))
+    for v in ("inf", "nan", "0", "-5"):
+        c.append(Case(f"lie/train-timeout-{v}", tc + ["--federated", "2", "--timeout", v], inputs=[omap]))
+    for flags in (["--tau", "inf"], ["--noise", "-1"], ["--text-weight", "nan"]):
+        c.append(Case("lie/train" + "".join(flags), tc + flags, inputs=[omap]))
+    # settings: one rule per field, the same for a TOML profile and the command line
+    for name, toml, expect in (("inf", "[replica.filter]\nobs_sigma_m = inf\n", "error"),
+                               ("fractional-int", "[replica.mapper]\nmin_detections = 2.5\n", "error"),
+                               ("other-kind-typo", "[kitti.filtre]\nobs_sigma_m = 1.0\n", "error"),
+                               ("min-points-inf", "[replica.perception]\nmin_points = inf\n", "error"),
+                               ("negative-log-weight", "[replica.filter]\ninject_logweight = -20\n", "ok"),
+                               ("ssr-section", "[replica.ssr]\ntau_teacher = 0.5\n", "ok")):
+        prof = work / f"lie-profile-{name}.toml"
+
+        def prep(prof=prof, toml=toml):
+            prof.write_text(toml)
+            fresh_out()
+        c.append(Case(f"lie/profile-{name}", ["localize", str(ds), "--map", str(pca), "--profile", str(prof), "--quiet",
+                                              "--particles", "200", "--json"], expect, prep, [ds, pca],
+                      (lambda text: _strict_json(text)) if expect == "ok" else None))
+    arg("lie-device-tpu", ["map", str(ds), "--out", str(out), "--device", "tpu:0"], inputs=[ds])
+    arg("lie-ray-empty", ["eval", str(ds), "--out", str(out), "--ray", "", "--methods", "pca-image", "--dims", "4"],
+        inputs=[ds])
+    arg("lie-eval-dataset-scenes", ["eval", str(ds), "--out", str(out), "--scenes", "3", "--methods", "pca-image",
+                                    "--dims", "4"], inputs=[ds])
+    # strict JSON from a run whose result has NaN figures (controls have no recall)
+    c.append(Case("lie/eval-json-strict", ["eval", str(ds), "--out", str(out), "--methods", "pca-image", "--dims", "4",
+                                           "--seeds", "1", "--particles", "100", "--mode", "tracking", "--quiet", "--json"],
+                  "ok", fresh_out, [ds], _strict_json))
 
 
 def _rec(r, **kw):
@@ -552,7 +718,7 @@ def main() -> int:
     slow = max(outcomes, key=lambda o: o.seconds)
     print(f"{len(outcomes)} cases: " + ", ".join(f"{k} {v}" for k, v in counts.items())
           + f"; slowest {slow.name} {slow.seconds:.1f} s")
-    if "ssr" in f:
+    if "ssr" in f and (work / "cases" / "ctr-caption-garbage.ssrz").is_file():
         print(f"corrupt caption streams (LM loaded): rejected in {_caption_rejection_s(work / 'cases'):.2f} s")
     if a.json:
         Path(a.json).write_text(json.dumps([o.__dict__ for o in outcomes], indent=1))

@@ -38,7 +38,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-CONNECT_S = 10.0  # a node that cannot reach rank 0's rendezvous in this long gives up (the job would hang)
+CONNECT_S = 8.0  # a node that cannot reach rank 0's rendezvous in this long gives up (the job would hang)
 
 
 def _check_rendezvous(init_method: str, rank: int, within_s: float = CONNECT_S) -> None:
