@@ -10,9 +10,9 @@ from ssrloc import ContainerError, UsageError
 from ssrloc.compression import byte_stats, codec_from_bytes, decode_container, from_bytes, read_codec
 from ssrloc.compression.container import RECORD_OVERHEAD, Record, text_codec_matches, to_bytes
 from ssrloc.experiments.codecs import train_codec
-from ssrloc.experiments.compress import compress_map
+from ssrloc.experiments.compress import append_map, compress_map
 from ssrloc.experiments.evaluate import evaluate
-from ssrloc.mapping import ObjectMap
+from ssrloc.mapping import MapObject, ObjectMap
 
 from helpers import synthetic_map as _map
 
@@ -113,3 +113,57 @@ def test_shared_container_layout_round_trips_every_text_codec_and_refuses_1000_c
     data, _ = compress_map(object_map=omap, codec=codec)
     assert accepted_corruptions(data, lambda b: decode_container(from_bytes(b).with_codec(codec), 8),
                                 np.random.default_rng(5)) == 0
+
+
+def _raw(records) -> list[bytes]:
+    from ssrloc.compression.records import record_bytes
+
+    return [record_bytes(r) for r in records]
+
+
+def _moved(omap, dx: float, jitter: float = 0.0, seed: int = 0):
+    """The same objects `dx` metres further along x (another place), centroids jittered by up to `jitter`."""
+    rng = np.random.default_rng(seed)
+    objs = [MapObject(o.id, o.caption, o.centroid + [dx, 0, 0] + rng.uniform(-jitter, jitter, 3), o.extent, o.n_detections)
+            for o in omap.objects]
+    return ObjectMap(objs, omap.features.copy(), omap.feature_backend, omap.caption_backend)
+
+
+def test_append_grows_a_shared_container_like_compressing_the_union(shared, tmp_path):
+    """Appending two maps of other places adds their objects as records with fresh ids and leaves every earlier
+    record's bytes as they were; the result decodes to what compressing the union gives. An object re-observed
+    (within the match radius) replaces its record in place, keeping its id; nothing is refitted."""
+    d, _, codec, omap = shared
+    a, b, c = omap, _moved(omap, 100.0), _moved(omap, 200.0)
+    for i, m in enumerate((b, c)):
+        m.save(tmp_path / f"m{i}")
+    box = tmp_path / "grow.ssrz"
+    compress_map(object_map=a, codec=codec, out=box)
+    first = from_bytes(box.read_bytes()).records
+    s1 = append_map(to=box, map_dir=tmp_path / "m0", codec=codec)
+    s2 = append_map(to=box, map_dir=tmp_path / "m1", codec=codec)
+    assert (s1.appended, s1.updated, s2.appended, s2.updated) == (len(b), 0, len(c), 0)
+    grown = from_bytes(box.read_bytes())
+    assert _raw(grown.records[:len(first)]) == _raw(first)  # untouched records: byte for byte
+    n = len(a)
+    union = ObjectMap([MapObject(k + 1, o.caption, o.centroid, o.extent, o.n_detections)
+                       for k, o in enumerate(a.objects + b.objects + c.objects)],
+                      np.concatenate([a.features, b.features, c.features]), a.feature_backend, a.caption_backend)
+    ref, _ = compress_map(object_map=union, codec=codec)
+    dec_g = decode_container(grown.with_codec(codec), 8)
+    dec_u = decode_container(from_bytes(ref).with_codec(codec), 8)
+    np.testing.assert_array_equal(dec_g.ids, np.arange(1, 3 * n + 1))
+    np.testing.assert_array_equal(dec_g.vectors, dec_u.vectors)
+    np.testing.assert_allclose(dec_g.centroids, dec_u.centroids, atol=1e-9)
+    # a re-observation of place b (jittered by 10 cm, within the 0.5 m radius) updates its records in place
+    _moved(omap, 100.0, jitter=0.1, seed=3).save(tmp_path / "again")
+    s3 = append_map(to=box, map_dir=tmp_path / "again", codec=codec)
+    after = from_bytes(box.read_bytes())
+    assert (s3.appended, s3.updated, s3.objects) == (0, n, 3 * n)
+    assert [r.id for r in after.records] == [r.id for r in grown.records]
+    assert _raw(after.records[:n]) == _raw(grown.records[:n]) and _raw(after.records[2 * n:]) == _raw(grown.records[2 * n:])
+    assert _raw(after.records[n:2 * n]) != _raw(grown.records[n:2 * n])
+    with pytest.raises(UsageError, match="shared"):  # a container with its own codec cannot grow without a refit
+        own = tmp_path / "own.ssrz"
+        compress_map(object_map=a, method="pca-image", dims=[4, 8, 16], out=own)
+        append_map(to=own, map_dir=tmp_path / "m0", codec=codec)

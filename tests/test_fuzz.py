@@ -70,6 +70,27 @@ def test_a_full_disk_leaves_no_partial_output(fuzz_fixtures, command):
     assert fuzz_cli._digest([f["ds"], f["map"], f["pca"]]) == before
 
 
+def test_a_killed_append_leaves_the_old_container_intact(fuzz_fixtures):
+    """`compress --append` replaces its container atomically: killed at any point, the container is the old one or
+    the grown one, whole, never partial."""
+    work, f = fuzz_fixtures
+    target = work / "grow.ssrz"
+    rng = np.random.default_rng(11)
+    for k in range(3):
+        target.write_bytes(f["shared"].read_bytes())
+        old = target.read_bytes()
+        p = _cli(["compress", "--append", str(f["map"]), "--to", str(target), "--codec", str(f["codec"]),
+                  "--match-radius", "0"])
+        time.sleep(float(rng.uniform(1.5, 4.0)))
+        p.send_signal(signal.SIGKILL)
+        p.communicate()
+        now = target.read_bytes()
+        if now != old:  # completed before the kill: it holds the old records and the appended ones
+            _, err = _cli(["inspect", str(target), "--codec", str(f["codec"])]).communicate()
+            assert "error" not in err, err
+            assert now.count(b"SSRZ") >= 1 and len(now) > len(old)
+
+
 @pytest.mark.parametrize("command", ["scene", "map"])
 def test_killed_at_random_points_output_absent_or_complete(fuzz_fixtures, command):
     """SIGKILL cannot be cleaned up after: the output is absent (only a dot-temporary may stay, swept by the

@@ -27,7 +27,7 @@ from ssrloc.scenes.generate import MOTIONS
 from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.experiments.codecs import check_validation, make_corpus, train_codec, training_seeds, validate_codec
 from ssrloc.experiments.federated import train_codec_federated
-from ssrloc.experiments.compress import compress_map, inspect_container
+from ssrloc.experiments.compress import append_map, compress_map, inspect_container
 from ssrloc.experiments.evaluate import evaluate
 from ssrloc.experiments.localize import localize_dataset
 from ssrloc.experiments.make_map import map_dataset
@@ -148,7 +148,12 @@ def cmd_map(args):
 
 
 def cmd_compress(args):
-
+    if args.append is not None:
+        return _cmd_append(args)
+    if args.map is None or args.out is None:
+        raise UsageError("give a MAP and `out` (or `append` MAP with `to`)", param="map")
+    if args.to is not None:
+        raise UsageError("only with `append`", param="to")
     sizes = [args.quality] if args.quality is not None else args.dims
     shared = read_codec(Path(args.codec)) if args.codec else None
     _, s = compress_map(map_dir=Path(args.map), method=args.method, dims=sizes, bits=args.bits, out=Path(args.out),
@@ -160,6 +165,17 @@ def cmd_compress(args):
                    f"{c}: {b:.1f} B" for c, b in s.bytes_per_object.items()),
                f"  file per object: {s.file_bytes_per_object:.1f} B (fixed {fmt_bytes(s.fixed_bytes)} of header and codec "
                f"parameters, {s.record_overhead_bytes} B per record)"]
+
+
+def _cmd_append(args):
+    if args.to is None or args.codec is None or args.map is not None or args.out is not None:
+        raise UsageError("grows a container: give `append` MAP, `to` C.ssrz and its shared `codec` (no MAP, no `out`)",
+                         param="append")
+    s = append_map(to=Path(args.to), map_dir=Path(args.append), codec=read_codec(Path(args.codec)),
+                   match_radius_m=args.match_radius, lm=args.lm, text_model=args.text_model, progress=args.bars)
+    return s, [f"appended to {s.out}: {s.appended} new objects, {s.updated} re-observed (updated in place), "
+               f"{s.untouched} untouched; {s.objects} objects, {fmt_bytes(s.file_bytes)}, {s.bytes_per_object:.1f} "
+               "B/object payload"]
 
 
 def cmd_inspect(args):
@@ -439,13 +455,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = _common(sub.add_parser("compress", help="compress an object map into a .ssrz container", formatter_class=fmt),
                 "seed of the codec's training")
-    s.add_argument("map", help="object map folder (ssrloc map output)")
+    s.add_argument("map", nargs="?", default=None, help="object map folder (ssrloc map output)")
     s.add_argument("--method", default=DEFAULTS.method, choices=list(METHODS), help="compression method")
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes (nested methods: all at once)")
     s.add_argument("--quality", type=_int_in(1, 100), default=None,
                    help="jpeg: JPEG quality 1..100; jp2: target PSNR in dB (image methods, instead of --dims)")
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
-    s.add_argument("--out", required=True, help=".ssrz container to write")
+    s.add_argument("--out", default=None, help=".ssrz container to write")
+    s.add_argument("--append", default=None, metavar="MAP",
+                   help="grow the shared-codec container --to by this map's objects (re-observed ones updated in place)")
+    s.add_argument("--to", default=None, help="with --append: the .ssrz container to grow (replaced atomically)")
+    s.add_argument("--match-radius", type=float, default=0.5,
+                   help="with --append: an object this close to a record's centroid (m) is a re-observation of it")
     _models(s)
     _ssr_args(s)
     s.add_argument("--codec", default=None, help="a shared .ssrc codec (train-codec) instead of fitting on this map: method, dims and bits are its own; the container references it and carries no weights")

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit, from_bytes,
-                                get_method, load_text_codec, load_text_embedder, read_container)
+import numpy as np
+
+from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit,
+                                from_bytes, get_method, load_text_codec, load_text_embedder, read_container, to_bytes)
 from ssrloc.core.errors import ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
@@ -89,6 +91,69 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         {c: round(s.payload_bytes, 3) for c, s in sizes.items()}, {c: round(s.vector_bytes, 3) for c, s in sizes.items()},
         round(full.caption_bytes, 3), full.file_bytes, round(full.file_bytes_per_object, 3), full.record_overhead_bytes,
         full.fixed_bytes, round(codec.train_s, 3))
+
+
+@dataclass
+class AppendSummary:
+    out: str
+    objects: int  # records after the append
+    appended: int  # new objects added as records
+    updated: int  # records replaced by a re-observation (same object, within match_radius_m)
+    untouched: int  # records whose bytes are unchanged
+    file_bytes: int
+    bytes_per_object: float
+
+
+def append_map(*, to: Path, map_dir: Path, codec: SharedCodec, match_radius_m: float = 0.5, lm: str = DEFAULTS.lm,
+               text_model: str = DEFAULTS.text_model, progress: Progress = None) -> AppendSummary:
+    """Grow the shared-codec container `to` by the objects of `map_dir`: an object whose centroid lies within
+    `match_radius_m` of a record's (the nearest, each record at most once) is a re-observation and replaces that
+    record in place (keeping its id); every other object is appended with a fresh id. Nothing is retrained and
+    the codec identity is unchanged; untouched records keep their bytes. The new container replaces the old one
+    atomically: a killed append leaves the old file as it was."""
+    if not (isinstance(match_radius_m, (int, float)) and 0 <= match_radius_m <= 1e3):
+        raise UsageError(f"must be a distance in [0, 1000] metres, got {match_radius_m!r}", param="match_radius_m")
+    to = Path(to)
+    old = read_container(to)
+    if not old.shared:
+        raise UsageError(f"{to} carries its own codec; only a container of a shared codec (`codec`) can grow "
+                         "without refitting", param="to")
+    cont = old.with_codec(codec, str(to))
+    omap = ObjectMap.load(Path(map_dir))
+    check_shared_codec(codec, omap.feature_backend, omap.features.shape[1], None)
+    if omap.caption_backend != cont.header["caption_backend"]:
+        raise UsageError(f"{map_dir} has {omap.caption_backend} captions, {to} {cont.header['caption_backend']}",
+                         param="append")
+    data, _ = compress_map(object_map=omap, codec=codec, lm=lm, text_model=text_model, progress=progress)
+    raw = from_bytes(data)
+    for key in ("text_codec", "stored_dims"):
+        if raw.header[key] != old.header[key]:
+            raise UsageError(f"{to} has {key} {old.header[key]}, the appended objects {raw.header[key]} (another LM, "
+                             "text codec or size)", param="append")
+    new = raw.with_codec(codec)
+    records = list(cont.records)
+    centroids = np.array([r.centroid for r in records]).reshape(-1, 3)
+    taken: set[int] = set()
+    next_id = max(r.id for r in records) + 1
+    updated = appended = 0
+    for rec in new.records:
+        d = np.linalg.norm(centroids - rec.centroid, axis=1) if len(centroids) else np.zeros(0)
+        d[list(taken)] = np.inf
+        k = int(np.argmin(d)) if len(d) else -1
+        if k >= 0 and d[k] <= match_radius_m:
+            records[k] = replace(rec, id=records[k].id)
+            taken.add(k)
+            updated += 1
+        else:
+            records.append(replace(rec, id=next_id))
+            next_id += 1
+            appended += 1
+    header = dict(old.header, objects=len(records))
+    out = to_bytes(header, {}, records)
+    from_bytes(out, str(to)).with_codec(codec, str(to))  # what is written reads back whole
+    write_bytes_atomic(to, out, overwrite=True, inputs=[Path(map_dir)])
+    return AppendSummary(str(to), len(records), appended, updated, len(records) - appended - updated, len(out),
+                         round(byte_stats(from_bytes(out).with_codec(codec)).payload_bytes, 3))
 
 
 @dataclass
