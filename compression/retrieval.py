@@ -6,13 +6,16 @@ import numpy as np
 
 
 def retrieval_metrics(query: np.ndarray, query_gt: np.ndarray, mapm: np.ndarray, map_gt: np.ndarray,
-                      k: int = 5) -> dict[str, float]:
+                      k: int = 5) -> dict:
     """query (K, M), mapm (N, M) unit match vectors; *_gt ground-truth ids (-1: no ground-truth object: a false
-    detection, a spurious map object) -> recall@1, recall@k, mAP@k. Queries whose object is not in the map are
-    skipped, false detections among them (a false detection matched to a spurious map object is no hit)."""
+    detection, a spurious map object) -> recall@1, recall@k, mAP@k, and `hits` (K,): 1 / 0 per query at rank 1,
+    NaN where skipped. Queries whose object is not in the map are skipped, false detections among them (a false
+    detection matched to a spurious map object is no hit)."""
     keep = np.isin(query_gt, map_gt) & (np.asarray(query_gt) >= 0)
+    hits = np.full(len(query_gt), np.nan)
     if not keep.any() or len(mapm) == 0:
-        return {"recall_at_1": float("nan"), f"recall_at_{k}": float("nan"), f"map_at_{k}": float("nan"), "queries": 0}
+        return {"recall_at_1": float("nan"), f"recall_at_{k}": float("nan"), f"map_at_{k}": float("nan"), "queries": 0,
+                "hits": hits}
     q, qg = query[keep], query_gt[keep]
     sim = q @ mapm.T  # (K, N)
     order = np.argsort(-sim, axis=1, kind="stable")[:, :k]
@@ -20,8 +23,9 @@ def retrieval_metrics(query: np.ndarray, query_gt: np.ndarray, mapm: np.ndarray,
     n_rel = np.minimum((map_gt[None, :] == qg[:, None]).sum(1), k)
     prec = np.cumsum(rel, 1) / np.arange(1, rel.shape[1] + 1)
     ap = (prec * rel).sum(1) / np.maximum(n_rel, 1)
+    hits[keep] = rel[:, 0]
     return {"recall_at_1": float(rel[:, 0].mean()), f"recall_at_{k}": float(rel.any(1).mean()),
-            f"map_at_{k}": float(ap.mean()), "queries": int(keep.sum())}
+            f"map_at_{k}": float(ap.mean()), "queries": int(keep.sum()), "hits": hits}
 
 
 def similarity_replication(features: np.ndarray, match: np.ndarray) -> float:

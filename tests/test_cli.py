@@ -71,6 +71,15 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
         assert float(agg[("tracking", control, "-")]["bytes_per_object"]) == 0.0
         assert agg[("tracking", control, "-")]["recall_at_1"] == "nan"
     assert float(agg[("tracking", "full", "512")]["success_rate"]) > 0.5  # tracking from the true start holds on
+    # paired comparisons: every method row against both controls and the full map, per mode and metric
+    pairs = {(p["mode"], p["a"], p["b"], p["metric"]) for p in s["paired"]}
+    for mode in ("tracking", "global"):
+        for b in ("odometry-only", "geometry-only", "full"):
+            assert (mode, "pca-image@4", b, "ape_rmse_m") in pairs
+        assert (mode, "pca-image@4", "full", "recall_at_1") in pairs
+    p = next(p for p in s["paired"] if p["b"] == "full" and p["metric"] == "recall_at_1")
+    assert p["ci95_low"] <= p["delta"] <= p["ci95_high"] and p["n"] > 10 and p["ci_over"] == "units"
+    assert (rep / "paired.csv").is_file() and "Paired comparisons" in (rep / "results.md").read_text()
 
 
 def test_compress_full_with_the_default_dims(tmp_path, capsys, small_replica):

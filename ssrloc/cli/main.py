@@ -235,7 +235,8 @@ def _eval_json(s) -> dict:
             best[key] = {"best_ape_m": r["ape_rmse_m"], "at_dims": r["dims"], "recall_at_1": r["recall_at_1"],
                          "success_rate": r["success_rate"]}
     return {"report_dir": s.report_dir, "seconds": s.seconds, "cells": s.cells, "caption_decodes": s.caption_decodes,
-            "methods": best, "frontier": s.frontier, "rrd": s.rrd}
+            "caption_encodes": s.caption_encodes, "methods": best, "frontier": s.frontier, "rrd": s.rrd,
+            "paired": [p.to_json() for p in s.paired]}
 
 
 def cmd_eval(args):

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import sys
+
+from ssrloc.core.io import strict_json
 
 
 class Bars:
@@ -38,26 +39,13 @@ class Bars:
         self.bars.clear()
 
 
-def strict(value):
-    """A JSON-able copy with every non-finite number (NaN, ±inf) as null: strict parsers refuse bare NaN."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): strict(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict(v) for v in value]
-    if hasattr(value, "item") and callable(value.item) and getattr(value, "ndim", None) == 0:  # numpy scalars
-        return strict(value.item())
-    return value
-
-
 def emit(as_json: bool, summary, lines: list[str]) -> None:
     for line in lines:
         print(line)
     if as_json:
         if dataclasses.is_dataclass(summary):
             summary = dataclasses.asdict(summary)
-        print(json.dumps(strict(summary), default=str, allow_nan=False))
+        print(json.dumps(strict_json(summary), default=str, allow_nan=False))
 
 
 def fmt_bytes(n: float) -> str:

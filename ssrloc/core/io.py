@@ -10,6 +10,7 @@ swept the next time the same output is written.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import shutil
 import tempfile
@@ -137,3 +138,16 @@ def write_bytes_atomic(path: Path, data: bytes, *, what: str = "out", overwrite:
     with atomic_output(path, what=what, overwrite=overwrite, inputs=inputs) as tmp:
         tmp.write_bytes(data)
     return Path(path)
+
+
+def strict_json(value):
+    """A JSON-able copy with every non-finite number (NaN, ±inf) as null: strict parsers refuse bare NaN."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if hasattr(value, "item") and callable(value.item) and getattr(value, "ndim", None) == 0:  # numpy scalars
+        return strict_json(value.item())
+    return value

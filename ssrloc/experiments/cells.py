@@ -34,6 +34,7 @@ class MapEntry:
     map_at_k: float = float("nan")
     similarity_corr: float = float("nan")
     observe: bool = True
+    query_hits: np.ndarray | None = None  # (Q,) rank-1 hit per query detection (NaN: skipped), for paired R@1
 
 
 @dataclass

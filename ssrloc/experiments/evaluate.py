@@ -15,7 +15,7 @@ import csv
 import json
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,7 @@ import numpy as np
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, METHODS, REFERENCE, SharedCodec, SSRConfig, from_bytes, get_method, is_reference,
                                 load_text_embedder, read_codec, retrieval_metrics, similarity_replication)
 from ssrloc.core.errors import UsageError
-from ssrloc.core.io import atomic_output, check_output
+from ssrloc.core.io import atomic_output, check_output, strict_json
 from ssrloc.core.types import Progress, SceneKind, Sequence
 from ssrloc.mapping.features import check_device, torch_device
 from ssrloc.mcl import MCLConfig
@@ -35,6 +35,7 @@ from .controls import CONTROLS, control_map
 from .localize import (CaptionCache, check_particles, decode_map, filter_map, open_query, parse_mode, perceive_query,
                        query_frames, run_localization)
 from .make_map import MapSummary, map_dataset
+from .paired import METRICS, Paired, compare
 from .report import write_report
 from .settings import DEFAULTS
 from .sweep import SerialRunner
@@ -80,7 +81,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
             dims="-" if m.image else decoded.dims, quality=c if m.image else "-", bits="-" if m.image else decoded.codec.bits,
             codec=codec, bytes_per_object=round(b.payload_bytes, 3), file_bytes_per_object=round(b.file_bytes_per_object, 3),
             vector_bytes=round(b.vector_bytes, 3), caption_bytes=round(b.caption_bytes, 3),
-            recall_at_1=round(ret["recall_at_1"], 4), map_at_k=round(ret["map_at_5"], 4),
+            recall_at_1=round(ret["recall_at_1"], 4), map_at_k=round(ret["map_at_5"], 4), query_hits=ret["hits"],
             similarity_corr=round(similarity_replication(omap.features, decoded.match), 4)))
         return decoded
 
@@ -154,6 +155,54 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
     return rows
 
 
+def row_name(method: str, dims, quality) -> str:
+    """How a row is named in the paired table: method@dims, method@qQUALITY, or the method (controls, full)."""
+    if dims not in ("-", None) and not (METHODS.get(method) and METHODS[method].reference):
+        return f"{method}@{dims}"
+    if quality not in ("-", None):
+        return f"{method}@q{quality}"
+    return method
+
+
+def collect_units(bundle: SceneBundle, results: dict, modes: list[str], seeds: int, units: dict) -> None:
+    """Per (mode, row name, metric): scene -> the row's per-unit values (per filter seed; per query for R@1)."""
+    for mode in modes:
+        for k, e in enumerate(bundle.entries):
+            name = row_name(e.method, e.dims, e.quality)
+            cells = [results[(k, mode, s)] for s in range(seeds)]
+            units.setdefault((mode, name, "ape_rmse_m"), {})[bundle.scene_seed] = [c["ape"] for c in cells]
+            units.setdefault((mode, name, "success_rate"), {})[bundle.scene_seed] = [c["success"] for c in cells]
+            if e.query_hits is not None:
+                units.setdefault((mode, name, "recall_at_1"), {})[bundle.scene_seed] = e.query_hits
+
+
+def paired_table(agg: list[dict], units: dict, modes: list[str]) -> list[Paired]:
+    """For every method row: paired against the controls, the full map and the best other method at equal payload
+    (another method's row whose payload is within 15 % of this one's; the best APE among them)."""
+    out = []
+    for mode in modes:
+        rows = [r for r in agg if r["mode"] == mode]
+        named = {row_name(r["method"], r["dims"], r["quality"]): r for r in rows}
+        ref = next((n for n, r in named.items() if is_reference(r["method"])), None)
+        for name, r in named.items():
+            if r["method"] in CONTROLS or is_reference(r["method"]):
+                continue
+            against = [c for c in CONTROLS if c in named] + ([ref] if ref else [])
+            peers = [(n, x) for n, x in named.items() if x["method"] not in CONTROLS and not is_reference(x["method"])
+                     and x["method"] != r["method"] and r["bytes_per_object"] > 0
+                     and abs(x["bytes_per_object"] - r["bytes_per_object"]) <= 0.15 * r["bytes_per_object"]]
+            if peers:
+                against.append(min(peers, key=lambda p: (p[1]["ape_rmse_m"], p[0]))[0])
+            for b in against:
+                for metric in METRICS:
+                    if (mode, name, metric) in units and (mode, b, metric) in units:
+                        p = compare(units[(mode, name, metric)], units[(mode, b, metric)], a_name=name, b_name=b,
+                                    mode=mode, metric=metric)
+                        if p is not None:
+                            out.append(p)
+    return out
+
+
 def aggregate(rows: list[dict]) -> list[dict]:
     """One row per (mode, method, dims, quality) over scenes: means, std and 95 % CI across scenes (across
     filter seeds when there is one scene), and `discriminated` against geometry-only."""
@@ -175,14 +224,19 @@ def aggregate(rows: list[dict]) -> list[dict]:
             fc = [r["frames_to_converge"] for r in rs if r["frames_to_converge"] >= 0]
             a["frames_to_converge"] = _r(np.mean(fc), 1) if fc else -1
         out.append(a)
-    for a in out:
+    return out
+
+
+def mark_discriminated(agg: list[dict], paired: list[Paired]) -> None:
+    """`discriminated`: the row's APE is separated from geometry-only's (association by position alone) by the
+    paired CI (yes), or not (no)."""
+    by = {(p.mode, p.a, p.b): p for p in paired if p.metric == "ape_rmse_m"}
+    for a in agg:
         if a["method"] in CONTROLS:
             continue
-        geo = next((g for g in out if g["mode"] == a["mode"] and g["method"] == "geometry-only"), None)
-        if geo is not None:
-            ci = geo["ape_ci95_m"] if np.isfinite(geo["ape_ci95_m"]) else 0.0
-            a["discriminated"] = "no" if abs(a["ape_rmse_m"] - geo["ape_rmse_m"]) <= ci else "yes"
-    return out
+        p = by.get((a["mode"], row_name(a["method"], a["dims"], a["quality"]), CONTROLS[1]))
+        if p is not None:
+            a["discriminated"] = "yes" if p.separated else "no"
 
 
 def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]:
@@ -220,6 +274,7 @@ class EvalSummary:
     cells: int
     rrd: str | None = None
     caption_encodes: int = 0
+    paired: list = field(default_factory=list)  # Paired comparisons (paired.py)
 
 
 def _scene_seed(root: Path) -> int | str:
@@ -278,7 +333,7 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
     check_output(out, what="out", overwrite=overwrite, inputs=[dataset] if dataset else [])
     t0 = time.perf_counter()
     cache = CaptionCache()
-    rows, maps, rrd_path, n_cells = [], [], None, 0
+    rows, maps, rrd_path, n_cells, units = [], [], None, 0, {}
     runner = runner or SerialRunner()
     with atomic_output(out, what="out", overwrite=overwrite, inputs=[dataset] if dataset else [], folder=True) as tmp, \
             tempfile.TemporaryDirectory(prefix="ssrloc-scenes-") as scene_dir:
@@ -304,11 +359,15 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
                                  (lambda a, b, si=si: progress(f"localize scene {si + 1}/{len(targets)}", a, b)) if progress else None)
             n_cells += len(cells)
             rows += scene_rows(bundle, results, modes, seeds)
+            collect_units(bundle, results, modes, seeds, units)
             if rrd_for is not None and si == 0 and decoded_by_key is not None:
                 rrd_path = f"{rrd_for[0]}-{rrd_for[1]}-{rrd_for[2]}.rrd"
                 run_localization(perceived, decoded_by_key, particles=particles, seed=0, mode=rrd_for[2],
                                  rrd=str(tmp / rrd_path))
-        rows += aggregate(rows)
+        agg = aggregate(rows)
+        paired = paired_table(agg, units, modes)
+        mark_discriminated(agg, paired)
+        rows += agg
         front = [f for mode in modes for f in frontier(rows, mode)]
         with open(tmp / "results.csv", "w", newline="") as f:
             w = csv.DictWriter(f, CSV_COLUMNS)
@@ -319,8 +378,13 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
                 w = csv.DictWriter(f, list(front[0]))
                 w.writeheader()
                 w.writerows(front)
-        write_report(tmp, rows, front, maps, modes)
-        (tmp / "summary.json").write_text(json.dumps({"frontier": front, "maps": [m.__dict__ for m in maps]},
+        with open(tmp / "paired.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, list(Paired.__dataclass_fields__) + ["verdict"])
+            w.writeheader()
+            w.writerows(p.to_json() for p in paired)
+        write_report(tmp, rows, front, maps, modes, paired)
+        (tmp / "summary.json").write_text(json.dumps(strict_json({"frontier": front, "maps": [m.__dict__ for m in maps],
+                                                             "paired": [p.to_json() for p in paired]}),
                                                      indent=1, default=str) + "\n")
     return EvalSummary(str(out), rows, front, maps, round(time.perf_counter() - t0, 2), cache.decodes, n_cells,
-                       None if rrd_path is None else str(out / rrd_path), cache.encodes)
+                       None if rrd_path is None else str(out / rrd_path), cache.encodes, paired)

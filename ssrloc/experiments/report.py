@@ -160,10 +160,23 @@ def _plot_frontier(front: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes: list[str]) -> list[Path]:
+def paired_markdown(paired) -> str:
+    """The paired comparisons as a table: A − B with its 95 % CI, and whether the CI separates them."""
+    if not paired:
+        return ""
+    lines = ["## Paired comparisons (A − B over the same scenes, filter seeds and queries; 95 % CI by bootstrap "
+             "over scenes, over units for one scene)", "",
+             "| mode | A | B | metric | A − B | 95 % CI | n | verdict |", "|---|---|---|---|---:|---|---:|---|"]
+    for p in paired:
+        lines.append(f"| {p.mode} | {p.a} | {p.b} | {p.metric} | {p.delta:+.4f} | [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}] "
+                     f"| {p.n} | {p.verdict} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes: list[str], paired=()) -> list[Path]:
     """results.md and the figures, into `folder`. Returns the figure paths (PNG)."""
     folder = Path(folder)
-    (folder / "results.md").write_text(results_markdown(rows, front, maps, modes))
+    (folder / "results.md").write_text(results_markdown(rows, front, maps, modes) + "\n" + paired_markdown(paired))
     figs = []
     for mode in modes:
         p = folder / f"ape_vs_bytes_{mode}.png"
