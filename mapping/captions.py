@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ssrloc.core.errors import BackendError, UsageError
-from ssrloc.core.truth import SceneTruth
+from ssrloc.core.truth import CAPTION_DETAILS, SceneTruth
 from ssrloc.core.types import Frame
 from ssrloc.core.vocabulary import COLOURS, CONFUSABLE
 
@@ -79,6 +79,11 @@ class SimCaptioner:
         self.cfg = cfg
         self._objs = {o.id: o for o in truth.objects}
         self._place = truth.place
+        if truth.caption_detail not in CAPTION_DETAILS:
+            raise UsageError(f"detail {truth.caption_detail!r} is not one of {', '.join(CAPTION_DETAILS)}",
+                             param="caption_detail")
+        self.detail = truth.caption_detail
+        self._neighbour = _nearest_neighbours(truth.objects) if self.detail == "relations" else {}
         self._colours = sorted(COLOURS)
         self._classes = sorted({o.cls for o in truth.objects}) or ["object"]
 
@@ -110,6 +115,14 @@ class SimCaptioner:
         tmpl = SECOND_LINES[int(rng.integers(len(SECOND_LINES)))]
         second = tmpl.format(where=WHERE[int(rng.integers(len(WHERE)))], place=self._place, noun=noun.split()[-1],
                              state=STATE[int(rng.integers(len(STATE)))])
+        # the detail level changes what is said, never the draws (the same views give aligned captions)
+        if self.detail == "class":
+            first = f"A {noun}."
+        elif self.detail == "colour":
+            first = f"A {colour} {noun}."
+        elif self.detail == "relations" and view.gt_id in self._neighbour:
+            nb = self._neighbour[view.gt_id]
+            second = f"It stands next to a {nb.colour} {MATERIAL_ADJ[nb.material]} {nb.cls}."
         return f"{first}\n{second}"
 
     def caption_views(self, views: list[View], rng: np.random.Generator) -> list[str]:
@@ -208,6 +221,16 @@ def make_caption_backend(name: str, truth: SceneTruth | None = None, prompt: str
     if name.startswith("hf:") and len(name) > 3:
         return HFCaptioner(name[3:], prompt, device=device)
     raise BackendError(f"unknown caption backend {name!r}; choose one of {', '.join(CAPTION_BACKENDS)}", param="captions")
+
+
+def _nearest_neighbours(objects) -> dict:
+    """Each ground-truth object's nearest other object (by centroid, on the floor plane)."""
+    if len(objects) < 2:
+        return {}
+    c = np.array([o.centroid[:2] for o in objects])
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    return {o.id: objects[int(np.argmin(d[i]))] for i, o in enumerate(objects)}
 
 
 def unify_captions(captions: list[str]) -> str:

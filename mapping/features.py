@@ -39,7 +39,8 @@ def crop(rgb: np.ndarray, bbox: tuple[int, int, int, int], pad: float = 0.1) -> 
 @dataclass(frozen=True)
 class SimFeatureConfig:
     """Weights of the sim sensor's parts (norms of each term before normalisation). Calibrated against
-    efficientnet-lite0 on rendered scenes (benchmarks/calibrate_sensor.py, docs/sensor_calibration.md)."""
+    efficientnet-lite0 on rendered scenes (benchmarks/calibrate_sensor.py, docs/sensor_calibration.md). A scene's
+    `sensor_strength` scales the instance part: 1 is efficientnet-lite0, larger a more discriminative backbone."""
 
     dim: int = SIM_DIM
     w_common: float = 2.0  # what every object crop shares (CNN features are far from orthogonal)
@@ -99,7 +100,8 @@ class SimFeatures:
             inst = tab["instance"] @ _latent(o.latent, tab["instance"].shape[1]) + 0.5 * tab["pattern"][o.pattern] \
                 + tab["size"] @ size
             f = (cfg.w_common * tab["common"] + cfg.w_class * tab["class"][o.cls] + cfg.w_colour * tab["colour"][o.colour]
-                 + cfg.w_material * tab["material"][o.material] + cfg.w_instance * unit_rows(inst).astype(np.float64))
+                 + cfg.w_material * tab["material"][o.material]
+                 + cfg.w_instance * truth.sensor_strength * unit_rows(inst).astype(np.float64))
             self._clean[o.id] = f.astype(np.float64)
             self._obj[o.id] = (o.centroid, o.yaw, o.cls)
 

@@ -17,6 +17,7 @@ from ssrloc.core.errors import UsageError
 from ssrloc.core.formats import read_kitti_poses, read_trajectory_any
 from ssrloc.core.geometry import compose_yaw_tilt, make_pose, split_yaw_tilt
 from ssrloc.core.sensing import Sensing, default_sensing
+from ssrloc.core.truth import CAPTION_DETAILS, MOTIONS
 from ssrloc.core.types import SceneKind
 
 from . import indoor, street
@@ -83,9 +84,10 @@ class SceneConfig:
     frame_spacing_m: float = indoor.FRAME_SPACING_M
     ideal: tuple[str, ...] = ()  # sensor parts switched off: odometry, gravity, depth, detector, all
     motion: str = "walk"  # indoor camera motion: walk (10 Hz, 1 m/s) | handheld (indoor.HandheldMotion, 30 Hz)
+    sensor_strength: float = 1.0  # the sim feature sensor's instance-signal strength (1: efficientnet-lite0)
+    caption_detail: str = "attributes"  # what the sim captioner says: class | colour | attributes | relations
 
 
-MOTIONS = ("walk", "handheld")
 HANDHELD_SALT = 104_729  # the handheld paths draw from their own stream: the same seed furnishes the same room
 
 
@@ -258,9 +260,14 @@ def make_kitti(seed: int, cfg: SceneConfig, path_world_from_cam: np.ndarray | No
 def make_scene(kind: SceneKind | str, seed: int, cfg: SceneConfig = SceneConfig(), path: Path | None = None) -> Scene:
     """Build a scene of `kind`; `path` (KITTI poses, Replica traj.txt or TUM file) replaces the camera path."""
     kind = SceneKind.parse(kind)
+    if not (isinstance(cfg.sensor_strength, (int, float)) and 0 <= cfg.sensor_strength <= 100):
+        raise UsageError(f"must be a number in [0, 100], got {cfg.sensor_strength!r}", param="sensor_strength")
+    if cfg.caption_detail not in CAPTION_DETAILS:
+        raise UsageError(f"choose one of {', '.join(CAPTION_DETAILS)}, got {cfg.caption_detail!r}", param="caption_detail")
     world_from_cam = times = None
     if path is not None:
         world_from_cam, times = read_trajectory_any(Path(path))
-    if kind is SceneKind.KITTI:
-        return make_kitti(seed, cfg, world_from_cam, times)
-    return make_indoor(kind, seed, cfg, world_from_cam, times)
+    scene = make_kitti(seed, cfg, world_from_cam, times) if kind is SceneKind.KITTI else \
+        make_indoor(kind, seed, cfg, world_from_cam, times)
+    scene.extra.update(sensor_strength=float(cfg.sensor_strength), caption_detail=cfg.caption_detail)
+    return scene

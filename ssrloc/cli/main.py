@@ -23,7 +23,7 @@ from ssrloc.core.io import atomic_output
 from ssrloc.core.types import LocalizationMode, SceneKind
 from ssrloc.mapping.segment import SEGMENTERS
 from ssrloc.mcl import MCLConfig
-from ssrloc.scenes.generate import MOTIONS
+from ssrloc.core.truth import CAPTION_DETAILS, MOTIONS
 from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.experiments.codecs import check_validation, make_corpus, train_codec, training_seeds, validate_codec
 from ssrloc.experiments.federated import train_codec_federated
@@ -128,7 +128,7 @@ def cmd_scene(args) -> tuple[object, list[str]]:
     s = make_dataset(kind=args.kind, seed=args.seed, out=Path(args.out), path=Path(args.path) if args.path else None,
                      full_resolution=args.full_resolution, objects=args.objects, frames=args.frames,
                      length_m=args.length_m, start=args.start, rooms=args.rooms, ideal=tuple(args.ideal or ()),
-                     motion=args.motion,
+                     motion=args.motion, sensor_strength=args.sensor_strength, caption_detail=args.caption_detail,
                      overwrite=args.overwrite, progress=args.bars)
     return s, [f"wrote {s.kind} scene (seed {s.seed}, {s.motion}, {s.objects} objects, {s.width}x{s.height}) to {s.out}",
                "  traversals: " + ", ".join(f"{k} ({v} frames, {s.length_m[k]:.0f} m)" for k, v in s.frames.items()),
@@ -441,6 +441,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--start", type=_int_in(0, 4500), default=0, help="kitti: first KITTI 00 pose of the window")
     s.add_argument("--ideal", type=_name_list, default=None,
                    help="sensor parts to make ideal (ablation): odometry,gravity,depth,detector or all")
+    s.add_argument("--sensor-strength", type=float, default=1.0,
+                   help="sim features: instance-signal strength (1: calibrated to efficientnet-lite0; larger: a more "
+                        "discriminative backbone)")
+    s.add_argument("--caption-detail", default="attributes", choices=list(CAPTION_DETAILS),
+                   help="sim captions: what they say (class only ... spatial relations to the nearest neighbour)")
     s.add_argument("--motion", default="walk", choices=list(MOTIONS),
                    help="indoor camera motion: walk (10 Hz, ~1 m/s) or handheld (30 Hz, slow, pausing, turning in place)")
     s.add_argument("--full-resolution", action="store_true", help="render at the real cameras' resolution")

@@ -17,6 +17,8 @@ from .sensing import Sensing
 from .types import SceneKind
 
 FORMAT = "ssrloc-scene/1"
+MOTIONS = ("walk", "handheld")  # generated indoor camera motions (a path file is "path", a street "drive")
+CAPTION_DETAILS = ("class", "colour", "attributes", "relations")  # what the sim captioner says, least to most
 
 
 @dataclass(frozen=True)
@@ -103,10 +105,10 @@ class SceneTruth:
                                                                                         and 0 <= strength <= 100):
             bad(f"sensor_strength {strength!r} is not a number in [0, 100]")
         detail = meta.get("caption_detail", "attributes")
-        if not isinstance(detail, str):
-            bad(f"caption_detail {detail!r} is not a string")
+        if detail not in CAPTION_DETAILS:
+            bad(f"caption_detail {str(detail)[:40]!r} is not one of {', '.join(CAPTION_DETAILS)}")
         motion = meta.get("motion", "walk")
-        if motion not in ("walk", "handheld", "path", "drive"):
+        if motion not in (*MOTIONS, "path", "drive"):
             bad(f"motion {str(motion)[:40]!r} is not walk, handheld, path or drive")
         return SceneTruth(kind, int(seed), tuple(trav), tuple(objects), sensing, float(strength), detail, motion)
 

@@ -57,7 +57,9 @@ def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.fea
                      progress_for(progress, "map"))
     dt = time.perf_counter() - t0
     if ds.truth is not None:
-        omap.scene = {"kind": ds.truth.kind.value, "seed": ds.truth.seed}
+        t = ds.truth
+        omap.scene = {"kind": t.kind.value, "seed": t.seed, "motion": t.motion, "sensor_strength": t.sensor_strength,
+                      "caption_detail": t.caption_detail}
     if len(omap) == 0:
         raise ResultError(f"{dataset}: mapping '{seq.name}' found no objects (no detections survived: check depth, "
                           "intrinsics and the segmenter)")
