@@ -145,7 +145,7 @@ def test_every_option_of_every_command_has_help_and_one_default():
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     assert set(sub.choices) == {"scene", "map", "compress", "inspect", "localize", "eval", "demo", "corpus", "train-codec",
-                                "vpr"}
+                                "vpr", "regime"}
     for name, sp in sub.choices.items():
         fmt = sp.formatter_class(prog=name)
         for a in sp._actions:
@@ -186,3 +186,20 @@ def test_eval_workers_and_ray_give_the_serial_results_cell_by_cell(tmp_path, cap
             ray.shutdown()
     capsys.readouterr()
     assert all(v == csvs["serial"] for v in csvs.values()), [k for k, v in csvs.items() if v != csvs["serial"]]
+
+
+def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):
+    """`ssrloc regime` on one small room: a stronger sim sensor gives the full feature a higher R@1, a more
+    detailed caption gives the caption a higher R@1, and every cell names a winner and SSR's bytes ratio."""
+    import csv
+
+    out = tmp_path / "regime"
+    assert main(["regime", "--kind", "replica", "--strength", "0.5,4", "--detail", "class,relations", "--bits", "8",
+                 "--scenes", "1", "--scene-seed", "5", "--objects", "30", "--frames", "40", "--methods",
+                 "ssr,pca-image,pca-image+llmzip", "--dims", "4,16", "--out", str(out), "--quiet", "--json"]) == 0
+    rows = list(csv.DictReader(open(out / "regime.csv")))
+    assert len(rows) == 2 * 2 * 3 and (out / "regime.png").stat().st_size > 10_000
+    cell = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["method"] == "ssr"}
+    assert float(cell[("4.0", "class")]["teacher_r1"]) > float(cell[("0.5", "class")]["teacher_r1"])
+    assert float(cell[("0.5", "relations")]["caption_r1"]) > float(cell[("0.5", "class")]["caption_r1"])
+    assert {r["winner"] for r in rows} <= {"ssr", "pca-image", "pca-image+llmzip", "none"}

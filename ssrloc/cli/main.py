@@ -34,6 +34,7 @@ from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
 from ssrloc.experiments.settings import DEFAULTS
 from ssrloc.experiments.sweep import make_runner
+from ssrloc.experiments.regime import run_regime
 from ssrloc.experiments.vpr import run_vpr
 
 from .output import Bars, emit, fmt_bytes, results_table
@@ -85,6 +86,16 @@ def _int_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
     if not vals or min(vals) < 1 or max(vals) > 65535:
         raise argparse.ArgumentTypeError(f"expected integers in 1..65535, got {text!r}")
+    return vals
+
+
+def _float_list(text: str) -> list[float]:
+    try:
+        vals = [float(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise argparse.ArgumentTypeError("expected at least one number")
     return vals
 
 
@@ -337,6 +348,21 @@ def cmd_vpr(args):
     return s, lines
 
 
+def cmd_regime(args):
+    s = run_regime(kind=args.kind, out=Path(args.out), strengths=args.strength, details=args.detail, bits_list=args.bits,
+                   scenes=args.scenes, scene_seed=args.scene_seed, methods=args.methods, dims=args.dims,
+                   backbones=args.backbones or [], objects=args.objects, frames=args.frames, lm=args.lm,
+                   text_model=args.text_model, overwrite=args.overwrite, progress=args.bars)
+    lines = [f"regime: {len(s.rows) // max(1, len(args.methods))} cells x {len(args.methods)} methods in {s.seconds:.0f} s "
+             f"-> {s.out}/regime.csv, regime.png"]
+    for r in s.rows:
+        if r["method"] == "ssr":
+            lines.append(f"  strength {r['sensor_strength']:g} {r['caption_detail']:10s} {r['bits']:2d} bit: teacher R@1 "
+                         f"{r['teacher_r1']:.3f}, caption R@1 {r['caption_r1']:.3f}; fewest bytes to 90 %: "
+                         f"{r['winner']} (SSR / best other {r['ssr_bytes_ratio']})")
+    return s, lines
+
+
 def cmd_demo(args):
     t0 = time.perf_counter()
     out = Path(args.out)
@@ -579,6 +605,25 @@ def build_parser() -> argparse.ArgumentParser:
     _models(s)
     _ssr_args(s)
     s.set_defaults(func=cmd_vpr)
+
+    s = _common(sub.add_parser("regime", help="when does text-aided compression pay: strength x detail x bits",
+                               formatter_class=fmt))
+    s.add_argument("--kind", required=True, choices=KINDS, help="scene kind")
+    s.add_argument("--strength", type=_float_list, default=[0.5, 1.0, 2.0, 4.0],
+                   help="sim sensor instance-signal strengths (1: efficientnet-lite0)")
+    s.add_argument("--detail", type=_name_list, default=["class", "attributes", "relations"],
+                   help="sim caption detail levels: " + _csv(CAPTION_DETAILS))
+    s.add_argument("--bits", type=_int_list, default=[32, 8], help="bits per vector dimension, comma-separated")
+    s.add_argument("--scenes", type=_int_in(1, 100), default=2, help="scene seeds")
+    s.add_argument("--scene-seed", type=_int_in(0, 2**31), default=0, help="first scene seed")
+    s.add_argument("--methods", type=_name_list, default=["ssr", "pca-image", "pca-image+llmzip"], help="vector methods")
+    s.add_argument("--dims", type=_int_list, default=[2, 4, 8, 16, 32, 64, 128, 256], help="vector sizes swept")
+    s.add_argument("--backbones", type=_name_list, default=None,
+                   help="real feature backbones to place on the diagram, e.g. efficientnet-lite0,efficientnet-lite1")
+    _scene_size(s)
+    s.add_argument("--out", required=True, help="report folder to write (regime.csv, regime.png)")
+    _models(s)
+    s.set_defaults(func=cmd_regime)
 
     s = _common(sub.add_parser("demo", help="scene -> map -> compress -> localize -> report, offline defaults",
                                formatter_class=fmt), "scene seed")

@@ -1,0 +1,207 @@
+"""`ssrloc regime`: when does text-aided compression pay? A sweep of the image feature's strength (the sim sensor's
+instance signal), the caption's detail and the bit depth over generated scenes, with, for each cell, how many
+payload bytes each method needs to reach 90 % of the full feature's recall@1 and which method needs the fewest.
+
+Per scene seed the scene is rendered once; each (strength, detail) maps it again with that sensor and captioner
+(the frames are the same, the features and captions differ) and perceives its query traversal. Per cell:
+
+    teacher_r1     R@1 of the full features (what SSR replicates)
+    caption_r1     R@1 of the caption embeddings alone (what the caption knows)
+    bytes_to_90pct the fewest payload bytes per object (vector + LLMZip caption) at which a method's R@1, averaged
+                   over the scenes, reaches 0.9 × teacher_r1 (nan: never, up to the largest size swept)
+    winner         the method with the fewest bytes_to_90pct
+    ssr_bytes_ratio  SSR's bytes_to_90pct over the best other method's (< 1: SSR pays)
+
+Real backbones (`backbones`) are placed on the same axes: the scene mapped with the CNN's features and the sim
+captions of the default detail gives their (teacher R@1, caption R@1).
+"""
+
+from __future__ import annotations
+
+import csv
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ssrloc.compression import METHODS, fit, load_text_codec, load_text_embedder, retrieval_metrics
+from ssrloc.core.errors import UsageError
+from ssrloc.core.io import atomic_output, check_output
+from ssrloc.core.truth import CAPTION_DETAILS
+from ssrloc.core.types import Progress, SceneKind, progress_for
+from ssrloc.mapping import build_map, make_caption_backend, make_feature_backend, make_segmenter, perceive_sequence
+from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
+
+from .codecs import RetrievalSet, codec_retrieval
+from .localize import CaptionCache
+from .profile import load_profile
+from .settings import DEFAULTS
+
+REGIME_COLUMNS = ["sensor_strength", "caption_detail", "bits", "method", "teacher_r1", "caption_r1", "bytes_to_90pct",
+                  "winner", "ssr_bytes_ratio"]
+DEFAULT_METHODS = ("ssr", "pca-image", "pca-image+llmzip")
+DEFAULT_DIMS = (2, 4, 8, 16, 32, 64, 128, 256)
+
+
+@dataclass
+class RegimeSummary:
+    out: str
+    rows: list[dict]
+    backbones: list[dict]
+    seconds: float
+
+
+def _retrieval_set(ds, truth, features: str, embedder, seed: int) -> RetrievalSet:
+    """Map the scene's map traversal and perceive its query traversal with `truth`'s sensor and captioner."""
+    prof = load_profile(ds.kind)
+    m_seq, q_seq = ds.traversal(None, "map"), ds.traversal(None, "query")
+    fb = make_feature_backend(features, truth)
+    cb = make_caption_backend("sim", truth)
+    omap = build_map(m_seq, make_segmenter("auto", truth, m_seq.name), fb, cb, np.random.default_rng(seed),
+                     prof.mapper, prof.perception)
+    obs = perceive_sequence(q_seq, make_segmenter("auto", truth, q_seq.name), fb, cb, prof.perception,
+                            np.random.default_rng(seed + 1000), embedder=embedder)
+    seen = [o for o in obs if len(o)]
+    return RetrievalSet(f"{ds.kind.value}-{truth.seed}", omap.features, embedder.embed(omap.captions),
+                        np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects]), list(omap.captions),
+                        np.concatenate([o.features for o in seen]), np.concatenate([o.caption_emb for o in seen]),
+                        np.concatenate([o.gt_ids for o in seen]))
+
+
+def _r1_full(rs: RetrievalSet) -> float:
+    return retrieval_metrics(rs.query_features, rs.query_gt, rs.map_features, rs.map_gt)["recall_at_1"]
+
+
+def _r1_caption(rs: RetrievalSet) -> float:
+    return retrieval_metrics(rs.query_text, rs.query_gt, rs.map_text, rs.map_gt)["recall_at_1"]
+
+
+def bytes_to_reach(points: list[tuple[float, float]], target: float) -> float:
+    """The fewest payload bytes among (bytes, R@1) points whose R@1 reaches `target` (nan: none does)."""
+    ok = [b for b, r in points if r >= target]
+    return float(min(ok)) if ok else float("nan")
+
+
+def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[str], bits_list: list[int],
+               scenes: int = 2, scene_seed: int = 0, methods: list[str] = list(DEFAULT_METHODS),
+               dims: list[int] = list(DEFAULT_DIMS), backbones: list[str] = (), objects: int | None = None,
+               frames: int | None = None, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
+               overwrite: bool = False, progress: Progress = None) -> RegimeSummary:
+    t0 = time.perf_counter()
+    k = SceneKind.parse(kind)
+    for d in details:
+        if d not in CAPTION_DETAILS:
+            raise UsageError(f"{d!r} is not one of {', '.join(CAPTION_DETAILS)}", param="detail")
+    for s in strengths:
+        if not (isinstance(s, (int, float)) and 0 <= s <= 100):
+            raise UsageError(f"{s!r} is not a strength in [0, 100]", param="strength")
+    for m in methods:
+        if METHODS.get(m) is None or METHODS[m].image or METHODS[m].reference:
+            raise UsageError(f"{m!r} is not a vector codec", param="methods")
+    if not 1 <= scenes <= 100:
+        raise UsageError(f"must be in 1..100, got {scenes}", param="scenes")
+    out = Path(out)
+    check_output(out, what="out", overwrite=overwrite)
+    embedder = load_text_embedder(text_model)
+    text_codec = load_text_codec("llmzip", lm=lm)
+    cache = CaptionCache()
+    cells = [(s, d) for s in strengths for d in details]
+    # results[(strength, detail)] -> per scene: teacher, caption R@1 and (method, bits, dims) -> (bytes, R@1)
+    results: dict[tuple, list[dict]] = {c: [] for c in cells}
+    marks: list[dict] = []
+    with tempfile.TemporaryDirectory(prefix="ssrloc-regime-") as tmp:
+        for i in range(scenes):
+            seed = scene_seed + i
+            root = Path(tmp) / f"{k.value}-{seed}"
+            write_scene(make_scene(k, seed, SceneConfig(objects=objects, frames=frames)), root,
+                        progress=progress_for(progress, f"render scene {i + 1}/{scenes}"))
+            ds = load_dataset(root)
+            for j, (s, d) in enumerate(cells):
+                rs = _retrieval_set(ds, replace(ds.truth, sensor_strength=float(s), caption_detail=d), "sim", embedder,
+                                    seed)
+                cap_b = float(np.mean([len(x) for x in cache.encode(text_codec, rs.captions)]))
+                cell = {"teacher": _r1_full(rs), "caption": _r1_caption(rs), "points": {}}
+                for bits in bits_list:
+                    for m in methods:
+                        for group in METHODS[m].sweep(dims, rs.map_features.shape[1], embedder.dim):
+                            codec = fit(m, rs.map_features, rs.map_text, group, bits, seed=seed)
+                            for c in group:
+                                blobs = codec.encode_vectors(rs.map_features, rs.map_text if METHODS[m].needs_text else None, c)
+                                payload = float(np.mean([len(b) for b in blobs])) + (cap_b if METHODS[m].uses_caption else 0)
+                                cell["points"][(m, bits, c)] = (payload, codec_retrieval(codec, rs, c)["recall_at_1"])
+                results[(s, d)].append(cell)
+                if progress:
+                    progress(f"cells of scene {i + 1}/{scenes}", j + 1, len(cells))
+            for bb in backbones:  # real backbones on the same axes (default sensor strength and caption detail)
+                rs = _retrieval_set(ds, ds.truth, bb, embedder, seed)
+                marks.append({"backbone": bb, "scene_seed": seed, "teacher_r1": _r1_full(rs), "caption_r1": _r1_caption(rs)})
+    rows = []
+    for (s, d), per_scene in results.items():
+        teacher = float(np.mean([c["teacher"] for c in per_scene]))
+        caption = float(np.mean([c["caption"] for c in per_scene]))
+        for bits in bits_list:
+            need = {}
+            for m in methods:
+                keys = sorted({key for c in per_scene for key in c["points"] if key[0] == m and key[1] == bits},
+                              key=lambda key: key[2])
+                curve = [(float(np.mean([c["points"][key][0] for c in per_scene])),
+                          float(np.mean([c["points"][key][1] for c in per_scene]))) for key in keys]
+                need[m] = bytes_to_reach(curve, 0.9 * teacher)
+            finite = {m: b for m, b in need.items() if np.isfinite(b)}
+            winner = min(finite, key=finite.get) if finite else "none"
+            others = [b for m, b in finite.items() if m != "ssr"]
+            ratio = need.get("ssr", float("nan")) / min(others) if others and "ssr" in need else float("nan")
+            for m in methods:
+                rows.append({"sensor_strength": s, "caption_detail": d, "bits": bits, "method": m,
+                             "teacher_r1": round(teacher, 4), "caption_r1": round(caption, 4),
+                             "bytes_to_90pct": round(need[m], 2) if np.isfinite(need[m]) else float("nan"),
+                             "winner": winner, "ssr_bytes_ratio": round(ratio, 3) if np.isfinite(ratio) else float("nan")})
+    with atomic_output(out, what="out", overwrite=overwrite, folder=True) as tmp_out:
+        with open(tmp_out / "regime.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, REGIME_COLUMNS)
+            w.writeheader()
+            w.writerows(rows)
+        if marks:
+            with open(tmp_out / "backbones.csv", "w", newline="") as f:
+                w = csv.DictWriter(f, list(marks[0]))
+                w.writeheader()
+                w.writerows(marks)
+        _plot(rows, marks, tmp_out / "regime.png", k.value)
+    return RegimeSummary(str(out), rows, marks, round(time.perf_counter() - t0, 1))
+
+
+def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str) -> None:
+    """The phase diagram: each cell at (teacher R@1, caption R@1), coloured by log2 of SSR's bytes over the best
+    other method's (blue: SSR pays, red: it does not), one panel per bit depth; backbones as stars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bits_list = sorted({r["bits"] for r in rows}, reverse=True)
+    fig, axes = plt.subplots(1, len(bits_list), figsize=(5.2 * len(bits_list), 4.4), squeeze=False)
+    for ax, bits in zip(axes[0], bits_list):
+        cells = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["bits"] == bits and r["method"] == "ssr"}
+        for (s, d), r in cells.items():
+            ratio = r["ssr_bytes_ratio"]
+            v = np.log2(ratio) if np.isfinite(ratio) else (3.0 if r["winner"] != "ssr" else -3.0)
+            ax.scatter(r["teacher_r1"], r["caption_r1"], c=[[v]], cmap="coolwarm", vmin=-2, vmax=2, s=120,
+                       edgecolors="k")
+            ax.annotate(f"s{s:g} {d[:4]}\n{r['winner']}", (r["teacher_r1"], r["caption_r1"]), fontsize=6,
+                        xytext=(4, 4), textcoords="offset points")
+        for m in marks:
+            ax.scatter(m["teacher_r1"], m["caption_r1"], marker="*", s=220, c="gold", edgecolors="k", zorder=3)
+            ax.annotate(m["backbone"], (m["teacher_r1"], m["caption_r1"]), fontsize=7, xytext=(4, -10),
+                        textcoords="offset points")
+        lim = [0, 1.02 * max([r["teacher_r1"] for r in rows] + [r["caption_r1"] for r in rows] + [0.1])]
+        ax.plot(lim, lim, ls=":", c="grey", lw=0.8)
+        ax.set_xlim(lim); ax.set_ylim(lim)
+        ax.set_xlabel("teacher R@1 (full image feature)")
+        ax.set_ylabel("caption R@1 (caption embedding alone)")
+        ax.set_title(f"{kind}, {bits}-bit vectors: log2 SSR bytes / best other (blue: SSR pays)", fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
