@@ -53,6 +53,7 @@ class LLMZipConfig:
     max_tokens: int = 1024  # per text; a decode that runs past it is corrupt
     tokens_per_byte: int = 16  # and at most 16 + this many tokens per payload byte (bounds corrupt decodes)
     check_every: int = 32  # after every this many tokens of a longer text, an 8-bit check of the tokens so far
+    batch_min: int = 8  # blocks of at least this many captions advance in one batch (part of the identity)
 
 
 CHECK_LEVELS = 256
@@ -126,8 +127,9 @@ _BLOCK_SIZES: contextvars.ContextVar[tuple[int, ...] | None] = contextvars.Conte
 
 def _blocked_sdpa(original):
     """transformers' SDPA attention, run block by block when a lockstep batch of several blocks is active: each
-    block's attention is then the very call it would be alone (SDPA's kernel splits its work by the batch, so
-    its numbers depend on it; the matrix products and element-wise ops of the rest of the model do not)."""
+    block attends only to itself. (This keeps blocks independent in meaning; it does not make a block's numbers
+    those of the block alone: the matrix products of a batch take kernels chosen by its shape, measured to differ
+    in the last bits for a 9-row block in a 41-row batch. Encoder and decoder therefore run the same batches.)"""
     def attention(module, query, key, value, attention_mask, *args, **kwargs):
         import torch
 
@@ -159,11 +161,10 @@ def _lockstep_attention():
 
 class _Batch:
     """The lockstep blocks of one coding call advanced together: one forward per step over the rows of every
-    block still running, each block computed exactly as `_LockstepLM` computes it alone (the same context pass
-    at its own batch size, reused; the same incremental calls; attention per block). Blocks of fewer than
-    `SOLO_BELOW` rows run alone: the matrix products of so few rows take another kernel."""
-
-    SOLO_BELOW = 8
+    block still running (the context pass at each block's own size, reused; attention per block). The numbers
+    of a step depend on the batch's composition, which is a function of the caption count alone (`_groups`) and
+    of when each block ends (its longest text), so the decoder, running the same batches, computes every step
+    exactly as the encoder did. Blocks of fewer than `batch_min` rows run alone (a batch of them gains little)."""
 
     def __init__(self, zipper: "LLMZip", sizes: list[int]):
         import torch
@@ -218,7 +219,7 @@ class LLMZip:
     name = "llmzip"
 
     def __init__(self, lm: CausalLM | None = None, cfg: LLMZipConfig = LLMZipConfig()):
-        if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24 or cfg.check_every < 1:
+        if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24 or cfg.check_every < 1 or cfg.batch_min < 1:
             raise UsageError(f"llmzip: impossible settings {cfg}")
         self.lm = lm or load_lm()
         self.cfg = cfg
@@ -234,7 +235,7 @@ class LLMZip:
         """Fingerprint of everything that must match between encoder and decoder."""
         c = self.cfg
         s = (f"llmzip|arith-wnc32|{self.lm.fingerprint}|{hashlib.sha256(c.context.encode()).hexdigest()}|b{c.block}"
-             f"|t{c.threads}|p{c.precision}|k{c.check_every}")
+             f"|t{c.threads}|p{c.precision}|k{c.check_every}|g{c.batch_min}")
         return hashlib.sha256(s.encode()).hexdigest()[:32]
 
     def tokens(self, text: str) -> list[int]:
@@ -277,10 +278,12 @@ class LLMZip:
 
     def _groups(self, n: int) -> list[list[tuple[int, int]]]:
         """The lockstep blocks of n texts, grouped into what runs as one batch: every block of at least
-        `_Batch.SOLO_BELOW` rows together, a smaller (last) block alone."""
+        `batch_min` rows together, a smaller (last) block alone. (batch_min > block: every block alone.)"""
         blocks = list(self._blocks(n))
-        big = [b for b in blocks if b[1] - b[0] >= _Batch.SOLO_BELOW]
-        return ([big] if big else []) + [[b] for b in blocks if b[1] - b[0] < _Batch.SOLO_BELOW]
+        if self.cfg.batch_min > self.cfg.block:
+            return [[b] for b in blocks]
+        big = [b for b in blocks if b[1] - b[0] >= self.cfg.batch_min]
+        return ([big] if big else []) + [[b] for b in blocks if b[1] - b[0] < self.cfg.batch_min]
 
     def encode_many(self, texts: list[str], progress=None) -> list[bytes]:
         """Every text coded in its lockstep block (`block` texts in order); all blocks advance together."""
@@ -380,12 +383,16 @@ class LLMZip:
         return [self.lm.tokenizer.decode(tk[:-1], clean_up_tokenization_spaces=False) for tk in toks]
 
     def decode_at(self, streams: list[bytes], index: int) -> str:
-        """One caption of a map without decoding the others: only its lockstep block (at most `block`
-        streams, the same grouping the encoder used) is decoded."""
+        """One caption of a map: only the batch its stream was coded in is decoded (`_groups`: a last block of
+        fewer than `batch_min` captions alone, every other block together). A batch's numbers depend on
+        its composition, so no smaller part of it can be decoded on its own."""
         if not 0 <= index < len(streams):
             raise IndexError(f"caption {index} of {len(streams)}")
-        s = index - index % self.cfg.block
-        return self.decode_many(streams[s:s + self.cfg.block])[index - s]
+        for group in self._groups(len(streams)):
+            a, b = group[0][0], group[-1][1]
+            if a <= index < b:
+                return self.decode_many(streams[a:b])[index - a]
+        raise AssertionError("unreachable: the groups cover every index")
 
     def _check(self, toks: list[int], data: bytes, index: int) -> None:
         """A stream's checksum, verified the moment its end-of-text token decodes."""

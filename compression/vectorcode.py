@@ -9,7 +9,8 @@ its mode m_d with decay ρ_d = a_d / 2^16 per level, as an integer table compute
 (m_d, a_d) are fitted on the codec's training vectors (the median of their levels; the decay of least code
 length on a fixed grid) and stored with its parameters (`q.mode{c}`, `q.decay{c}`). Decoding gives the very levels the
 fixed-length code stores: only the bytes change. A code is terminated at a byte; a decoder that reads more than
-32 bits past the end of its data has been given a corrupt vector. A vector whose arithmetic code would be no
+32 bits past the end of its data, or whose levels do not encode back to the very bytes it read (the code is
+canonical: one byte string per vector), has been given a corrupt vector. A vector whose arithmetic code would be no
 shorter than its fixed-length code is stored fixed-length: its length (exactly ceil(c · bits / 8)) says which.
 """
 
@@ -100,4 +101,8 @@ def arith_decode(data: bytes, c: int, modes: np.ndarray, decays: np.ndarray, bit
             raise CodecError(f"vector of {len(data)} bytes does not hold {c} entropy-coded coefficients (corrupt)")
     if (dec.pos + 7) // 8 < len(data) - 5:  # a code is within a few bytes of what it read
         raise CodecError(f"vector of {len(data)} bytes holds only {c} coefficients' worth of code (corrupt)")
+    if arith_encode(out, modes, decays, bits) != bytes(data):
+        # the encoder is deterministic, so a genuine code is the code of what it decodes to: bytes that are not
+        # (a truncated or forged vector) are refused, at no cost in size
+        raise CodecError(f"vector of {len(data)} bytes is not the code of the {c} levels it decodes to (corrupt)")
     return out

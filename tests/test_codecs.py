@@ -167,3 +167,33 @@ def test_append_grows_a_shared_container_like_compressing_the_union(shared, tmp_
         own = tmp_path / "own.ssrz"
         compress_map(object_map=a, method="pca-image", dims=[4, 8, 16], out=own)
         append_map(to=own, map_dir=tmp_path / "m0", codec=codec)
+
+
+def test_append_with_llmzip_captions_decodes_the_union_in_container_order(tmp_path):
+    """With a method that stores captions, the appended container's captions (an LLMZip stream depends on the
+    captions coded beside it) decode to the old captions, the re-observed ones replaced, the new ones after."""
+    from ssrloc.compression.maps import decode_captions
+    from ssrloc.experiments.localize import caption_codec
+
+    rng = np.random.default_rng(4)
+    maps = []
+    for seed in (100, 101):
+        p = tmp_path / f"t{seed}"
+        _map(rng, 60, seed, captions=True).save(p)
+        maps.append(p)
+    train_codec(maps=maps, method="pca-image+llmzip", dims=[8], bits=8, out=tmp_path / "t.ssrc")
+    codec = read_codec(tmp_path / "t.ssrc")
+    a = _map(rng, 12, 0, captions=True)
+    b = _moved(_map(rng, 11, 1, captions=True), 50.0)
+    again = ObjectMap([MapObject(o.id, "a re-observed " + o.caption[2:], o.centroid, o.extent, o.n_detections)
+                       for o in a.objects[:5]], a.features[:5].copy(), a.feature_backend, a.caption_backend)
+    b.save(tmp_path / "b")
+    again.save(tmp_path / "again")
+    box = tmp_path / "t.ssrz"
+    compress_map(object_map=a, codec=codec, out=box)
+    s1 = append_map(to=box, map_dir=tmp_path / "b", codec=codec)
+    s2 = append_map(to=box, map_dir=tmp_path / "again", codec=codec)
+    assert (s1.appended, s1.updated, s2.appended, s2.updated, s2.objects) == (11, 0, 0, 5, 23)
+    c = from_bytes(box.read_bytes()).with_codec(codec)
+    want = [o.caption for o in again.objects] + a.captions[5:] + b.captions
+    assert decode_captions(c, caption_codec(c)) == want

@@ -216,11 +216,11 @@ def test_hf_backends_with_tiny_randomly_initialised_models(tmp_path, small_repli
 def test_device_option_names_a_missing_gpu_and_matches_cpu_where_one_exists():
     import torch
 
-    from ssrloc import BackendError
+    from ssrloc import BackendError, UsageError
     from ssrloc.mapping.features import torch_device
 
-    with pytest.raises(BackendError, match="^device: "):
-        torch_device("gpu0")
+    with pytest.raises(UsageError, match="^device: expected cpu, cuda or cuda:N, got 'gpu0'"):
+        torch_device("gpu0")  # a misspelling is a usage error, a missing device a backend one
     if not torch.cuda.is_available():
         with pytest.raises(BackendError, match="no CUDA device"):
             torch_device("cuda")

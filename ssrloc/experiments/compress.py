@@ -9,7 +9,8 @@ import numpy as np
 
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit,
                                 from_bytes, get_method, load_text_codec, load_text_embedder, read_container, to_bytes)
-from ssrloc.core.errors import ContainerError, ResultError, UsageError
+from ssrloc.compression.records import record_bytes
+from ssrloc.core.errors import CodecError, ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
@@ -99,7 +100,7 @@ class AppendSummary:
     objects: int  # records after the append
     appended: int  # new objects added as records
     updated: int  # records replaced by a re-observation (same object, within match_radius_m)
-    untouched: int  # records whose bytes are unchanged
+    untouched: int  # records whose bytes are unchanged (with LLMZip captions, a re-coded caption is a change)
     file_bytes: int
     bytes_per_object: float
 
@@ -109,7 +110,8 @@ def append_map(*, to: Path, map_dir: Path, codec: SharedCodec, match_radius_m: f
     """Grow the shared-codec container `to` by the objects of `map_dir`: an object whose centroid lies within
     `match_radius_m` of a record's (the nearest, each record at most once) is a re-observation and replaces that
     record in place (keeping its id); every other object is appended with a fresh id. Nothing is retrained and
-    the codec identity is unchanged; untouched records keep their bytes. The new container replaces the old one
+    the codec identity is unchanged; untouched records keep their vectors and geometry byte for byte (LLMZip
+    captions are coded again as one set: a stream depends on the captions coded beside it). The new container replaces the old one
     atomically: a killed append leaves the old file as it was."""
     if not (isinstance(match_radius_m, (int, float)) and 0 <= match_radius_m <= 1e3):
         raise UsageError(f"must be a distance in [0, 1000] metres, got {match_radius_m!r}", param="match_radius_m")
@@ -132,11 +134,13 @@ def append_map(*, to: Path, map_dir: Path, codec: SharedCodec, match_radius_m: f
                              "text codec or size)", param="append")
     new = raw.with_codec(codec)
     records = list(cont.records)
+    tc = caption_codec(cont, lm, progress)
+    texts = decode_captions(cont, tc, str(to), progress) if tc is not None else None
     centroids = np.array([r.centroid for r in records]).reshape(-1, 3)
     taken: set[int] = set()
     next_id = max(r.id for r in records) + 1
     updated = appended = 0
-    for rec in new.records:
+    for j, rec in enumerate(new.records):
         d = np.linalg.norm(centroids - rec.centroid, axis=1) if len(centroids) else np.zeros(0)
         d[list(taken)] = np.inf
         k = int(np.argmin(d)) if len(d) else -1
@@ -148,11 +152,21 @@ def append_map(*, to: Path, map_dir: Path, codec: SharedCodec, match_radius_m: f
             records.append(replace(rec, id=next_id))
             next_id += 1
             appended += 1
+            k = len(records) - 1
+        if texts is not None:
+            texts[k:k + 1] = [omap.captions[j]]
+    if texts is not None and tc is not None:
+        # a caption stream of a lockstep LM code depends on the captions coded beside it (in container order), so
+        # the merged set is coded again as one (an independent code such as zlib gives the same bytes)
+        streams = tc.encode_many(texts, progress=progress_for(progress, "encode captions"))
+        records = [replace(r, caption=c) for r, c in zip(records, streams)]
     header = dict(old.header, objects=len(records))
     out = to_bytes(header, {}, records)
     from_bytes(out, str(to)).with_codec(codec, str(to))  # what is written reads back whole
     write_bytes_atomic(to, out, overwrite=True, inputs=[Path(map_dir)])
-    return AppendSummary(str(to), len(records), appended, updated, len(records) - appended - updated, len(out),
+    before = {r.id: record_bytes(r) for r in old.records}
+    untouched = sum(before.get(r.id) == record_bytes(r) for r in records)
+    return AppendSummary(str(to), len(records), appended, updated, untouched, len(out),
                          round(byte_stats(from_bytes(out).with_codec(codec)).payload_bytes, 3))
 
 
@@ -198,6 +212,11 @@ def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.l
     c = attach_codec(read_container(Path(path)), codec, str(path))
     if c.codec().weights_hash != c.header["weights_hash"]:
         raise ContainerError(f"{path}: codec weights hash mismatch (the parameters do not belong to this header)")
+    if not c.method.image:  # every stored vector decodes (an entropy-coded one has no fixed length to check)
+        try:
+            c.codec().decode_vectors([r.vector for r in c.records], c.dims)
+        except CodecError as e:
+            raise ContainerError(f"{path}: {e}") from None
     if captions and c.method.uses_caption:
         decode_captions(c, caption_codec(c, lm, progress), str(path), progress_for(progress, "decode captions"))
     s, h = byte_stats(c), c.header

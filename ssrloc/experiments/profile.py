@@ -49,15 +49,30 @@ class KindProfile:
     eval: EvalProfile = field(default_factory=EvalProfile)
 
 
+# Indoor filter: update only after 0.2 m or 0.5 rad of odometry, and let the reported estimate move to another mode
+# only after it has led for 3 s. Chosen on validation scenes replica walk 100/101 and handheld 100/101 (tracking,
+# full map; benchmarks/tune_filter.py --set): with the plain filter (update every frame, estimate = heaviest mode)
+# APE was 3.76x dead reckoning on average with 77 jumps (a handheld camera re-observes the same objects 30 times a
+# second and the frames are not independent evidence, so look-alikes win for a few frames); with these settings
+# APE 0.103 m, worst 0.17x dead reckoning, no jump, coverage 0.98. Adding apartment 100: tracking 0.156 m, global
+# 0.152 m, 10/10 converged. Kept off: the box observation model (0.164 m on the same scenes). KITTI keeps the
+# plain estimate (switch_s = 3 there: global 5.49 m vs 3.54 m on kitti 100-103; its frames are 10 Hz and 1 m apart).
+_INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0)
+
 DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
-    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA),
-    SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT),
+    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER),
+    SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
     SceneKind.KITTI: KindProfile(
         SceneKind.KITTI,
         # chosen on validation scene kitti seed 100 (benchmarks/tune_mapper.py): stereo depth noise needs a
         # looser spatial match than RGB-D
         perception=PerceptionConfig(voxel_m=0.2, cluster_m=0.4, min_points=10, max_depth_m=40.0),
-        mapper=MapperConfig(overlap_m=1.0, min_detections=2, sim_threshold=1.0),
+        # min_support = 0 (the rule off): the support rule is for a lingering camera, and a car at 10 Hz sees an object
+        # in few frames. On validation kitti 100 the default (0.35) cut spurious 0.138 -> 0.042 at recovered 0.920 ->
+        # 0.899, but on the KITTI regression scene (seed 0) it removed 26 of 278 objects
+        # (spurious 0.117 -> 0.049) and PCA-image@16 diverged in one of two tracking runs (26.8 m against 0.86 m
+        # without it; tests/test_regression.py): reverted to the landed KITTI mapper, pending a validation sweep
+        mapper=MapperConfig(overlap_m=1.0, min_detections=2, sim_threshold=1.0, min_support=0.0),
         # inject_logweight chosen on validation scenes kitti 100-103 (benchmarks/tune_filter.py --param
         # inject_logweight --values 0,-5,-10): with 0, particles injected at look-alike cars took the estimate in
         # 2 of 8 tracking runs (APE 31.9 m); with -10 none diverged (0.90 m), global 0.89 success vs 0.84.

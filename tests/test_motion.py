@@ -1,0 +1,64 @@
+"""Real handheld motion: a Replica-style room built around the TUM RGB-D fr2_desk camera path (ORB-SLAM poses,
+`scene --path`). On it the plain filter (an update every frame, the estimate at the heaviest mode at once) is
+worse than dead reckoning and overconfident; the indoor profile (updates after 0.2 m / 0.5 rad of odometry, the
+estimate moving to another mode after 3 s) must stay within 5 cm of dead reckoning with the true pose inside the
+cloud's 95 % region on at least 90 % of frames, and the plain filter must fail the coverage bound (the test
+that tells the two apart). Also: the mapper's support rule removes most spurious objects of a handheld map."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers import perceived_of
+from ssrloc.compression import REFERENCE, from_bytes
+from ssrloc.experiments.compress import compress_map
+from ssrloc.experiments.localize import decode_map, run_localization
+from ssrloc.experiments.make_map import map_dataset
+from ssrloc.experiments.make_scene import make_dataset
+
+TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr2_desk_orb.txt"
+
+
+@pytest.fixture(scope="module")
+def tum_room(tmp_path_factory):
+    if not TUM.is_file():
+        pytest.skip(f"{TUM} is not here")
+    d = tmp_path_factory.mktemp("tum")
+    make_dataset(kind="replica", seed=0, path=TUM, out=d / "ds")
+    omap, summary = map_dataset(dataset=d / "ds", out=d / "map")
+    perceived = perceived_of(d / "ds")
+    full = decode_map(from_bytes(compress_map(object_map=omap, method=REFERENCE)[0]))
+    return perceived, full, summary
+
+
+def _run(perceived, full, observe=True, **filter_fields):
+    prof = perceived.profile
+    p = replace(perceived, profile=replace(prof, filter=replace(prof.filter, **filter_fields)))
+    return run_localization(p, full, particles=1000, seed=0, mode="tracking", observe=observe).metrics
+
+
+def test_indoor_filter_on_a_real_handheld_path_is_no_worse_than_dead_reckoning(tum_room):
+    perceived, full, _ = tum_room
+    dr = _run(perceived, full, observe=False).ape_rmse_m
+    chosen = _run(perceived, full)
+    plain = _run(perceived, full, update_min_d=0.0, update_min_a=0.0, switch_s=0.0)
+    assert chosen.ape_rmse_m <= dr + 0.05, (chosen.ape_rmse_m, dr)
+    assert chosen.coverage >= 0.9, chosen.coverage
+    assert plain.coverage < 0.9, plain.coverage  # the bound that separates them
+
+
+def test_support_rule_removes_spurious_objects_of_a_handheld_map(tmp_path):
+    """A handheld camera sees each object in many consecutive frames: detections of one-off segments pass
+    min_detections but not the visibility support rule (MapperConfig.min_support)."""
+    make_dataset(kind="replica", seed=5, motion="handheld", frames=300, out=tmp_path / "ds")
+    with_rule = map_dataset(dataset=tmp_path / "ds", out=tmp_path / "m1")[1]
+    prof = tmp_path / "p.toml"
+    prof.write_text("[replica.mapper]\nmin_support = 0.0\n")
+    without = map_dataset(dataset=tmp_path / "ds", out=tmp_path / "m0", profile=prof)[1]
+    assert with_rule.spurious < 0.5 * without.spurious, (with_rule.spurious, without.spurious)
+    assert with_rule.recovered >= without.recovered - 0.1
+    assert np.isfinite(with_rule.spurious)
