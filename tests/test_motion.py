@@ -54,11 +54,12 @@ def test_indoor_filter_on_a_real_handheld_path_is_no_worse_than_dead_reckoning(t
 def test_support_rule_removes_spurious_objects_of_a_handheld_map(tmp_path):
     """A handheld camera sees each object in many consecutive frames: detections of one-off segments pass
     min_detections but not the visibility support rule (MapperConfig.min_support)."""
-    make_dataset(kind="replica", seed=5, motion="handheld", frames=300, out=tmp_path / "ds")
+    make_dataset(kind="replica", seed=5, motion="handheld", frames=150, objects=40, out=tmp_path / "ds")
     with_rule = map_dataset(dataset=tmp_path / "ds", out=tmp_path / "m1")[1]
     prof = tmp_path / "p.toml"
     prof.write_text("[replica.mapper]\nmin_support = 0.0\n")
     without = map_dataset(dataset=tmp_path / "ds", out=tmp_path / "m0", profile=prof)[1]
-    assert with_rule.spurious < 0.5 * without.spurious, (with_rule.spurious, without.spurious)
+    # measured 2026-12-17: spurious 0.000 with the rule, 0.105 without; recovered 1.0 both
+    assert without.spurious > 0.05 and with_rule.spurious < 0.5 * without.spurious, (with_rule.spurious, without.spurious)
     assert with_rule.recovered >= without.recovered - 0.1
     assert np.isfinite(with_rule.spurious)

@@ -1,25 +1,28 @@
 """APE regression bounds on fixed seeds (default scenes, seed 0; tracking; 2000 particles; filter seeds 0, 1).
 
-Each bound is at most 25 % over the value measured on 2026-12-15 (2-core CPU; the KITTI rows re-measured on
-2026-12-16 after the KITTI filter profile got inject_logweight = -10 and planar_z_noise = 0.3, in
-`ssrloc eval --kind kitti --scenes 3`, docs/kitti/results.csv, scene 0) and each test states the control it
-must beat, so a filter that ignores the map cannot pass:
+Each bound is at most 25 % over the mean of filter seeds 0 and 1 measured on 2026-12-17 (2-core CPU) by
+`python benchmarks/regression_bounds.py` (seeds 0, 1, 2, 3 indoor; 0, 1, 2 KITTI), after the indoor filter got
+AMCL-style update gating (0.2 m / 0.5 rad) and a 3 s mode switch and the mapper its support rule (off for
+KITTI). Each test states the control it must beat, so a filter that ignores the map cannot pass:
 
-    scene            method      dims  bits  APE seeds 0 / 1 [m]   mean     bound   control it must beat
-    replica seed 0   full        512   32    0.1077 / 0.1060       0.1069   0.133   <= 0.5 x odometry-only (1.118 m)
-    replica seed 0   pca-image   16    8     0.1090 / 0.1088       0.1089   0.136   <= 0.5 x odometry-only
-    replica seed 0   ssr         16    8     0.1085 / 0.2994       0.2039   0.255   <= 0.5 x odometry-only
-    kitti seed 0     full        512   32    (mean of seeds 0, 1)  0.7275   0.90    <= 0.5 x odometry-only (30.52 m)
-    kitti seed 0     pca-image   16    8     (mean of seeds 0, 1)  0.8721   1.09    <= 0.5 x odometry-only
-    kitti seed 0     ssr         16    8     (mean of seeds 0, 1)  0.7438   0.92    <= 0.5 x odometry-only
+    scene            method      dims  bits  APE per filter seed [m]              mean(0,1)  bound  control it must beat
+    replica seed 0   full        512   32    0.0929 / 0.0906 / 0.0905 / 0.0907    0.0918     0.115  <= 0.5 x odometry-only (1.118 m)
+    replica seed 0   pca-image   16    8     0.0927 / 0.0912 / 0.0899 / 0.0915    0.0920     0.115  <= 0.5 x odometry-only
+    replica seed 0   ssr         16    8     0.0927 / 0.1046 / 0.0905 / 0.0909    0.0986     0.123  <= 0.5 x odometry-only
+    kitti seed 0     full        512   32    0.7197 / 0.7215 / 0.7379             0.7206     0.90   <= 0.5 x odometry-only (30.52 m)
+    kitti seed 0     pca-image   16    8     0.8595 / 0.8624 / 0.9048             0.8609     1.08   <= 0.5 x odometry-only
+    kitti seed 0     ssr         16    8     0.7720 / 0.7682 / 0.7808             0.7701     0.96   <= 0.5 x odometry-only
+
+(Before the indoor profile the replica SSR row was 0.1085 / 0.2994: one seed jumped to a look-alike. With the
+support rule on for KITTI the PCA-image row diverged on seed 0, 26.8 m: the test caught it; profile.py says why
+the rule is off there.)
 
 The SSR rows store their captions as UTF-8 here: LLMZip is lossless (tests/test_llmzip.py), so the decoded
 captions, their embeddings and the APE are the same as with the LLMZip container, minus minutes of LM work.
 
-Broken variants, checked once when the bounds were set and kept as a test: observation updates switched off
-(odometry-only: 1.118 m / 30.52 m) and the map's descriptors shuffled among its objects (4.99 m / 143.8 m,
-the KITTI figure from before planar_z_noise; the test re-checks both on every run)
-both exceed every bound of their kind.
+Broken variants, measured when the bounds were set and kept as a test: observation updates switched off
+(odometry-only: 1.118 m / 30.52 m) and the map's descriptors shuffled among its objects (5.21 m / 159.6 m;
+the test re-checks both on every run) both exceed every bound of their kind.
 """
 
 import numpy as np
@@ -31,8 +34,8 @@ from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.controls import shuffled
 from ssrloc.experiments.localize import decode_map, run_localization
 
-BOUNDS = {("replica", "full", None): 0.133, ("replica", "pca-image", 16): 0.136, ("replica", "ssr", 16): 0.255,
-          ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 1.09, ("kitti", "ssr", 16): 0.92}
+BOUNDS = {("replica", "full", None): 0.115, ("replica", "pca-image", 16): 0.115, ("replica", "ssr", 16): 0.123,
+          ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 1.08, ("kitti", "ssr", 16): 0.96}
 
 
 def _ape(perceived, decoded, seeds=(0, 1), observe=True):

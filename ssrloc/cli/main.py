@@ -34,6 +34,7 @@ from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
 from ssrloc.experiments.settings import DEFAULTS
 from ssrloc.experiments.sweep import make_runner
+from ssrloc.experiments.regime import FOCUS as REGIME_FOCUS
 from ssrloc.experiments.regime import run_regime
 from ssrloc.experiments.vpr import run_vpr
 
@@ -356,7 +357,7 @@ def cmd_regime(args):
     lines = [f"regime: {len(s.rows) // max(1, len(args.methods))} cells x {len(args.methods)} methods in {s.seconds:.0f} s "
              f"-> {s.out}/regime.csv, regime.png"]
     for r in s.rows:
-        if r["method"] == "ssr":
+        if r["method"] == REGIME_FOCUS:
             lines.append(f"  strength {r['sensor_strength']:g} {r['caption_detail']:10s} {r['bits']:2d} bit: teacher R@1 "
                          f"{r['teacher_r1']:.3f}, caption R@1 {r['caption_r1']:.3f}; fewest bytes to 90 %: "
                          f"{r['winner']} (SSR / best other {r['ssr_bytes_ratio']})")

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ssrloc.compression import METHODS, fit, load_text_codec, load_text_embedder, retrieval_metrics
+from ssrloc.compression.methods import SSR
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.truth import CAPTION_DETAILS
@@ -41,7 +42,8 @@ from .settings import DEFAULTS
 
 REGIME_COLUMNS = ["sensor_strength", "caption_detail", "bits", "method", "teacher_r1", "caption_r1", "bytes_to_90pct",
                   "winner", "ssr_bytes_ratio"]
-DEFAULT_METHODS = ("ssr", "pca-image", "pca-image+llmzip")
+FOCUS = SSR.name  # the method whose bytes ratio to the best other method each cell reports
+DEFAULT_METHODS = (FOCUS, "pca-image", "pca-image+llmzip")
 DEFAULT_DIMS = (2, 4, 8, 16, 32, 64, 128, 256)
 
 
@@ -151,8 +153,8 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                 need[m] = bytes_to_reach(curve, 0.9 * teacher)
             finite = {m: b for m, b in need.items() if np.isfinite(b)}
             winner = min(finite, key=finite.get) if finite else "none"
-            others = [b for m, b in finite.items() if m != "ssr"]
-            ratio = need.get("ssr", float("nan")) / min(others) if others and "ssr" in need else float("nan")
+            others = [b for m, b in finite.items() if m != FOCUS]
+            ratio = need.get(FOCUS, float("nan")) / min(others) if others and FOCUS in need else float("nan")
             for m in methods:
                 rows.append({"sensor_strength": s, "caption_detail": d, "bits": bits, "method": m,
                              "teacher_r1": round(teacher, 4), "caption_r1": round(caption, 4),
@@ -183,10 +185,10 @@ def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str) -> None:
     bits_list = sorted({r["bits"] for r in rows}, reverse=True)
     fig, axes = plt.subplots(1, len(bits_list), figsize=(5.2 * len(bits_list), 4.4), squeeze=False)
     for ax, bits in zip(axes[0], bits_list):
-        cells = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["bits"] == bits and r["method"] == "ssr"}
+        cells = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["bits"] == bits and r["method"] == FOCUS}
         for (s, d), r in cells.items():
             ratio = r["ssr_bytes_ratio"]
-            v = np.log2(ratio) if np.isfinite(ratio) else (3.0 if r["winner"] != "ssr" else -3.0)
+            v = np.log2(ratio) if np.isfinite(ratio) else (3.0 if r["winner"] != FOCUS else -3.0)
             ax.scatter(r["teacher_r1"], r["caption_r1"], c=[[v]], cmap="coolwarm", vmin=-2, vmax=2, s=120,
                        edgecolors="k")
             ax.annotate(f"s{s:g} {d[:4]}\n{r['winner']}", (r["teacher_r1"], r["caption_r1"]), fontsize=6,
