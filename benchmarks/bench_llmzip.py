@@ -1,5 +1,6 @@
 """LLMZip: bytes per caption against the ideal code length and other codecs, whole-map tokens/s (the batched coder
-against the first one, block by block, in the same run, and its streams byte for byte against that one's), one
+against the first one, block by block, in the same run, and how many of its streams equal that one's: a batch's
+numbers depend on its shape, so only the decoder's running the same batches is guaranteed), one
 caption's cost, LM load time, and tokens/s on a busy machine (this script starts the competing process).
 
     python benchmarks/bench_llmzip.py                 # captions of the replica seed 0 and 1 maps
@@ -118,6 +119,7 @@ def main() -> None:
         print(f"batched coder vs the block-by-block coder, same run: {ntok / tr:.0f} -> {ntok / te:.0f} tokens/s encode "
               f"({tr / te:.2f}x); decode {ntok / td:.0f} tokens/s; identical streams {same}/{len(caps)}")
         k = len(caps) // 2
+        batch = next(g[-1][1] - g[0][0] for g in z._groups(len(caps)) if g[0][0] <= k < g[-1][1])
         t = time.perf_counter(); one = z.decode_at(streams, k); t1 = time.perf_counter() - t
         assert one == caps[k]
         t = time.perf_counter(); s1 = z.encode(caps[k]); t_enc1 = time.perf_counter() - t
@@ -135,7 +137,7 @@ def main() -> None:
             print(f"{name:7s} {np.mean([len(c.encode(x)) for x in caps]):6.2f} B/caption")
         print(f"LM load {load:.1f} s; whole map: encode {ntok / te:.0f} tokens/s, decode {ntok / td:.0f} tokens/s "
               f"({ntok} tokens, 2 threads); random access to caption {k}: {t1 * 1e3:.0f} ms "
-              f"(decodes its block of {z.cfg.block}, not the {len(caps)} captions: {td * 1e3:.0f} ms)")
+              f"(decodes the batch it was coded in, {batch} captions; all {len(caps)}: {td * 1e3:.0f} ms)")
     busy_table(caps[: a.busy_captions])
 
 

@@ -54,6 +54,7 @@ class LLMZipConfig:
     tokens_per_byte: int = 16  # and at most 16 + this many tokens per payload byte (bounds corrupt decodes)
     check_every: int = 32  # after every this many tokens of a longer text, an 8-bit check of the tokens so far
     batch_min: int = 8  # blocks of at least this many captions advance in one batch (part of the identity)
+    batch_blocks: int = 4  # and at most this many blocks per batch (bounds what one caption's decode runs)
 
 
 CHECK_LEVELS = 256
@@ -219,7 +220,8 @@ class LLMZip:
     name = "llmzip"
 
     def __init__(self, lm: CausalLM | None = None, cfg: LLMZipConfig = LLMZipConfig()):
-        if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24 or cfg.check_every < 1 or cfg.batch_min < 1:
+        if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24 or cfg.check_every < 1 or cfg.batch_min < 1 \
+                or cfg.batch_blocks < 1:
             raise UsageError(f"llmzip: impossible settings {cfg}")
         self.lm = lm or load_lm()
         self.cfg = cfg
@@ -235,7 +237,7 @@ class LLMZip:
         """Fingerprint of everything that must match between encoder and decoder."""
         c = self.cfg
         s = (f"llmzip|arith-wnc32|{self.lm.fingerprint}|{hashlib.sha256(c.context.encode()).hexdigest()}|b{c.block}"
-             f"|t{c.threads}|p{c.precision}|k{c.check_every}|g{c.batch_min}")
+             f"|t{c.threads}|p{c.precision}|k{c.check_every}|g{c.batch_min}x{c.batch_blocks}")
         return hashlib.sha256(s.encode()).hexdigest()[:32]
 
     def tokens(self, text: str) -> list[int]:
@@ -277,13 +279,15 @@ class LLMZip:
         return (t + 1) % self.cfg.check_every == 0 and t + 1 < n_tokens
 
     def _groups(self, n: int) -> list[list[tuple[int, int]]]:
-        """The lockstep blocks of n texts, grouped into what runs as one batch: every block of at least
-        `batch_min` rows together, a smaller (last) block alone. (batch_min > block: every block alone.)"""
+        """The lockstep blocks of n texts, grouped into what runs as one batch: consecutive blocks of at least
+        `batch_min` rows, `batch_blocks` at a time; a smaller (last) block alone. (batch_min > block: every
+        block alone.)"""
         blocks = list(self._blocks(n))
         if self.cfg.batch_min > self.cfg.block:
             return [[b] for b in blocks]
         big = [b for b in blocks if b[1] - b[0] >= self.cfg.batch_min]
-        return ([big] if big else []) + [[b] for b in blocks if b[1] - b[0] < self.cfg.batch_min]
+        k = self.cfg.batch_blocks
+        return [big[i:i + k] for i in range(0, len(big), k)] + [[b] for b in blocks if b[1] - b[0] < self.cfg.batch_min]
 
     def encode_many(self, texts: list[str], progress=None) -> list[bytes]:
         """Every text coded in its lockstep block (`block` texts in order); all blocks advance together."""
@@ -329,6 +333,10 @@ class LLMZip:
     def decode_many(self, streams: list[bytes], progress=None) -> list[str]:
         """The inverse of `encode_many`, block by block in the encoder's grouping; a stream that does not decode
         to its checksum, reads past its data or runs past its token budget is a CodecError naming it."""
+        return self._decode_groups(streams, self._groups(len(streams)), progress)
+
+    def _decode_groups(self, streams: list[bytes], groups: list[list[tuple[int, int]]], progress=None) -> list[str]:
+        """Decode the streams of these batches of `_groups(len(streams))` (the others come back empty)."""
         for k, data in enumerate(streams):
             if len(data) < CHECKSUM_BYTES:
                 raise CodecError(f"llmzip: stream {k} is {len(data)} bytes, shorter than its checksum")
@@ -338,7 +346,7 @@ class LLMZip:
         finished = [False] * len(streams)
         eos, done_texts = self.lm.eos_id, 0
         with _torch_threads(self.cfg.threads), _lockstep_attention():
-            for group in self._groups(len(streams)):
+            for group in groups:
                 run = _Batch(self, [e - s for s, e in group])
                 active = list(group)
                 for t in range(self.cfg.max_tokens):
@@ -383,15 +391,15 @@ class LLMZip:
         return [self.lm.tokenizer.decode(tk[:-1], clean_up_tokenization_spaces=False) for tk in toks]
 
     def decode_at(self, streams: list[bytes], index: int) -> str:
-        """One caption of a map: only the batch its stream was coded in is decoded (`_groups`: a last block of
-        fewer than `batch_min` captions alone, every other block together). A batch's numbers depend on
-        its composition, so no smaller part of it can be decoded on its own."""
+        """One caption of a map: only the batch its stream was coded in is decoded (`_groups`: at most
+        `batch_blocks` blocks). A batch's numbers depend on its composition, so no smaller part of it can be
+        decoded on its own."""
         if not 0 <= index < len(streams):
             raise IndexError(f"caption {index} of {len(streams)}")
         for group in self._groups(len(streams)):
             a, b = group[0][0], group[-1][1]
             if a <= index < b:
-                return self.decode_many(streams[a:b])[index - a]
+                return self._decode_groups(streams, [group])[index - a]
         raise AssertionError("unreachable: the groups cover every index")
 
     def _check(self, toks: list[int], data: bytes, index: int) -> None:

@@ -24,6 +24,7 @@ from . import indoor, street
 from .objects import SceneObject
 
 DEFAULT_KITTI_POSES = Path(__file__).resolve().parent / "data" / "kitti_00_gt_poses.txt"
+TUM_FR2_DESK = Path(__file__).resolve().parent / "data" / "tum_fr2_desk_orb.txt"  # a real handheld path (data/README.md)
 KITTI_FRAME_DT_S = 0.1
 
 

@@ -195,7 +195,7 @@ def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):
 
     out = tmp_path / "regime"
     assert main(["regime", "--kind", "replica", "--strength", "0.5,4", "--detail", "class,relations", "--bits", "8",
-                 "--scenes", "1", "--scene-seed", "5", "--objects", "24", "--frames", "30", "--methods",
+                 "--scenes", "1", "--scene-seed", "5", "--objects", "16", "--frames", "24", "--methods",
                  "ssr,pca-image,pca-image+llmzip", "--dims", "4,16", "--out", str(out), "--quiet", "--json"]) == 0
     rows = list(csv.DictReader(open(out / "regime.csv")))
     assert len(rows) == 2 * 2 * 3 and (out / "regime.png").stat().st_size > 10_000

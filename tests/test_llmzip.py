@@ -69,13 +69,20 @@ def test_batched_coder_round_trips_and_a_decoder_batching_otherwise_is_never_wro
         streams = llmzip.encode_many(texts)
         assert llmzip.decode_many(streams) == texts
         if n == 19:
-            assert llmzip.decode_at(streams, n - 1) == texts[-1]
+            assert llmzip.decode_at(streams, n - 1) == texts[-1] and llmzip.decode_at(streams, 0) == texts[0]
             assert streams[16:] == encode_blockwise(llmzip, texts[16:])
         else:
             try:
                 assert llmzip.decode_many(streams[32:]) == texts[32:]
             except CodecError as e:
                 assert "checksum" in str(e) or "corrupt" in str(e)
+
+
+def test_batches_are_at_most_batch_blocks_blocks_and_a_small_last_block_runs_alone(llmzip):
+    b = [(s, s + 16) for s in range(0, 160, 16)]
+    assert llmzip._groups(163) == [b[0:4], b[4:8], b[8:10], [(160, 163)]]
+    assert llmzip._groups(169) == [b[0:4], b[4:8], b[8:10] + [(160, 169)]]
+    assert llmzip._groups(5) == [[(0, 5)]]
 
 
 def test_any_corrupt_stream_costs_a_bounded_number_of_lm_steps(llmzip):

@@ -8,8 +8,6 @@ that tells the two apart). Also: the mapper's support rule removes most spurious
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -19,16 +17,13 @@ from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.localize import decode_map, run_localization
 from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
-
-TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr2_desk_orb.txt"
+from ssrloc.scenes.generate import TUM_FR2_DESK
 
 
 @pytest.fixture(scope="module")
 def tum_room(tmp_path_factory):
-    if not TUM.is_file():
-        pytest.skip(f"{TUM} is not here")
     d = tmp_path_factory.mktemp("tum")
-    make_dataset(kind="replica", seed=0, path=TUM, out=d / "ds")
+    make_dataset(kind="replica", seed=0, path=TUM_FR2_DESK, out=d / "ds")
     omap, summary = map_dataset(dataset=d / "ds", out=d / "map")
     perceived = perceived_of(d / "ds")
     full = decode_map(from_bytes(compress_map(object_map=omap, method=REFERENCE)[0]))
@@ -59,7 +54,7 @@ def test_support_rule_removes_spurious_objects_of_a_handheld_map(tmp_path):
     prof = tmp_path / "p.toml"
     prof.write_text("[replica.mapper]\nmin_support = 0.0\n")
     without = map_dataset(dataset=tmp_path / "ds", out=tmp_path / "m0", profile=prof)[1]
-    # measured 2026-12-17: spurious 0.000 with the rule, 0.105 without; recovered 1.0 both
+    # measured 2026-12-17: spurious 0.000 with the rule, 0.105 without (recovered 1.0 both)
     assert without.spurious > 0.05 and with_rule.spurious < 0.5 * without.spurious, (with_rule.spurious, without.spurious)
     assert with_rule.recovered >= without.recovered - 0.1
     assert np.isfinite(with_rule.spurious)

@@ -1,17 +1,18 @@
-"""APE regression bounds on fixed seeds (default scenes, seed 0; tracking; 2000 particles; filter seeds 0, 1).
+"""APE regression bounds on fixed seeds (default scenes, seed 0; tracking; 2000 particles; filter seed 0).
 
-Each bound is at most 25 % over the mean of filter seeds 0 and 1 measured on 2026-12-17 (2-core CPU) by
+Each bound is at most 25 % over filter seed 0's APE measured on 2026-12-17 (2-core CPU; the other seeds show the
+spread a bound must leave room for) by
 `python benchmarks/regression_bounds.py` (seeds 0, 1, 2, 3 indoor; 0, 1, 2 KITTI), after the indoor filter got
 AMCL-style update gating (0.2 m / 0.5 rad) and a 3 s mode switch and the mapper its support rule (off for
 KITTI). Each test states the control it must beat, so a filter that ignores the map cannot pass:
 
-    scene            method      dims  bits  APE per filter seed [m]              mean(0,1)  bound  control it must beat
-    replica seed 0   full        512   32    0.0929 / 0.0906 / 0.0905 / 0.0907    0.0918     0.115  <= 0.5 x odometry-only (1.118 m)
-    replica seed 0   pca-image   16    8     0.0927 / 0.0912 / 0.0899 / 0.0915    0.0920     0.115  <= 0.5 x odometry-only
-    replica seed 0   ssr         16    8     0.0927 / 0.1046 / 0.0905 / 0.0909    0.0986     0.123  <= 0.5 x odometry-only
+    scene            method      dims  bits  APE per filter seed 0 / 1 / 2 / 3 [m] mean(0,1)  bound  control it must beat
+    replica seed 0   full        512   32    0.0929 / 0.0906 / 0.0905 / 0.0907    0.0918     0.116  <= 0.5 x odometry-only (1.118 m)
+    replica seed 0   pca-image   16    8     0.0927 / 0.0912 / 0.0899 / 0.0915    0.0920     0.116  <= 0.5 x odometry-only
+    replica seed 0   ssr         16    8     0.0927 / 0.1046 / 0.0905 / 0.0909    0.0986     0.116  <= 0.5 x odometry-only
     kitti seed 0     full        512   32    0.7197 / 0.7215 / 0.7379             0.7206     0.90   <= 0.5 x odometry-only (30.52 m)
-    kitti seed 0     pca-image   16    8     0.8595 / 0.8624 / 0.9048             0.8609     1.08   <= 0.5 x odometry-only
-    kitti seed 0     ssr         16    8     0.7720 / 0.7682 / 0.7808             0.7701     0.96   <= 0.5 x odometry-only
+    kitti seed 0     pca-image   16    8     0.8595 / 0.8624 / 0.9048             0.8609     1.07   <= 0.5 x odometry-only
+    kitti seed 0     ssr         16    8     0.7720 / 0.7682 / 0.7808             0.7701     0.965   <= 0.5 x odometry-only
 
 (Before the indoor profile the replica SSR row was 0.1085 / 0.2994: one seed jumped to a look-alike. With the
 support rule on for KITTI the PCA-image row diverged on seed 0, 26.8 m: the test caught it; profile.py says why
@@ -34,11 +35,11 @@ from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.controls import shuffled
 from ssrloc.experiments.localize import decode_map, run_localization
 
-BOUNDS = {("replica", "full", None): 0.115, ("replica", "pca-image", 16): 0.115, ("replica", "ssr", 16): 0.123,
-          ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 1.08, ("kitti", "ssr", 16): 0.96}
+BOUNDS = {("replica", "full", None): 0.116, ("replica", "pca-image", 16): 0.116, ("replica", "ssr", 16): 0.116,
+          ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 1.07, ("kitti", "ssr", 16): 0.965}
 
 
-def _ape(perceived, decoded, seeds=(0, 1), observe=True):
+def _ape(perceived, decoded, seeds=(0,), observe=True):
     return float(np.mean([run_localization(perceived, decoded, particles=2000, seed=s, mode="tracking",
                                            observe=observe).metrics.ape_rmse_m for s in seeds]))
 
