@@ -25,10 +25,10 @@ from ssrloc.experiments.make_scene import make_dataset
 
 
 def scene(spec: str, work: Path, paths: dict[str, Path]):
-    kind, motion, seed = spec.split(":")[:3]
+    kind, motion, seed, *rest = spec.split(":")
     root = work / spec.replace(":", "-")
     if not (root / "dataset" / "scene.json").is_file():
-        make_dataset(kind=kind, seed=int(seed), out=root / "dataset", overwrite=True,
+        make_dataset(kind=kind, seed=int(seed), out=root / "dataset", overwrite=True, frames=int(rest[0]) if rest else None,
                      **({"path": paths[motion]} if motion in paths else {"motion": motion}))
     omap, summary = map_dataset(dataset=root / "dataset", out=root / "map", overwrite=True)
     return root, omap, summary
@@ -36,7 +36,7 @@ def scene(spec: str, work: Path, paths: dict[str, Path]):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scenes", nargs="+", required=True, help="KIND:MOTION:SEED (MOTION: walk, handheld or a --path name)")
+    ap.add_argument("--scenes", nargs="+", required=True, help="KIND:MOTION:SEED[:FRAMES] (MOTION: walk, handheld or a --path name; FRAMES: map frames)")
     ap.add_argument("--path", nargs="*", default=[], help="NAME=FILE: a real trajectory used as MOTION NAME")
     ap.add_argument("--filter-seeds", type=int, default=2)
     ap.add_argument("--particles", type=int, default=2000)

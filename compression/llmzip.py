@@ -399,7 +399,7 @@ class LLMZip:
         for group in self._groups(len(streams)):
             a, b = group[0][0], group[-1][1]
             if a <= index < b:
-                return self._decode_groups(streams, [group])[index - a]
+                return self._decode_groups(streams, [group])[index]
         raise AssertionError("unreachable: the groups cover every index")
 
     def _check(self, toks: list[int], data: bytes, index: int) -> None:
