@@ -111,8 +111,8 @@ def append_map(*, to: Path, map_dir: Path, codec: SharedCodec, match_radius_m: f
     `match_radius_m` of a record's (the nearest, each record at most once) is a re-observation and replaces that
     record in place (keeping its id); every other object is appended with a fresh id. Nothing is retrained and
     the codec identity is unchanged; untouched records keep their vectors and geometry byte for byte (LLMZip
-    captions are coded again as one set: a stream depends on the captions coded beside it). The new container replaces the old one
-    atomically: a killed append leaves the old file as it was."""
+    captions are coded again as one set: a stream depends on the captions coded beside it). The new container
+    replaces the old one atomically: a killed append leaves the old file as it was."""
     if not (isinstance(match_radius_m, (int, float)) and 0 <= match_radius_m <= 1e3):
         raise UsageError(f"must be a distance in [0, 1000] metres, got {match_radius_m!r}", param="match_radius_m")
     to = Path(to)
@@ -153,9 +153,9 @@ def append_map(*, to: Path, map_dir: Path, codec: SharedCodec, match_radius_m: f
             next_id += 1
             appended += 1
             k = len(records) - 1
-        if texts is not None:
+        if texts is not None:  # the caption of record k is now this object's (k == len(texts): a new record)
             texts[k:k + 1] = [omap.captions[j]]
-    if texts is not None and tc is not None:
+    if texts is not None:
         # a caption stream of a lockstep LM code depends on the captions coded beside it (in container order), so
         # the merged set is coded again as one (an independent code such as zlib gives the same bytes)
         streams = tc.encode_many(texts, progress=progress_for(progress, "encode captions"))
