@@ -16,22 +16,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from helpers import perceived_of  # noqa: E402
+from helpers import perceived_of, regression_decoded  # noqa: E402
 
-from ssrloc.compression import from_bytes  # noqa: E402
-from ssrloc.experiments.compress import compress_map  # noqa: E402
 from ssrloc.experiments.controls import shuffled  # noqa: E402
-from ssrloc.experiments.localize import decode_map, run_localization  # noqa: E402
+from ssrloc.experiments.localize import run_localization  # noqa: E402
 from ssrloc.experiments.make_map import map_dataset  # noqa: E402
 from ssrloc.experiments.make_scene import make_dataset  # noqa: E402
 
 ROWS = [("full", None), ("pca-image", 16), ("ssr", 16)]
-
-
-def decoded(omap, method, dims):
-    data, _ = compress_map(object_map=omap, method=method, dims=[dims or 1], bits=32 if method == "full" else 8,
-                           text_codec="raw")
-    return decode_map(from_bytes(data))
 
 
 def main() -> int:
@@ -52,13 +44,13 @@ def main() -> int:
             return [run_localization(perceived, dec, particles=2000, seed=s, mode="tracking",
                                      observe=observe).metrics.ape_rmse_m for s in ss]
 
-        full = decoded(omap, "full", None)
+        full = regression_decoded(omap, "full", None)
         odo = ape(full, observe=False, ss=seeds[:2])
         shuf = ape(shuffled(full, np.random.default_rng(0)), ss=seeds[:1])
         print(f"{kind}: {len(omap)} objects; odometry only {np.mean(odo):.4f} m; shuffled descriptors "
               f"{shuf[0]:.4f} m", flush=True)
         for method, dims in ROWS:
-            v = ape(decoded(omap, method, dims))
+            v = ape(regression_decoded(omap, method, dims))
             m01 = float(np.mean(v[:2]))
             print(f"  {kind:8s} {method:10s} {dims or '-':>4}  APE per seed "
                   f"{' / '.join(f'{x:.4f}' for x in v)}  mean(0,1) {m01:.4f}  1.25x {1.25 * m01:.3f}  "

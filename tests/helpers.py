@@ -15,6 +15,14 @@ def container_of(omap, method: str, dims: list[int], bits: int = 8):
     return from_bytes(data)
 
 
+def regression_decoded(omap, method: str, dims: int | None):
+    """A map as the APE regression rows decode it: 8-bit vectors (full: 32-bit), captions as UTF-8 (LLMZip is
+    lossless, so the APE is the same minus the LM work)."""
+    data, _ = compress_map(object_map=omap, method=method, dims=[dims or 1], bits=32 if method == "full" else 8,
+                           text_codec="raw")
+    return decode_map(from_bytes(data))
+
+
 def decoded_of(omap, method: str, dims: list[int], bits: int = 8, at: int | None = None):
     return decode_map(container_of(omap, method, dims, bits), at)
 

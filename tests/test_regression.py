@@ -29,11 +29,9 @@ the test re-checks both on every run) both exceed every bound of their kind.
 import numpy as np
 import pytest
 
-from helpers import perceived_of
-from ssrloc.compression import from_bytes
-from ssrloc.experiments.compress import compress_map
+from helpers import perceived_of, regression_decoded
 from ssrloc.experiments.controls import shuffled
-from ssrloc.experiments.localize import decode_map, run_localization
+from ssrloc.experiments.localize import run_localization
 
 BOUNDS = {("replica", "full", None): 0.116, ("replica", "pca-image", 16): 0.116, ("replica", "ssr", 16): 0.116,
           ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 1.07, ("kitti", "ssr", 16): 0.965}
@@ -50,21 +48,15 @@ def scenes(default_replica, default_kitti):
     out = {}
     for kind, (root, omap, _) in (("replica", default_replica), ("kitti", default_kitti)):
         perceived = perceived_of(root, needs_text=True)
-        full = _decoded(omap, "full", None)
+        full = regression_decoded(omap, "full", None)
         out[kind] = (perceived, omap, _ape(perceived, full, observe=False))
     return out
-
-
-def _decoded(omap, method, dims):
-    data, _ = compress_map(object_map=omap, method=method, dims=[dims or 1], bits=32 if method == "full" else 8,
-                           text_codec="raw")
-    return decode_map(from_bytes(data))
 
 
 @pytest.mark.parametrize("kind,method,dims", list(BOUNDS))
 def test_ape_regression(kind, method, dims, scenes):
     perceived, omap, odometry_only = scenes[kind]
-    ape = _ape(perceived, _decoded(omap, method, dims))
+    ape = _ape(perceived, regression_decoded(omap, method, dims))
     assert ape <= BOUNDS[(kind, method, dims)], ape
     assert ape <= 0.5 * odometry_only, (ape, odometry_only)
 
@@ -74,5 +66,5 @@ def test_bounds_catch_a_map_that_is_wrong(kind, scenes):
     """The bound fails for the full map with its descriptors shuffled among its objects, and for no updates."""
     perceived, omap, odometry_only = scenes[kind]
     assert odometry_only > BOUNDS[(kind, "full", None)]
-    ape = _ape(perceived, shuffled(_decoded(omap, "full", None), np.random.default_rng(0)), seeds=(0,))
+    ape = _ape(perceived, shuffled(regression_decoded(omap, "full", None), np.random.default_rng(0)), seeds=(0,))
     assert ape > BOUNDS[(kind, "full", None)], ape
