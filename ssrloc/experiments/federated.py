@@ -72,16 +72,14 @@ def check_timeout(timeout_s) -> float:
 
 def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims: list[int], bits: int, seed: int,
              text_model: str, cfg: SSRConfig, local_epochs: int, timeout_s: float, result: str | None,
-             log_dir: str | None = None, progress_q=None, vector_code: str = DEFAULT_VECTOR_CODE,
-             connect_s: float = CONNECT_S) -> None:
+             log_dir: str | None = None, progress_q=None, vector_code: str = DEFAULT_VECTOR_CODE) -> None:
     """One node: join the group, load its own maps, train, and (rank 0) write the codec bytes to `result`.
-    `log_dir`: each rank writes what it sent (Channel.log) to log_dir/rank<R>.json. connect_s: how long a rank
-    other than 0 waits for rank 0's rendezvous before one named error."""
+    `log_dir`: each rank writes what it sent (Channel.log) to log_dir/rank<R>.json."""
     import torch
     import torch.distributed as dist
 
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // world_size))
-    _check_rendezvous(init_method, rank, connect_s)
+    _check_rendezvous(init_method, rank)
     try:
         dist.init_process_group("gloo", init_method=init_method, rank=rank, world_size=world_size,
                                 timeout=timedelta(seconds=timeout_s))
@@ -166,10 +164,7 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
             if len(paths) < world_size:
                 raise UsageError(f"{world_size}: only {len(paths)} maps; each node needs at least one", param="federated")
             shards = [[str(p) for p in paths[r::world_size]] for r in range(world_size)]
-            # ranks started together on this machine: rank 0 opens the rendezvous only after its imports, which on a
-            # busy machine can take longer than CONNECT_S (meant for a peer that is not there at all)
-            _spawn(world_size, f"tcp://127.0.0.1:{_free_port()}", shards,
-                   dict(kw, result=str(result), connect_s=timeout_s), progress)
+            _spawn(world_size, f"tcp://127.0.0.1:{_free_port()}", shards, dict(kw, result=str(result)), progress)
         if not result.is_file():
             raise FederatedError("rank 0 finished without writing the codec")
         data = result.read_bytes()
