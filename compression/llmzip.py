@@ -7,20 +7,25 @@ Determinism is the whole game. Logits differ between a full forward pass and a c
   alike: the same batch shape (a block of captions formed identically from their order), the same
   incremental KV-cached calls, a fixed torch thread count set for the duration of coding;
 - probabilities are quantized to integer frequencies (every token >= 1 count, total 2^PRECISION);
-- every stream carries a 16-bit checksum of its text; a decode that does not reproduce it raises
+- every stream carries 16 bits of checks of its text (below); a decode that does not reproduce them raises
   `CodecError`. Wrong text is never returned.
 
-Stream layout: 2 bytes checksum (big-endian, low 16 bits of CRC32 of the UTF-8 text), then the arithmetic
-coder's bytes (`arith.py`; the decoder reads zeros past the end). The end of text is
-coded as the LM's end-of-sequence token: no length field. After every `check_every` (32) tokens that are not
-the text's last, the coder codes an 8-bit check of the tokens so far as a uniform symbol (exactly 8 bits; a
-caption of at most 32 tokens carries none).
+Stream layout: 1 byte checksum (the low 8 bits of CRC32 of the UTF-8 text), then the arithmetic coder's bytes
+(`arith.py`; the decoder reads zeros past the end). The end of text is coded as the LM's end-of-sequence token:
+no length field. In-stream checks, each an 8-bit check of the tokens so far (the low byte of their CRC32) coded
+as a uniform symbol (exactly 8 bits): one after the text's `first_check`-th token (4), or after its
+end-of-sequence token if the text is shorter, and one after every `check_every`-th token (32) that is not the
+text's last. So every text carries 16 bits of checks, as the 2-byte checksum of the first format did, at the
+same cost in bytes, but half of them are read after 4 LM steps instead of at the end. (The price: corruption
+that leaves a text's first 4 tokens intact meets an 8-bit end checksum, plus the overrun rule below, which
+catches most such streams; a container whose streams all decode is also covered by its CRCs.)
 
-Bounded work on any stream: a corrupt stream is stopped as soon as its decoder reads more than 32 bits past the
-end of the data (a valid one reads at most 31), at the first in-stream check it fails (after 32 tokens; each
-check passes a corrupt stream with probability 1/256), at its final checksum, or at the token budget
-(min(1024, 16 + 16 per payload byte)). So a corrupt stream costs at most 32 LM steps with probability 255/256,
-64 with 1 − 2^-16, whatever its length.
+Bounded work on any stream (the bound the container format states): a corrupt stream is stopped as soon as its
+decoder reads more than 32 bits past the end of its data (a valid one reads at most 31), at the first in-stream
+check it fails (after 4 tokens, then every 32; each passes a corrupt stream with probability 1/256), at its
+final checksum, or at the token budget (min(1024, 16 + 16 per payload byte)). So a corrupt stream of any length
+costs at most 4 LM steps with probability 255/256, 32 with 1 − 2^-16, 64 with 1 − 2^-24; a batch of corrupt
+streams stops at the first stream that fails.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ from .arith import Decoder, Encoder
 from .lm import CausalLM, load_lm
 
 DEFAULT_CONTEXT = "Describe the object in the image in two lines.\n"
-CHECKSUM_BYTES = 2
+CHECKSUM_BYTES = 1
 
 
 @dataclass(frozen=True)
@@ -52,7 +57,8 @@ class LLMZipConfig:
     precision: int = 24  # log2 of the frequency total
     max_tokens: int = 1024  # per text; a decode that runs past it is corrupt
     tokens_per_byte: int = 16  # and at most 16 + this many tokens per payload byte (bounds corrupt decodes)
-    check_every: int = 32  # after every this many tokens of a longer text, an 8-bit check of the tokens so far
+    first_check: int = 4  # an 8-bit check of the tokens so far after this many (or after the end of a shorter text)
+    check_every: int = 32  # and after every this many tokens of a longer text
     batch_min: int = 8  # blocks of at least this many captions advance in one batch (part of the identity)
     batch_blocks: int = 4  # and at most this many blocks per batch (bounds what one caption's decode runs)
 
@@ -67,7 +73,7 @@ def _token_check(tokens: list[int]) -> int:
 
 
 def _checksum(text: str) -> bytes:
-    return (zlib.crc32(text.encode("utf-8")) & 0xFFFF).to_bytes(2, "big")
+    return (zlib.crc32(text.encode("utf-8")) & 0xFF).to_bytes(CHECKSUM_BYTES, "big")
 
 
 @contextlib.contextmanager
@@ -93,16 +99,23 @@ def quantize(probs: np.ndarray, precision: int) -> np.ndarray:
 
 
 class _LockstepLM:
-    """Runs B sequences one token per step after a shared context; identical calls on both sides."""
+    """Runs B sequences one token per step after a shared context; identical calls on both sides. The context
+    is run once on one row and its keys, values and logits copied to every row: its numbers are the same whatever
+    the batch size (and cost one row's pass, not B)."""
 
     def __init__(self, lm: CausalLM, context_ids: list[int], batch: int):
         import torch
+        from transformers import DynamicCache
 
         self.torch, self.lm, self.batch = torch, lm, batch
-        ids = torch.tensor([context_ids] * batch, dtype=torch.long)
         self.past = None
         self.pos = 0
-        self._logits = self._call(ids)  # the shared context: one full pass, identical on both sides
+        logits = self._call(torch.tensor([context_ids], dtype=torch.long))  # one full pass, identical on both sides
+        one, self.past = self.past, DynamicCache()
+        for i, layer in enumerate(one.layers):
+            self.past.update(layer.keys.expand(batch, *layer.keys.shape[1:]).contiguous(),
+                             layer.values.expand(batch, *layer.values.shape[1:]).contiguous(), i)
+        self._logits = logits.expand(batch, -1).contiguous()
 
     def _call(self, ids):
         torch = self.torch
@@ -162,7 +175,7 @@ def _lockstep_attention():
 
 class _Batch:
     """The lockstep blocks of one coding call advanced together: one forward per step over the rows of every
-    block still running (the context pass at each block's own size, reused; attention per block). The numbers
+    block still running (the shared context's one-row pass, copied to every row; attention per block). The numbers
     of a step depend on the batch's composition, which is a function of the caption count alone (`_groups`) and
     of when each block ends (its longest text), so the decoder, running the same batches, computes every step
     exactly as the encoder did. Blocks of fewer than `batch_min` rows run alone (a batch of them gains little)."""
@@ -173,12 +186,12 @@ class _Batch:
 
         self.torch, self.lm, self.zipper = torch, zipper.lm, zipper
         self.sizes = list(sizes)
-        ctx = [zipper._context(b) for b in self.sizes]
+        layers, logits = zipper._context(sum(self.sizes))
         self.pos = len(zipper._context_ids)
         self.cache = DynamicCache()
-        for i in range(len(ctx[0][0])):
-            self.cache.update(torch.cat([c[0][i][0] for c in ctx], 0), torch.cat([c[0][i][1] for c in ctx], 0), i)
-        self._logits = torch.cat([c[1] for c in ctx], 0)
+        for i, (keys, values) in enumerate(layers):
+            self.cache.update(keys.contiguous(), values.contiguous(), i)
+        self._logits = logits.contiguous()
 
     def probs(self) -> np.ndarray:
         """(R, V) float64 next-token probabilities of every running row."""
@@ -221,11 +234,11 @@ class LLMZip:
 
     def __init__(self, lm: CausalLM | None = None, cfg: LLMZipConfig = LLMZipConfig()):
         if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24 or cfg.check_every < 1 or cfg.batch_min < 1 \
-                or cfg.batch_blocks < 1:
+                or cfg.batch_blocks < 1 or not 1 <= cfg.first_check <= cfg.check_every:
             raise UsageError(f"llmzip: impossible settings {cfg}")
         self.lm = lm or load_lm()
         self.cfg = cfg
-        self._contexts: dict[tuple[int, int], tuple] = {}
+        self._contexts: dict[int, tuple] = {}
         self.lm_steps = 0  # incremental forward passes run (each advances every running row by one token)
         self._context_ids = self.lm.tokenizer.encode(cfg.context, add_special_tokens=False)
         if not self._context_ids:
@@ -237,7 +250,7 @@ class LLMZip:
         """Fingerprint of everything that must match between encoder and decoder."""
         c = self.cfg
         s = (f"llmzip|arith-wnc32|{self.lm.fingerprint}|{hashlib.sha256(c.context.encode()).hexdigest()}|b{c.block}"
-             f"|t{c.threads}|p{c.precision}|k{c.check_every}|g{c.batch_min}x{c.batch_blocks}")
+             f"|t{c.threads}|p{c.precision}|c1|h{CHECKSUM_BYTES}f{c.first_check}k{c.check_every}|g{c.batch_min}x{c.batch_blocks}")
         return hashlib.sha256(s.encode()).hexdigest()[:32]
 
     def tokens(self, text: str) -> list[int]:
@@ -264,19 +277,27 @@ class LLMZip:
         return min(self.cfg.max_tokens, 16 + self.cfg.tokens_per_byte * payload_bytes)
 
     def _context(self, batch: int):
-        """The shared context's pass at this batch size, computed once per codec: (per layer (keys, values),
-        logits (batch, V)). Exactly `_LockstepLM`'s first call, so reusing it changes no bit."""
-        key = (batch, self.cfg.threads)
-        if key not in self._contexts:
-            lm = _LockstepLM(self.lm, self._context_ids, batch)
-            self._contexts[key] = ([(layer.keys, layer.values) for layer in lm.past.layers], lm._logits)
+        """The shared context's pass for `batch` rows: (per layer (keys, values), logits (batch, V)), exactly
+        `_LockstepLM`'s (one row's pass, computed once per codec and thread count, copied to every row)."""
+        if self.cfg.threads not in self._contexts:
+            lm = _LockstepLM(self.lm, self._context_ids, 1)
+            self._contexts[self.cfg.threads] = ([(layer.keys, layer.values) for layer in lm.past.layers], lm._logits)
+        layers, logits = self._contexts[self.cfg.threads]
         # (the tensors are never written to: a cache update concatenates into new ones)
-        return self._contexts[key]
+        return [(k.expand(batch, *k.shape[1:]), v.expand(batch, *v.shape[1:])) for k, v in layers], \
+            logits.expand(batch, -1)
 
     def _checks_after(self, t: int, n_tokens: int) -> bool:
-        """A check symbol follows token t (0-based) of a text of n_tokens (its end-of-text included): after every
-        `check_every` tokens that are not the last. Texts of at most `check_every` tokens carry none."""
-        return (t + 1) % self.cfg.check_every == 0 and t + 1 < n_tokens
+        """A check symbol follows token t (0-based) of a text of n_tokens (its end-of-text included): after its
+        `first_check`-th token (its last, if it has fewer) and after every `check_every`-th that is not the last."""
+        c = t + 1
+        return c == min(self.cfg.first_check, n_tokens) or (c % self.cfg.check_every == 0 and c < n_tokens)
+
+    def _check_follows(self, n_decoded: int, ended: bool) -> bool:
+        """`_checks_after` as the decoder sees it: n tokens decoded, the last of them end-of-text or not."""
+        if ended:
+            return n_decoded <= self.cfg.first_check
+        return n_decoded == self.cfg.first_check or n_decoded % self.cfg.check_every == 0
 
     def _groups(self, n: int) -> list[list[tuple[int, int]]]:
         """The lockstep blocks of n texts, grouped into what runs as one batch: consecutive blocks of at least
@@ -362,14 +383,14 @@ class LLMZip:
                             raise CodecError(f"llmzip: stream {i} is corrupt (it decodes past the end of its data)")
                         toks[i].append(tk)
                         finished[i] = tk == eos
+                        if self._check_follows(len(toks[i]), finished[i]) and \
+                                decoders[i].decode(_CHECK_CUM) != _token_check(toks[i]):
+                            raise CodecError(f"llmzip: stream {i} is corrupt (its check after {len(toks[i])} tokens "
+                                             "does not match)")
                         if finished[i]:
                             self._check(toks[i], streams[i], i)
                         elif len(toks[i]) >= budget[i]:
                             raise CodecError(f"llmzip: stream {i} decodes past its token budget (corrupt)")
-                        elif len(toks[i]) % self.cfg.check_every == 0 and \
-                                decoders[i].decode(_CHECK_CUM) != _token_check(toks[i]):
-                            raise CodecError(f"llmzip: stream {i} is corrupt (its check after {len(toks[i])} tokens "
-                                             "does not match)")
                         step.append(tk)
                     done = [k for k, (s, e) in enumerate(active) if all(finished[s:e])]
                     if done:

@@ -1,7 +1,6 @@
-"""The first LLMZip coder, one lockstep block at a time (as landed before the batched coder), with the in-stream
-checks of texts longer than `check_every` tokens added since: the reference the batched coder must reproduce
-byte for byte (tests/test_llmzip.py, benchmarks/bench_llmzip.py). Texts of at most `check_every` tokens (every
-map caption here) carry no check, so for them this is the first coder exactly."""
+"""The first LLMZip coder, one lockstep block at a time (as landed before the batched coder), with the stream
+format of since (a 1-byte checksum, in-stream checks after `first_check` tokens and every `check_every`): the
+reference a batch of one block must reproduce byte for byte (tests/test_llmzip.py, benchmarks/bench_llmzip.py)."""
 
 from __future__ import annotations
 
@@ -25,7 +24,8 @@ def encode_blockwise(z, texts: list[str]) -> list[bytes]:
                 for r, tk in enumerate(toks):
                     if t < len(tk):
                         encoders[r].encode(int(cum[r, tk[t]]), int(cum[r, tk[t] + 1]), int(cum[r, -1]))
-                        if (t + 1) % z.cfg.check_every == 0 and t + 1 < len(tk):
+                        c = t + 1
+                        if c == min(z.cfg.first_check, len(tk)) or (c % z.cfg.check_every == 0 and c < len(tk)):
                             v = _token_check(tk[:t + 1])
                             encoders[r].encode(v, v + 1, CHECK_LEVELS)
                 if t + 1 < steps:

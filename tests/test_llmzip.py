@@ -86,15 +86,19 @@ def test_batches_are_at_most_batch_blocks_blocks_and_a_small_last_block_runs_alo
 
 
 def test_any_corrupt_stream_costs_a_bounded_number_of_lm_steps(llmzip):
-    """Random streams of any length (up to the 65 535 bytes a record can hold) are refused within 64 LM steps:
-    the decoder overruns a short one's data, and a long one fails an in-stream check (every 32 tokens; each
-    passes a corrupt stream with probability 1/256). Without the checks a long one would run 1024 steps."""
+    """Random streams of any length (up to the 65 535 bytes a record can hold) are refused within 4 LM steps
+    (with probability 255/256 each; 32 with 1 - 2^-16): the first in-stream check follows the 4th token, then one
+    every 32 tokens (each passes a corrupt stream with probability 1/256). Without the early check a 12-byte
+    garbage stream runs ~16 steps (until it overruns its data), a long one 32; without any, 1024."""
     rng = np.random.default_rng(9)
-    for n in (12, 300, 4000, 65535):
-        before = llmzip.lm_steps
-        with pytest.raises(CodecError):
-            llmzip.decode(rng.integers(0, 256, n, dtype=np.uint8).tobytes())
-        assert llmzip.lm_steps - before <= 64, (n, llmzip.lm_steps - before)
+    steps = []
+    for n in (12, 14, 20, 300, 4000, 65535):
+        for _ in range(3):
+            before = llmzip.lm_steps
+            with pytest.raises(CodecError):
+                llmzip.decode(rng.integers(0, 256, n, dtype=np.uint8).tobytes())
+            steps.append(llmzip.lm_steps - before)
+    assert max(steps) <= 32 and sorted(steps)[len(steps) // 2] <= 4, steps
 
 
 def test_single_encode_decode(llmzip):
@@ -142,8 +146,11 @@ def test_size_close_to_ideal_code_length(llmzip):
     streams = llmzip.encode_many(texts)
     ideal_bytes = llmzip.ideal_bits(texts) / 8
     actual = np.array([len(s) - CHECKSUM_BYTES for s in streams])
+    # the in-stream checks: exactly 8 bits each (here one per caption: every caption is < 32 tokens)
+    checks = np.array([sum(llmzip._checks_after(t, len(tk)) for t in range(len(tk))) for tk in map(llmzip.tokens, texts)])
+    assert (checks == 1).all()
     # WNC coder: <= 2 termination bits + byte padding -> within 1 B of ideal on average
-    assert actual.mean() <= ideal_bytes.mean() + 1.0, (actual.mean(), ideal_bytes.mean())
+    assert actual.mean() <= ideal_bytes.mean() + checks.mean() + 1.0, (actual.mean(), ideal_bytes.mean())
     raw = np.mean([len(t.encode()) for t in texts])
     assert actual.mean() + CHECKSUM_BYTES < raw / 3
 
