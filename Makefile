@@ -21,8 +21,10 @@ setup: $(STAMP)
 demo: setup
 	$(BIN)/ssrloc demo
 
+# Two pytest-xdist workers (the machine's two cores); the tests of one default scene stay on one worker
+# (tests/conftest.py), so each default scene is built once.
 test: setup
-	$(BIN)/python -m pytest -q -m "not slow" tests
+	$(BIN)/python -m pytest -q -m "not slow" -n 2 --dist loadgroup tests
 
 test-all: setup
 	$(BIN)/python -m pytest -q tests

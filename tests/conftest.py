@@ -15,6 +15,19 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI does: spinning
 from ssrloc.compression import load_text_embedder  # noqa: E402
 
 
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (`-n 2 --dist loadgroup`, the README's test command) the tests of one default scene run
+    on one worker, so each default scene is built once per session, not once per worker."""
+    for item in items:
+        if item.get_closest_marker("xdist_group"):
+            continue
+        names = set(getattr(item, "fixturenames", ()))
+        for kind in ("kitti", "replica"):
+            if f"default_{kind}" in names:
+                item.add_marker(pytest.mark.xdist_group(kind))
+                break
+
+
 @pytest.fixture(scope="session")
 def small_replica(tmp_path_factory):
     from ssrloc.scenes import SceneConfig, make_scene, write_scene

@@ -42,18 +42,26 @@ def _ape(perceived, decoded, seeds=(0,), observe=True):
                                            observe=observe).metrics.ape_rmse_m for s in seeds]))
 
 
-@pytest.fixture(scope="module")
-def scenes(default_replica, default_kitti):
-    """Per kind: the perceived query (with caption embeddings), the map, and odometry-only's APE."""
-    out = {}
-    for kind, (root, omap, _) in (("replica", default_replica), ("kitti", default_kitti)):
-        perceived = perceived_of(root, needs_text=True)
-        full = regression_decoded(omap, "full", None)
-        out[kind] = (perceived, omap, _ape(perceived, full, observe=False))
-    return out
+_SCENES: dict = {}
 
 
-@pytest.mark.parametrize("kind,method,dims", list(BOUNDS))
+@pytest.fixture
+def scenes(request):
+    """Per kind, built on first use: the perceived query (with caption embeddings), the map, and odometry-only's
+    APE. Only the kind a test asks for is built (its default scene is a session fixture), so the two kinds can
+    run on different workers."""
+    class Scenes(dict):
+        def __missing__(self, kind):
+            if kind not in _SCENES:
+                root, omap, _ = request.getfixturevalue(f"default_{kind}")
+                perceived = perceived_of(root, needs_text=True)
+                full = regression_decoded(omap, "full", None)
+                _SCENES[kind] = (perceived, omap, _ape(perceived, full, observe=False))
+            return _SCENES[kind]
+    return Scenes()
+
+
+@pytest.mark.parametrize("kind,method,dims", [pytest.param(*k, marks=pytest.mark.xdist_group(k[0])) for k in BOUNDS])
 def test_ape_regression(kind, method, dims, scenes):
     perceived, omap, odometry_only = scenes[kind]
     ape = _ape(perceived, regression_decoded(omap, method, dims))
@@ -61,7 +69,7 @@ def test_ape_regression(kind, method, dims, scenes):
     assert ape <= 0.5 * odometry_only, (ape, odometry_only)
 
 
-@pytest.mark.parametrize("kind", ["replica", "kitti"])
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.xdist_group(k)) for k in ("replica", "kitti")])
 def test_bounds_catch_a_map_that_is_wrong(kind, scenes):
     """The bound fails for the full map with its descriptors shuffled among its objects, and for no updates."""
     perceived, omap, odometry_only = scenes[kind]
