@@ -16,6 +16,13 @@ the codec file, so a map pays 34 fixed bytes + 8 for an LLMZip identity + its ca
 
     RECORDS: records.py. The framing (magic, version, sections with CRCs, the file CRC): framing.py.
 
+An LLMZip caption stream (llmzip.py) is a 1-byte checksum and arithmetic-coded tokens with 8-bit in-stream
+checks after the 4th token and every 32nd. Work on a corrupt stream is bounded whatever its length (a record
+holds up to 65 535 bytes): it is refused within 4 LM steps with probability 255/256, 32 steps with 1 − 2^-16,
+64 with 1 − 2^-24, and never past min(1024, 16 + 16 per payload byte) tokens; a batch of streams stops at the
+first that fails. (Measured: the forged-caption container of `tools/fuzz_cli.py`, 12 garbage streams, is refused
+after 3 LM steps, ~1 s with the LM loaded.)
+
 A version-2 header carries the codec identity (method, dims, bits, feature dim, SSR/PCA/AE weights hash,
 the LLMZip identity with its LM fingerprint, the text embedder fingerprint); a version-3 container gets
 the same header from its codec (`Container.with_codec`, which checks the identity). The reader validates

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from ssrloc.core.config import Rule, check_fields
-from ssrloc.core.geometry import BODY_FROM_CV, rot_z, rotation_angle, split_yaw_tilt, wrap_angle
+from ssrloc.core.geometry import BODY_FROM_CV, rotation_angle, split_yaw_tilt, wrap_angle
 
 from .estimate import heaviest_mode
 from .kernel import Association, associate, build_grid, loglik_kernel
@@ -303,8 +303,14 @@ class ParticleFilter:
 def apply_odometry(xyz: np.ndarray, yaw: np.ndarray, odom_prev_from_cur: np.ndarray,
                    tilt_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Poses (xyz (P, 3), yaw (P,)) carried by one odometry increment without noise -> (xyz, yaw).
-    world_from_cam_prev = Rz(yaw) · tilt_prev · body_from_cv; x_cur = x_prev + R_prev t."""
-    r_prev = rot_z(yaw) @ (tilt_prev @ BODY_FROM_CV[:3, :3])  # (P, 3, 3)
-    xyz = xyz + r_prev @ odom_prev_from_cur[:3, 3]
-    world_from_body = r_prev @ odom_prev_from_cur[:3, :3] @ BODY_FROM_CV[:3, :3].T
-    return xyz, np.arctan2(world_from_body[..., 1, 0], world_from_body[..., 0, 0])
+    world_from_cam_prev = Rz(yaw) · tilt_prev · body_from_cv; x_cur = x_prev + R_prev t. Only Rz depends on the
+    particle, so the constant parts are multiplied once and each particle pays one planar rotation."""
+    a = tilt_prev @ BODY_FROM_CV[:3, :3]
+    v = a @ odom_prev_from_cur[:3, 3]  # the increment in the yaw-free world frame
+    b = a @ odom_prev_from_cur[:3, :3] @ BODY_FROM_CV[:3, :3].T  # world_from_body = Rz(yaw) · b
+    c, s = np.cos(yaw), np.sin(yaw)
+    step = np.empty_like(xyz)
+    step[:, 0] = c * v[0] - s * v[1]
+    step[:, 1] = s * v[0] + c * v[1]
+    step[:, 2] = v[2]
+    return xyz + step, np.arctan2(s * b[0, 0] + c * b[1, 0], c * b[0, 0] - s * b[1, 0])

@@ -60,12 +60,31 @@ def build_grid(centroids: np.ndarray, cell: float, max_cells: int = 4_000_000) -
     return SpatialGrid(lo, float(cell), shape, start, order.astype(np.int64))
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, fastmath=False, inline="always")
 def _lse_add(m: float, s: float, x: float) -> tuple[float, float]:
-    """Online log-sum-exp: (max, Σ exp(· − max)) after adding x."""
+    """Online log-sum-exp: (max, Σ exp(· − max)) after adding x. Terms too small to change the sum are not
+    exponentiated: s ≥ 1 once it holds a term, and exp(−37) < 2^−53 (half an ulp of 1) leaves it unchanged; on a
+    new maximum, s · exp(−50) < 2^−53 for s < 4e5. Bit for bit the result of always computing them."""
     if x <= m:
-        return m, s + np.exp(x - m)
-    return x, s * np.exp(m - x) + 1.0
+        d = x - m
+        if d < -37.0:
+            return m, s
+        return m, s + np.exp(d)
+    d = m - x
+    if d < -50.0 and s < 4e5:
+        return x, 1.0
+    return x, s * np.exp(d) + 1.0
+
+
+@numba.njit(cache=True, fastmath=False, inline="always")
+def _mix_outlier(lm: float, outlier: float) -> float:
+    """log(exp(lm) + exp(outlier)); the log1p term is skipped where it is below half an ulp of the result
+    (|Δ| > 37 and |max| ≥ 1: log1p(exp(−37)) < 2^−53 ≤ ulp/2), so the same bits as always computing it."""
+    hi = max(lm, outlier)
+    d = abs(lm - outlier)
+    if d > 37.0 and abs(hi) >= 1.0:
+        return hi
+    return hi + np.log1p(np.exp(-d))
 
 
 @numba.njit(cache=True, fastmath=False, inline="always")
@@ -118,8 +137,8 @@ def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_ro
             if m == -np.inf:
                 total += outlier
             else:
-                lm = m + np.log(acc)
-                total += max(lm, outlier) + np.log1p(np.exp(-abs(lm - outlier)))
+                lm = m if acc == 1.0 else m + np.log(acc)  # (log 1 = 0 exactly)
+                total += _mix_outlier(lm, outlier)
         out[p] = total
     return out
 
