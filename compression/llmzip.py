@@ -16,9 +16,11 @@ no length field. In-stream checks, each an 8-bit check of the tokens so far (the
 as a uniform symbol (exactly 8 bits): one after the text's `first_check`-th token (4), or after its
 end-of-sequence token if the text is shorter, and one after every `check_every`-th token (32) that is not the
 text's last. So every text carries 16 bits of checks, as the 2-byte checksum of the first format did, at the
-same cost in bytes, but half of them are read after 4 LM steps instead of at the end. (The price: corruption
-that leaves a text's first 4 tokens intact meets an 8-bit end checksum, plus the overrun rule below, which
-catches most such streams; a container whose streams all decode is also covered by its CRCs.)
+same cost in bytes, but half of them are read after 4 LM steps instead of at the end. Corruption that leaves a
+text's first 4 tokens intact meets the 8-bit end checksum and, besides, a canonical-stream check: the decoder
+re-encodes the symbols it decodes (a shadow arithmetic encoder, no LM work) and the stream must be exactly those
+bytes — termination bits, zero padding and length — so a corrupt tail that happens to decode an end-of-text
+must also end precisely as the coder would have ended it (and a valid stream always does).
 
 Bounded work on any stream (the bound the container format states): a corrupt stream is stopped as soon as its
 decoder reads more than 32 bits past the end of its data (a valid one reads at most 31), at the first in-stream
@@ -362,6 +364,7 @@ class LLMZip:
             if len(data) < CHECKSUM_BYTES:
                 raise CodecError(f"llmzip: stream {k} is {len(data)} bytes, shorter than its checksum")
         decoders = [Decoder(d[CHECKSUM_BYTES:]) for d in streams]
+        shadows = [Encoder() for _ in streams]  # what the encoder codes for the symbols decoded so far
         budget = [self._token_budget(len(d) - CHECKSUM_BYTES) for d in streams]
         toks: list[list[int]] = [[] for _ in streams]
         finished = [False] * len(streams)
@@ -378,17 +381,20 @@ class LLMZip:
                         if finished[i]:
                             step.append(eos)
                             continue
-                        tk = decode_symbol(decoders[i], probs[r], self.cfg.precision)
+                        tk, lo, hi = decode_symbol(decoders[i], probs[r], self.cfg.precision)
                         if decoders[i].overrun > ARITH_BITS:
                             raise CodecError(f"llmzip: stream {i} is corrupt (it decodes past the end of its data)")
+                        shadows[i].encode(lo, hi, 1 << self.cfg.precision)
                         toks[i].append(tk)
                         finished[i] = tk == eos
-                        if self._check_follows(len(toks[i]), finished[i]) and \
-                                decoders[i].decode(_CHECK_CUM) != _token_check(toks[i]):
-                            raise CodecError(f"llmzip: stream {i} is corrupt (its check after {len(toks[i])} tokens "
-                                             "does not match)")
+                        if self._check_follows(len(toks[i]), finished[i]):
+                            v = _token_check(toks[i])
+                            if decoders[i].decode(_CHECK_CUM) != v:
+                                raise CodecError(f"llmzip: stream {i} is corrupt (its check after {len(toks[i])} "
+                                                 "tokens does not match)")
+                            shadows[i].encode(v, v + 1, CHECK_LEVELS)
                         if finished[i]:
-                            self._check(toks[i], streams[i], i)
+                            self._check(toks[i], streams[i], i, shadows[i])
                         elif len(toks[i]) >= budget[i]:
                             raise CodecError(f"llmzip: stream {i} decodes past its token budget (corrupt)")
                         step.append(tk)
@@ -423,12 +429,17 @@ class LLMZip:
                 return self._decode_groups(streams, [group])[index]
         raise AssertionError("unreachable: the groups cover every index")
 
-    def _check(self, toks: list[int], data: bytes, index: int) -> None:
-        """A stream's checksum, verified the moment its end-of-text token decodes."""
+    def _check(self, toks: list[int], data: bytes, index: int, shadow: Encoder) -> None:
+        """A stream, verified the moment its end-of-text token decodes: its checksum, and that it is exactly the
+        encoder's stream for the symbols decoded (the shadow encoder's bytes: termination, padding and length
+        included, so a corrupt stream that reaches an end-of-text must also end precisely as a valid one does)."""
         text = self.lm.tokenizer.decode(toks[:-1], clean_up_tokenization_spaces=False)
         if _checksum(text) != data[:CHECKSUM_BYTES]:
             raise CodecError(f"llmzip: stream {index} failed its checksum (corrupt data, or another "
                              f"model / thread count / block size than the encoder's)")
+        if shadow.finish() != data[CHECKSUM_BYTES:]:
+            raise CodecError(f"llmzip: stream {index} is not the coder's own stream of its text (corrupt: its "
+                             "termination, padding or length differ)")
 
     def ideal_bits(self, texts: list[str]) -> np.ndarray:
         """Per text: sum of -log2 p(token) under the LM (the same lockstep computation as coding)."""
@@ -489,9 +500,11 @@ def intervals(probs: np.ndarray, syms: np.ndarray, precision: int) -> tuple[np.n
     return _intervals_kernel(np.ascontiguousarray(probs, np.float64), np.ascontiguousarray(syms, np.int64), precision)
 
 
-def decode_symbol(decoder: Decoder, probs: np.ndarray, precision: int) -> int:
-    """The next symbol of `decoder` under `quantize`'s frequencies of probs (V,)."""
-    return decoder.decode(_cumulative(quantize(probs[None, :], precision))[0])
+def decode_symbol(decoder: Decoder, probs: np.ndarray, precision: int) -> tuple[int, int, int]:
+    """The next symbol of `decoder` under `quantize`'s frequencies of probs (V,), and its [lo, hi) of 2^precision."""
+    cum = _cumulative(quantize(probs[None, :], precision))[0]
+    sym = decoder.decode(cum)
+    return sym, int(cum[sym]), int(cum[sym + 1])
 
 
 def _cumulative(freq: np.ndarray) -> np.ndarray:
