@@ -106,6 +106,14 @@ def test_single_encode_decode(llmzip):
         assert llmzip.decode(llmzip.encode(t)) == t
 
 
+def test_a_stream_must_be_the_coders_own_stream_of_its_text(llmzip):
+    """The right text with a byte appended decodes its text and its checksum passes: the canonical-stream check
+    (a shadow encoder of the decoded symbols) is what refuses it."""
+    s = llmzip.encode("A brown wooden table.")
+    with pytest.raises(CodecError, match="own stream"):
+        llmzip.decode(s + b"\x00")
+
+
 @pytest.mark.slow
 def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
     import torch
