@@ -100,6 +100,11 @@ def quantize(probs: np.ndarray, precision: int) -> np.ndarray:
     return freq
 
 
+def _copied_rows(layers: list[tuple], logits, batch: int):
+    """A one-row pass's per-layer (keys, values) and logits as `batch` identical rows (views)."""
+    return [(k.expand(batch, *k.shape[1:]), v.expand(batch, *v.shape[1:])) for k, v in layers], logits.expand(batch, -1)
+
+
 class _LockstepLM:
     """Runs B sequences one token per step after a shared context; identical calls on both sides. The context
     is run once on one row and its keys, values and logits copied to every row: its numbers are the same whatever
@@ -113,11 +118,11 @@ class _LockstepLM:
         self.past = None
         self.pos = 0
         logits = self._call(torch.tensor([context_ids], dtype=torch.long))  # one full pass, identical on both sides
-        one, self.past = self.past, DynamicCache()
-        for i, layer in enumerate(one.layers):
-            self.past.update(layer.keys.expand(batch, *layer.keys.shape[1:]).contiguous(),
-                             layer.values.expand(batch, *layer.values.shape[1:]).contiguous(), i)
-        self._logits = logits.expand(batch, -1).contiguous()
+        layers, logits = _copied_rows([(layer.keys, layer.values) for layer in self.past.layers], logits, batch)
+        self.past = DynamicCache()
+        for i, (keys, values) in enumerate(layers):
+            self.past.update(keys.contiguous(), values.contiguous(), i)
+        self._logits = logits.contiguous()
 
     def _call(self, ids):
         torch = self.torch
@@ -284,22 +289,16 @@ class LLMZip:
         if self.cfg.threads not in self._contexts:
             lm = _LockstepLM(self.lm, self._context_ids, 1)
             self._contexts[self.cfg.threads] = ([(layer.keys, layer.values) for layer in lm.past.layers], lm._logits)
-        layers, logits = self._contexts[self.cfg.threads]
         # (the tensors are never written to: a cache update concatenates into new ones)
-        return [(k.expand(batch, *k.shape[1:]), v.expand(batch, *v.shape[1:])) for k, v in layers], \
-            logits.expand(batch, -1)
+        return _copied_rows(*self._contexts[self.cfg.threads], batch)
 
-    def _checks_after(self, t: int, n_tokens: int) -> bool:
-        """A check symbol follows token t (0-based) of a text of n_tokens (its end-of-text included): after its
-        `first_check`-th token (its last, if it has fewer) and after every `check_every`-th that is not the last."""
-        c = t + 1
-        return c == min(self.cfg.first_check, n_tokens) or (c % self.cfg.check_every == 0 and c < n_tokens)
-
-    def _check_follows(self, n_decoded: int, ended: bool) -> bool:
-        """`_checks_after` as the decoder sees it: n tokens decoded, the last of them end-of-text or not."""
+    def _check_follows(self, n_tokens: int, ended: bool) -> bool:
+        """Whether a check symbol follows a text's n-th token (the last of them end-of-text or not): after its
+        `first_check`-th token (its last, if it has fewer) and after every `check_every`-th that is not its last.
+        Encoder and decoder ask the same question."""
         if ended:
-            return n_decoded <= self.cfg.first_check
-        return n_decoded == self.cfg.first_check or n_decoded % self.cfg.check_every == 0
+            return n_tokens <= self.cfg.first_check
+        return n_tokens == self.cfg.first_check or n_tokens % self.cfg.check_every == 0
 
     def _groups(self, n: int) -> list[list[tuple[int, int]]]:
         """The lockstep blocks of n texts, grouped into what runs as one batch: consecutive blocks of at least
@@ -330,7 +329,7 @@ class LLMZip:
                     for r, i in enumerate(rows):
                         if syms[r] >= 0:
                             encoders[i].encode(int(lo[r]), int(hi[r]), 1 << self.cfg.precision)
-                            if self._checks_after(t, len(toks[i])):
+                            if self._check_follows(t + 1, t + 1 == len(toks[i])):
                                 v = _token_check(toks[i][:t + 1])
                                 encoders[i].encode(v, v + 1, CHECK_LEVELS)
                     done = [k for k, blk in enumerate(active) if t + 1 >= steps[blk]]

@@ -155,7 +155,8 @@ def test_size_close_to_ideal_code_length(llmzip):
     ideal_bytes = llmzip.ideal_bits(texts) / 8
     actual = np.array([len(s) - CHECKSUM_BYTES for s in streams])
     # the in-stream checks: exactly 8 bits each (here one per caption: every caption is < 32 tokens)
-    checks = np.array([sum(llmzip._checks_after(t, len(tk)) for t in range(len(tk))) for tk in map(llmzip.tokens, texts)])
+    checks = np.array([sum(llmzip._check_follows(c, c == len(tk)) for c in range(1, len(tk) + 1))
+                       for tk in map(llmzip.tokens, texts)])
     assert (checks == 1).all()
     # WNC coder: <= 2 termination bits + byte padding -> within 1 B of ideal on average
     assert actual.mean() <= ideal_bytes.mean() + checks.mean() + 1.0, (actual.mean(), ideal_bytes.mean())
