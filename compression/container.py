@@ -80,6 +80,12 @@ class Container:
         return METHODS[self.header["method"]]
 
     @property
+    def budgeted(self) -> bool:
+        """Objects stored at sizes of their own under a byte budget (budget.py): each record's vector field
+        starts with its option's tag, and a record may hold no vector or no caption."""
+        return "budget" in self.header
+
+    @property
     def shared(self) -> bool:
         """The codec is a shared `.ssrc` file the container references by identity (no weights inside)."""
         return self.header.get("codec", "map") == "shared"
@@ -122,6 +128,9 @@ class Container:
         first ceil(dims * bits / 8) bytes. A new, valid container; this one is unchanged."""
         if dims == self.dims:
             return self
+        if self.budgeted:
+            raise UsageError(f"the container was compressed under a byte budget: each object has its own size (up to "
+                             f"{self.dims}), so it decodes as it is, not at {dims} dims", param="dims")
         m = self.method
         if not m.nested:
             raise UsageError(f"the container holds {m.name} at {self.dims}; it is not nested, so it decodes only at "
@@ -255,9 +264,11 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
     # vector lengths are checked against the header here when it states the method, else by with_codec;
     # entropy-coded vectors have their own lengths (their decoder checks them)
     m = METHODS.get(header.get("method"))
-    want_vec = None if m is None or m.image or entropy_coded(vector_code_of(header), header["bits"]) \
+    budgeted = "budget" in header  # each record's vector and caption are its own (budget.py)
+    want_vec = None if m is None or m.image or budgeted or entropy_coded(vector_code_of(header), header["bits"]) \
         else vector_bytes(header["stored_dims"], header["bits"])
-    records = read_records(r, n, want_vec, header["text_codec"] is not None and (m is None or m.uses_caption))
+    records = read_records(r, n, want_vec, header["text_codec"] is not None and (m is None or m.uses_caption)
+                           and not budgeted)
     r.end()
     return Container(header, params, records)
 

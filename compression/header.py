@@ -8,6 +8,7 @@ import numpy as np
 
 from ssrloc.core.errors import ContainerError
 
+from .budget import MAX_SIZES
 from .methods import METHODS
 from .quantize import BITS
 from .vectorcode import FIXED, VECTOR_CODES, entropy_coded
@@ -78,7 +79,25 @@ def validate_header(header, name: str) -> dict:
     for key in ("feature_backend", "caption_backend"):
         if not isinstance(header[key], str):
             bad(f"{key} is not a string")
+    if "budget" in header:
+        check_budget_field(header, m, bad)
     return header
+
+
+def check_budget_field(header: dict, m, bad) -> None:
+    """A budgeted container's `budget`: its sizes (0 = no vector, only for caption methods) among the fitted ones."""
+    b = header["budget"]
+    if not isinstance(b, dict) or not isinstance(b.get("sizes"), list) or not isinstance(b.get("target_bytes"),
+                                                                                        (int, float)):
+        bad("budget is not an object with sizes and target_bytes")
+    sizes, dims = b["sizes"], header["dims"]
+    allowed = ([0] if m.uses_caption else []) + list(dims)
+    if not m.nested or m.image or header.get("codec", "map") != "map":
+        bad(f"budget on a {m.name} container (budgets are for nested methods with their own codec)")
+    if not sizes or len(sizes) > MAX_SIZES or sizes != sorted(set(sizes)) or not all(is_int(c) and c in allowed for c in sizes):
+        bad(f"budget sizes {str(sizes)[:40]} are not increasing sizes among {allowed}")
+    if header["stored_dims"] != max(dims):
+        bad(f"stored_dims {header['stored_dims']} of a budgeted container is not its largest size {max(dims)}")
 
 
 def vector_code_of(header: dict, bad=None) -> str:

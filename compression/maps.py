@@ -10,6 +10,8 @@ import numpy as np
 
 from ssrloc.core.errors import CodecError, ContainerError, UsageError
 
+from .budget import (MAX_SIZES, TAG_BYTES, Option, allocate, allocation_histogram, blocks, map_rows, option_scales,
+                     option_values, options_for, pack_vector, query_rows, scales_from_json, scales_to_json, unpack_vector)
 from .container import ByteStats, Container, byte_stats, text_codec_matches, to_bytes
 from .methods import MapCodec
 from .records import Record
@@ -49,6 +51,13 @@ def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=
                              param="caption_streams")
     else:
         captions = [b""] * len(object_map.objects)
+    header = _header(object_map, codec, dims, text_codec, text_embedder, shared_identity)
+    records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vectors, captions)]
+    return to_bytes(header, {} if shared_identity is not None else codec.params, records)
+
+
+def _header(object_map: MapLike, codec: MapCodec, dims: int, text_codec, text_embedder, shared_identity) -> dict:
+    m = codec.method
     header = {
         "format": "ssrz", "method": m.name, "dims": list(codec.dims), "stored_dims": int(dims), "bits": codec.bits,
         "feature_dim": codec.feature_dim, "text_weight": codec.text_weight, "weights_hash": codec.weights_hash,
@@ -60,8 +69,80 @@ def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=
     }
     if shared_identity is not None:
         header["codec_identity"] = shared_identity
-    records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vectors, captions)]
-    return to_bytes(header, {} if shared_identity is not None else codec.params, records)
+    return header
+
+
+@dataclass
+class Allocation:
+    """What `build_budget_container` chose: per object its option, and the proxy it maximised."""
+
+    choices: list[Option]
+    value: float  # Σ w_i p_i(o_i) (budget.py)
+    richest_value: float  # the same at the richest option for every object
+    payload_bytes: int  # Σ of the records' vector fields and caption streams
+    target_bytes: float
+
+    @property
+    def histogram(self) -> dict[str, int]:
+        return allocation_histogram(self.choices)
+
+
+def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: float, *, tau: float, text_codec=None,
+                           text_embedder=None, map_text_emb: np.ndarray | None = None,
+                           caption_streams: list[bytes] | None = None, progress=None) -> tuple[bytes, Allocation]:
+    """Encode a map under a byte budget (budget.py): `budget_total` payload bytes for the whole map (vector fields
+    with their tag byte + caption streams). `caption_streams`: every caption already coded by `text_codec`
+    (their lengths are the caption costs; the kept captions are coded again as one set). tau: the filter's
+    association temperature on standardized similarities (the value proxy's τ)."""
+    m = codec.method
+    if m.image or not m.nested:
+        raise UsageError(f"{m.name} is not a nested vector method; a budget has no sizes to choose", param="budget")
+    n = len(object_map.objects)
+    if m.uses_caption and (text_codec is None or text_embedder is None or map_text_emb is None):
+        raise UsageError(f"{m.name} stores captions: pass a text codec, a text embedder and the caption embeddings",
+                         param="text_codec")
+    options = options_for(codec.dims, m.uses_caption)
+    sizes = sorted({o.dims for o in options})
+    if len(sizes) > MAX_SIZES:
+        raise UsageError(f"{len(sizes)} sizes; a budgeted container holds at most {MAX_SIZES}", param="dims")
+    blobs = {c: codec.encode_vectors(object_map.features, map_text_emb, c) for c in sizes if c}
+    decoded = {c: codec.decode_vectors(b, c) for c, b in blobs.items()}
+    decoded[0] = np.zeros((n, 0), np.float32)
+    streams = None
+    if m.uses_caption:
+        streams = caption_streams if caption_streams is not None else \
+            text_codec.encode_many(object_map.captions, progress=progress)
+    cap_len = np.array([len(s) for s in streams]) if streams is not None else np.zeros(n)
+    costs = np.array([[TAG_BYTES + (len(blobs[o.dims][i]) if o.dims else 0) + (cap_len[i] if o.caption else 0)
+                       for o in options] for i in range(n)], float)
+    det = np.array([max(1, int(getattr(o, "n_detections", 1))) for o in object_map.objects], float)
+    text_dim = None if map_text_emb is None else map_text_emb.shape[1]
+    scales = option_scales(codec, options, decoded, map_text_emb, text_dim)
+    values = option_values(codec, options, object_map.features, map_text_emb, decoded, det / det.mean(), tau, scales)
+    target = float(budget_total)
+    for _ in range(4):  # kept captions are coded as one set: their streams can differ a little from the lengths used
+        choice = allocate(costs, values, target)
+        picked = [options[k] for k in choice]
+        kept = [i for i, o in enumerate(picked) if o.caption]
+        caps = [b""] * n
+        if kept:
+            coded = text_codec.encode_many([object_map.captions[i] for i in kept], progress=progress)
+            for i, c in zip(kept, coded):
+                caps[i] = c
+        vecs = [pack_vector(o, sizes, blobs[o.dims][i] if o.dims else b"") for i, o in enumerate(picked)]
+        spent = sum(len(v) + len(c) for v, c in zip(vecs, caps))
+        if spent <= budget_total:
+            break
+        target -= spent - budget_total
+    else:
+        raise CodecError(f"budget {budget_total:.0f} bytes: the kept captions' streams kept exceeding it")
+    header = _header(object_map, codec, max(codec.dims), text_codec, text_embedder, None)
+    header["budget"] = {"sizes": sizes, "target_bytes": float(budget_total), "scales": scales_to_json(scales)}
+    records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vecs, caps)]
+    k_rich = max(range(len(options)), key=lambda k: (options[k].dims, options[k].caption))
+    alloc = Allocation(picked, float(values[np.arange(n), choice].sum()), float(values[:, k_rich].sum()), spent,
+                       float(budget_total))
+    return to_bytes(header, codec.params, records), alloc
 
 
 @dataclass
@@ -78,9 +159,19 @@ class DecodedMap:
     codec: MapCodec
     dims: int
     bytes: ByteStats
+    choices: list[Option] | None = None  # a budgeted map: each object's option (budget.py)
+    layout: list | None = None  # ... and its match space's blocks
+
+    @property
+    def similarity_std(self) -> float | None:
+        """The spread of observation-to-map similarities where the map fixes it: a budgeted map's are
+        standardized per option (budget.py), so 1; None for a uniform map (the filter measures it)."""
+        return None if self.choices is None else 1.0
 
     def query(self, features: np.ndarray, caption_emb: np.ndarray | None) -> np.ndarray:
         """Live observations (K, D) -> (K, M) match vectors comparable with `match`."""
+        if self.layout is not None:
+            return query_rows(self.codec, features, caption_emb, self.layout)
         return self.codec.query(features, caption_emb, self.dims)
 
 
@@ -93,10 +184,15 @@ def decode_captions(container: Container, text_codec, name: str = "container", p
     if not text_codec_matches(container.header["text_codec"], text_codec.identity):
         raise ContainerError(f"{name}: captions were coded by text codec {container.header['text_codec']}, this decoder is "
                              f"{text_codec.identity} (another LM, context or settings); refusing to decode")
-    try:
-        return text_codec.decode_many([r.caption for r in container.records], progress=progress)
+    kept = [i for i, r in enumerate(container.records) if r.caption or not container.budgeted]
+    try:  # a budgeted container codes only the captions it keeps, as one set in container order
+        texts = text_codec.decode_many([container.records[i].caption for i in kept], progress=progress)
     except CodecError as e:
         raise ContainerError(f"{name}: {e}") from None
+    out = [""] * len(container.records)
+    for i, t in zip(kept, texts):
+        out[i] = t
+    return out
 
 
 def decode_container(container: Container, dims: int | None = None, *, text_codec=None, text_embedder=None,
@@ -126,6 +222,8 @@ def decode_container(container: Container, dims: int | None = None, *, text_code
         emb = text_embedder.embed(captions)
     else:
         captions = [""] * len(container.records)
+    if container.budgeted:
+        return _decode_budgeted(container, codec, captions, emb, name)
     blobs = [r.vector for r in container.records]
     try:
         if m.image:
@@ -142,3 +240,38 @@ def decode_container(container: Container, dims: int | None = None, *, text_code
     return DecodedMap(np.array([r.id for r in recs], np.int64), np.array([r.centroid for r in recs]).reshape(-1, 3),
                       np.array([r.extent for r in recs]).reshape(-1, 3), vecs, captions, match, codec, container.dims,
                       byte_stats(container))
+
+
+def budget_choices(container: Container, name: str = "container") -> tuple[list[Option], list[bytes]]:
+    """A budgeted container's per-record options and vector bytes; ContainerError naming the record."""
+    sizes = container.header["budget"]["sizes"]
+    out = [unpack_vector(r.vector, sizes, bool(r.caption), f"{name}: record {i} (object {r.id})")
+           for i, r in enumerate(container.records)]
+    return [o for o, _ in out], [b for _, b in out]
+
+
+def decode_budget_vectors(container: Container, codec: MapCodec, name: str = "container"):
+    """-> (options, per-record decoded vectors (c_i,) or None): every stored vector decoded at its own size."""
+    choices, blobs = budget_choices(container, name)
+    vecs: list[np.ndarray | None] = [None] * len(choices)
+    for c in sorted({o.dims for o in choices if o.dims}):
+        idx = [i for i, o in enumerate(choices) if o.dims == c]
+        try:
+            for i, v in zip(idx, codec.decode_vectors([blobs[i] for i in idx], c)):
+                vecs[i] = v
+        except CodecError as e:
+            raise ContainerError(f"{name}: {e}") from None
+    return choices, vecs
+
+
+def _decode_budgeted(container: Container, codec: MapCodec, captions: list[str], emb, name: str) -> DecodedMap:
+    choices, vecs = decode_budget_vectors(container, codec, name)
+    scales = scales_from_json(container.header["budget"].get("scales"), name)
+    if not set(choices) <= set(scales):
+        raise ContainerError(f"{name}: header budget scales lack options {sorted(o.label for o in set(choices) - set(scales))}")
+    layout = blocks(choices, None if emb is None else emb.shape[1])
+    match = map_rows(codec, choices, vecs, emb, layout, scales)
+    recs = container.records
+    return DecodedMap(np.array([r.id for r in recs], np.int64), np.array([r.centroid for r in recs]).reshape(-1, 3),
+                      np.array([r.extent for r in recs]).reshape(-1, 3), None, captions, match, codec, container.dims,
+                      byte_stats(container), choices, layout)

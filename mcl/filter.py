@@ -95,9 +95,13 @@ MCL_RULES = {
 }
 
 
-def association_temperature(map_match: np.ndarray, tau: float, spread: float | None, sample: int = 2000) -> float:
+def association_temperature(map_match: np.ndarray, tau: float, spread: float | None, sample: int = 2000,
+                            similarity_std: float | None = None) -> float:
     """τ of the association softmax: `tau`, or `spread` × the std of the map's off-diagonal match similarities
-    (on up to `sample` objects, deterministic). Maps whose descriptors are all alike keep `tau`."""
+    (on up to `sample` objects, deterministic). Maps whose descriptors are all alike keep `tau`. similarity_std:
+    that std as the map states it (a budgeted map's similarities are standardized: 1)."""
+    if spread is not None and similarity_std is not None:
+        return spread * similarity_std
     if spread is None or len(map_match) < 3:
         return tau
     m = map_match[np.linspace(0, len(map_match) - 1, min(sample, len(map_match))).astype(int)]
@@ -110,7 +114,7 @@ class ParticleFilter:
     """Particles as arrays: xyz (P, 3), yaw (P,), log-weights (P,)."""
 
     def __init__(self, cfg: MCLConfig, rng: np.random.Generator, map_centroids: np.ndarray, map_extents: np.ndarray,
-                 map_match: np.ndarray):
+                 map_match: np.ndarray, similarity_std: float | None = None):
         self.cfg, self.rng = cfg, rng
         self.map_c = np.ascontiguousarray(map_centroids, np.float64).reshape(-1, 3)
         self.map_sigma = np.sqrt(cfg.obs_sigma_m**2 + (cfg.obs_sigma_extent * np.linalg.norm(map_extents, axis=1)) ** 2)
@@ -120,7 +124,7 @@ class ParticleFilter:
         reach = float(np.quantile(np.linalg.norm(self.map_h[:, :2], axis=1), 0.9)) if len(self.map_h) else 0.0
         self.grid = build_grid(self.map_c, cfg.truncation_sigmas * (sig + cfg.obs_sigma_range * cfg.typical_range_m)
                                + reach)
-        self.tau = association_temperature(self.map_match, cfg.tau, cfg.tau_spread)
+        self.tau = association_temperature(self.map_match, cfg.tau, cfg.tau_spread, similarity_std=similarity_std)
         self.xyz = np.zeros((cfg.particles, 3))
         self.yaw = np.zeros(cfg.particles)
         self.logw = np.full(cfg.particles, -np.log(cfg.particles))

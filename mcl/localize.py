@@ -24,12 +24,14 @@ from .viz import NullLogger
 @dataclass(frozen=True)
 class FilterMap:
     """What the filter matches against. centroids, extents : (N, 3) metres, world frame; match : (N, M) unit
-    match vectors; captions : N strings (shown in the viewer only)."""
+    match vectors; captions : N strings (shown in the viewer only); similarity_std : the spread of the observations'
+    similarities to the map where the map states it (a budgeted map's are standardized: 1), else None."""
 
     centroids: np.ndarray
     extents: np.ndarray
     match: np.ndarray
     captions: tuple[str, ...] = ()
+    similarity_std: float | None = None
 
     def __post_init__(self):
         n = len(self.centroids)
@@ -97,7 +99,7 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
         raise ValueError(f"{len(frames_obs)} query frames for a traversal of {n_all} frames")
     none = QueryFrame(np.zeros((0, 3)), np.zeros((0, fmap.match.shape[1]), np.float32))
     obs = [frames_obs[f] if observe and len(frames_obs[f]) else none for f in frames]
-    pf = ParticleFilter(cfg, rng, fmap.centroids, fmap.extents, fmap.match)
+    pf = ParticleFilter(cfg, rng, fmap.centroids, fmap.extents, fmap.match, fmap.similarity_std)
 
     if mode is LocalizationMode.GLOBAL:
         pf.init_global(float(gt[0, 2, 3]), obs[0].centroids_cam if len(obs[0]) else None, obs[0].match, tilts[0])

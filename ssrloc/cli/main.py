@@ -170,13 +170,19 @@ def cmd_compress(args):
     shared = read_codec(Path(args.codec)) if args.codec else None
     _, s = compress_map(map_dir=Path(args.map), method=args.method, dims=sizes, bits=args.bits, out=Path(args.out),
                         seed=args.seed, lm=args.lm, text_model=args.text_model, ssr_cfg=_ssr_config(args),
-                        vector_code=_vector_code(args), overwrite=args.overwrite, codec=shared, progress=args.bars)
+                        vector_code=_vector_code(args), overwrite=args.overwrite, codec=shared, budget=args.budget,
+                        budget_total=args.budget_total, progress=args.bars)
     how = f"shared codec {shared.identity[:16]}" if shared else f"trained in {s.train_s:.2f} s"
-    return s, [f"{s.method} container: {s.out} ({fmt_bytes(s.file_bytes)}, {s.objects} objects, {how})",
-               "  payload per object (vector + caption): " + ", ".join(
-                   f"{c}: {b:.1f} B" for c, b in s.bytes_per_object.items()),
-               f"  file per object: {s.file_bytes_per_object:.1f} B (fixed {fmt_bytes(s.fixed_bytes)} of header and codec "
-               f"parameters, {s.record_overhead_bytes} B per record)"]
+    lines = [f"{s.method} container: {s.out} ({fmt_bytes(s.file_bytes)}, {s.objects} objects, {how})"]
+    if s.allocation is not None:
+        lines += [f"  budget {s.budget_bytes_per_object:.1f} B/object: payload {s.payload_bytes_per_object:.1f} B/object "
+                  f"(vector + caption), {100 * s.value:.1f}% of the richest option's proxy value",
+                  "  objects per option: " + ", ".join(f"{k}: {v}" for k, v in s.allocation.items())]
+    else:
+        lines.append("  payload per object (vector + caption): " + ", ".join(
+            f"{c}: {b:.1f} B" for c, b in s.bytes_per_object.items()))
+    return s, lines + [f"  file per object: {s.file_bytes_per_object:.1f} B (fixed {fmt_bytes(s.fixed_bytes)} of header "
+                       f"and codec parameters, {s.record_overhead_bytes} B per record)"]
 
 
 def _cmd_append(args):
@@ -198,7 +204,9 @@ def cmd_inspect(args):
             "; captions NOT decoded (--no-captions)" if s.text_codec and args.no_captions else "")
     return s, [f"{s.path}: OK, {s.objects} objects, method {s.method}, {s.dims} dims at {s.bits} bits{caps}",
                f"  {s.bytes_per_object:.1f} B/object payload ({s.vector_bytes:.1f} vector + {s.caption_bytes:.1f} caption), "
-               f"file {fmt_bytes(s.file_bytes)} = {s.file_bytes_per_object:.1f} B/object"]
+               f"file {fmt_bytes(s.file_bytes)} = {s.file_bytes_per_object:.1f} B/object"] + \
+        ([f"  budgeted: objects per option: " + ", ".join(f"{k}: {v}" for k, v in s.allocation.items())]
+         if s.allocation is not None else [])
 
 
 def cmd_localize(args):
@@ -252,14 +260,14 @@ def _eval_json(s) -> dict:
 
 
 def cmd_eval(args):
-    s = evaluate(out=Path(args.out), dataset=Path(args.dataset) if args.dataset else None,
+    s = evaluate(out=Path(args.out), dataset=[Path(d) for d in args.dataset] or None,
                  kind=args.kind, scenes=args.scenes, scene_seed=args.scene_seed,
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
                  modes=args.mode, features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
                  bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
                  ssr_cfg=_ssr_config(args), profile=args.profile, vector_code=_vector_code(args), overwrite=args.overwrite,
                  runner=make_runner(args.workers, args.ray),
-                 codec=Path(args.codec) if args.codec else None, progress=args.bars)
+                 codec=Path(args.codec) if args.codec else None, budgets=args.budget or [], progress=args.bars)
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
                                             f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs)"]
 
@@ -500,6 +508,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--to", default=None, help="with --append: the .ssrz container to grow (replaced atomically)")
     s.add_argument("--match-radius", type=float, default=0.5,
                    help="with --append: an object this close to a record's centroid (m) is a re-observation of it")
+    s.add_argument("--budget", type=float, default=None, metavar="B",
+                   help="mean payload bytes per object (vector + caption): each object gets the size among --dims, and "
+                        "its caption or not, that the budget buys it (nested methods)")
+    s.add_argument("--budget-total", type=float, default=None, metavar="B",
+                   help="as --budget, in payload bytes for the whole map")
     _models(s)
     _ssr_args(s)
     s.add_argument("--codec", default=None, help="a shared .ssrc codec (train-codec) instead of fitting on this map: method, dims and bits are its own; the container references it and carries no weights")
@@ -561,7 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = _common(sub.add_parser("eval", help="sweep methods x dims x modes x seeds (x scenes): APE vs bytes per object",
                                formatter_class=fmt))
-    s.add_argument("dataset", nargs="?", default=None, help="dataset folder (or generate scenes with --kind)")
+    s.add_argument("dataset", nargs="*", default=[], help="dataset folders, each a scene (or generate scenes with --kind)")
     s.add_argument("--kind", choices=KINDS, default=None,
                    help="generate --scenes scenes of this kind instead of a DATASET")
     s.add_argument("--scenes", type=_int_in(1, 1000), default=DEFAULTS.scenes, help="scene seeds (with --kind)")
@@ -571,6 +584,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--length-m", type=_length, default=None, help="kitti window metres or 'all' (with --kind)")
     s.add_argument("--mode", type=_modes, default=[DEFAULTS.mode], help="modes, comma-separated: tracking,global,kidnapped")
     s.add_argument("--global", dest="mode", action="store_const", const=["global"], help="alias of --mode global")
+    s.add_argument("--budget", type=_float_list, default=None, metavar="LIST",
+                   help="mean payload bytes per object, comma-separated: a budgeted row (dims b<B>) per nested method "
+                        "and budget, paired against the method's best uniform row that spends no more")
     s.add_argument("--workers", type=_int_in(1, 256), default=1, help="worker processes for the localization runs")
     s.add_argument("--ray", default=None, help="run the localization runs as Ray tasks: auto (a running cluster, else local) or ADDRESS")
     _backends(s)

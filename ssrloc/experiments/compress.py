@@ -9,11 +9,15 @@ import numpy as np
 
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit,
                                 from_bytes, get_method, load_text_codec, load_text_embedder, read_container, to_bytes)
+from ssrloc.compression.budget import allocation_histogram, check_budget
+from ssrloc.compression.maps import build_budget_container, decode_budget_vectors
 from ssrloc.compression.records import record_bytes
 from ssrloc.core.errors import CodecError, ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
+from ssrloc.mcl import MCLConfig
+from ssrloc.mcl.filter import association_temperature
 
 from .localize import CaptionCache, attach_codec, caption_codec, load_model
 from .settings import DEFAULTS
@@ -35,6 +39,10 @@ class CompressSummary:
     record_overhead_bytes: int
     fixed_bytes: int  # header + codec parameters + counts + checksum
     train_s: float
+    payload_bytes_per_object: float | None = None  # a budgeted container: its mean payload (vector field + caption)
+    budget_bytes_per_object: float | None = None  # ... the budget it was given
+    allocation: dict[str, int] | None = None  # ... how many objects got each option (dims, +caption)
+    value: float | None = None  # ... the proxy the allocation maximised, as a share of the richest option's
 
 
 def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = None, method: str = DEFAULTS.method,
@@ -42,8 +50,11 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  seed: int = DEFAULTS.seed, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
                  text_codec: str = DEFAULTS.text_codec, ssr_cfg: SSRConfig | None = None, overwrite: bool = False,
                  codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
-                 vector_code: str = DEFAULT_VECTOR_CODE, progress: Progress = None) -> tuple[bytes, CompressSummary]:
-    """Fit `method` on the map once for every size in `dims` and encode the map at the largest. Captions go
+                 vector_code: str = DEFAULT_VECTOR_CODE, budget: float | None = None, budget_total: float | None = None,
+                 progress: Progress = None) -> tuple[bytes, CompressSummary]:
+    """Fit `method` on the map once for every size in `dims` and encode the map at the largest, or, with `budget`
+    (mean payload bytes per object) or `budget_total` (payload bytes of the map), each object at the size and
+    with or without its caption that a byte budget buys it (compression/budget.py). Captions go
     through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations), encoded once per caption set when a
     `caption_cache` is given. vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
     (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
@@ -51,6 +62,11 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     if codec is not None:
         method, dims, bits = codec.codec.name, list(codec.codec.dims), codec.codec.bits
     m = get_method(method)
+    check_budget(m, budget, budget_total)
+    budgeted = budget is not None or budget_total is not None
+    if budgeted and codec is not None:
+        raise UsageError("a budgeted container carries its own codec (its records' sizes are its own); compress "
+                         "without `codec`", param="budget")
     if out is not None:
         check_output(Path(out), what="out", overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     omap = object_map if object_map is not None else ObjectMap.load(Path(map_dir))
@@ -78,20 +94,36 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         tc = load_model(load_text_codec, "llmzip", progress, lm=lm) if text_codec == "llmzip" else load_text_codec(text_codec)
         if caption_cache is not None:
             streams = caption_cache.encode(tc, omap.captions, progress)
-    data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
-                           shared_identity=None if shared is None else shared.identity, caption_streams=streams)
+    alloc = None
+    if budgeted:
+        if streams is None and tc is not None:
+            streams = tc.encode_many(omap.captions, progress=progress_for(progress, "encode captions"))
+        cfg = MCLConfig()  # the filter's default association temperature rule
+        data, alloc = build_budget_container(
+            omap, codec, budget * len(omap) if budget is not None else budget_total,
+            tau=association_temperature(np.zeros((0, 1)), cfg.tau, cfg.tau_spread, similarity_std=1.0), text_codec=tc,
+            text_embedder=embedder,
+            map_text_emb=text_emb, caption_streams=streams, progress=progress_for(progress, "encode kept captions"))
+    else:
+        data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
+                               shared_identity=None if shared is None else shared.identity, caption_streams=streams)
     if out is not None:
         write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     cont = from_bytes(data)
     if shared is not None:
         cont = cont.with_codec(shared)
     full = byte_stats(cont)
-    sizes = {int(c): byte_stats(cont.truncated(c)) for c in codec.dims} if m.nested else {stored: full}
-    return data, CompressSummary(
+    sizes = {int(c): byte_stats(cont.truncated(c)) for c in codec.dims} if m.nested and not budgeted else {stored: full}
+    summary = CompressSummary(
         None if out is None else str(out), m.name, list(codec.dims), stored, codec.bits, len(omap),
         {c: round(s.payload_bytes, 3) for c, s in sizes.items()}, {c: round(s.vector_bytes, 3) for c, s in sizes.items()},
         round(full.caption_bytes, 3), full.file_bytes, round(full.file_bytes_per_object, 3), full.record_overhead_bytes,
         full.fixed_bytes, round(codec.train_s, 3))
+    if alloc is not None:
+        summary = replace(summary, payload_bytes_per_object=round(full.payload_bytes, 3),
+                          budget_bytes_per_object=round(alloc.target_bytes / len(omap), 3), allocation=alloc.histogram,
+                          value=round(alloc.value / alloc.richest_value, 4))
+    return data, summary
 
 
 @dataclass
@@ -191,6 +223,8 @@ class InspectSummary:
     feature_backend: str
     captions_verified: bool = False  # every caption stream decoded and its checksum matched
     codec: str = "map"  # "map": the weights are inside; "shared": the .ssrc file it references
+    payload_bytes_per_object: float | None = None  # a budgeted container: mean vector field + caption bytes
+    allocation: dict[str, int] | None = None  # ... objects per option (dims, "+caption", "caption" alone)
 
 
 def check_shared_codec(shared: SharedCodec, feature_backend: str, feature_dim: int, embedder) -> None:
@@ -212,7 +246,10 @@ def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.l
     c = attach_codec(read_container(Path(path)), codec, str(path))
     if c.codec().weights_hash != c.header["weights_hash"]:
         raise ContainerError(f"{path}: codec weights hash mismatch (the parameters do not belong to this header)")
-    if not c.method.image:  # every stored vector decodes (an entropy-coded one has no fixed length to check)
+    allocation = None
+    if c.budgeted:  # every record's option and vector, at its own size
+        allocation = allocation_histogram(decode_budget_vectors(c, c.codec(), str(path))[0])
+    elif not c.method.image:  # every stored vector decodes (an entropy-coded one has no fixed length to check)
         try:
             c.codec().decode_vectors([r.vector for r in c.records], c.dims)
         except CodecError as e:
@@ -224,4 +261,5 @@ def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.l
                           round(s.payload_bytes, 3), round(s.vector_bytes, 3), round(s.caption_bytes, 3), s.file_bytes,
                           round(s.file_bytes_per_object, 3), s.record_overhead_bytes, s.fixed_bytes,
                           h["weights_hash"][:16], h["text_codec"], h["feature_backend"],
-                          captions and c.method.uses_caption, c.header.get("codec", "map"))
+                          captions and c.method.uses_caption, c.header.get("codec", "map"),
+                          round(s.payload_bytes, 3) if c.budgeted else None, allocation)

@@ -51,7 +51,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                   lm: str, text_model: str, cache: CaptionCache, ssr_cfg: SSRConfig | None = None,
                   profile: Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
                   progress: Progress = None, keep: tuple[str, int] | None = None,
-                  shared: SharedCodec | None = None):
+                  shared: SharedCodec | None = None, budgets: list[float] = ()):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording."""
     ds, seq, prof = open_query(dataset, None, profile)
@@ -71,14 +71,15 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     entries: list[MapEntry] = []
     reference = kept = None
 
-    def add(label: str, cont, c: int, codec: str):
+    def add(label: str, cont, c: int | None, codec: str, budget: float | None = None):
         decoded = decode_map(cont, c, lm=lm, text_model=text_model, cache=cache, device=device, progress=progress)
         m = decoded.codec.method
         ret = retrieval_metrics(decoded.query(qf, qe), qg, decoded.match, map_gt, k=5)
         b = decoded.bytes
         entries.append(MapEntry(
             method=label, fmap=filter_map(decoded), queries=[q.match for q in query_frames(decoded, obs)],
-            dims="-" if m.image else decoded.dims, quality=c if m.image else "-", bits="-" if m.image else decoded.codec.bits,
+            dims="-" if m.image else budget_label(budget) if budget is not None else decoded.dims,
+            quality=c if m.image else "-", bits="-" if m.image else decoded.codec.bits,
             codec=codec, bytes_per_object=round(b.payload_bytes, 3), file_bytes_per_object=round(b.file_bytes_per_object, 3),
             vector_bytes=round(b.vector_bytes, 3), caption_bytes=round(b.caption_bytes, 3),
             recall_at_1=round(ret["recall_at_1"], 4), map_at_k=round(ret["map_at_5"], 4), query_hits=ret["hits"],
@@ -98,6 +99,12 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                     reference = decoded
                 if keep is not None and (method, c) == tuple(keep):
                     kept = decoded
+            if budgets and m.nested and not m.image:  # the same fit (same seed), each object at its own size
+                for budget in budgets:
+                    data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm,
+                                           text_model=text_model, ssr_cfg=ssr_cfg, caption_cache=cache,
+                                           vector_code=vector_code, budget=budget, progress=progress)
+                    add(method, from_bytes(data), None, "budget", budget)
     if shared is not None:  # the shared codec beside the per-map fits, on the same scene
         data, _ = compress_map(object_map=omap, codec=shared, lm=lm, text_model=text_model, caption_cache=cache,
                                progress=progress)
@@ -155,6 +162,15 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
     return rows
 
 
+def budget_label(budget: float) -> str:
+    """The `dims` of a budgeted row: b<budget bytes per object>."""
+    return f"b{budget:g}"
+
+
+def is_budget_row(r: dict) -> bool:
+    return r.get("codec") == "budget"
+
+
 def row_name(method: str, dims, quality) -> str:
     """How a row is named in the paired table: method@dims, method@qQUALITY, or the method (controls, full)."""
     if dims not in ("-", None) and not (METHODS.get(method) and METHODS[method].reference):
@@ -193,6 +209,11 @@ def paired_table(agg: list[dict], units: dict, modes: list[str]) -> list[Paired]
                      and abs(x["bytes_per_object"] - r["bytes_per_object"]) <= 0.15 * r["bytes_per_object"]]
             if peers:
                 against.append(min(peers, key=lambda p: (p[1]["ape_rmse_m"], p[0]))[0])
+            if is_budget_row(r):  # the best uniform row of the same method that spends no more bytes
+                uniform = [(n, x) for n, x in named.items() if x["method"] == r["method"] and not is_budget_row(x)
+                           and x["bytes_per_object"] <= r["bytes_per_object"] * 1.02]
+                if uniform:
+                    against.append(min(uniform, key=lambda p: (-p[1]["success_rate"], p[1]["ape_rmse_m"], p[0]))[0])
             for b in against:
                 for metric in METRICS:
                     if (mode, name, metric) in units and (mode, b, metric) in units:
@@ -283,7 +304,7 @@ def _scene_seed(root: Path) -> int | str:
     return truth.seed if truth is not None else "-"
 
 
-def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None, scenes: int = DEFAULTS.scenes,
+def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str | None = None, scenes: int = DEFAULTS.scenes,
              scene_seed: int = 0, objects: int | None = None, frames: int | None = None, length_m: float | None = None,
              methods: list[str] = list(DEFAULTS.methods), dims: list[int] = list(DEFAULTS.dims),
              modes: list[str] = list(DEFAULTS.modes), features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
@@ -291,9 +312,12 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
              particles: int = MCLConfig.particles, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
              text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, profile: Path | None = None,
              vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
-             device: str = DEFAULTS.device, codec: Path | None = None, progress: Progress = None) -> EvalSummary:
-    """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET or on `scenes` generated
-    scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
+             device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
+             progress: Progress = None) -> EvalSummary:
+    """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET (or a list of them, each a
+    scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
+    budgets: mean payload bytes per object; each nested vector method gets a budgeted row per budget (`dims`
+    b<B>, codec `budget`), paired against its best uniform row that spends no more bytes.
     ssr_cfg: SSR's training settings (default: the kind's profile, `profile` a TOML override of it)."""
     for m in methods:
         get_method(m, "methods")
@@ -306,39 +330,57 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
     check_device(device)
     if device != "cpu" and features != "sim":
         torch_device(device)  # fail now, not after the scenes are rendered
-    if (dataset is None) == (kind is None):
-        raise UsageError("give a DATASET or `kind` (with `scenes` N), not both", param="dataset")
-    if dataset is not None and (scenes != DEFAULTS.scenes or scene_seed != 0 or
-                                any(v is not None for v in (objects, frames, length_m))):
+    datasets = [] if dataset is None else [Path(d) for d in ([dataset] if isinstance(dataset, (str, Path)) else dataset)]
+    if bool(datasets) == (kind is not None):
+        raise UsageError("give a DATASET (or several) or `kind` (with `scenes` N), not both", param="dataset")
+    if datasets and (scenes != DEFAULTS.scenes or scene_seed != 0 or any(v is not None for v in (objects, frames, length_m))):
         raise UsageError("`scenes`, `scene_seed`, `objects`, `frames` and `length_m` generate scenes; a DATASET is "
                          "one scene as it is", param="dataset")
+    if len(set(d.resolve() for d in datasets)) != len(datasets):
+        raise UsageError("a DATASET is given twice (paired statistics count each scene once)", param="dataset")
+    for b in budgets:
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not np.isfinite(b) or b <= 0:
+            raise UsageError(f"must be positive numbers of bytes per object, got {b!r}", param="budgets")
+    if budgets and not any(METHODS[m].nested and not METHODS[m].image for m in methods):
+        raise UsageError("budgets choose sizes among a nested method's prefixes; give one of "
+                         f"{', '.join(n for n, m in METHODS.items() if m.nested and not m.image)} in `methods`",
+                         param="budgets")
     k = SceneKind.parse(kind) if kind is not None else None
     shared = read_codec(Path(codec)) if codec is not None else None
-    if dataset is not None:
-        open_query(Path(dataset), None, profile)  # validate the dataset and the profile before any model loads
+    for d in datasets:
+        open_query(d, None, profile)  # validate the datasets and the profile before any model loads
     if shared is not None:  # never report on the scenes the codec was trained on
         trained = shared.training_seeds
-        if dataset is not None:
-            truth = load_dataset(Path(dataset)).truth
-            tested = {truth.kind.value: [truth.seed]} if truth is not None else {}
+        if datasets:
+            tested = {}
+            for d in datasets:
+                truth = load_dataset(d).truth
+                if truth is not None:
+                    tested.setdefault(truth.kind.value, []).append(truth.seed)
         else:
             tested = {k.value: list(range(scene_seed, scene_seed + scenes))}
         overlap = sorted(s for kk, v in tested.items() for s in v if s in trained.get(kk, []))
         if overlap:
             raise UsageError(f"{codec} was trained on scene seeds {trained}; {overlap} would be tested on "
                              "its own training data: evaluate on disjoint seeds", param="codec")
-    if dataset is None and not 1 <= scenes <= 1000:
+    if not datasets and not 1 <= scenes <= 1000:
         raise UsageError(f"must be in 1..1000, got {scenes}", param="scenes")
     out = Path(out)
-    check_output(out, what="out", overwrite=overwrite, inputs=[dataset] if dataset else [])
+    check_output(out, what="out", overwrite=overwrite, inputs=datasets)
     t0 = time.perf_counter()
     cache = CaptionCache()
     rows, maps, rrd_path, n_cells, units = [], [], None, 0, {}
     runner = runner or SerialRunner()
-    with atomic_output(out, what="out", overwrite=overwrite, inputs=[dataset] if dataset else [], folder=True) as tmp, \
+    with atomic_output(out, what="out", overwrite=overwrite, inputs=datasets, folder=True) as tmp, \
             tempfile.TemporaryDirectory(prefix="ssrloc-scenes-") as scene_dir:
-        if dataset is not None:
-            targets = [(Path(dataset), _scene_seed(Path(dataset)))]
+        if datasets:
+            targets = [(d, _scene_seed(d)) for d in datasets]
+            labels = [t[1] for t in targets]
+            if len(targets) > 1 and len(set(map(str, labels))) != len(labels):  # datasets without distinct seeds
+                targets = [(d, d.name if s == "-" else s) for d, s in targets]
+            if len(set(str(t[1]) for t in targets)) != len(targets):
+                raise UsageError(f"the datasets' scene seeds {[t[1] for t in targets]} repeat: each scene is paired by "
+                                 "its seed", param="dataset")
         else:
             cfg = SceneConfig(objects=objects, frames=frames, length_m=length_m)
             targets = []
@@ -352,6 +394,7 @@ def evaluate(*, out: Path, dataset: Path | None = None, kind: str | None = None,
                 root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
                 segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, ssr_cfg=ssr_cfg,
                 profile=profile, vector_code=vector_code, device=device, progress=progress, shared=shared,
+                budgets=list(budgets),
                 keep=None if rrd_for is None or si else rrd_for[:2])
             maps.append(bundle.map_summary)
             cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]

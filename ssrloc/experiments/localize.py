@@ -148,7 +148,7 @@ def filter_map(decoded) -> FilterMap:
     """A decoded map (or a control's) as the filter reads it."""
     return FilterMap(np.asarray(decoded.centroids, np.float64).reshape(-1, 3),
                      np.asarray(decoded.extents, np.float64).reshape(-1, 3), np.asarray(decoded.match, np.float32),
-                     tuple(decoded.captions))
+                     tuple(decoded.captions), getattr(decoded, "similarity_std", None))
 
 
 def query_frames(decoded, observations: list[FrameObservations]) -> list[QueryFrame]:

@@ -1,0 +1,166 @@
+"""Byte budgets (compression/budget.py): each object at its own size, chosen under a budget; the mixed map's
+similarities; the allocation; bad budgets and corrupt budgeted records."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from helpers import CLASSES, synthetic_map
+
+from ssrloc.compression import decode_container, from_bytes, load_text_codec, to_bytes
+from ssrloc.compression.budget import Option, allocate, blocks, map_rows, query_rows, scales_from_json
+from ssrloc.compression.maps import budget_choices
+from ssrloc.core.errors import ContainerError, UsageError
+from ssrloc.experiments.compress import compress_map
+from ssrloc.mapping import MapObject, ObjectMap
+
+DIMS = [4, 8, 16]
+
+
+def _decode(cont, text_embedder):
+    return decode_container(cont, text_codec=load_text_codec("raw"), text_embedder=text_embedder)
+
+
+def _budgeted(omap, budget, method="pca-image+llmzip", **kw):
+    data, s = compress_map(object_map=omap, method=method, dims=DIMS, text_codec="raw", budget=budget, **kw)
+    return data, s
+
+
+def _uniform(omap, c, method="pca-image+llmzip"):
+    data, _ = compress_map(object_map=omap, method=method, dims=DIMS, text_codec="raw")
+    return from_bytes(data).truncated(c)
+
+
+def test_budgeted_container_round_trip_within_budget(rng, embedder):
+    omap = synthetic_map(rng, 40, 0, captions=True)
+    data, s = _budgeted(omap, 9.0)
+    cont = from_bytes(data)
+    payload = sum(len(r.vector) + len(r.caption) for r in cont.records)
+    assert payload <= 9.0 * len(omap) and s.payload_bytes_per_object == pytest.approx(payload / len(omap), abs=1e-3)
+    assert to_bytes(cont.header, cont.params, cont.records) == data  # write -> read -> write is byte-exact
+    choices, _ = budget_choices(cont)
+    assert sum(s.allocation.values()) == len(omap) and len(set(choices)) >= 2  # a real mix, not one size for all
+    dec = _decode(cont, text_embedder=embedder)
+    # each object decodes to exactly what a uniform map at its size stores, its caption when kept
+    uniform = {c: _decode(_uniform(omap, c), text_embedder=embedder) for c in DIMS}
+    for i, o in enumerate(choices):
+        assert dec.captions[i] == (omap.captions[i] if o.caption else "")
+        if o.dims:
+            np.testing.assert_array_equal(cont.codec().decode_vectors([budget_choices(cont)[1][i]], o.dims)[0],
+                                          uniform[o.dims].vectors[i])
+    with pytest.raises(UsageError) as e:
+        cont.truncated(4)
+    assert e.value.param == "dims"
+
+
+def test_mixed_map_similarity_is_each_objects_uniform_similarity_standardized(rng, embedder):
+    omap = synthetic_map(rng, 30, 1, captions=True)
+    cont = from_bytes(_budgeted(omap, 10.0)[0])
+    dec = _decode(cont, text_embedder=embedder)
+    choices, _ = budget_choices(cont)
+    scales = scales_from_json(cont.header["budget"]["scales"], "test")
+    qf = omap.features[:7] + 0.05 * rng.standard_normal((7, omap.features.shape[1])).astype(np.float32)
+    qe = embedder.embed([f"a {CLASSES[k % 8]}" for k in range(7)])
+    got = dec.query(qf, qe) @ dec.match.T
+    uniform = {c: _decode(_uniform(omap, c), text_embedder=embedder) for c in DIMS}
+    a2 = 1 - cont.codec().text_weight
+    for j, o in enumerate(choices):
+        if o.dims and o.caption:  # as a uniform map at that size compares them
+            s = uniform[o.dims].query(qf, qe) @ uniform[o.dims].match[j]
+        elif o.dims:  # the image part alone
+            u = uniform[o.dims]
+            s = (u.query(qf, qe)[:, :o.dims] @ u.match[j, :o.dims]) / a2
+        else:  # the caption alone
+            t = embedder.embed([omap.captions[j]])[0]
+            s = (qe / np.linalg.norm(qe, axis=1, keepdims=True)) @ (t / np.linalg.norm(t))
+        mu, sd = scales[o]
+        np.testing.assert_allclose(got[:, j], (s - mu) / sd, atol=2e-4, err_msg=f"object {j} at {o.label}")
+
+
+def _look_alike_map(rng, n_unique=12, n_alike=12, d=32):
+    """Unique objects (own direction, own caption) and a row of near-identical chairs sharing one caption."""
+    unique = rng.standard_normal((n_unique, d))
+    chair = rng.standard_normal(d)
+    alike = chair + 0.08 * rng.standard_normal((n_alike, d))
+    feats = np.concatenate([unique, alike]).astype(np.float32)
+    feats /= np.linalg.norm(feats, axis=1, keepdims=True)
+    caps = [f"a {c} {k}" for k, c in zip(range(n_unique), itertools.cycle(["lamp", "vase", "plant", "rug"]))] \
+        + ["a wooden chair"] * n_alike
+    objs = [MapObject(i + 1, caps[i], rng.uniform(-5, 5, 3), rng.uniform(0.2, 1.0, 3), 3) for i in range(len(caps))]
+    return ObjectMap(objs, feats, "sim", "sim")
+
+
+def test_budget_goes_to_the_look_alikes(rng, embedder):
+    omap = _look_alike_map(rng)
+    cont = from_bytes(_budgeted(omap, 10.0)[0])
+    cost = np.array([len(r.vector) + len(r.caption) for r in cont.records])
+    unique, alike = cost[:12], cost[12:]
+    # a unique object is told apart by anything; a chair in a row of chairs needs every dimension it can get
+    assert alike.mean() > unique.mean() + 0.5, (unique, alike)
+    choices, _ = budget_choices(cont)
+    assert np.mean([o.dims for o in choices[12:]]) > np.mean([o.dims for o in choices[:12]])
+
+
+def test_allocation_is_near_optimal_and_feasible():
+    rng = np.random.default_rng(7)
+    for trial in range(20):
+        n, k = 6, 4
+        costs = np.sort(rng.integers(1, 20, (n, k)), 1).astype(float)
+        values = np.sort(rng.uniform(0, 1, (n, k)), 1)
+        total = float(costs[:, 0].sum() + rng.integers(0, 40))
+        choice = allocate(costs, values, total)
+        spent = costs[np.arange(n), choice].sum()
+        best = max(values[np.arange(n), c].sum() for c in itertools.product(range(k), repeat=n)
+                   if costs[np.arange(n), c].sum() <= total)
+        assert spent <= total + 1e-9
+        assert values[np.arange(n), choice].sum() >= 0.93 * best, trial
+    with pytest.raises(UsageError) as e:
+        allocate(np.full((3, 2), 5.0), np.ones((3, 2)), 14.0)
+    assert e.value.param == "budget" and "5.00 bytes per object" in str(e.value)
+
+
+def test_bad_budgets_are_named(rng):
+    omap = synthetic_map(rng, 12, 0, captions=True)
+    for kw, param in [(dict(budget=0.0), "budget"), (dict(budget=-3.0), "budget"), (dict(budget=float("nan")), "budget"),
+                      (dict(budget_total=0), "budget_total"), (dict(budget=10.0, budget_total=100.0), "budget"),
+                      (dict(budget=1.0), "budget")]:  # 1 B/object: not even the size tags fit
+        with pytest.raises(UsageError) as e:
+            compress_map(object_map=omap, method="pca-image+llmzip", dims=DIMS, text_codec="raw", **kw)
+        assert e.value.param == param, kw
+    with pytest.raises(UsageError) as e:
+        compress_map(object_map=omap, method="ae-image", dims=[4], budget=10.0)
+    assert e.value.param == "budget"
+
+
+def test_corrupt_budget_tag_is_named(rng, embedder):
+    omap = synthetic_map(rng, 16, 0, captions=True)
+    cont = from_bytes(_budgeted(omap, 9.0)[0])
+    recs = list(cont.records)
+    recs[5].vector = bytes([0xFE]) + recs[5].vector[1:]  # a size index past the container's sizes
+    bad = from_bytes(to_bytes(cont.header, cont.params, recs))
+    with pytest.raises(ContainerError, match="record 5"):
+        _decode(bad, text_embedder=embedder)
+    recs = list(cont.records)
+    i = next(k for k, r in enumerate(recs) if r.caption)
+    recs[i].vector = bytes([recs[i].vector[0] & 0xFE]) + recs[i].vector[1:]  # says dropped, holds a caption
+    with pytest.raises(ContainerError, match=f"record {i}"):
+        _decode(from_bytes(to_bytes(cont.header, cont.params, recs)), text_embedder=embedder)
+    header = dict(cont.header, budget=dict(cont.header["budget"], sizes=[0, 4, 99]))
+    with pytest.raises(ContainerError, match="budget sizes"):
+        from_bytes(to_bytes(header, cont.params, cont.records))
+
+
+def test_blocks_and_rows_of_a_uniform_choice_match_the_codec(rng, embedder):
+    """One option for every object: the block form is the codec's own match, shifted and scaled."""
+    omap = synthetic_map(rng, 20, 2, captions=True)
+    cont = _uniform(omap, 8)
+    u = _decode(cont, text_embedder=embedder)
+    codec = cont.codec()
+    emb = embedder.embed(omap.captions)
+    o = Option(8, True)
+    layout = blocks([o], emb.shape[1])
+    rows = map_rows(codec, [o] * 20, list(u.vectors), emb, layout, {o: (0.25, 0.5)})
+    q = query_rows(codec, omap.features, emb, layout)
+    np.testing.assert_allclose(q @ rows.T, (u.query(omap.features, emb) @ u.match.T - 0.25) / 0.5, atol=2e-5)
