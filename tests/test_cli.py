@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ssrloc.cli import main
@@ -203,3 +204,37 @@ def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):
     assert float(cell[("4.0", "class")]["teacher_r1"]) > float(cell[("0.5", "class")]["teacher_r1"])
     assert float(cell[("0.5", "relations")]["caption_r1"]) > float(cell[("0.5", "class")]["caption_r1"])
     assert {r["winner"] for r in rows} <= {"ssr", "pca-image", "pca-image+llmzip", "none"}
+
+
+def test_cli_budget_compress_inspect_localize_eval(tmp_path, capsys, small_replica):
+    """`compress --budget` as a user runs it: the budget holds, inspect shows the allocation, the container
+    localizes as it is, and `eval --budget` adds a paired budget row."""
+    import csv
+
+    _, data = small_replica
+    assert main(["map", str(data), "--out", str(tmp_path / "map"), "--quiet"]) == 0
+    assert main(["compress", str(tmp_path / "map"), "--method", "pca-image", "--dims", "2,4,8", "--budget", "4",
+                 "--out", str(tmp_path / "b.ssrz"), "--json"]) == 0
+    c = _json(capsys)
+    assert c["payload_bytes_per_object"] <= 4.0 and c["budget_bytes_per_object"] == 4.0
+    assert sum(c["allocation"].values()) == c["objects"] and set(c["allocation"]) <= {"2", "4", "8"}
+    assert main(["inspect", str(tmp_path / "b.ssrz"), "--json"]) == 0
+    i = _json(capsys)
+    assert i["allocation"] == c["allocation"] and i["payload_bytes_per_object"] == c["payload_bytes_per_object"]
+    assert main(["localize", str(data), "--map", str(tmp_path / "b.ssrz"), "--particles", "200", "--mode", "tracking",
+                 "--json"]) == 0
+    loc = _json(capsys)
+    assert loc["frames"] == 8 and np.isfinite(loc["ape_rmse_m"]) and loc["method"] == "pca-image"
+    # a budgeted container has no single size to cut to: a usage error naming --dims
+    assert main(["localize", str(data), "--map", str(tmp_path / "b.ssrz"), "--dims", "2", "--particles", "200"]) == 2
+    err = capsys.readouterr().err
+    assert "budget" in err and "--dims" in err
+    assert main(["eval", str(data), "--methods", "full,pca-image", "--dims", "2,4,8", "--budget", "4", "--seeds", "1",
+                 "--particles", "200", "--mode", "tracking", "--out", str(tmp_path / "rep"), "--json"]) == 0
+    s = _json(capsys)
+    rows = [r for r in csv.DictReader(open(tmp_path / "rep" / "results.csv")) if r["scene_seed"] == "all"]
+    b = next(r for r in rows if r["dims"] == "b4")
+    assert b["method"] == "pca-image" and b["codec"] == "budget" and float(b["bytes_per_object"]) <= 4.0
+    # paired against the method's best uniform row that spends no more bytes (2 or 4 dims, never 8)
+    against = {p["b"] for p in s["paired"] if p["a"] == "pca-image@b4"}
+    assert against & {"pca-image@2", "pca-image@4"} and "pca-image@8" not in against
