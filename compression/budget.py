@@ -11,11 +11,15 @@ Value. The proxy of an object i at option o is the probability that an observati
 (the filter's association softmax at its temperature τ) when i is stored at o and every other object at the
 richest option:
 
-    p_i(o) = e^{s_ii(o)/τ} / (e^{s_ii(o)/τ} + Σ_{j≠i} e^{s_ij/τ}),   s = query(feature_i) · stored(j)
+    p_i(o) = E[ e^{s_ii(o)/τ} / (e^{s_ii(o)/τ} + Σ_{j≠i} e^{s_ij/τ}) ],   s = query(observation of i) · stored(j)
 
-with the object's own fused feature (and caption) as the observation and the stored vector decoded as the robot
-decodes it (quantized). A unique object keeps p ≈ 1 at any size, so it gets the cheapest option; an object with
-look-alikes gains from every dimension or caption that tells it apart. Each object's value is weighted by how
+with the stored vector decoded as the robot decodes it (quantized) and, as the observation of i, its own fused
+feature and caption embedding each perturbed as a single view is: unit(x + σ·‖x‖·ε/√D), ε ~ N(0, I), averaged
+over `draws` draws (an explicit generator). σ_image, σ_text (`ObservationNoise`) are chosen on validation scenes:
+without them (σ = 0) an object's own caption matches it exactly and the caption alone looks perfect for every
+object with a caption of its own, while a robot's view of it is captioned with errors. A unique object keeps
+p ≈ 1 at any size, so it gets the cheapest option; an object with look-alikes gains from every dimension or
+caption that tells it apart. Each object's value is weighted by how
 often it was detected while mapping (how often a robot will see it). The allocation maximises Σ w_i p_i(o_i)
 under Σ cost_i(o_i) ≤ budget: a multiple-choice knapsack, solved by the greedy on each object's upper convex
 hull (value against cost) and then by filling what is left with the best single upgrades that fit.
@@ -179,28 +183,52 @@ def query_rows(codec, features: np.ndarray, caption_emb: np.ndarray | None, layo
 
 
 # ---------------------------------------------------------------- the value proxy and the allocation
+@dataclass(frozen=True)
+class ObservationNoise:
+    """How far a single view's feature and caption embedding lie from the map's fused ones, relative (module
+    docstring). Chosen on validation rooms (seeds 100, 101; `benchmarks/budget_noise.py`): R@1 of the budgeted
+    maps at 16 and 24 B/object, pca-image+llmzip and ssr."""
+
+    image: float = 1.0
+    text: float = 1.0
+    draws: int = 4
+
+
+def _perturb(x: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    x = np.asarray(x, np.float64)
+    if sigma == 0:
+        return x
+    scale = sigma * np.linalg.norm(x, axis=1, keepdims=True) / np.sqrt(x.shape[1])
+    return x + scale * rng.standard_normal(x.shape)
+
+
 def option_values(codec, options: list[Option], features: np.ndarray, text_emb: np.ndarray | None,
                   decoded: dict[int, np.ndarray], weights: np.ndarray, tau: float,
-                  scales: dict[Option, tuple[float, float]]) -> np.ndarray:
+                  scales: dict[Option, tuple[float, float]], noise: ObservationNoise,
+                  rng: np.random.Generator) -> np.ndarray:
     """(N, K) w_i · p_i(o) of the module docstring, on standardized similarities. decoded[c]: the (N, c) vectors
     as the robot decodes them; tau: the association temperature of standardized similarities."""
     n = len(features)
     richest = max(options, key=lambda o: (o.dims, o.caption))
     layout = blocks(options, None if text_emb is None else text_emb.shape[1])
-    q = query_rows(codec, features, text_emb, layout)  # (N, M)
     base = map_rows(codec, [richest] * n, list(decoded[richest.dims]), text_emb, layout, scales)
-    s_rich = q @ base.T  # (N, N): observation of i against object j at the richest option
-    off = s_rich / tau
-    np.fill_diagonal(off, -np.inf)
-    mx = off.max(1, keepdims=True)
+    rows = [map_rows(codec, [o] * n, list(decoded[o.dims]) if o.dims else [None] * n, text_emb, layout, scales)
+            for o in options]
+    draws = noise.draws if (noise.image or noise.text) else 1
     out = np.zeros((n, len(options)))
-    for k, o in enumerate(options):
-        rows = map_rows(codec, [o] * n, list(decoded[o.dims]) if o.dims else [None] * n, text_emb, layout, scales)
-        own = np.einsum("ij,ij->i", q, rows) / tau  # s_ii(o) / τ
-        m = np.maximum(mx[:, 0], own)
-        rest = np.exp(off - m[:, None]).sum(1)
-        out[:, k] = np.exp(own - m) / (np.exp(own - m) + rest)
-    return out * weights[:, None]
+    for _ in range(draws):
+        f = unit_rows(_perturb(features, noise.image, rng).astype(np.float32))
+        t = None if text_emb is None else unit_rows(_perturb(text_emb, noise.text, rng).astype(np.float32))
+        q = query_rows(codec, f, t, layout)  # (N, M): a view of each object
+        off = (q @ base.T) / tau  # against every other object stored at the richest option
+        np.fill_diagonal(off, -np.inf)
+        mx = off.max(1)
+        for k in range(len(options)):
+            own = np.einsum("ij,ij->i", q, rows[k]) / tau  # s_ii(o) / τ
+            m = np.maximum(mx, own)
+            rest = np.exp(off - m[:, None]).sum(1)
+            out[:, k] += np.exp(own - m) / (np.exp(own - m) + rest)
+    return out / draws * weights[:, None]
 
 
 def allocate(costs: np.ndarray, values: np.ndarray, total: float) -> np.ndarray:

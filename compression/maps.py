@@ -10,10 +10,11 @@ import numpy as np
 
 from ssrloc.core.errors import CodecError, ContainerError, UsageError
 
-from .budget import (MAX_SIZES, TAG_BYTES, Option, allocate, allocation_histogram, blocks, map_rows, option_scales,
+from .budget import (MAX_SIZES, TAG_BYTES, ObservationNoise, Option, allocate, allocation_histogram, blocks, map_rows, option_scales,
                      option_values, options_for, pack_vector, query_rows, scales_from_json, scales_to_json, unpack_vector)
 from .container import ByteStats, Container, byte_stats, text_codec_matches, to_bytes
 from .methods import MapCodec
+from .quantize import vector_bytes
 from .records import Record
 
 
@@ -87,13 +88,15 @@ class Allocation:
         return allocation_histogram(self.choices)
 
 
-def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: float, *, tau: float, text_codec=None,
+def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: float, *, tau: float,
+                           rng: np.random.Generator, noise: ObservationNoise = ObservationNoise(), text_codec=None,
                            text_embedder=None, map_text_emb: np.ndarray | None = None,
                            caption_streams: list[bytes] | None = None, progress=None) -> tuple[bytes, Allocation]:
     """Encode a map under a byte budget (budget.py): `budget_total` payload bytes for the whole map (vector fields
     with their tag byte + caption streams). `caption_streams`: every caption already coded by `text_codec`
     (their lengths are the caption costs; the kept captions are coded again as one set). tau: the filter's
-    association temperature on standardized similarities (the value proxy's τ)."""
+    association temperature on standardized similarities (the value proxy's τ); rng, noise: the proxy's simulated
+    views (budget.py)."""
     m = codec.method
     if m.image or not m.nested:
         raise UsageError(f"{m.name} is not a nested vector method; a budget has no sizes to choose", param="budget")
@@ -105,7 +108,13 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
     sizes = sorted({o.dims for o in options})
     if len(sizes) > MAX_SIZES:
         raise UsageError(f"{len(sizes)} sizes; a budgeted container holds at most {MAX_SIZES}", param="dims")
-    blobs = {c: codec.encode_vectors(object_map.features, map_text_emb, c) for c in sizes if c}
+    # an object at c stores what a uniform map cut to c stores: the prefix of its largest vector (Container.truncated)
+    full = codec.encode_vectors(object_map.features, map_text_emb, max(sizes))
+    if codec.entropy:
+        levels = codec.decode_levels(full, max(sizes))
+        blobs = {c: codec.encode_levels(levels[:, :c]) for c in sizes if c}
+    else:
+        blobs = {c: [b[:vector_bytes(c, codec.bits)] for b in full] for c in sizes if c}
     decoded = {c: codec.decode_vectors(b, c) for c, b in blobs.items()}
     decoded[0] = np.zeros((n, 0), np.float32)
     streams = None
@@ -118,7 +127,8 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
     det = np.array([max(1, int(getattr(o, "n_detections", 1))) for o in object_map.objects], float)
     text_dim = None if map_text_emb is None else map_text_emb.shape[1]
     scales = option_scales(codec, options, decoded, map_text_emb, text_dim)
-    values = option_values(codec, options, object_map.features, map_text_emb, decoded, det / det.mean(), tau, scales)
+    values = option_values(codec, options, object_map.features, map_text_emb, decoded, det / det.mean(), tau, scales,
+                           noise, rng)
     target = float(budget_total)
     for _ in range(4):  # kept captions are coded as one set: their streams can differ a little from the lengths used
         choice = allocate(costs, values, target)

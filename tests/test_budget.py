@@ -10,7 +10,7 @@ import pytest
 from helpers import CLASSES, synthetic_map
 
 from ssrloc.compression import decode_container, from_bytes, load_text_codec, to_bytes
-from ssrloc.compression.budget import Option, allocate, blocks, map_rows, query_rows, scales_from_json
+from ssrloc.compression.budget import ObservationNoise, Option, allocate, blocks, map_rows, query_rows, scales_from_json
 from ssrloc.compression.maps import budget_choices
 from ssrloc.core.errors import ContainerError, UsageError
 from ssrloc.experiments.compress import compress_map
@@ -35,13 +35,14 @@ def _uniform(omap, c, method="pca-image+llmzip"):
 
 def test_budgeted_container_round_trip_within_budget(rng, embedder):
     omap = synthetic_map(rng, 40, 0, captions=True)
-    data, s = _budgeted(omap, 9.0)
+    data, s = _budgeted(omap, 9.0, budget_noise=ObservationNoise(0.0, 0.0))  # noise-free views: a mix with captions
     cont = from_bytes(data)
     payload = sum(len(r.vector) + len(r.caption) for r in cont.records)
     assert payload <= 9.0 * len(omap) and s.payload_bytes_per_object == pytest.approx(payload / len(omap), abs=1e-3)
     assert to_bytes(cont.header, cont.params, cont.records) == data  # write -> read -> write is byte-exact
     choices, _ = budget_choices(cont)
     assert sum(s.allocation.values()) == len(omap) and len(set(choices)) >= 2  # a real mix, not one size for all
+    assert any(o.caption for o in choices) and not all(o.caption for o in choices)
     dec = _decode(cont, text_embedder=embedder)
     # each object decodes to exactly what a uniform map at its size stores, its caption when kept
     uniform = {c: _decode(_uniform(omap, c), text_embedder=embedder) for c in DIMS}
@@ -94,13 +95,23 @@ def _look_alike_map(rng, n_unique=12, n_alike=12, d=32):
 
 def test_budget_goes_to_the_look_alikes(rng, embedder):
     omap = _look_alike_map(rng)
-    cont = from_bytes(_budgeted(omap, 10.0)[0])
+    # views as noisy as the chairs are apart: dimensions can still tell them apart
+    cont = from_bytes(_budgeted(omap, 10.0, budget_noise=ObservationNoise(0.08, 0.08))[0])
     cost = np.array([len(r.vector) + len(r.caption) for r in cont.records])
     unique, alike = cost[:12], cost[12:]
     # a unique object is told apart by anything; a chair in a row of chairs needs every dimension it can get
     assert alike.mean() > unique.mean() + 0.5, (unique, alike)
     choices, _ = budget_choices(cont)
     assert np.mean([o.dims for o in choices[12:]]) > np.mean([o.dims for o in choices[:12]])
+
+
+def test_where_nothing_helps_the_budget_goes_elsewhere(rng, embedder):
+    """Views far noisier than the chairs are apart: no size tells one chair from the next, so the chairs get the
+    cheapest option and the bytes go to the unique objects."""
+    omap = _look_alike_map(rng)
+    cont = from_bytes(_budgeted(omap, 10.0, budget_noise=ObservationNoise(1.0, 1.0))[0])
+    cost = np.array([len(r.vector) + len(r.caption) for r in cont.records])
+    assert cost[12:].max() == cost.min() and cost[:12].mean() > cost[12:].mean() + 2.0
 
 
 def test_allocation_is_near_optimal_and_feasible():
@@ -136,7 +147,7 @@ def test_bad_budgets_are_named(rng):
 
 def test_corrupt_budget_tag_is_named(rng, embedder):
     omap = synthetic_map(rng, 16, 0, captions=True)
-    cont = from_bytes(_budgeted(omap, 9.0)[0])
+    cont = from_bytes(_budgeted(omap, 9.0, budget_noise=ObservationNoise(0.0, 0.0))[0])
     recs = list(cont.records)
     recs[5].vector = bytes([0xFE]) + recs[5].vector[1:]  # a size index past the container's sizes
     bad = from_bytes(to_bytes(cont.header, cont.params, recs))

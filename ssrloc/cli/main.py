@@ -243,6 +243,9 @@ def _eval_lines(s) -> list[str]:
         lines.append("frontier (fewest bytes/object within 10 % of the full map's APE): " + "; ".join(
             f"{f['mode']} {f['method']}: {f['payload_bytes_per_object']} B payload, {f['file_bytes_per_object']} B file"
             if f["reached"] == "yes" else f"{f['mode']} {f['method']}: not reached" for f in s.frontier))
+        lines.append("fewest bytes/object with success >= 90 % of the full map's: " + "; ".join(
+            f"{f['mode']} {f['method']}: {f['success90_payload_bytes_per_object']} B payload at {f['success90_at_dims']}"
+            if f["success90_at_dims"] != "-" else f"{f['mode']} {f['method']}: not reached" for f in s.frontier))
     return lines
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit,
                                 from_bytes, get_method, load_text_codec, load_text_embedder, read_container, to_bytes)
-from ssrloc.compression.budget import allocation_histogram, check_budget
+from ssrloc.compression.budget import ObservationNoise, allocation_histogram, check_budget
 from ssrloc.compression.maps import build_budget_container, decode_budget_vectors
 from ssrloc.compression.records import record_bytes
 from ssrloc.core.errors import CodecError, ContainerError, ResultError, UsageError
@@ -51,7 +51,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  text_codec: str = DEFAULTS.text_codec, ssr_cfg: SSRConfig | None = None, overwrite: bool = False,
                  codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
                  vector_code: str = DEFAULT_VECTOR_CODE, budget: float | None = None, budget_total: float | None = None,
-                 progress: Progress = None) -> tuple[bytes, CompressSummary]:
+                 budget_noise: ObservationNoise = ObservationNoise(), progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest, or, with `budget`
     (mean payload bytes per object) or `budget_total` (payload bytes of the map), each object at the size and
     with or without its caption that a byte budget buys it (compression/budget.py). Captions go
@@ -101,7 +101,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         cfg = MCLConfig()  # the filter's default association temperature rule
         data, alloc = build_budget_container(
             omap, codec, budget * len(omap) if budget is not None else budget_total,
-            tau=association_temperature(np.zeros((0, 1)), cfg.tau, cfg.tau_spread, similarity_std=1.0), text_codec=tc,
+            tau=association_temperature(np.zeros((0, 1)), cfg.tau, cfg.tau_spread, similarity_std=1.0),
+            rng=np.random.default_rng(seed), noise=budget_noise, text_codec=tc,
             text_embedder=embedder,
             map_text_emb=text_emb, caption_streams=streams, progress=progress_for(progress, "encode kept captions"))
     else:

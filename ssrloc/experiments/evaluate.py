@@ -260,9 +260,13 @@ def mark_discriminated(agg: list[dict], paired: list[Paired]) -> None:
             a["discriminated"] = "yes" if p.separated else "no"
 
 
+SUCCESS_SHARE = 0.9  # the frontier's success criterion: a share of the full map's success rate
+
+
 def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]:
     """Per method: the fewest payload bytes/object (and, separately, file bytes/object) whose APE is within
-    `tolerance` of the full map's, in `mode` (aggregate rows)."""
+    `tolerance` of the full map's, in `mode` (aggregate rows); and the fewest payload bytes/object whose success
+    rate stays >= SUCCESS_SHARE of the full map's (budget rows included: the headline of a budgeted sweep)."""
     agg = [r for r in rows if r["scene_seed"] == "all" and r["mode"] == mode]
     full = next((r for r in agg if is_reference(r["method"])), None)
     if full is None:
@@ -275,12 +279,18 @@ def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]
         ok = [r for r in agg if r["method"] == method and r["ape_rmse_m"] <= limit]
         best_p = min(ok, key=lambda r: r["bytes_per_object"]) if ok else None
         best_f = min(ok, key=lambda r: r["file_bytes_per_object"]) if ok else None
+        # the product's question in success terms: the fewest bytes whose success stays >= 90 % of the full map's
+        keep = [r for r in agg if r["method"] == method and np.isfinite(r["success_rate"])
+                and r["success_rate"] >= SUCCESS_SHARE * full["success_rate"]]
+        best_s = min(keep, key=lambda r: r["bytes_per_object"]) if keep else None
         out.append({"mode": mode, "method": method, "full_ape_m": full["ape_rmse_m"], "ape_limit_m": _r(limit),
                     "payload_bytes_per_object": best_p["bytes_per_object"] if best_p else float("nan"),
                     "at_dims": (best_p["dims"] if best_p["dims"] != "-" else best_p["quality"]) if best_p else "-",
                     "file_bytes_per_object": best_f["file_bytes_per_object"] if best_f else float("nan"),
                     "file_at_dims": (best_f["dims"] if best_f["dims"] != "-" else best_f["quality"]) if best_f else "-",
-                    "reached": "yes" if ok else "no"})
+                    "reached": "yes" if ok else "no",
+                    "success90_payload_bytes_per_object": best_s["bytes_per_object"] if best_s else float("nan"),
+                    "success90_at_dims": (best_s["dims"] if best_s["dims"] != "-" else best_s["quality"]) if best_s else "-"})
     return out
 
 

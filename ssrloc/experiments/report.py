@@ -53,10 +53,15 @@ def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]
         lines.append("")
     if front:
         lines += ["## Frontier: fewest bytes per object within 10 % of the full map's APE", "",
-                  "| mode | method | full APE [m] | payload B/object | at | file B/object | at |", "|---|---|---:|---:|---:|---:|---:|"]
+                  "(last two columns: the fewest payload bytes per object whose success rate stays ≥ 90 % of the full map's)",
+                  "",
+                  "| mode | method | full APE [m] | payload B/object | at | file B/object | at | success ≥ 90 %: B/object | at |",
+                  "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
         for f in front:
             lines.append(f"| {f['mode']} | {f['method']} | {_fmt(f['full_ape_m'])} | {_fmt(f['payload_bytes_per_object'], 1)} "
-                         f"| {f['at_dims']} | {_fmt(f['file_bytes_per_object'], 1)} | {f['file_at_dims']} |")
+                         f"| {f['at_dims']} | {_fmt(f['file_bytes_per_object'], 1)} | {f['file_at_dims']} "
+                         f"| {_fmt(f.get('success90_payload_bytes_per_object', float('nan')), 1)} "
+                         f"| {f.get('success90_at_dims', '-')} |")
         lines.append("")
     if maps:
         m = maps[0]
@@ -68,6 +73,10 @@ def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]
               "objects. `discriminated = no`: the APE lies within the 95 % CI of geometry-only (association by position "
               "alone), so this benchmark cannot tell the descriptor from none.", ""]
     return "\n".join(lines)
+
+
+def _series(r: dict) -> str:
+    return f"{r['method']} (budget)" if r.get("codec") == "budget" else r["method"]
 
 
 def _band(rows: list[dict], r: dict, ycol: str) -> tuple[float, float]:
@@ -92,8 +101,8 @@ def _plot(rows: list[dict], mode: str | None, ycol: str, ylabel: str, path: Path
     agg = [r for r in rows if r["scene_seed"] == "all" and r["mode"] == shown]
     fig, axes = plt.subplots(1, len(xcols), figsize=(6.4 * len(xcols), 4.6), squeeze=False)
     for ax, xcol in zip(axes[0], xcols):
-        for method in dict.fromkeys(r["method"] for r in agg):
-            rs = sorted((r for r in agg if r["method"] == method), key=lambda r: r[xcol])
+        for method in dict.fromkeys(_series(r) for r in agg):  # a method's budget rows are a series of their own
+            rs = sorted((r for r in agg if _series(r) == method), key=lambda r: r[xcol])
             y = np.array([r[ycol] for r in rs], float)
             if method in CONTROL_STYLE:
                 if not np.isfinite(y[0]):
