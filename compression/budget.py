@@ -14,10 +14,10 @@ richest option:
     p_i(o) = E[ e^{s_ii(o)/τ} / (e^{s_ii(o)/τ} + Σ_{j≠i} e^{s_ij/τ}) ],   s = query(observation of i) · stored(j)
 
 with the stored vector decoded as the robot decodes it (quantized) and, as the observation of i, its own fused
-feature and caption embedding each perturbed as a single view is: unit(x + σ·‖x‖·ε/√D), ε ~ N(0, I), averaged
-over `draws` draws (an explicit generator). σ_image, σ_text (`ObservationNoise`) are chosen on validation scenes:
-without them (σ = 0) an object's own caption matches it exactly and the caption alone looks perfect for every
-object with a caption of its own, while a robot's view of it is captioned with errors. A unique object keeps
+feature and caption embedding, optionally perturbed as a noisier view would be: unit(x + σ·‖x‖·ε/√D),
+ε ~ N(0, I), averaged over `draws` draws (an explicit generator). σ_image, σ_text (`ObservationNoise`) were
+chosen on validation scenes: σ = 0 ranked the options best there (views perturbed by 0.25–1 made the allocator
+spend on dimensions that did not pay in R@1). A unique object keeps
 p ≈ 1 at any size, so it gets the cheapest option; an object with look-alikes gains from every dimension or
 caption that tells it apart. Each object's value is weighted by how
 often it was detected while mapping (how often a robot will see it). The allocation maximises Σ w_i p_i(o_i)
@@ -186,11 +186,13 @@ def query_rows(codec, features: np.ndarray, caption_emb: np.ndarray | None, layo
 @dataclass(frozen=True)
 class ObservationNoise:
     """How far a single view's feature and caption embedding lie from the map's fused ones, relative (module
-    docstring). Chosen on validation rooms (seeds 100, 101; `benchmarks/budget_noise.py`): R@1 of the budgeted
-    maps at 16 and 24 B/object, pca-image+llmzip and ssr."""
+    docstring). Chosen on validation rooms (seeds 100, 101; `python benchmarks/budget_noise.py --scenes V100 V101
+    --budgets 16,24 --grid 0:0,0.25:0.25,0.5:0.5,1:1,0.5:1,1:0.5`, pca-image+llmzip): mean R@1 over the two
+    budgets 0.171 at σ = 0 (0:0), 0.167 at 0.25, 0.150–0.160 at 0.5–1 — noise-free views rank the options
+    best, so the default is 0 (the noise stays a knob for sensors whose views differ more)."""
 
-    image: float = 1.0
-    text: float = 1.0
+    image: float = 0.0
+    text: float = 0.0
     draws: int = 4
 
 
