@@ -45,6 +45,7 @@ import numpy as np
 from ssrloc.core.errors import ContainerError, UsageError
 from ssrloc.core.geometry import unit_rows
 
+from .methods import METHODS
 from .ssr import image_text_weights
 
 TAG_BYTES = 1  # the size index at the start of a budgeted record's vector field
@@ -98,15 +99,16 @@ def check_budget(method, budget: float | None, budget_total: float | None) -> No
     if isinstance(b, bool) or not isinstance(b, (int, float)) or not np.isfinite(b) or b <= 0:
         raise UsageError(f"must be a positive number of bytes, got {b!r}", param=name)
     if method.image or not method.nested:
+        nested = ", ".join(n for n, m in METHODS.items() if m.nested and not m.image)
         raise UsageError(f"{method.name} fits one model per size; a budget chooses each object's size among the prefixes "
-                         "of a nested method (ssr, pca-image, pca-image+llmzip)", param=name)
+                         f"of a nested method ({nested})", param=name)
 
 
 # ---------------------------------------------------------------- match vectors of a mixed map
 def blocks(choices: list[Option], text_dim: int | None) -> list[tuple[Option, int, int]]:
     """The match space of a map whose objects are stored at `choices`: (option, start, width) per block, in a
     fixed order (options sorted by dims, then caption). Captioned options with a vector share one text block
-    (Option(0, True) keyed at width text_dim), the caption alone has its own."""
+    (keyed Option(-1, True)), the caption alone has its own (Option(0, True)); then the offset column."""
     used = sorted(set(choices), key=lambda o: (o.dims, o.caption))
     out, at = [], 0
     for o in used:
