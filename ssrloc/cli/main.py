@@ -205,7 +205,7 @@ def cmd_inspect(args):
     return s, [f"{s.path}: OK, {s.objects} objects, method {s.method}, {s.dims} dims at {s.bits} bits{caps}",
                f"  {s.bytes_per_object:.1f} B/object payload ({s.vector_bytes:.1f} vector + {s.caption_bytes:.1f} caption), "
                f"file {fmt_bytes(s.file_bytes)} = {s.file_bytes_per_object:.1f} B/object"] + \
-        ([f"  budgeted: objects per option: " + ", ".join(f"{k}: {v}" for k, v in s.allocation.items())]
+        (["  budgeted: objects per option: " + ", ".join(f"{k}: {v}" for k, v in s.allocation.items())]
          if s.allocation is not None else [])
 
 
