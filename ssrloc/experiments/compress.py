@@ -102,8 +102,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         data, alloc = build_budget_container(
             omap, codec, budget * len(omap) if budget is not None else budget_total,
             tau=association_temperature(np.zeros((0, 1)), cfg.tau, cfg.tau_spread, similarity_std=1.0),
-            rng=np.random.default_rng(seed), noise=budget_noise, text_codec=tc,
-            text_embedder=embedder,
+            rng=np.random.default_rng(seed), noise=budget_noise, text_codec=tc, text_embedder=embedder,
             map_text_emb=text_emb, caption_streams=streams, progress=progress_for(progress, "encode kept captions"))
     else:
         data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
