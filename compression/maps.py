@@ -80,7 +80,6 @@ class Allocation:
     choices: list[Option]
     value: float  # Σ w_i p_i(o_i) (budget.py)
     richest_value: float  # the same at the richest option for every object
-    payload_bytes: int  # Σ of the records' vector fields and caption streams
     target_bytes: float
 
     @property
@@ -150,7 +149,7 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
     header["budget"] = {"sizes": sizes, "target_bytes": float(budget_total), "scales": scales_to_json(scales)}
     records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vecs, caps)]
     k_rich = max(range(len(options)), key=lambda k: (options[k].dims, options[k].caption))
-    alloc = Allocation(picked, float(values[np.arange(n), choice].sum()), float(values[:, k_rich].sum()), spent,
+    alloc = Allocation(picked, float(values[np.arange(n), choice].sum()), float(values[:, k_rich].sum()),
                        float(budget_total))
     return to_bytes(header, codec.params, records), alloc
 

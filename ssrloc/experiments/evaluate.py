@@ -22,6 +22,7 @@ import numpy as np
 
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, METHODS, REFERENCE, SharedCodec, SSRConfig, from_bytes, get_method, is_reference,
                                 load_text_embedder, read_codec, retrieval_metrics, similarity_replication)
+from ssrloc.compression.budget import check_budget
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output, strict_json
 from ssrloc.core.types import Progress, SceneKind, Sequence
@@ -348,13 +349,13 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                          "one scene as it is", param="dataset")
     if len(set(d.resolve() for d in datasets)) != len(datasets):
         raise UsageError("a DATASET is given twice (paired statistics count each scene once)", param="dataset")
-    for b in budgets:
-        if isinstance(b, bool) or not isinstance(b, (int, float)) or not np.isfinite(b) or b <= 0:
-            raise UsageError(f"must be positive numbers of bytes per object, got {b!r}", param="budgets")
-    if budgets and not any(METHODS[m].nested and not METHODS[m].image for m in methods):
+    nested = [METHODS[m] for m in methods if METHODS[m].nested and not METHODS[m].image]
+    if budgets and not nested:
         raise UsageError("budgets choose sizes among a nested method's prefixes; give one of "
                          f"{', '.join(n for n, m in METHODS.items() if m.nested and not m.image)} in `methods`",
                          param="budgets")
+    for b in budgets:  # the rule compress applies, checked before any scene is rendered
+        check_budget(nested[0], b, None)
     k = SceneKind.parse(kind) if kind is not None else None
     shared = read_codec(Path(codec)) if codec is not None else None
     for d in datasets:
