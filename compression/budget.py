@@ -98,28 +98,40 @@ def check_budget(method, budget: float | None, budget_total: float | None) -> No
         return
     if isinstance(b, bool) or not isinstance(b, (int, float)) or not np.isfinite(b) or b <= 0:
         raise UsageError(f"must be a positive number of bytes, got {b!r}", param=name)
-    if method.image or not method.nested:
-        nested = ", ".join(n for n, m in METHODS.items() if m.nested and not m.image)
-        raise UsageError(f"{method.name} fits one model per size; a budget chooses each object's size among the prefixes "
-                         f"of a nested method ({nested})", param=name)
+    if not method.budgetable:
+        ok = ", ".join(n for n, m in METHODS.items() if m.budgetable)
+        raise UsageError(f"{method.name} fits one model per size; a budget chooses each object's size among the "
+                         f"prefixes of a nested method ({ok})", param=name)
 
 
 # ---------------------------------------------------------------- match vectors of a mixed map
 def blocks(choices: list[Option], text_dim: int | None) -> list[tuple[Option, int, int]]:
     """The match space of a map whose objects are stored at `choices`: (option, start, width) per block, in a
-    fixed order (options sorted by dims, then caption). Captioned options with a vector share one text block
-    (keyed Option(-1, True)), the caption alone has its own (Option(0, True)); then the offset column."""
+    fixed order (options sorted by dims, then caption). Each captioned size c has its own text block, keyed
+    `text_key(c)` (its caption weight may be its own: ssr2 learns one per size), the caption alone has its own
+    (Option(0, True)); then the offset column."""
     used = sorted(set(choices), key=lambda o: (o.dims, o.caption))
     out, at = [], 0
     for o in used:
         if o.dims:
             out.append((o, at, o.dims)); at += o.dims
-    if any(o.caption and o.dims for o in used):
-        out.append((Option(-1, True), at, text_dim)); at += text_dim  # the shared text block
+    for o in used:
+        if o.dims and o.caption:
+            out.append((text_key(o.dims), at, text_dim)); at += text_dim
     if Option(0, True) in used:
         out.append((Option(0, True), at, text_dim)); at += text_dim
     out.append((OFFSET, at, 1))
     return out
+
+
+def text_key(c: int) -> Option:
+    """The layout key of size c's text block (negative dims with a caption; the offset column has none)."""
+    return Option(-c, True)
+
+
+def _weights(codec, c: int) -> tuple[float, float]:
+    """(a, b) of the match vector [a n(v[:c]) ⊕ b n(t)] at size c."""
+    return image_text_weights(codec.text_weight_for(c)) if codec.method.uses_caption else (1.0, 0.0)
 
 
 OFFSET = Option(-2, False)  # the offset column's key in a layout
@@ -133,15 +145,16 @@ def map_rows(codec, choices: list[Option], vectors: list[np.ndarray | None], tex
              layout, scales: dict[Option, tuple[float, float]] | None) -> np.ndarray:
     """(N, M) match rows of the stored objects: each fills its own option's block, standardized by its option's
     (μ, σ) from `scales` (None: unstandardized, for computing the scales) (module docstring)."""
-    a, b = image_text_weights(codec.text_weight) if codec.method.uses_caption else (1.0, 0.0)
     at = {o: (s, w) for o, s, w in layout}
+    ab = {o.dims: _weights(codec, o.dims) for o in set(choices) if o.dims}
     out = np.zeros((len(choices), _width(layout)), np.float64)
     for i, (o, v) in enumerate(zip(choices, vectors)):
+        a, b = ab.get(o.dims, (1.0, 0.0))
         if o.dims:
             s, w = at[o]
             out[i, s:s + w] = (a if o.caption else 1.0) * unit_rows(np.asarray(v, np.float32)[None])[0]
         if o.caption:
-            s, w = at[Option(-1, True)] if o.dims else at[Option(0, True)]
+            s, w = at[text_key(o.dims)] if o.dims else at[Option(0, True)]
             out[i, s:s + w] = (b if o.dims else 1.0) * unit_rows(np.asarray(text_emb[i], np.float32)[None])[0]
         if scales is not None:
             mu, sigma = scales[o]
@@ -167,20 +180,19 @@ def option_scales(codec, options: list[Option], decoded: dict[int, np.ndarray], 
 def query_rows(codec, features: np.ndarray, caption_emb: np.ndarray | None, layout) -> np.ndarray:
     """(K, M) match vectors of live observations: every block filled, each as a uniform map of its option
     would fill it."""
-    a, b = image_text_weights(codec.text_weight) if codec.method.uses_caption else (1.0, 0.0)
     out = np.zeros((len(features), _width(layout)), np.float32)
     proj = {}
     for o, s, w in layout:
         if o.dims > 0:
             if o.dims not in proj:
                 proj[o.dims] = unit_rows(codec.project(features, caption_emb, o.dims))
-            out[:, s:s + w] = (a if o.caption else 1.0) * proj[o.dims]
+            out[:, s:s + w] = (_weights(codec, o.dims)[0] if o.caption else 1.0) * proj[o.dims]
         elif o == OFFSET:
             out[:, s] = 1.0
         else:
             if caption_emb is None:
                 raise UsageError(f"{codec.name} matches on captions: pass their embeddings", param="caption_emb")
-            out[:, s:s + w] = (b if o.dims < 0 else 1.0) * unit_rows(np.asarray(caption_emb, np.float32))
+            out[:, s:s + w] = (_weights(codec, -o.dims)[1] if o.dims < 0 else 1.0) * unit_rows(np.asarray(caption_emb, np.float32))
     return out
 
 

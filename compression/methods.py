@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
@@ -29,6 +29,7 @@ from ssrloc.core.geometry import unit_rows
 from .quantize import check_bits, from_levels, pack, pack_levels, to_levels, unpack, unpack_levels, vector_bytes
 from .vectorcode import DEFAULT_CODE, VECTOR_CODES, arith_decode, arith_encode, entropy_coded, fit_prior, level_histogram
 from .ssr import SSRConfig, mlp_forward, image_text_weights, train_ssr
+from . import ssr2 as _ssr2
 
 TEXT_WEIGHT = 0.5  # share of the match similarity that comes from the caption, for caption methods
 
@@ -81,6 +82,7 @@ class Method:
     image: ClassVar[bool] = False
     reference: ClassVar[bool] = False  # the uncompressed map every result is compared with
     federated: ClassVar[bool] = False  # can be trained by SSR-FL nodes (compression/federated.py)
+    uses_views: ClassVar[bool] = False  # trains on the map's single views (mapping.MapViews) where it has them
     fixed_bits: ClassVar[int | None] = None  # stores at this bit depth whatever is asked
     default_qualities: ClassVar[tuple[int, ...]] = ()  # image methods: the quality levels a sweep uses
     quality_help: ClassVar[str] = ""
@@ -89,6 +91,11 @@ class Method:
     def shareable(self) -> bool:
         """Has trained parameters a fleet can share as a `.ssrc` codec."""
         return not self.image and not self.reference
+
+    @property
+    def budgetable(self) -> bool:
+        """A byte budget can choose each object's size among its prefixes (compression/budget.py)."""
+        return self.nested and not self.image
 
     # ---------------------------------------------------------------- sizes
     def max_dims(self, feature_dim: int, text_dim: int | None = None) -> int | None:
@@ -163,8 +170,12 @@ class Method:
         return {}
 
     def fit_params(self, features: np.ndarray, text_emb: np.ndarray | None, dims: tuple[int, ...], seed: int,
-                   ssr_cfg: SSRConfig, progress) -> dict[str, np.ndarray]:
+                   ssr_cfg: SSRConfig, progress, views=None, ssr2_cfg=None) -> dict[str, np.ndarray]:
         return {}
+
+    def text_weight_for(self, params: dict, dims: tuple[int, ...], c: int, text_weight: float) -> float:
+        """Share of the match similarity from the caption at size c (the codec's one weight unless learned per size)."""
+        return text_weight
 
     def project(self, params: dict, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> np.ndarray:
         """Unit features (N, D) (+ caption embeddings) -> the unquantized stored vectors (N, c) float32."""
@@ -234,7 +245,7 @@ class SSR(Method):
     def check_params(self, params, dims, feature_dim):
         return super().check_params(params, dims, feature_dim) or _check_mlp(params, "g.", feature_dim, max(dims))
 
-    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
         state, _ = train_ssr(features, text_emb, dims, ssr_cfg, seed, progress)
         return {f"g.{k}": v.numpy() for k, v in state.items()}
 
@@ -253,7 +264,7 @@ class PCAImage(Method):
     def check_params(self, params, dims, feature_dim):
         return super().check_params(params, dims, feature_dim) or _check_pca(params)
 
-    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
         mean, comps = _pca(features, max(dims))
         return {"pca.mean": mean, "pca.components": comps}
 
@@ -289,7 +300,7 @@ class PCAText(Method):
             return f"'pca.components' has shape {comps.shape}, expected ({max(dims)}, {len(mean)})"
         return _check_pca(params)
 
-    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
         mean, comps = _pca(np.asarray(text_emb, np.float32), max(dims))
         return {"pca.mean": mean, "pca.components": comps}
 
@@ -310,7 +321,7 @@ class AEImage(Method):
             bad = bad or _check_mlp(params, f"ae{c}.", feature_dim, c)
         return bad
 
-    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress):
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
         params: dict[str, np.ndarray] = {}
         for i, c in enumerate(dims):
             params.update(_train_ae(features, c, seed + i))
@@ -374,8 +385,49 @@ class JPEG2000(ImageCrop):
         return imagecodecs.jpeg2k_decode(data)
 
 
+class SSR2(Method):
+    """Beyond the paper (compression/ssr2.py): a linear G from the PCA start, trained on the map's single views
+    against their objects, with the caption's share of the match learned per size."""
+
+    name = "ssr2"
+    nested = uses_caption = needs_text = uses_views = True
+    config = _ssr2.SSR2Config()
+
+    def param_shapes(self, dims, feature_dim):
+        return {**super().param_shapes(dims, feature_dim), "s2.weight": (max(dims), feature_dim), "s2.bias": (max(dims),),
+                "s2.share": (len(dims),), "s2.fit": (4,)}
+
+    def check_params(self, params, dims, feature_dim):
+        bad = super().check_params(params, dims, feature_dim)
+        if bad:
+            return bad
+        share = params["s2.share"]
+        if np.any(share < 0) or np.any(share > 1):
+            return f"'s2.share' holds caption shares outside [0, 1]: {share.tolist()}"
+        return None
+
+    def hyperparameters(self, cfg):
+        return self.config.hyperparameters()
+
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
+        params, fitted = _ssr2.train_ssr2(features, text_emb, views, dims, ssr2_cfg or self.config, seed, progress)
+        # how the fit went travels with the codec: [epoch kept, held-out R@1 at the start, kept, views trained on]
+        params["s2.fit"] = np.array([fitted["epoch"], fitted.get("held_r1_start", np.nan), fitted.get("held_r1", np.nan),
+                                     fitted["views"]], np.float32)
+        return params
+
+    def text_weight(self, cfg):
+        return TEXT_WEIGHT  # the header's weight; the match uses the learned per-size shares (text_weight_for)
+
+    def text_weight_for(self, params, dims, c, text_weight):
+        return _ssr2.share_for(params, dims, c)
+
+    def project(self, params, features, text_emb, c):
+        return _ssr2.project(params, features, c)
+
+
 METHODS: dict[str, Method] = {m.name: m for m in (Full(), SSR(), PCAImage(), AEImage(), PCAText(), PCAImageLLMZip(),
-                                                  JPEG(), JPEG2000())}
+                                                  SSR2(), JPEG(), JPEG2000())}
 VECTOR_METHODS = tuple(n for n, m in METHODS.items() if not m.image)
 IMAGE_METHODS = tuple(n for n, m in METHODS.items() if m.image)
 
@@ -522,13 +574,17 @@ class MapCodec:
         except Exception as e:  # imagecodecs raises its own error classes
             raise CodecError(f"{self.name}: corrupt image ({type(e).__name__}: {e})") from None
 
+    def text_weight_for(self, c: int) -> float:
+        """Share of the match similarity from the caption for c-dims vectors."""
+        return self.method.text_weight_for(self.params, self.dims, c, self.text_weight)
+
     def match_vectors(self, vecs: np.ndarray, caption_emb: np.ndarray | None) -> np.ndarray:
         """(N, c) vector parts (+ caption embeddings) -> (N, M) unit match vectors."""
         if not self.method.uses_caption:
             return unit_rows(vecs)
         if caption_emb is None:
             raise UsageError(f"{self.name} matches on captions: pass their embeddings")
-        return combine_image_text(vecs, caption_emb, self.text_weight)
+        return combine_image_text(vecs, caption_emb, self.text_weight_for(vecs.shape[1]))
 
     def query(self, features: np.ndarray, caption_emb: np.ndarray | None, c: int) -> np.ndarray:
         """Live observations (K, D) (+ their captions' embeddings) -> (K, M) match vectors."""
@@ -584,10 +640,13 @@ def set_priors(params: dict, hists: dict[int, np.ndarray]) -> None:
 
 
 def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int = 32,
-        ssr_cfg: SSRConfig | None = None, seed: int = 0, progress=None, vector_code: str = DEFAULT_CODE) -> MapCodec:
+        ssr_cfg: SSRConfig | None = None, seed: int = 0, progress=None, vector_code: str = DEFAULT_CODE,
+        views=None, ssr2_cfg=None) -> MapCodec:
     """Fit `method` once on features (N, D) and caption embeddings (N, T) for all `dims` (image methods:
     quality levels); `seed` seeds every random draw of the fit, `ssr_cfg` how the learned methods train;
-    vector_code: arith (entropy-coded vectors, the prior fitted here) or fixed (bits per coefficient)."""
+    vector_code: arith (entropy-coded vectors, the prior fitted here) or fixed (bits per coefficient);
+    views: the map's single views (`ssr2.ViewSet`, unit features) for methods that train on them; ssr2_cfg: how
+    ssr2 trains (default: its validated settings)."""
     m, features, dims, bits = check_fit_args(method, features, text_emb, dims, bits)
     if vector_code not in VECTOR_CODES:
         raise UsageError(f"unknown vector code {vector_code!r}; choose one of {', '.join(VECTOR_CODES)}",
@@ -595,7 +654,10 @@ def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bi
     cfg = ssr_cfg or SSRConfig()
     seed = int(seed)
     t0 = time.perf_counter()
-    params = m.fit_params(features, text_emb, dims, seed, cfg, progress)
+    if views is not None and m.uses_views:
+        views = replace(views, features=unit_rows(np.asarray(views.features, np.float32)))
+    params = m.fit_params(features, text_emb, dims, seed, cfg, progress, views=views if m.uses_views else None,
+                          ssr2_cfg=ssr2_cfg)
     codec = MapCodec(m, dims, bits, features.shape[1], params, m.text_weight(cfg), vector_code=vector_code)
     if not m.image:  # quantization ranges from the map's own vectors; one range for a nested method
         set_ranges(m, params, vector_ranges(m, params, features, text_emb, dims))

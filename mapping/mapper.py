@@ -7,6 +7,10 @@ cosine similarity, summed, against a threshold; it fuses into the best match (co
 re-normalised; point union re-voxelised) or starts a new object. Every K frames it merges objects that
 overlap strongly and agree in feature; at the end it drops objects with too few detections, then captions
 each object from its best views.
+
+With `keep_views` > 0 the map also keeps, per object, up to that many of the detections fused into it (spread
+evenly over its detections in frame order): each one's own feature and its own single-view caption, associated
+by the mapper itself (no ground truth) — the query-like inputs a learned codec trains on (`MapViews`).
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from ssrloc.core.geometry import transform_points
 from ssrloc.core.types import Sequence
 
 from .captions import View, unify_captions
-from .objectmap import MapObject, ObjectMap
+from .objectmap import MapObject, MapViews, ObjectMap
 from .perception import Percept, PerceptionConfig, perceive, robust_box, voxel_downsample
 from .segment import Detection
 
@@ -49,6 +53,7 @@ class MapperConfig:
     visibility_points: int = 64  # points of an object tested per frame for visibility
     max_points: int = 6000
     caption_views: int = 3
+    keep_views: int = 16  # per object: detections kept with their own feature and caption (MapViews); 0 = none
 
     def __post_init__(self):
         check_fields(self, {"overlap_m": Rule(float, 0.0, 100.0), "sim_threshold": Rule(float, -10.0, 10.0),
@@ -56,7 +61,7 @@ class MapperConfig:
                             "merge_iou": Rule(float, 0.0, 1.0), "merge_visual": Rule(float, -1.0, 1.0),
                             "min_detections": Rule(int, 1, 10**6), "min_support": Rule(float, 0.0, 1.0),
                             "visibility_points": Rule(int, 1, 10**5), "max_points": Rule(int, 10, 10**7),
-                            "caption_views": Rule(int, 1, 100)})
+                            "caption_views": Rule(int, 1, 100), "keep_views": Rule(int, 0, 10**4)})
 
 
 @dataclass
@@ -95,6 +100,7 @@ class _Object:
     n: int
     gt_ids: Counter
     views: list  # (area, frame_index, View) best views, largest first
+    detections: list = field(default_factory=list)  # (frame_index, feature, View) of every detection fused in
     frames: set = field(default_factory=set)  # frames with a detection fused into it
     visible: int = 0  # frames that saw it (from its first detection on)
     _tree: cKDTree | None = field(default=None, repr=False)
@@ -181,8 +187,10 @@ class ObjectMapper:
         self.frames = 0
 
     def _new(self, ob: Observation) -> _Object:
+        view = ob.view
+        kept = [(ob.frame_index, ob.feature.astype(np.float32), view)] if self.cfg.keep_views else []
         return _Object(ob.points_world, ob.feature.astype(np.float64), 1, Counter([ob.detection.gt_id]),
-                       [(ob.area, ob.frame_index, ob.view)], {ob.frame_index})
+                       [(ob.area, ob.frame_index, view)], frames={ob.frame_index}, detections=kept)
 
     def _fuse(self, obj: _Object, ob: Observation) -> None:
         self._absorb(obj, self._new(ob))
@@ -198,6 +206,7 @@ class ObjectMapper:
         a._tree = None
         a.box = robust_box(a.points)
         a.views = sorted(a.views + b.views, key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
+        a.detections = a.detections + b.detections
 
     def _cap(self, pts: np.ndarray) -> np.ndarray:
         if len(pts) <= self.cfg.max_points:
@@ -282,7 +291,22 @@ class ObjectMapper:
             objs.append(MapObject(k + 1, caption, (lo + hi) / 2, hi - lo, o.n, gt, o.points, o.views[0][2].crop))
             feats.append(o.feature)
         features = np.asarray(feats, np.float32).reshape(len(objs), -1) if feats else np.zeros((0, 1), np.float32)
-        return ObjectMap(objs, features, feature_backend, getattr(captioner, "name", "?"), source)
+        views = self._views(kept, captioner, rng) if self.cfg.keep_views and kept else None
+        return ObjectMap(objs, features, feature_backend, getattr(captioner, "name", "?"), source, views=views)
+
+    def _views(self, kept: list[_Object], captioner, rng: np.random.Generator) -> MapViews:
+        """Up to keep_views detections per object, evenly spaced in frame order, each captioned on its own (one
+        generator drawn from `rng` after the object captions, so the map's captions do not depend on keep_views)."""
+        vrng = np.random.default_rng(int(rng.integers(2**63)))
+        feats, owner, views = [], [], []
+        for k, o in enumerate(kept):
+            dets = sorted(o.detections, key=lambda d: d[0])
+            pick = np.unique(np.linspace(0, len(dets) - 1, min(self.cfg.keep_views, len(dets))).round().astype(int))
+            for i in pick:
+                feats.append(dets[i][1])
+                owner.append(k)
+                views.append(dets[i][2])
+        return MapViews(np.asarray(feats, np.float32), np.asarray(owner, np.int32), captioner.caption_views(views, vrng))
 
 
 def build_map(sequence: Sequence, segmenter, feature_backend, captioner, rng: np.random.Generator,

@@ -1,6 +1,7 @@
 """The object map (DESIGN §4): one record per object plus an (N, D) float32 feature matrix.
 
-On disk: `objects.json` + `features.safetensors` (+ `crops/<id>.png`, optional `points/<id>.ply`).
+On disk: `objects.json` + `features.safetensors` (+ `crops/<id>.png`, optional `points/<id>.ply`, and
+`views.safetensors` where the mapper kept single views: `MapViews`).
 `objects.json` records the SHA-256 of the features file, so a folder whose files come from two different
 mapping runs is refused. Write a map with `save` into a fresh folder (the experiments layer passes the
 temporary folder of an atomic output).
@@ -19,6 +20,7 @@ from ssrloc.core.errors import MapError
 from ssrloc.core.images import read_image
 
 FORMAT = "ssrloc-objectmap/2"
+VIEWS_FILE = "views.safetensors"
 
 
 @dataclass
@@ -36,6 +38,25 @@ class MapObject:
 
 
 @dataclass
+class MapViews:
+    """Single detections the mapper fused into the map's objects, each with its own feature and caption: the
+    query-like inputs of the mapping traversal. features (V, D) float32 L2-normalised, owner (V,) index into
+    the map's objects (the mapper's own association), captions (V,) strings."""
+
+    features: np.ndarray
+    owner: np.ndarray
+    captions: list[str]
+
+    def __post_init__(self):
+        if self.features.ndim != 2 or self.owner.shape != (len(self.features),) or len(self.captions) != len(self.features):
+            raise MapError(f"views: features {self.features.shape}, owner {self.owner.shape} and "
+                           f"{len(self.captions)} captions do not agree")
+
+    def __len__(self) -> int:
+        return len(self.features)
+
+
+@dataclass
 class ObjectMap:
     objects: list[MapObject]
     features: np.ndarray  # (N, D) float32, L2-normalised
@@ -43,10 +64,16 @@ class ObjectMap:
     caption_backend: str
     source: str = ""
     scene: dict | None = None  # {"kind", "seed"} of a generated dataset: a shared codec's training provenance
+    views: MapViews | None = field(default=None, repr=False)  # single views the mapper kept (None: none kept)
 
     def __post_init__(self):
         if self.features.ndim != 2 or self.features.shape[0] != len(self.objects):
             raise MapError(f"features have shape {self.features.shape}, expected ({len(self.objects)}, D)")
+        v = self.views
+        if v is not None and len(v) and (v.features.shape[1] != self.features.shape[1]
+                                         or v.owner.min() < 0 or v.owner.max() >= len(self.objects)):
+            raise MapError(f"views do not fit the map: dimension {v.features.shape[1]} (map {self.features.shape[1]}), "
+                           f"owners {v.owner.min()}..{v.owner.max()} of {len(self.objects)} objects")
 
     def __len__(self) -> int:
         return len(self.objects)
@@ -77,6 +104,12 @@ class ObjectMap:
         meta = {"format": FORMAT, "feature_backend": self.feature_backend, "caption_backend": self.caption_backend,
                 "feature_dim": int(self.features.shape[1]), "source": self.source, "scene": self.scene,
                 "features_sha256": _sha256(folder / "features.safetensors"), "objects": records}
+        if self.views is not None:
+            v = self.views
+            save_file({"features": np.ascontiguousarray(v.features, dtype=np.float16),
+                       "owner": np.ascontiguousarray(v.owner, dtype=np.int32)}, str(folder / VIEWS_FILE),
+                      metadata={"format": FORMAT, "captions": json.dumps(v.captions)})
+            meta["views_sha256"] = _sha256(folder / VIEWS_FILE)
         (folder / "objects.json").write_text(json.dumps(meta, indent=1) + "\n")
         crops = [o for o in self.objects if o.crop is not None]
         if crops:
@@ -153,8 +186,35 @@ class ObjectMap:
                                       and isinstance(scene.get("seed"), int)):
             raise MapError(f"{jpath}: 'scene' must be {{\"kind\": str, \"seed\": int}} or null")
         return ObjectMap(objs, feats.astype(np.float32), meta["feature_backend"], meta["caption_backend"],
-                         meta.get("source", ""), scene)
+                         meta.get("source", ""), scene, views=_load_views(folder, meta.get("views_sha256"), len(objs),
+                                                                        feats.shape[1]))
 
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _load_views(folder: Path, sha: str | None, n_objects: int, dim: int) -> MapViews | None:
+    """The map's single views, checked against objects.json (None where the map kept none)."""
+    from safetensors import SafetensorError, safe_open
+
+    path = folder / VIEWS_FILE
+    if sha is None:
+        return None
+    if not isinstance(sha, str) or not path.is_file():
+        raise MapError(f"{path}: objects.json lists views but the file is missing")
+    if _sha256(path) != sha:
+        raise MapError(f"{path}: does not belong to objects.json (checksum differs: a mixed or half-written map)")
+    try:
+        with safe_open(str(path), "numpy") as f:
+            feats, owner = f.get_tensor("features").astype(np.float32), f.get_tensor("owner").astype(np.int64)
+            captions = json.loads((f.metadata() or {}).get("captions", "null"))
+    except (SafetensorError, KeyError, OSError, ValueError) as e:
+        raise MapError(f"{path}: unreadable views ({type(e).__name__}: {e})") from None
+    if not (isinstance(captions, list) and all(isinstance(c, str) for c in captions)):
+        raise MapError(f"{path}: view captions missing or not strings")
+    if feats.ndim != 2 or feats.shape[1] != dim or not np.all(np.isfinite(feats)):
+        raise MapError(f"{path}: view features of shape {feats.shape} (dimension {dim} expected) or non-finite")
+    if owner.shape != (len(feats),) or len(captions) != len(feats) or (len(owner) and (owner.min() < 0 or owner.max() >= n_objects)):
+        raise MapError(f"{path}: {len(feats)} views, {len(owner)} owners (0..{n_objects - 1}), {len(captions)} captions")
+    return MapViews(feats, owner.astype(np.int32), captions)

@@ -14,7 +14,7 @@ from ssrloc.compression.budget import ObservationNoise, Option, allocate, blocks
 from ssrloc.compression.maps import budget_choices
 from ssrloc.core.errors import ContainerError, UsageError
 from ssrloc.experiments.compress import compress_map
-from ssrloc.mapping import MapObject, ObjectMap
+from ssrloc.mapping import MapObject, MapViews, ObjectMap
 
 DIMS = [4, 8, 16]
 
@@ -56,18 +56,27 @@ def test_budgeted_container_round_trip_within_budget(rng, embedder):
     assert e.value.param == "dims"
 
 
-def test_mixed_map_similarity_is_each_objects_uniform_similarity_standardized(rng, embedder):
+@pytest.mark.parametrize("method", ["pca-image+llmzip", "ssr2"])
+def test_mixed_map_similarity_is_each_objects_uniform_similarity_standardized(rng, embedder, method):
     omap = synthetic_map(rng, 30, 1, captions=True)
-    cont = from_bytes(_budgeted(omap, 10.0)[0])
+    if method == "ssr2":  # views to learn from: its caption share differs per size
+        owner = np.repeat(np.arange(len(omap)), 4)
+        vf = omap.features[owner] + 0.6 * rng.standard_normal((len(owner), omap.features.shape[1])).astype(np.float32)
+        omap.views = MapViews((vf / np.linalg.norm(vf, axis=1, keepdims=True)).astype(np.float32), owner.astype(np.int32),
+                              [omap.captions[i] for i in owner])
+    cont = from_bytes(_budgeted(omap, 10.0 if method != "ssr2" else 14.0, method=method)[0])
     dec = _decode(cont, text_embedder=embedder)
     choices, _ = budget_choices(cont)
     scales = scales_from_json(cont.header["budget"]["scales"], "test")
     qf = omap.features[:7] + 0.05 * rng.standard_normal((7, omap.features.shape[1])).astype(np.float32)
     qe = embedder.embed([f"a {CLASSES[k % 8]}" for k in range(7)])
     got = dec.query(qf, qe) @ dec.match.T
-    uniform = {c: _decode(_uniform(omap, c), text_embedder=embedder) for c in DIMS}
-    a2 = 1 - cont.codec().text_weight
+    uniform = {c: _decode(_uniform(omap, c, method), text_embedder=embedder) for c in DIMS}
+    codec = cont.codec()
+    if method == "ssr2":  # a captioned size whose learned share is not the header's one weight
+        assert any(o.dims and o.caption and abs(codec.text_weight_for(o.dims) - codec.text_weight) > 0.1 for o in choices)
     for j, o in enumerate(choices):
+        a2 = 1 - codec.text_weight_for(o.dims)
         if o.dims and o.caption:  # as a uniform map at that size compares them
             s = uniform[o.dims].query(qf, qe) @ uniform[o.dims].match[j]
         elif o.dims:  # the image part alone

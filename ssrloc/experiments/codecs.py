@@ -151,17 +151,41 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
     features = np.concatenate([o.features for o in omaps])
     embedder = load_text_embedder(text_model) if m.needs_text else None
     text_emb = embedder.embed([c for o in omaps for c in o.captions]) if embedder else None
+    views = corpus_views(omaps, embedder) if m.uses_views else None
     codec = fit(method, features, text_emb, dims, bits, ssr_cfg=ssr_cfg, seed=seed,
-                progress=progress_for(progress, f"fit {method}"), vector_code=vector_code)
+                progress=progress_for(progress, f"fit {method}"), vector_code=vector_code, views=views)
     seeds = scene_seeds(omaps)
     provenance = {"maps": [str(p) for p in paths], "objects": int(len(features)), "scene_seeds": seeds,
                   "seed": int(seed), "train_s": round(codec.train_s, 3), "training": "centralized",
                   "hyperparameters": m.hyperparameters(ssr_cfg)}
+    if views is not None:
+        provenance["views"] = int(len(views))
     data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend,
                           text_model=embedder.fingerprint if embedder else None, provenance=provenance)
     write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=paths)
     return TrainCodecSummary(str(out), m.name, list(codec.dims), codec.bits, len(omaps), int(len(features)),
                              codec_from_bytes(data, str(out)).identity, seeds, len(data), round(codec.train_s, 3))
+
+
+def corpus_views(omaps: list[ObjectMap], embedder):
+    """The single views of every map, owners offset into the concatenated objects, each view grouped with its own
+    map (ssr2 compares a view with its own map's objects only); None where no map kept views."""
+    from ssrloc.compression.ssr2 import ViewSet
+
+    from .compress import map_views
+
+    parts, at = [], 0
+    for g, o in enumerate(omaps):
+        v = map_views(o, embedder)
+        if v is not None:
+            parts.append((v, at, g))
+        at += len(o)
+    if not parts:
+        return None
+    object_group = np.concatenate([np.full(len(o), g) for g, o in enumerate(omaps)])
+    return ViewSet(np.concatenate([v.features for v, _, _ in parts]), np.concatenate([v.text for v, _, _ in parts]),
+                   np.concatenate([v.owner + at for v, at, _ in parts]),
+                   np.concatenate([np.full(len(v), g) for v, _, g in parts]), object_group)
 
 
 def expand_maps(maps: list[Path]) -> list[Path]:

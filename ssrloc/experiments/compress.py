@@ -43,6 +43,7 @@ class CompressSummary:
     budget_bytes_per_object: float | None = None  # ... the budget it was given
     allocation: dict[str, int] | None = None  # ... how many objects got each option (dims, +caption)
     value: float | None = None  # ... the proxy the allocation maximised, as a share of the richest option's
+    fit: dict | None = None  # ssr2: {views it trained on, epoch kept, held-out views' R@1 at the PCA start and kept}
 
 
 def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = None, method: str = DEFAULTS.method,
@@ -87,7 +88,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         codec = shared.codec
     else:
         codec = fit(method, omap.features, text_emb, sizes, bits, ssr_cfg=ssr_cfg, seed=seed,
-                    progress=progress_for(progress, f"fit {method}"), vector_code=vector_code)
+                    progress=progress_for(progress, f"fit {method}"), vector_code=vector_code,
+                    views=map_views(omap, embedder) if m.uses_views else None)
     stored = max(codec.dims)
     tc = streams = None
     if m.uses_caption:
@@ -119,11 +121,25 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         {c: round(s.payload_bytes, 3) for c, s in sizes.items()}, {c: round(s.vector_bytes, 3) for c, s in sizes.items()},
         round(full.caption_bytes, 3), full.file_bytes, round(full.file_bytes_per_object, 3), full.record_overhead_bytes,
         full.fixed_bytes, round(codec.train_s, 3))
+    if "s2.fit" in codec.params:
+        epoch, r0, r1, n = (float(x) for x in codec.params["s2.fit"])
+        summary = replace(summary, fit={"views": int(n), "epoch": int(epoch), "held_r1_start": None if np.isnan(r0) else r0,
+                                        "held_r1": None if np.isnan(r1) else r1})
     if alloc is not None:
         summary = replace(summary, payload_bytes_per_object=round(full.payload_bytes, 3),
                           budget_bytes_per_object=round(alloc.target_bytes / len(omap), 3), allocation=alloc.histogram,
                           value=round(alloc.value / alloc.richest_value, 4))
     return data, summary
+
+
+def map_views(omap: ObjectMap, embedder):
+    """The map's single views with their captions embedded (ssr2's training inputs), or None where it kept none."""
+    from ssrloc.compression.ssr2 import ViewSet
+
+    v = omap.views
+    if v is None or len(v) == 0:
+        return None
+    return ViewSet(v.features, embedder.embed(v.captions), v.owner.astype(np.int64))
 
 
 @dataclass

@@ -100,7 +100,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                     reference = decoded
                 if keep is not None and (method, c) == tuple(keep):
                     kept = decoded
-            if budgets and m.nested and not m.image:  # the same fit (same seed), each object at its own size
+            if budgets and m.budgetable:  # the same fit (same seed), each object at its own size
                 for budget in budgets:
                     data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm,
                                            text_model=text_model, ssr_cfg=ssr_cfg, caption_cache=cache,
@@ -349,10 +349,10 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                          "one scene as it is", param="dataset")
     if len(set(d.resolve() for d in datasets)) != len(datasets):
         raise UsageError("a DATASET is given twice (paired statistics count each scene once)", param="dataset")
-    nested = [METHODS[m] for m in methods if METHODS[m].nested and not METHODS[m].image]
+    nested = [METHODS[m] for m in methods if METHODS[m].budgetable]
     if budgets and not nested:
         raise UsageError("budgets choose sizes among a nested method's prefixes; give one of "
-                         f"{', '.join(n for n, m in METHODS.items() if m.nested and not m.image)} in `methods`",
+                         f"{', '.join(n for n, m in METHODS.items() if m.budgetable)} in `methods`",
                          param="budgets")
     for b in budgets:  # the rule compress applies, checked before any scene is rendered
         check_budget(nested[0], b, None)

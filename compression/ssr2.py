@@ -1,0 +1,267 @@
+"""ssr2: a learned codec that aims at what localization matches, not at replicating the image feature.
+
+SSR (ssr.py, the paper's) trains G to replicate the full image feature's similarities. Where the caption
+knows what the image feature does not, that target cannot beat PCA + the same caption (issue 26). ssr2 changes
+the target and the start:
+
+* **Target: single views to their object.** The mapper keeps, per object, some of the detections it fused into
+  it, each with its own feature and its own caption (`mapping.MapViews`, the mapper's association, no ground
+  truth): exactly what the robot will observe. For every nested size c (Matryoshka, as SSR) the map vector of
+  object i is m_c(i) = [a_c n(G(F_i)[:c]) ⊕ b_c n(T_i)] and a view v is q_c(v) = [a_c n(G(f_v)[:c]) ⊕ b_c n(t_v)];
+  the loss is the listwise cross-entropy of each view against all the map's objects,
+
+      L = Σ_c mean_v −log softmax_i(q_c(v) · m_c(i) / τ)[owner(v)],
+
+  with the view's own object compared *without that view* (leave-one-out: its fused feature rebuilt from the
+  other kept views' sum), so that G does not learn that a view resembles a mean it is part of.
+* **The caption's share is learned per size**: a_c² = 1 − w_c, b_c² = w_c, w_c = sigmoid(θ_c), trained with G
+  (the same rule SSR and the baselines use, with w fixed at 0.5 there). Stored in the codec (`s2.share`).
+* **A start that is never worse than PCA**: G is one linear map initialised to the PCA projection of the map's
+  features (w_c = 0.5: exactly `pca-image+llmzip`); a share of the views (`holdout`) is held out and the state
+  kept is the best of the evaluated epochs on them, epoch 0 (the PCA start) included.
+
+Without views (a map made with `keep_views` 0, or a codec fitted on features alone) there is nothing to learn
+from and ssr2 is its PCA start, recorded as such in the provenance. The validation that chose the target and
+the settings (validation rooms 100 / 101, 8-bit, R@1 of the query traversal at 8 / 32 dims): views + leave-one-
+out .307 / .400 and .272 / .390, the image-and-caption teacher KL (SSR's loss with the fused teacher) .150 / .157,
+both combined .222 / .304, pca-image+llmzip .184 / .187 and .176 / .169 (`benchmarks/ssr2_study.py`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ssrloc.core.config import Rule, check_fields
+
+
+TARGETS = ("views", "fused", "both")
+
+
+@dataclass(frozen=True)
+class SSR2Config:
+    """How ssr2 trains (chosen on validation rooms 100 / 101; see the module docstring)."""
+
+    epochs: int = 300
+    lr: float = 1e-3  # G
+    share_lr: float = 0.05  # the per-size caption shares θ_c
+    tau: float = 0.1
+    holdout: float = 0.2  # share of the views held out to pick the epoch (never worse than the PCA start on them)
+    batch: int = 4096  # views per step (one map's views fit in one: full-batch steps; a corpus goes in batches)
+    check_every: int = 25  # epochs between held-out evaluations
+    leave_one_out: bool = True
+    # what the student is trained towards: "views" (the loss above), "fused" (SSR's similarity KL towards a teacher
+    # that fuses image and caption similarity, its caption weight the one whose full-feature match retrieves the
+    # views best), or "both" (their sum). Validation chose "views" (module docstring)
+    target: str = "views"
+
+    def __post_init__(self):
+        check_fields(self, {"epochs": Rule(int, 0, 100_000), "lr": Rule(float, 0.0, 10.0), "share_lr": Rule(float, 0.0, 10.0),
+                            "tau": Rule(float, 1e-6, 1e6), "holdout": Rule(float, 0.0, 0.9), "batch": Rule(int, 1, 1 << 24),
+                            "check_every": Rule(int, 1, 100_000), "leave_one_out": Rule(bool),
+                            "target": Rule(str, choices=TARGETS)})
+
+    def hyperparameters(self) -> dict:
+        return {"epochs": self.epochs, "lr": self.lr, "share_lr": self.share_lr, "tau": self.tau,
+                "holdout": self.holdout, "batch": self.batch, "check_every": self.check_every, "leave_one_out": self.leave_one_out,
+                "target": self.target}
+
+
+@dataclass(frozen=True)
+class ViewSet:
+    """Training views: features (V, D) unit rows, their captions' embeddings (V, T), owner (V,) object index.
+    Views of several maps (a fleet codec's corpus) carry `group` (V,) and `object_group` (N,), the map each view and
+    object comes from: a view is compared with its own map's objects only (a robot localizes in one map)."""
+
+    features: np.ndarray
+    text: np.ndarray
+    owner: np.ndarray
+    group: np.ndarray | None = None
+    object_group: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.features.ndim != 2 or self.text.shape[0] != len(self.features) or self.owner.shape != (len(self.features),):
+            raise ValueError(f"views: features {self.features.shape}, text {self.text.shape}, owner {self.owner.shape}")
+        if (self.group is None) != (self.object_group is None) or (
+                self.group is not None and (self.group.shape != self.owner.shape
+                                            or np.any(self.object_group[self.owner] != self.group))):
+            raise ValueError("views: `group` and `object_group` go together and a view's group is its owner's")
+
+    def __len__(self) -> int:
+        return len(self.features)
+
+
+def pca_start(features: np.ndarray, c_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """(W (c_max, D), b (c_max,)) of the PCA projection x -> P (x − μ), as `pca-image` fits it."""
+    from .methods import _pca
+
+    mean, comps = _pca(features, c_max)
+    return comps.astype(np.float32), (-(comps @ mean)).astype(np.float32)
+
+
+def shares_of(theta: np.ndarray) -> np.ndarray:
+    return (1.0 / (1.0 + np.exp(-np.asarray(theta, np.float64)))).astype(np.float32)
+
+
+def teacher_weight(features: np.ndarray, text: np.ndarray, views: ViewSet) -> float:
+    """The caption weight β in [0, 1] (steps of 0.1) whose full-feature match (1 − β) cos(image) + β cos(caption)
+    retrieves the views' own objects best (the "fused" target's teacher; ties: the smaller β)."""
+    from ssrloc.core.geometry import unit_rows
+
+    img = unit_rows(views.features) @ unit_rows(features).T
+    txt = unit_rows(views.text) @ unit_rows(text).T
+    acc = [float(((1 - b) * img + b * txt).argmax(1).__eq__(views.owner).mean()) for b in np.linspace(0, 1, 11)]
+    return float(np.linspace(0, 1, 11)[int(np.argmax(acc))])
+
+
+def _split(n: int, holdout: float, owner: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out views: `holdout` of each object's views (at least one kept for training where it has two)."""
+    train, held = [], []
+    for i in np.unique(owner):
+        idx = np.flatnonzero(owner == i)
+        idx = idx[rng.permutation(len(idx))]
+        k = int(np.floor(holdout * len(idx))) if len(idx) > 1 else 0
+        held += list(idx[:k])
+        train += list(idx[k:])
+    return np.sort(np.array(train, int)), np.sort(np.array(held, int))
+
+
+class _Model:
+    """G (linear, from the PCA start) and θ, with the loss of the module docstring (torch)."""
+
+    def __init__(self, features, text, views: ViewSet, dims, cfg: SSR2Config, W0, b0):
+        import torch
+        import torch.nn.functional as F
+
+        self.torch, self.F, self.cfg, self.dims = torch, F, cfg, tuple(dims)
+        self.W = torch.tensor(W0, requires_grad=True)
+        self.b = torch.tensor(b0, requires_grad=True)
+        self.theta = torch.zeros(len(dims), requires_grad=True)
+        self.z = torch.from_numpy(np.ascontiguousarray(features, np.float32))
+        self.t = F.normalize(torch.from_numpy(np.ascontiguousarray(text, np.float32)), dim=-1)
+        self.opt = torch.optim.Adam([{"params": [self.W, self.b]}, {"params": [self.theta], "lr": cfg.share_lr}], lr=cfg.lr)
+        self.views = views
+        self.teacher = None
+        if cfg.target in ("fused", "both"):
+            zn = F.normalize(self.z, dim=-1)
+            beta = teacher_weight(features, text, views)
+            t = (1 - beta) * zn @ zn.T + beta * self.t @ self.t.T
+            self.eye = torch.eye(len(self.z), dtype=torch.bool)
+            self.teacher = F.log_softmax((t / cfg.tau).masked_fill(self.eye, -1e9), -1)
+
+    def _tensors(self, idx: np.ndarray):
+        torch, F = self.torch, self.F
+        v = self.views
+        zv = torch.from_numpy(np.ascontiguousarray(v.features[idx], np.float32))
+        tv = F.normalize(torch.from_numpy(np.ascontiguousarray(v.text[idx], np.float32)), dim=-1)
+        o = torch.from_numpy(v.owner[idx].astype(np.int64))
+        other = None  # (B, N): objects of another map than the view's
+        if v.group is not None:
+            other = torch.from_numpy(v.group[idx][:, None] != v.object_group[None, :])
+        loo = None
+        if self.cfg.leave_one_out:  # the owner's fused feature without this view: the kept views' sum minus it
+            allv = torch.from_numpy(np.ascontiguousarray(v.features, np.float32))
+            total = torch.zeros_like(self.z).index_add_(0, torch.from_numpy(v.owner.astype(np.int64)), allv)
+            rest = total[o] - zv
+            ok = rest.norm(dim=-1) > 1e-6  # an object with one kept view: compare with its map feature
+            loo = torch.where(ok[:, None], F.normalize(rest, dim=-1), self.z[o])
+        return zv, tv, o, loo, other
+
+    def logits(self, zv, tv, o, loo, other, k: int, c: int):
+        torch, F = self.torch, self.F
+        w = torch.sigmoid(self.theta[k])
+        a, b = torch.sqrt(1 - w), torch.sqrt(w)
+        m = torch.cat([a * F.normalize((self.z @ self.W.T + self.b)[:, :c], dim=-1), b * self.t], -1)
+        q = torch.cat([a * F.normalize((zv @ self.W.T + self.b)[:, :c], dim=-1), b * tv], -1)
+        out = q @ m.T
+        if loo is not None:
+            mp = torch.cat([a * F.normalize((loo @ self.W.T + self.b)[:, :c], dim=-1), b * self.t[o]], -1)
+            out = out.scatter(1, o[:, None], (q * mp).sum(-1, keepdim=True))
+        if other is not None:
+            out = out.masked_fill(other, -1e9)
+        return out / self.cfg.tau
+
+    def _fused_kl(self, k: int, c: int):
+        torch, F = self.torch, self.F
+        w = torch.sigmoid(self.theta[k])
+        m = torch.cat([torch.sqrt(1 - w) * F.normalize((self.z @ self.W.T + self.b)[:, :c], dim=-1), torch.sqrt(w) * self.t], -1)
+        log_q = F.log_softmax((m @ m.T / self.cfg.tau).masked_fill(self.eye, -1e9), -1)
+        return F.kl_div(log_q, self.teacher, log_target=True, reduction="batchmean")
+
+    def step(self, batch) -> float:
+        """One optimiser step on a batch of views."""
+        F, target = self.F, self.cfg.target
+        loss = 0.0
+        for k, c in enumerate(self.dims):
+            if target in ("views", "both"):
+                loss = loss + F.cross_entropy(self.logits(*batch, k, c), batch[2])
+            if target in ("fused", "both"):
+                loss = loss + self._fused_kl(k, c)
+        self.opt.zero_grad()
+        loss.backward()
+        self.opt.step()
+        return float(loss.item())
+
+    def held_r1(self, batch) -> float:
+        """Mean over sizes of the held-out views' recall@1 against the map (leave-one-out)."""
+        with self.torch.no_grad():
+            return float(np.mean([(self.logits(*batch, k, c).argmax(1) == batch[2]).float().mean().item()
+                                  for k, c in enumerate(self.dims)]))
+
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return (self.W.detach().numpy().copy(), self.b.detach().numpy().copy(), self.theta.detach().numpy().copy())
+
+
+def train_ssr2(features: np.ndarray, text_emb: np.ndarray, views: ViewSet | None, dims: tuple[int, ...],
+               cfg: SSR2Config = SSR2Config(), seed: int = 0, progress=None) -> tuple[dict[str, np.ndarray], dict]:
+    """Fit ssr2 for the nested sizes `dims`: unit features (N, D), caption embeddings (N, T), the map's views ->
+    (params {"s2.weight", "s2.bias", "s2.share"}, provenance {"trained_on", "epoch", "held_r1_start",
+    "held_r1", "views"}). Deterministic for a seed (full-batch steps; the split drawn from `seed`)."""
+    dims = tuple(sorted(dims))
+    W0, b0 = pca_start(features, max(dims))
+    start = {"s2.weight": W0, "s2.bias": b0, "s2.share": np.full(len(dims), 0.5, np.float32)}
+    if views is None or len(views) == 0 or cfg.epochs == 0:
+        return start, {"trained_on": "none: no views, the PCA start", "epoch": 0, "views": 0}
+    import torch
+
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        train, held = _split(len(views), cfg.holdout, views.owner, np.random.default_rng(seed))
+        model = _Model(features, text_emb, views, dims, cfg, W0, b0)
+        rng = np.random.default_rng([seed, 1])
+        steps = max(1, int(np.ceil(len(train) / cfg.batch)))
+        tb = model._tensors(train) if steps == 1 else None  # one map: the same full batch every epoch
+        hb = model._tensors(held if len(held) else train)
+        best_r1, best, best_epoch = model.held_r1(hb), model.state(), 0
+        start_r1 = best_r1
+        for epoch in range(1, cfg.epochs + 1):
+            if tb is not None:
+                model.step(tb)
+            else:
+                order = train[rng.permutation(len(train))]
+                for s in range(steps):
+                    model.step(model._tensors(np.sort(order[s * cfg.batch:(s + 1) * cfg.batch])))
+            if epoch % cfg.check_every == 0 or epoch == cfg.epochs:
+                r1 = model.held_r1(hb)
+                if r1 > best_r1:
+                    best_r1, best, best_epoch = r1, model.state(), epoch
+            if progress:
+                progress(epoch, cfg.epochs)
+    W, b, theta = best
+    params = {"s2.weight": W.astype(np.float32), "s2.bias": b.astype(np.float32), "s2.share": shares_of(theta)}
+    return params, {"trained_on": "views", "epoch": best_epoch, "held_r1_start": round(start_r1, 4),
+                    "held_r1": round(best_r1, 4), "views": len(views), "held_out": int(len(held))}
+
+
+def project(params: dict[str, np.ndarray], features: np.ndarray, c: int) -> np.ndarray:
+    return (features @ params["s2.weight"][:c].T + params["s2.bias"][:c]).astype(np.float32)
+
+
+def share_for(params: dict[str, np.ndarray], dims: tuple[int, ...], c: int) -> float:
+    """The learned caption share at size c: that of the smallest fitted size ≥ c (a prefix between two fitted
+    sizes uses the larger one's), the largest's beyond them."""
+    share = params["s2.share"]
+    dims = tuple(sorted(dims))
+    k = next((i for i, d in enumerate(dims) if d >= c), len(dims) - 1)
+    return float(share[k])

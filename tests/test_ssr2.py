@@ -1,0 +1,131 @@
+"""ssr2 (compression/ssr2.py): trained on the map's own single views, from the PCA start, with the caption's
+share learned per size; and the map's views (mapping.MapViews) on disk."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers import synthetic_map
+
+from ssrloc.compression import fit, from_bytes, retrieval_metrics
+from ssrloc.compression.ssr2 import SSR2Config, ViewSet, train_ssr2
+from ssrloc.core.errors import MapError
+from ssrloc.core.geometry import unit_rows
+from ssrloc.experiments.compress import compress_map
+from ssrloc.mapping import MapViews, ObjectMap
+
+DIMS = (4, 8)
+
+
+def _task(rng, *, caption_signal: float, image_signal: float = 1.0, n: int = 40, per: int = 6, d: int = 64, t: int = 16):
+    """A map whose largest feature variance is per-object nuisance the views do not share (dims 0..15: what PCA
+    keeps first), the identity in the low-variance rest; captions carry `caption_signal` of the identity.
+    -> (map features, map text, training views, query views (fresh draws of the same objects))."""
+    s = image_signal * rng.normal(0, 1, (n, d)) * (np.arange(d) >= 16)
+    tid = rng.normal(0, 1, (n, t))
+
+    def views(k):
+        owner = np.repeat(np.arange(n), k)
+        nuis = 3.0 * rng.normal(0, 1, (len(owner), d)) * (np.arange(d) < 16)
+        f = s[owner] + 0.7 * rng.normal(0, 1, (len(owner), d)) + nuis
+        tv = caption_signal * tid[owner] + rng.normal(0, 1, (len(owner), t))
+        return ViewSet(unit_rows(f).astype(np.float32), tv.astype(np.float32), owner)
+
+    feats = unit_rows(s + 3.0 * rng.normal(0, 1, (n, d)) * (np.arange(d) < 16)).astype(np.float32)
+    text = (caption_signal * tid + 0.3 * rng.normal(0, 1, (n, t))).astype(np.float32)
+    return feats, text, views(per), views(3)
+
+
+def _r1(codec, feats, text, q: ViewSet, c: int) -> float:
+    m = codec.match_vectors(codec.decode_vectors(codec.encode_vectors(feats, text, c), c), text)
+    return retrieval_metrics(codec.query(q.features, q.text, c), q.owner, m, np.arange(len(feats)))["recall_at_1"]
+
+
+def test_trained_on_views_beats_its_pca_start_on_fresh_views(rng):
+    feats, text, train, query = _task(rng, caption_signal=0.0)
+    s2 = fit("ssr2", feats, text, DIMS, bits=8, views=train)
+    pca = fit("pca-image+llmzip", feats, text, DIMS, bits=8)
+    for c in DIMS:
+        a, b = _r1(s2, feats, text, query, c), _r1(pca, feats, text, query, c)
+        assert a >= b + 0.25, (c, a, b)  # PCA keeps the nuisance; the views teach the identity directions
+    epoch, r_start, r_kept, n = s2.params["s2.fit"]
+    assert n == len(train) and epoch > 0 and r_kept >= r_start
+
+
+def test_without_views_ssr2_is_exactly_pca_plus_caption(rng):
+    feats, text, _, query = _task(rng, caption_signal=1.0)
+    s2 = fit("ssr2", feats, text, DIMS, bits=8)
+    pca = fit("pca-image+llmzip", feats, text, DIMS, bits=8)
+    assert s2.params["s2.fit"][0] == 0 and np.all(s2.params["s2.share"] == 0.5)
+    for c in DIMS:
+        np.testing.assert_allclose(s2.query(query.features, query.text, c), pca.query(query.features, query.text, c),
+                                   atol=1e-5)
+
+
+@pytest.mark.parametrize("caption_signal, image_signal, low, high", [(0.0, 1.0, 0.0, 0.3), (3.0, 0.15, 0.6, 1.0)])
+def test_caption_share_is_learned_per_task(rng, caption_signal, image_signal, low, high):
+    """Uninformative captions lose their share; informative captions beside a weak image gain it (fixed 0.5, the
+    baselines' rule, fails both)."""
+    feats, text, train, _ = _task(rng, caption_signal=caption_signal, image_signal=image_signal)
+    params, fitted = train_ssr2(feats, text, train, DIMS, SSR2Config(), seed=0)
+    assert fitted["trained_on"] == "views"
+    assert np.all((params["s2.share"] >= low) & (params["s2.share"] <= high)), params["s2.share"]
+
+
+def test_same_seed_same_bytes_and_the_share_travels_in_the_container(rng, embedder):
+    omap = synthetic_map(rng, 30, 0, captions=True)
+    vrng = np.random.default_rng(5)
+    owner = np.repeat(np.arange(len(omap)), 4)
+    vf = unit_rows(omap.features[owner] + 0.2 * vrng.normal(0, 1, (len(owner), omap.features.shape[1]))).astype(np.float32)
+    omap.views = MapViews(vf, owner.astype(np.int32), [omap.captions[i] for i in owner])
+    a, s = compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw")
+    b, _ = compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw")
+    assert a == b and s.fit["views"] == len(owner)
+    codec = from_bytes(a).codec()
+    assert codec.text_weight_for(4) == pytest.approx(float(codec.params["s2.share"][0]))
+    assert codec.text_weight_for(8) == pytest.approx(float(codec.params["s2.share"][1]))
+
+
+def test_map_views_round_trip_and_corruption_is_named(rng, tmp_path):
+    omap = synthetic_map(rng, 12, 0, captions=True)
+    owner = np.repeat(np.arange(len(omap)), 3).astype(np.int32)
+    omap.views = MapViews(omap.features[owner], owner, [f"view {i}" for i in range(len(owner))])
+    omap.save(tmp_path / "m")
+    back = ObjectMap.load(tmp_path / "m")
+    np.testing.assert_allclose(back.views.features, omap.views.features, atol=1e-3)  # stored as float16
+    assert back.views.captions == omap.views.captions and np.array_equal(back.views.owner, owner)
+    path = tmp_path / "m" / "views.safetensors"
+    raw = bytearray(path.read_bytes())
+    raw[-3] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(MapError, match="views.safetensors.*checksum"):
+        ObjectMap.load(tmp_path / "m")
+    path.unlink()
+    with pytest.raises(MapError, match="views.safetensors.*missing"):
+        ObjectMap.load(tmp_path / "m")
+    with pytest.raises(MapError, match="owners"):
+        ObjectMap(omap.objects, omap.features, "sim", "sim", views=MapViews(omap.features[:2], np.array([0, 99], np.int32),
+                                                                              ["a", "b"]))
+    meta = json.loads((tmp_path / "m" / "objects.json").read_text())
+    assert "views_sha256" in meta
+
+
+def test_corpus_views_offset_owners_and_compare_within_their_own_map(rng, embedder):
+    from ssrloc.experiments.codecs import corpus_views
+
+    maps = [synthetic_map(rng, n, s, captions=True) for s, n in ((0, 10), (1, 14))]
+    for m in maps:
+        owner = np.repeat(np.arange(len(m)), 2).astype(np.int32)
+        m.views = MapViews(m.features[owner], owner, [m.captions[i] for i in owner])
+    v = corpus_views(maps, embedder)
+    assert len(v) == 48 and v.owner[20:].min() == 10 and v.owner.max() == 23
+    assert np.array_equal(v.group, np.repeat([0, 1], [20, 28])) and np.array_equal(v.object_group[v.owner], v.group)
+    with pytest.raises(ValueError, match="group"):
+        ViewSet(v.features, v.text, v.owner, np.zeros(48, int), v.object_group)
+    feats = np.concatenate([m.features for m in maps])
+    text = embedder.embed([c for m in maps for c in m.captions])
+    a, _ = train_ssr2(feats, text, v, DIMS, SSR2Config(epochs=30, batch=16), seed=3)  # batches of views
+    b, _ = train_ssr2(feats, text, v, DIMS, SSR2Config(epochs=30, batch=16), seed=3)
+    assert all(np.array_equal(a[k], b[k]) for k in a)  # same seed, same weights
