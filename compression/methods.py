@@ -26,25 +26,13 @@ import numpy as np
 from ssrloc.core.errors import CodecError, UsageError
 from ssrloc.core.geometry import unit_rows
 
+from .pca import pca as _pca
 from .quantize import check_bits, from_levels, pack, pack_levels, to_levels, unpack, unpack_levels, vector_bytes
 from .vectorcode import DEFAULT_CODE, VECTOR_CODES, arith_decode, arith_encode, entropy_coded, fit_prior, level_histogram
 from .ssr import SSRConfig, mlp_forward, image_text_weights, train_ssr
 from . import ssr2 as _ssr2
 
 TEXT_WEIGHT = 0.5  # share of the match similarity that comes from the caption, for caption methods
-
-
-def _pca(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Mean (D,) and the top-k principal directions (k, D); zero rows past the data's rank."""
-    mean = x.mean(0)
-    _, _, vt = np.linalg.svd(x - mean, full_matrices=False)
-    comps = np.zeros((k, x.shape[1]))
-    r = min(k, len(vt))
-    comps[:r] = vt[:r]
-    # deterministic sign: the largest-magnitude coefficient of each component is positive
-    signs = np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])
-    comps *= np.where(signs == 0, 1, signs)[:, None]
-    return mean.astype(np.float32), comps.astype(np.float32)
 
 
 def _train_ae(x: np.ndarray, c: int, seed: int, epochs: int = 400) -> dict[str, np.ndarray]:

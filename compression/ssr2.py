@@ -34,6 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ssrloc.core.config import Rule, check_fields
+from ssrloc.core.geometry import unit_rows
+
+from .pca import pca
 
 
 TARGETS = ("views", "fused", "both")
@@ -94,9 +97,7 @@ class ViewSet:
 
 def pca_start(features: np.ndarray, c_max: int) -> tuple[np.ndarray, np.ndarray]:
     """(W (c_max, D), b (c_max,)) of the PCA projection x -> P (x − μ), as `pca-image` fits it."""
-    from .methods import _pca
-
-    mean, comps = _pca(features, c_max)
+    mean, comps = pca(features, c_max)
     return comps.astype(np.float32), (-(comps @ mean)).astype(np.float32)
 
 
@@ -107,8 +108,6 @@ def shares_of(theta: np.ndarray) -> np.ndarray:
 def teacher_weight(features: np.ndarray, text: np.ndarray, views: ViewSet) -> float:
     """The caption weight β in [0, 1] (steps of 0.1) whose full-feature match (1 − β) cos(image) + β cos(caption)
     retrieves the views' own objects best (the "fused" target's teacher; ties: the smaller β)."""
-    from ssrloc.core.geometry import unit_rows
-
     img = unit_rows(views.features) @ unit_rows(features).T
     txt = unit_rows(views.text) @ unit_rows(text).T
     acc = [float(((1 - b) * img + b * txt).argmax(1).__eq__(views.owner).mean()) for b in np.linspace(0, 1, 11)]

@@ -12,11 +12,13 @@ import numpy as np
 
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, fit, get_method, load_text_embedder, read_codec,
                                 retrieval_metrics)
+from ssrloc.compression.ssr2 import ViewSet
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
 
+from .compress import map_views
 from .localize import open_query, perceive_query
 from .make_map import map_dataset
 from .make_scene import make_dataset
@@ -170,10 +172,6 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
 def corpus_views(omaps: list[ObjectMap], embedder):
     """The single views of every map, owners offset into the concatenated objects, each view grouped with its own
     map (ssr2 compares a view with its own map's objects only); None where no map kept views."""
-    from ssrloc.compression.ssr2 import ViewSet
-
-    from .compress import map_views
-
     parts, at = [], 0
     for g, o in enumerate(omaps):
         v = map_views(o, embedder)

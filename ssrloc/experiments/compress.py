@@ -12,6 +12,7 @@ from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, bui
 from ssrloc.compression.budget import ObservationNoise, allocation_histogram, check_budget
 from ssrloc.compression.maps import build_budget_container, decode_budget_vectors
 from ssrloc.compression.records import record_bytes
+from ssrloc.compression.ssr2 import ViewSet
 from ssrloc.core.errors import CodecError, ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
@@ -134,8 +135,6 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
 
 def map_views(omap: ObjectMap, embedder):
     """The map's single views with their captions embedded (ssr2's training inputs), or None where it kept none."""
-    from ssrloc.compression.ssr2 import ViewSet
-
     v = omap.views
     if v is None or len(v) == 0:
         return None

@@ -1,0 +1,108 @@
+"""A fleet codec for ssr2: trained once on a corpus of training scenes (their maps' single views), used unchanged on
+unseen scenes, against ssr2 fitted on each map, the shared `ssr` codec trained on the same corpus and
+`pca-image+llmzip` fitted on each map. Retrieval of each test scene's query detections against its map stored at
+8 bits; R@1 per size, and paired differences (the same queries) with a 95 % CI by bootstrap over scenes
+(`ssrloc.experiments.paired.compare`). File bytes per object beside: a shared codec's container holds no weights.
+
+    ssrloc corpus --kind replica --seeds 200..211 --out CORPUS
+    python benchmarks/ssr2_fleet.py --corpus CORPUS --scenes /tmp/motion/replica-walk-{3,4,5,6}/dataset \
+        --work /tmp/s2w --out docs/ssr2/fleet
+
+WORK caches each test scene's map (views kept) and perceived queries, and the trained codecs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).parent))
+from ssr2_study import scene  # noqa: E402  (the same cached maps and queries)
+
+from ssrloc.compression import fit, load_text_embedder, read_codec, retrieval_metrics  # noqa: E402
+from ssrloc.experiments.codecs import train_codec  # noqa: E402
+from ssrloc.experiments.compress import compress_map, map_views  # noqa: E402
+from ssrloc.experiments.paired import compare  # noqa: E402
+
+DIMS = (4, 8, 16, 32)
+
+
+def hits(codec, rs, c: int) -> np.ndarray:
+    text = rs.map_text
+    vec = codec.decode_vectors(codec.encode_vectors(rs.map_features, text, c), c)
+    m = codec.match_vectors(vec, text)
+    return retrieval_metrics(codec.query(rs.query_features, rs.query_text, c), rs.query_gt, m, rs.map_gt)["hits"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--corpus", type=Path, required=True, help="training corpus (ssrloc corpus)")
+    ap.add_argument("--scenes", nargs="+", type=Path, required=True, help="unseen test datasets")
+    ap.add_argument("--work", type=Path, required=True)
+    ap.add_argument("--out", type=Path, required=True, help="writes OUT.csv, OUT.md, OUT.json")
+    args = ap.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    shared = {}
+    for method in ("ssr2", "ssr"):
+        path = args.work / f"fleet-{method}.ssrc"
+        if not path.is_file():
+            train_codec(maps=[args.corpus], method=method, dims=list(DIMS), bits=8, out=path, overwrite=True)
+        shared[method] = read_codec(path)
+    embedder = load_text_embedder()
+    scenes = [scene(d, args.work, embedder) for d in tqdm(args.scenes, desc="test scenes")]
+    rows, units, file_bytes = [], {}, {}
+    for omap, rs in tqdm(scenes, desc="codecs"):
+        per_map = {"ssr2": fit("ssr2", rs.map_features, rs.map_text, DIMS, 8, views=map_views(omap, embedder)),
+                   "pca-image+llmzip": fit("pca-image+llmzip", rs.map_features, rs.map_text, DIMS, 8)}
+        codecs = {"ssr2 per-map": per_map["ssr2"], "ssr2 shared": shared["ssr2"].codec,
+                  "ssr shared": shared["ssr"].codec, "pca-image+llmzip per-map": per_map["pca-image+llmzip"]}
+        for name, codec in codecs.items():
+            for c in DIMS:
+                units.setdefault((name, c), {})[rs.name] = hits(codec, rs, c)
+        for name, kw in (("ssr2 per-map", {"method": "ssr2", "dims": list(DIMS)}),
+                         ("ssr2 shared", {"codec": shared["ssr2"]})):
+            _, s = compress_map(object_map=omap, text_codec="raw", **kw)
+            file_bytes.setdefault(name, []).append(s.file_bytes_per_object - s.caption_bytes)
+    names = ["ssr2 per-map", "ssr2 shared", "ssr shared", "pca-image+llmzip per-map"]
+    for name in names:
+        for c in DIMS:
+            per_scene = [float(np.nanmean(h)) for h in units[(name, c)].values()]
+            rows.append([name, c, round(float(np.mean(per_scene)), 4), len(per_scene)])
+    pairs = []
+    for a, b in (("ssr2 shared", "ssr2 per-map"), ("ssr2 shared", "ssr shared"), ("ssr2 shared", "pca-image+llmzip per-map"),
+                 ("ssr2 per-map", "pca-image+llmzip per-map")):
+        for c in DIMS:
+            p = compare(units[(a, c)], units[(b, c)], a_name=a, b_name=b, mode="retrieval", metric="recall_at_1")
+            pairs.append(p.to_json() | {"dims": c})
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out.with_suffix(".csv"), "w", newline="") as f:
+        csv.writer(f).writerows([["codec", "dims", "recall_at_1", "scenes"], *rows])
+    prov = {m: shared[m].header.get("provenance", {}) for m in shared}
+    args.out.with_suffix(".json").write_text(json.dumps({"rows": rows, "paired": pairs, "provenance": prov,
+                                                         "file_bytes_per_object_less_caption": {
+                                                             k: float(np.mean(v)) for k, v in file_bytes.items()}},
+                                                        indent=1) + "\n")
+    lines = ["# ssr2: a fleet codec against per-map fits", "",
+             f"Corpus: {args.corpus} ({prov['ssr2'].get('objects', '?')} objects, {prov['ssr2'].get('views', '?')} views); "
+             f"test scenes: {', '.join(rs.name for _, rs in scenes)}; 8-bit; R@1 of the query detections.", "",
+             "| codec | " + " | ".join(f"R@1 {c}" for c in DIMS) + " |", "|---|" + "---:|" * len(DIMS)]
+    for name in names:
+        lines.append(f"| {name} | " + " | ".join(f"{r[2]:.3f}" for r in rows if r[0] == name) + " |")
+    lines += ["", "Paired (A − B, the same queries; 95 % CI by bootstrap over scenes):", "",
+              "| A | B | dims | A − B | 95 % CI | verdict |", "|---|---|---:|---:|---|---|"]
+    lines += [f"| {p['a']} | {p['b']} | {p['dims']} | {p['delta']:+.4f} | [{p['ci95_low']:+.4f}, {p['ci95_high']:+.4f}] | "
+              f"{p['verdict']} |" for p in pairs]
+    lines += ["", "File bytes per object without the caption (vector + record; the per-map container carries its "
+              "weights): " + ", ".join(f"{k} {np.mean(v):.1f}" for k, v in file_bytes.items())]
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
