@@ -14,17 +14,23 @@ the target and the start:
 
   with the view's own object compared *without that view* (leave-one-out: its fused feature rebuilt from the
   other kept views' sum), so that G does not learn that a view resembles a mean it is part of.
-* **The caption's share is learned per size**: a_c² = 1 − w_c, b_c² = w_c, w_c = sigmoid(θ_c), trained with G
-  (the same rule SSR and the baselines use, with w fixed at 0.5 there). Stored in the codec (`s2.share`).
+* **The caption's share can be learned per size**: a_c² = 1 − w_c, b_c² = w_c, w_c = sigmoid(θ_c), trained with G
+  (`share_lr` > 0; the baselines fix w at 0.5). Stored in the codec (`s2.share`) and used by every match, budgeted
+  maps included. Validation rejects the learned share (below), so the default keeps 0.5.
 * **A start that is never worse than PCA**: G is one linear map initialised to the PCA projection of the map's
   features (w_c = 0.5: exactly `pca-image+llmzip`); a share of the views (`holdout`) is held out and the state
   kept is the best of the evaluated epochs on them, epoch 0 (the PCA start) included.
 
 Without views (a map made with `keep_views` 0, or a codec fitted on features alone) there is nothing to learn
-from and ssr2 is its PCA start, recorded as such in the provenance. The validation that chose the target and
-the settings (validation rooms 100 / 101, 8-bit, R@1 of the query traversal at 8 / 32 dims): views + leave-one-
-out .307 / .400 and .272 / .390, the image-and-caption teacher KL (SSR's loss with the fused teacher) .150 / .157,
-both combined .222 / .304, pca-image+llmzip .184 / .187 and .176 / .169 (`benchmarks/ssr2_study.py`).
+from and ssr2 is its PCA start, recorded as such in the provenance.
+
+Validation (rooms 100 / 101, the mapper's 16 views per object, 8-bit, mean R@1 of the query traversal at
+4 / 8 / 16 / 32 dims; `benchmarks/ssr2_study.py`, docs/ssr2/validation.md): views, share fixed at 0.5
+.181 / .240 / .275 / .329 (the default); the same with the share learned .132 / .197 / .237 / .302; without
+leave-one-out .125 / .186 / .210 / .257; τ 0.05 .138 / .204 / .225 / .263; 100 epochs .137 / .202 / .219 / .268;
+view noise 1.0, learned / fixed share .177 / .189 / .211 / .274 and .169 / .202 / .212 / .249; SSR's similarity KL
+towards the fused image-and-caption teacher .188 / .178 / .181 / .175; views + that KL .145 / .174 / .210 / .288;
+pca-image+llmzip .190 / .180 / .185 / .178; ssr .162 / .166 / .165 / .164.
 """
 
 from __future__ import annotations
@@ -48,12 +54,16 @@ class SSR2Config:
 
     epochs: int = 300
     lr: float = 1e-3  # G
-    share_lr: float = 0.05  # the per-size caption shares θ_c
+    # the per-size caption shares θ_c: learned at 0.05, but validation rejects it (the map's own views resemble their
+    # fused object more than a later traversal's detections do, so the learned share drops the caption to ~0.02-0.2
+    # and R@1 falls by 0.03-0.05): the default keeps every size's share at 0.5, the baselines' rule
+    share_lr: float = 0.0
     tau: float = 0.1
     holdout: float = 0.2  # share of the views held out to pick the epoch (never worse than the PCA start on them)
     batch: int = 4096  # views per step (one map's views fit in one: full-batch steps; a corpus goes in batches)
     check_every: int = 25  # epochs between held-out evaluations
     leave_one_out: bool = True
+    noise: float = 0.0  # training views get x + noise·‖x‖·ε/√D each step (a later traversal's views lie farther away)
     # what the student is trained towards: "views" (the loss above), "fused" (SSR's similarity KL towards a teacher
     # that fuses image and caption similarity, its caption weight the one whose full-feature match retrieves the
     # views best), or "both" (their sum). Validation chose "views" (module docstring)
@@ -63,12 +73,13 @@ class SSR2Config:
         check_fields(self, {"epochs": Rule(int, 0, 100_000), "lr": Rule(float, 0.0, 10.0), "share_lr": Rule(float, 0.0, 10.0),
                             "tau": Rule(float, 1e-6, 1e6), "holdout": Rule(float, 0.0, 0.9), "batch": Rule(int, 1, 1 << 24),
                             "check_every": Rule(int, 1, 100_000), "leave_one_out": Rule(bool),
+                            "noise": Rule(float, 0.0, 100.0),
                             "target": Rule(str, choices=TARGETS)})
 
     def hyperparameters(self) -> dict:
         return {"epochs": self.epochs, "lr": self.lr, "share_lr": self.share_lr, "tau": self.tau,
                 "holdout": self.holdout, "batch": self.batch, "check_every": self.check_every, "leave_one_out": self.leave_one_out,
-                "target": self.target}
+                "noise": self.noise, "target": self.target}
 
 
 @dataclass(frozen=True)
@@ -188,9 +199,13 @@ class _Model:
         log_q = F.log_softmax((m @ m.T / self.cfg.tau).masked_fill(self.eye, -1e9), -1)
         return F.kl_div(log_q, self.teacher, log_target=True, reduction="batchmean")
 
-    def step(self, batch) -> float:
-        """One optimiser step on a batch of views."""
-        F, target = self.F, self.cfg.target
+    def step(self, batch, gen=None) -> float:
+        """One optimiser step on a batch of views (`gen`: the torch generator of the view noise)."""
+        F, target, torch = self.F, self.cfg.target, self.torch
+        if self.cfg.noise > 0:
+            zv = batch[0]
+            eps = torch.randn(zv.shape, generator=gen)
+            batch = (zv + self.cfg.noise * zv.norm(dim=-1, keepdim=True) * eps / np.sqrt(zv.shape[1]),) + tuple(batch[1:])
         loss = 0.0
         for k, c in enumerate(self.dims):
             if target in ("views", "both"):
@@ -229,6 +244,7 @@ def train_ssr2(features: np.ndarray, text_emb: np.ndarray, views: ViewSet | None
         train, held = _split(len(views), cfg.holdout, views.owner, np.random.default_rng(seed))
         model = _Model(features, text_emb, views, dims, cfg, W0, b0)
         rng = np.random.default_rng([seed, 1])
+        gen = torch.Generator().manual_seed(seed)
         steps = max(1, int(np.ceil(len(train) / cfg.batch)))
         tb = model._tensors(train) if steps == 1 else None  # one map: the same full batch every epoch
         hb = model._tensors(held if len(held) else train)
@@ -236,11 +252,11 @@ def train_ssr2(features: np.ndarray, text_emb: np.ndarray, views: ViewSet | None
         start_r1 = best_r1
         for epoch in range(1, cfg.epochs + 1):
             if tb is not None:
-                model.step(tb)
+                model.step(tb, gen)
             else:
                 order = train[rng.permutation(len(train))]
                 for s in range(steps):
-                    model.step(model._tensors(np.sort(order[s * cfg.batch:(s + 1) * cfg.batch])))
+                    model.step(model._tensors(np.sort(order[s * cfg.batch:(s + 1) * cfg.batch])), gen)
             if epoch % cfg.check_every == 0 or epoch == cfg.epochs:
                 r1 = model.held_r1(hb)
                 if r1 > best_r1:

@@ -12,6 +12,7 @@ from helpers import CLASSES, synthetic_map
 from ssrloc.compression import decode_container, from_bytes, load_text_codec, to_bytes
 from ssrloc.compression.budget import ObservationNoise, Option, allocate, blocks, map_rows, query_rows, scales_from_json
 from ssrloc.compression.maps import budget_choices
+from ssrloc.compression.ssr2 import SSR2Config
 from ssrloc.core.errors import ContainerError, UsageError
 from ssrloc.experiments.compress import compress_map
 from ssrloc.mapping import MapObject, MapViews, ObjectMap
@@ -64,7 +65,8 @@ def test_mixed_map_similarity_is_each_objects_uniform_similarity_standardized(rn
         vf = omap.features[owner] + 0.6 * rng.standard_normal((len(owner), omap.features.shape[1])).astype(np.float32)
         omap.views = MapViews((vf / np.linalg.norm(vf, axis=1, keepdims=True)).astype(np.float32), owner.astype(np.int32),
                               [omap.captions[i] for i in owner])
-    cont = from_bytes(_budgeted(omap, 10.0 if method != "ssr2" else 14.0, method=method)[0])
+    kw = {"ssr2_cfg": SSR2Config(share_lr=0.05)} if method == "ssr2" else {}  # a share learned per size
+    cont = from_bytes(_budgeted(omap, 10.0 if method != "ssr2" else 14.0, method=method, **kw)[0])
     dec = _decode(cont, text_embedder=embedder)
     choices, _ = budget_choices(cont)
     scales = scales_from_json(cont.header["budget"]["scales"], "test")

@@ -67,9 +67,9 @@ def test_without_views_ssr2_is_exactly_pca_plus_caption(rng):
 @pytest.mark.parametrize("caption_signal, image_signal, low, high", [(0.0, 1.0, 0.0, 0.3), (3.0, 0.15, 0.6, 1.0)])
 def test_caption_share_is_learned_per_task(rng, caption_signal, image_signal, low, high):
     """Uninformative captions lose their share; informative captions beside a weak image gain it (fixed 0.5, the
-    baselines' rule, fails both)."""
+    baselines' rule and the validated default, fails both)."""
     feats, text, train, _ = _task(rng, caption_signal=caption_signal, image_signal=image_signal)
-    params, fitted = train_ssr2(feats, text, train, DIMS, SSR2Config(), seed=0)
+    params, fitted = train_ssr2(feats, text, train, DIMS, SSR2Config(share_lr=0.05), seed=0)
     assert fitted["trained_on"] == "views"
     assert np.all((params["s2.share"] >= low) & (params["s2.share"] <= high)), params["s2.share"]
 
@@ -80,8 +80,9 @@ def test_same_seed_same_bytes_and_the_share_travels_in_the_container(rng, embedd
     owner = np.repeat(np.arange(len(omap)), 4)
     vf = unit_rows(omap.features[owner] + 0.2 * vrng.normal(0, 1, (len(owner), omap.features.shape[1]))).astype(np.float32)
     omap.views = MapViews(vf, owner.astype(np.int32), [omap.captions[i] for i in owner])
-    a, s = compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw")
-    b, _ = compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw")
+    cfg = SSR2Config(share_lr=0.05)
+    a, s = compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw", ssr2_cfg=cfg)
+    b, _ = compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw", ssr2_cfg=cfg)
     assert a == b and s.fit["views"] == len(owner)
     codec = from_bytes(a).codec()
     assert codec.text_weight_for(4) == pytest.approx(float(codec.params["s2.share"][0]))

@@ -12,7 +12,7 @@ from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, bui
 from ssrloc.compression.budget import ObservationNoise, allocation_histogram, check_budget
 from ssrloc.compression.maps import build_budget_container, decode_budget_vectors
 from ssrloc.compression.records import record_bytes
-from ssrloc.compression.ssr2 import ViewSet
+from ssrloc.compression.ssr2 import SSR2Config, ViewSet
 from ssrloc.core.errors import CodecError, ContainerError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
@@ -53,7 +53,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  text_codec: str = DEFAULTS.text_codec, ssr_cfg: SSRConfig | None = None, overwrite: bool = False,
                  codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
                  vector_code: str = DEFAULT_VECTOR_CODE, budget: float | None = None, budget_total: float | None = None,
-                 budget_noise: ObservationNoise = ObservationNoise(), progress: Progress = None) -> tuple[bytes, CompressSummary]:
+                 budget_noise: ObservationNoise = ObservationNoise(), ssr2_cfg: SSR2Config | None = None,
+                 progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest, or, with `budget`
     (mean payload bytes per object) or `budget_total` (payload bytes of the map), each object at the size and
     with or without its caption that a byte budget buys it (compression/budget.py). Captions go
@@ -90,7 +91,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     else:
         codec = fit(method, omap.features, text_emb, sizes, bits, ssr_cfg=ssr_cfg, seed=seed,
                     progress=progress_for(progress, f"fit {method}"), vector_code=vector_code,
-                    views=map_views(omap, embedder) if m.uses_views else None)
+                    views=map_views(omap, embedder) if m.uses_views else None, ssr2_cfg=ssr2_cfg)
     stored = max(codec.dims)
     tc = streams = None
     if m.uses_caption:
