@@ -29,8 +29,8 @@ def _budgeted(omap, budget, method="pca-image+llmzip", **kw):
     return data, s
 
 
-def _uniform(omap, c, method="pca-image+llmzip"):
-    data, _ = compress_map(object_map=omap, method=method, dims=DIMS, text_codec="raw")
+def _uniform(omap, c, method="pca-image+llmzip", **kw):
+    data, _ = compress_map(object_map=omap, method=method, dims=DIMS, text_codec="raw", **kw)
     return from_bytes(data).truncated(c)
 
 
@@ -73,7 +73,7 @@ def test_mixed_map_similarity_is_each_objects_uniform_similarity_standardized(rn
     qf = omap.features[:7] + 0.05 * rng.standard_normal((7, omap.features.shape[1])).astype(np.float32)
     qe = embedder.embed([f"a {CLASSES[k % 8]}" for k in range(7)])
     got = dec.query(qf, qe) @ dec.match.T
-    uniform = {c: _decode(_uniform(omap, c, method), text_embedder=embedder) for c in DIMS}
+    uniform = {c: _decode(_uniform(omap, c, method, **kw), text_embedder=embedder) for c in DIMS}
     codec = cont.codec()
     if method == "ssr2":  # a captioned size whose learned share is not the header's one weight
         assert any(o.dims and o.caption and abs(codec.text_weight_for(o.dims) - codec.text_weight) > 0.1 for o in choices)

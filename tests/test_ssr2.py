@@ -44,7 +44,7 @@ def _r1(codec, feats, text, q: ViewSet, c: int) -> float:
 
 
 def test_trained_on_views_beats_its_pca_start_on_fresh_views(rng):
-    feats, text, train, query = _task(rng, caption_signal=0.0)
+    feats, text, train, query = _task(rng, caption_signal=0.5)
     s2 = fit("ssr2", feats, text, DIMS, bits=8, views=train)
     pca = fit("pca-image+llmzip", feats, text, DIMS, bits=8)
     for c in DIMS:
