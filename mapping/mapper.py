@@ -207,6 +207,8 @@ class ObjectMapper:
         a.box = robust_box(a.points)
         a.views = sorted(a.views + b.views, key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
         a.detections = a.detections + b.detections
+        if len(a.detections) > 4 * self.cfg.keep_views:  # bounded memory (crops): thin to every other, in frame order
+            a.detections = sorted(a.detections, key=lambda d: d[0])[::2]
 
     def _cap(self, pts: np.ndarray) -> np.ndarray:
         if len(pts) <= self.cfg.max_points:
