@@ -161,10 +161,13 @@ class _Model:
             self.teacher = F.log_softmax((t / cfg.tau).masked_fill(self.eye, -1e9), -1)
 
     def _tensors(self, idx: np.ndarray):
+        """A batch of views: (features, their captions' similarity to every map caption (B, N), owners,
+        leave-one-out owner features, the mask of other maps' objects or None)."""
         torch, F = self.torch, self.F
         v = self.views
         zv = torch.from_numpy(np.ascontiguousarray(v.features[idx], np.float32))
         tv = F.normalize(torch.from_numpy(np.ascontiguousarray(v.text[idx], np.float32)), dim=-1)
+        tt = tv @ self.t.T  # the caption part of every match: fixed, computed once per batch
         o = torch.from_numpy(v.owner[idx].astype(np.int64))
         other = None  # (B, N): objects of another map than the view's
         if v.group is not None:
@@ -176,18 +179,18 @@ class _Model:
             rest = total[o] - zv
             ok = rest.norm(dim=-1) > 1e-6  # an object with one kept view: compare with its map feature
             loo = torch.where(ok[:, None], F.normalize(rest, dim=-1), self.z[o])
-        return zv, tv, o, loo, other
+        return zv, tt, o, loo, other
 
-    def logits(self, zv, tv, o, loo, other, k: int, c: int):
+    def logits(self, zv, tt, o, loo, other, k: int, c: int):
+        """(B, N) q_c(v) · m_c(i) / τ = ((1 − w_c) cos(G(f_v)[:c], G(F_i)[:c]) + w_c cos(t_v, T_i)) / τ, the view's own
+        object leave-one-out."""
         torch, F = self.torch, self.F
         w = torch.sigmoid(self.theta[k])
-        a, b = torch.sqrt(1 - w), torch.sqrt(w)
-        m = torch.cat([a * F.normalize((self.z @ self.W.T + self.b)[:, :c], dim=-1), b * self.t], -1)
-        q = torch.cat([a * F.normalize((zv @ self.W.T + self.b)[:, :c], dim=-1), b * tv], -1)
-        out = q @ m.T
+        nq = F.normalize((zv @ self.W.T + self.b)[:, :c], dim=-1)
+        out = (1 - w) * (nq @ F.normalize((self.z @ self.W.T + self.b)[:, :c], dim=-1).T) + w * tt
         if loo is not None:
-            mp = torch.cat([a * F.normalize((loo @ self.W.T + self.b)[:, :c], dim=-1), b * self.t[o]], -1)
-            out = out.scatter(1, o[:, None], (q * mp).sum(-1, keepdim=True))
+            own = (nq * F.normalize((loo @ self.W.T + self.b)[:, :c], dim=-1)).sum(-1, keepdim=True)
+            out = out.scatter(1, o[:, None], (1 - w) * own + w * tt.gather(1, o[:, None]))
         if other is not None:
             out = out.masked_fill(other, -1e9)
         return out / self.cfg.tau
