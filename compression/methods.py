@@ -375,7 +375,7 @@ class JPEG2000(ImageCrop):
 
 class SSR2(Method):
     """Beyond the paper (compression/ssr2.py): a linear G from the PCA start, trained on the map's single views
-    against their objects, with the caption's share of the match learned per size."""
+    against their objects; the caption's share of the match is stored per size (learnable, 0.5 by default)."""
 
     name = "ssr2"
     nested = uses_caption = needs_text = uses_views = True
@@ -405,7 +405,7 @@ class SSR2(Method):
         return params
 
     def text_weight(self, cfg):
-        return TEXT_WEIGHT  # the header's weight; the match uses the learned per-size shares (text_weight_for)
+        return TEXT_WEIGHT  # the header's weight; the match uses the stored per-size shares (text_weight_for)
 
     def text_weight_for(self, params, dims, c, text_weight):
         return _ssr2.share_for(params, dims, c)
