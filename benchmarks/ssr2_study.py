@@ -29,13 +29,15 @@ from ssrloc.mapping import ObjectMap
 DIMS = (4, 8, 16, 32)
 BASE = SSR2Config()
 VARIANTS = {
-    "views (default)": BASE,
-    "views, no leave-one-out": replace(BASE, leave_one_out=False),
-    "fused teacher KL": replace(BASE, target="fused"),
-    "views + fused": replace(BASE, target="both"),
-    "views, tau 0.05": replace(BASE, tau=0.05),
-    "views, 100 epochs": replace(BASE, epochs=100),
-    "views, share fixed 0.5": replace(BASE, share_lr=0.0),
+    "views (default: share 0.5)": BASE,
+    "views, share learned": replace(BASE, share_lr=0.05),
+    "views, no leave-one-out": replace(BASE, leave_one_out=False, share_lr=0.05),
+    "fused teacher KL": replace(BASE, target="fused", share_lr=0.05),
+    "views + fused": replace(BASE, target="both", share_lr=0.05),
+    "views, tau 0.05": replace(BASE, tau=0.05, share_lr=0.05),
+    "views, 100 epochs": replace(BASE, epochs=100, share_lr=0.05),
+    "views, noise 1.0, share learned": replace(BASE, noise=1.0, share_lr=0.05),
+    "views, noise 1.0": replace(BASE, noise=1.0),
 }
 
 
