@@ -25,19 +25,12 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 from ssr2_study import scene  # noqa: E402  (the same cached maps and queries)
 
-from ssrloc.compression import fit, load_text_embedder, read_codec, retrieval_metrics  # noqa: E402
-from ssrloc.experiments.codecs import train_codec  # noqa: E402
+from ssrloc.compression import fit, load_text_embedder, read_codec  # noqa: E402
+from ssrloc.experiments.codecs import codec_retrieval, train_codec  # noqa: E402
 from ssrloc.experiments.compress import compress_map, map_views  # noqa: E402
 from ssrloc.experiments.paired import compare  # noqa: E402
 
 DIMS = (4, 8, 16, 32)
-
-
-def hits(codec, rs, c: int) -> np.ndarray:
-    text = rs.map_text
-    vec = codec.decode_vectors(codec.encode_vectors(rs.map_features, text, c), c)
-    m = codec.match_vectors(vec, text)
-    return retrieval_metrics(codec.query(rs.query_features, rs.query_text, c), rs.query_gt, m, rs.map_gt)["hits"]
 
 
 def main() -> None:
@@ -64,7 +57,7 @@ def main() -> None:
                   "ssr shared": shared["ssr"].codec, "pca-image+llmzip per-map": per_map["pca-image+llmzip"]}
         for name, codec in codecs.items():
             for c in DIMS:
-                units.setdefault((name, c), {})[rs.name] = hits(codec, rs, c)
+                units.setdefault((name, c), {})[rs.name] = codec_retrieval(codec, rs, c)["hits"]
         for name, kw in (("ssr2 per-map", {"method": "ssr2", "dims": list(DIMS)}),
                          ("ssr2 shared", {"codec": shared["ssr2"]})):
             _, s = compress_map(object_map=omap, text_codec="raw", **kw)

@@ -152,6 +152,8 @@ class _Model:
         self.t = F.normalize(torch.from_numpy(np.ascontiguousarray(text, np.float32)), dim=-1)
         self.opt = torch.optim.Adam([{"params": [self.W, self.b]}, {"params": [self.theta], "lr": cfg.share_lr}], lr=cfg.lr)
         self.views = views
+        allv = torch.from_numpy(np.ascontiguousarray(views.features, np.float32))
+        self.view_sum = torch.zeros_like(self.z).index_add_(0, torch.from_numpy(views.owner.astype(np.int64)), allv)
         self.teacher = None
         if cfg.target in ("fused", "both"):
             zn = F.normalize(self.z, dim=-1)
@@ -174,9 +176,7 @@ class _Model:
             other = torch.from_numpy(v.group[idx][:, None] != v.object_group[None, :])
         loo = None
         if self.cfg.leave_one_out:  # the owner's fused feature without this view: the kept views' sum minus it
-            allv = torch.from_numpy(np.ascontiguousarray(v.features, np.float32))
-            total = torch.zeros_like(self.z).index_add_(0, torch.from_numpy(v.owner.astype(np.int64)), allv)
-            rest = total[o] - zv
+            rest = self.view_sum[o] - zv
             ok = rest.norm(dim=-1) > 1e-6  # an object with one kept view: compare with its map feature
             loo = torch.where(ok[:, None], F.normalize(rest, dim=-1), self.z[o])
         return zv, tt, o, loo, other
