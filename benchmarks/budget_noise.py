@@ -4,6 +4,8 @@ rooms: R@1 of the query traversal's detections against maps compressed under byt
 
     python benchmarks/budget_noise.py --scenes /tmp/val100 /tmp/val101 --budgets 16,24 \
         --grid 0:0,0.5:0.5,1:1,2:2,1:2,2:1 --method pca-image+llmzip
+    python benchmarks/budget_noise.py --scenes /tmp/val100 /tmp/val101 --budgets 8,16,24 --grid 0:0 \
+        --proxies richest:1,uniform:1,uniform:3
 
 Each SCENE folder holds `dataset/` (ssrloc scene) and `map/` (ssrloc map). Prints one line per (σ, budget) with
 the mean R@1 over scenes, the uniform rows beside them, and the best setting.
@@ -37,10 +39,14 @@ def main() -> None:
     ap.add_argument("--grid", default="0:0,0.5:0.5,1:1,2:2,1:2,2:1", help="σ_image:σ_text pairs")
     ap.add_argument("--method", default="pca-image+llmzip")
     ap.add_argument("--dims", default="4,8,16,32")
+    ap.add_argument("--proxies", default="uniform:3",
+                    help="allocators to compare, PROXY:ROUNDS (uniform: each option valued as a uniform map at it; "
+                         "richest: the others at their richest option; richest:1 is the first budgets' allocator)")
     args = ap.parse_args()
     budgets = [float(b) for b in args.budgets.split(",")]
     grid = [tuple(float(v) for v in g.split(":")) for g in args.grid.split(",")]
     dims = [int(d) for d in args.dims.split(",")]
+    rounds_list = [(p.split(":")[0], int(p.split(":")[1])) for p in args.proxies.split(",")]
     embedder = load_text_embedder()
     cache = CaptionCache()
     r1: dict = {}
@@ -58,18 +64,22 @@ def main() -> None:
             r1.setdefault(("uniform", c), []).append((dec.bytes.payload_bytes, recall(dec)))
         for si, st in grid:
             for b in budgets:
-                data, s = compress_map(object_map=omap, method=args.method, dims=dims, caption_cache=cache, budget=b,
-                                       budget_noise=ObservationNoise(si, st))
-                r1.setdefault(((si, st), b), []).append((s.payload_bytes_per_object, recall(decode_map(from_bytes(data),
-                                                                                                      cache=cache))))
-                print(f"  {root.name} σ={si}:{st} budget {b:g}: R@1 {r1[((si, st), b)][-1][1]:.4f} {s.allocation}",
-                      flush=True)
+                for proxy, rounds in rounds_list:
+                    data, s = compress_map(object_map=omap, method=args.method, dims=dims, caption_cache=cache, budget=b,
+                                           budget_noise=ObservationNoise(si, st), budget_rounds=rounds,
+                                           budget_proxy=proxy)
+                    key = ((si, st), b) if len(rounds_list) == 1 else ((si, st, proxy, rounds), b)
+                    r1.setdefault(key, []).append((s.payload_bytes_per_object, recall(decode_map(from_bytes(data),
+                                                                                                 cache=cache))))
+                    print(f"  {root.name} σ={si}:{st} {proxy}:{rounds} budget {b:g}: R@1 {r1[key][-1][1]:.4f} "
+                          f"{s.allocation}", flush=True)
     print(f"\n{args.method}, mean over {len(args.scenes)} validation scenes:")
     for key, v in r1.items():
         bytes_, rec = np.mean(v, 0)
         print(f"  {str(key[0]):>10}  {key[1]!s:>4}  {bytes_:6.1f} B/object  R@1 {rec:.4f}")
-    best = max(grid, key=lambda g: np.mean([np.mean([x[1] for x in r1[(g, b)]]) for b in budgets]))
-    print(f"best σ_image:σ_text over budgets {budgets}: {best[0]}:{best[1]}")
+    if len(rounds_list) == 1:
+        best = max(grid, key=lambda g: np.mean([np.mean([x[1] for x in r1[(g, b)]]) for b in budgets]))
+        print(f"best σ_image:σ_text over budgets {budgets}: {best[0]}:{best[1]}")
 
 
 if __name__ == "__main__":

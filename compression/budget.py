@@ -221,25 +221,32 @@ def _perturb(x: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarra
 def option_values(codec, options: list[Option], features: np.ndarray, text_emb: np.ndarray | None,
                   decoded: dict[int, np.ndarray], weights: np.ndarray, tau: float,
                   scales: dict[Option, tuple[float, float]], noise: ObservationNoise,
-                  rng: np.random.Generator) -> np.ndarray:
+                  rng: np.random.Generator, others: list[Option] | str | None = None) -> np.ndarray:
     """(N, K) w_i · p_i(o) of the module docstring, on standardized similarities. decoded[c]: the (N, c) vectors
-    as the robot decodes them; tau: the association temperature of standardized similarities."""
+    as the robot decodes them; tau: the association temperature of standardized similarities; others: the option
+    every other object is stored at (None: at the option valued, as in a map stored uniformly at it; "richest":
+    every other object at the richest option, the proxy of the first budgets, kept for comparison)."""
     n = len(features)
-    richest = max(options, key=lambda o: (o.dims, o.caption))
+    if isinstance(others, str):
+        if others != "richest":
+            raise UsageError(f"{others!r} is not a value proxy (None, 'richest' or a list of options)", param="others")
+        others = [max(options, key=lambda o: (o.dims, o.caption))] * n
     layout = blocks(options, None if text_emb is None else text_emb.shape[1])
-    base = map_rows(codec, [richest] * n, list(decoded[richest.dims]), text_emb, layout, scales)
     rows = [map_rows(codec, [o] * n, list(decoded[o.dims]) if o.dims else [None] * n, text_emb, layout, scales)
             for o in options]
+    base = None if others is None else \
+        map_rows(codec, others, [decoded[o.dims][i] if o.dims else None for i, o in enumerate(others)], text_emb,
+                 layout, scales)
     draws = noise.draws if (noise.image or noise.text) else 1
     out = np.zeros((n, len(options)))
     for _ in range(draws):
         f = unit_rows(_perturb(features, noise.image, rng).astype(np.float32))
         t = None if text_emb is None else unit_rows(_perturb(text_emb, noise.text, rng).astype(np.float32))
         q = query_rows(codec, f, t, layout)  # (N, M): a view of each object
-        off = (q @ base.T) / tau  # against every other object stored at the richest option
-        np.fill_diagonal(off, -np.inf)
-        mx = off.max(1)
         for k in range(len(options)):
+            off = (q @ (rows[k] if base is None else base).T) / tau  # against every other object
+            np.fill_diagonal(off, -np.inf)
+            mx = off.max(1)
             own = np.einsum("ij,ij->i", q, rows[k]) / tau  # s_ii(o) / τ
             m = np.maximum(mx, own)
             rest = np.exp(off - m[:, None]).sum(1)
@@ -298,6 +305,29 @@ def allocate(costs: np.ndarray, values: np.ndarray, total: float) -> np.ndarray:
             return choice
         spent += float(extra[i, j])
         choice[i] = j
+
+
+def allocate_consistent(costs: np.ndarray, value_of, total: float, rounds: int = 3,
+                        starts=(None,)) -> tuple[np.ndarray, np.ndarray]:
+    """`allocate` with values that depend on where the other objects are stored: value_of(others) -> (N, K) values
+    of each object's options with every other object at `others` (option indices; None: each option valued as if
+    the whole map were stored at it; "richest": the others at their richest option). From each start's values an
+    allocation; each later round (up to `rounds` allocations per start) re-values the options against the previous
+    allocation and allocates again. The allocation kept is the one whose realised value (each object at its
+    choice, the others at theirs) is highest -> (choice, the values that produced it)."""
+    best = (-np.inf, None, None)
+    for start in starts:
+        values = value_of(start)
+        for _ in range(rounds):
+            choice = allocate(costs, values, total)
+            realised = value_of(choice)
+            score = float(realised[np.arange(len(choice)), choice].sum())
+            if score > best[0] + 1e-12:
+                best = (score, choice, values)
+            if np.array_equal(allocate(costs, realised, total), choice):
+                break  # a fixed point: another round gives the same allocation
+            values = realised
+    return best[1], best[2]
 
 
 # ---------------------------------------------------------------- records

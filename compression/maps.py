@@ -10,8 +10,9 @@ import numpy as np
 
 from ssrloc.core.errors import CodecError, ContainerError, UsageError
 
-from .budget import (MAX_SIZES, TAG_BYTES, ObservationNoise, Option, allocate, allocation_histogram, blocks, map_rows, option_scales,
-                     option_values, options_for, pack_vector, query_rows, scales_from_json, scales_to_json, unpack_vector)
+from .budget import (MAX_SIZES, TAG_BYTES, ObservationNoise, Option, allocate, allocate_consistent, allocation_histogram, blocks,
+                     map_rows, option_scales, option_values, options_for, pack_vector, query_rows, scales_from_json,
+                     scales_to_json, unpack_vector)
 from .container import ByteStats, Container, byte_stats, text_codec_matches, to_bytes
 from .methods import MapCodec
 from .quantize import vector_bytes
@@ -87,15 +88,26 @@ class Allocation:
         return allocation_histogram(self.choices)
 
 
+PROXY_STARTS = {"uniform": (None,), "richest": ("richest",), "both": (None, "richest")}  # allocate_consistent's
+
+
 def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: float, *, tau: float,
                            rng: np.random.Generator, noise: ObservationNoise = ObservationNoise(), text_codec=None,
                            text_embedder=None, map_text_emb: np.ndarray | None = None,
-                           caption_streams: list[bytes] | None = None, progress=None) -> tuple[bytes, Allocation]:
+                           caption_streams: list[bytes] | None = None, rounds: int = 3, proxy: str = "uniform",
+                           progress=None) -> tuple[bytes, Allocation]:
     """Encode a map under a byte budget (budget.py): `budget_total` payload bytes for the whole map (vector fields
     with their tag byte + caption streams). `caption_streams`: every caption already coded by `text_codec`
     (their lengths are the caption costs; the kept captions are coded again as one set). tau: the filter's
     association temperature on standardized similarities (the value proxy's τ); rng, noise: the proxy's simulated
-    views (budget.py)."""
+    views (budget.py); rounds: allocation rounds, each valuing the options against the previous round's allocation
+    (`budget.allocate_consistent`); proxy: the first round's values, "uniform" (each option valued as in a map
+    stored uniformly at it), "richest" (every other object at its richest option, the first budgets' proxy) or
+    "both" (each start, the better realised allocation kept)."""
+    if proxy not in PROXY_STARTS:
+        raise UsageError(f"{proxy!r} is not a value proxy ({', '.join(PROXY_STARTS)})", param="proxy")
+    if not (isinstance(rounds, int) and rounds >= 1):
+        raise UsageError(f"allocation rounds must be an integer >= 1, got {rounds!r}", param="rounds")
     m = codec.method
     if m.image or not m.nested:
         raise UsageError(f"{m.name} is not a nested vector method; a budget has no sizes to choose", param="budget")
@@ -126,8 +138,12 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
     det = np.array([max(1, int(getattr(o, "n_detections", 1))) for o in object_map.objects], float)
     text_dim = None if map_text_emb is None else map_text_emb.shape[1]
     scales = option_scales(codec, options, decoded, map_text_emb, text_dim)
-    values = option_values(codec, options, object_map.features, map_text_emb, decoded, det / det.mean(), tau, scales,
-                           noise, rng)
+    def value_of(others):  # the proxy with the other objects where an allocation puts them (budget.py)
+        return option_values(codec, options, object_map.features, map_text_emb, decoded, det / det.mean(), tau, scales,
+                             noise, rng, others=others if others is None or isinstance(others, str)
+                             else [options[k] for k in others])
+
+    _, values = allocate_consistent(costs, value_of, float(budget_total), rounds, starts=PROXY_STARTS[proxy])
     target = float(budget_total)
     for _ in range(4):  # kept captions are coded as one set: their streams can differ a little from the lengths used
         choice = allocate(costs, values, target)

@@ -400,7 +400,8 @@ class SSR2(Method):
     def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
         params, fitted = _ssr2.train_ssr2(features, text_emb, views, dims, ssr2_cfg or self.config, seed, progress)
         # how the fit went travels with the codec: [epoch kept, held-out R@1 at the start, kept, views trained on]
-        params["s2.fit"] = np.array([fitted["epoch"], fitted.get("held_r1_start", np.nan), fitted.get("held_r1", np.nan),
+        # (-1: not measured, no views; a container's parameters must be finite)
+        params["s2.fit"] = np.array([fitted["epoch"], fitted.get("held_r1_start", -1.0), fitted.get("held_r1", -1.0),
                                      fitted["views"]], np.float32)
         return params
 

@@ -10,7 +10,8 @@ import pytest
 from helpers import CLASSES, synthetic_map
 
 from ssrloc.compression import decode_container, from_bytes, load_text_codec, to_bytes
-from ssrloc.compression.budget import ObservationNoise, Option, allocate, blocks, map_rows, query_rows, scales_from_json
+from ssrloc.compression.budget import (ObservationNoise, Option, allocate, allocate_consistent, blocks, map_rows, query_rows,
+                                      scales_from_json)
 from ssrloc.compression.maps import budget_choices
 from ssrloc.compression.ssr2 import SSR2Config
 from ssrloc.core.errors import ContainerError, UsageError
@@ -105,24 +106,88 @@ def _look_alike_map(rng, n_unique=12, n_alike=12, d=32):
 
 
 def test_budget_goes_to_the_look_alikes(rng, embedder):
-    omap = _look_alike_map(rng)
+    """Four unique objects (one of each class, each its own caption) and a row of twelve chairs: a unique object is
+    told apart by its caption alone; a chair in a row of chairs needs the dimensions (its shared caption buys
+    nothing)."""
+    omap = _look_alike_map(rng, n_unique=4)
     # views as noisy as the chairs are apart: dimensions can still tell them apart
     cont = from_bytes(_budgeted(omap, 10.0, budget_noise=ObservationNoise(0.08, 0.08))[0])
-    cost = np.array([len(r.vector) + len(r.caption) for r in cont.records])
-    unique, alike = cost[:12], cost[12:]
-    # a unique object is told apart by anything; a chair in a row of chairs needs every dimension it can get
-    assert alike.mean() > unique.mean() + 0.5, (unique, alike)
     choices, _ = budget_choices(cont)
-    assert np.mean([o.dims for o in choices[12:]]) > np.mean([o.dims for o in choices[:12]])
+    unique, alike = choices[:4], choices[4:]
+    assert np.mean([o.dims for o in alike]) >= np.mean([o.dims for o in unique]) + 4, [o.label for o in choices]
+    assert not any(o.caption for o in alike), [o.label for o in choices]
+    cost = np.array([len(r.vector) + len(r.caption) for r in cont.records])
+    assert cost.sum() <= 10.0 * len(cost)
 
 
 def test_where_nothing_helps_the_budget_goes_elsewhere(rng, embedder):
     """Views far noisier than the chairs are apart: no size tells one chair from the next, so the chairs get the
-    cheapest option and the bytes go to the unique objects."""
+    cheapest option (bar what is left over at the end) and the bytes go to the unique objects."""
     omap = _look_alike_map(rng)
     cont = from_bytes(_budgeted(omap, 10.0, budget_noise=ObservationNoise(1.0, 1.0))[0])
     cost = np.array([len(r.vector) + len(r.caption) for r in cont.records])
-    assert cost[12:].max() == cost.min() and cost[:12].mean() > cost[12:].mean() + 2.0
+    assert np.sum(cost[12:] == cost.min()) >= 9 and cost[:12].mean() > cost[12:].mean() + 4.0, cost
+
+
+def _caption_map(rng, d=32):
+    """Six pairs whose members look exactly alike but whose captions differ, and a row of twelve chairs that the
+    image tells apart but that share one caption."""
+    pairs = np.repeat(rng.standard_normal((6, d)), 2, 0)
+    chairs = rng.standard_normal(d) + 0.5 * rng.standard_normal((12, d))
+    feats = np.concatenate([pairs, chairs]).astype(np.float32)
+    feats /= np.linalg.norm(feats, axis=1, keepdims=True)
+    caps = ["a ceramic coffee mug", "a potted cactus", "a laptop computer", "a framed painting", "a bowl of fruit",
+            "a desk lamp", "a stack of books", "a wall clock", "a tennis racket", "a guitar", "a fire extinguisher",
+            "a teddy bear"] + ["a wooden chair"] * 12
+    objs = [MapObject(i + 1, caps[i], rng.uniform(-5, 5, 3), rng.uniform(0.2, 1.0, 3), 3) for i in range(len(caps))]
+    return ObjectMap(objs, feats, "sim", "sim")
+
+
+@pytest.mark.parametrize("method", ["pca-image+llmzip", "ssr2"])
+def test_a_caption_is_stored_where_it_tells_objects_apart(rng, embedder, method):
+    """The caption-dropping rule: objects whose images are identical keep the captions that tell them apart; a
+    look-alike group that shares its caption drops it (its bytes buy nothing) and spends on dimensions. Fails for
+    an allocator that always stores captions, and for the first budgets' proxy, which valued an object's caption
+    against every other object stored at its richest option (there a pair's partner looks told apart already)."""
+    omap = _caption_map(rng)
+    choices, _ = budget_choices(from_bytes(_budgeted(omap, 24.0, method=method,
+                                                     budget_noise=ObservationNoise(0.15, 0.0))[0]))
+    assert sum(o.caption for o in choices[:12]) >= 10, [o.label for o in choices]
+    assert not any(o.caption for o in choices[12:]) and min(o.dims for o in choices[12:]) >= 8, [o.label for o in choices]
+    old, _ = budget_choices(from_bytes(_budgeted(omap, 24.0, method=method, budget_noise=ObservationNoise(0.15, 0.0),
+                                                 budget_proxy="richest", budget_rounds=1)[0]))
+    # the broken proxy breaks the rule: pairs left without the captions that tell them apart, or chairs paying for theirs
+    assert sum(o.caption for o in old[:12]) < 10 or any(o.caption for o in old[12:]), [o.label for o in old]
+
+
+def test_consistent_allocation_keeps_the_best_realised_value():
+    """allocate_consistent returns, of the allocations it tried, the one with the highest realised value (each object
+    at its choice, the others at theirs), and stops at a fixed point."""
+    rng = np.random.default_rng(3)
+    n, k = 8, 3
+    costs = np.tile(np.array([1.0, 2.0, 3.0]), (n, 1))
+    calls = []
+
+    def value_of(others):  # an object's value falls when its neighbour sits at the same option
+        calls.append(None if others is None else tuple(others))
+        base = np.tile(np.array([0.2, 0.5, 0.7]), (n, 1)) + 0.01 * rng.standard_normal((n, k))
+        if others is not None:
+            for i in range(n):
+                base[i, others[(i + 1) % n]] -= 0.4
+        return base
+
+    choice, values = allocate_consistent(costs, value_of, 2.0 * n, rounds=4)
+    assert calls[0] is None and 2 <= len(calls) <= 5
+    assert costs[np.arange(n), choice].sum() <= 2.0 * n + 1e-9
+    tried = [c for c in calls[1:]]  # every allocation tried was valued with the others at it
+    realised = []
+    for c in tried:
+        v = np.tile(np.array([0.2, 0.5, 0.7]), (n, 1))
+        for i in range(n):
+            v[i, c[(i + 1) % n]] -= 0.4
+        realised.append(v[np.arange(n), list(c)].sum())
+    assert tuple(choice) in tried
+    assert realised[tried.index(tuple(choice))] >= max(realised) - 0.1  # up to the values' jitter
 
 
 def test_allocation_is_near_optimal_and_feasible():

@@ -191,19 +191,23 @@ def test_eval_workers_and_ray_give_the_serial_results_cell_by_cell(tmp_path, cap
 
 def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):
     """`ssrloc regime` on one small room: a stronger sim sensor gives the full feature a higher R@1, a more
-    detailed caption gives the caption a higher R@1, and every cell names a winner and SSR's bytes ratio."""
+    detailed caption gives the caption a higher R@1, every cell names a winner and the focus method's bytes
+    ratio (ssr2 here, fitted on the cell's views), and a focus outside the methods is refused."""
     import csv
 
     out = tmp_path / "regime"
-    assert main(["regime", "--kind", "replica", "--strength", "0.5,4", "--detail", "class,relations", "--bits", "8",
-                 "--scenes", "1", "--scene-seed", "5", "--objects", "16", "--frames", "24", "--methods",
-                 "ssr,pca-image,pca-image+llmzip", "--dims", "4,16", "--out", str(out), "--quiet", "--json"]) == 0
+    args = ["regime", "--kind", "replica", "--strength", "0.5,4", "--detail", "class,relations", "--bits", "8",
+            "--scenes", "1", "--scene-seed", "5", "--objects", "16", "--frames", "24", "--methods",
+            "ssr,ssr2,pca-image,pca-image+llmzip", "--dims", "4,16", "--out", str(out), "--quiet"]
+    assert main(args + ["--focus", "ssr-fl"]) == 2 and "focus" in capsys.readouterr().err  # not among the methods
+    assert main(args + ["--focus", "ssr2", "--json"]) == 0
     rows = list(csv.DictReader(open(out / "regime.csv")))
-    assert len(rows) == 2 * 2 * 3 and (out / "regime.png").stat().st_size > 10_000
+    assert len(rows) == 2 * 2 * 4 and (out / "regime.png").stat().st_size > 10_000
+    assert {r["focus"] for r in rows} == {"ssr2"}
     cell = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["method"] == "ssr"}
     assert float(cell[("4.0", "class")]["teacher_r1"]) > float(cell[("0.5", "class")]["teacher_r1"])
     assert float(cell[("0.5", "relations")]["caption_r1"]) > float(cell[("0.5", "class")]["caption_r1"])
-    assert {r["winner"] for r in rows} <= {"ssr", "pca-image", "pca-image+llmzip", "none"}
+    assert {r["winner"] for r in rows} <= {"ssr", "ssr2", "pca-image", "pca-image+llmzip", "none"}
 
 
 def test_cli_budget_compress_inspect_localize_eval(tmp_path, capsys, small_replica):

@@ -59,6 +59,7 @@ def test_without_views_ssr2_is_exactly_pca_plus_caption(rng):
     s2 = fit("ssr2", feats, text, DIMS, bits=8)
     pca = fit("pca-image+llmzip", feats, text, DIMS, bits=8)
     assert s2.params["s2.fit"][0] == 0 and np.all(s2.params["s2.share"] == 0.5)
+    assert all(np.all(np.isfinite(v)) for v in s2.params.values())  # a container holds only finite parameters
     for c in DIMS:
         np.testing.assert_allclose(s2.query(query.features, query.text, c), pca.query(query.features, query.text, c),
                                    atol=1e-5)

@@ -364,14 +364,14 @@ def cmd_regime(args):
     s = run_regime(kind=args.kind, out=Path(args.out), strengths=args.strength, details=args.detail, bits_list=args.bits,
                    scenes=args.scenes, scene_seed=args.scene_seed, methods=args.methods, dims=args.dims,
                    backbones=args.backbones or [], objects=args.objects, frames=args.frames, lm=args.lm,
-                   text_model=args.text_model, overwrite=args.overwrite, progress=args.bars)
+                   text_model=args.text_model, focus=args.focus, overwrite=args.overwrite, progress=args.bars)
     lines = [f"regime: {len(s.rows) // max(1, len(args.methods))} cells x {len(args.methods)} methods in {s.seconds:.0f} s "
              f"-> {s.out}/regime.csv, regime.png"]
     for r in s.rows:
-        if r["method"] == REGIME_FOCUS:
+        if r["method"] == args.focus:
             lines.append(f"  strength {r['sensor_strength']:g} {r['caption_detail']:10s} {r['bits']:2d} bit: teacher R@1 "
                          f"{r['teacher_r1']:.3f}, caption R@1 {r['caption_r1']:.3f}; fewest bytes to 90 %: "
-                         f"{r['winner']} (SSR / best other {r['ssr_bytes_ratio']})")
+                         f"{r['winner']} ({args.focus} / best other {r['ssr_bytes_ratio']})")
     return s, lines
 
 
@@ -637,6 +637,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenes", type=_int_in(1, 100), default=2, help="scene seeds")
     s.add_argument("--scene-seed", type=_int_in(0, 2**31), default=0, help="first scene seed")
     s.add_argument("--methods", type=_name_list, default=["ssr", "pca-image", "pca-image+llmzip"], help="vector methods")
+    s.add_argument("--focus", default=REGIME_FOCUS,
+                   help="the method whose bytes to 90 %% over the best other method's each cell reports (one of --methods)")
     s.add_argument("--dims", type=_int_list, default=[2, 4, 8, 16, 32, 64, 128, 256], help="vector sizes swept")
     s.add_argument("--backbones", type=_name_list, default=None,
                    help="real feature backbones to place on the diagram, e.g. efficientnet-lite0,efficientnet-lite1")

@@ -53,13 +53,16 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  text_codec: str = DEFAULTS.text_codec, ssr_cfg: SSRConfig | None = None, overwrite: bool = False,
                  codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
                  vector_code: str = DEFAULT_VECTOR_CODE, budget: float | None = None, budget_total: float | None = None,
-                 budget_noise: ObservationNoise = ObservationNoise(), ssr2_cfg: SSR2Config | None = None,
+                 budget_noise: ObservationNoise = ObservationNoise(), budget_rounds: int = 3,
+                 budget_proxy: str = "uniform",
+                 ssr2_cfg: SSR2Config | None = None,
                  progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest, or, with `budget`
     (mean payload bytes per object) or `budget_total` (payload bytes of the map), each object at the size and
     with or without its caption that a byte budget buys it (compression/budget.py). Captions go
     through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations), encoded once per caption set when a
-    `caption_cache` is given. vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
+    `caption_cache` is given. budget_rounds, budget_proxy: the allocator's rounds and first
+    values (`maps.build_budget_container`). vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
     (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
     it by identity instead of carrying its weights."""
     if codec is not None:
@@ -107,7 +110,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
             omap, codec, budget * len(omap) if budget is not None else budget_total,
             tau=association_temperature(np.zeros((0, 1)), cfg.tau, cfg.tau_spread, similarity_std=1.0),
             rng=np.random.default_rng(seed), noise=budget_noise, text_codec=tc, text_embedder=embedder,
-            map_text_emb=text_emb, caption_streams=streams, progress=progress_for(progress, "encode kept captions"))
+            map_text_emb=text_emb, caption_streams=streams, rounds=budget_rounds, proxy=budget_proxy,
+            progress=progress_for(progress, "encode kept captions"))
     else:
         data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
                                shared_identity=None if shared is None else shared.identity, caption_streams=streams)
@@ -125,8 +129,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         full.fixed_bytes, round(codec.train_s, 3))
     if "s2.fit" in codec.params:
         epoch, r0, r1, n = (float(x) for x in codec.params["s2.fit"])
-        summary = replace(summary, fit={"views": int(n), "epoch": int(epoch), "held_r1_start": None if np.isnan(r0) else r0,
-                                        "held_r1": None if np.isnan(r1) else r1})
+        summary = replace(summary, fit={"views": int(n), "epoch": int(epoch), "held_r1_start": None if r0 < 0 else r0,
+                                        "held_r1": None if r1 < 0 else r1})
     if alloc is not None:
         summary = replace(summary, payload_bytes_per_object=round(full.payload_bytes, 3),
                           budget_bytes_per_object=round(alloc.target_bytes / len(omap), 3), allocation=alloc.histogram,

@@ -10,7 +10,10 @@ Per scene seed the scene is rendered once; each (strength, detail) maps it again
     bytes_to_90pct the fewest payload bytes per object (vector + LLMZip caption) at which a method's R@1, averaged
                    over the scenes, reaches 0.9 × teacher_r1 (nan: never, up to the largest size swept)
     winner         the method with the fewest bytes_to_90pct
-    ssr_bytes_ratio  SSR's bytes_to_90pct over the best other method's (< 1: SSR pays)
+    ssr_bytes_ratio  the focus method's bytes_to_90pct over the best other method's (< 1: it pays); the focus is
+                   `ssr` unless `focus` names another (e.g. `ssr2`), and is named in the column `focus`
+
+A method that trains on the map's single views (`ssr2`) is fitted on the views the mapping of that cell kept.
 
 Real backbones (`backbones`) are placed on the same axes: the scene mapped with the CNN's features and the sim
 captions of the default detail gives their (teacher R@1, caption R@1).
@@ -28,6 +31,7 @@ import numpy as np
 
 from ssrloc.compression import METHODS, fit, load_text_codec, load_text_embedder, retrieval_metrics
 from ssrloc.compression.methods import SSR
+from ssrloc.compression.ssr2 import ViewSet
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.truth import CAPTION_DETAILS
@@ -36,13 +40,14 @@ from ssrloc.mapping import build_map, make_caption_backend, make_feature_backend
 from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 
 from .codecs import RetrievalSet, codec_retrieval
+from .compress import map_views
 from .localize import CaptionCache
 from .profile import load_profile
 from .settings import DEFAULTS
 
 REGIME_COLUMNS = ["sensor_strength", "caption_detail", "bits", "method", "teacher_r1", "caption_r1", "bytes_to_90pct",
-                  "winner", "ssr_bytes_ratio"]
-FOCUS = SSR.name  # the method whose bytes ratio to the best other method each cell reports
+                  "winner", "ssr_bytes_ratio", "focus"]
+FOCUS = SSR.name  # the default method whose bytes ratio to the best other method each cell reports
 DEFAULT_METHODS = (FOCUS, "pca-image", "pca-image+llmzip")
 DEFAULT_DIMS = (2, 4, 8, 16, 32, 64, 128, 256)
 
@@ -55,8 +60,10 @@ class RegimeSummary:
     seconds: float
 
 
-def _retrieval_set(ds, truth, features: str, embedder, seed: int) -> RetrievalSet:
-    """Map the scene's map traversal and perceive its query traversal with `truth`'s sensor and captioner."""
+def _retrieval_set(ds, truth, features: str, embedder, seed: int,
+                   with_views: bool = False) -> tuple[RetrievalSet, ViewSet | None]:
+    """Map the scene's map traversal and perceive its query traversal with `truth`'s sensor and captioner; with
+    `with_views`, the map's single views beside (None without, or where it kept none)."""
     prof = load_profile(ds.kind)
     m_seq, q_seq = ds.traversal(None, "map"), ds.traversal(None, "query")
     fb = make_feature_backend(features, truth)
@@ -66,10 +73,11 @@ def _retrieval_set(ds, truth, features: str, embedder, seed: int) -> RetrievalSe
     obs = perceive_sequence(q_seq, make_segmenter("auto", truth, q_seq.name), fb, cb, prof.perception,
                             np.random.default_rng(seed + 1000), embedder=embedder)
     seen = [o for o in obs if len(o)]
-    return RetrievalSet(f"{ds.kind.value}-{truth.seed}", omap.features, embedder.embed(omap.captions),
-                        np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects]), list(omap.captions),
-                        np.concatenate([o.features for o in seen]), np.concatenate([o.caption_emb for o in seen]),
-                        np.concatenate([o.gt_ids for o in seen]))
+    rs = RetrievalSet(f"{ds.kind.value}-{truth.seed}", omap.features, embedder.embed(omap.captions),
+                      np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects]), list(omap.captions),
+                      np.concatenate([o.features for o in seen]), np.concatenate([o.caption_emb for o in seen]),
+                      np.concatenate([o.gt_ids for o in seen]))
+    return rs, map_views(omap, embedder) if with_views else None
 
 
 def _r1_full(rs: RetrievalSet) -> float:
@@ -90,7 +98,7 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                scenes: int = 2, scene_seed: int = 0, methods: list[str] = list(DEFAULT_METHODS),
                dims: list[int] = list(DEFAULT_DIMS), backbones: list[str] = (), objects: int | None = None,
                frames: int | None = None, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
-               overwrite: bool = False, progress: Progress = None) -> RegimeSummary:
+               focus: str = FOCUS, overwrite: bool = False, progress: Progress = None) -> RegimeSummary:
     t0 = time.perf_counter()
     k = SceneKind.parse(kind)
     for d in details:
@@ -102,6 +110,8 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
     for m in methods:
         if METHODS.get(m) is None or METHODS[m].image or METHODS[m].reference:
             raise UsageError(f"{m!r} is not a vector codec", param="methods")
+    if focus not in methods:
+        raise UsageError(f"{focus!r} is not among the methods swept ({', '.join(methods)})", param="focus")
     if not 1 <= scenes <= 100:
         raise UsageError(f"must be in 1..100, got {scenes}", param="scenes")
     out = Path(out)
@@ -121,14 +131,15 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                         progress=progress_for(progress, f"render scene {i + 1}/{scenes}"))
             ds = load_dataset(root)
             for j, (s, d) in enumerate(cells):
-                rs = _retrieval_set(ds, replace(ds.truth, sensor_strength=float(s), caption_detail=d), "sim", embedder,
-                                    seed)
+                rs, views = _retrieval_set(ds, replace(ds.truth, sensor_strength=float(s), caption_detail=d), "sim",
+                                           embedder, seed, with_views=any(METHODS[m].uses_views for m in methods))
                 cap_b = float(np.mean([len(x) for x in cache.encode(text_codec, rs.captions)]))
                 cell = {"teacher": _r1_full(rs), "caption": _r1_caption(rs), "points": {}}
                 for bits in bits_list:
                     for m in methods:
                         for group in METHODS[m].sweep(dims, rs.map_features.shape[1], embedder.dim):
-                            codec = fit(m, rs.map_features, rs.map_text, group, bits, seed=seed)
+                            codec = fit(m, rs.map_features, rs.map_text, group, bits, seed=seed,
+                                        views=views if METHODS[m].uses_views else None)
                             for c in group:
                                 blobs = codec.encode_vectors(rs.map_features, rs.map_text if METHODS[m].needs_text else None, c)
                                 payload = float(np.mean([len(b) for b in blobs])) + (cap_b if METHODS[m].uses_caption else 0)
@@ -137,7 +148,7 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                 if progress:
                     progress(f"cells of scene {i + 1}/{scenes}", j + 1, len(cells))
             for bb in backbones:  # real backbones on the same axes (default sensor strength and caption detail)
-                rs = _retrieval_set(ds, ds.truth, bb, embedder, seed)
+                rs, _ = _retrieval_set(ds, ds.truth, bb, embedder, seed)
                 marks.append({"backbone": bb, "scene_seed": seed, "teacher_r1": _r1_full(rs), "caption_r1": _r1_caption(rs)})
     rows = []
     for (s, d), per_scene in results.items():
@@ -153,13 +164,14 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                 need[m] = bytes_to_reach(curve, 0.9 * teacher)
             finite = {m: b for m, b in need.items() if np.isfinite(b)}
             winner = min(finite, key=finite.get) if finite else "none"
-            others = [b for m, b in finite.items() if m != FOCUS]
-            ratio = need.get(FOCUS, float("nan")) / min(others) if others and FOCUS in need else float("nan")
+            others = [b for m, b in finite.items() if m != focus]
+            ratio = need.get(focus, float("nan")) / min(others) if others else float("nan")
             for m in methods:
                 rows.append({"sensor_strength": s, "caption_detail": d, "bits": bits, "method": m,
                              "teacher_r1": round(teacher, 4), "caption_r1": round(caption, 4),
                              "bytes_to_90pct": round(need[m], 2) if np.isfinite(need[m]) else float("nan"),
-                             "winner": winner, "ssr_bytes_ratio": round(ratio, 3) if np.isfinite(ratio) else float("nan")})
+                             "winner": winner, "ssr_bytes_ratio": round(ratio, 3) if np.isfinite(ratio) else float("nan"),
+                             "focus": focus})
     with atomic_output(out, what="out", overwrite=overwrite, folder=True) as tmp_out:
         with open(tmp_out / "regime.csv", "w", newline="") as f:
             w = csv.DictWriter(f, REGIME_COLUMNS)
@@ -170,13 +182,13 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                 w = csv.DictWriter(f, list(marks[0]))
                 w.writeheader()
                 w.writerows(marks)
-        _plot(rows, marks, tmp_out / "regime.png", k.value)
+        _plot(rows, marks, tmp_out / "regime.png", k.value, focus)
     return RegimeSummary(str(out), rows, marks, round(time.perf_counter() - t0, 1))
 
 
-def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str) -> None:
-    """The phase diagram: each cell at (teacher R@1, caption R@1), coloured by log2 of SSR's bytes over the best
-    other method's (blue: SSR pays, red: it does not), one panel per bit depth; backbones as stars."""
+def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str, focus: str = FOCUS) -> None:
+    """The phase diagram: each cell at (teacher R@1, caption R@1), coloured by log2 of the focus method's bytes over
+    the best other method's (blue: it pays, red: it does not), one panel per bit depth; backbones as stars."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -185,10 +197,10 @@ def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str) -> None:
     bits_list = sorted({r["bits"] for r in rows}, reverse=True)
     fig, axes = plt.subplots(1, len(bits_list), figsize=(5.2 * len(bits_list), 4.4), squeeze=False)
     for ax, bits in zip(axes[0], bits_list):
-        cells = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["bits"] == bits and r["method"] == FOCUS}
+        cells = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["bits"] == bits and r["method"] == focus}
         for (s, d), r in cells.items():
             ratio = r["ssr_bytes_ratio"]
-            v = np.log2(ratio) if np.isfinite(ratio) else (3.0 if r["winner"] != FOCUS else -3.0)
+            v = np.log2(ratio) if np.isfinite(ratio) else (3.0 if r["winner"] != focus else -3.0)
             ax.scatter(r["teacher_r1"], r["caption_r1"], c=[[v]], cmap="coolwarm", vmin=-2, vmax=2, s=120,
                        edgecolors="k")
             ax.annotate(f"s{s:g} {d[:4]}\n{r['winner']}", (r["teacher_r1"], r["caption_r1"]), fontsize=6,
@@ -202,7 +214,7 @@ def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str) -> None:
         ax.set_xlim(lim); ax.set_ylim(lim)
         ax.set_xlabel("teacher R@1 (full image feature)")
         ax.set_ylabel("caption R@1 (caption embedding alone)")
-        ax.set_title(f"{kind}, {bits}-bit vectors: log2 SSR bytes / best other (blue: SSR pays)", fontsize=8)
+        ax.set_title(f"{kind}, {bits}-bit vectors: log2 {focus} bytes / best other (blue: {focus} pays)", fontsize=8)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
