@@ -8,10 +8,17 @@ then holds beyond its geometry: 1 byte naming the size, the vector's bytes at c 
 and, with the caption, its caption stream.
 
 Value. The proxy of an object i at option o is the probability that an observation of i is associated with i
-(the filter's association softmax at its temperature τ) when i is stored at o and every other object at the
-richest option:
+(the filter's association softmax at its temperature τ) when i is stored at o and every other object j at o_j:
 
-    p_i(o) = E[ e^{s_ii(o)/τ} / (e^{s_ii(o)/τ} + Σ_{j≠i} e^{s_ij/τ}) ],   s = query(observation of i) · stored(j)
+    p_i(o) = E[ e^{s_ii(o)/τ} / (e^{s_ii(o)/τ} + Σ_{j≠i} e^{s_ij(o_j)/τ}) ],   s = query(observation of i) · stored(j)
+
+Where the others are is itself the allocation's output, so the allocator (`allocate_consistent`) starts from an
+assumption and re-values against its own allocations: "uniform" values each option as in a map stored uniformly
+at it (o_j = o: a look-alike group whose members share one caption gains nothing from storing it, and objects
+whose images are identical gain from captions that differ), "richest" puts every other object at the richest
+option (the first budgets' proxy: there an object's partner already looks told apart by its own caption, so a
+caption that would separate the two looks worthless), "both" runs each and keeps the allocation whose realised
+value (each object at its choice, the others at theirs) is highest.
 
 with the stored vector decoded as the robot decodes it (quantized) and, as the observation of i, its own fused
 feature and caption embedding, optionally perturbed as a noisier view would be: unit(x + σ·‖x‖·ε/√D),
@@ -315,6 +322,9 @@ def allocate_consistent(costs: np.ndarray, value_of, total: float, rounds: int =
     allocation; each later round (up to `rounds` allocations per start) re-values the options against the previous
     allocation and allocates again. The allocation kept is the one whose realised value (each object at its
     choice, the others at theirs) is highest -> (choice, the values that produced it)."""
+    if rounds == 1 and len(starts) == 1:  # one allocation: nothing to compare it with
+        values = value_of(starts[0])
+        return allocate(costs, values, total), values
     best = (-np.inf, None, None)
     for start in starts:
         values = value_of(start)

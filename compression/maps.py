@@ -94,7 +94,7 @@ PROXY_STARTS = {"uniform": (None,), "richest": ("richest",), "both": (None, "ric
 def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: float, *, tau: float,
                            rng: np.random.Generator, noise: ObservationNoise = ObservationNoise(), text_codec=None,
                            text_embedder=None, map_text_emb: np.ndarray | None = None,
-                           caption_streams: list[bytes] | None = None, rounds: int = 3, proxy: str = "uniform",
+                           caption_streams: list[bytes] | None = None, rounds: int = 1, proxy: str = "richest",
                            progress=None) -> tuple[bytes, Allocation]:
     """Encode a map under a byte budget (budget.py): `budget_total` payload bytes for the whole map (vector fields
     with their tag byte + caption streams). `caption_streams`: every caption already coded by `text_codec`

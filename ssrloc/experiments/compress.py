@@ -53,8 +53,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  text_codec: str = DEFAULTS.text_codec, ssr_cfg: SSRConfig | None = None, overwrite: bool = False,
                  codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
                  vector_code: str = DEFAULT_VECTOR_CODE, budget: float | None = None, budget_total: float | None = None,
-                 budget_noise: ObservationNoise = ObservationNoise(), budget_rounds: int = 3,
-                 budget_proxy: str = "uniform",
+                 budget_noise: ObservationNoise = ObservationNoise(), budget_rounds: int = 1,
+                 budget_proxy: str = "richest",
                  ssr2_cfg: SSR2Config | None = None,
                  progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest, or, with `budget`
