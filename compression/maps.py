@@ -138,6 +138,7 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
     det = np.array([max(1, int(getattr(o, "n_detections", 1))) for o in object_map.objects], float)
     text_dim = None if map_text_emb is None else map_text_emb.shape[1]
     scales = option_scales(codec, options, decoded, map_text_emb, text_dim)
+
     def value_of(others):  # the proxy with the other objects where an allocation puts them (budget.py)
         return option_values(codec, options, object_map.features, map_text_emb, decoded, det / det.mean(), tau, scales,
                              noise, rng, others=others if others is None or isinstance(others, str)
