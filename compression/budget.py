@@ -328,15 +328,18 @@ def allocate_consistent(costs: np.ndarray, value_of, total: float, rounds: int =
     best = (-np.inf, None, None)
     for start in starts:
         values = value_of(start)
-        for _ in range(rounds):
-            choice = allocate(costs, values, total)
+        choice = allocate(costs, values, total)
+        for r in range(rounds):
             realised = value_of(choice)
             score = float(realised[np.arange(len(choice)), choice].sum())
             if score > best[0] + 1e-12:
                 best = (score, choice, values)
-            if np.array_equal(allocate(costs, realised, total), choice):
+            if r + 1 == rounds:
+                break
+            nxt = allocate(costs, realised, total)
+            if np.array_equal(nxt, choice):
                 break  # a fixed point: another round gives the same allocation
-            values = realised
+            choice, values = nxt, realised
     return best[1], best[2]
 
 
