@@ -44,7 +44,8 @@ def setup(n_map: int, particles: int, rng, geometry_only: bool = False):
     return pf, obs_cam, q
 
 
-def time_it(fn, reps: int = 5) -> float:
+def time_it(fn, reps: int = 25) -> float:
+    """Best of `reps` calls in ms (the shared machine's other tenants make single calls 1-2x slower)."""
     fn()  # warm up (compilation, caches)
     best = np.inf
     for _ in range(reps):

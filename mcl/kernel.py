@@ -15,7 +15,9 @@ somewhere on or inside the object, not at the fused centre. Candidates C_pj:
 - dense observations (an ambiguous match: look-alikes, or geometry-only where every object is alike):
   the objects of S_j within one grid cell (the truncation radius) of w_pj, found through a uniform grid
   over the map, so the cost follows the local object density, not the map size.
-One code path: both kinds of observation run in the same compiled loop.
+One code path: both kinds of observation run in the same compiled loop. The outlier mixture is summed as
+Σ_j max(ℓ'_pj, log ε_out) + log Π_j (1 + e^{−|ℓ'_pj − log ε_out|}): one log per particle instead of a log1p per
+observation (the same value to a few ulps; the per-term form was the kernel's cost).
 """
 
 from __future__ import annotations
@@ -77,17 +79,6 @@ def _lse_add(m: float, s: float, x: float) -> tuple[float, float]:
 
 
 @numba.njit(cache=True, fastmath=False, inline="always")
-def _mix_outlier(lm: float, outlier: float) -> float:
-    """log(exp(lm) + exp(outlier)); the log1p term is skipped where it is below half an ulp of the result
-    (|Δ| > 37 and |max| ≥ 1: log1p(exp(−37)) < 2^−53 ≤ ulp/2), so the same bits as always computing it."""
-    hi = max(lm, outlier)
-    d = abs(lm - outlier)
-    if d > 37.0 and abs(hi) >= 1.0:
-        return hi
-    return hi + np.log1p(np.exp(-d))
-
-
-@numba.njit(cache=True, fastmath=False, inline="always")
 def _box_r2(wx: float, wy: float, wz: float, mc, mh, n: int) -> float:
     """Squared distance from (wx, wy, wz) to the box of object n (centre mc[n], half sizes mh[n])."""
     dx = max(abs(wx - mc[n, 0]) - mh[n, 0], 0.0)
@@ -110,6 +101,7 @@ def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_ro
     for p in numba.prange(P):
         c, s = np.cos(yaw[p]), np.sin(yaw[p])
         total = 0.0
+        prod = 1.0  # Π_j (1 + e^{−|ℓ_j − ε|}): the outlier mixture's log1p terms, one log per particle
         for j in range(J):
             wx = px[p] + c * g[j, 0] - s * g[j, 1]
             wy = py[p] + s * g[j, 0] + c * g[j, 1]
@@ -138,8 +130,20 @@ def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_ro
                 total += outlier
             else:
                 lm = m if acc == 1.0 else m + np.log(acc)  # (log 1 = 0 exactly)
-                total += _mix_outlier(lm, outlier)
-        out[p] = total
+                # log(e^lm + e^ε) = max + log1p(e^{−|lm − ε|}); the log1p terms are multiplied up and logged once
+                # (each factor in [1, 2]); a factor below 1 + 2^−53 (|Δ| > 37) would not change the product
+                if lm >= outlier:
+                    total += lm
+                    d = outlier - lm
+                else:
+                    total += outlier
+                    d = lm - outlier
+                if d > -37.0:
+                    prod *= 1.0 + np.exp(d)
+                    if prod > 1e300:
+                        total += np.log(prod)
+                        prod = 1.0
+        out[p] = total + np.log(prod)
     return out
 
 
