@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+import ssrloc.core.parallel  # noqa: F401  (numba's work-queue layer: its kernels never touch torch's OpenMP threads)
 from ssrloc.core.errors import CodecError, UsageError
 
 from .arith import PRECISION as ARITH_BITS
@@ -90,6 +91,15 @@ def _torch_threads(n: int):
         torch.set_num_threads(old)
 
 
+def _forward(torch, model, threads: int, **inputs):
+    """One forward pass at exactly `threads` torch threads: anything else in the process that sets the OpenMP
+    thread count (a library's thread pool starting) is undone first, so every step computes as its twin does."""
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
+    with torch.inference_mode():
+        return model(**inputs)
+
+
 def quantize(probs: np.ndarray, precision: int) -> np.ndarray:
     """(B, V) probabilities -> (B, V) int64 frequencies, each >= 1, every row summing to 2^precision."""
     total = 1 << precision
@@ -110,11 +120,11 @@ class _LockstepLM:
     is run once on one row and its keys, values and logits copied to every row: its numbers are the same whatever
     the batch size (and cost one row's pass, not B)."""
 
-    def __init__(self, lm: CausalLM, context_ids: list[int], batch: int):
+    def __init__(self, lm: CausalLM, context_ids: list[int], batch: int, threads: int):
         import torch
         from transformers import DynamicCache
 
-        self.torch, self.lm, self.batch = torch, lm, batch
+        self.torch, self.lm, self.batch, self.threads = torch, lm, batch, threads
         self.past = None
         self.pos = 0
         logits = self._call(torch.tensor([context_ids], dtype=torch.long))  # one full pass, identical on both sides
@@ -128,8 +138,8 @@ class _LockstepLM:
         torch = self.torch
         n = ids.shape[1]
         positions = torch.arange(self.pos, self.pos + n, dtype=torch.long).expand(ids.shape[0], n)
-        with torch.inference_mode():
-            out = self.lm.model(input_ids=ids, past_key_values=self.past, use_cache=True, position_ids=positions)
+        out = _forward(torch, self.lm.model, self.threads, input_ids=ids, past_key_values=self.past, use_cache=True,
+                       position_ids=positions)
         self.past = out.past_key_values
         self.pos += n
         return out.logits[:, -1, :]
@@ -211,8 +221,8 @@ class _Batch:
         positions = torch.full((ids.shape[0], 1), self.pos, dtype=torch.long)
         token = _BLOCK_SIZES.set(tuple(self.sizes))
         try:
-            with torch.inference_mode():
-                out = self.lm.model(input_ids=ids, past_key_values=self.cache, use_cache=True, position_ids=positions)
+            out = _forward(torch, self.lm.model, self.zipper.cfg.threads, input_ids=ids, past_key_values=self.cache,
+                           use_cache=True, position_ids=positions)
         finally:
             _BLOCK_SIZES.reset(token)
         self.cache = out.past_key_values
@@ -287,7 +297,7 @@ class LLMZip:
         """The shared context's pass for `batch` rows: (per layer (keys, values), logits (batch, V)), exactly
         `_LockstepLM`'s (one row's pass, computed once per codec and thread count, copied to every row)."""
         if self.cfg.threads not in self._contexts:
-            lm = _LockstepLM(self.lm, self._context_ids, 1)
+            lm = _LockstepLM(self.lm, self._context_ids, 1, self.cfg.threads)
             self._contexts[self.cfg.threads] = ([(layer.keys, layer.values) for layer in lm.past.layers], lm._logits)
         # (the tensors are never written to: a cache update concatenates into new ones)
         return _copied_rows(*self._contexts[self.cfg.threads], batch)

@@ -27,9 +27,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-# numba's own work-queue threads: always available (no TBB/OpenMP version to match), and a prange loop
-# whose iterations are independent gives the same result on any thread count.
-numba.config.THREADING_LAYER = "workqueue"
+import ssrloc.core.parallel  # noqa: F401  (numba's work-queue threading layer, before any kernel compiles)
 LOG_2PI = float(np.log(2 * np.pi))
 
 

@@ -17,7 +17,7 @@ def encode_blockwise(z, texts: list[str]) -> list[bytes]:
             block = texts[s:s + z.cfg.block]
             toks = [z.tokens(t) for t in block]
             encoders = [Encoder() for _ in toks]
-            lm = _LockstepLM(z.lm, z._context_ids, len(toks))
+            lm = _LockstepLM(z.lm, z._context_ids, len(toks), z.cfg.threads)
             steps = max(len(t) for t in toks)
             for t in range(steps):
                 cum = _cumulative(quantize(lm.probs(), z.cfg.precision))

@@ -137,6 +137,25 @@ def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
     assert "ok" in res  # coding pins its own thread count, so the ambient count does not matter
 
 
+def test_numba_kernels_leave_torchs_thread_count_alone():
+    """A fresh process codes at 1 torch thread on this 2-core machine: the interval kernel's first parallel launch
+    must not reset OpenMP's thread count (numba's OpenMP layer did: the first coding call of a process then ran
+    its forwards at numba's count and its streams differed from every later call's)."""
+    code = ("import json, numpy as np, torch, numba\n"
+            "torch.ones(512, 512) @ torch.ones(512, 512)\n"  # OpenMP's pool up, as loading the LM leaves it
+            "torch.set_num_threads(1)\n"
+            "from ssrloc.compression.llmzip import intervals\n"
+            "lo, hi = intervals(np.full((4, 10), 0.1), np.array([0, 3, 9, -1]), 16)\n"
+            "print(json.dumps([torch.get_num_threads(), numba.threading_layer(), lo.tolist(), hi.tolist()]))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    threads, layer, lo, hi = json.loads(r.stdout.strip().splitlines()[-1])
+    assert (threads, layer) == (1, "workqueue")
+    # 10 symbols of p = 0.1 at 2^16: each floor(0.1 (65536 - 10)) + 1 = 6553, the remainder (6) to symbol 0
+    assert lo == [0, 6559 + 2 * 6553, 6559 + 8 * 6553, 0]
+    assert hi == [6559, 6559 + 3 * 6553, 65536, 0]
+
+
 @pytest.mark.slow
 def test_decoder_with_other_coding_threads_is_exact_or_codec_error(llmzip):
     texts = _captions(8, seed=4)
