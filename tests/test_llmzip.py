@@ -137,6 +137,30 @@ def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
     assert "ok" in res  # coding pins its own thread count, so the ambient count does not matter
 
 
+def test_the_lm_cache_gives_the_gguf_models_streams_and_refuses_tampered_weights(llmzip, tmp_path):
+    """The de-quantized SmolLM2 cached once per machine: loaded back it codes the same bytes as the model
+    de-quantized from the GGUF file; a cache whose weights do not hash to its manifest is not used."""
+    import torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from ssrloc.compression.llmzip import LLMZip
+    from ssrloc.compression.lm import CausalLM, _load_cached, _write_cache
+
+    lm = llmzip.lm
+    folder = tmp_path / "lm"
+    _write_cache(folder, lm.tokenizer, lm.model)
+    tok, model = _load_cached(folder, torch, AutoTokenizer, AutoModelForCausalLM)
+    texts = _captions(6, seed=11)
+    cached = LLMZip(CausalLM(lm.name, model.eval(), tok, lm.fingerprint), llmzip.cfg)
+    assert cached.encode_many(texts) == llmzip.encode_many(texts)
+    with open(folder / "model.safetensors", "r+b") as f:  # one bit of the last weight
+        f.seek(-3, 2)
+        b = f.read(1)[0]
+        f.seek(-3, 2)
+        f.write(bytes([b ^ 0x10]))
+    assert _load_cached(folder, torch, AutoTokenizer, AutoModelForCausalLM) is None
+
+
 def test_numba_kernels_leave_torchs_thread_count_alone():
     """A fresh process codes at 1 torch thread on this 2-core machine: the interval kernel's first parallel launch
     must not reset OpenMP's thread count (numba's OpenMP layer did: the first coding call of a process then ran
