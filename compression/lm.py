@@ -4,12 +4,13 @@ Default: SmolLM2-135M-Instruct, shipped as a GGUF file inside the PyPI package `
 disk without importing that package, whose import needs an unrelated CLI), loaded with transformers'
 `gguf_file=`. Any transformers causal LM id or local path works too (offline: local_files_only).
 
-De-quantizing the GGUF file takes ~30 s here (the reader walks every field three times: tokenizer, config,
+De-quantizing the GGUF file takes ~25 s here (the reader walks every field three times: tokenizer, config,
 weights). The float32 model it yields is kept in a cache folder keyed by the GGUF file's sha256 and the
 transformers / gguf versions (`$SSRLOC_CACHE`, else `$XDG_CACHE_HOME/ssrloc`, else `~/.cache/ssrloc`) and
-loads from there in ~2 s. The cached weights and vocabulary are hashed on every load and must equal what the
-de-quantizer gave when the cache was written (`manifest.json`), else the cache is ignored and rebuilt: the
-fingerprint always names the GGUF file, and a cache can never stand in for other numbers.
+loads from there in ~8 s (most of it importing transformers). The cached weights and vocabulary are hashed on
+every load and must equal what the de-quantizer gave when the cache was written (`manifest.json`), else the
+cache is ignored and rebuilt: the fingerprint always names the GGUF file, and a cache can never stand in for
+other numbers.
 """
 
 from __future__ import annotations
