@@ -63,6 +63,9 @@ class MCLConfig:
     # MCL). Negative: the prior odds of having been carried away; an injected hypothesis must explain the
     # observations that much better before it takes the estimate (a single frame of look-alikes should not).
     inject_logweight: float = 0.0
+    # augmented MCL's injection in tracking mode too (global and kidnapped modes always inject). Off: AMCL's default
+    # (its recovery_alpha_* are 0); a map that does not hold what the camera sees then cannot pull the cloud to look-alikes
+    inject_tracking: bool = True
     global_uniform: float = 0.2  # share of the global initialisation drawn uniformly over the map
     global_margin_m: float = 1.0
     estimate_radius_m: float = 1.0  # the estimate is the weighted mean of the particles this close to the best
@@ -88,7 +91,7 @@ MCL_RULES = {
     "tau_spread": Rule(float, 1e-6, 1e6, optional=True), "prior": Rule(str, choices=("relative", "softmax")),
     "outlier_logp": Rule(float, -1e6, 1e6), "truncation_sigmas": Rule(float, 0.5, 100.0),
     "typical_range_m": Rule(float, 0.01, 1e6), "resample_ess": _FRAC, "alpha_slow": _FRAC, "alpha_fast": _FRAC,
-    "max_inject": _FRAC, "inject_logweight": Rule(float, -1e6, 0.0), "global_uniform": _FRAC,
+    "max_inject": _FRAC, "inject_logweight": Rule(float, -1e6, 0.0), "inject_tracking": Rule(bool), "global_uniform": _FRAC,
     "global_margin_m": _POS, "estimate_radius_m": Rule(float, 1e-3, 1e6), "update_min_d": _POS,
     "update_min_a": Rule(float, 0.0, 2 * np.pi), "obs_weight": Rule(float, 1e-3, 1.0), "switch_s": Rule(float, 0.0, 1e6),
     "coverage_cell_m": Rule(float, 1e-3, 1e3),

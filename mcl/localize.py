@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -84,6 +84,8 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
     then carried a quarter of the traversal ahead unseen by odometry; metrics count from the jump).
     observe=False: no observation updates (the odometry-only control)."""
     mode = LocalizationMode(mode)
+    if mode is LocalizationMode.TRACKING and not cfg.inject_tracking:
+        cfg = replace(cfg, max_inject=0.0)
     logger = logger or NullLogger()
     n_all = len(sequence)
     frames, jump = (kidnap_plan(n_all) if mode is LocalizationMode.KIDNAPPED else (np.arange(n_all), 0))

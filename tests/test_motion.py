@@ -14,6 +14,7 @@ import pytest
 from helpers import perceived_of
 from ssrloc.compression import REFERENCE, from_bytes
 from ssrloc.experiments.compress import compress_map
+from ssrloc.experiments.controls import ControlMap
 from ssrloc.experiments.localize import decode_map, run_localization
 from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
@@ -44,6 +45,21 @@ def test_indoor_filter_on_a_real_handheld_path_is_no_worse_than_dead_reckoning(t
     assert chosen.ape_rmse_m <= dr + 0.05, (chosen.ape_rmse_m, dr)
     assert chosen.coverage >= 0.9, chosen.coverage
     assert plain.coverage < 0.9, plain.coverage  # the bound that separates them
+
+
+def test_a_partial_map_does_not_pull_the_tracked_cloud_to_look_alikes(tum_room):
+    """The map holds only the room's objects with x below the median: the camera also sees objects the map does not
+    hold. With augmented MCL's injection in tracking (the plain filter's behaviour) the injected particles put those
+    objects on mapped look-alikes and the estimate leaves the true pose; the indoor profile does not inject in
+    tracking. Measured 2026-12-17 (1000 particles, seed 0): 1.212 m with injection, 0.363 m without, dead reckoning
+    0.090 m — the partial map still costs more than dead reckoning (an open failure, the map does not say what it
+    has not seen); this test guards the injection half of it."""
+    perceived, full, _ = tum_room
+    keep = full.centroids[:, 0] < np.median(full.centroids[:, 0])
+    part = ControlMap(full.centroids[keep], full.extents[keep], [full.captions[i] for i in np.flatnonzero(keep)],
+                      full.match[keep], "partial", full.query)
+    chosen, injecting = _run(perceived, part), _run(perceived, part, inject_tracking=True)
+    assert chosen.ape_rmse_m <= 0.5 * injecting.ape_rmse_m, (chosen.ape_rmse_m, injecting.ape_rmse_m)
 
 
 def test_support_rule_removes_spurious_objects_of_a_handheld_map(tmp_path):

@@ -57,7 +57,12 @@ class KindProfile:
 # APE 0.103 m, worst 0.17x dead reckoning, no jump, coverage 0.98. Adding apartment 100: tracking 0.156 m, global
 # 0.152 m, 10/10 converged. Kept off: the box observation model (0.164 m on the same scenes). KITTI keeps the
 # plain estimate (switch_s = 3 there: global 5.49 m vs 3.54 m on kitti 100-103; its frames are 10 Hz and 1 m apart).
-_INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0)
+# No injection in tracking (augmented MCL's random particles, kept in global and kidnapped mode): chosen on
+# validation handheld 100/101 with the map traversal cut at 900 frames (a partial map) and walk 100/101, full map,
+# filter seeds 0/1 (2000 particles): handheld 101 3.18 / 3.28 m -> 0.32 / 0.32 m (dead reckoning 0.20 / 0.35; the
+# injected particles placed unmapped objects on mapped look-alikes), handheld 100 0.159 / 0.155 -> 0.157 / 0.155,
+# walk 100 0.077 / 0.078 both, walk 101 0.125 / 0.124 -> 0.123 / 0.126.
+_INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, inject_tracking=False)
 
 DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER),
