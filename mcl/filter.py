@@ -66,6 +66,13 @@ class MCLConfig:
     # augmented MCL's injection in tracking mode too (global and kidnapped modes always inject). Off: AMCL's default
     # (its recovery_alpha_* are 0); a map that does not hold what the camera sees then cannot pull the cloud to look-alikes
     inject_tracking: bool = True
+    # tracking: an observation with no look-alike in the map within this many metres of where it lands under the
+    # tracked estimate is taken to show something the map does not hold (a part of the scene its traversal did
+    # not see, a false detection) and is left out of the update for every particle, so it cannot pull the cloud
+    # to a mapped look-alike elsewhere (0: off; a validation gate, as in EKF data association). A look-alike: an
+    # object whose association weight is at least `unmapped_gate_floor` of the observation's best match's
+    unmapped_gate_m: float = 0.0
+    unmapped_gate_floor: float = 0.1
     global_uniform: float = 0.2  # share of the global initialisation drawn uniformly over the map
     global_margin_m: float = 1.0
     estimate_radius_m: float = 1.0  # the estimate is the weighted mean of the particles this close to the best
@@ -91,7 +98,8 @@ MCL_RULES = {
     "tau_spread": Rule(float, 1e-6, 1e6, optional=True), "prior": Rule(str, choices=("relative", "softmax")),
     "outlier_logp": Rule(float, -1e6, 1e6), "truncation_sigmas": Rule(float, 0.5, 100.0),
     "typical_range_m": Rule(float, 0.01, 1e6), "resample_ess": _FRAC, "alpha_slow": _FRAC, "alpha_fast": _FRAC,
-    "max_inject": _FRAC, "inject_logweight": Rule(float, -1e6, 0.0), "inject_tracking": Rule(bool), "global_uniform": _FRAC,
+    "max_inject": _FRAC, "inject_logweight": Rule(float, -1e6, 0.0), "inject_tracking": Rule(bool),
+    "unmapped_gate_m": _POS, "unmapped_gate_floor": Rule(float, 1e-9, 1.0), "global_uniform": _FRAC,
     "global_margin_m": _POS, "estimate_radius_m": Rule(float, 1e-3, 1e6), "update_min_d": _POS,
     "update_min_a": Rule(float, 0.0, 2 * np.pi), "obs_weight": Rule(float, 1e-3, 1.0), "switch_s": Rule(float, 0.0, 1e6),
     "coverage_cell_m": Rule(float, 1e-3, 1e3),
@@ -242,6 +250,22 @@ class ParticleFilter:
                              self.map_c, self.map_h, gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start, gr.items,
                              float(c.outlier_logp))
 
+    def mapped(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray, pos: np.ndarray, yaw: float,
+               radius_m: float, rel_floor: float) -> np.ndarray:
+        """(J,) bool: observation j, placed by the pose (pos, yaw), lands within `radius_m` of the box of one of its
+        look-alikes (the objects whose association weight exp(sim / τ) is at least `rel_floor` of its best match's)."""
+        J = len(centroids_cam)
+        if J == 0 or len(self.map_c) == 0:
+            return np.zeros(J, bool)
+        g, _ = self._gravity_frame(centroids_cam, tilt)
+        c, s = np.cos(yaw), np.sin(yaw)
+        w = np.asarray(pos, np.float64) + np.column_stack([c * g[:, 0] - s * g[:, 1], s * g[:, 0] + c * g[:, 1], g[:, 2]])
+        logits = (np.asarray(query_match, np.float32) @ self.map_match.T).astype(np.float64) / self.tau
+        cand = logits >= logits.max(axis=1, keepdims=True) + np.log(rel_floor)
+        r = np.maximum(np.abs(w[:, None, :] - self.map_c[None]) - self.map_h[None], 0.0)
+        near = np.einsum("jna,jna->jn", r, r) <= radius_m**2
+        return (cand & near).any(axis=1)
+
     def update(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> dict:
         c = self.cfg
         ll = self.observation_loglik(centroids_cam, query_match, tilt)
@@ -259,7 +283,7 @@ class ParticleFilter:
             self.w_fast += c.alpha_fast * (w_avg - self.w_fast)
         w = np.exp(self.logw)
         self._posterior = (self.xyz, self.yaw, w)  # before resampling / injecting particles
-        self._estimate = self._weighted_mean(w)
+        self._estimate = None  # computed when asked (estimate())
         ess = effective_sample_size(w)
         info["ess"] = ess
         if ess < c.resample_ess * c.particles:
@@ -286,11 +310,6 @@ class ParticleFilter:
         return self._last
 
     # ------------------------------------------------------------- estimate
-    def _weighted_mean(self, w: np.ndarray) -> tuple[np.ndarray, float]:
-        """The main mode's mean (estimate.heaviest_mode)."""
-        pos, yaw, _ = heaviest_mode(self.xyz, self.yaw, w, self.cfg.estimate_radius_m)
-        return pos, yaw
-
     @property
     def posterior(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(xyz (P, 3), yaw (P,), normalised weights (P,)) of the last update before resampling, or of the
@@ -302,9 +321,11 @@ class ParticleFilter:
     def estimate(self) -> tuple[np.ndarray, float]:
         """Weighted mean position (3,) and circular-mean yaw of the last update's posterior (before any
         resampling and particle injection), or of the current particles before the first update."""
-        if self._estimate is not None:
-            return self._estimate
-        return self._weighted_mean(np.exp(self.logw - logsumexp(self.logw)))
+        if self._estimate is None:
+            xyz, yaw, w = self.posterior
+            pos, ang, _ = heaviest_mode(xyz, yaw, w, self.cfg.estimate_radius_m)
+            self._estimate = (pos, ang)
+        return self._estimate
 
 
 def apply_odometry(xyz: np.ndarray, yaw: np.ndarray, odom_prev_from_cur: np.ndarray,

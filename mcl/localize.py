@@ -65,6 +65,7 @@ class LocalizationResult:
     tilt_source: str  # "gravity" (measured) or "ground truth" (the dataset has no gravity file)
     ess: np.ndarray  # (N,) effective sample size after each update
     updated: np.ndarray | None = None  # (N,) bool: an observation update ran (AMCL gating, frames without detections)
+    gated: np.ndarray | None = None  # (N,) observations left out as unmapped (tracking, MCLConfig.unmapped_gate_m)
 
 
 def kidnap_plan(n: int, at: float = 1 / 3, skip: float = 0.25) -> tuple[np.ndarray, int]:
@@ -113,6 +114,8 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
     est = np.zeros_like(gt)
     injected, ess = np.zeros(n, int), np.full(n, float(cfg.particles))
     updated, covered = np.zeros(n, bool), np.zeros(n, bool)
+    gated = np.zeros(n, int)  # observations left out as unmapped (MCLConfig.unmapped_gate_m)
+    gate = mode is LocalizationMode.TRACKING and cfg.unmapped_gate_m > 0
     tracker = ModeTracker(cfg.estimate_radius_m, cfg.switch_s)
     moved_d = moved_a = np.inf  # motion since the last observation update (AMCL's gate): the first frame updates
     prev: tuple[np.ndarray, float] | None = None
@@ -125,8 +128,15 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
             moved_a += float(rotation_angle(odom[i][:3, :3]))
             p_xyz, p_yaw = apply_odometry(prev[0][None], np.array([prev[1]]), odom[i], tilts[i - 1])
             prev = (p_xyz[0], float(p_yaw[0]))
-        if len(obs[i]) and (moved_d >= cfg.update_min_d or moved_a >= cfg.update_min_a):
-            info = pf.update(obs[i].centroids_cam, obs[i].match, tilts[i])
+        o = obs[i]
+        if gate and len(o) and (moved_d >= cfg.update_min_d or moved_a >= cfg.update_min_a):
+            at = prev if prev is not None else pf.estimate()  # the first frame: the initial cloud's estimate
+            keep = pf.mapped(o.centroids_cam, o.match, tilts[i], at[0], at[1], cfg.unmapped_gate_m, cfg.unmapped_gate_floor)
+            gated[i] = len(o) - int(keep.sum())
+            if gated[i]:
+                o = QueryFrame(o.centroids_cam[keep], o.match[keep])
+        if len(o) and (moved_d >= cfg.update_min_d or moved_a >= cfg.update_min_a):
+            info = pf.update(o.centroids_cam, o.match, tilts[i])
             injected[i], ess[i], updated[i] = info["injected"], info.get("ess", cfg.particles), True
             moved_d = moved_a = 0.0
         xyz, yaw_p, w = pf.posterior
@@ -136,14 +146,16 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
         covered[i] = covers(xyz[:, :2], w, gt[i, :2, 3], cfg.coverage_cell_m)
         est[i] = compose_yaw_tilt(pos, np.array(yaw), tilts[i])
         if not isinstance(logger, NullLogger):
-            logger.log_frame(i, pf.xyz, pf.logw, est[i], gt[i], sequence, int(frames[i]), obs[i], pf.last_association,
+            # the observations this frame's update used, linked to their candidates (no update: no links)
+            logger.log_frame(i, pf.xyz, pf.logw, est[i], gt[i], sequence, int(frames[i]), o,
+                             pf.last_association if updated[i] else None,
                              float(np.linalg.norm(est[i, :3, 3] - gt[i, :3, 3])), float(ess[i]))
         if progress:
             progress(i + 1, n)
     logger.close()
     return LocalizationResult(times.copy(), est, gt,
                               trajectory_metrics(gt, est, success_threshold_m, from_frame=jump, covered=covered),
-                              1000 * t_update / n, injected, frames, tilt_source, ess, updated)
+                              1000 * t_update / n, injected, frames, tilt_source, ess, updated, gated)
 
 
 def write_trajectories(prefix: str | Path, result: LocalizationResult, overwrite: bool = False) -> list[Path]:
