@@ -66,12 +66,15 @@ class MCLConfig:
     # augmented MCL's injection in tracking mode too (global and kidnapped modes always inject). Off: AMCL's default
     # (its recovery_alpha_* are 0); a map that does not hold what the camera sees then cannot pull the cloud to look-alikes
     inject_tracking: bool = True
-    # tracking: an observation with no look-alike in the map within this many metres of where it lands under the
-    # tracked estimate is taken to show something the map does not hold (a part of the scene its traversal did
-    # not see, a false detection) and is left out of the update for every particle, so it cannot pull the cloud
-    # to a mapped look-alike elsewhere (0: off; a validation gate, as in EKF data association). A look-alike: an
-    # object whose association weight is at least `unmapped_gate_floor` of the observation's best match's
+    # tracking: an observation with no look-alike in the map within unmapped_gate_m + unmapped_gate_sigmas x (the
+    # spread of its landing points over the cloud) of where it lands under the tracked estimate is taken to show
+    # something the map does not hold (a part of the scene its traversal did not see, a false detection) and is
+    # left out of the update for every particle, so it cannot pull the cloud to a mapped look-alike elsewhere (0:
+    # off). A validation gate, as in EKF data association: the measurement noise plus the state's uncertainty, so
+    # a cloud that has grown uncertain widens its gate instead of locking out the observations that would correct
+    # it. A look-alike: an object whose association weight is at least `unmapped_gate_floor` of the best match's
     unmapped_gate_m: float = 0.0
+    unmapped_gate_sigmas: float = 1.0
     unmapped_gate_floor: float = 0.1
     global_uniform: float = 0.2  # share of the global initialisation drawn uniformly over the map
     global_margin_m: float = 1.0
@@ -99,7 +102,8 @@ MCL_RULES = {
     "outlier_logp": Rule(float, -1e6, 1e6), "truncation_sigmas": Rule(float, 0.5, 100.0),
     "typical_range_m": Rule(float, 0.01, 1e6), "resample_ess": _FRAC, "alpha_slow": _FRAC, "alpha_fast": _FRAC,
     "max_inject": _FRAC, "inject_logweight": Rule(float, -1e6, 0.0), "inject_tracking": Rule(bool),
-    "unmapped_gate_m": _POS, "unmapped_gate_floor": Rule(float, 1e-9, 1.0), "global_uniform": _FRAC,
+    "unmapped_gate_m": _POS, "unmapped_gate_sigmas": _POS,
+    "unmapped_gate_floor": Rule(float, 1e-9, 1.0), "global_uniform": _FRAC,
     "global_margin_m": _POS, "estimate_radius_m": Rule(float, 1e-3, 1e6), "update_min_d": _POS,
     "update_min_a": Rule(float, 0.0, 2 * np.pi), "obs_weight": Rule(float, 1e-3, 1.0), "switch_s": Rule(float, 0.0, 1e6),
     "coverage_cell_m": Rule(float, 1e-3, 1e3),
@@ -251,19 +255,30 @@ class ParticleFilter:
                              float(c.outlier_logp))
 
     def mapped(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray, pos: np.ndarray, yaw: float,
-               radius_m: float, rel_floor: float) -> np.ndarray:
-        """(J,) bool: observation j, placed by the pose (pos, yaw), lands within `radius_m` of the box of one of its
-        look-alikes (the objects whose association weight exp(sim / τ) is at least `rel_floor` of its best match's)."""
+               radius_m: float, sigmas: float, rel_floor: float) -> np.ndarray:
+        """(J,) bool: observation j, placed by the pose (pos, yaw), lands within radius_m + sigmas x s_j of the box of
+        one of its look-alikes (the objects whose association weight exp(sim / τ) is at least `rel_floor` of its
+        best match's); s_j: the weighted spread (RMS distance from their mean) of its landing points over the
+        current particles."""
         J = len(centroids_cam)
         if J == 0 or len(self.map_c) == 0:
             return np.zeros(J, bool)
         g, _ = self._gravity_frame(centroids_cam, tilt)
         c, s = np.cos(yaw), np.sin(yaw)
         w = np.asarray(pos, np.float64) + np.column_stack([c * g[:, 0] - s * g[:, 1], s * g[:, 0] + c * g[:, 1], g[:, 2]])
+        radius = np.full(J, float(radius_m))
+        if sigmas > 0:
+            xyz, pyaw, pw = self.posterior
+            cp, sp = np.cos(pyaw)[:, None], np.sin(pyaw)[:, None]
+            lx = xyz[:, :1] + cp * g[:, 0] - sp * g[:, 1]  # (P, J) landing points
+            ly = xyz[:, 1:2] + sp * g[:, 0] + cp * g[:, 1]
+            pw = pw / pw.sum()
+            var = pw @ (lx - pw @ lx) ** 2 + pw @ (ly - pw @ ly) ** 2
+            radius += sigmas * np.sqrt(np.maximum(var, 0.0))
         logits = (np.asarray(query_match, np.float32) @ self.map_match.T).astype(np.float64) / self.tau
         cand = logits >= logits.max(axis=1, keepdims=True) + np.log(rel_floor)
         r = np.maximum(np.abs(w[:, None, :] - self.map_c[None]) - self.map_h[None], 0.0)
-        near = np.einsum("jna,jna->jn", r, r) <= radius_m**2
+        near = np.einsum("jna,jna->jn", r, r) <= radius[:, None] ** 2
         return (cand & near).any(axis=1)
 
     def update(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> dict:

@@ -131,7 +131,8 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
         o = obs[i]
         if gate and len(o) and (moved_d >= cfg.update_min_d or moved_a >= cfg.update_min_a):
             at = prev if prev is not None else pf.estimate()  # the first frame: the initial cloud's estimate
-            keep = pf.mapped(o.centroids_cam, o.match, tilts[i], at[0], at[1], cfg.unmapped_gate_m, cfg.unmapped_gate_floor)
+            keep = pf.mapped(o.centroids_cam, o.match, tilts[i], at[0], at[1], cfg.unmapped_gate_m, cfg.unmapped_gate_sigmas,
+                             cfg.unmapped_gate_floor)
             gated[i] = len(o) - int(keep.sum())
             if gated[i]:
                 o = QueryFrame(o.centroids_cam[keep], o.match[keep])
