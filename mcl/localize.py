@@ -129,14 +129,15 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
             p_xyz, p_yaw = apply_odometry(prev[0][None], np.array([prev[1]]), odom[i], tilts[i - 1])
             prev = (p_xyz[0], float(p_yaw[0]))
         o = obs[i]
-        if gate and len(o) and (moved_d >= cfg.update_min_d or moved_a >= cfg.update_min_a):
+        due = len(o) > 0 and (moved_d >= cfg.update_min_d or moved_a >= cfg.update_min_a)
+        if due and gate:
             at = prev if prev is not None else pf.estimate()  # the first frame: the initial cloud's estimate
             keep = pf.mapped(o.centroids_cam, o.match, tilts[i], at[0], at[1], cfg.unmapped_gate_m, cfg.unmapped_gate_sigmas,
                              cfg.unmapped_gate_floor)
             gated[i] = len(o) - int(keep.sum())
             if gated[i]:
                 o = QueryFrame(o.centroids_cam[keep], o.match[keep])
-        if len(o) and (moved_d >= cfg.update_min_d or moved_a >= cfg.update_min_a):
+        if due and len(o):
             info = pf.update(o.centroids_cam, o.match, tilts[i])
             injected[i], ess[i], updated[i] = info["injected"], info.get("ess", cfg.particles), True
             moved_d = moved_a = 0.0

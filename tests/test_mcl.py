@@ -84,6 +84,25 @@ def test_dense_path_is_the_mixture_over_nearby_objects(rng):
     np.testing.assert_allclose(ours, brute, atol=5e-3 * len(obs))
 
 
+def test_unmapped_gate_needs_a_look_alike_near_and_widens_with_the_cloud():
+    """ParticleFilter.mapped: an observation 5.5 m ahead lands 0.5 m from the one map object that looks like it.
+    A tight cloud (every particle at the estimate) gates it at 0.3 m; a cloud spread in yaw (±0.1 rad: its landing
+    points spread ~0.5 m) widens the gate to keep it; an object of another class right where it lands does not
+    count as its look-alike."""
+    cent = np.array([[5.0, 0.0, 0.0], [5.5, 0.05, 0.0]])
+    match = np.array([[1.0, 0.0], [0.0, 1.0]], np.float32)  # object 0 looks like the observation, object 1 does not
+    pf = ParticleFilter(MCLConfig(particles=400, tau_spread=None), np.random.default_rng(0), cent,
+                        np.full((2, 3), 0.1), match)
+    obs = np.array([[0.0, 0.0, 5.5]])  # OpenCV camera frame: 5.5 m ahead
+    q = np.array([[1.0, 0.0]], np.float32)
+    pf.xyz, pf.yaw = np.zeros((400, 3)), np.zeros(400)
+    assert not pf.mapped(obs, q, np.eye(3), np.zeros(3), 0.0, 0.3, 1.0, 0.1)[0]
+    assert pf.mapped(obs, q, np.eye(3), np.zeros(3), 0.0, 0.6, 1.0, 0.1)[0]  # a wider fixed gate reaches it
+    pf.yaw = np.random.default_rng(1).uniform(-0.1, 0.1, 400)
+    assert pf.mapped(obs, q, np.eye(3), np.zeros(3), 0.0, 0.3, 1.0, 0.1)[0]
+    assert not pf.mapped(obs, q, np.eye(3), np.zeros(3), 0.0, 0.3, 0.0, 0.1)[0]  # without the spread term
+
+
 def test_association_candidates():
     sim = np.array([[0.9, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1], [0.5] * 7, [0.5] * 7])
     a = associate(sim, tau=0.05, top_k=3)
