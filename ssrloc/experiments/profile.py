@@ -93,9 +93,12 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         # planar_z_noise on the same scenes (--param planar_z_noise --values 0,0.3,1): with 0 the height follows
         # odometry alone and drifts (tracking 0.90 m, global success 0.89); 0.3: 0.58 m, 0.95, no run diverged;
         # 1: one of 8 tracking runs diverged (3.63 m)
+        # the unmapped gate (as indoors) at 1.0 m + 1 x the landing spread: on validation kitti 100 / 101, filter seeds
+        # 0/1, tracking: off 0.525 / 0.494, 0.497 / 0.476 m; 1.0 m 0.383 / 0.370, 0.443 / 0.453; 2.0 m 0.450 / 0.440,
+        # 0.455 / 0.456 (coverage 1.00 in all)
         filter=MCLConfig(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
                          init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
-                         inject_logweight=-10.0, planar_z_noise=0.3),
+                         inject_logweight=-10.0, planar_z_noise=0.3, unmapped_gate_m=1.0, unmapped_gate_sigmas=1.0),
         eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0)),
 }
 
