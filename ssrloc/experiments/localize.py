@@ -193,6 +193,7 @@ class LocalizeSummary:
     p95_error_m: float  # 95th percentile of the position error
     jumps: int  # frames where the estimate moved > 2 m further than the camera did
     updated: float  # share of frames with an observation update (AMCL gating, frames without detections)
+    unmapped: float = 0.0  # share of the traversal's observations the unmapped gate left out (tracking)
     note: str | None = None
     trajectories: list[str] | None = None
     rrd: str | None = None
@@ -247,7 +248,9 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                           m.frames, round(res.ms_per_update, 3), decoded.codec.name, decoded.dims,
                           round(decoded.bytes.payload_bytes, 3), round(decoded.bytes.file_bytes_per_object, 3), seq.name,
                           LocalizationMode(mode).value, m.frames_to_converge, res.tilt_source, round(m.coverage, 4),
-                          round(m.p95_m, 4), m.jumps, round(float(res.updated.mean()), 4), trajectories=written,
+                          round(m.p95_m, 4), m.jumps, round(float(res.updated.mean()), 4),
+                          round(float(res.gated.sum()) / max(sum(len(perceived.observations[f]) for f in res.frames), 1), 4),
+                          trajectories=written,
                           rrd=None if rrd is None else str(rrd),
                           rrd_bytes_per_frame=None if rrd is None else round(Path(rrd).stat().st_size / m.frames, 1))
     notes = []
