@@ -69,7 +69,7 @@ class KindProfile:
 # look-alikes for the particles placed wrongly); a fixed 0.3 m gate: 0.092 (best on validation, but on unseen room 6
 # it locked itself out: once the estimate erred by the gate, the observations that would correct it were gated,
 # 0.26 m, coverage 0.72 — excluded on that ground, found on a test scene); spread x 1: 0.113 (handheld 101
-# 0.148 / 0.148, walks 0.071-0.135 against 0.078-0.124 off); x 2: 0.120; x 3: 0.119.
+# 0.148 / 0.148, walks 0.071-0.135 against 0.077-0.125 off); x 2: 0.120; x 3: 0.119.
 _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, inject_tracking=False,
                            unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1)
 
