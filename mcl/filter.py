@@ -264,14 +264,13 @@ class ParticleFilter:
         if J == 0 or len(self.map_c) == 0:
             return np.zeros(J, bool)
         g, _ = self._gravity_frame(centroids_cam, tilt)
-        c, s = np.cos(yaw), np.sin(yaw)
-        w = np.asarray(pos, np.float64) + np.column_stack([c * g[:, 0] - s * g[:, 1], s * g[:, 0] + c * g[:, 1], g[:, 2]])
+        pos = np.asarray(pos, np.float64)
+        wx, wy = _landing(pos[None, :2], np.array([yaw]), g)
+        w = np.column_stack([wx[0], wy[0], pos[2] + g[:, 2]])
         radius = np.full(J, float(radius_m))
         if sigmas > 0:
             xyz, pyaw, pw = self.posterior
-            cp, sp = np.cos(pyaw)[:, None], np.sin(pyaw)[:, None]
-            lx = xyz[:, :1] + cp * g[:, 0] - sp * g[:, 1]  # (P, J) landing points
-            ly = xyz[:, 1:2] + sp * g[:, 0] + cp * g[:, 1]
+            lx, ly = _landing(xyz[:, :2], pyaw, g)
             pw = pw / pw.sum()
             var = pw @ (lx - pw @ lx) ** 2 + pw @ (ly - pw @ ly) ** 2
             radius += sigmas * np.sqrt(np.maximum(var, 0.0))
@@ -341,6 +340,13 @@ class ParticleFilter:
             pos, ang, _ = heaviest_mode(xyz, yaw, w, self.cfg.estimate_radius_m)
             self._estimate = (pos, ang)
         return self._estimate
+
+
+def _landing(xy: np.ndarray, yaw: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where observations g (J, 3) (gravity-aligned, yaw-free camera frame) land in the world for poses xy (P, 2),
+    yaw (P,): x + Rz(yaw) g, as the kernel places them. -> (x (P, J), y (P, J))."""
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    return xy[:, :1] + c * g[:, 0] - s * g[:, 1], xy[:, 1:2] + s * g[:, 0] + c * g[:, 1]
 
 
 def apply_odometry(xyz: np.ndarray, yaw: np.ndarray, odom_prev_from_cur: np.ndarray,
