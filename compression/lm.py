@@ -7,7 +7,7 @@ disk without importing that package, whose import needs an unrelated CLI), loade
 De-quantizing the GGUF file takes ~25 s here (the reader walks every field three times: tokenizer, config,
 weights). The float32 model it yields is kept in a cache folder keyed by the GGUF file's sha256 and the
 transformers / gguf versions (`$SSRLOC_CACHE`, else `$XDG_CACHE_HOME/ssrloc`, else `~/.cache/ssrloc`) and
-loads from there in ~8 s (most of it importing transformers). The cached weights and vocabulary are hashed on
+loads from there in ~6 s (most of it importing transformers; the random init of the model it fills is skipped). The cached weights and vocabulary are hashed on
 every load and must equal what the de-quantizer gave when the cache was written (`manifest.json`), else the
 cache is ignored and rebuilt: the fingerprint always names the GGUF file, and a cache can never stand in for
 other numbers.
@@ -93,6 +93,16 @@ def _gguf_cache_dir(gguf_sha: str) -> Path:
     return cache_root() / "lm" / f"{SMOLLM2_GGUF.removesuffix('.gguf')}-{gguf_sha[:16]}-{versions}-float32"
 
 
+def _skip_init():
+    """transformers' context that leaves new parameters uninitialised (its random init is ~1/3 of a cached load), or
+    a no-op where this transformers has none. Safe because the cached load below is strict and its state hashed."""
+    try:
+        from transformers.initialization import no_init_weights
+    except ImportError:
+        return contextlib.nullcontext()
+    return no_init_weights()
+
+
 def _load_cached(folder: Path, torch, auto_tok, auto_model):
     """(tokenizer, model) from a cache folder whose weights and vocabulary hash to its manifest, else None."""
     from safetensors.torch import load_model
@@ -102,7 +112,9 @@ def _load_cached(folder: Path, torch, auto_tok, auto_model):
         manifest = json.loads((folder / "manifest.json").read_text())
         tok = auto_tok.from_pretrained(str(folder), local_files_only=True)
         config = AutoConfig.from_pretrained(str(folder), local_files_only=True)
-        model = auto_model.from_config(config, dtype=torch.float32)
+        with _skip_init():  # every weight is loaded next (strict) and then hashed: a random init is wasted time
+            model = auto_model.from_config(config, dtype=torch.float32)
+        model.tie_weights()  # part of the init skipped above
         load_model(model, str(folder / "model.safetensors"), strict=True)
     except (OSError, ValueError, KeyError, RuntimeError):
         return None
