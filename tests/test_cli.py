@@ -209,6 +209,17 @@ def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):
     assert float(cell[("4.0", "class")]["teacher_r1"]) > float(cell[("0.5", "class")]["teacher_r1"])
     assert float(cell[("0.5", "relations")]["caption_r1"]) > float(cell[("0.5", "class")]["caption_r1"])
     assert {r["winner"] for r in rows} <= {"ssr", "ssr2", "pca-image", "pca-image+llmzip", "none"}
+    # curves.csv: every swept point; each cell's bytes_to_90pct is the fewest payload bytes among its points at 90 %
+    pts = list(csv.DictReader(open(out / "curves.csv")))
+    assert len(pts) == 2 * 2 * 4 * 2 and (out / "curves.png").stat().st_size > 10_000
+    assert "| pca-image+llmzip | 16 |" in (out / "curves.md").read_text()
+    for r in rows:
+        mine = [p for p in pts if (p["sensor_strength"], p["caption_detail"], p["method"]) ==
+                (r["sensor_strength"], r["caption_detail"], r["method"])]
+        ok = [float(p["payload_bytes"]) for p in mine if float(p["r1"]) >= 0.9 * float(r["teacher_r1"]) - 1e-4]
+        assert (min(ok) if ok else float("nan")) == pytest.approx(float(r["bytes_to_90pct"]), abs=0.02, nan_ok=True)
+    cap = {p["method"]: float(p["payload_bytes"]) for p in pts if p["dims"] == "4" and p["caption_detail"] == "class"}
+    assert cap["pca-image+llmzip"] > cap["pca-image"] + 2  # the caption's LLMZip bytes count in the payload
 
 
 def test_cli_budget_compress_inspect_localize_eval(tmp_path, capsys, small_replica):

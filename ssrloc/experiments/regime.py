@@ -47,6 +47,8 @@ from .settings import DEFAULTS
 
 REGIME_COLUMNS = ["sensor_strength", "caption_detail", "bits", "method", "teacher_r1", "caption_r1", "bytes_to_90pct",
                   "winner", "ssr_bytes_ratio", "focus"]
+CURVE_COLUMNS = ["sensor_strength", "caption_detail", "bits", "method", "dims", "payload_bytes", "kb_per_element", "r1",
+                 "r1_per_scene", "teacher_r1", "caption_r1"]
 FOCUS = SSR.name  # the default method whose bytes ratio to the best other method each cell reports
 DEFAULT_METHODS = (FOCUS, "pca-image", "pca-image+llmzip")
 DEFAULT_DIMS = (2, 4, 8, 16, 32, 64, 128, 256)
@@ -183,7 +185,85 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                 w.writeheader()
                 w.writerows(marks)
         _plot(rows, marks, tmp_out / "regime.png", k.value, focus)
+        curves = _curves(results, bits_list, methods)
+        with open(tmp_out / "curves.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, CURVE_COLUMNS)
+            w.writeheader()
+            w.writerows(curves)
+        (tmp_out / "curves.md").write_text(_curves_md(curves, k.value, scene_seed, scenes))
+        _plot_curves(curves, tmp_out / "curves.png", k.value)
     return RegimeSummary(str(out), rows, marks, round(time.perf_counter() - t0, 1))
+
+
+def _curves(results: dict[tuple, list[dict]], bits_list: list[int], methods: list[str]) -> list[dict]:
+    """Every swept point of every cell: payload bytes and R@1 averaged over the scenes (the per-scene R@1 beside
+    them), the rows `curves.csv` holds and the quantization table / rate curves are drawn from."""
+    out = []
+    for (s, d), per_scene in results.items():
+        for bits in bits_list:
+            for m in methods:
+                keys = sorted({key for c in per_scene for key in c["points"] if key[:2] == (m, bits)}, key=lambda key: key[2])
+                for key in keys:
+                    pts = [c["points"][key] for c in per_scene if key in c["points"]]
+                    b = float(np.mean([p[0] for p in pts]))
+                    out.append({"sensor_strength": s, "caption_detail": d, "bits": bits, "method": m, "dims": key[2],
+                                "payload_bytes": round(b, 2), "kb_per_element": round(b / 1024, 5),
+                                "r1": round(float(np.mean([p[1] for p in pts])), 4),
+                                "r1_per_scene": ";".join(f"{p[1]:.4f}" for p in pts),
+                                "teacher_r1": round(float(np.mean([c["teacher"] for c in per_scene])), 4),
+                                "caption_r1": round(float(np.mean([c["caption"] for c in per_scene])), 4)})
+    return out
+
+
+def _curves_md(curves: list[dict], kind: str, scene_seed: int, scenes: int) -> str:
+    """The quantization table: per cell, R@1 (payload B/object) of each method x dims at each bit depth."""
+    lines = [f"# R@1 of the query detections against payload bytes ({kind}, scene seeds {scene_seed}..{scene_seed + scenes - 1},"
+             " means over the scenes)", ""]
+    for cell in dict.fromkeys((r["sensor_strength"], r["caption_detail"]) for r in curves):
+        rows = [r for r in curves if (r["sensor_strength"], r["caption_detail"]) == cell]
+        bits_list = sorted({r["bits"] for r in rows}, reverse=True)
+        lines += [f"## sensor strength {cell[0]:g}, caption detail {cell[1]}: full-feature R@1 {rows[0]['teacher_r1']:.3f},"
+                  f" caption alone {rows[0]['caption_r1']:.3f}", "",
+                  "| method | dims | " + " | ".join(f"{b}-bit R@1 (B)" for b in bits_list) + " |",
+                  "|---|---:|" + "---:|" * len(bits_list)]
+        at = {(r["method"], r["dims"], r["bits"]): r for r in rows}
+        for m, c in dict.fromkeys((r["method"], r["dims"]) for r in rows):
+            cells = [f"{at[(m, c, b)]['r1']:.3f} ({at[(m, c, b)]['payload_bytes']:.1f})" if (m, c, b) in at else "—"
+                     for b in bits_list]
+            lines.append(f"| {m} | {c} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _plot_curves(curves: list[dict], path: Path, kind: str) -> None:
+    """R@1 against KB per element (log x, as the paper's figures), one panel per (cell, bit depth), a line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = list(dict.fromkeys((r["sensor_strength"], r["caption_detail"]) for r in curves))
+    bits_list = sorted({r["bits"] for r in curves}, reverse=True)
+    fig, axes = plt.subplots(len(cells), len(bits_list), figsize=(4.2 * len(bits_list), 3.4 * len(cells)),
+                             squeeze=False, sharey=True)
+    for i, cell in enumerate(cells):
+        for j, bits in enumerate(bits_list):
+            ax = axes[i][j]
+            rows = [r for r in curves if (r["sensor_strength"], r["caption_detail"]) == cell and r["bits"] == bits]
+            for m in dict.fromkeys(r["method"] for r in rows):
+                pts = sorted((r["kb_per_element"], r["r1"]) for r in rows if r["method"] == m)
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=3, label=m)
+            if rows:
+                ax.axhline(rows[0]["teacher_r1"], ls=":", c="k", lw=0.8, label="full feature")
+            ax.set_xscale("log")
+            ax.set_title(f"{kind}, s{cell[0]:g} {cell[1]}, {bits}-bit", fontsize=8)
+            ax.set_xlabel("KB per element (payload)")
+            ax.set_ylabel("R@1")
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str, focus: str = FOCUS) -> None:
