@@ -164,10 +164,15 @@ def test_every_option_of_every_command_has_help_and_one_default():
 
 
 def test_eval_workers_and_ray_give_the_serial_results_cell_by_cell(tmp_path, capsys, small_replica):
-    """The same cells run serially, on 2 worker processes and (where Ray is installed) as local Ray tasks:
-    results.csv byte-identical (a wall-time ratio is a benchmark figure, never asserted)."""
+    """The same cells of two scenes run serially, on 2 worker processes and (where Ray is installed) as local Ray
+    tasks — the first scene's cells in flight while the second is prepared — : results.csv byte-identical (a
+    wall-time ratio is a benchmark figure, never asserted)."""
+    from ssrloc.scenes import SceneConfig, make_scene, write_scene
+
     _, data = small_replica
-    base = ["eval", str(data), "--methods", "full,pca-image", "--dims", "4", "--seeds", "2", "--particles", "200",
+    other = tmp_path / "replica_other"
+    write_scene(make_scene("replica", 4, SceneConfig(objects=24, frames=10)), other)
+    base = ["eval", str(data), str(other), "--methods", "full,pca-image", "--dims", "4", "--seeds", "2", "--particles", "200",
             "--mode", "tracking", "--quiet"]
     runs = {"serial": [], "workers": ["--workers", "2"]}
     try:
@@ -188,6 +193,8 @@ def test_eval_workers_and_ray_give_the_serial_results_cell_by_cell(tmp_path, cap
             ray.shutdown()
     capsys.readouterr()
     assert all(v == csvs["serial"] for v in csvs.values()), [k for k, v in csvs.items() if v != csvs["serial"]]
+    seeds = [r.split(",")[1] for r in csvs["serial"].decode().splitlines()[1:]]
+    assert {"3", "4", "all"} <= set(seeds)  # both scenes and their aggregate
 
 
 def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):

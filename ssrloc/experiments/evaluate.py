@@ -394,30 +394,46 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                                  "its seed", param="dataset")
         else:
             cfg = SceneConfig(objects=objects, frames=frames, length_m=length_m)
-            targets = []
-            for i in range(scenes):
-                root = Path(scene_dir) / f"{k.value}-{scene_seed + i}"
-                write_scene(make_scene(k, scene_seed + i, cfg), root,
-                            progress=(lambda a, b, i=i: progress(f"render scene {i + 1}/{scenes}", a, b)) if progress else None)
-                targets.append((root, scene_seed + i))
-        for si, (root, sseed) in enumerate(targets):
-            bundle, perceived, decoded_by_key = prepare_scene(
-                root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
-                segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, ssr_cfg=ssr_cfg,
-                profile=profile, vector_code=vector_code, device=device, progress=progress, shared=shared,
-                budgets=list(budgets),
-                keep=None if rrd_for is None or si else rrd_for[:2])
-            maps.append(bundle.map_summary)
-            cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
-            results = runner.run(bundle, cells, particles,
-                                 (lambda a, b, si=si: progress(f"localize scene {si + 1}/{len(targets)}", a, b)) if progress else None)
-            n_cells += len(cells)
-            rows += scene_rows(bundle, results, modes, seeds)
+            targets = [(Path(scene_dir) / f"{k.value}-{scene_seed + i}", scene_seed + i) for i in range(scenes)]
+
+        def finish(si: int, bundle: SceneBundle, perceived, decoded_by_key, cells, handle) -> None:
+            nonlocal rrd_path
+            results = handle.result((lambda a, b: progress(f"localize scene {si + 1}/{len(targets)}", a, b))
+                                    if progress else None)
+            rows.extend(scene_rows(bundle, results, modes, seeds))
             collect_units(bundle, results, modes, seeds, units)
             if rrd_for is not None and si == 0 and decoded_by_key is not None:
                 rrd_path = f"{rrd_for[0]}-{rrd_for[1]}-{rrd_for[2]}.rrd"
                 run_localization(perceived, decoded_by_key, particles=particles, seed=0, mode=rrd_for[2],
                                  rrd=str(tmp / rrd_path))
+
+        # a scene's cells run (in the workers) while the next scene is rendered and prepared here
+        pending = None
+        try:
+            for si, (root, sseed) in enumerate(targets):
+                if not datasets:
+                    write_scene(make_scene(k, sseed, cfg), root,
+                                progress=(lambda a, b, si=si: progress(f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
+                bundle, perceived, decoded_by_key = prepare_scene(
+                    root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
+                    segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, ssr_cfg=ssr_cfg,
+                    profile=profile, vector_code=vector_code, device=device, progress=progress, shared=shared,
+                    budgets=list(budgets),
+                    keep=None if rrd_for is None or si else rrd_for[:2])
+                maps.append(bundle.map_summary)
+                cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
+                n_cells += len(cells)
+                submitted = (si, bundle, perceived, decoded_by_key, cells, runner.submit(bundle, cells, particles))
+                if pending is not None:
+                    done, pending = pending, None
+                    finish(*done)
+                pending = submitted
+            if pending is not None:
+                done, pending = pending, None
+                finish(*done)
+        finally:
+            if pending is not None:
+                pending[-1].cancel()
         agg = aggregate(rows)
         paired = paired_table(agg, units, modes)
         mark_discriminated(agg, paired)

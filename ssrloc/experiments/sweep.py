@@ -1,6 +1,9 @@
 """How the cells of an evaluation run: serially, in worker processes on this machine (`--workers N`), or
 as Ray tasks on a cluster (`--ray auto|ADDRESS`; Ray is the one distributed engine, no scheduler of our own).
-Every cell is deterministic, so all three give the same results, cell by cell."""
+Every cell is deterministic, so all three give the same results, cell by cell.
+
+`submit` starts a scene's cells and returns at once (the serial runner runs them when asked for the results), so
+`eval` prepares the next scene while the workers localize in the last one."""
 
 from __future__ import annotations
 
@@ -16,19 +19,38 @@ from ssrloc.core.errors import BackendError, UsageError
 from .cells import SceneBundle, run_cell
 
 Cells = list[tuple[int, str, int]]
+Bar = Callable[[int, int], None] | None
+
+
+class Pending:
+    """A scene's cells in flight: `result(progress)` waits for them (cell key -> metrics); `cancel()` drops them."""
+
+    def __init__(self, collect: Callable[[Bar], dict], cancel: Callable[[], None] = lambda: None):
+        self._collect, self._cancel = collect, cancel
+
+    def result(self, progress: Bar = None) -> dict:
+        return self._collect(progress)
+
+    def cancel(self) -> None:
+        self._cancel()
 
 
 class SerialRunner:
     name = "serial"
 
-    def run(self, bundle: SceneBundle, cells: Cells, particles: int,
-            progress: Callable[[int, int], None] | None = None) -> dict:
-        out = {}
-        for i, (k, mode, seed) in enumerate(cells):
-            out[(k, mode, seed)] = run_cell(bundle, k, mode, seed, particles)
-            if progress:
-                progress(i + 1, len(cells))
-        return out
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
+        def collect(progress: Bar) -> dict:
+            out = {}
+            for i, (k, mode, seed) in enumerate(cells):
+                out[(k, mode, seed)] = run_cell(bundle, k, mode, seed, particles)
+                if progress:
+                    progress(i + 1, len(cells))
+            return out
+
+        return Pending(collect)
+
+    def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
+        return self.submit(bundle, cells, particles).result(progress)
 
 
 _WORKER_BUNDLE: dict[str, SceneBundle] = {}
@@ -62,22 +84,38 @@ class ProcessRunner:
         self.workers = workers
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
 
-    def run(self, bundle: SceneBundle, cells: Cells, particles: int,
-            progress: Callable[[int, int], None] | None = None) -> dict:
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
         fd, path = tempfile.mkstemp(prefix="ssrloc-scene-", suffix=".pkl")
         try:
             with os.fdopen(fd, "wb") as f:
                 pickle.dump(bundle, f, protocol=pickle.HIGHEST_PROTOCOL)
             futures = [self.pool.submit(_worker_cell, path, k, mode, seed, particles) for k, mode, seed in cells]
-            out = {}
-            for i, fut in enumerate(as_completed(futures)):
-                key, res = fut.result()
-                out[key] = res
-                if progress:
-                    progress(i + 1, len(cells))
-            return out
-        finally:
+        except BaseException:
             os.unlink(path)
+            raise
+
+        def collect(progress: Bar) -> dict:
+            try:
+                out = {}
+                for i, fut in enumerate(as_completed(futures)):
+                    key, res = fut.result()
+                    out[key] = res
+                    if progress:
+                        progress(i + 1, len(cells))
+                return out
+            finally:
+                cancel()
+
+        def cancel() -> None:
+            for fut in futures:
+                fut.cancel()
+            if os.path.exists(path):
+                os.unlink(path)
+
+        return Pending(collect, cancel)
+
+    def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
+        return self.submit(bundle, cells, particles).result(progress)
 
     def __del__(self):
         pool = getattr(self, "pool", None)
@@ -110,19 +148,30 @@ class RayRunner:
                 ray.init(address=address, **kw)
         self._task = ray.remote(num_cpus=1)(_ray_cell)
 
-    def run(self, bundle: SceneBundle, cells: Cells, particles: int,
-            progress: Callable[[int, int], None] | None = None) -> dict:
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
         ray = self.ray
         ref = ray.put(bundle)
         pending = {self._task.remote(ref, k, mode, seed, particles): (k, mode, seed) for k, mode, seed in cells}
-        out = {}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for d in done:
-                out[pending.pop(d)] = ray.get(d)
-            if progress:
-                progress(len(out), len(cells))
-        return out
+
+        def collect(progress: Bar) -> dict:
+            out = {}
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for d in done:
+                    out[pending.pop(d)] = ray.get(d)
+                if progress:
+                    progress(len(out), len(cells))
+            return out
+
+        def cancel() -> None:
+            for r in list(pending):
+                ray.cancel(r)
+            pending.clear()
+
+        return Pending(collect, cancel)
+
+    def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
+        return self.submit(bundle, cells, particles).result(progress)
 
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
