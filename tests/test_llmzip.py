@@ -57,14 +57,15 @@ def test_round_trip_1000_varied_captions(fast_codec):
 
 
 def test_batched_coder_round_trips_and_a_decoder_batching_otherwise_is_never_wrong(llmzip):
-    """All lockstep blocks of >= 8 captions advance in one forward: 16 + 16 + 9 captions (the last block runs in
-    the batch) and 16 + 3 (a last block of < 8 runs alone, so it codes exactly what the first, block-at-a-time
-    coder coded). Every stream decodes, one caption decodes with only its batch (decode_at), and a decoder that
-    batches differently from the encoder (the 9-caption block alone) gets the right texts or a CodecError,
-    never a wrong text."""
+    """All lockstep blocks of >= 8 captions advance in one forward: 16 + 9 captions (the last block runs in the
+    batch) and 16 + 3 (a last block of < 8 runs alone, so it codes exactly what the first, block-at-a-time coder
+    coded). Every stream decodes, one caption decodes with only its batch (decode_at), and a decoder that batches
+    differently from the encoder (the 9-caption block alone) gets the right texts or a CodecError, never a wrong
+    text."""
     from reference_llmzip import encode_blockwise
 
-    for n in (41, 19):
+    assert llmzip._groups(25) == [[(0, 16), (16, 25)]]  # one forward for both blocks
+    for n in (25, 19):
         texts = _captions(n, seed=21 + n)
         streams = llmzip.encode_many(texts)
         assert llmzip.decode_many(streams) == texts
@@ -73,7 +74,7 @@ def test_batched_coder_round_trips_and_a_decoder_batching_otherwise_is_never_wro
             assert streams[16:] == encode_blockwise(llmzip, texts[16:])
         else:
             try:
-                assert llmzip.decode_many(streams[32:]) == texts[32:]
+                assert llmzip.decode_many(streams[16:]) == texts[16:]
             except CodecError as e:
                 assert "checksum" in str(e) or "corrupt" in str(e)
 
