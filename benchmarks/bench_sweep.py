@@ -1,5 +1,7 @@
 """eval sweeps: serial vs `--workers 2` vs `--ray auto` (local Ray, if installed) on one 40-object room — wall
-time of each in the same run, and whether results.csv is byte-identical to the serial one.
+time of each in the same run, and whether results.csv is byte-identical to the serial one. Then three 40-object
+rooms on 2 workers with the next scene prepared while the last one localizes (the default) and without
+(`evaluate(overlap_scenes=False)`, one scene after the other), same check.
 
     python benchmarks/bench_sweep.py
 """
@@ -11,6 +13,8 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 from ssrloc.cli import main as cli  # noqa: E402
+from ssrloc.experiments.evaluate import evaluate  # noqa: E402
+from ssrloc.experiments.sweep import make_runner  # noqa: E402
 
 
 def main() -> None:
@@ -33,7 +37,20 @@ def main() -> None:
             csvs[name] = Path(f"{d}/{name.replace(' ', '_')}/results.csv").read_bytes()
         for name in runs:
             print(f"{name:10s} {times[name]:7.1f} s  ratio to serial {times[name] / times['serial']:.2f}  "
-                  f"results.csv {'identical' if csvs[name] == csvs['serial'] else 'DIFFERS'}")
+                  f"results.csv {'identical' if csvs[name] == csvs['serial'] else 'DIFFERS'}", flush=True)
+        for i in (1, 2):
+            cli(["scene", "--kind", "replica", "--seed", str(i), "--objects", "40", "--out", f"{d}/ds{i}", "--quiet"])
+        scenes = [Path(f"{d}/ds"), Path(f"{d}/ds1"), Path(f"{d}/ds2")]
+        times, csvs = {}, {}
+        for overlap in (False, True):
+            out = Path(f"{d}/three-{overlap}")
+            t = time.perf_counter()
+            evaluate(out=out, dataset=scenes, methods=["full", "pca-image", "ssr"], dims=[8, 32], seeds=2,
+                     modes=["tracking", "global"], runner=make_runner(2), overlap_scenes=overlap)
+            times[overlap], csvs[overlap] = time.perf_counter() - t, (out / "results.csv").read_bytes()
+        print(f"3 rooms, workers 2: one scene after the other {times[False]:.1f} s, next scene prepared while the last "
+              f"localizes {times[True]:.1f} s (ratio {times[True] / times[False]:.2f}); results.csv "
+              f"{'identical' if csvs[True] == csvs[False] else 'DIFFERS'}")
 
 
 if __name__ == "__main__":  # spawned workers import this module: no work at import time

@@ -324,12 +324,14 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
              text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, profile: Path | None = None,
              vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
-             progress: Progress = None) -> EvalSummary:
+             overlap_scenes: bool = True, progress: Progress = None) -> EvalSummary:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET (or a list of them, each a
     scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
     budgets: mean payload bytes per object; each nested vector method gets a budgeted row per budget (`dims`
     b<B>, codec `budget`), paired against its best uniform row that spends no more bytes.
-    ssr_cfg: SSR's training settings (default: the kind's profile, `profile` a TOML override of it)."""
+    ssr_cfg: SSR's training settings (default: the kind's profile, `profile` a TOML override of it).
+    overlap_scenes: prepare the next scene while the runner localizes in the last one (False: one after the other,
+    as before; the results are the same — benchmarks/bench_sweep.py times both)."""
     for m in methods:
         get_method(m, "methods")
     modes = [parse_mode(m, "mode").value for m in modes]
@@ -428,6 +430,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                     done, pending = pending, None
                     finish(*done)
                 pending = submitted
+                if not overlap_scenes:
+                    done, pending = pending, None
+                    finish(*done)
             if pending is not None:
                 done, pending = pending, None
                 finish(*done)
