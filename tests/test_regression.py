@@ -24,7 +24,21 @@ captions, their embeddings and the APE are the same as with the LLMZip container
 Broken variants, measured when the bounds were set and kept as a test: observation updates switched off
 (odometry-only: 1.118 m / 30.52 m) and the map's descriptors shuffled among its objects (5.21 m / 159.6 m;
 the test re-checks both on every run) both exceed every bound of their kind.
+
+The gates each motion kind needs (measured 2026-12-18, filter seed 0, with `/tmp/ev/gatetest.py`-style runs; the
+handheld and real-path motions have theirs in tests/test_motion.py):
+
+    motion  scene            map            gate switched off                        on: APE / coverage   off
+    walk    replica seed 0   full           AMCL update gating (0.2 m / 0.5 rad)     0.0947 m / 1.00      0.1021 m / 0.98
+    drive   kitti seed 0     pca-image 16   the unmapped gate (1.0 m + 1 x spread)   0.810 m / 0.98       0.860 m / 0.91
+
+With the unmapped gate (2026-12-18, seed 0) the rows read: replica full 0.0947, pca-image 0.0917, ssr 0.1105; kitti
+full 0.7536, pca-image 0.8099 — within the bounds above, which were set before it.
+(On the street the update gate never holds an update back — the car moves more than 0.2 m a frame — and the
+unmapped gate costs the full map 0.720 → 0.754 m; indoors the unmapped gate costs SSR@16 0.092 → 0.110 m.)
 """
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -76,3 +90,24 @@ def test_bounds_catch_a_map_that_is_wrong(kind, scenes):
     assert odometry_only > BOUNDS[(kind, "full", None)]
     ape = _ape(perceived, shuffled(regression_decoded(omap, "full", None), np.random.default_rng(0)), seeds=(0,))
     assert ape > BOUNDS[(kind, "full", None)], ape
+
+
+# kind -> (method, dims, the filter fields that switch its gate off, APE bound, coverage bound): the chosen
+# filter stays within the bound, the one without the gate does not
+GATES = {"replica": ("full", None, {"update_min_d": 0.0, "update_min_a": 0.0}, 0.098, None),
+         "kitti": ("pca-image", 16, {"unmapped_gate_m": 0.0}, None, 0.95)}
+
+
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.xdist_group(k)) for k in GATES])
+def test_the_gate_of_each_motion_holds_its_bound(kind, scenes):
+    """Walk: without AMCL's update gating every frame counts as new evidence and the full map's APE passes
+    0.098 m; drive: without the unmapped gate PCA-image@16's coverage falls below 0.95 (the table above)."""
+    method, dims, off, ape_bound, cov_bound = GATES[kind]
+    perceived, omap, _ = scenes[kind]
+    decoded = regression_decoded(omap, method, dims)
+    ungated = replace(perceived, profile=replace(perceived.profile, filter=replace(perceived.profile.filter, **off)))
+    on, without = (run_localization(p, decoded, particles=2000, seed=0, mode="tracking").metrics for p in (perceived, ungated))
+    if ape_bound is not None:
+        assert on.ape_rmse_m <= ape_bound < without.ape_rmse_m, (on.ape_rmse_m, without.ape_rmse_m)
+    if cov_bound is not None:
+        assert on.coverage >= cov_bound > without.coverage, (on.coverage, without.coverage)
