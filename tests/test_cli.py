@@ -45,11 +45,11 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
     import csv
 
     _, data = small_replica
-    assert main(["eval", str(data), "--methods", "full,pca-image,ae-image", "--dims", "4", "--seeds", "1",
+    assert main(["eval", str(data), "--methods", "full,pca-image,ae-image,pca-text", "--dims", "4", "--seeds", "1",
                  "--particles", "200", "--mode", "tracking,global", "--out", str(tmp_path / "rep"), "--json"]) == 0
     s = _json(capsys)
     rep = tmp_path / "rep"
-    assert s["report_dir"] == str(rep) and "tracking/full" in s["methods"] and s["cells"] == 2 * 5
+    assert s["report_dir"] == str(rep) and "tracking/full" in s["methods"] and s["cells"] == 2 * 6
     for name in ("ape_vs_bytes_global.png", "ape_vs_bytes_global.svg", "r1_vs_bytes.png", "success_vs_bytes_global.png"):
         assert (rep / name).stat().st_size > 1000, name
     rows = list(csv.DictReader(open(rep / "results.csv")))
@@ -78,6 +78,8 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
         for b in ("odometry-only", "geometry-only", "full"):
             assert (mode, "pca-image@4", b, "ape_rmse_m") in pairs
         assert (mode, "pca-image@4", "full", "recall_at_1") in pairs
+        for peer in ("ae-image@4", "pca-text@4"):  # every other method at equal payload (4 B), not only the best
+            assert (mode, "pca-image@4", peer, "ape_rmse_m") in pairs
     p = next(p for p in s["paired"] if p["b"] == "full" and p["metric"] == "recall_at_1")
     assert p["ci95_low"] <= p["delta"] <= p["ci95_high"] and p["n"] >= 5 and p["ci_over"] == "units"
     assert (rep / "paired.csv").is_file() and "Paired comparisons" in (rep / "results.md").read_text()

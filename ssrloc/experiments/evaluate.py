@@ -194,8 +194,8 @@ def collect_units(bundle: SceneBundle, results: dict, modes: list[str], seeds: i
 
 
 def paired_table(agg: list[dict], units: dict, modes: list[str]) -> list[Paired]:
-    """For every method row: paired against the controls, the full map and the best other method at equal payload
-    (another method's row whose payload is within 15 % of this one's; the best APE among them)."""
+    """For every method row: paired against the controls, the full map and every other method at equal payload
+    (each other method's rows whose payload is within 15 % of this one's, best APE first)."""
     out = []
     for mode in modes:
         rows = [r for r in agg if r["mode"] == mode]
@@ -208,8 +208,7 @@ def paired_table(agg: list[dict], units: dict, modes: list[str]) -> list[Paired]
             peers = [(n, x) for n, x in named.items() if x["method"] not in CONTROLS and not is_reference(x["method"])
                      and x["method"] != r["method"] and r["bytes_per_object"] > 0
                      and abs(x["bytes_per_object"] - r["bytes_per_object"]) <= 0.15 * r["bytes_per_object"]]
-            if peers:
-                against.append(min(peers, key=lambda p: (p[1]["ape_rmse_m"], p[0]))[0])
+            against += [n for n, _ in sorted(peers, key=lambda p: (p[1]["ape_rmse_m"], p[0]))]
             if is_budget_row(r):  # the best uniform row of the same method that spends no more bytes
                 uniform = [(n, x) for n, x in named.items() if x["method"] == r["method"] and not is_budget_row(x)
                            and x["bytes_per_object"] <= r["bytes_per_object"] * 1.02]
