@@ -424,11 +424,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                 maps.append(bundle.map_summary)
                 cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
                 n_cells += len(cells)
-                submitted = (si, bundle, perceived, decoded_by_key, cells, runner.submit(bundle, cells, particles))
-                if pending is not None:
-                    done, pending = pending, None
-                    finish(*done)
-                pending = submitted
+                prev, pending = pending, (si, bundle, perceived, decoded_by_key, cells, runner.submit(bundle, cells, particles))
+                if prev is not None:  # (a failure here still cancels the scene just submitted, below)
+                    finish(*prev)
                 if not overlap_scenes:
                     done, pending = pending, None
                     finish(*done)
