@@ -35,7 +35,19 @@ class Pending:
         self._cancel()
 
 
-class SerialRunner:
+class Runner:
+    """How cells run: `submit` starts them, `run` waits for them."""
+
+    name = "runner"
+
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
+        raise NotImplementedError
+
+    def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
+        return self.submit(bundle, cells, particles).result(progress)
+
+
+class SerialRunner(Runner):
     name = "serial"
 
     def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
@@ -48,9 +60,6 @@ class SerialRunner:
             return out
 
         return Pending(collect)
-
-    def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
-        return self.submit(bundle, cells, particles).result(progress)
 
 
 _WORKER_BUNDLE: dict[str, SceneBundle] = {}
@@ -70,7 +79,7 @@ def _worker_cell(path: str, k: int, mode: str, seed: int, particles: int) -> tup
     return (k, mode, seed), run_cell(_WORKER_BUNDLE[path], k, mode, seed, particles)
 
 
-class ProcessRunner:
+class ProcessRunner(Runner):
     """Cells in `workers` processes (spawned: no inherited threads); the scene is pickled once to a temporary
     file each worker loads once."""
 
@@ -114,16 +123,13 @@ class ProcessRunner:
 
         return Pending(collect, cancel)
 
-    def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
-        return self.submit(bundle, cells, particles).result(progress)
-
     def __del__(self):
         pool = getattr(self, "pool", None)
         if pool is not None:
             pool.shutdown(cancel_futures=True)
 
 
-class RayRunner:
+class RayRunner(Runner):
     """Cells as Ray tasks. `address`: 'auto' joins a running cluster (`ray start --head`) or, when none runs,
     starts a local one; anything else is a cluster address (ray://host:port or host:port)."""
 
@@ -169,9 +175,6 @@ class RayRunner:
             pending.clear()
 
         return Pending(collect, cancel)
-
-    def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
-        return self.submit(bundle, cells, particles).result(progress)
 
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
