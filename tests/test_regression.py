@@ -25,8 +25,9 @@ Broken variants, measured when the bounds were set and kept as a test: observati
 (odometry-only: 1.118 m / 30.52 m) and the map's descriptors shuffled among its objects (5.21 m / 159.6 m;
 the test re-checks both on every run) both exceed every bound of their kind.
 
-The gates each motion kind needs (measured 2026-12-18, filter seed 0, with `/tmp/ev/gatetest.py`-style runs; the
-handheld and real-path motions have theirs in tests/test_motion.py):
+The gates each motion kind needs (measured 2026-12-18, filter seed 0: the regression maps, each gate's fields set off
+through the profile as the last test here does; the handheld and real-path motions have theirs in
+tests/test_motion.py):
 
     motion  scene            map            gate switched off                        on: APE / coverage   off
     walk    replica seed 0   full           AMCL update gating (0.2 m / 0.5 rad)     0.0947 m / 1.00      0.1021 m / 0.98
