@@ -159,11 +159,7 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
         for bits in bits_list:
             need = {}
             for m in methods:
-                keys = sorted({key for c in per_scene for key in c["points"] if key[0] == m and key[1] == bits},
-                              key=lambda key: key[2])
-                curve = [(float(np.mean([c["points"][key][0] for c in per_scene])),
-                          float(np.mean([c["points"][key][1] for c in per_scene]))) for key in keys]
-                need[m] = bytes_to_reach(curve, 0.9 * teacher)
+                need[m] = bytes_to_reach([(b, r) for _, b, r, _ in _curve(per_scene, m, bits)], 0.9 * teacher)
             finite = {m: b for m, b in need.items() if np.isfinite(b)}
             winner = min(finite, key=finite.get) if finite else "none"
             others = [b for m, b in finite.items() if m != focus]
@@ -195,23 +191,29 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
     return RegimeSummary(str(out), rows, marks, round(time.perf_counter() - t0, 1))
 
 
+def _curve(per_scene: list[dict], method: str, bits: int) -> list[tuple[int, float, float, list[float]]]:
+    """One method's swept sizes at one bit depth in one cell: (dims, payload bytes and R@1 averaged over the scenes,
+    the per-scene R@1), smallest size first."""
+    keys = sorted({key for c in per_scene for key in c["points"] if key[:2] == (method, bits)}, key=lambda key: key[2])
+    return [(key[2], float(np.mean([c["points"][key][0] for c in per_scene])),
+             float(np.mean([c["points"][key][1] for c in per_scene])), [c["points"][key][1] for c in per_scene])
+            for key in keys]
+
+
 def _curves(results: dict[tuple, list[dict]], bits_list: list[int], methods: list[str]) -> list[dict]:
-    """Every swept point of every cell: payload bytes and R@1 averaged over the scenes (the per-scene R@1 beside
-    them), the rows `curves.csv` holds and the quantization table / rate curves are drawn from."""
+    """Every swept point of every cell (`_curve`), the rows `curves.csv` holds and the quantization table / rate
+    curves are drawn from."""
     out = []
     for (s, d), per_scene in results.items():
+        teacher = round(float(np.mean([c["teacher"] for c in per_scene])), 4)
+        caption = round(float(np.mean([c["caption"] for c in per_scene])), 4)
         for bits in bits_list:
             for m in methods:
-                keys = sorted({key for c in per_scene for key in c["points"] if key[:2] == (m, bits)}, key=lambda key: key[2])
-                for key in keys:
-                    pts = [c["points"][key] for c in per_scene if key in c["points"]]
-                    b = float(np.mean([p[0] for p in pts]))
-                    out.append({"sensor_strength": s, "caption_detail": d, "bits": bits, "method": m, "dims": key[2],
-                                "payload_bytes": round(b, 2), "kb_per_element": round(b / 1024, 5),
-                                "r1": round(float(np.mean([p[1] for p in pts])), 4),
-                                "r1_per_scene": ";".join(f"{p[1]:.4f}" for p in pts),
-                                "teacher_r1": round(float(np.mean([c["teacher"] for c in per_scene])), 4),
-                                "caption_r1": round(float(np.mean([c["caption"] for c in per_scene])), 4)})
+                for dims, b, r, per in _curve(per_scene, m, bits):
+                    out.append({"sensor_strength": s, "caption_detail": d, "bits": bits, "method": m, "dims": dims,
+                                "payload_bytes": round(b, 2), "kb_per_element": round(b / 1024, 5), "r1": round(r, 4),
+                                "r1_per_scene": ";".join(f"{x:.4f}" for x in per), "teacher_r1": teacher,
+                                "caption_r1": caption})
     return out
 
 
