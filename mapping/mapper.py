@@ -28,6 +28,7 @@ from ssrloc.core.types import Sequence
 
 from .captions import View, unify_captions
 from .objectmap import MapObject, MapViews, ObjectMap
+from .nearness import PointGrid
 from .perception import Percept, PerceptionConfig, perceive, robust_box, voxel_downsample
 from .segment import Detection
 
@@ -104,6 +105,7 @@ class _Object:
     frames: set = field(default_factory=set)  # frames with a detection fused into it
     visible: int = 0  # frames that saw it (from its first detection on)
     _tree: cKDTree | None = field(default=None, repr=False)
+    _grid: tuple | None = field(default=None, repr=False)  # (radius, PointGrid | None), built on first use
     box: np.ndarray | None = field(default=None, repr=False)  # (2, 3) min/max of points, kept up to date
 
     def __post_init__(self):
@@ -118,6 +120,11 @@ class _Object:
         if self._tree is None:
             self._tree = cKDTree(self.points)
         return self._tree
+
+    def grid(self, r: float) -> PointGrid | None:
+        if self._grid is None or self._grid[0] != r:
+            self._grid = (r, PointGrid.build(self.points, r))
+        return self._grid[1]
 
     @property
     def support(self) -> float:
@@ -139,26 +146,33 @@ class CameraView:
         return CameraView(frame.world_from_cam, frame.K, frame.depth_m, max_depth_m)
 
 
-def visible_share(points_world: np.ndarray, view: CameraView, tol_m: float) -> float:
-    """Share of the points (M, 3) a camera sees: in front, inside the image, within range, and not behind what the
-    depth image shows at their pixel (tolerance tol_m; pixels without depth count as unoccluded)."""
+def visible_shares(points_world: np.ndarray, counts: np.ndarray, view: CameraView, tol_m: float) -> np.ndarray:
+    """Per object, the share of its points a camera sees: `points_world` (M, 3) holds the objects' points one
+    after the other (`counts` each). A point is seen when in front, inside the image, within range, and not
+    behind what the depth image shows at its pixel (tolerance tol_m; pixels without depth count as unoccluded)."""
     cam = transform_points(np.linalg.inv(view.world_from_cam), points_world)
     z = cam[:, 2]
-    ok = (z > 0.1) & (z < view.max_depth_m)
-    if not ok.any():
-        return 0.0
-    uv = (cam[ok] @ view.K.T)[:, :2] / z[ok, None]
-    h, w = view.depth_m.shape
-    u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    seen = np.zeros(len(u), bool)
-    d = view.depth_m[v[inside], u[inside]]
-    seen[inside] = (d <= 0) | (d >= z[ok][inside] - tol_m)
-    return float(seen.sum() / len(points_world))
+    ok = np.flatnonzero((z > 0.1) & (z < view.max_depth_m))
+    seen = np.zeros(len(points_world), bool)
+    if len(ok):
+        uv = (cam[ok] @ view.K.T)[:, :2] / z[ok, None]
+        h, w = view.depth_m.shape
+        u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        d = view.depth_m[v[inside], u[inside]]
+        seen[ok[inside]] = (d <= 0) | (d >= z[ok[inside]] - tol_m)
+    owner = np.repeat(np.arange(len(counts)), counts)
+    return np.bincount(owner, weights=seen, minlength=len(counts)) / np.asarray(counts)
 
 
 def spatial_overlap(points: np.ndarray, obj: _Object, voxel: float) -> float:
-    """Fraction of `points` (N, 3) within one voxel of the object's points."""
+    """Fraction of `points` (N, 3) closer than one voxel to the object's points (on the object's point grid; the
+    k-d tree where a grid cannot be built — the same decision either way, `nearness.py`)."""
+    if len(points) == 0:
+        return float("nan")
+    grid = obj.grid(voxel)
+    if grid is not None:
+        return grid.count_within(points) / len(points)
     d, _ = obj.tree.query(points, k=1, distance_upper_bound=voxel)
     return float(np.isfinite(d).mean())
 
@@ -203,7 +217,7 @@ class ObjectMapper:
         a.frames |= b.frames
         a.visible = max(a.visible, b.visible)  # the same object: the frames that saw one saw the other
         a.points = self._cap(voxel_downsample(np.vstack([a.points, b.points]), self.voxel_m))
-        a._tree = None
+        a._tree, a._grid = None, None
         a.box = robust_box(a.points)
         a.views = sorted(a.views + b.views, key=lambda v: (-v[0], v[1]))[: self.cfg.caption_views]
         a.detections = a.detections + b.detections
@@ -249,10 +263,17 @@ class ObjectMapper:
             self.merge_overlapping()
 
     def _count_visible(self, view: CameraView) -> None:
+        """Every object at least 20 % of whose points (up to `visibility_points` of them, evenly picked) the
+        frame sees counts one more frame that saw it; all objects in one projection."""
+        if not self.objects:
+            return
         k = self.cfg.visibility_points
-        for o in self.objects:
-            pts = o.points if len(o.points) <= k else o.points[np.linspace(0, len(o.points) - 1, k).astype(int)]
-            if visible_share(pts, view, 2 * self.cfg.overlap_m + 0.05) >= 0.2:
+        picks = [o.points if len(o.points) <= k else o.points[np.linspace(0, len(o.points) - 1, k).astype(int)]
+                 for o in self.objects]
+        shares = visible_shares(np.concatenate(picks), np.array([len(p) for p in picks]), view,
+                                2 * self.cfg.overlap_m + 0.05)
+        for o, share in zip(self.objects, shares):
+            if share >= 0.2:
                 o.visible += 1
 
     def merge_overlapping(self) -> None:

@@ -123,11 +123,27 @@ def detection_points(frame: Frame, detection: Detection, cfg: PerceptionConfig) 
 BOX_QUANTILE = 0.02  # robust boxes: the 2nd..98th percentile of the points (depth noise, mask bleeding)
 
 
+_BOX_Q = np.array([BOX_QUANTILE, 1 - BOX_QUANTILE])
+
+
 def robust_box(points: np.ndarray) -> np.ndarray:
-    """(2, 3) lower / upper corner of the points' box, ignoring the outermost 2 % along each axis."""
-    if len(points) < 20:
+    """(2, 3) lower / upper corner of the points' box, ignoring the outermost 2 % along each axis.
+
+    Equal to `np.quantile(points, [q, 1 - q], axis=0)` (linear method) bit for bit, computed the way numpy does
+    (the two order statistics around (n - 1) q, numpy's two-sided lerp) without its generic machinery: the mapper
+    calls it ~40 times a frame, where np.quantile's overhead was 8 % of a street's mapping time."""
+    n = len(points)
+    if n < 20:
         return np.stack([points.min(0), points.max(0)])
-    return np.quantile(points, [BOX_QUANTILE, 1 - BOX_QUANTILE], axis=0)
+    virtual = (n - 1) * _BOX_Q
+    prev = np.floor(virtual)
+    gamma = (virtual - prev)[:, None]
+    lo = prev.astype(np.intp)  # (n - 1) q < n - 1 for q < 1: the next index exists
+    # four distinct increasing ranks for n >= 20
+    part = np.partition(points, [int(lo[0]), int(lo[0]) + 1, int(lo[1]), int(lo[1]) + 1], axis=0)
+    a, b = part[lo], part[lo + 1]
+    diff = b - a
+    return np.where(gamma >= 0.5, b - diff * (1 - gamma), a + diff * gamma)
 
 
 def box_centre(points: np.ndarray) -> np.ndarray:

@@ -67,8 +67,10 @@ class Dataset:
 
 # ------------------------------------------------------------------ writing
 def _png_bytes(arr: np.ndarray) -> bytes:
+    """Lossless PNG at zlib level 1: 2.4x faster to write than level 6 on rendered depth, ~5 % larger (the pixels
+    are the same; a scene's render time was a quarter PNG encoding)."""
     buf = io.BytesIO()
-    Image.fromarray(arr).save(buf, format="PNG", optimize=False, compress_level=6)
+    Image.fromarray(arr).save(buf, format="PNG", optimize=False, compress_level=1)
     return buf.getvalue()
 
 

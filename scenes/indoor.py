@@ -6,7 +6,10 @@ with a night cabinet; shelves against a wall ...) placed on a grid inside the lo
 plus free-standing fillers (plants, lamps, bins, stools), never on the walkway. A set type repeated in a
 room reuses its looks, so rooms hold rows of identical desks and chairs: groups of look-alikes that share
 class, colour, material and shape and differ only by a small instance part. In an apartment, two rooms
-may be mirror copies of each other. Layout alone is ambiguous there; descriptors must carry the answer.
+may be mirror copies of each other: the same looks, the layout reflected. A reflection is not a rigid motion,
+so the layout alone still tells the two rooms apart (geometry-only global success 0.77 on apartments 3-12,
+against 0.43 in single rooms, whose rows of look-alikes are what stays ambiguous); their objects' descriptors
+pair up across the rooms, so a descriptor cannot tell a chair from its mirror twin.
 """
 
 from __future__ import annotations

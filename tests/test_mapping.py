@@ -229,3 +229,39 @@ def test_device_option_names_a_missing_gpu_and_matches_cpu_where_one_exists():
     cpu = EfficientNetFeatures(device="cpu").embed_crops(crops)
     gpu = EfficientNetFeatures(device="cuda").embed_crops(crops)
     assert np.abs(cpu - gpu).max() < 1e-3
+
+
+def test_the_mappers_fast_geometry_gives_the_reference_answers_exactly(rng):
+    """The mapper's compiled nearness counts, its quantile boxes and its one-projection visibility give exactly
+    what the plain forms give: cKDTree.query's 'a neighbour strictly closer than r' (ties at exactly r included),
+    np.quantile's 2nd / 98th percentiles, and each object's visible share computed alone."""
+    from scipy.spatial import cKDTree
+
+    from ssrloc.mapping.mapper import CameraView, visible_shares
+    from ssrloc.mapping.nearness import PointGrid
+    from ssrloc.mapping.perception import BOX_QUANTILE, robust_box
+
+    for i in range(300):
+        r = float(rng.choice([0.025, 0.05, 0.4]))
+        off = rng.uniform(-500, 500, 3)
+        p = off + rng.normal(size=(int(rng.integers(1, 800)), 3)) * rng.uniform(0.05, 1.5)
+        if i % 2:
+            p = np.round(p / 0.025) * 0.025  # voxel-like points: many distances exactly r
+        j = rng.integers(0, len(p), 400)
+        q = np.concatenate([p[j] + np.eye(3)[rng.integers(0, 3, 400)] * r * rng.choice([-1.0, 1.0], (400, 1)),
+                            off + rng.normal(size=(300, 3)) * rng.uniform(0.05, 1.5)])
+        d, _ = cKDTree(p).query(q, k=1, distance_upper_bound=r)
+        assert PointGrid.build(p, r).count_within(q) == int(np.isfinite(d).sum()), i
+        x = p.astype(np.float32) if i % 3 == 0 else p
+        box = robust_box(x)
+        ref = np.quantile(x, [BOX_QUANTILE, 1 - BOX_QUANTILE], axis=0) if len(x) >= 20 else np.stack([x.min(0), x.max(0)])
+        assert box.dtype == ref.dtype and np.array_equal(box, ref), i
+    assert PointGrid.build(np.array([[1e6, 0.0, 0.0]]), 0.05) is None  # beyond the packed keys: the tree is used
+
+    K = np.array([[100.0, 0, 80], [0, 100.0, 60], [0, 0, 1]])
+    depth = rng.uniform(0.5, 6.0, (120, 160)) * (rng.random((120, 160)) > 0.1)
+    view = CameraView(np.eye(4), K, depth, 8.0)
+    objs = [rng.normal([0, 0, 3], 1.5, (int(n), 3)) for n in rng.integers(1, 200, 12)]
+    together = visible_shares(np.concatenate(objs), np.array([len(o) for o in objs]), view, 0.15)
+    alone = [visible_shares(o, np.array([len(o)]), view, 0.15)[0] for o in objs]
+    assert np.array_equal(together, alone) and 0 < together.min() < together.max() < 1
