@@ -46,6 +46,20 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
     return int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1
 
 
+def _morph(mask: np.ndarray, bbox: tuple[int, int, int, int], k: int) -> np.ndarray:
+    """`ndimage.binary_dilation` (k > 0) or `binary_erosion` (k < 0) of a full-frame mask by |k| iterations,
+    computed on the mask's box padded by |k| + 1 pixels: the same pixels (nothing farther from the mask can
+    change, and the pad is background like the frame around it), at the cost of the box, not of the frame."""
+    h, w = mask.shape
+    p = abs(k) + 1
+    r0, c0, r1, c1 = max(bbox[0] - p, 0), max(bbox[1] - p, 0), min(bbox[2] + p, h), min(bbox[3] + p, w)
+    sub = mask[r0:r1, c0:c1]
+    sub = ndimage.binary_dilation(sub, iterations=k) if k > 0 else ndimage.binary_erosion(sub, iterations=-k)
+    out = np.zeros_like(mask)
+    out[r0:r1, c0:c1] = sub
+    return out
+
+
 def segment_gt(frame: Frame, min_pixels: int = 60) -> list[Detection]:
     if frame.instance_id is None:
         raise UsageError(f"gt: frame {frame.index} has no instance masks; use `segmenter` geometric", param="segmenter")
@@ -135,10 +149,8 @@ class SimDetector:
             parts = self._split(d, rng) if d.area >= 2 * c.small_px and rng.random() < c.split_rate else [d.mask]
             for m in parts:
                 k = int(rng.integers(-c.mask_jitter_px, c.mask_jitter_px + 1)) if c.mask_jitter_px else 0
-                if k > 0:
-                    m = ndimage.binary_dilation(m, iterations=k)
-                elif k < 0:
-                    m = ndimage.binary_erosion(m, iterations=-k)
+                if k != 0 and m.any():
+                    m = _morph(m, _bbox(m), k)
                 if m.sum() >= 30:
                     out.append(Detection(m, _bbox(m), d.gt_id))
         for _ in range(int(rng.poisson(c.false_positives_per_frame))):
@@ -154,7 +166,7 @@ class SimDetector:
             if i in used:
                 continue
             if rng.random() < self.noise.merge_rate:
-                grown = ndimage.binary_dilation(a.mask, iterations=2)
+                grown = _morph(a.mask, a.bbox, 2)
                 for j in range(i + 1, len(dets)):
                     if j not in used and (grown & dets[j].mask).any():
                         m = a.mask | dets[j].mask

@@ -232,10 +232,14 @@ def test_device_option_names_a_missing_gpu_and_matches_cpu_where_one_exists():
 
 
 def test_the_mappers_fast_geometry_gives_the_reference_answers_exactly(rng):
-    """The mapper's compiled nearness counts, its quantile boxes and its one-projection visibility give exactly
-    what the plain forms give: cKDTree.query's 'a neighbour strictly closer than r' (ties at exactly r included),
-    np.quantile's 2nd / 98th percentiles, and each object's visible share computed alone."""
+    """The mapper's compiled nearness counts, its quantile boxes, its one-projection visibility and the detector's
+    box-cropped mask morphology give exactly what the plain forms give: cKDTree.query's 'a neighbour strictly
+    closer than r' (ties at exactly r included), np.quantile's 2nd / 98th percentiles, each object's visible share
+    computed alone, and ndimage's dilation / erosion of the whole frame (masks touching the border included)."""
+    from scipy import ndimage
     from scipy.spatial import cKDTree
+
+    from ssrloc.mapping.segment import _bbox, _morph
 
     from ssrloc.mapping.mapper import CameraView, visible_shares
     from ssrloc.mapping.nearness import PointGrid
@@ -265,3 +269,14 @@ def test_the_mappers_fast_geometry_gives_the_reference_answers_exactly(rng):
     together = visible_shares(np.concatenate(objs), np.array([len(o) for o in objs]), view, 0.15)
     alone = [visible_shares(o, np.array([len(o)]), view, 0.15)[0] for o in objs]
     assert np.array_equal(together, alone) and 0 < together.min() < together.max() < 1
+
+    for i in range(60):
+        mask = np.zeros((40, 60), bool)
+        r0, c0 = rng.integers(0, 35), rng.integers(0, 55)
+        mask[r0:r0 + rng.integers(1, 20), c0:c0 + rng.integers(1, 30)] = True
+        mask &= rng.random(mask.shape) > 0.2
+        if not mask.any():
+            continue
+        for k in (-3, -1, 1, 2, 4):
+            ref = ndimage.binary_dilation(mask, iterations=k) if k > 0 else ndimage.binary_erosion(mask, iterations=-k)
+            assert np.array_equal(_morph(mask, _bbox(mask), k), ref), (i, k)
