@@ -180,12 +180,17 @@ def perceive_sequence(sequence: Sequence, segmenter, feature_backend, captioner,
         if progress:
             progress(i + 1, len(sequence))
     if embedder is not None:
-        emb = embedder.embed([c for o in out for c in o.captions])
-        s = 0
-        for o in out:
-            o.caption_emb = emb[s:s + len(o)]
-            s += len(o)
+        embed_captions(out, embedder)
     return out
+
+
+def embed_captions(obs: list[FrameObservations], embedder) -> None:
+    """Every frame's caption embeddings (`caption_emb`), all captions of the traversal in one call."""
+    emb = embedder.embed([c for o in obs for c in o.captions])
+    s = 0
+    for o in obs:
+        o.caption_emb = emb[s:s + len(o)]
+        s += len(o)
 
 
 def corrupt_observations(obs: list[FrameObservations], outlier_frac: float, rng: np.random.Generator,

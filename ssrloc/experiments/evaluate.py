@@ -26,6 +26,7 @@ from ssrloc.compression.budget import check_budget
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output, strict_json
 from ssrloc.core.types import Progress, SceneKind, Sequence
+from ssrloc.mapping import embed_captions
 from ssrloc.mapping.features import check_device, torch_device
 from ssrloc.mcl import MCLConfig
 from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
@@ -33,13 +34,13 @@ from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 from .cells import MapEntry, SceneBundle, no_frames
 from .compress import compress_map
 from .controls import CONTROLS, control_map
-from .localize import (CaptionCache, check_particles, decode_map, filter_map, open_query, parse_mode, perceive_query,
-                       query_frames, run_localization)
+from .localize import (CaptionCache, Perceived, check_particles, decode_map, filter_map, open_query, parse_mode,
+                       perceive_query, perceived_observations, query_frames, run_localization)
 from .make_map import MapSummary, map_dataset
 from .paired import METRICS, Paired, compare
 from .report import write_report
 from .settings import DEFAULTS
-from .sweep import SerialRunner
+from .sweep import Runner, SerialRunner
 
 CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
                "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
@@ -52,17 +53,34 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                   lm: str, text_model: str, cache: CaptionCache, ssr_cfg: SSRConfig | None = None,
                   profile: Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
                   progress: Progress = None, keep: tuple[str, int] | None = None,
-                  shared: SharedCodec | None = None, budgets: list[float] = ()):
+                  shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
-    map of (method, dims) `keep` or None) — the last two for a rerun recording."""
+    map of (method, dims) `keep` or None) — the last two for a rerun recording.
+
+    With a `runner` and backends that compute the same numbers in any process (the `sim` sensor and captioner),
+    the query traversal is perceived in a worker while this process maps the map traversal; its captions are
+    embedded here, as without (the text model's rounding follows this process's threads)."""
     ds, seq, prof = open_query(dataset, None, profile)
-    omap, map_summary = map_dataset(dataset=dataset, out=None, features=features, captions=captions, segmenter=segmenter,
-                                    device=device, profile=profile, progress=progress)
+    beside = None
+    if runner is not None and features == "sim" and captions in ("sim", "none"):
+        beside = runner.call(perceived_observations, Path(dataset), profile, features, captions, segmenter)
+    try:
+        omap, map_summary = map_dataset(dataset=dataset, out=None, features=features, captions=captions,
+                                        segmenter=segmenter, device=device, profile=profile, progress=progress)
+    except BaseException:
+        if beside is not None:
+            beside.cancel()
+        raise
     map_gt = np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects])
     needs_text = any(METHODS[m].needs_text for m in methods) or (shared is not None and shared.codec.method.needs_text)
     embedder = load_text_embedder(text_model) if needs_text else None
-    perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter, embedder=embedder,
-                               device=device, progress=progress)
+    if beside is not None:
+        perceived = Perceived(ds, seq, beside.result(), prof)
+        if embedder is not None:
+            embed_captions(perceived.observations, embedder)
+    else:
+        perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter,
+                                   embedder=embedder, device=device, progress=progress)
     obs = perceived.observations
     seen = [o for o in obs if len(o)]
     qf = np.concatenate([o.features for o in seen], 0)
@@ -419,7 +437,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                     root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
                     segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, ssr_cfg=ssr_cfg,
                     profile=profile, vector_code=vector_code, device=device, progress=progress, shared=shared,
-                    budgets=list(budgets),
+                    budgets=list(budgets), runner=runner if pending is None else None,  # workers idle: perceive there
                     keep=None if rrd_for is None or si else rrd_for[:2])
                 maps.append(bundle.map_summary)
                 cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]

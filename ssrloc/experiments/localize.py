@@ -69,6 +69,14 @@ def perceive_query(ds: Dataset, seq: Sequence, prof: KindProfile, *, features: s
     return Perceived(ds, seq, obs, prof)
 
 
+def perceived_observations(dataset: Path, profile: Path | None, features: str, captions: str,
+                           segmenter: str) -> list[FrameObservations]:
+    """The query traversal's observations without caption embeddings, as `perceive_query` makes them: a
+    module-level call for a worker process (`eval` perceives the query there while it maps)."""
+    ds, seq, prof = open_query(dataset, None, profile)
+    return perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter).observations
+
+
 @dataclass
 class CaptionCache:
     """Caption streams by caption set, and decoded captions by container caption identity: a scene's captions

@@ -3,7 +3,8 @@ as Ray tasks on a cluster (`--ray auto|ADDRESS`; Ray is the one distributed engi
 Every cell is deterministic, so all three give the same results, cell by cell.
 
 `submit` starts a scene's cells and returns at once (the serial runner runs them when asked for the results), so
-`eval` prepares the next scene while the workers localize in the last one."""
+`eval` prepares the next scene while the workers localize in the last one; `call` runs one function in a worker
+the same way (a scene's query perception while the caller maps it)."""
 
 from __future__ import annotations
 
@@ -45,6 +46,11 @@ class Runner:
 
     def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
         return self.submit(bundle, cells, particles).result(progress)
+
+    def call(self, fn: Callable, *args) -> Pending:
+        """`fn(*args)` (a module-level function: it may run in a worker) beside the caller's own work; here, when
+        its result is asked for. `result()` gives what fn returned or raises what it raised."""
+        return Pending(lambda progress: fn(*args))
 
 
 class SerialRunner(Runner):
@@ -122,6 +128,10 @@ class ProcessRunner(Runner):
                 os.unlink(path)
 
         return Pending(collect, cancel)
+
+    def call(self, fn: Callable, *args) -> Pending:
+        fut = self.pool.submit(fn, *args)
+        return Pending(lambda progress: fut.result(), fut.cancel)
 
     def __del__(self):
         pool = getattr(self, "pool", None)
