@@ -15,8 +15,9 @@ import csv
 import json
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -40,7 +41,7 @@ from .make_map import MapSummary, map_dataset
 from .paired import METRICS, Paired, compare
 from .report import write_report
 from .settings import DEFAULTS
-from .sweep import Runner, SerialRunner
+from .sweep import Runner, SerialRunner, Streams
 
 CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
                "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
@@ -53,9 +54,14 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                   lm: str, text_model: str, cache: CaptionCache, ssr_cfg: SSRConfig | None = None,
                   profile: Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
                   progress: Progress = None, keep: tuple[str, int] | None = None,
-                  shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None):
+                  shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None,
+                  emit: Callable[[SceneBundle, list[int]], None] | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording.
+
+    `emit(partial, indices)` is called as soon as each method's maps are decoded (and once for the controls):
+    `partial` is the scene's bundle holding those entries at their final indices (None elsewhere), so their
+    localization runs can start while the next method is fitted.
 
     With a `runner` and backends that compute the same numbers in any process (the `sim` sensor and captioner),
     the query traversal is perceived in a worker while this process maps the map traversal; its captions are
@@ -89,6 +95,17 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     ssr_cfg = ssr_cfg or prof.ssr
     entries: list[MapEntry] = []
     reference = kept = None
+    light = Sequence(seq.name, seq.timestamps_s, seq.world_from_cam, seq.K, seq.width, seq.height, seq.odom_prev_from_cur,
+                     no_frames, seq.source, seq.kind, seq.gravity_cam)
+    bundle = SceneBundle(ds.kind.value, scene_seed, light, [o.centroids_cam for o in obs], entries, prof, len(omap),
+                         map_summary)
+    sent = 0
+
+    def flush() -> None:
+        nonlocal sent
+        if emit is not None and len(entries) > sent:
+            emit(replace(bundle, entries=[None] * sent + entries[sent:]), list(range(sent, len(entries))))
+        sent = len(entries)
 
     def add(label: str, cont, c: int | None, codec: str, budget: float | None = None):
         decoded = decode_map(cont, c, lm=lm, text_model=text_model, cache=cache, device=device, progress=progress)
@@ -124,6 +141,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                                            text_model=text_model, ssr_cfg=ssr_cfg, caption_cache=cache,
                                            vector_code=vector_code, budget=budget, progress=progress)
                     add(method, from_bytes(data), None, "budget", budget)
+        flush()
     if shared is not None:  # the shared codec beside the per-map fits, on the same scene
         data, _ = compress_map(object_map=omap, codec=shared, lm=lm, text_model=text_model, caption_cache=cache,
                                progress=progress)
@@ -132,6 +150,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
         sizes = [c for g in sc.method.sweep(dims, sc.feature_dim, text_dim) for c in g if c <= max(sc.dims)]
         for c in (sizes or [max(sc.dims)]) if sc.method.nested else list(sc.dims):
             add(f"{sc.name}:shared", cont, c, "shared")
+        flush()
     if reference is None:  # the controls need the map's geometry: take it from the reference map
         data, _ = compress_map(object_map=omap, method=REFERENCE)
         reference = decode_map(from_bytes(data))
@@ -139,10 +158,8 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
         cmap, observe = control_map(control, reference)
         entries.append(MapEntry(method=control, fmap=filter_map(cmap), queries=[q.match for q in query_frames(cmap, obs)],
                                 observe=observe, codec="-"))
-    light = Sequence(seq.name, seq.timestamps_s, seq.world_from_cam, seq.K, seq.width, seq.height, seq.odom_prev_from_cur,
-                     no_frames, seq.source, seq.kind, seq.gravity_cam)
-    return (SceneBundle(ds.kind.value, scene_seed, light, [o.centroids_cam for o in obs], entries, prof, len(omap),
-                        map_summary), perceived, kept)
+    flush()
+    return bundle, perceived, kept
 
 
 def _ci95(values: list[float]) -> float:
@@ -433,16 +450,27 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                 if not datasets:
                     write_scene(make_scene(k, sseed, cfg), root,
                                 progress=(lambda a, b, si=si: progress(f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
-                bundle, perceived, decoded_by_key = prepare_scene(
-                    root, sseed, methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
-                    segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache, ssr_cfg=ssr_cfg,
-                    profile=profile, vector_code=vector_code, device=device, progress=progress, shared=shared,
-                    budgets=list(budgets), runner=runner if pending is None else None,  # workers idle: perceive there
-                    keep=None if rrd_for is None or si else rrd_for[:2])
+                streams = Streams()
+
+                def emit(partial: SceneBundle, indices: list[int]) -> None:  # a method's runs start at once
+                    cells = [(e, mode, s) for mode in modes for e in indices for s in range(seeds)]
+                    streams.add(len(cells), runner.submit(partial, cells, particles))
+
+                try:
+                    bundle, perceived, decoded_by_key = prepare_scene(
+                        root, sseed, methods=methods, dims=dims, qualities=qualities, features=features,
+                        captions=captions, segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache,
+                        ssr_cfg=ssr_cfg, profile=profile, vector_code=vector_code, device=device, progress=progress,
+                        shared=shared, budgets=list(budgets), emit=emit,
+                        runner=runner if pending is None else None,  # workers idle: perceive there
+                        keep=None if rrd_for is None or si else rrd_for[:2])
+                except BaseException:
+                    streams.cancel()
+                    raise
                 maps.append(bundle.map_summary)
                 cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
                 n_cells += len(cells)
-                prev, pending = pending, (si, bundle, perceived, decoded_by_key, cells, runner.submit(bundle, cells, particles))
+                prev, pending = pending, (si, bundle, perceived, decoded_by_key, cells, streams.pending())
                 if prev is not None:  # (a failure here still cancels the scene just submitted, below)
                     finish(*prev)
                 if not overlap_scenes:

@@ -36,6 +36,37 @@ class Pending:
         self._cancel()
 
 
+class Streams:
+    """One scene's cells submitted in parts (as each method's maps are ready) and collected as one: `pending()`
+    waits for every part (their results merged, progress over all of them); `cancel()` drops them all."""
+
+    def __init__(self):
+        self.parts: list[tuple[int, Pending]] = []
+
+    def add(self, n: int, part: Pending) -> None:
+        self.parts.append((n, part))
+
+    def cancel(self) -> None:
+        for _, part in self.parts:
+            part.cancel()
+
+    def pending(self) -> Pending:
+        total = sum(n for n, _ in self.parts)
+
+        def collect(progress: Bar) -> dict:
+            out: dict = {}
+            try:
+                for n, part in self.parts:
+                    done = len(out)
+                    out.update(part.result((lambda a, b, done=done: progress(done + a, total)) if progress else None))
+            except BaseException:
+                self.cancel()
+                raise
+            return out
+
+        return Pending(collect, self.cancel)
+
+
 class Runner:
     """How cells run: `submit` starts them, `run` waits for them."""
 
