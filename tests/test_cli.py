@@ -229,6 +229,10 @@ def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):
         assert (min(ok) if ok else float("nan")) == pytest.approx(float(r["bytes_to_90pct"]), abs=0.02, nan_ok=True)
     cap = {p["method"]: float(p["payload_bytes"]) for p in pts if p["dims"] == "4" and p["caption_detail"] == "class"}
     assert cap["pca-image+llmzip"] > cap["pca-image"] + 2  # the caption's LLMZip bytes count in the payload
+    from ssrloc.experiments.regime import replot_regime
+
+    (out / "regime.png").unlink()
+    assert [p.name for p in replot_regime(out)] == ["regime.png", "curves.png"] and (out / "regime.png").stat().st_size > 10_000
 
 
 def test_cli_budget_compress_inspect_localize_eval(tmp_path, capsys, small_replica):

@@ -191,6 +191,36 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
     return RegimeSummary(str(out), rows, marks, round(time.perf_counter() - t0, 1))
 
 
+def replot_regime(folder: Path) -> list[Path]:
+    """Redraw regime.png (and curves.png when curves.csv is there) of a `regime` report folder from its CSVs."""
+    folder = Path(folder)
+    num = lambda r, keys: {k: (float(v) if k in keys else v) for k, v in r.items()}  # noqa: E731
+    with open(folder / "regime.csv", newline="") as f:
+        rows = [num(r, {"sensor_strength", "teacher_r1", "caption_r1", "bytes_to_90pct", "ssr_bytes_ratio"})
+                for r in csv.DictReader(f)]
+    for r in rows:
+        r["bits"] = int(r["bits"])
+    marks = []
+    if (folder / "backbones.csv").exists():
+        with open(folder / "backbones.csv", newline="") as f:
+            marks = [num(r, {"teacher_r1", "caption_r1"}) for r in csv.DictReader(f)]
+    kind = folder.name
+    if (folder / "curves.md").exists():  # "# R@1 ... (KIND, scene seeds ...)"
+        head = (folder / "curves.md").read_text().splitlines()[0]
+        kind = head.split("(", 1)[1].split(",", 1)[0] if "(" in head else kind
+    out = [folder / "regime.png"]
+    _plot(rows, marks, out[0], kind, rows[0]["focus"] if rows else FOCUS)
+    if (folder / "curves.csv").exists():
+        with open(folder / "curves.csv", newline="") as f:
+            curves = [num(r, {"sensor_strength", "payload_bytes", "kb_per_element", "r1", "teacher_r1", "caption_r1"})
+                      for r in csv.DictReader(f)]
+        for r in curves:
+            r["bits"] = int(r["bits"])
+        _plot_curves(curves, folder / "curves.png", kind)
+        out.append(folder / "curves.png")
+    return out
+
+
 def _curve(per_scene: list[dict], method: str, bits: int) -> list[tuple[int, float, float, list[float]]]:
     """One method's swept sizes at one bit depth in one cell: (dims, payload bytes and R@1 averaged over the scenes,
     the per-scene R@1), smallest size first."""
@@ -270,7 +300,8 @@ def _plot_curves(curves: list[dict], path: Path, kind: str) -> None:
 
 def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str, focus: str = FOCUS) -> None:
     """The phase diagram: each cell at (teacher R@1, caption R@1), coloured by log2 of the focus method's bytes over
-    the best other method's (blue: it pays, red: it does not), one panel per bit depth; backbones as stars."""
+    the best other method's (blue: it pays, red: it does not; grey: no method reaches 90 % of the teacher), one panel
+    per bit depth; the real backbones as stars, inside the axes wherever they fall."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -282,16 +313,19 @@ def _plot(rows: list[dict], marks: list[dict], path: Path, kind: str, focus: str
         cells = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["bits"] == bits and r["method"] == focus}
         for (s, d), r in cells.items():
             ratio = r["ssr_bytes_ratio"]
-            v = np.log2(ratio) if np.isfinite(ratio) else (3.0 if r["winner"] != focus else -3.0)
-            ax.scatter(r["teacher_r1"], r["caption_r1"], c=[[v]], cmap="coolwarm", vmin=-2, vmax=2, s=120,
-                       edgecolors="k")
+            if r["winner"] == "none":  # no method reaches 90 % of the teacher: nothing to compare (grey)
+                ax.scatter(r["teacher_r1"], r["caption_r1"], c="lightgrey", s=120, edgecolors="k")
+            else:
+                v = np.log2(ratio) if np.isfinite(ratio) else (3.0 if r["winner"] != focus else -3.0)
+                ax.scatter(r["teacher_r1"], r["caption_r1"], c=[[v]], cmap="coolwarm", vmin=-2, vmax=2, s=120,
+                           edgecolors="k")
             ax.annotate(f"s{s:g} {d[:4]}\n{r['winner']}", (r["teacher_r1"], r["caption_r1"]), fontsize=6,
                         xytext=(4, 4), textcoords="offset points")
         for m in marks:
             ax.scatter(m["teacher_r1"], m["caption_r1"], marker="*", s=220, c="gold", edgecolors="k", zorder=3)
             ax.annotate(m["backbone"], (m["teacher_r1"], m["caption_r1"]), fontsize=7, xytext=(4, -10),
                         textcoords="offset points")
-        lim = [0, 1.02 * max([r["teacher_r1"] for r in rows] + [r["caption_r1"] for r in rows] + [0.1])]
+        lim = [0, 1.05 * max([r[k] for r in list(rows) + list(marks) for k in ("teacher_r1", "caption_r1")] + [0.1])]
         ax.plot(lim, lim, ls=":", c="grey", lw=0.8)
         ax.set_xlim(lim); ax.set_ylim(lim)
         ax.set_xlabel("teacher R@1 (full image feature)")
