@@ -77,6 +77,7 @@ class SceneConfig:
     kitti_scale: float = 2.0  # outdoor images: KITTI's 1241x376 / 2
     objects: int | None = None  # replica: 90, apartment: 150 (kitti: set by the street length)
     rooms: int = 3  # apartment
+    twin: str = "mirror"  # apartment: room 2 is room 1 mirrored about their wall, or rotated by 180 degrees (`rotate`)
     frames: int | None = None  # frames of the map traversal (indoor: spacing adapts; kitti: window poses / stride)
     length_m: float | None = None  # kitti window length (default 500 m); float("inf"): the whole path
     kitti_start: int = 0  # first pose of the window
@@ -120,6 +121,8 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
     mirror: list[tuple[int, int]] = []
     if cfg.motion not in MOTIONS:
         raise UsageError(f"unknown motion {cfg.motion!r}; choose one of {', '.join(MOTIONS)}", param="motion")
+    if cfg.twin not in indoor.TWINS:
+        raise UsageError(f"unknown twin {cfg.twin!r}; choose one of {', '.join(indoor.TWINS)}", param="twin")
     if path_world_from_cam is not None and cfg.motion != "walk":
         raise UsageError("a path file is its own motion; give `motion` only for generated paths", param="motion")
     motion = "path" if path_world_from_cam is not None else cfg.motion
@@ -168,14 +171,14 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
             hm = indoor.HandheldMotion()
             map_path, map_t, covered = indoor.handheld_path(map_walk, hrng, 1.5, hm, cfg.frames)
             query_path, query_t, _ = indoor.handheld_path(indoor.offset_walk(covered[::-1], 0.3), hrng, 1.35, hm)
-    objects = indoor.furnish(rooms, walks, n_obj, rng, mirror)
+    objects = indoor.furnish(rooms, walks, n_obj, rng, mirror, cfg.twin)
     structure = _structure(indoor.room_structure(rooms, rng))
     w, h, K = intrinsics(REPLICA_FULL, 1.0 if cfg.full_resolution else cfg.replica_scale)
     return Scene(kind, seed, "+".join(r.kind for r in rooms), objects, structure,
                  [Traversal("map", map_path, np.asarray(map_t, float)), Traversal("query", query_path, query_t)],
                  w, h, K, 8.0, default_sensing(kind, motion).without(cfg.ideal),
                  {"rooms": [{"type": r.kind, "centre": np.round(r.centre, 4).tolist(), "size": np.round(r.size, 4).tolist()}
-                            for r in rooms], "motion": motion})
+                            for r in rooms], "motion": motion, **({"twin": cfg.twin} if mirror else {})})
 
 
 def level_path(world_from_cam: np.ndarray) -> np.ndarray:

@@ -410,10 +410,16 @@ def room_size_for(objects: int, rng: np.random.Generator) -> np.ndarray:
     return np.array([np.sqrt(area * aspect), np.sqrt(area / aspect)])
 
 
+TWINS = ("mirror", "rotate")
+
+
 def furnish(rooms: list[Room], walks: list[np.ndarray], objects: int, rng: np.random.Generator,
-            mirror_pairs: list[tuple[int, int]] = ()) -> list[SceneObject]:
+            mirror_pairs: list[tuple[int, int]] = (), twin: str = "mirror") -> list[SceneObject]:
     """Furnish every room with about `objects` objects in total (split by floor area). A (a, b) pair in
-    `mirror_pairs` makes room b the mirror copy of room a (same looks, mirrored layout)."""
+    `mirror_pairs` makes room b a copy of room a with the same looks: its layout mirrored about the x axis
+    (`twin` mirror: geometry still tells the rooms apart, a reflection being no rigid motion) or rotated by 180
+    degrees about the rooms' centres (`rotate`: the two layouts are congruent, only the looks' instances and
+    the rest of the apartment can tell them apart)."""
     placer = _Placer(rooms, np.vstack([_resample(w, 0.2) for w in walks]))
     f = Furnisher(rng, placer)
     areas = np.array([float(np.prod(r.size)) for r in rooms])
@@ -421,30 +427,37 @@ def furnish(rooms: list[Room], walks: list[np.ndarray], objects: int, rng: np.ra
     mirrored = {b: a for a, b in mirror_pairs}
     for k, room in enumerate(rooms):
         if k in mirrored:
-            _mirror_room(f, rooms[mirrored[k]], room, rng)
+            _mirror_room(f, rooms[mirrored[k]], room, rng, rotate=twin == "rotate")
             continue
         furnish_room(f, room, int(budgets[k]), f"room{k}", rng)
     return f.objects
 
 
-def _mirror_room(f: Furnisher, src: Room, dst: Room, rng: np.random.Generator) -> None:
-    """Copy src's furniture into dst mirrored about the shared wall (x), same looks and groups."""
+def _mirror_room(f: Furnisher, src: Room, dst: Room, rng: np.random.Generator, rotate: bool = False) -> None:
+    """Copy src's furniture into dst mirrored about the shared wall (x), or rotated by 180 degrees about the
+    rooms' centres (`rotate`), same looks and groups."""
     copies = [o for o in f.objects if np.all(np.asarray(o.position[:2]) >= src.lo) and np.all(np.asarray(o.position[:2]) <= src.hi)]
     for o in copies:
         x = dst.centre[0] - (o.position[0] - src.centre[0])
-        pos = np.array([x, dst.centre[1] + (o.position[1] - src.centre[1]), o.position[2]])
+        y = dst.centre[1] + (-1.0 if rotate else 1.0) * (o.position[1] - src.centre[1])
+        pos = np.array([x, y, o.position[2]])
         look = Look(o.cls, o.colour, o.material, o.pattern, o.pattern_freq, 0, o.latent)
         group = o.group
         if group == 0:  # a singleton's mirror copy becomes a pair of look-alikes
             group = f._next_group
             f._next_group += 1
             o.group = group
-        new = make_object(len(f.objects) + 1, look, rng, pos, PI - o.yaw, INDOOR_CLASSES, group)
-        # same shape as the original: rebuild the mesh from the original, mirrored
+        new = make_object(len(f.objects) + 1, look, rng, pos, o.yaw + PI if rotate else PI - o.yaw, INDOOR_CLASSES, group)
+        # same shape as the original: rebuild the mesh from the original, mirrored (or rotated)
         mesh = o.mesh.copy()
-        mesh.apply_translation(-np.array([src.centre[0], 0.0, 0.0]))
-        mesh.apply_transform(np.diag([-1.0, 1.0, 1.0, 1.0]))
-        mesh.apply_translation(np.array([dst.centre[0], dst.centre[1] - src.centre[1], 0.0]))
-        mesh.invert()
+        if rotate:
+            mesh.apply_translation(-np.array([src.centre[0], src.centre[1], 0.0]))
+            mesh.apply_transform(np.diag([-1.0, -1.0, 1.0, 1.0]))
+            mesh.apply_translation(np.array([dst.centre[0], dst.centre[1], 0.0]))
+        else:
+            mesh.apply_translation(-np.array([src.centre[0], 0.0, 0.0]))
+            mesh.apply_transform(np.diag([-1.0, 1.0, 1.0, 1.0]))
+            mesh.apply_translation(np.array([dst.centre[0], dst.centre[1] - src.centre[1], 0.0]))
+            mesh.invert()  # a reflection turns the faces inside out
         new.mesh, new.size, new.shape = mesh, o.size, dict(o.shape)
         f.objects.append(new)

@@ -220,3 +220,24 @@ def test_scene_around_given_path(tmp_path):
     np.testing.assert_allclose(scene.traversals[0].world_from_cam, WORLD_FROM_KITTI @ poses, atol=1e-8)
     assert len(scene.objects) > 3
     assert not np.allclose(scene.traversals[1].world_from_cam[:, :3, 3].mean(0), scene.traversals[0].world_from_cam[:, :3, 3].mean(0))
+
+
+def test_apartment_twins_are_mirrored_or_rotated_copies():
+    """The apartment's second room copies the first: mirrored about their wall (the default; a reflection, so the
+    layouts differ) or rotated by 180 degrees (`twin="rotate"`: congruent, geometry alone cannot tell them apart);
+    an unknown twin is a named error."""
+    from scipy.spatial import cKDTree
+
+    from ssrloc import UsageError
+
+    for twin, flip in (("mirror", np.array([-1.0, 1.0])), ("rotate", np.array([-1.0, -1.0]))):
+        sc = make_scene("apartment", 3, SceneConfig(objects=60, frames=20, twin=twin))
+        (c0, s0), (c1, _) = [(np.array(r["centre"]), np.array(r["size"])) for r in sc.extra["rooms"][:2]]
+        inside = lambda c: np.array([o.position[:2] for o in sc.objects  # noqa: E731
+                                     if np.all(np.abs(np.asarray(o.position[:2]) - c) <= s0 / 2 + 1e-6)]) - c
+        a, b = inside(c0), inside(c1)
+        assert len(a) == len(b) >= 10 and sc.extra["twin"] == twin
+        assert cKDTree(b).query(a * flip)[0].max() < 1e-5  # the copy, point for point
+        assert cKDTree(b).query(a * flip * [1.0, -1.0])[0].max() > 0.1  # and not the other copy
+    with pytest.raises(UsageError, match="twin"):
+        make_scene("apartment", 3, SceneConfig(objects=60, frames=20, twin="shift"))

@@ -139,8 +139,8 @@ def _modes(text: str) -> list[str]:
 def cmd_scene(args) -> tuple[object, list[str]]:
     s = make_dataset(kind=args.kind, seed=args.seed, out=Path(args.out), path=Path(args.path) if args.path else None,
                      full_resolution=args.full_resolution, objects=args.objects, frames=args.frames,
-                     length_m=args.length_m, start=args.start, rooms=args.rooms, ideal=tuple(args.ideal or ()),
-                     motion=args.motion, sensor_strength=args.sensor_strength, caption_detail=args.caption_detail,
+                     length_m=args.length_m, start=args.start, rooms=args.rooms, twin=args.twin,
+                     ideal=tuple(args.ideal or ()), motion=args.motion, sensor_strength=args.sensor_strength, caption_detail=args.caption_detail,
                      overwrite=args.overwrite, progress=args.bars)
     return s, [f"wrote {s.kind} scene (seed {s.seed}, {s.motion}, {s.objects} objects, {s.width}x{s.height}) to {s.out}",
                "  traversals: " + ", ".join(f"{k} ({v} frames, {s.length_m[k]:.0f} m)" for k, v in s.frames.items()),
@@ -473,7 +473,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--path", default=None, help="KITTI poses, Replica traj.txt or TUM file to build the scene around")
     s.add_argument("--out", required=True, help="dataset folder to write")
     s.add_argument("--objects", type=_int_in(1, 5000), default=None, help="objects (replica: 90, apartment: 150)")
-    s.add_argument("--rooms", type=_int_in(2, 8), default=3, help="apartment: rooms (the first two mirror each other)")
+    s.add_argument("--rooms", type=_int_in(2, 8), default=3, help="apartment: rooms (the first two are twins)")
+    s.add_argument("--twin", choices=["mirror", "rotate"], default="mirror",
+                   help="apartment: the second room is the first mirrored (the layout still differs) or rotated by "
+                        "180 degrees (congruent layouts: geometry cannot tell them apart)")
     s.add_argument("--frames", type=_int_in(4, 100_000), default=None,
                    help="frames of the map traversal (kitti: instead of --length-m)")
     s.add_argument("--length-m", type=_length, default=None, help="kitti: metres of KITTI 00 from --start (default 500), or 'all'")

@@ -31,7 +31,7 @@ class SceneSummary:
 
 def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | None = None, full_resolution: bool = False,
                  objects: int | None = None, frames: int | None = None, length_m: float | None = None, start: int = 0,
-                 rooms: int = 3, ideal: tuple[str, ...] = (), motion: str = "walk", sensor_strength: float = 1.0,
+                 rooms: int = 3, twin: str = "mirror", ideal: tuple[str, ...] = (), motion: str = "walk", sensor_strength: float = 1.0,
                  caption_detail: str = "attributes", overwrite: bool = False,
                  progress: Progress = None) -> SceneSummary:
     """Generate and write a dataset. objects: replica / apartment size; frames: map-traversal frames (handheld:
@@ -44,7 +44,7 @@ def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | No
         raise UsageError(f"{path} is not a file", param="path")
     check_output(Path(out), what="out", overwrite=overwrite, inputs=[path] if path else [])
     cfg = SceneConfig(full_resolution=full_resolution, objects=objects, frames=frames, length_m=length_m,
-                      kitti_start=start, rooms=rooms, ideal=tuple(ideal), motion=motion, sensor_strength=sensor_strength,
+                      kitti_start=start, rooms=rooms, twin=twin, ideal=tuple(ideal), motion=motion, sensor_strength=sensor_strength,
                       caption_detail=caption_detail)
     scene = make_scene(SceneKind.parse(kind), seed, cfg, path)
     write_scene(scene, Path(out), overwrite=overwrite, progress=progress_for(progress, "render"))
