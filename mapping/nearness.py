@@ -18,7 +18,9 @@ import numpy as np
 
 import ssrloc.core.parallel  # noqa: F401  (numba's threading layer, before any kernel compiles)
 
-_BITS = 21  # per axis, as perception.packed_keys
+from .perception import _KEY_BITS as _BITS  # the voxel-key layout of perception.packed_keys
+from .perception import voxel_keys
+
 _HALF = 1 << (_BITS - 1)
 # the own cell first (most queries find their witness there), then the 26 around it
 _OFFSETS = np.array(sorted(((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)),
@@ -43,10 +45,10 @@ class PointGrid:
         if r <= 0 or len(points) == 0:
             return None
         cell = float(r) * (1 + 1e-9)
-        idx = np.floor(np.asarray(points, np.float64) / cell)
+        idx = voxel_keys(np.asarray(points, np.float64), cell)
         if np.abs(idx).max() >= _HALF - 2:  # the neighbours' indices must fit as well
             return None
-        k = idx.astype(np.int64) + _HALF
+        k = idx + _HALF
         keys = (k[:, 0] << (2 * _BITS)) | (k[:, 1] << _BITS) | k[:, 2]
         return PointGrid(points, r, cell, k, keys, np.argsort(keys, kind="stable"))
 
@@ -54,10 +56,10 @@ class PointGrid:
         q = np.ascontiguousarray(q, np.float64)
         if len(q) == 0:
             return 0
-        idx = np.floor(q / self.cell)
+        idx = voxel_keys(q, self.cell)
         if np.abs(idx).max() >= _HALF - 2:  # far outside any map: nothing of this object is near
             return 0
-        return int(_count_within(q, idx.astype(np.int64) + _HALF, self.points, self.ukeys, self.starts,
+        return int(_count_within(q, idx + _HALF, self.points, self.ukeys, self.starts,
                                  self.r * self.r, _OFFSETS, _BITS, self.lo, self.hi))
 
 
