@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
@@ -30,6 +30,7 @@ from .pca import pca as _pca
 from .quantize import check_bits, from_levels, pack, pack_levels, to_levels, unpack, unpack_levels, vector_bytes
 from .vectorcode import DEFAULT_CODE, VECTOR_CODES, arith_decode, arith_encode, entropy_coded, fit_prior, level_histogram
 from .ssr import SSRConfig, mlp_forward, image_text_weights, train_ssr
+from . import hyperprior as _hp
 from . import ssr2 as _ssr2
 
 TEXT_WEIGHT = 0.5  # share of the match similarity that comes from the caption, for caption methods
@@ -334,10 +335,10 @@ class ImageCrop(Method):
             raise UsageError(f"need positive quality levels, got {list(dims)}", param="quality")
         return dims
 
-    def encode_image(self, crop: np.ndarray, quality: int) -> bytes:
+    def encode_image(self, crop: np.ndarray, quality: int, params: dict) -> bytes:
         raise NotImplementedError
 
-    def decode_image(self, data: bytes) -> np.ndarray:
+    def decode_image(self, data: bytes, params: dict) -> np.ndarray:
         raise NotImplementedError
 
 
@@ -346,12 +347,12 @@ class JPEG(ImageCrop):
     quality_help = "JPEG quality 1..100"
     default_qualities = (5, 15, 40, 80)
 
-    def encode_image(self, crop, quality):
+    def encode_image(self, crop, quality, params):
         import imagecodecs
 
         return imagecodecs.jpeg_encode(np.ascontiguousarray(crop), level=int(quality))
 
-    def decode_image(self, data):
+    def decode_image(self, data, params):
         import imagecodecs
 
         return imagecodecs.jpeg_decode(data)
@@ -362,15 +363,64 @@ class JPEG2000(ImageCrop):
     quality_help = "JPEG 2000 target PSNR in dB"
     default_qualities = (22, 26, 30, 36)
 
-    def encode_image(self, crop, quality):
+    def encode_image(self, crop, quality, params):
         import imagecodecs
 
         return imagecodecs.jpeg2k_encode(np.ascontiguousarray(crop), level=float(quality), codecformat="j2k")
 
-    def decode_image(self, data):
+    def decode_image(self, data, params):
         import imagecodecs
 
         return imagecodecs.jpeg2k_decode(data)
+
+
+class Hyperprior(ImageCrop):
+    """A learned image codec (compression/hyperprior.py: Ballé et al.'s scale hyperprior, trained here on
+    rendered frames, one model for every quality level). The model is shared like the LM: trained once per
+    configuration and cached; the codec's parameters hold its identity (`hp.identity`), which decoding checks."""
+
+    name = "hyperprior"
+    quality_help = "learned-codec quality level 1..6"
+    default_qualities = (1, 2, 4, 6)
+    config = _hp.HyperpriorConfig()
+
+    def fit_sizes(self, dims, feature_dim, text_dim=None):
+        dims = super().fit_sizes(dims, feature_dim, text_dim)
+        if dims[-1] > max(self.config.qualities):
+            raise UsageError(f"hyperprior quality levels are {list(self.config.qualities)}, not {dims[-1]}",
+                             param="quality")
+        return dims
+
+    def param_shapes(self, dims, feature_dim):
+        return {"hp.identity": (_hp.ID_WORDS,)}
+
+    def check_params(self, params, dims, feature_dim):
+        bad = super().check_params(params, dims, feature_dim)
+        words = params.get("hp.identity")
+        if not bad and (np.any(words != np.round(words)) or np.any(words < 0) or np.any(words > 0xFFFF)):
+            return "'hp.identity' is not a model identity (16-bit words)"
+        return bad
+
+    def hyperparameters(self, cfg):
+        return {"model_key": self.config.key, **{k: list(v) if isinstance(v, tuple) else v
+                                                 for k, v in asdict(self.config).items()}}
+
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
+        return {"hp.identity": _hp.identity_words(_hp.model_for(self.config, progress).identity)}
+
+    def _model(self, params) -> _hp.HyperpriorCodec:
+        want = _hp.words_identity(params["hp.identity"])
+        found = _hp.find_codec(want) or _hp.model_for(self.config)
+        if not found.identity.startswith(want):
+            raise CodecError(f"hyperprior: the stored crops need model {want[:16]}; this machine's model (config "
+                             f"{self.config.key}) is {found.identity[:16]} (trained elsewhere, or another config)")
+        return found
+
+    def encode_image(self, crop, quality, params):
+        return self._model(params).encode(crop, quality)
+
+    def decode_image(self, data, params):
+        return self._model(params).decode(data)
 
 
 class SSR2(Method):
@@ -416,7 +466,7 @@ class SSR2(Method):
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (Full(), SSR(), PCAImage(), AEImage(), PCAText(), PCAImageLLMZip(),
-                                                  SSR2(), JPEG(), JPEG2000())}
+                                                  SSR2(), JPEG(), JPEG2000(), Hyperprior())}
 VECTOR_METHODS = tuple(n for n, m in METHODS.items() if not m.image)
 IMAGE_METHODS = tuple(n for n, m in METHODS.items() if m.image)
 
@@ -555,11 +605,13 @@ class MapCodec:
 
     def encode_images(self, crops: list[np.ndarray], quality: int) -> list[bytes]:
         self.check_size(quality)
-        return [self.method.encode_image(c, quality) for c in crops]
+        return [self.method.encode_image(c, quality, self.params) for c in crops]
 
     def decode_images(self, blobs: list[bytes]) -> list[np.ndarray]:
         try:
-            return [self.method.decode_image(b) for b in blobs]
+            return [self.method.decode_image(b, self.params) for b in blobs]
+        except CodecError:
+            raise
         except Exception as e:  # imagecodecs raises its own error classes
             raise CodecError(f"{self.name}: corrupt image ({type(e).__name__}: {e})") from None
 

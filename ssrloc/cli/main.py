@@ -507,7 +507,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", default=DEFAULTS.method, choices=list(METHODS), help="compression method")
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes (nested methods: all at once)")
     s.add_argument("--quality", type=_int_in(1, 100), default=None,
-                   help="jpeg: JPEG quality 1..100; jp2: target PSNR in dB (image methods, instead of --dims)")
+                   help="jpeg: JPEG quality 1..100; jp2: target PSNR in dB; hyperprior: learned-codec level 1..6 "
+                        "(image methods, instead of --dims)")
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--out", default=None, help=".ssrz container to write")
     s.add_argument("--append", default=None, metavar="MAP",
@@ -620,7 +621,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--qualities", type=_qualities, default=None,
-                   help="image codec levels, e.g. 'jpeg:5,15,40,80;jp2:22,26,30,36' (JPEG quality; JPEG 2000 PSNR dB)")
+                   help="image codec levels, e.g. 'jpeg:5,15,40,80;jp2:22,26,30,36;hyperprior:1,2,4,6' (JPEG "
+                        "quality; JPEG 2000 PSNR dB; learned-codec level)")
     s.add_argument("--stride", type=_int_in(1, 1000), default=2, help="every N-th frame of a simulated traversal")
     s.add_argument("--split", default="test", choices=["train", "val", "test"], help="Pittsburgh .mat / SoP list split")
     s.add_argument("--text-codec", default=DEFAULTS.text_codec, choices=list(TEXT_CODECS),

@@ -28,7 +28,8 @@ from .profile import load_profile
 from .settings import DEFAULTS
 
 KS = (1, 5, 10)
-KB_TABLE_METHODS = ("ssr", "pca-image+llmzip", "pca-image", "jpeg", "jp2")  # the columns of the KB-to-reach table
+KB_TABLE_METHODS = ("ssr", "pca-image+llmzip", "pca-image", "jpeg", "jp2", "hyperprior")  # the KB-to-reach table
+IMAGE_RATIOS = ("jpeg", "jp2", "hyperprior")  # image codecs whose KB is also given over SSR's
 
 
 def _heading(world_from_cam: np.ndarray) -> np.ndarray:
@@ -263,8 +264,9 @@ def _write(tmp: Path, rows: list[dict], v: VPRDataset, features: str, captions: 
                      f"{r['recall_at_10']:.3f} | {r['map_at_5']:.3f} | {r['map_at_k']:.3f} |")
     if full is not None:
         lines += ["", "## KB per element to reach a share of the full feature's mAP@10 (payload)", "",
-                  "| target mAP@10 | " + " | ".join(KB_TABLE_METHODS) +
-                  " | jpeg / ssr | jp2 / ssr |", "|---|" + "---:|" * 7]
+                  "| target mAP@10 | " + " | ".join(KB_TABLE_METHODS) + " | " +
+                  " | ".join(f"{m} / ssr" for m in IMAGE_RATIOS) + " |",
+                  "|---|" + "---:|" * (len(KB_TABLE_METHODS) + len(IMAGE_RATIOS))]
         for share in (0.8, 0.9, 0.95):
             t = share * full["map_at_k"]
             kb = {m: _kb_to_reach(rows, m, t, "map_at_k") for m in KB_TABLE_METHODS}
@@ -274,8 +276,8 @@ def _write(tmp: Path, rows: list[dict], v: VPRDataset, features: str, captions: 
 
             def ratio(a, b):
                 return "—" if a is None or b is None else f"{a / b:.1f}×"
-            lines.append(f"| {share:.0%} of full ({t:.3f}) | " + " | ".join(f(kb[m]) for m in kb) +
-                         f" | {ratio(kb['jpeg'], kb['ssr'])} | {ratio(kb['jp2'], kb['ssr'])} |")
+            lines.append(f"| {share:.0%} of full ({t:.3f}) | " + " | ".join(f(kb[m]) for m in kb) + " | " +
+                         " | ".join(ratio(kb[m], kb["ssr"]) for m in IMAGE_RATIOS) + " |")
     (tmp / "results.md").write_text("\n".join(lines) + "\n")
     _plot(rows, tmp, v.name, features)
 
