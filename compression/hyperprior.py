@@ -43,6 +43,7 @@ import numpy as np
 from ssrloc.core.errors import CodecError, UsageError
 
 from .arith import Decoder, Encoder
+from .lm import cache_root
 
 SCALE_MIN, SCALE_MAX, SCALE_LEVELS = 0.11, 256.0, 64  # CompressAI's scale table bounds
 TAIL = 8.0  # a Gaussian table spans ±TAIL σ (+ the escape symbol)
@@ -465,8 +466,6 @@ def set_training_images(provider: Callable[[HyperpriorConfig, Callable | None], 
 
 
 def model_path(cfg: HyperpriorConfig) -> Path:
-    from .lm import cache_root
-
     return cache_root() / "hyperprior" / f"{cfg.key}.safetensors"
 
 
