@@ -17,6 +17,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from ssrloc.experiments.settings import DEFAULTS
 from ssrloc.experiments.vpr import run_vpr
 
 BACKBONES = ("efficientnet-lite0", "efficientnet-lite1", "efficientnet-lite2")
@@ -28,6 +29,8 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--stride", type=int, default=4)
     ap.add_argument("--backbones", default=",".join(BACKBONES))
+    ap.add_argument("--methods", default=",".join(DEFAULTS.vpr_methods + ("hyperprior",)),
+                    help="methods of every report (default: vpr's and the learned image codec)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -35,14 +38,16 @@ def main() -> None:
              f"Command: `python benchmarks/vpr_study.py --scenes {' '.join(args.scenes)} --out docs/vpr` (each report: "
              "`ssrloc vpr SCENE --features BACKBONE --stride STRIDE --out DIR`).",
              "Database: the map traversal's images; queries: the query traversal's; payload = stored vector + LLMZip "
-             "caption (caption methods) or the image file (jpeg, jp2, features re-extracted from the decoded pixels).", ""]
+             "caption (caption methods) or the image file (jpeg, jp2, hyperprior: features re-extracted from the decoded "
+             "pixels).", ""]
     scenes = [(Path(s.rsplit(":", 1)[0]), int(s.rsplit(":", 1)[1])) if ":" in s else (Path(s), args.stride)
               for s in args.scenes]
     runs = [(scene, stride, b) for scene, stride in scenes for b in args.backbones.split(",")]
     for scene, stride, backbone in tqdm(runs, desc="vpr"):
         t0 = time.perf_counter()
         name = f"{scene.name}-{backbone}"
-        s = run_vpr(dataset=scene, out=out / name, features=backbone, stride=stride, overwrite=True)
+        s = run_vpr(dataset=scene, out=out / name, features=backbone, stride=stride, overwrite=True,
+                    methods=args.methods.split(","))
         md = (out / name / "results.md").read_text()
         kb = md[md.index("## KB per element"):] if "## KB per element" in md else ""
         index += [f"## {scene.name}, {backbone} ({s.database} database images, {s.queries} queries, stride {stride}, "

@@ -390,6 +390,7 @@ def cases(f: dict[str, Path], work: Path, seed: int = 0) -> list[Case]:
     vpr = ["vpr", str(ds), "--out", str(out), "--quiet"]
     for name, flags in (("features-sim", ["--features", "sim"]), ("qualities-bad", ["--qualities", "png:3"]),
                         ("qualities-empty", ["--qualities", "jpeg:"]), ("method-bad", ["--methods", "zip"]),
+                        ("hyperprior-level-7", ["--methods", "full,hyperprior", "--qualities", "hyperprior:7"]),
                         ("stride-0", ["--stride", "0"]), ("features-bad", ["--features", "efficientnet-lite9"])):
         c.append(Case(f"vpr/{name}", vpr + flags, prepare=fresh_out, inputs=[ds]))
     c.append(Case("vpr/not-a-dataset", ["vpr", str(omap), "--out", str(out)], prepare=fresh_out, inputs=[omap]))

@@ -167,6 +167,8 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
     check_output(Path(out), what="out", overwrite=overwrite, inputs=[Path(dataset)])
     for m in methods:
         get_method(m, "methods")
+        if METHODS[m].image and (qualities or {}).get(m):  # levels checked before any image is read
+            METHODS[m].fit_sizes(qualities[m], 1)
     check_device(device)
     if features == "sim":
         raise UsageError("sim: the sim sensor describes objects, not images; use efficientnet-lite0/1/2 "
