@@ -59,10 +59,16 @@ def measure(images: list[np.ndarray], method: str, level: int, fb, ref_feat: np.
     sq = sum(float(np.sum((d.astype(np.float64) - i) ** 2)) for d, i in zip(dec, images))
     mse = sq / sum(i.size for i in images)
     cos = np.sum(fb.embed_crops(dec) * ref_feat, 1)
+    est = None
+    if method == "hyperprior":  # the model's own rate against the coded bytes (a collapsed or broken model shows)
+        model = METHODS[method]._model(codec.params)
+        bits = np.array([model.rate_estimate(i, level) for i in images])
+        est = (float(bits.sum()) / 8 / len(images), float(bits[:, 1].sum() / bits.sum()))
     return {"method": method, "level": level, "bytes": round(float(np.mean([len(b) for b in blobs])), 1),
             "bpp": round(8 * sum(len(b) for b in blobs) / sum(i.shape[0] * i.shape[1] for i in images), 4),
             "psnr_db": round(10 * np.log10(255 ** 2 / max(mse, 1e-12)), 2), "feature_cos": round(float(np.mean(cos)), 4),
-            "encode_ms": round(1000 * (t1 - t0) / len(images), 2), "decode_ms": round(1000 * (t2 - t1) / len(images), 2)}
+            "encode_ms": round(1000 * (t1 - t0) / len(images), 2), "decode_ms": round(1000 * (t2 - t1) / len(images), 2),
+            "model_bytes": "" if est is None else round(est[0], 1), "z_share": "" if est is None else round(est[1], 3)}
 
 
 def main() -> None:
@@ -72,8 +78,14 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=10)
     ap.add_argument("--min-area", type=int, default=600)
     ap.add_argument("--crops", type=int, default=200, help="crops per scene (a random subset, seed 0)")
+    ap.add_argument("--replot", action="store_true", help="redraw rate_quality.png from OUT/results.csv")
     args = ap.parse_args()
     out = Path(args.out)
+    if args.replot:
+        with open(out / "results.csv") as f:
+            rows = [{k: (v if k in ("scene", "images", "method") else float(v)) for k, v in r.items()}
+                    for r in csv.DictReader(f)]
+        return _plot(out, rows)
     out.mkdir(parents=True, exist_ok=True)
     t_model = time.perf_counter()
     model = hp.model_for(METHODS["hyperprior"].config, progress=None)
@@ -109,16 +121,20 @@ def _write_md(out: Path, rows: list[dict], args, model, t_model: float) -> None:
              f"({'loaded' if t_model < 30 else 'trained'} in {t_model:.0f} s). Settings: "
              f"`{json.dumps(asdict(cfg))}`.", "",
              "bytes: mean per image (the whole file: JPEG / J2K headers included; the hyperprior stream's 4-5 B "
-             "header); PSNR of the pooled squared error; feature cos: efficientnet-lite0 feature of the decoded image "
+             "header); model's bytes: the hyperprior's own −log2-likelihood estimate of its latents (z share: of it, the "
+             "side information), which the coded bytes should track; PSNR of the pooled squared error; feature cos: "
+             "efficientnet-lite0 feature of the decoded image "
              "against the original's (1 = re-extraction loses nothing).", ""]
     for scene in dict.fromkeys(r["scene"] for r in rows):
         for what in ("crop", "frame"):
             rr = [r for r in rows if r["scene"] == scene and r["images"] == what]
             lines += [f"## {scene}, {what}s ({rr[0]['n']} images, mean {rr[0]['mean_px']} px)", "",
-                      "| method | level | bytes | bpp | PSNR dB | feature cos | encode ms | decode ms |",
-                      "|---|---:|---:|---:|---:|---:|---:|---:|"]
+                      "| method | level | bytes | bpp | PSNR dB | feature cos | encode ms | decode ms | model's bytes "
+                      "(z share) |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
             lines += [f"| {r['method']} | {r['level']} | {r['bytes']:.0f} | {r['bpp']:.3f} | {r['psnr_db']:.2f} | "
-                      f"{r['feature_cos']:.3f} | {r['encode_ms']:.1f} | {r['decode_ms']:.1f} |" for r in rr]
+                      f"{r['feature_cos']:.3f} | {r['encode_ms']:.1f} | {r['decode_ms']:.1f} | "
+                      + (f"{r['model_bytes']:.0f} ({r['z_share']:.2f})" if r["model_bytes"] != "" else "") + " |"
+                      for r in rr]
             lines += ["", "Bytes each codec needs for a PSNR / feature cosine (linear interpolation on its curve; "
                       "'—': outside its range):", "", "| target | " + " | ".join(LEVELS) + " |",
                       "|---|" + "---:|" * len(LEVELS)]
@@ -143,6 +159,7 @@ def _plot(out: Path, rows: list[dict]) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     groups = list(dict.fromkeys((r["scene"], r["images"]) for r in rows))
     fig, axes = plt.subplots(2, len(groups), figsize=(4 * len(groups), 7), squeeze=False)
@@ -154,6 +171,7 @@ def _plot(out: Path, rows: list[dict]) -> None:
                             key=lambda r: r["bytes"])
                 ax.plot([r["bytes"] for r in rr], [r[key] for r in rr], marker="o", ms=3, label=method)
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_xlabel("bytes per image")
             ax.set_ylabel(label)
             ax.set_title(f"{scene} {what}s", fontsize=9)

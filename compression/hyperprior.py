@@ -49,7 +49,7 @@ SCALE_MIN, SCALE_MAX, SCALE_LEVELS = 0.11, 256.0, 64  # CompressAI's scale table
 TAIL = 8.0  # a Gaussian table spans ±TAIL σ (+ the escape symbol)
 Z_RANGE = 48  # the factorised prior's table spans ±Z_RANGE
 FREQ_BITS = 16  # integer frequencies: p · 2^16, at least 1
-MODEL_VERSION = 1  # bump when the architecture or the training changes: it is part of every cache key
+MODEL_VERSION = 2  # bump when the architecture or the training changes: it is part of every cache key
 ID_WORDS = 8  # the identity as 8 float32-exact 16-bit words (a codec's parameters are floating point)
 
 
@@ -149,7 +149,9 @@ def _build(cfg: HyperpriorConfig):
             self.g_s = nn.Sequential(deconv(m, n), GDN(n, True), deconv(n, n), GDN(n, True), deconv(n, n),
                                      GDN(n, True), deconv(n, 3))
             self.h_a = nn.Sequential(conv(m, n, 3, 1), nn.ReLU(), conv(n, n), nn.ReLU(), conv(n, n))
-            self.h_s = nn.Sequential(deconv(n, n), nn.ReLU(), deconv(n, n), nn.ReLU(), conv(n, m, 3, 1), nn.ReLU())
+            # the last layer's output r gives σ = softplus(r) (CompressAI ends h_s with a ReLU: a unit that goes
+            # negative there is dead, and once every scale sits at the floor the hyperprior is unused)
+            self.h_s = nn.Sequential(deconv(n, n), nn.ReLU(), deconv(n, n), nn.ReLU(), conv(n, m, 3, 1))
             self.prior = Factorized(n)
             # per quality level: y · gain_q before rounding, ŷ · inv_gain_q before synthesis; started at the
             # quantisation step a λ-weighted MSE asks for (step ∝ λ^-1/2: the top level 1), so the levels are
@@ -159,8 +161,7 @@ def _build(cfg: HyperpriorConfig):
             self.inv_gain = nn.Parameter(1 / g)
 
         def scales(self, z_hat, shape):
-            s = self.h_s(z_hat)[..., : shape[0], : shape[1]]
-            return s.clamp_min(SCALE_MIN)
+            return _lower_bound(F.softplus(self.h_s(z_hat)[..., : shape[0], : shape[1]]), SCALE_MIN)
 
     return Model()
 
@@ -174,12 +175,31 @@ def _initial(cfg: HyperpriorConfig):
         return _build(cfg)
 
 
+def _lower_bound(x, bound: float):
+    """max(x, bound) whose gradient still passes below the bound where it would push x up (CompressAI's
+    LowerBound): a plain clamp would leave a scale or a likelihood stuck at its floor for good."""
+    torch = _torch()
+
+    class LowerBound(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, x):
+            ctx.save_for_backward(x)
+            return x.clamp_min(bound)
+
+        @staticmethod
+        def backward(ctx, grad):
+            (x,) = ctx.saved_tensors
+            return grad * ((x >= bound) | (grad < 0)).to(grad.dtype)
+
+    return LowerBound.apply(x)
+
+
 def _gaussian_likelihood(y, scale):
     torch = _torch()
     half = torch.tensor(0.5, dtype=y.dtype)
     v = torch.abs(y)
     cdf = lambda t: 0.5 * torch.erfc(-t / math.sqrt(2))  # noqa: E731
-    return (cdf((half - v) / scale) - cdf((-half - v) / scale)).clamp_min(1e-9)
+    return _lower_bound(cdf((half - v) / scale) - cdf((-half - v) / scale), 1e-9)
 
 
 def _pad16(x):
@@ -243,7 +263,7 @@ def _rd_loss(model, x, q, lam, gen):
     x_hat = model.g_s(y_hat * model.inv_gain[q][:, :, None, None])
     pixels = x.shape[0] * x.shape[2] * x.shape[3]
     bits = -(torch.log2(_gaussian_likelihood(y_noisy, scale)).sum()
-             + torch.log2(model.prior.likelihood(z_noisy).clamp_min(1e-9)).sum())
+             + torch.log2(_lower_bound(model.prior.likelihood(z_noisy), 1e-9)).sum())
     mse = ((x_hat - x) ** 2).mean((1, 2, 3))
     return (lam * 255 ** 2 * mse).mean() + bits / pixels
 
@@ -344,7 +364,8 @@ class HyperpriorCodec:
 
                 self._hyper = copy.deepcopy(self.model.h_s).double().eval()
             with torch.no_grad():
-                s = self._hyper(z_hat.double())[0, :, : hw[0], : hw[1]].clamp_min(SCALE_MIN).numpy()
+                r = self._hyper(z_hat.double())[0, :, : hw[0], : hw[1]]
+                s = torch.nn.functional.softplus(r).clamp_min(SCALE_MIN).numpy()
         # the table entry nearest in log scale at or above σ (a slightly wider Gaussian costs little)
         return np.clip(np.searchsorted(self.scale_table, s * (1 - 1e-12)), 0, SCALE_LEVELS - 1)
 
@@ -355,6 +376,17 @@ class HyperpriorCodec:
             y = self.model.g_a(x) * self.model.gain[quality - 1][None, :, None, None]
             z_hat = torch.round(self.model.h_a(torch.abs(y)))
         return torch.round(y), z_hat
+
+    def rate_estimate(self, img: np.ndarray, quality: int) -> tuple[float, float]:
+        """The model's own code length of an image in bits, (ŷ, ẑ): −log2 of the likelihoods it trained on,
+        at the unsnapped scales. A coded stream far from it means the tables or the model are broken."""
+        torch = _torch()
+        y_hat, z_hat = self._latents(np.asarray(img), self.check_quality(quality))
+        with torch.no_grad():
+            s = self.model.scales(z_hat, y_hat.shape[-2:])
+            by = -torch.log2(_gaussian_likelihood(y_hat, s)).sum()
+            bz = -torch.log2(self.model.prior.likelihood(z_hat).clamp_min(1e-9)).sum()
+        return float(by), float(bz)
 
     def check_quality(self, quality: int) -> int:
         if int(quality) not in self.cfg.qualities:

@@ -11,7 +11,7 @@ import pytest
 from ssrloc.compression import hyperprior as hp
 from ssrloc.core.errors import CodecError, UsageError
 
-TINY = hp.HyperpriorConfig(n=16, m=24, patch=32, batch=4, steps=60, lr=3e-3, data="test-frames")
+TINY = hp.HyperpriorConfig(n=16, m=24, patch=32, batch=8, steps=200, lr=3e-3, data="test-frames")
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +54,38 @@ def test_round_trip_is_exact_and_bytes_grow_with_quality(tiny, frames):
     # and the pixels get closer: mean squared error falls from quality 1 to the top level on the whole frame
     err = [np.mean((tiny.decode(tiny.encode(img, q)).astype(float) - img) ** 2) for q in (1, TINY.qualities[-1])]
     assert err[1] < err[0], err
+
+
+def _table_bits(codec, img, q) -> float:
+    """The ideal code length of an image under the coder's own integer tables (escapes at their exact cost)."""
+    y_hat, z_hat = codec._latents(img, q)
+    idx = codec._scale_index(z_hat, y_hat.shape[-2:])
+
+    def cost(cum, v, r):
+        total = float(cum[-1])
+        if -r <= v <= r:
+            return -np.log2((cum[v + r + 1] - cum[v + r]) / total)
+        n = abs(v) - r
+        return -np.log2(1 / total) + 1 + 2 * n.bit_length() - 1
+
+    zq = z_hat[0].numpy().astype(int)
+    bits = sum(cost(codec._z_cum[c], int(v), hp.Z_RANGE) for c in range(zq.shape[0]) for v in zq[c].ravel())
+    yq = y_hat[0].numpy().astype(int).ravel()
+    return bits + sum(cost(codec._y_cum[k], int(v), codec._y_radius[k]) for v, k in zip(yq, idx.ravel()))
+
+
+def test_coded_bytes_are_the_tables_ideal_length(tiny, frames):
+    """The arithmetic code spends what its tables say, to 2 bytes of termination; and the model's own rate
+    estimate (its likelihoods at unsnapped scales) is within 25 % of it even for this barely trained model (a
+    broken table, or a hyperprior whose scales all sit at the floor, is far off)."""
+    for img in (frames[0], frames[3][20:100, 40:200]):
+        for q in (1, TINY.qualities[-1]):
+            header = 2 + len(hp._varint(img.shape[0])) + len(hp._varint(img.shape[1]))  # quality, h, w, check
+            coded = len(tiny.encode(img, q)) - header
+            ideal = _table_bits(tiny, img, q) / 8
+            assert ideal - 0.01 <= coded <= ideal + 2, (coded, ideal)
+            by, bz = tiny.rate_estimate(img, q)
+            assert abs(coded - (by + bz) / 8) <= 0.25 * coded, (coded, (by + bz) / 8)
 
 
 def test_escape_codes_values_beyond_the_table():
