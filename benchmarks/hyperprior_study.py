@@ -78,13 +78,15 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=10)
     ap.add_argument("--min-area", type=int, default=600)
     ap.add_argument("--crops", type=int, default=200, help="crops per scene (a random subset, seed 0)")
-    ap.add_argument("--replot", action="store_true", help="redraw rate_quality.png from OUT/results.csv")
+    ap.add_argument("--replot", action="store_true", help="rewrite results.md and rate_quality.png from "
+                    "OUT/results.csv")
     args = ap.parse_args()
     out = Path(args.out)
     if args.replot:
         with open(out / "results.csv") as f:
-            rows = [{k: (v if k in ("scene", "images", "method") else float(v)) for k, v in r.items()}
+            rows = [{k: (v if k in ("scene", "images", "method") or v == "" else float(v)) for k, v in r.items()}
                     for r in csv.DictReader(f)]
+        _write_md(out, rows, args, hp.model_for(METHODS["hyperprior"].config, train_if_missing=False), 0.0)
         return _plot(out, rows)
     out.mkdir(parents=True, exist_ok=True)
     t_model = time.perf_counter()
@@ -120,7 +122,7 @@ def _write_md(out: Path, rows: list[dict], args, model, t_model: float) -> None:
              f"frames of scenes 300-301 (rooms) and 300 (street); key {cfg.key}, identity {model.identity[:16]} "
              f"({'loaded' if t_model < 30 else 'trained'} in {t_model:.0f} s). Settings: "
              f"`{json.dumps(asdict(cfg))}`.", "",
-             "bytes: mean per image (the whole file: JPEG / J2K headers included; the hyperprior stream's 4-5 B "
+             "bytes: mean per image (the whole file: JPEG / J2K headers included; the hyperprior stream's 4-6 B "
              "header); model's bytes: the hyperprior's own −log2-likelihood estimate of its latents (z share: of it, the "
              "side information), which the coded bytes should track; PSNR of the pooled squared error; feature cos: "
              "efficientnet-lite0 feature of the decoded image "
@@ -128,7 +130,7 @@ def _write_md(out: Path, rows: list[dict], args, model, t_model: float) -> None:
     for scene in dict.fromkeys(r["scene"] for r in rows):
         for what in ("crop", "frame"):
             rr = [r for r in rows if r["scene"] == scene and r["images"] == what]
-            lines += [f"## {scene}, {what}s ({rr[0]['n']} images, mean {rr[0]['mean_px']} px)", "",
+            lines += [f"## {scene}, {what}s ({int(rr[0]['n'])} images, mean {int(rr[0]['mean_px'])} px)", "",
                       "| method | level | bytes | bpp | PSNR dB | feature cos | encode ms | decode ms | model's bytes "
                       "(z share) |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
             lines += [f"| {r['method']} | {r['level']} | {r['bytes']:.0f} | {r['bpp']:.3f} | {r['psnr_db']:.2f} | "
@@ -136,22 +138,25 @@ def _write_md(out: Path, rows: list[dict], args, model, t_model: float) -> None:
                       + (f"{r['model_bytes']:.0f} ({r['z_share']:.2f})" if r["model_bytes"] != "" else "") + " |"
                       for r in rr]
             lines += ["", "Bytes each codec needs for a PSNR / feature cosine (linear interpolation on its curve; "
-                      "'—': outside its range):", "", "| target | " + " | ".join(LEVELS) + " |",
+                      "'≤ B': its smallest level already reaches it; '—': none does):", "", "| target | " + " | ".join(LEVELS) + " |",
                       "|---|" + "---:|" * len(LEVELS)]
-            for key, targets in (("psnr_db", (26, 28, 30, 32)), ("feature_cos", (0.8, 0.85, 0.9, 0.95))):
+            for key, targets in (("psnr_db", (26, 28, 30, 32)), ("feature_cos", (0.5, 0.6, 0.7, 0.8))):
                 for t in targets:
-                    cells = [_bytes_at(rr, m, key, t) for m in LEVELS]
-                    lines.append(f"| {key} {t} | " + " | ".join("—" if c is None else f"{c:.0f}" for c in cells) + " |")
+                    lines.append(f"| {key} {t} | " + " | ".join(_bytes_at(rr, m, key, t) for m in LEVELS) + " |")
             lines.append("")
     (out / "results.md").write_text("\n".join(lines) + "\n")
 
 
-def _bytes_at(rows: list[dict], method: str, key: str, target: float) -> float | None:
+def _bytes_at(rows: list[dict], method: str, key: str, target: float) -> str:
+    """Bytes a codec needs to reach `target` (linear interpolation on its curve); '≤ B' where even its smallest
+    level is past it, '—' where no level reaches it."""
     pts = sorted((r["bytes"], r[key]) for r in rows if r["method"] == method)
+    if pts and pts[0][1] >= target:
+        return f"≤ {pts[0][0]:.0f}"
     for (b0, v0), (b1, v1) in zip(pts, pts[1:]):
         if min(v0, v1) <= target <= max(v0, v1) and v1 != v0:
-            return b0 + (target - v0) * (b1 - b0) / (v1 - v0)
-    return None
+            return f"{b0 + (target - v0) * (b1 - b0) / (v1 - v0):.0f}"
+    return "—"
 
 
 def _plot(out: Path, rows: list[dict]) -> None:

@@ -26,6 +26,11 @@ The weights are trained once per configuration and cached by its key (`cache_roo
 a container names the model by the first 128 bits of its weights hash (`identity`), as a container names its
 LM: the model is shared, not stored per map. Training needs images, which this stage cannot render: the
 experiments layer registers a provider (`set_training_images`); `model_for` uses it on a cache miss.
+
+The default model (benchmarks/hyperprior_study.py, docs/hyperprior/): 15 CPU-minutes of training beat JPEG 2000
+only at the low-rate end of object crops (26 dB in ≤ 196 B against 326) and lose on whole frames and above
+~30 dB; its scales are narrower than its data (coded bytes 6-22 % under its own estimate) and ẑ carries 2-7 %
+of the rate — an under-trained model, not the paper's.
 """
 
 from __future__ import annotations

@@ -202,7 +202,8 @@ def cmd_inspect(args):
                           codec=Path(args.codec) if args.codec else None, progress=args.bars)
     caps = ("; captions decoded and checked" if s.captions_verified else
             "; captions NOT decoded (--no-captions)" if s.text_codec and args.no_captions else "")
-    return s, [f"{s.path}: OK, {s.objects} objects, method {s.method}, {s.dims} dims at {s.bits} bits{caps}",
+    size = f"quality {s.dims}" if s.method in IMAGE_METHODS else f"{s.dims} dims at {s.bits} bits"
+    return s, [f"{s.path}: OK, {s.objects} objects, method {s.method}, {size}{caps}",
                f"  {s.bytes_per_object:.1f} B/object payload ({s.vector_bytes:.1f} vector + {s.caption_bytes:.1f} caption), "
                f"file {fmt_bytes(s.file_bytes)} = {s.file_bytes_per_object:.1f} B/object"] + \
         (["  budgeted: objects per option: " + ", ".join(f"{k}: {v}" for k, v in s.allocation.items())]
