@@ -64,10 +64,21 @@ def test_only_parameters_cross_the_process_group(maps):
 
 
 def test_one_node_federated_equals_centralized_training(maps, tmp_path):
-    """With one node FedAvg is the identity: the same weights, bit for bit, as `train_codec`."""
+    """With one node FedAvg is the identity: the same weights, bit for bit, as `train_codec` — at the same torch
+    thread count: the node runs at cpu_count // world_size threads, so the centralized fit runs at that too,
+    whatever an earlier test in this process left (LLMZip pins its codec's thread count)."""
+    import os
+
+    import torch
+
     _, paths = maps
     fed = train_codec_federated(maps=paths, world_size=1, dims=[4, 8], bits=8, out=tmp_path / "f.ssrc", ssr_cfg=CFG)
-    cen = train_codec(maps=paths, method="ssr", dims=[4, 8], bits=8, out=tmp_path / "c.ssrc", ssr_cfg=CFG)
+    old = torch.get_num_threads()
+    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    try:
+        cen = train_codec(maps=paths, method="ssr", dims=[4, 8], bits=8, out=tmp_path / "c.ssrc", ssr_cfg=CFG)
+    finally:
+        torch.set_num_threads(old)
     assert fed.identity == cen.identity
     assert read_codec(tmp_path / "c.ssrc").header["provenance"]["hyperparameters"]["kl"] == "forward"
 
