@@ -55,6 +55,7 @@ TAIL = 8.0  # a Gaussian table spans ±TAIL σ (+ the escape symbol)
 Z_RANGE = 48  # the factorised prior's table spans ±Z_RANGE
 FREQ_BITS = 16  # integer frequencies: p · 2^16, at least 1
 MODEL_VERSION = 2  # bump when the architecture or the training changes: it is part of every cache key
+MAX_SIDE = 4096  # px: larger than any frame (KITTI 1241 x 376, Replica 1200 x 680); a forged header cannot ask more
 ID_WORDS = 8  # the identity as 8 float32-exact 16-bit words (a codec's parameters are floating point)
 
 
@@ -400,8 +401,10 @@ class HyperpriorCodec:
 
     def encode(self, img: np.ndarray, quality: int) -> bytes:
         img = np.asarray(img)
-        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8 or min(img.shape[:2]) < 1:
-            raise UsageError(f"hyperprior codes uint8 (H, W, 3) images, got {img.dtype} {img.shape}", param="crop")
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8 or min(img.shape[:2]) < 1 \
+                or max(img.shape[:2]) > MAX_SIDE:
+            raise UsageError(f"hyperprior codes uint8 (H, W, 3) images of at most {MAX_SIDE} px a side, got {img.dtype} "
+                             f"{img.shape}", param="crop")
         quality = self.check_quality(quality)
         y_hat, z_hat = self._latents(img, quality)
         idx = self._scale_index(z_hat, y_hat.shape[-2:])
@@ -441,7 +444,7 @@ class HyperpriorCodec:
             raise CodecError(f"hyperprior: stream says quality {quality}; this model has {list(self.cfg.qualities)}")
         h, pos = _read_varint(data, 1)
         w, pos = _read_varint(data, pos)
-        if not (1 <= h <= 1 << 14 and 1 <= w <= 1 << 14) or pos >= len(data):
+        if not (1 <= h <= MAX_SIDE and 1 <= w <= MAX_SIDE) or pos >= len(data):
             raise CodecError(f"hyperprior: corrupt image header ({h} x {w})")
         check = data[pos]
         hy, wy = -(-h // 16), -(-w // 16)
