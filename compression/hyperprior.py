@@ -35,6 +35,7 @@ of the rate — an under-trained model, not the paper's.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -184,6 +185,12 @@ def _initial(cfg: HyperpriorConfig):
 def _lower_bound(x, bound: float):
     """max(x, bound) whose gradient still passes below the bound where it would push x up (CompressAI's
     LowerBound): a plain clamp would leave a scale or a likelihood stuck at its floor for good."""
+    return _lower_bound_fn(bound).apply(x)
+
+
+@functools.lru_cache(maxsize=None)
+def _lower_bound_fn(bound: float):
+    """The autograd function of `_lower_bound` at `bound`, defined once per bound."""
     torch = _torch()
 
     class LowerBound(torch.autograd.Function):
@@ -197,7 +204,7 @@ def _lower_bound(x, bound: float):
             (x,) = ctx.saved_tensors
             return grad * ((x >= bound) | (grad < 0)).to(grad.dtype)
 
-    return LowerBound.apply(x)
+    return LowerBound
 
 
 def _gaussian_likelihood(y, scale):
