@@ -428,7 +428,7 @@ class SSR2(Method):
     against their objects; the caption's share of the match is stored per size (learnable, 0.5 by default)."""
 
     name = "ssr2"
-    nested = uses_caption = needs_text = uses_views = True
+    nested = uses_caption = needs_text = uses_views = federated = True
     config = _ssr2.SSR2Config()
 
     def param_shapes(self, dims, feature_dim):

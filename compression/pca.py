@@ -16,3 +16,21 @@ def pca(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     signs = np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])
     comps *= np.where(signs == 0, 1, signs)[:, None]
     return mean.astype(np.float32), comps.astype(np.float32)
+
+
+def pca_from_moments(n: float, total: np.ndarray, second: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """`pca` from pooled moments instead of the rows: n rows, their sum (D,) and Σ x xᵀ (D, D), in float64 (SSR-FL's
+    ssr2 start: every node sends only these, summed over the nodes). The same directions as `pca` up to rounding
+    (an eigendecomposition of the scatter matrix instead of an SVD of the rows), the same sign rule; zero rows past
+    min(n, D)."""
+    n = float(n)
+    mean = np.asarray(total, np.float64) / n
+    scatter = np.asarray(second, np.float64) - n * np.outer(mean, mean)
+    vals, vecs = np.linalg.eigh((scatter + scatter.T) / 2)
+    order = np.argsort(vals)[::-1]
+    comps = np.zeros((k, len(mean)))
+    r = min(k, int(n), len(mean))
+    comps[:r] = vecs[:, order[:r]].T
+    signs = np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])
+    comps *= np.where(signs == 0, 1, signs)[:, None]
+    return mean.astype(np.float32), comps.astype(np.float32)

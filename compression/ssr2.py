@@ -108,7 +108,11 @@ class ViewSet:
 
 def pca_start(features: np.ndarray, c_max: int) -> tuple[np.ndarray, np.ndarray]:
     """(W (c_max, D), b (c_max,)) of the PCA projection x -> P (x − μ), as `pca-image` fits it."""
-    mean, comps = pca(features, c_max)
+    return projection(*pca(features, c_max))
+
+
+def projection(mean: np.ndarray, comps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(W, b) of x -> comps (x − mean)."""
     return comps.astype(np.float32), (-(comps @ mean)).astype(np.float32)
 
 
@@ -123,6 +127,25 @@ def teacher_weight(features: np.ndarray, text: np.ndarray, views: ViewSet) -> fl
     txt = unit_rows(views.text) @ unit_rows(text).T
     acc = [float(((1 - b) * img + b * txt).argmax(1).__eq__(views.owner).mean()) for b in np.linspace(0, 1, 11)]
     return float(np.linspace(0, 1, 11)[int(np.argmax(acc))])
+
+
+def candidates(object_group: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per map (group) its objects as one padded row: (cand (G, K) object indices, pad (G, K) True past the map's
+    objects, pos (N,) each object's place in its map's row), K the largest map. Scoring a view against its row
+    instead of every corpus object under a mask is the same loss (a masked logit's exp is 0) at a cost that does not
+    grow with the corpus."""
+    groups = np.unique(object_group)
+    if not np.array_equal(groups, np.arange(len(groups))):
+        raise ValueError("views: object groups must be 0..G-1")
+    members = [np.flatnonzero(object_group == g) for g in groups]
+    k = max(len(m) for m in members)
+    cand = np.zeros((len(groups), k), np.int64)
+    pad = np.ones((len(groups), k), bool)
+    pos = np.zeros(len(object_group), np.int64)
+    for g, m in enumerate(members):
+        cand[g, :len(m)], pad[g, :len(m)] = m, False
+        pos[m] = np.arange(len(m))
+    return cand, pad, pos
 
 
 def _split(n: int, holdout: float, owner: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -154,6 +177,16 @@ class _Model:
         self.views = views
         allv = torch.from_numpy(np.ascontiguousarray(views.features, np.float32))
         self.view_sum = torch.zeros_like(self.z).index_add_(0, torch.from_numpy(views.owner.astype(np.int64)), allv)
+        self.cand = self.pad = self.pos = self.view_tt = None
+        if views.group is not None:  # a corpus: each view is scored against its own map's objects only
+            self.cand, self.pad, self.pos = (torch.from_numpy(a) for a in candidates(views.object_group))
+            self.members = [row[~p] for row, p in zip(self.cand, self.pad)]
+            # the caption part of each view's match with its candidates is fixed: once, map by map (V, K)
+            tv = F.normalize(torch.from_numpy(np.ascontiguousarray(views.text, np.float32)), dim=-1)
+            self.view_tt = torch.zeros(len(views), self.cand.shape[1])
+            for g in np.unique(views.group):
+                at = torch.from_numpy(np.flatnonzero(views.group == g))
+                self.view_tt[at] = tv[at] @ self.t[self.cand[g]].T
         self.teacher = None
         if cfg.target in ("fused", "both"):
             zn = F.normalize(self.z, dim=-1)
@@ -163,36 +196,52 @@ class _Model:
             self.teacher = F.log_softmax((t / cfg.tau).masked_fill(self.eye, -1e9), -1)
 
     def _tensors(self, idx: np.ndarray):
-        """A batch of views: (features, their captions' similarity to every map caption (B, N), owners,
-        leave-one-out owner features, the mask of other maps' objects or None)."""
+        """A batch of views: (features, their captions' similarity to each candidate object's caption (B, K), the
+        target (the owner's place among the candidates), leave-one-out owner features, the batch's runs of one map's
+        views [(start, end, map)] and the padding of their candidate rows (B, K); for one map the last two are None:
+        every object is a candidate, K = N, the target is the owner)."""
         torch, F = self.torch, self.F
         v = self.views
+        if self.cand is not None:  # map by map (one score block per map in `logits`); the loss is a mean: order-free
+            idx = np.asarray(idx)[np.argsort(v.group[idx], kind="stable")]
         zv = torch.from_numpy(np.ascontiguousarray(v.features[idx], np.float32))
-        tv = F.normalize(torch.from_numpy(np.ascontiguousarray(v.text[idx], np.float32)), dim=-1)
-        tt = tv @ self.t.T  # the caption part of every match: fixed, computed once per batch
         o = torch.from_numpy(v.owner[idx].astype(np.int64))
-        other = None  # (B, N): objects of another map than the view's
-        if v.group is not None:
-            other = torch.from_numpy(v.group[idx][:, None] != v.object_group[None, :])
+        segs = pad = None
+        target = o
+        if self.cand is None:  # the caption part of every match: fixed, computed once per batch
+            tt = F.normalize(torch.from_numpy(np.ascontiguousarray(v.text[idx], np.float32)), dim=-1) @ self.t.T
+        else:
+            g = v.group[idx]
+            cut = np.flatnonzero(np.diff(g)) + 1
+            segs = [(int(a), int(e), int(g[a])) for a, e in zip(np.r_[0, cut], np.r_[cut, len(g)])]
+            pad, target = self.pad[torch.from_numpy(g.astype(np.int64))], self.pos[o]
+            tt = self.view_tt[torch.from_numpy(np.asarray(idx, np.int64))]
         loo = None
         if self.cfg.leave_one_out:  # the owner's fused feature without this view: the kept views' sum minus it
             rest = self.view_sum[o] - zv
             ok = rest.norm(dim=-1) > 1e-6  # an object with one kept view: compare with its map feature
             loo = torch.where(ok[:, None], F.normalize(rest, dim=-1), self.z[o])
-        return zv, tt, o, loo, other
+        return zv, tt, target, loo, segs, pad
 
-    def logits(self, zv, tt, o, loo, other, k: int, c: int):
-        """(B, N) q_c(v) · m_c(i) / τ = ((1 − w_c) cos(G(f_v)[:c], G(F_i)[:c]) + w_c cos(t_v, T_i)) / τ, the view's own
-        object leave-one-out."""
+    def logits(self, zv, tt, target, loo, segs, pad, k: int, c: int):
+        """(B, K) q_c(v) · m_c(i) / τ = ((1 − w_c) cos(G(f_v)[:c], G(F_i)[:c]) + w_c cos(t_v, T_i)) / τ over the view's
+        candidate objects, its own object leave-one-out."""
         torch, F = self.torch, self.F
         w = torch.sigmoid(self.theta[k])
         nq = F.normalize((zv @ self.W.T + self.b)[:, :c], dim=-1)
-        out = (1 - w) * (nq @ F.normalize((self.z @ self.W.T + self.b)[:, :c], dim=-1).T) + w * tt
+        mz = F.normalize((self.z @ self.W.T + self.b)[:, :c], dim=-1)
+        if segs is None:
+            img = nq @ mz.T
+        else:  # one block per map, padded to the longest map's K
+            k_max = pad.shape[1]
+            img = torch.cat([F.pad(nq[a:e] @ mz[self.members[g]].T, (0, k_max - len(self.members[g])))
+                             for a, e, g in segs], 0)
+        out = (1 - w) * img + w * tt
         if loo is not None:
             own = (nq * F.normalize((loo @ self.W.T + self.b)[:, :c], dim=-1)).sum(-1, keepdim=True)
-            out = out.scatter(1, o[:, None], (1 - w) * own + w * tt.gather(1, o[:, None]))
-        if other is not None:
-            out = out.masked_fill(other, -1e9)
+            out = out.scatter(1, target[:, None], (1 - w) * own + w * tt.gather(1, target[:, None]))
+        if pad is not None:
+            out = out.masked_fill(pad, -1e9)
         return out / self.cfg.tau
 
     def _fused_kl(self, k: int, c: int):
@@ -230,6 +279,42 @@ class _Model:
         return (self.W.detach().numpy().copy(), self.b.detach().numpy().copy(), self.theta.detach().numpy().copy())
 
 
+class SSR2Trainer:
+    """One node's ssr2 training: the held-out split, the model from a start (W0, b0), one epoch at a time. Shared
+    by the centralized fit (train_ssr2) and SSR-FL's ssr2 nodes (federated.fit_ssr2_federated): the same draws for
+    the same seed, so one node alone trains as the centralized fit does."""
+
+    def __init__(self, features, text_emb, views: ViewSet, dims, cfg: SSR2Config, seed: int, W0, b0):
+        import torch
+
+        self.cfg, self.torch = cfg, torch
+        self.train, self.held = _split(len(views), cfg.holdout, views.owner, np.random.default_rng(seed))
+        self.model = _Model(features, text_emb, views, dims, cfg, W0, b0)
+        self.rng = np.random.default_rng([seed, 1])
+        self.gen = torch.Generator().manual_seed(seed)
+        self.steps = max(1, int(np.ceil(len(self.train) / cfg.batch)))
+        self._tb = self.model._tensors(self.train) if self.steps == 1 else None  # one map: the same full batch
+        self.held_views = len(self.held) if len(self.held) else len(self.train)
+        self._hb = self.model._tensors(self.held if len(self.held) else self.train)
+
+    def epoch(self) -> None:
+        m = self.model
+        if self._tb is not None:
+            m.step(self._tb, self.gen)
+            return
+        order = self.train[self.rng.permutation(len(self.train))]
+        for s in range(self.steps):
+            m.step(m._tensors(np.sort(order[s * self.cfg.batch:(s + 1) * self.cfg.batch])), self.gen)
+
+    def held_r1(self) -> float:
+        return self.model.held_r1(self._hb)
+
+    def tensors(self) -> list:
+        """The trained tensors (G's weight and bias, θ), in place: what a federated node averages."""
+        m = self.model
+        return [m.W, m.b, m.theta]
+
+
 def train_ssr2(features: np.ndarray, text_emb: np.ndarray, views: ViewSet | None, dims: tuple[int, ...],
                cfg: SSR2Config = SSR2Config(), seed: int = 0, progress=None) -> tuple[dict[str, np.ndarray], dict]:
     """Fit ssr2 for the nested sizes `dims`: unit features (N, D), caption embeddings (N, T), the map's views ->
@@ -237,39 +322,35 @@ def train_ssr2(features: np.ndarray, text_emb: np.ndarray, views: ViewSet | None
     "held_r1", "views"}). Deterministic for a seed (full-batch steps; the split drawn from `seed`)."""
     dims = tuple(sorted(dims))
     W0, b0 = pca_start(features, max(dims))
-    start = {"s2.weight": W0, "s2.bias": b0, "s2.share": np.full(len(dims), 0.5, np.float32)}
     if views is None or len(views) == 0 or cfg.epochs == 0:
-        return start, {"trained_on": "none: no views, the PCA start", "epoch": 0, "views": 0}
+        return start_params(W0, b0, dims), {"trained_on": "none: no views, the PCA start", "epoch": 0, "views": 0}
     import torch
 
     with torch.random.fork_rng():
         torch.manual_seed(seed)
-        train, held = _split(len(views), cfg.holdout, views.owner, np.random.default_rng(seed))
-        model = _Model(features, text_emb, views, dims, cfg, W0, b0)
-        rng = np.random.default_rng([seed, 1])
-        gen = torch.Generator().manual_seed(seed)
-        steps = max(1, int(np.ceil(len(train) / cfg.batch)))
-        tb = model._tensors(train) if steps == 1 else None  # one map: the same full batch every epoch
-        hb = model._tensors(held if len(held) else train)
-        best_r1, best, best_epoch = model.held_r1(hb), model.state(), 0
+        t = SSR2Trainer(features, text_emb, views, dims, cfg, seed, W0, b0)
+        best_r1, best, best_epoch = t.held_r1(), t.model.state(), 0
         start_r1 = best_r1
         for epoch in range(1, cfg.epochs + 1):
-            if tb is not None:
-                model.step(tb, gen)
-            else:
-                order = train[rng.permutation(len(train))]
-                for s in range(steps):
-                    model.step(model._tensors(np.sort(order[s * cfg.batch:(s + 1) * cfg.batch])), gen)
+            t.epoch()
             if epoch % cfg.check_every == 0 or epoch == cfg.epochs:
-                r1 = model.held_r1(hb)
+                r1 = t.held_r1()
                 if r1 > best_r1:
-                    best_r1, best, best_epoch = r1, model.state(), epoch
+                    best_r1, best, best_epoch = r1, t.model.state(), epoch
             if progress:
                 progress(epoch, cfg.epochs)
-    W, b, theta = best
-    params = {"s2.weight": W.astype(np.float32), "s2.bias": b.astype(np.float32), "s2.share": shares_of(theta)}
-    return params, {"trained_on": "views", "epoch": best_epoch, "held_r1_start": round(start_r1, 4),
-                    "held_r1": round(best_r1, 4), "views": len(views), "held_out": int(len(held))}
+    return trained_params(best), {"trained_on": "views", "epoch": best_epoch, "held_r1_start": round(start_r1, 4),
+                                  "held_r1": round(best_r1, 4), "views": len(views), "held_out": int(len(t.held))}
+
+
+def start_params(W0: np.ndarray, b0: np.ndarray, dims) -> dict[str, np.ndarray]:
+    """The PCA start as parameters (every size's caption share 0.5): ssr2 untrained is pca-image+llmzip."""
+    return {"s2.weight": W0, "s2.bias": b0, "s2.share": np.full(len(dims), 0.5, np.float32)}
+
+
+def trained_params(state: tuple[np.ndarray, np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
+    W, b, theta = state
+    return {"s2.weight": W.astype(np.float32), "s2.bias": b.astype(np.float32), "s2.share": shares_of(theta)}
 
 
 def project(params: dict[str, np.ndarray], features: np.ndarray, c: int) -> np.ndarray:

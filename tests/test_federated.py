@@ -127,3 +127,97 @@ def test_a_killed_worker_stops_the_job_with_a_named_error_and_no_codec(maps, tmp
     assert "killed by signal SIGKILL" in err and "no codec was written" in err, err[-2000:]
     assert "Traceback" not in err
     assert not out.exists() and not list(tmp_path.glob("*.tmp*"))
+
+
+def _with_views(omap, rng, k: int = 4, noise: float = 0.35):
+    """omap with k single views per object: its feature plus noise, the object's own caption."""
+    from ssrloc.core.geometry import unit_rows
+    from ssrloc.mapping import MapViews
+
+    owner = np.repeat(np.arange(len(omap)), k)
+    vf = unit_rows(omap.features[owner] + noise * rng.normal(0, 1, (len(owner), omap.features.shape[1])))
+    omap.views = MapViews(vf.astype(np.float32), owner.astype(np.int32), [omap.captions[i] for i in owner])
+    return omap
+
+
+@pytest.fixture(scope="module")
+def view_maps(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fl2")
+    rng = np.random.default_rng(4)
+    paths = []
+    for seed in (310, 311, 312, 313):
+        p = d / f"map{seed}"
+        _with_views(synthetic_map(rng, 40 + 10 * (seed - 310), seed, d=32, captions=True), rng).save(p)
+        paths.append(p)
+    return d, paths
+
+
+def test_ssr2_federated_sends_only_parameters_and_pooled_moments(view_maps):
+    """ssr2's SSR-FL: the PCA start from the nodes' summed moments (count, feature sum, Σ x xᵀ: D × D, never N × D),
+    FedAvg of G, its bias and the caption shares, the pooled held-out R@1 and the quantization ranges / level
+    histograms — nothing shaped like a node's objects or views; the two nodes end with one codec (run_node checks)
+    and the provenance records the views each node trained on."""
+    d, paths = view_maps
+    logs = d / "logs"
+    logs.mkdir()
+    s = train_codec_federated(maps=paths, world_size=2, method="ssr2", dims=[4, 8], bits=8, out=d / "s2fl.ssrc",
+                              local_epochs=5, log_dir=logs)
+    prov = read_codec(d / "s2fl.ssrc").header["provenance"]
+    assert s.method == "ssr2" and prov["node_objects"] == [40 + 60, 50 + 70]
+    assert prov["node_views"] == [4 * 100, 4 * 120] and prov["views"] == 4 * 220
+    allowed = {"object counts": [1], "PCA feature sum": [32], "PCA second moments": [32, 32], "view counts": [3],
+               "held-out R@1": [2], "s2.weight": [8, 32], "s2.bias": [8], "s2.share": [2], "q.lo8": [8], "q.hi8": [8],
+               "q.hist8": [8, 256], "provenance": []}
+    for rank in (0, 1):
+        log = json.loads((logs / f"rank{rank}.json").read_text())
+        names = [e[0] for e in log["sent"]]
+        assert names.count("s2.weight") == 300 // 5  # the validated 300 epochs, averaged every 5
+        assert names.count("held-out R@1") == 1 + 300 // 25  # the start, then every check_every epochs
+        for name, shape, _ in log["sent"]:
+            assert name in allowed and list(shape) == allowed[name], (name, shape)
+            assert log["objects"] not in shape and 4 * log["objects"] not in shape
+
+
+def test_one_node_ssr2_federated_trains_as_the_centralized_fit(view_maps, embedder):
+    """One node in a gloo group of one: FedAvg is the identity and the start is PCA from moments (an eigensolver
+    instead of an SVD), so the codec equals the centralized fit up to that rounding: the same epoch kept, the
+    same held-out R@1, G within 1e-3 and the same retrieval of fresh views. The federated start alone is `pca`'s."""
+    import torch
+    import torch.distributed as dist
+
+    from ssrloc.compression import fit
+    from ssrloc.compression.federated import Channel, fit_ssr2_federated
+    from ssrloc.compression.pca import pca, pca_from_moments
+    from ssrloc.experiments.codecs import corpus_views, load_training_maps
+    from ssrloc.experiments.federated import _free_port
+
+    _, paths = view_maps
+    omaps = load_training_maps(paths[:2])
+    feats = np.concatenate([o.features for o in omaps])
+    emb = embedder
+    text = emb.embed([c for o in omaps for c in o.captions])
+    views = corpus_views(omaps, emb)
+    x = feats.astype(np.float64)
+    mean, comps = pca_from_moments(len(x), x.sum(0), x.T @ x, 8)
+    ref_mean, ref_comps = pca(feats, 8)
+    np.testing.assert_allclose(mean, ref_mean, atol=1e-6)
+    np.testing.assert_allclose(comps, ref_comps, atol=1e-4)  # same directions and signs
+
+    cen = fit("ssr2", feats, text, (4, 8), bits=8, views=views)
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{_free_port()}", rank=0, world_size=1)
+    try:
+        before = torch.random.get_rng_state()
+        fed, info = fit_ssr2_federated(feats, text, views, (4, 8), 8, Channel(0, 1))
+        assert torch.equal(before, torch.random.get_rng_state())
+    finally:
+        dist.destroy_process_group()
+    assert info["epoch"] == cen.params["s2.fit"][0] and info["views"] == len(views)
+    assert info["held_r1"] == pytest.approx(float(cen.params["s2.fit"][2]), abs=1e-4)
+    np.testing.assert_allclose(fed.params["s2.weight"], cen.params["s2.weight"], atol=1e-3)
+    q = views.features[::3]
+    for c in (4, 8):
+        mf = fed.match_vectors(fed.decode_vectors(fed.encode_vectors(feats, text, c), c), text)
+        mc = cen.match_vectors(cen.decode_vectors(cen.encode_vectors(feats, text, c), c), text)
+        rf = (fed.query(q, views.text[::3], c) @ mf.T).argmax(1)
+        rc = (cen.query(q, views.text[::3], c) @ mc.T).argmax(1)
+        assert np.mean(rf == rc) >= 0.98, c

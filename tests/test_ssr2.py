@@ -131,3 +131,42 @@ def test_corpus_views_offset_owners_and_compare_within_their_own_map(rng, embedd
     a, _ = train_ssr2(feats, text, v, DIMS, SSR2Config(epochs=30, batch=16), seed=3)  # batches of views
     b, _ = train_ssr2(feats, text, v, DIMS, SSR2Config(epochs=30, batch=16), seed=3)
     assert all(np.array_equal(a[k], b[k]) for k in a)  # same seed, same weights
+
+
+def test_a_corpus_view_is_scored_against_its_own_maps_objects_only(rng):
+    """A fleet corpus: three maps of 5, 7 and 4 objects. The grouped loss (each view against its own map's padded
+    row) equals a plain per-view reference: the softmax over that map's objects only, its own object rebuilt from
+    the other views (leave-one-out), image and caption cosines at share 0.5."""
+    import torch
+
+    from ssrloc.compression.ssr2 import _Model, pca_start
+
+    sizes, d, t, per = (5, 7, 4), 12, 6, 3
+    n = sum(sizes)
+    object_group = np.repeat(np.arange(3), sizes)
+    feats = unit_rows(rng.normal(0, 1, (n, d))).astype(np.float32)
+    text = rng.normal(0, 1, (n, t)).astype(np.float32)
+    owner = np.repeat(np.arange(n), per)
+    vf = unit_rows(feats[owner] + 0.3 * rng.normal(0, 1, (len(owner), d))).astype(np.float32)
+    vt = (text[owner] + 0.3 * rng.normal(0, 1, (len(owner), t))).astype(np.float32)
+    views = ViewSet(vf, vt, owner, object_group[owner], object_group)
+    cfg = SSR2Config(tau=0.1)
+    W, b = pca_start(feats, 4)
+    model = _Model(feats, text, views, (4,), cfg, W, b)
+    batch = model._tensors(np.arange(len(owner)))
+    with torch.no_grad():
+        got = torch.nn.functional.cross_entropy(model.logits(*batch, 0, 4), batch[2]).item()
+
+    def n_(x):
+        return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+    proj = lambda x: n_(x @ W.T + b)  # noqa: E731
+    losses = []
+    for v in range(len(owner)):
+        mine = np.flatnonzero(object_group == object_group[owner[v]])
+        rest = vf[owner == owner[v]].sum(0) - vf[v]
+        img = proj(feats[mine]) @ proj(vf[v])
+        img[mine == owner[v]] = proj(n_(rest)) @ proj(vf[v])
+        s = (0.5 * img + 0.5 * n_(text[mine]) @ n_(vt[v])) / cfg.tau
+        losses.append(np.log(np.exp(s - s.max()).sum()) + s.max() - s[mine == owner[v]][0])
+    assert got == pytest.approx(float(np.mean(losses)), rel=1e-5)

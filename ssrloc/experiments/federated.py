@@ -1,4 +1,4 @@
-"""`train-codec --federated`: SSR-FL over torch.distributed (gloo).
+"""`train-codec --federated`: SSR-FL over torch.distributed (gloo), for `ssr` and `ssr2`.
 
 Local: N worker processes on this machine (torch.multiprocessing, spawn), each loading only its own
 shard of the training maps (maps round-robin over the ranks); rank 0 hands the averaged codec to the
@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from ssrloc.compression import DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, load_text_embedder
-from ssrloc.compression.federated import Channel, fit_ssr_federated
+from ssrloc.compression.federated import Channel, fit_ssr2_federated, fit_ssr_federated
 from ssrloc.core.errors import ContainerError, FederatedError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress
 
-from .codecs import (TrainCodecSummary, check_codec_method, expand_maps, load_training_maps,
+from .codecs import (TrainCodecSummary, check_codec_method, corpus_views, expand_maps, load_training_maps,
                      scene_seeds)
 from .settings import DEFAULTS
 
@@ -72,9 +72,11 @@ def check_timeout(timeout_s) -> float:
 
 def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims: list[int], bits: int, seed: int,
              text_model: str, cfg: SSRConfig, local_epochs: int, timeout_s: float, result: str | None,
-             log_dir: str | None = None, progress_q=None, vector_code: str = DEFAULT_VECTOR_CODE) -> None:
-    """One node: join the group, load its own maps, train, and (rank 0) write the codec bytes to `result`.
-    `log_dir`: each rank writes what it sent (Channel.log) to log_dir/rank<R>.json."""
+             log_dir: str | None = None, progress_q=None, vector_code: str = DEFAULT_VECTOR_CODE,
+             method: str = DEFAULTS.method) -> None:
+    """One node: join the group, load its own maps, train `method` (ssr: `cfg`; ssr2: its validated settings), and
+    (rank 0) write the codec bytes to `result`. `log_dir`: each rank writes what it sent (Channel.log) to
+    log_dir/rank<R>.json."""
     import torch
     import torch.distributed as dist
 
@@ -93,9 +95,17 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
         ch = Channel(rank, world_size)
         report = (lambda i, n: progress_q.put(("rounds", i, n))) if progress_q is not None and rank == 0 else None
         t0 = time.perf_counter()
-        codec, info = fit_ssr_federated(features, text_emb, dims, bits, ch, cfg, local_epochs, seed, vector_code, report)
+        views = None
+        if method == "ssr2":  # each view against its own map's objects: the node's own maps only
+            views = corpus_views(omaps, embedder)
+            codec, info = fit_ssr2_federated(features, text_emb, views, dims, bits, ch, None, local_epochs, seed,
+                                             vector_code, report)
+        else:
+            codec, info = fit_ssr_federated(features, text_emb, dims, bits, ch, cfg, local_epochs, seed, vector_code,
+                                            report)
         train_s = time.perf_counter() - t0
-        mine = {"maps": list(maps), "objects": int(len(features)), "scene_seeds": scene_seeds(omaps),
+        mine = {"maps": list(maps), "objects": int(len(features)), "views": 0 if views is None else int(len(views)),
+                "scene_seeds": scene_seeds(omaps),
                 "feature_backend": omaps[0].feature_backend, "identity": codec.weights_hash}
         nodes = ch.all_gather_object("provenance", mine)
         if len({n["identity"] for n in nodes}) != 1 or len({n["feature_backend"] for n in nodes}) != 1:
@@ -114,6 +124,8 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
                           "training": f"federated ({world_size} nodes, FedAvg every {local_epochs} epoch(s), "
                                       f"{info['rounds']} rounds)",
                           "node_objects": [n["objects"] for n in nodes], "hyperparameters": codec.method.hyperparameters(cfg)}
+            if views is not None:
+                provenance.update(views=info["views"], node_views=[n["views"] for n in nodes], epoch=info["epoch"])
             data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend, text_model=embedder.fingerprint,
                                   provenance=provenance)
             write_bytes_atomic(Path(result), data, overwrite=True)
@@ -138,7 +150,7 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
     local processes (maps split round-robin); with it, this process is node `rank` holding all of `maps`."""
     m = check_codec_method(method, dims)
     if not m.federated:
-        raise UsageError(f"{method} has no federated trainer (SSR-FL trains {DEFAULTS.method})", param="method")
+        raise UsageError(f"{method} has no federated trainer (SSR-FL trains ssr and ssr2)", param="method")
     if world_size < 1:
         raise UsageError(f"need >= 1 node, got {world_size}", param="federated")
     if local_epochs < 1:
@@ -148,7 +160,7 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
     out = Path(out)
     check_output(out, what="out", overwrite=overwrite, inputs=paths)
     kw = dict(dims=list(dims), bits=bits, seed=seed, text_model=text_model, cfg=ssr_cfg, local_epochs=local_epochs,
-              vector_code=vector_code,
+              vector_code=vector_code, method=m.name,
               timeout_s=timeout_s, log_dir=None if log_dir is None else str(log_dir))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ssrloc-fl-") as tmp:
