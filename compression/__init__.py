@@ -7,6 +7,7 @@ from .methods import IMAGE_METHODS, METHODS, REFERENCE, VECTOR_METHODS, MapCodec
 from .quantize import BITS
 from .retrieval import ranking_metrics, retrieval_metrics, similarity_replication
 from .ssr import SSRConfig
+from .ssr2 import SSR2Config
 from .text import TEXT_CODECS, load_text_codec, load_text_embedder
 from .vectorcode import DEFAULT_CODE as DEFAULT_VECTOR_CODE
 from .vectorcode import VECTOR_CODES
@@ -14,5 +15,5 @@ from .vectorcode import VECTOR_CODES
 __all__ = ["ByteStats", "Container", "DecodedMap", "build_container", "byte_stats", "decode_captions", "decode_container",
            "from_bytes", "read_container", "to_bytes", "IMAGE_METHODS", "METHODS", "REFERENCE", "VECTOR_METHODS",
            "MapCodec", "Method", "fit", "get_method", "is_reference", "BITS", "ranking_metrics", "retrieval_metrics",
-           "similarity_replication", "SSRConfig", "TEXT_CODECS", "load_text_codec", "load_text_embedder", "SharedCodec",
+           "similarity_replication", "SSRConfig", "SSR2Config", "TEXT_CODECS", "load_text_codec", "load_text_embedder", "SharedCodec",
            "codec_from_bytes", "codec_to_bytes", "read_codec", "DEFAULT_VECTOR_CODE", "VECTOR_CODES"]

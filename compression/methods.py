@@ -445,7 +445,8 @@ class SSR2(Method):
         return None
 
     def hyperparameters(self, cfg):
-        return self.config.hyperparameters()
+        """The settings of `cfg` where it is ssr2's, else its validated defaults (an SSRConfig says nothing here)."""
+        return (cfg if isinstance(cfg, _ssr2.SSR2Config) else self.config).hyperparameters()
 
     def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
         params, fitted = _ssr2.train_ssr2(features, text_emb, views, dims, ssr2_cfg or self.config, seed, progress)

@@ -221,3 +221,21 @@ def test_one_node_ssr2_federated_trains_as_the_centralized_fit(view_maps, embedd
         rf = (fed.query(q, views.text[::3], c) @ mf.T).argmax(1)
         rc = (cen.query(q, views.text[::3], c) @ mc.T).argmax(1)
         assert np.mean(rf == rc) >= 0.98, c
+
+
+def test_train_codec_passes_ssr2_settings_and_refuses_ssrs(view_maps, tmp_path, capsys):
+    """`train-codec --method ssr2 --epochs N` trains ssr2 for N epochs (its provenance says so, with the epoch
+    kept); SSR's own `--kl` is refused by name and nothing is written."""
+    from ssrloc.cli import main
+
+    _, paths = view_maps
+    out = tmp_path / "s2.ssrc"
+    assert main(["train-codec", "--maps", *map(str, paths[:2]), "--method", "ssr2", "--dims", "4,8", "--epochs", "30",
+                 "--out", str(out), "--quiet"]) == 0
+    prov = read_codec(out).header["provenance"]
+    assert prov["hyperparameters"]["epochs"] == 30 and 0 <= prov["epoch"] <= 30
+    assert prov["held_r1"] >= prov["held_r1_start"]
+    capsys.readouterr()
+    assert main(["train-codec", "--maps", *map(str, paths[:2]), "--method", "ssr2", "--dims", "4", "--kl", "forward",
+                 "--out", str(tmp_path / "x.ssrc")]) == 2  # a usage error
+    assert "kl" in capsys.readouterr().err and not (tmp_path / "x.ssrc").exists()

@@ -17,7 +17,7 @@ import warnings
 from pathlib import Path
 
 from ssrloc import __version__
-from ssrloc.compression import BITS, DEFAULT_VECTOR_CODE, IMAGE_METHODS, METHODS, TEXT_CODECS, SSRConfig, read_codec
+from ssrloc.compression import BITS, DEFAULT_VECTOR_CODE, IMAGE_METHODS, METHODS, TEXT_CODECS, SSR2Config, SSRConfig, read_codec
 from ssrloc.core.errors import SsrlocError, UsageError
 from ssrloc.core.io import atomic_output
 from ssrloc.core.types import LocalizationMode, SceneKind
@@ -303,8 +303,26 @@ def _ssr_config(args) -> SSRConfig | None:
         raise UsageError(e.message, param=dest) from None
 
 
+SSR2_FLAGS = {"tau": "tau", "epochs": "epochs", "noise": "noise"}  # the SSR flags that are ssr2 settings too
+
+
+def _ssr2_config(args):
+    """ssr2's SSR2Config with the flags given (`--epochs`, `--tau`, `--noise`) over its validated defaults; SSR's
+    own flags (`--text-weight`, `--kl`) are refused, naming the flag."""
+    for dest in ("text_weight", "kl"):
+        if getattr(args, dest, None) is not None:
+            raise UsageError("an SSR setting; ssr2 keeps a caption share per size and has no KL", param=dest)
+    given = {f: getattr(args, dest) for dest, f in SSR2_FLAGS.items() if getattr(args, dest, None) is not None}
+    try:
+        return SSR2Config(**given) if given else None
+    except UsageError as e:
+        raise UsageError(e.message, param=next((d for d, f in SSR2_FLAGS.items() if f == e.param), e.param)) from None
+
+
 def cmd_train_codec(args):
-    cfg = _ssr_config(args) or SSRConfig()
+    ssr2 = args.method == "ssr2"
+    cfg = (None if ssr2 else _ssr_config(args)) or SSRConfig()
+    s2cfg = _ssr2_config(args) if ssr2 else None
     fed = args.federated is not None or args.init_method is not None
     if not fed and (args.rank is not None or args.world_size is not None):
         raise UsageError("only with `init_method` (a multi-machine federated job)", param="rank")
@@ -317,14 +335,14 @@ def cmd_train_codec(args):
     if fed:
         s = train_codec_federated(maps=[Path(m) for m in args.maps], world_size=args.federated or args.world_size,
                                   method=args.method, dims=args.dims, bits=args.bits, out=Path(args.out), seed=args.seed,
-                                  text_model=args.text_model, ssr_cfg=cfg, local_epochs=args.local_epochs,
+                                  text_model=args.text_model, ssr_cfg=cfg, ssr2_cfg=s2cfg, local_epochs=args.local_epochs,
                                   init_method=args.init_method, rank=args.rank, timeout_s=args.timeout,
                                   vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)
         if not s.out:
             return s, [f"rank {args.rank}: done; rank 0 writes the codec"]
     else:
         s = train_codec(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
-                        out=Path(args.out), seed=args.seed, text_model=args.text_model, ssr_cfg=cfg,
+                        out=Path(args.out), seed=args.seed, text_model=args.text_model, ssr_cfg=cfg, ssr2_cfg=s2cfg,
                         vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)
     s = validate_codec(s, val, args.text_model, args.bars)
     seeds = "; ".join(f"{k} {v}" for k, v in s.scene_seeds.items()) or "unknown (maps not from `ssrloc scene`)"
@@ -444,7 +462,8 @@ def _ssr_args(sp: argparse.ArgumentParser) -> None:
                     help=f"SSR: share of the similarity from the caption (default {d.text_weight})")
     sp.add_argument("--kl", default=None, choices=["forward", "reverse"],
                     help=f"SSR: KL(teacher||student) (forward) or KL(student||teacher) (reverse, the paper's) (default {d.kl})")
-    sp.add_argument("--epochs", type=_int_in(1, 100000), default=None, help=f"SSR: training epochs (default {d.epochs})")
+    sp.add_argument("--epochs", type=_int_in(1, 100000), default=None,
+                    help=f"SSR: training epochs (default {d.epochs}); train-codec --method ssr2: its epochs (default 300)")
     sp.add_argument("--noise", type=float, default=None,
                     help=f"SSR: feature-noise augmentation (relative norm) (default {d.noise})")
 

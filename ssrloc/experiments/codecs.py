@@ -143,9 +143,10 @@ def scene_seeds(omaps: list[ObjectMap]) -> dict[str, list[int]]:
 def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[int] = list(DEFAULTS.dims),
                 bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed, text_model: str = DEFAULTS.text_model,
                 ssr_cfg: SSRConfig = SSRConfig(), vector_code: str = DEFAULT_VECTOR_CODE, overwrite: bool = False,
-                progress: Progress = None) -> TrainCodecSummary:
+                progress: Progress = None, ssr2_cfg=None) -> TrainCodecSummary:
     """Fit `method` once on the objects of every map in `maps` (map folders, or corpus folders holding
-    corpus.json) and write the `.ssrc` codec with its provenance and training settings."""
+    corpus.json) and write the `.ssrc` codec with its provenance and training settings (ssr2_cfg: ssr2's,
+    None: its validated defaults)."""
     m = check_codec_method(method, dims)
     paths = expand_maps(maps)
     check_output(Path(out), what="out", overwrite=overwrite, inputs=paths)
@@ -155,13 +156,16 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
     text_emb = embedder.embed([c for o in omaps for c in o.captions]) if embedder else None
     views = corpus_views(omaps, embedder) if m.uses_views else None
     codec = fit(method, features, text_emb, dims, bits, ssr_cfg=ssr_cfg, seed=seed,
-                progress=progress_for(progress, f"fit {method}"), vector_code=vector_code, views=views)
+                progress=progress_for(progress, f"fit {method}"), vector_code=vector_code, views=views, ssr2_cfg=ssr2_cfg)
     seeds = scene_seeds(omaps)
     provenance = {"maps": [str(p) for p in paths], "objects": int(len(features)), "scene_seeds": seeds,
                   "seed": int(seed), "train_s": round(codec.train_s, 3), "training": "centralized",
-                  "hyperparameters": m.hyperparameters(ssr_cfg)}
+                  "hyperparameters": m.hyperparameters(ssr2_cfg if m.uses_views and ssr2_cfg is not None else ssr_cfg)}
     if views is not None:
         provenance["views"] = int(len(views))
+        if m.uses_views:  # how the fit went: the epoch kept and the held-out R@1 at the start and kept
+            e, r0, r1, _ = (float(x) for x in codec.params["s2.fit"])
+            provenance.update(epoch=int(e), held_r1_start=round(r0, 4), held_r1=round(r1, 4))
     data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend,
                           text_model=embedder.fingerprint if embedder else None, provenance=provenance)
     write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=paths)

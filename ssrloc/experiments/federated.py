@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, load_text_embedder
+from ssrloc.compression import (DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, get_method,
+                                load_text_embedder)
 from ssrloc.compression.federated import Channel, fit_ssr2_federated, fit_ssr_federated
 from ssrloc.core.errors import ContainerError, FederatedError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
@@ -71,10 +72,10 @@ def check_timeout(timeout_s) -> float:
 
 
 def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims: list[int], bits: int, seed: int,
-             text_model: str, cfg: SSRConfig, local_epochs: int, timeout_s: float, result: str | None,
+             text_model: str, cfg, local_epochs: int, timeout_s: float, result: str | None,
              log_dir: str | None = None, progress_q=None, vector_code: str = DEFAULT_VECTOR_CODE,
              method: str = DEFAULTS.method) -> None:
-    """One node: join the group, load its own maps, train `method` (ssr: `cfg`; ssr2: its validated settings), and
+    """One node: join the group, load its own maps, train `method` with `cfg` (SSRConfig or SSR2Config), and
     (rank 0) write the codec bytes to `result`. `log_dir`: each rank writes what it sent (Channel.log) to
     log_dir/rank<R>.json."""
     import torch
@@ -98,7 +99,7 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
         views = None
         if method == "ssr2":  # each view against its own map's objects: the node's own maps only
             views = corpus_views(omaps, embedder)
-            codec, info = fit_ssr2_federated(features, text_emb, views, dims, bits, ch, None, local_epochs, seed,
+            codec, info = fit_ssr2_federated(features, text_emb, views, dims, bits, ch, cfg, local_epochs, seed,
                                              vector_code, report)
         else:
             codec, info = fit_ssr_federated(features, text_emb, dims, bits, ch, cfg, local_epochs, seed, vector_code,
@@ -125,7 +126,8 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
                                       f"{info['rounds']} rounds)",
                           "node_objects": [n["objects"] for n in nodes], "hyperparameters": codec.method.hyperparameters(cfg)}
             if views is not None:
-                provenance.update(views=info["views"], node_views=[n["views"] for n in nodes], epoch=info["epoch"])
+                provenance.update(views=info["views"], node_views=[n["views"] for n in nodes], epoch=info["epoch"],
+                              held_r1_start=info.get("held_r1_start"), held_r1=info.get("held_r1"))
             data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend, text_model=embedder.fingerprint,
                                   provenance=provenance)
             write_bytes_atomic(Path(result), data, overwrite=True)
@@ -141,7 +143,7 @@ def _worker(rank: int, world_size: int, init_method: str, shards: list[list[str]
 def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DEFAULTS.method,
                           dims: list[int] = list(DEFAULTS.dims),
                           bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed,
-                          text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig = SSRConfig(),
+                          text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig = SSRConfig(), ssr2_cfg=None,
                           local_epochs: int = 1, init_method: str | None = None, rank: int | None = None,
                           vector_code: str = DEFAULT_VECTOR_CODE,
                           timeout_s: float = 300.0, overwrite: bool = False, log_dir: Path | None = None,
@@ -159,7 +161,8 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
     paths = expand_maps(maps)
     out = Path(out)
     check_output(out, what="out", overwrite=overwrite, inputs=paths)
-    kw = dict(dims=list(dims), bits=bits, seed=seed, text_model=text_model, cfg=ssr_cfg, local_epochs=local_epochs,
+    cfg = (ssr2_cfg or get_method("ssr2").config) if m.uses_views else ssr_cfg
+    kw = dict(dims=list(dims), bits=bits, seed=seed, text_model=text_model, cfg=cfg, local_epochs=local_epochs,
               vector_code=vector_code, method=m.name,
               timeout_s=timeout_s, log_dir=None if log_dir is None else str(log_dir))
     t0 = time.perf_counter()
