@@ -223,13 +223,22 @@ class _Model:
             loo = torch.where(ok[:, None], F.normalize(rest, dim=-1), self.z[o])
         return zv, tt, target, loo, segs, pad
 
-    def logits(self, zv, tt, target, loo, segs, pad, k: int, c: int):
+    def projections(self, batch):
+        """G of the batch's views, of every object and of the leave-one-out features at the largest size, once for
+        all sizes (a corpus batch: the objects of every map are projected; each size takes its prefix)."""
+        zv, loo = batch[0], batch[3]
+        return (zv @ self.W.T + self.b, self.z @ self.W.T + self.b, None if loo is None else loo @ self.W.T + self.b)
+
+    def logits(self, zv, tt, target, loo, segs, pad, k: int, c: int, proj=None):
         """(B, K) q_c(v) · m_c(i) / τ = ((1 − w_c) cos(G(f_v)[:c], G(F_i)[:c]) + w_c cos(t_v, T_i)) / τ over the view's
-        candidate objects, its own object leave-one-out."""
+        candidate objects, its own object leave-one-out. `proj`: `projections(batch)`, shared by the sizes (None:
+        projected here, as one map's fit always has been)."""
         torch, F = self.torch, self.F
         w = torch.sigmoid(self.theta[k])
-        nq = F.normalize((zv @ self.W.T + self.b)[:, :c], dim=-1)
-        mz = F.normalize((self.z @ self.W.T + self.b)[:, :c], dim=-1)
+        pv, pz, pl = proj if proj is not None else (zv @ self.W.T + self.b, self.z @ self.W.T + self.b,
+                                                    None if loo is None else loo @ self.W.T + self.b)
+        nq = F.normalize(pv[:, :c], dim=-1)
+        mz = F.normalize(pz[:, :c], dim=-1)
         if segs is None:
             img = nq @ mz.T
         else:  # one block per map, padded to the longest map's K
@@ -238,7 +247,7 @@ class _Model:
                              for a, e, g in segs], 0)
         out = (1 - w) * img + w * tt
         if loo is not None:
-            own = (nq * F.normalize((loo @ self.W.T + self.b)[:, :c], dim=-1)).sum(-1, keepdim=True)
+            own = (nq * F.normalize(pl[:, :c], dim=-1)).sum(-1, keepdim=True)
             out = out.scatter(1, target[:, None], (1 - w) * own + w * tt.gather(1, target[:, None]))
         if pad is not None:
             out = out.masked_fill(pad, -1e9)
@@ -259,9 +268,10 @@ class _Model:
             eps = torch.randn(zv.shape, generator=gen)
             batch = (zv + self.cfg.noise * zv.norm(dim=-1, keepdim=True) * eps / np.sqrt(zv.shape[1]),) + tuple(batch[1:])
         loss = 0.0
+        proj = self.projections(batch) if batch[4] is not None and target != "fused" else None
         for k, c in enumerate(self.dims):
             if target in ("views", "both"):
-                loss = loss + F.cross_entropy(self.logits(*batch, k, c), batch[2])
+                loss = loss + F.cross_entropy(self.logits(*batch, k, c, proj), batch[2])
             if target in ("fused", "both"):
                 loss = loss + self._fused_kl(k, c)
         self.opt.zero_grad()
@@ -272,7 +282,8 @@ class _Model:
     def held_r1(self, batch) -> float:
         """Mean over sizes of the held-out views' recall@1 against the map (leave-one-out)."""
         with self.torch.no_grad():
-            return float(np.mean([(self.logits(*batch, k, c).argmax(1) == batch[2]).float().mean().item()
+            proj = self.projections(batch) if batch[4] is not None else None
+            return float(np.mean([(self.logits(*batch, k, c, proj).argmax(1) == batch[2]).float().mean().item()
                                   for k, c in enumerate(self.dims)]))
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
