@@ -235,8 +235,7 @@ class _Model:
         projected here, as one map's fit always has been)."""
         torch, F = self.torch, self.F
         w = torch.sigmoid(self.theta[k])
-        pv, pz, pl = proj if proj is not None else (zv @ self.W.T + self.b, self.z @ self.W.T + self.b,
-                                                    None if loo is None else loo @ self.W.T + self.b)
+        pv, pz, pl = proj if proj is not None else self.projections((zv, tt, target, loo))
         nq = F.normalize(pv[:, :c], dim=-1)
         mz = F.normalize(pz[:, :c], dim=-1)
         if segs is None:
