@@ -28,7 +28,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 from ssr2_study import scene  # noqa: E402  (the same cached maps and queries)
 
-from ssrloc.compression import SSR2Config, fit, load_text_embedder, read_codec  # noqa: E402
+from ssrloc.compression import SSR2Config, codec_to_bytes, fit, load_text_embedder, read_codec  # noqa: E402
 from ssrloc.experiments.codecs import codec_retrieval, train_codec  # noqa: E402
 from ssrloc.experiments.federated import train_codec_federated  # noqa: E402
 from ssrloc.experiments.compress import compress_map, map_views  # noqa: E402
@@ -44,6 +44,17 @@ def _bar(label: str, i: int, n: int) -> None:
     bar.update(i - bar.n)
     if i >= n:
         bar.close()
+
+
+def _per_map(method: str, omap, rs, embedder, work: Path):
+    """`method` fitted on the test map itself (ssr2 on its own views), cached in WORK as an .ssrc file."""
+    path = work / f"{rs.name}-per-map-{method}.ssrc"
+    if path.is_file():
+        return read_codec(path).codec
+    codec = fit(method, rs.map_features, rs.map_text, DIMS, 8, views=map_views(omap, embedder) if method == "ssr2" else None)
+    path.write_bytes(codec_to_bytes(codec, feature_backend=omap.feature_backend, text_model=embedder.fingerprint,
+                                    provenance={"map": rs.name}))
+    return codec
 
 
 def main() -> None:
@@ -79,17 +90,21 @@ def main() -> None:
     scenes = [scene(d, args.work, embedder) for d in tqdm(args.scenes, desc="test scenes")]
     rows, units, file_bytes = [], {}, {}
     for omap, rs in tqdm(scenes, desc="codecs"):
-        per_map = {"ssr2": fit("ssr2", rs.map_features, rs.map_text, DIMS, 8, views=map_views(omap, embedder)),
-                   "pca-image+llmzip": fit("pca-image+llmzip", rs.map_features, rs.map_text, DIMS, 8)}
+        per_map = {m: _per_map(m, omap, rs, embedder, args.work) for m in ("ssr2", "pca-image+llmzip")}
         codecs = {"ssr2 per-map": per_map["ssr2"], **{k: v.codec for k, v in shared.items()},
                   "pca-image+llmzip per-map": per_map["pca-image+llmzip"]}
         for name, codec in codecs.items():
             for c in DIMS:
                 units.setdefault((name, c), {})[rs.name] = codec_retrieval(codec, rs, c)["hits"]
+        cache = args.work / f"{rs.name}-file-bytes.json"  # per codec: file bytes per object less the caption
+        known = json.loads(cache.read_text()) if cache.is_file() else {}
         for name, kw in (("ssr2 per-map", {"method": "ssr2", "dims": list(DIMS)}),
                          *((k, {"codec": v}) for k, v in shared.items() if k.startswith("ssr2 "))):
-            _, s = compress_map(object_map=omap, text_codec="raw", **kw)
-            file_bytes.setdefault(name, []).append(s.file_bytes_per_object - s.caption_bytes)
+            if name not in known:
+                _, s = compress_map(object_map=omap, text_codec="raw", **kw)
+                known[name] = s.file_bytes_per_object - s.caption_bytes
+            file_bytes.setdefault(name, []).append(known[name])
+        cache.write_text(json.dumps(known))
     names = list(codecs)
     for name in names:
         for c in DIMS:
