@@ -67,6 +67,8 @@ def main() -> None:
     ap.add_argument("--federated", type=int, default=0, metavar="N", help="also train ssr2 by SSR-FL on N nodes")
     ap.add_argument("--codec", action="append", default=[], metavar="LABEL=FILE",
                     help="a further shared ssr2 codec to test (compared with the corpus's own)")
+    ap.add_argument("--skip-ssr2-per-map", action="store_true",
+                    help="no per-map ssr2 fits (a rerun that only adds --codec rows; per-map fits are cached otherwise)")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     cfg = SSR2Config(epochs=args.epochs) if args.epochs else None
@@ -90,16 +92,17 @@ def main() -> None:
     scenes = [scene(d, args.work, embedder) for d in tqdm(args.scenes, desc="test scenes")]
     rows, units, file_bytes = [], {}, {}
     for omap, rs in tqdm(scenes, desc="codecs"):
-        per_map = {m: _per_map(m, omap, rs, embedder, args.work) for m in ("ssr2", "pca-image+llmzip")}
-        codecs = {"ssr2 per-map": per_map["ssr2"], **{k: v.codec for k, v in shared.items()},
-                  "pca-image+llmzip per-map": per_map["pca-image+llmzip"]}
+        fitted = ("pca-image+llmzip",) if args.skip_ssr2_per_map else ("ssr2", "pca-image+llmzip")
+        per_map = {m: _per_map(m, omap, rs, embedder, args.work) for m in fitted}
+        codecs = {**({"ssr2 per-map": per_map["ssr2"]} if "ssr2" in per_map else {}),
+                  **{k: v.codec for k, v in shared.items()}, "pca-image+llmzip per-map": per_map["pca-image+llmzip"]}
         for name, codec in codecs.items():
             for c in DIMS:
                 units.setdefault((name, c), {})[rs.name] = codec_retrieval(codec, rs, c)["hits"]
         cache = args.work / f"{rs.name}-file-bytes.json"  # per codec: file bytes per object less the caption
         known = json.loads(cache.read_text()) if cache.is_file() else {}
-        for name, kw in (("ssr2 per-map", {"method": "ssr2", "dims": list(DIMS)}),
-                         *((k, {"codec": v}) for k, v in shared.items() if k.startswith("ssr2 "))):
+        for name, kw in ((("ssr2 per-map", {"method": "ssr2", "dims": list(DIMS)}),) * ("ssr2" in per_map) +
+                         tuple((k, {"codec": v}) for k, v in shared.items() if k.startswith("ssr2 "))):
             if name not in known:
                 _, s = compress_map(object_map=omap, text_codec="raw", **kw)
                 known[name] = s.file_bytes_per_object - s.caption_bytes
@@ -114,7 +117,9 @@ def main() -> None:
     others = [k for k in shared if k.startswith("ssr2 ") and k != "ssr2 shared"]
     for a, b in (("ssr2 shared", "ssr2 per-map"), ("ssr2 shared", "ssr shared"), ("ssr2 shared", "pca-image+llmzip per-map"),
                  ("ssr2 per-map", "pca-image+llmzip per-map"), *((k, "ssr2 shared") for k in others),
-                 *((k, "ssr2 per-map") for k in others)):
+                 *((k, "ssr2 per-map") for k in others), *((k, "pca-image+llmzip per-map") for k in others)):
+        if a not in names or b not in names:
+            continue
         for c in DIMS:
             p = compare(units[(a, c)], units[(b, c)], a_name=a, b_name=b, mode="retrieval", metric="recall_at_1")
             pairs.append(p.to_json() | {"dims": c})
