@@ -24,16 +24,21 @@ from helpers import synthetic_map
 CFG = SSRConfig(epochs=6, hidden=32)
 
 
-@pytest.fixture(scope="module")
-def maps(tmp_path_factory):
-    d = tmp_path_factory.mktemp("fl")
-    rng = np.random.default_rng(3)
+def _four_maps(d, rng, first_seed: int, views: bool = False):
+    """Four synthetic maps of 40, 50, 60, 70 objects (scene seeds first_seed..+3), saved under d; with `views`,
+    each with 4 single views per object."""
     paths = []
-    for seed in (300, 301, 302, 303):
-        p = d / f"map{seed}"
-        synthetic_map(rng, 40 + 10 * (seed - 300), seed, d=32, captions=True).save(p)
+    for i in range(4):
+        p = d / f"map{first_seed + i}"
+        omap = synthetic_map(rng, 40 + 10 * i, first_seed + i, d=32, captions=True)
+        (_with_views(omap, rng) if views else omap).save(p)
         paths.append(p)
     return d, paths
+
+
+@pytest.fixture(scope="module")
+def maps(tmp_path_factory):
+    return _four_maps(tmp_path_factory.mktemp("fl"), np.random.default_rng(3), 300)
 
 
 def test_only_parameters_cross_the_process_group(maps):
@@ -142,14 +147,7 @@ def _with_views(omap, rng, k: int = 4, noise: float = 0.35):
 
 @pytest.fixture(scope="module")
 def view_maps(tmp_path_factory):
-    d = tmp_path_factory.mktemp("fl2")
-    rng = np.random.default_rng(4)
-    paths = []
-    for seed in (310, 311, 312, 313):
-        p = d / f"map{seed}"
-        _with_views(synthetic_map(rng, 40 + 10 * (seed - 310), seed, d=32, captions=True), rng).save(p)
-        paths.append(p)
-    return d, paths
+    return _four_maps(tmp_path_factory.mktemp("fl2"), np.random.default_rng(4), 310, views=True)
 
 
 def test_ssr2_federated_sends_only_parameters_and_pooled_moments(view_maps):
