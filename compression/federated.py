@@ -18,13 +18,11 @@ held-out views (each node sends its held-out R@1 and how many views it held out)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ssrloc.core.errors import FederatedError
-
-from dataclasses import replace
 
 from ssrloc.core.geometry import unit_rows
 

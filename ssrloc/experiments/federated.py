@@ -114,7 +114,7 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
                                  + ", ".join(f"rank {i}: {n['feature_backend']} {n['identity'][:12]}" for i, n in enumerate(nodes)))
         if log_dir is not None:
             Path(log_dir, f"rank{rank}.json").write_text(json.dumps({"sent": ch.log, "param_count": int(sum(
-                v.size for k, v in codec.params.items() if k.startswith("g."))), "objects": int(len(features))}))
+                v.size for k, v in codec.params.items() if k.startswith(("g.", "s2.")))), "objects": int(len(features))}))
         if rank == 0:
             seeds: dict[str, list[int]] = {}
             for n in nodes:
