@@ -23,7 +23,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ssrloc.core.errors import FederatedError
-
 from ssrloc.core.geometry import unit_rows
 
 from . import ssr2 as _ssr2
