@@ -12,10 +12,14 @@ def pca(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     comps = np.zeros((k, x.shape[1]))
     r = min(k, len(vt))
     comps[:r] = vt[:r]
-    # deterministic sign: the largest-magnitude coefficient of each component is positive
-    signs = np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])
+    return mean.astype(np.float32), _signed(comps).astype(np.float32)
+
+
+def _signed(comps: np.ndarray) -> np.ndarray:
+    """A deterministic sign: the largest-magnitude coefficient of each component is positive (in place)."""
+    signs = np.sign(comps[np.arange(len(comps)), np.abs(comps).argmax(1)])
     comps *= np.where(signs == 0, 1, signs)[:, None]
-    return mean.astype(np.float32), comps.astype(np.float32)
+    return comps
 
 
 def pca_from_moments(n: float, total: np.ndarray, second: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -31,6 +35,4 @@ def pca_from_moments(n: float, total: np.ndarray, second: np.ndarray, k: int) ->
     comps = np.zeros((k, len(mean)))
     r = min(k, int(n), len(mean))
     comps[:r] = vecs[:, order[:r]].T
-    signs = np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])
-    comps *= np.where(signs == 0, 1, signs)[:, None]
-    return mean.astype(np.float32), comps.astype(np.float32)
+    return mean.astype(np.float32), _signed(comps).astype(np.float32)
