@@ -463,7 +463,7 @@ def _ssr_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--kl", default=None, choices=["forward", "reverse"],
                     help=f"SSR: KL(teacher||student) (forward) or KL(student||teacher) (reverse, the paper's) (default {d.kl})")
     sp.add_argument("--epochs", type=_int_in(1, 100000), default=None,
-                    help=f"SSR: training epochs (default {d.epochs}); train-codec --method ssr2: its epochs (default 300)")
+                    help=f"training epochs (default {d.epochs} for SSR, {SSR2Config().epochs} for train-codec --method ssr2)")
     sp.add_argument("--noise", type=float, default=None,
                     help=f"SSR: feature-noise augmentation (relative norm) (default {d.noise})")
 
