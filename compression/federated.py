@@ -11,8 +11,10 @@ The optimiser state stays on its node.
 ssr2 (`fit_ssr2_federated`) trains the same way on each node's own views against its own maps' objects (a view is
 only ever compared with its own map, so the loss is local by construction). Its PCA start needs the pooled
 principal directions: each node sends its object count, feature sum and Σ x xᵀ (D × D, summed over the nodes, never
-its rows), and every node decomposes the same pooled scatter matrix. The epoch kept is the best on the nodes' pooled
-held-out views (each node sends its held-out R@1 and how many views it held out).
+its rows), and every node decomposes the same pooled scatter matrix. (A node with fewer objects than feature
+dimensions does reveal their span through its Σ x xᵀ, as any node's averaged weights reveal something of its data;
+only the sum over the nodes is used.) The epoch kept is the best on the nodes' pooled held-out views (each node sends
+its held-out R@1 and how many views it held out).
 """
 
 from __future__ import annotations
