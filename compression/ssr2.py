@@ -297,7 +297,7 @@ class SSR2Trainer:
     def __init__(self, features, text_emb, views: ViewSet, dims, cfg: SSR2Config, seed: int, W0, b0):
         import torch
 
-        self.cfg, self.torch = cfg, torch
+        self.cfg = cfg
         self.train, self.held = _split(len(views), cfg.holdout, views.owner, np.random.default_rng(seed))
         self.model = _Model(features, text_emb, views, dims, cfg, W0, b0)
         self.rng = np.random.default_rng([seed, 1])
