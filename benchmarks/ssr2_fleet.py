@@ -10,14 +10,15 @@ beside: a shared codec's container holds no weights.
     python benchmarks/ssr2_fleet.py --corpus CORPUS --scenes /tmp/motion/replica-walk-{3,4,5,6}/dataset \
         --work /tmp/s2w --out docs/ssr2/fleet [--federated 4] [--epochs 60] [--codec cross=cross.ssrc]
 
-WORK caches each test scene's map (views kept) and perceived queries, and the trained codecs (delete a codec file
-to retrain it).
+WORK caches each test scene's map (views kept) and perceived queries, its per-map fits, and the trained codecs under a
+key of their corpus and epochs (delete a codec file to retrain it).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -72,15 +73,17 @@ def main() -> None:
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     cfg = SSR2Config(epochs=args.epochs) if args.epochs else None
+    # a cached codec is reused only for the corpus and settings it was trained on: its file name carries their key
+    key = hashlib.sha256(json.dumps([sorted(str(c.resolve()) for c in args.corpus), args.epochs]).encode()).hexdigest()[:12]
     shared = {}
     for method in ("ssr2", "ssr"):
-        path = args.work / f"fleet-{method}.ssrc"
+        path = args.work / f"fleet-{method}-{key}.ssrc"
         if not path.is_file():
             train_codec(maps=args.corpus, method=method, dims=list(DIMS), bits=8, out=path, overwrite=True,
                         ssr2_cfg=cfg if method == "ssr2" else None, progress=_bar)
         shared[f"{method} shared"] = read_codec(path)
     if args.federated:
-        path = args.work / f"fleet-ssr2-fl{args.federated}.ssrc"
+        path = args.work / f"fleet-ssr2-fl{args.federated}-{key}.ssrc"
         if not path.is_file():
             train_codec_federated(maps=args.corpus, world_size=args.federated, method="ssr2", dims=list(DIMS), bits=8,
                                   out=path, ssr2_cfg=cfg, overwrite=True, timeout_s=3600.0, progress=_bar)
@@ -99,14 +102,14 @@ def main() -> None:
         for name, codec in codecs.items():
             for c in DIMS:
                 units.setdefault((name, c), {})[rs.name] = codec_retrieval(codec, rs, c)["hits"]
-        cache = args.work / f"{rs.name}-file-bytes.json"  # per codec: file bytes per object less the caption
+        cache = args.work / f"{rs.name}-file-bytes.json"  # per codec identity: file bytes per object less the caption
         known = json.loads(cache.read_text()) if cache.is_file() else {}
-        for name, kw in ((("ssr2 per-map", {"method": "ssr2", "dims": list(DIMS)}),) * ("ssr2" in per_map) +
-                         tuple((k, {"codec": v}) for k, v in shared.items() if k.startswith("ssr2 "))):
-            if name not in known:
+        for name, kw, ident in ((("ssr2 per-map", {"method": "ssr2", "dims": list(DIMS)}, "per-map"),) * ("ssr2" in per_map) +
+                                tuple((k, {"codec": v}, v.identity) for k, v in shared.items() if k.startswith("ssr2 "))):
+            if ident not in known:
                 _, s = compress_map(object_map=omap, text_codec="raw", **kw)
-                known[name] = s.file_bytes_per_object - s.caption_bytes
-            file_bytes.setdefault(name, []).append(known[name])
+                known[ident] = s.file_bytes_per_object - s.caption_bytes
+            file_bytes.setdefault(name, []).append(known[ident])
         cache.write_text(json.dumps(known))
     names = list(codecs)
     for name in names:
