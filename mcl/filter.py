@@ -22,7 +22,7 @@ from ssrloc.core.config import Rule, check_fields
 from ssrloc.core.geometry import BODY_FROM_CV, rotation_angle, split_yaw_tilt, wrap_angle
 
 from .estimate import heaviest_mode
-from .kernel import Association, associate, build_grid, loglik_kernel
+from .kernel import Association, associate, build_grid, dense_candidates, loglik_kernel
 from .resampling import effective_sample_size, systematic_resample
 
 
@@ -249,10 +249,11 @@ class ParticleFilter:
         d_scale = np.ascontiguousarray(-0.5 / d_sig**2)
         d_const = np.ascontiguousarray(assoc.dense_la - 3 * np.log(d_sig) - 1.5 * np.log(2 * np.pi))
         gr = self.grid
+        cand_start, cand_items = dense_candidates(gr, assoc.dense_la)
         return loglik_kernel(self.xyz[:, 0].copy(), self.xyz[:, 1].copy(), self.xyz[:, 2].copy(), self.yaw, g,
                              assoc.sp_n, assoc.sp_idx, sp_scale, sp_const, assoc.dense_row, d_scale, d_const,
                              self.map_c, self.map_h, gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start, gr.items,
-                             float(c.outlier_logp))
+                             gr.obj_cell, cand_start, cand_items, float(c.outlier_logp))
 
     def mapped(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray, pos: np.ndarray, yaw: float,
                radius_m: float, sigmas: float, rel_floor: float) -> np.ndarray:

@@ -40,13 +40,14 @@ class SpatialGrid:
     shape: tuple[int, int]
     start: np.ndarray  # (gx * gy + 1,) int64
     items: np.ndarray  # (N,) int64 object indices
+    obj_cell: np.ndarray  # (N, 2) int64: the cell (i, j) each object is binned in
 
 
 def build_grid(centroids: np.ndarray, cell: float, max_cells: int = 4_000_000) -> SpatialGrid:
     """Bin (N, 3) centroids into square cells of `cell` metres (grown if the map would need more cells)."""
     xy = np.asarray(centroids, np.float64)[:, :2].reshape(-1, 2)
     if len(xy) == 0:
-        return SpatialGrid(np.zeros(2), 1.0, (1, 1), np.zeros(2, np.int64), np.zeros(0, np.int64))
+        return SpatialGrid(np.zeros(2), 1.0, (1, 1), np.zeros(2, np.int64), np.zeros(0, np.int64), np.zeros((0, 2), np.int64))
     lo, hi = xy.min(0), xy.max(0)
     span = np.maximum(hi - lo, 1e-6)
     while np.prod(np.floor(span / cell) + 1) > max_cells:
@@ -57,7 +58,19 @@ def build_grid(centroids: np.ndarray, cell: float, max_cells: int = 4_000_000) -
     order = np.argsort(flat, kind="stable")
     counts = np.bincount(flat, minlength=shape[0] * shape[1])
     start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    return SpatialGrid(lo, float(cell), shape, start, order.astype(np.int64))
+    return SpatialGrid(lo, float(cell), shape, start, order.astype(np.int64), np.ascontiguousarray(ij))
+
+
+def dense_candidates(grid: SpatialGrid, dense_la: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each dense observation's candidates (finite log prior) in the grid's item order, as CSR: objects of row r
+    are items[start[r]:start[r + 1]]. The kernel walks them instead of the grid cells where they are fewer than
+    the objects of the cells it would visit; kept in the grid's order, the terms are summed in the same order
+    either way (the same bits)."""
+    finite = np.isfinite(dense_la[:, grid.items]) if dense_la.size else np.zeros((len(dense_la), 0), bool)
+    rows, pos = np.nonzero(finite)  # row-major: by row, then by grid position
+    start = np.zeros(len(dense_la) + 1, np.int64)
+    np.cumsum(np.bincount(rows, minlength=len(dense_la)), out=start[1:])
+    return start, np.ascontiguousarray(grid.items[pos])
 
 
 @numba.njit(cache=True, fastmath=False, inline="always")
@@ -87,12 +100,14 @@ def _box_r2(wx: float, wy: float, wz: float, mc, mh, n: int) -> float:
 
 @numba.njit(parallel=True, cache=True, fastmath=False)
 def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_row, dense_scale, dense_const, mc, mh,
-                  grid_origin, grid_cell, gx, gy, grid_start, grid_items, outlier):  # pragma: no cover (compiled)
+                  grid_origin, grid_cell, gx, gy, grid_start, grid_items, obj_cell, cand_start, cand_items,
+                  outlier):  # pragma: no cover (compiled)
     """(P,) log-likelihoods. px, py, pz, yaw : (P,); g : (J, 3); mh : (N, 3) half box sizes (0: point model);
     sp_n : (J,) sparse candidate count (0: dense); sp_idx, sp_scale, sp_const : (J, k);
     dense_row : (J,) row of the dense tables (−1: sparse); dense_scale, dense_const : (Jd, N) the Gaussian's
     −1/(2σ²) and log prior + normaliser (−inf: not a candidate); mc : (N, 3); grid: origin (2,), cell, shape,
-    CSR start / items. Each term is r² · scale + const."""
+    CSR start / items, each object's cell obj_cell (N, 2); cand_start, cand_items: each dense row's candidates in
+    the grid's order (`dense_candidates`). Each term is r² · scale + const."""
     P = px.shape[0]
     J = g.shape[0]
     out = np.zeros(P)
@@ -114,16 +129,30 @@ def loglik_kernel(px, py, pz, yaw, g, sp_n, sp_idx, sp_scale, sp_const, dense_ro
                 row = dense_row[j]
                 ci = int(np.floor((wx - grid_origin[0]) / grid_cell))
                 cj = int(np.floor((wy - grid_origin[1]) / grid_cell))
-                for a in range(max(ci - 1, 0), min(ci + 2, gx)):
-                    for b in range(max(cj - 1, 0), min(cj + 2, gy)):
-                        cell = a * gy + b
-                        for t in range(grid_start[cell], grid_start[cell + 1]):
-                            n = grid_items[t]
-                            const = dense_const[row, n]
-                            if const == -np.inf:
-                                continue
-                            r2 = _box_r2(wx, wy, wz, mc, mh, n)
-                            m, acc = _lse_add(m, acc, r2 * dense_scale[row, n] + const)
+                a0, a1, b0, b1 = max(ci - 1, 0), min(ci + 2, gx), max(cj - 1, 0), min(cj + 2, gy)
+                visit = 0  # objects in the cells around the landing point
+                for a in range(a0, a1):
+                    visit += grid_start[a * gy + b1] - grid_start[a * gy + b0] if b1 > b0 else 0
+                if cand_start[row + 1] - cand_start[row] < visit:
+                    # fewer candidates than objects around: walk the candidates (in the grid's order) that lie in
+                    # those cells — the very terms the cell walk below sums, in its order
+                    for t in range(cand_start[row], cand_start[row + 1]):
+                        n = cand_items[t]
+                        if obj_cell[n, 0] < a0 or obj_cell[n, 0] >= a1 or obj_cell[n, 1] < b0 or obj_cell[n, 1] >= b1:
+                            continue
+                        r2 = _box_r2(wx, wy, wz, mc, mh, n)
+                        m, acc = _lse_add(m, acc, r2 * dense_scale[row, n] + dense_const[row, n])
+                else:
+                    for a in range(a0, a1):
+                        for b in range(b0, b1):
+                            cell = a * gy + b
+                            for t in range(grid_start[cell], grid_start[cell + 1]):
+                                n = grid_items[t]
+                                const = dense_const[row, n]
+                                if const == -np.inf:
+                                    continue
+                                r2 = _box_r2(wx, wy, wz, mc, mh, n)
+                                m, acc = _lse_add(m, acc, r2 * dense_scale[row, n] + const)
             if m == -np.inf:
                 total += outlier
             else:

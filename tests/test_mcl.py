@@ -84,6 +84,30 @@ def test_dense_path_is_the_mixture_over_nearby_objects(rng):
     np.testing.assert_allclose(ours, brute, atol=5e-3 * len(obs))
 
 
+def test_dense_candidates_walk_gives_the_cell_walks_bits(rng, monkeypatch):
+    """Look-alike groups (every observation dense, 12 candidates each) in a crowded map: the kernel walks each
+    observation's candidates instead of the ~100+ objects of the cells around its landing point, and gives the
+    very bits of the cell walk (forced here by candidate lists that claim to be longer than any cell block)."""
+    import ssrloc.mcl.filter as mf
+
+    pf, cent, ext, _ = _random_filter(rng, n_map=600, particles=400, prior="relative", obs_box=0.5)
+    groups = rng.standard_normal((50, 16)).astype(np.float32)
+    pf.map_match = (groups / np.linalg.norm(groups, axis=1, keepdims=True))[np.arange(600) % 50]
+    obs = rng.uniform(-3, 3, (15, 3))
+    q = pf.map_match[rng.integers(600, size=15)]
+    fast = pf.observation_loglik(obs, q, np.eye(3))
+    assoc = pf.last_association[1]
+    assert (assoc.sp_n == 0).all() and (np.isfinite(assoc.dense_la).sum(1) == 12).all()
+    gr = pf.grid
+    counts = np.diff(gr.start).reshape(gr.shape)
+    assert counts.sum() == 600 and np.median(counts) * 9 > 12  # the cell walk would visit far more objects
+    monkeypatch.setattr(mf, "dense_candidates", lambda grid, la: (np.arange(len(la) + 1, dtype=np.int64) * 10**9,
+                                                                  np.zeros(0, np.int64)))
+    walk = pf.observation_loglik(obs, q, np.eye(3))
+    np.testing.assert_array_equal(fast, walk)
+    assert np.isfinite(fast).all() and np.ptp(fast) > 1.0  # particles are told apart, not all at the outlier floor
+
+
 def test_unmapped_gate_needs_a_look_alike_near_and_widens_with_the_cloud():
     """ParticleFilter.mapped: an observation 5.5 m ahead lands 0.5 m from the one map object that looks like it.
     A tight cloud (every particle at the estimate) gates it at 0.3 m; a cloud spread in yaw (±0.1 rad: its landing
