@@ -22,15 +22,16 @@ from reference_kernel import observation_loglik_topk  # noqa: E402
 from ssrloc.mcl import MCLConfig, ParticleFilter  # noqa: E402
 
 
-def setup(n_map: int, particles: int, rng, geometry_only: bool = False):
-    side = np.sqrt(25.0 * n_map)
+def setup(n_map: int, particles: int, rng, geometry_only: bool = False, groups: int = 0, m2_per_object: float = 25.0,
+          typical_range_m: float = 8.0):
+    side = np.sqrt(m2_per_object * n_map)
     cent = np.column_stack([rng.uniform(0, side, (n_map, 2)), rng.uniform(0, 3, n_map)])
     ext = rng.uniform(0.3, 2.0, (n_map, 3))
     m = 64
     match = rng.standard_normal((n_map, m)).astype(np.float32)
     match /= np.linalg.norm(match, axis=1, keepdims=True)
     robot = np.array([side / 2, side / 2, 1.5])
-    near = np.flatnonzero(np.linalg.norm(cent[:, :2] - robot[:2], axis=1) < 15)
+    near = np.flatnonzero(np.linalg.norm(cent[:, :2] - robot[:2], axis=1) < min(15.0, side / 2))
     picks = rng.choice(near, 30, replace=len(near) < 30)
     obs = cent[picks] - robot  # in a level camera at yaw 0: camera z forward = world x, camera x = -world y
     obs_cam = np.column_stack([-obs[:, 1], -obs[:, 2], obs[:, 0]])
@@ -38,7 +39,10 @@ def setup(n_map: int, particles: int, rng, geometry_only: bool = False):
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     if geometry_only:
         match, q = np.ones((n_map, 1), np.float32), np.ones((30, 1), np.float32)
-    pf = ParticleFilter(MCLConfig(particles=particles, typical_range_m=8.0), rng, cent, ext, match)
+    if groups:  # look-alikes: n_map / groups identical descriptors per group, each query its group's (all dense)
+        match = match[np.arange(n_map) % groups]
+        q = match[picks]
+    pf = ParticleFilter(MCLConfig(particles=particles, typical_range_m=typical_range_m), rng, cent, ext, match)
     pf.xyz = robot + rng.standard_normal((particles, 3)) * [3.0, 3.0, 0.05]
     pf.yaw = rng.normal(0, 0.3, particles)
     return pf, obs_cam, q
@@ -66,6 +70,25 @@ def main() -> None:
             old = time_it(lambda: observation_loglik_topk(pf.xyz, pf.yaw, pf.map_c, pf.map_sigma, pf.map_match, obs, q, tilt))
             label = f"{particles // 1000}k particles, {n_map // 1000}k obj{' geo' if geo else ''}"
             print(f"{label:<28}{new:>10.2f}{old:>17.2f}{old / new:>8.2f}")
+    # look-alike groups in a room (90 objects over ~65 m², as `replica`): each dense observation walks its
+    # candidates, not every object of the cells around its landing point; and at street density, where the cells
+    # hold fewer objects than the candidates and the cell walk is kept
+    import ssrloc.mcl.filter as mf
+
+    walk = mf.dense_candidates
+    cells = lambda grid, la: (np.arange(len(la) + 1, dtype=np.int64) * 10**9, np.zeros(0, np.int64))  # noqa: E731
+    print(f"{'look-alikes (dense)':<34}{'candidates':>11}{'cell walk':>11}{'ratio':>8}  bits")
+    for n_map, per, m2, label in ((90, 12, 0.7, "room"), (90, 4, 0.7, "room"), (1000, 12, 25.0, "street")):
+        pf, obs, q = setup(n_map, 10000, rng, groups=n_map // per, m2_per_object=m2, typical_range_m=4.0 if m2 < 5 else 8.0)
+        mf.dense_candidates = walk
+        a = time_it(lambda: pf.observation_loglik(obs, q, tilt))
+        la = pf.observation_loglik(obs, q, tilt)
+        mf.dense_candidates = cells
+        b = time_it(lambda: pf.observation_loglik(obs, q, tilt))
+        same = np.array_equal(la, pf.observation_loglik(obs, q, tilt))
+        mf.dense_candidates = walk
+        label = f"10k particles, {label} {n_map} obj, {per}/group"
+        print(f"{label:<34}{a:>11.2f}{b:>11.2f}{b / a:>8.2f}  {'identical' if same else 'DIFFER'}")
     # a whole filter step (predict + update + estimate), the figure the goal is about
     pf, obs, q = setup(1000, 10000, rng)
     odom = np.eye(4)
