@@ -194,11 +194,12 @@ class DecodedMap:
         standardized per option (budget.py), so 1; None for a uniform map (the filter measures it)."""
         return None if self.choices is None else 1.0
 
-    def query(self, features: np.ndarray, caption_emb: np.ndarray | None) -> np.ndarray:
-        """Live observations (K, D) -> (K, M) match vectors comparable with `match`."""
+    def query(self, features: np.ndarray, caption_emb: np.ndarray | None, full: np.ndarray | None = None) -> np.ndarray:
+        """Live observations (K, D) -> (K, M) match vectors comparable with `match`. full: the codec's
+        `full_projection` of these features, where the caller has it (maps at several sizes share it)."""
         if self.layout is not None:
             return query_rows(self.codec, features, caption_emb, self.layout)
-        return self.codec.query(features, caption_emb, self.dims)
+        return self.codec.query(features, caption_emb, self.dims, full)
 
 
 def decode_captions(container: Container, text_codec, name: str = "container", progress=None) -> list[str]:

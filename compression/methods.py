@@ -72,6 +72,7 @@ class Method:
     reference: ClassVar[bool] = False  # the uncompressed map every result is compared with
     federated: ClassVar[bool] = False  # can be trained by SSR-FL nodes (compression/federated.py)
     uses_views: ClassVar[bool] = False  # trains on the map's single views (mapping.MapViews) where it has them
+    prefix_projection: ClassVar[bool] = False  # every size is a prefix of one computation (full_projection)
     fixed_bits: ClassVar[int | None] = None  # stores at this bit depth whatever is asked
     default_qualities: ClassVar[tuple[int, ...]] = ()  # image methods: the quality levels a sweep uses
     quality_help: ClassVar[str] = ""
@@ -170,6 +171,11 @@ class Method:
         """Unit features (N, D) (+ caption embeddings) -> the unquantized stored vectors (N, c) float32."""
         raise NotImplementedError
 
+    def full_projection(self, params: dict, features: np.ndarray, text_emb: np.ndarray | None) -> np.ndarray:
+        """The one computation whose first c columns are `project` at every size c (prefix_projection methods: their
+        sizes then cost one projection, not one each)."""
+        raise NotImplementedError
+
 
 MAX_VECTOR_ABS = 1e4  # projections of unit features stay far inside this; a range beyond it is forged or diverged
 MAX_PARAM_ABS = 1e6  # no trained weight of these small models comes near it
@@ -223,7 +229,7 @@ class SSR(Method):
     """Similarity Space Replication: a Matryoshka MLP trained to replicate the feature similarities (§3.3)."""
 
     name = "ssr"
-    nested = uses_caption = needs_text = federated = True
+    nested = uses_caption = needs_text = federated = prefix_projection = True
 
     def text_weight(self, cfg):
         return cfg.text_weight
@@ -239,7 +245,10 @@ class SSR(Method):
         return {f"g.{k}": v.numpy() for k, v in state.items()}
 
     def project(self, params, features, text_emb, c):
-        return mlp_forward(params, "g.", features)[:, :c]
+        return self.full_projection(params, features, text_emb)[:, :c]
+
+    def full_projection(self, params, features, text_emb):
+        return mlp_forward(params, "g.", features)
 
 
 class PCAImage(Method):
@@ -530,15 +539,31 @@ class MapCodec:
         elif c not in self.dims and not (self.method.nested and 1 <= c <= max(self.dims)):
             raise UsageError(f"{self.name} was fitted for dims {list(self.dims)}, not {c}", param="dims")
 
-    def project(self, features: np.ndarray, text_emb: np.ndarray | None, c: int) -> np.ndarray:
-        """The unquantized c-dim vector part of each object: (N, c) float32."""
+    def project(self, features: np.ndarray, text_emb: np.ndarray | None, c: int,
+                full: np.ndarray | None = None) -> np.ndarray:
+        """The unquantized c-dim vector part of each object: (N, c) float32. full: `full_projection` of these
+        features, where the caller has it (the same numbers, computed once for every size)."""
         if self.method.image:
             raise UsageError(f"{self.name} stores images, not vectors", param="method")
         self.check_size(c)
         if features.ndim != 2 or features.shape[1] != self.feature_dim:
             raise UsageError(f"have shape {features.shape}, the {self.name} codec expects (N, {self.feature_dim})",
                              param="features")
+        if full is not None:
+            if not self.method.prefix_projection:
+                raise UsageError(f"{self.name}'s sizes are not prefixes of one projection: it takes no full projection",
+                                 param="full")
+            if full.shape[0] != len(features) or full.shape[1] < c:
+                raise UsageError(f"a full projection of shape {full.shape} does not fit {len(features)} rows at {c} dims",
+                                 param="full")
+            return full[:, :c]
         return self.method.project(self.params, unit_rows(features), text_emb, c)
+
+    def full_projection(self, features: np.ndarray, text_emb: np.ndarray | None) -> np.ndarray | None:
+        """The projection every size is a prefix of (Method.full_projection), or None where the method has none."""
+        if not self.method.prefix_projection or features.ndim != 2 or features.shape[1] != self.feature_dim:
+            return None
+        return self.method.full_projection(self.params, unit_rows(features), text_emb)
 
     def _key(self, c: int) -> int:
         return max(self.dims) if self.method.nested else c
@@ -628,11 +653,12 @@ class MapCodec:
             raise UsageError(f"{self.name} matches on captions: pass their embeddings")
         return combine_image_text(vecs, caption_emb, self.text_weight_for(vecs.shape[1]))
 
-    def query(self, features: np.ndarray, caption_emb: np.ndarray | None, c: int) -> np.ndarray:
-        """Live observations (K, D) (+ their captions' embeddings) -> (K, M) match vectors."""
+    def query(self, features: np.ndarray, caption_emb: np.ndarray | None, c: int,
+              full: np.ndarray | None = None) -> np.ndarray:
+        """Live observations (K, D) (+ their captions' embeddings) -> (K, M) match vectors (full: as `project`)."""
         if self.method.image:  # the robot compares its own full feature with the re-extracted one
             return unit_rows(features)
-        return self.match_vectors(self.project(features, caption_emb, c), caption_emb)
+        return self.match_vectors(self.project(features, caption_emb, c, full), caption_emb)
 
 
 def check_fit_args(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bits: int):

@@ -269,6 +269,40 @@ def test_custom_text_weight_trains_and_matches_the_same_way(rng, embedder):
     np.testing.assert_allclose(np.sum(dec.match[:, 8:] ** 2, axis=1), 0.25, atol=1e-5)
 
 
+def test_sizes_of_one_projection_share_it_with_the_same_numbers(rng, embedder, monkeypatch):
+    """SSR's sizes are prefixes of one MLP forward: across a traversal's maps at 4 and 8 dims it runs once per
+    frame (not once per size), and every match vector equals the unshared query's; PCA, whose sizes are separate
+    products, is never shared; a full projection that does not fit is refused."""
+    from ssrloc.compression.methods import SSR
+    from ssrloc.experiments.localize import shared_query
+    from ssrloc.mapping import MapObject, ObjectMap
+
+    feats, text, _ = _synthetic_map(rng, n=24)
+    raw = load_text_codec("raw")
+    objs = [MapObject(i + 1, f"chair {i}", np.zeros(3), np.ones(3), 3) for i in range(len(feats))]
+    omap = ObjectMap(objs, feats, "sim", "sim")
+    calls, kept = [], {}
+    real = SSR.full_projection
+    monkeypatch.setattr(SSR, "full_projection", lambda self, *a: calls.append(1) or real(self, *a))
+    frames = [(feats[rng.integers(24, size=k)] + 0.05 * rng.standard_normal((k, feats.shape[1])).astype(np.float32),
+               text[rng.integers(24, size=k)]) for k in (1, 3, 7)]
+    for method, shared_calls in (("ssr", len(frames)), ("pca-image+llmzip", 0)):
+        codec = fit(method, feats, text, (4, 8), bits=8, ssr_cfg=SSRConfig(epochs=3))
+        cont = from_bytes(build_container(omap, codec, 8, raw, embedder, text))
+        maps = [decode_container(cont, c, text_codec=raw, text_embedder=embedder) for c in (4, 8)]
+        shared, calls[:] = {}, []
+        for dec in maps:
+            for i, (f, e) in enumerate(frames):
+                np.testing.assert_array_equal(shared_query(dec, f, e, shared, i), dec.query(f, e))
+        assert len(calls) == shared_calls + (len(frames) * 2 if method == "ssr" else 0)  # + the unshared queries'
+        kept[method] = maps[0].codec
+    f, e = frames[0]
+    with pytest.raises(UsageError, match="does not fit"):
+        kept["ssr"].project(f, e, 4, full=np.zeros((5, 8), np.float32))
+    with pytest.raises(UsageError, match="not prefixes"):
+        kept["pca-image+llmzip"].project(f, e, 4, full=kept["ssr"].full_projection(f, e))
+
+
 def test_the_seed_decides_the_fit(rng):
     feats, text, _ = _synthetic_map(rng, n=24)
     cfg = SSRConfig(epochs=3)

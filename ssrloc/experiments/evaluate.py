@@ -36,7 +36,7 @@ from .cells import MapEntry, SceneBundle, no_frames
 from .compress import compress_map
 from .controls import CONTROLS, control_map
 from .localize import (CaptionCache, Perceived, check_particles, decode_map, filter_map, open_query, parse_mode,
-                       perceive_query, perceived_observations, query_frames, run_localization)
+                       perceive_query, perceived_observations, query_frames, run_localization, shared_query)
 from .make_map import MapSummary, map_dataset
 from .paired import METRICS, Paired, compare
 from .report import write_report
@@ -100,6 +100,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     bundle = SceneBundle(ds.kind.value, scene_seed, light, [o.centroids_cam for o in obs], entries, prof, len(omap),
                          map_summary)
     sent = 0
+    projections: dict = {}  # the query's projections, shared by a codec's sizes (localize.shared_query)
 
     def flush() -> None:
         nonlocal sent
@@ -110,10 +111,10 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     def add(label: str, cont, c: int | None, codec: str, budget: float | None = None):
         decoded = decode_map(cont, c, lm=lm, text_model=text_model, cache=cache, device=device, progress=progress)
         m = decoded.codec.method
-        ret = retrieval_metrics(decoded.query(qf, qe), qg, decoded.match, map_gt, k=5)
+        ret = retrieval_metrics(shared_query(decoded, qf, qe, projections, "all"), qg, decoded.match, map_gt, k=5)
         b = decoded.bytes
         entries.append(MapEntry(
-            method=label, fmap=filter_map(decoded), queries=[q.match for q in query_frames(decoded, obs)],
+            method=label, fmap=filter_map(decoded), queries=[q.match for q in query_frames(decoded, obs, projections)],
             dims="-" if m.image else budget_label(budget) if budget is not None else decoded.dims,
             quality=c if m.image else "-", bits="-" if m.image else decoded.codec.bits,
             codec=codec, bytes_per_object=round(b.payload_bytes, 3), file_bytes_per_object=round(b.file_bytes_per_object, 3),

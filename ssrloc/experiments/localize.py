@@ -159,11 +159,32 @@ def filter_map(decoded) -> FilterMap:
                      tuple(decoded.captions), getattr(decoded, "similarity_std", None))
 
 
-def query_frames(decoded, observations: list[FrameObservations]) -> list[QueryFrame]:
-    """Every frame's observations turned into match vectors comparable with `decoded`'s, once."""
+def shared_query(decoded, features: np.ndarray, caption_emb: np.ndarray | None, shared: dict | None, tag) -> np.ndarray:
+    """decoded.query(features, caption_emb); with `shared` (a dict kept across the maps of one traversal), a codec
+    whose sizes are prefixes of one projection (SSR) computes it once per `tag` (these observations) for every
+    size: the same numbers."""
+    codec = getattr(decoded, "codec", None)
+    if shared is None or codec is None or not codec.method.prefix_projection or decoded.layout is not None:
+        return decoded.query(features, caption_emb)
+    named = shared.get(id(codec))  # its weights' hash, once per codec object (held here: the id stays its own)
+    if named is None or named[0] is not codec:
+        named = shared[id(codec)] = (codec, codec.weights_hash)
+    key = (named[1], tag)
+    if key not in shared:
+        shared[key] = codec.full_projection(features, caption_emb)
+    return decoded.query(features, caption_emb, full=shared[key])
+
+
+def query_frames(decoded, observations: list[FrameObservations], shared: dict | None = None) -> list[QueryFrame]:
+    """Every frame's observations turned into match vectors comparable with `decoded`'s, once (shared: as
+    `shared_query`, tagged by frame). The per-frame products are small: one BLAS thread (the same numbers; a
+    second thread mostly waits, and beside the filter's worker processes it made them 4x slower)."""
+    from threadpoolctl import threadpool_limits
+
     m = decoded.match.shape[1]
-    return [QueryFrame(o.centroids_cam, decoded.query(o.features, o.caption_emb) if len(o)
-                       else np.zeros((0, m), np.float32)) for o in observations]
+    with threadpool_limits(1, user_api="blas"):
+        return [QueryFrame(o.centroids_cam, shared_query(decoded, o.features, o.caption_emb, shared, ("frame", i))
+                           if len(o) else np.zeros((0, m), np.float32)) for i, o in enumerate(observations)]
 
 
 def run_localization(perceived: Perceived, decoded, *, particles: int = MCLConfig.particles,

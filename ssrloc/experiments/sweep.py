@@ -102,10 +102,18 @@ class SerialRunner(Runner):
 _WORKER_BUNDLE: dict[str, SceneBundle] = {}
 
 
-def _worker_init() -> None:
-    import numba
+_BLAS_LIMIT: list = []
 
-    numba.set_num_threads(1)  # one process per core: no oversubscription
+
+def _one_thread_per_process() -> None:
+    """One process per core: numba's kernels and BLAS's products on one thread each (no oversubscription; a BLAS
+    product's numbers do not depend on its thread count, checked on eval's results)."""
+    import numba
+    from threadpoolctl import threadpool_limits
+
+    numba.set_num_threads(1)
+    if not _BLAS_LIMIT:
+        _BLAS_LIMIT.append(threadpool_limits(1, user_api="blas"))  # held: the limit stays for the process's life
 
 
 def _worker_cell(path: str, k: int, mode: str, seed: int, particles: int) -> tuple[tuple, dict]:
@@ -128,7 +136,7 @@ class ProcessRunner(Runner):
         import multiprocessing as mp
 
         self.workers = workers
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_one_thread_per_process)
 
     def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
         fd, path = tempfile.mkstemp(prefix="ssrloc-scene-", suffix=".pkl")
@@ -231,9 +239,7 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 def _ray_cell(bundle: SceneBundle, k: int, mode: str, seed: int, particles: int) -> dict:
-    import numba
-
-    numba.set_num_threads(1)
+    _one_thread_per_process()
     return run_cell(bundle, k, mode, seed, particles)
 
 
