@@ -20,8 +20,13 @@ import argparse
 import csv
 import hashlib
 import json
+import os
 import sys
 from pathlib import Path
+
+# as the CLI: OpenMP threads that spin while they wait collapse beside other jobs (the ssr2 fit on 50 streets ran
+# 36 s an epoch beside two corpus jobs with libgomp's default), so torch's waits are passive; set before it loads
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
 from tqdm import tqdm
