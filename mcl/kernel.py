@@ -62,12 +62,12 @@ def build_grid(centroids: np.ndarray, cell: float, max_cells: int = 4_000_000) -
 
 
 def dense_candidates(grid: SpatialGrid, dense_la: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each dense observation's candidates (finite log prior) in the grid's item order, as CSR: objects of row r
-    are items[start[r]:start[r + 1]]. The kernel walks them instead of the grid cells where they are fewer than
-    the objects of the cells it would visit; kept in the grid's order, the terms are summed in the same order
-    either way (the same bits)."""
-    finite = np.isfinite(dense_la[:, grid.items]) if dense_la.size else np.zeros((len(dense_la), 0), bool)
-    rows, pos = np.nonzero(finite)  # row-major: by row, then by grid position
+    """Each dense observation's candidates (log prior not −inf: the cell walk's own test) in the grid's item order,
+    as CSR: objects of row r are items[start[r]:start[r + 1]]. The kernel walks them instead of the grid cells where
+    they are fewer than the objects of the cells it would visit; kept in the grid's order, the terms are summed in
+    the same order either way (the same bits)."""
+    cand = dense_la[:, grid.items] != -np.inf if dense_la.size else np.zeros((len(dense_la), 0), bool)
+    rows, pos = np.nonzero(cand)  # row-major: by row, then by grid position
     start = np.zeros(len(dense_la) + 1, np.int64)
     np.cumsum(np.bincount(rows, minlength=len(dense_la)), out=start[1:])
     return start, np.ascontiguousarray(grid.items[pos])
