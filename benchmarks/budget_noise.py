@@ -40,13 +40,15 @@ def main() -> None:
     ap.add_argument("--method", default="pca-image+llmzip")
     ap.add_argument("--dims", default="4,8,16,32")
     ap.add_argument("--proxies", default="uniform:3",
-                    help="allocators to compare, PROXY:ROUNDS (uniform: each option valued as a uniform map at it; "
-                         "richest: the others at their richest option; richest:1 is the first budgets' allocator)")
+                    help="allocators to compare, PROXY:ROUNDS[:OBSERVE[:VALUE]] (uniform: each option valued as a "
+                         "uniform map at it; richest: the others at their richest option; richest:1 is the first "
+                         "budgets' allocator; OBSERVE fused (default) or views; VALUE p (default) or logp)")
     args = ap.parse_args()
     budgets = [float(b) for b in args.budgets.split(",")]
     grid = [tuple(float(v) for v in g.split(":")) for g in args.grid.split(",")]
     dims = [int(d) for d in args.dims.split(",")]
-    rounds_list = [(p.split(":")[0], int(p.split(":")[1])) for p in args.proxies.split(",")]
+    rounds_list = [tuple((p.split(":") + ["fused", "p"])[:4]) for p in args.proxies.split(",")]
+    rounds_list = [(pr, int(r), ob, va) for pr, r, ob, va in rounds_list]
     embedder = load_text_embedder()
     cache = CaptionCache()
     r1: dict = {}
@@ -64,14 +66,14 @@ def main() -> None:
             r1.setdefault(("uniform", c), []).append((dec.bytes.payload_bytes, recall(dec)))
         for si, st in grid:
             for b in budgets:
-                for proxy, rounds in rounds_list:
+                for proxy, rounds, observe, value in rounds_list:
                     data, s = compress_map(object_map=omap, method=args.method, dims=dims, caption_cache=cache, budget=b,
                                            budget_noise=ObservationNoise(si, st), budget_rounds=rounds,
-                                           budget_proxy=proxy)
-                    key = ((si, st), b) if len(rounds_list) == 1 else ((si, st, proxy, rounds), b)
+                                           budget_proxy=proxy, budget_observe=observe, budget_value=value)
+                    key = ((si, st), b) if len(rounds_list) == 1 else ((si, st, proxy, rounds, observe, value), b)
                     r1.setdefault(key, []).append((s.payload_bytes_per_object, recall(decode_map(from_bytes(data),
                                                                                                  cache=cache))))
-                    print(f"  {root.name} σ={si}:{st} {proxy}:{rounds} budget {b:g}: R@1 {r1[key][-1][1]:.4f} "
+                    print(f"  {root.name} σ={si}:{st} {proxy}:{rounds}:{observe}:{value} budget {b:g}: R@1 {r1[key][-1][1]:.4f} "
                           f"{s.allocation}", flush=True)
     print(f"\n{args.method}, mean over {len(args.scenes)} validation scenes:")
     for key, v in r1.items():

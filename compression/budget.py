@@ -217,6 +217,21 @@ class ObservationNoise:
     draws: int = 4
 
 
+@dataclass(frozen=True)
+class ProxyViews:
+    """The map's own single views as the proxy's observations (`option_values`): features (V, D), caption
+    embeddings (V, T) or None, owner (V,) object index. An object without a view is observed by its fused
+    feature, as without views."""
+
+    features: np.ndarray
+    text: np.ndarray | None
+    owner: np.ndarray
+
+
+VALUE_KINDS = ("p", "logp")  # what an object's option is worth: its association probability, or its log
+LOGP_FLOOR = float(np.log(1e-4))  # log p below this counts as this (a view no size tells apart is worth as little)
+
+
 def _perturb(x: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
     x = np.asarray(x, np.float64)
     if sigma == 0:
@@ -228,11 +243,17 @@ def _perturb(x: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarra
 def option_values(codec, options: list[Option], features: np.ndarray, text_emb: np.ndarray | None,
                   decoded: dict[int, np.ndarray], weights: np.ndarray, tau: float,
                   scales: dict[Option, tuple[float, float]], noise: ObservationNoise,
-                  rng: np.random.Generator, others: list[Option] | str | None = None) -> np.ndarray:
+                  rng: np.random.Generator, others: list[Option] | str | None = None,
+                  views: ProxyViews | None = None, value: str = "p") -> np.ndarray:
     """(N, K) w_i · p_i(o) of the module docstring, on standardized similarities. decoded[c]: the (N, c) vectors
     as the robot decodes them; tau: the association temperature of standardized similarities; others: the option
     every other object is stored at (None: at the option valued, as in a map stored uniformly at it; "richest":
-    every other object at the richest option, the proxy of the first budgets, kept for comparison)."""
+    every other object at the richest option, the proxy of the first budgets, kept for comparison). views: the
+    map's single views as the observations (each object's value the mean over its views; `noise` then unused),
+    None: each object's fused feature, perturbed by `noise`. value: "p" (the association probability) or "logp"
+    (its log, floored at LOGP_FLOOR: the information a view gives the filter, concave in p)."""
+    if value not in VALUE_KINDS:
+        raise UsageError(f"{value!r} is not a value kind ({', '.join(VALUE_KINDS)})", param="value")
     n = len(features)
     if isinstance(others, str):
         if others != "richest":
@@ -244,21 +265,34 @@ def option_values(codec, options: list[Option], features: np.ndarray, text_emb: 
     base = None if others is None else \
         map_rows(codec, others, [decoded[o.dims][i] if o.dims else None for i, o in enumerate(others)], text_emb,
                  layout, scales)
-    draws = noise.draws if (noise.image or noise.text) else 1
+    if views is not None:
+        seen = np.zeros(n, bool)
+        seen[views.owner] = True
+        blind = np.flatnonzero(~seen)  # objects without a view: their fused feature stands for one
+        f = np.concatenate([views.features, features[blind]]).astype(np.float32)
+        t = None if text_emb is None else np.concatenate([views.text, text_emb[blind]]).astype(np.float32)
+        owner = np.concatenate([views.owner, blind]).astype(np.int64)
+        per = [(unit_rows(f), None if t is None else unit_rows(t))]
+    else:
+        draws = noise.draws if (noise.image or noise.text) else 1
+        owner = np.arange(n)
+        per = [(unit_rows(_perturb(features, noise.image, rng).astype(np.float32)),
+                None if text_emb is None else unit_rows(_perturb(text_emb, noise.text, rng).astype(np.float32)))
+               for _ in range(draws)]
+    count = np.bincount(owner, minlength=n).astype(float) * len(per)
     out = np.zeros((n, len(options)))
-    for _ in range(draws):
-        f = unit_rows(_perturb(features, noise.image, rng).astype(np.float32))
-        t = None if text_emb is None else unit_rows(_perturb(text_emb, noise.text, rng).astype(np.float32))
-        q = query_rows(codec, f, t, layout)  # (N, M): a view of each object
+    rows_v = np.arange(len(owner))
+    for f, t in per:
+        q = query_rows(codec, f, t, layout)  # (V, M): observations of their owners
         for k in range(len(options)):
             off = (q @ (rows[k] if base is None else base).T) / tau  # against every other object
-            np.fill_diagonal(off, -np.inf)
-            mx = off.max(1)
-            own = np.einsum("ij,ij->i", q, rows[k]) / tau  # s_ii(o) / τ
-            m = np.maximum(mx, own)
-            rest = np.exp(off - m[:, None]).sum(1)
-            out[:, k] += np.exp(own - m) / (np.exp(own - m) + rest)
-    return out / draws * weights[:, None]
+            off[rows_v, owner] = -np.inf
+            own = np.einsum("ij,ij->i", q, rows[k][owner]) / tau  # s_ii(o) / τ
+            m = np.maximum(off.max(1), own)
+            mine, rest = np.exp(own - m), np.exp(off - m[:, None]).sum(1)
+            got = mine / (mine + rest) if value == "p" else np.maximum(own - m - np.log(mine + rest), LOGP_FLOOR)
+            np.add.at(out[:, k], owner, got)
+    return out / count[:, None] * weights[:, None]
 
 
 def allocate(costs: np.ndarray, values: np.ndarray, total: float) -> np.ndarray:

@@ -10,7 +10,7 @@ import numpy as np
 
 from ssrloc.core.errors import CodecError, ContainerError, UsageError
 
-from .budget import (MAX_SIZES, TAG_BYTES, ObservationNoise, Option, allocate, allocate_consistent, allocation_histogram, blocks,
+from .budget import (MAX_SIZES, TAG_BYTES, ObservationNoise, Option, ProxyViews, allocate, allocate_consistent, allocation_histogram, blocks,
                      map_rows, option_scales, option_values, options_for, pack_vector, query_rows, scales_from_json,
                      scales_to_json, unpack_vector)
 from .container import ByteStats, Container, byte_stats, text_codec_matches, to_bytes
@@ -95,7 +95,7 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
                            rng: np.random.Generator, noise: ObservationNoise = ObservationNoise(), text_codec=None,
                            text_embedder=None, map_text_emb: np.ndarray | None = None,
                            caption_streams: list[bytes] | None = None, rounds: int = 1, proxy: str = "richest",
-                           progress=None) -> tuple[bytes, Allocation]:
+                           views: ProxyViews | None = None, value: str = "p", progress=None) -> tuple[bytes, Allocation]:
     """Encode a map under a byte budget (budget.py): `budget_total` payload bytes for the whole map (vector fields
     with their tag byte + caption streams). `caption_streams`: every caption already coded by `text_codec`
     (their lengths are the caption costs; the kept captions are coded again as one set). tau: the filter's
@@ -103,7 +103,9 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
     views (budget.py); rounds: allocation rounds, each valuing the options against the previous round's allocation
     (`budget.allocate_consistent`); proxy: the first round's values, "uniform" (each option valued as in a map
     stored uniformly at it), "richest" (every other object at its richest option, the first budgets' proxy) or
-    "both" (each start, the better realised allocation kept)."""
+    "both" (each start, the better realised allocation kept); views: the map's single views as the proxy's
+    observations (None: each object's fused feature, perturbed by `noise`); value: "p" or "logp"
+    (`budget.option_values`)."""
     if proxy not in PROXY_STARTS:
         raise UsageError(f"{proxy!r} is not a value proxy ({', '.join(PROXY_STARTS)})", param="proxy")
     if not (isinstance(rounds, int) and rounds >= 1):
@@ -142,7 +144,7 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
     def value_of(others):  # the proxy with the other objects where an allocation puts them (budget.py)
         return option_values(codec, options, object_map.features, map_text_emb, decoded, det / det.mean(), tau, scales,
                              noise, rng, others=others if others is None or isinstance(others, str)
-                             else [options[k] for k in others])
+                             else [options[k] for k in others], views=views, value=value)
 
     _, values = allocate_consistent(costs, value_of, float(budget_total), rounds, starts=PROXY_STARTS[proxy])
     target = float(budget_total)

@@ -10,12 +10,12 @@ import pytest
 from helpers import CLASSES, synthetic_map
 
 from ssrloc.compression import decode_container, from_bytes, load_text_codec, to_bytes
-from ssrloc.compression.budget import (ObservationNoise, Option, allocate, allocate_consistent, blocks, map_rows, query_rows,
-                                      scales_from_json)
+from ssrloc.compression.budget import (LOGP_FLOOR, ObservationNoise, Option, ProxyViews, allocate, allocate_consistent, blocks,
+                                      map_rows, option_scales, option_values, options_for, query_rows, scales_from_json)
 from ssrloc.compression.maps import budget_choices
 from ssrloc.compression.ssr2 import SSR2Config
 from ssrloc.core.errors import ContainerError, UsageError
-from ssrloc.experiments.compress import compress_map
+from ssrloc.experiments.compress import compress_map, parse_budget_proxy
 from ssrloc.mapping import MapObject, MapViews, ObjectMap
 
 DIMS = [4, 8, 16]
@@ -124,6 +124,80 @@ def test_where_nothing_helps_the_budget_goes_elsewhere(rng, embedder):
     cont = from_bytes(_budgeted(omap, 10.0, budget_noise=ObservationNoise(1.0, 1.0))[0])
     cost = np.array([len(r.vector) + len(r.caption) for r in cont.records])
     assert cost[12:].max() == cost.min() and cost[:12].mean() > cost[12:].mean() + 2.0
+
+
+def _with_views(omap, rng, noise_of, per=6):
+    """`omap` with `per` single views of each object i: its feature + noise_of(i)·‖x‖·ε/√D, unit rows."""
+    d = omap.features.shape[1]
+    owner = np.repeat(np.arange(len(omap)), per)
+    sig = np.array([noise_of(i) for i in owner])[:, None]
+    v = omap.features[owner] + sig * rng.standard_normal((len(owner), d)) / np.sqrt(d)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return ObjectMap(omap.objects, omap.features, "sim", "sim",
+                     views=MapViews(v.astype(np.float32), owner, [omap.captions[i] for i in owner]))
+
+
+def _pairs_map(rng, pairs=12, d=32):
+    """`pairs` pairs of objects, the members of a pair 0.7 apart around their own centre (captions empty)."""
+    centre = rng.standard_normal((pairs, d))
+    centre /= np.linalg.norm(centre, axis=1, keepdims=True)
+    off = rng.standard_normal((pairs, d))
+    off /= np.linalg.norm(off, axis=1, keepdims=True)
+    feats = np.concatenate([centre + 0.35 * off, centre - 0.35 * off]).astype(np.float32)
+    feats /= np.linalg.norm(feats, axis=1, keepdims=True)
+    objs = [MapObject(i + 1, "", rng.uniform(-5, 5, 3), rng.uniform(0.2, 1.0, 3), 3) for i in range(2 * pairs)]
+    return ObjectMap(objs, feats, "sim", "sim")
+
+
+def test_views_proxy_values_what_a_robot_will_see(rng, embedder):
+    """Twelve pairs, each pair's members equally far apart in their fused features; the robot's single views of
+    the first six pairs are tight, those of the last six scatter far wider than the pairs are apart. Observed
+    through the fused feature the twelve pairs are alike to the proxy; observed through the map's own views the
+    budget buys dimensions for the pairs that dimensions tell apart, and not for those no size does."""
+    omap = _with_views(_pairs_map(rng), rng, lambda i: 0.05 if i % 12 < 6 else 4.0)
+    tight = np.arange(24) % 12 < 6
+    costs = {}
+    for observe in ("fused", "views"):
+        cont = from_bytes(_budgeted(omap, 7.0, method="pca-image", budget_observe=observe)[0])
+        costs[observe] = np.array([len(r.vector) for r in cont.records])
+    fused, views = costs["fused"], costs["views"]
+    gap = {k: v[tight].mean() - v[~tight].mean() for k, v in costs.items()}
+    assert gap["views"] > 3.0 and views[~tight].max() == views.min(), views
+    assert gap["views"] > gap["fused"] + 1.5, (fused, views)  # the fused feature cannot see the scatter
+    with pytest.raises(UsageError) as e:  # a map that kept no views cannot be observed through them
+        _budgeted(_pairs_map(rng), 7.0, method="pca-image", budget_observe="views")
+    assert e.value.param == "budget_observe"
+
+
+def test_value_kinds_and_observations_agree_where_they_must(rng, embedder):
+    """One view per object equal to its fused feature gives the fused proxy's values exactly; the log value is the
+    log of the probability, floored."""
+    omap = _look_alike_map(rng)
+    cont = _uniform(omap, 16, method="pca-image")
+    codec = cont.codec()
+    options = options_for(DIMS, False)
+    full = codec.encode_vectors(omap.features, None, 16)
+    decoded = {c: codec.decode_vectors([b[:c] for b in full], c) for c in DIMS}
+    decoded[0] = np.zeros((len(omap), 0), np.float32)
+    scales = option_scales(codec, options, decoded, None, None)
+    args = (codec, options, omap.features, None, decoded, np.ones(len(omap)), 0.5, scales, ObservationNoise(0, 0),
+            np.random.default_rng(0))
+    p = option_values(*args)
+    same = ProxyViews(omap.features, None, np.arange(len(omap)))
+    np.testing.assert_allclose(option_values(*args, views=same), p, rtol=1e-12)
+    np.testing.assert_allclose(option_values(*args, views=same, value="logp"), np.maximum(np.log(p), LOGP_FLOOR),
+                               atol=1e-6)  # float32 similarities
+    assert p[12:, 0].max() < p[:12, 0].min()  # the chairs are the ambiguous ones at 4 dims
+    two = ProxyViews(np.concatenate([omap.features, omap.features]), None, np.tile(np.arange(len(omap)), 2))
+    np.testing.assert_allclose(option_values(*args, views=two), p, rtol=1e-12)  # a mean over an object's views
+    with pytest.raises(UsageError) as e:
+        option_values(*args, value="prob")
+    assert e.value.param == "value"
+    assert parse_budget_proxy("views:logp") == ("views", "logp")
+    for bad in ("views", "view:p", "fused:log", "fused:p:1"):
+        with pytest.raises(UsageError) as e:
+            parse_budget_proxy(bad)
+        assert e.value.param == "budget_proxy"
 
 
 def _caption_map(rng, d=32):

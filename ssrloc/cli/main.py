@@ -27,7 +27,7 @@ from ssrloc.core.truth import CAPTION_DETAILS, MOTIONS
 from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.experiments.codecs import check_validation, make_corpus, train_codec, training_seeds, validate_codec
 from ssrloc.experiments.federated import train_codec_federated
-from ssrloc.experiments.compress import append_map, compress_map, inspect_container
+from ssrloc.experiments.compress import append_map, compress_map, inspect_container, parse_budget_proxy
 from ssrloc.experiments.evaluate import evaluate
 from ssrloc.experiments.localize import localize_dataset
 from ssrloc.experiments.make_map import map_dataset
@@ -98,6 +98,19 @@ def _float_list(text: str) -> list[float]:
     if not vals:
         raise argparse.ArgumentTypeError("expected at least one number")
     return vals
+
+
+def _budget_proxy(text: str) -> tuple[str, str]:
+    try:
+        return parse_budget_proxy(text)
+    except UsageError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _budget_proxy_arg(s) -> None:
+    s.add_argument("--budget-proxy", type=_budget_proxy, default=("fused", "p"), metavar="OBSERVE:VALUE",
+                   help="what the budget's value proxy observes (fused: each object's fused feature; views: the map's "
+                        "own single views) and values (p: association probability; logp: its log). Default fused:p")
 
 
 def _name_list(text: str) -> list[str]:
@@ -171,7 +184,8 @@ def cmd_compress(args):
     _, s = compress_map(map_dir=Path(args.map), method=args.method, dims=sizes, bits=args.bits, out=Path(args.out),
                         seed=args.seed, lm=args.lm, text_model=args.text_model, ssr_cfg=_ssr_config(args),
                         vector_code=_vector_code(args), overwrite=args.overwrite, codec=shared, budget=args.budget,
-                        budget_total=args.budget_total, progress=args.bars)
+                        budget_total=args.budget_total, budget_observe=args.budget_proxy[0],
+                        budget_value=args.budget_proxy[1], progress=args.bars)
     how = f"shared codec {shared.identity[:16]}" if shared else f"trained in {s.train_s:.2f} s"
     lines = [f"{s.method} container: {s.out} ({fmt_bytes(s.file_bytes)}, {s.objects} objects, {how})"]
     if s.allocation is not None:
@@ -272,7 +286,8 @@ def cmd_eval(args):
                  bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
                  ssr_cfg=_ssr_config(args), profile=args.profile, vector_code=_vector_code(args), overwrite=args.overwrite,
                  runner=make_runner(args.workers, args.ray),
-                 codec=Path(args.codec) if args.codec else None, budgets=args.budget or [], progress=args.bars)
+                 codec=Path(args.codec) if args.codec else None, budgets=args.budget or [],
+                 budget_proxy=":".join(args.budget_proxy), progress=args.bars)
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
                                             f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs)"]
 
@@ -541,6 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "its caption or not, that the budget buys it (nested methods)")
     s.add_argument("--budget-total", type=float, default=None, metavar="B",
                    help="as --budget, in payload bytes for the whole map")
+    _budget_proxy_arg(s)
     _models(s)
     _ssr_args(s)
     s.add_argument("--codec", default=None, help="a shared .ssrc codec (train-codec) instead of fitting on this map: method, dims and bits are its own; the container references it and carries no weights")
@@ -615,6 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--budget", type=_float_list, default=None, metavar="LIST",
                    help="mean payload bytes per object, comma-separated: a budgeted row (dims b<B>) per nested method "
                         "and budget, paired against the method's best uniform row that spends no more")
+    _budget_proxy_arg(s)
     s.add_argument("--workers", type=_int_in(1, 256), default=1, help="worker processes for the localization runs")
     s.add_argument("--ray", default=None, help="run the localization runs as Ray tasks: auto (a running cluster, else local) or ADDRESS")
     _backends(s)

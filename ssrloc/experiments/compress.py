@@ -9,7 +9,7 @@ import numpy as np
 
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit,
                                 from_bytes, get_method, load_text_codec, load_text_embedder, read_container, to_bytes)
-from ssrloc.compression.budget import ObservationNoise, allocation_histogram, check_budget
+from ssrloc.compression.budget import VALUE_KINDS, ObservationNoise, ProxyViews, allocation_histogram, check_budget
 from ssrloc.compression.maps import build_budget_container, decode_budget_vectors
 from ssrloc.compression.records import record_bytes
 from ssrloc.compression.ssr2 import SSR2Config, ViewSet
@@ -54,7 +54,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
                  vector_code: str = DEFAULT_VECTOR_CODE, budget: float | None = None, budget_total: float | None = None,
                  budget_noise: ObservationNoise = ObservationNoise(), budget_rounds: int = 1,
-                 budget_proxy: str = "richest",
+                 budget_proxy: str = "richest", budget_observe: str = "fused", budget_value: str = "p",
                  ssr2_cfg: SSR2Config | None = None,
                  progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest, or, with `budget`
@@ -62,13 +62,20 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     with or without its caption that a byte budget buys it (compression/budget.py). Captions go
     through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations), encoded once per caption set when a
     `caption_cache` is given. budget_rounds, budget_proxy: the allocator's rounds and first
-    values (`maps.build_budget_container`). vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
+    values (`maps.build_budget_container`); budget_observe: what the value proxy observes, "fused" (each object's
+    fused feature, perturbed by `budget_noise`) or "views" (the map's own single views, where it kept them);
+    budget_value: "p" (association probability) or "logp" (its log; `budget.option_values`). vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
     (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
     it by identity instead of carrying its weights."""
     if codec is not None:
         method, dims, bits = codec.codec.name, list(codec.codec.dims), codec.codec.bits
     m = get_method(method)
     check_budget(m, budget, budget_total)
+    if budget_observe not in BUDGET_OBSERVE:
+        raise UsageError(f"{budget_observe!r}: the budget proxy observes {' or '.join(BUDGET_OBSERVE)}",
+                         param="budget_observe")
+    if budget_value not in VALUE_KINDS:
+        raise UsageError(f"{budget_value!r}: a budget value is {' or '.join(VALUE_KINDS)}", param="budget_value")
     budgeted = budget is not None or budget_total is not None
     if budgeted and codec is not None:
         raise UsageError("a budgeted container carries its own codec (its records' sizes are its own); compress "
@@ -106,11 +113,19 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         if streams is None and tc is not None:
             streams = tc.encode_many(omap.captions, progress=progress_for(progress, "encode captions"))
         cfg = MCLConfig()  # the filter's default association temperature rule
+        pv = None
+        if budget_observe == "views":
+            if omap.views is None or len(omap.views) == 0:
+                raise UsageError(f"{map_dir or 'the map'} kept no single views (mapped with keep_views 0): the budget "
+                                 "proxy cannot observe them; use budget_observe 'fused'", param="budget_observe")
+            vs = map_views(omap, embedder) if embedder is not None else None
+            pv = ProxyViews(omap.views.features, None if vs is None else vs.text, omap.views.owner.astype(np.int64))
         data, alloc = build_budget_container(
             omap, codec, budget * len(omap) if budget is not None else budget_total,
             tau=association_temperature(np.zeros((0, 1)), cfg.tau, cfg.tau_spread, similarity_std=1.0),
             rng=np.random.default_rng(seed), noise=budget_noise, text_codec=tc, text_embedder=embedder,
-            map_text_emb=text_emb, caption_streams=streams, rounds=budget_rounds, proxy=budget_proxy,
+            map_text_emb=text_emb, caption_streams=streams, rounds=budget_rounds, proxy=budget_proxy, views=pv,
+            value=budget_value,
             progress=progress_for(progress, "encode kept captions"))
     else:
         data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
@@ -134,8 +149,22 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     if alloc is not None:
         summary = replace(summary, payload_bytes_per_object=round(full.payload_bytes, 3),
                           budget_bytes_per_object=round(alloc.target_bytes / len(omap), 3), allocation=alloc.histogram,
-                          value=round(alloc.value / alloc.richest_value, 4))
+                          value=round(alloc.value / alloc.richest_value if budget_value == "p"
+                                      else float(np.exp((alloc.value - alloc.richest_value) / len(omap))), 4))
     return data, summary
+
+
+BUDGET_OBSERVE = ("fused", "views")  # what the budget's value proxy observes (compress_map)
+
+
+def parse_budget_proxy(text: str, param: str = "budget_proxy") -> tuple[str, str]:
+    """'OBSERVE:VALUE' (e.g. 'views:logp') -> (budget_observe, budget_value) of compress_map; UsageError naming
+    `param` otherwise."""
+    parts = str(text).split(":")
+    if len(parts) != 2 or parts[0] not in BUDGET_OBSERVE or parts[1] not in VALUE_KINDS:
+        raise UsageError(f"{text!r} is not OBSERVE:VALUE (OBSERVE {' or '.join(BUDGET_OBSERVE)}, VALUE "
+                         f"{' or '.join(VALUE_KINDS)})", param=param)
+    return parts[0], parts[1]
 
 
 def map_views(omap: ObjectMap, embedder):

@@ -33,7 +33,7 @@ from ssrloc.mcl import MCLConfig
 from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 
 from .cells import MapEntry, SceneBundle, no_frames
-from .compress import compress_map
+from .compress import compress_map, parse_budget_proxy
 from .controls import CONTROLS, control_map
 from .localize import (CaptionCache, Perceived, check_particles, decode_map, filter_map, open_query, parse_mode,
                        perceive_query, perceived_observations, query_frames, run_localization, shared_query)
@@ -55,7 +55,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                   profile: Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
                   progress: Progress = None, keep: tuple[str, int] | None = None,
                   shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None,
-                  emit: Callable[[SceneBundle, list[int]], None] | None = None):
+                  budget_proxy: tuple[str, str] = ("fused", "p"), emit: Callable[[SceneBundle, list[int]], None] | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording.
 
@@ -140,7 +140,8 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                 for budget in budgets:
                     data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm,
                                            text_model=text_model, ssr_cfg=ssr_cfg, caption_cache=cache,
-                                           vector_code=vector_code, budget=budget, progress=progress)
+                                           vector_code=vector_code, budget=budget, budget_observe=budget_proxy[0],
+                                           budget_value=budget_proxy[1], progress=progress)
                     add(method, from_bytes(data), None, "budget", budget)
         flush()
     if shared is not None:  # the shared codec beside the per-map fits, on the same scene
@@ -359,11 +360,12 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
              text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, profile: Path | None = None,
              vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
-             overlap_scenes: bool = True, progress: Progress = None) -> EvalSummary:
+             budget_proxy: str = "fused:p", overlap_scenes: bool = True, progress: Progress = None) -> EvalSummary:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET (or a list of them, each a
     scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
     budgets: mean payload bytes per object; each nested vector method gets a budgeted row per budget (`dims`
-    b<B>, codec `budget`), paired against its best uniform row that spends no more bytes.
+    b<B>, codec `budget`), paired against its best uniform row that spends no more bytes; budget_proxy: their
+    allocator's value proxy, OBSERVE:VALUE (compress.parse_budget_proxy).
     ssr_cfg: SSR's training settings (default: the kind's profile, `profile` a TOML override of it).
     overlap_scenes: prepare the next scene while the runner localizes in the last one (False: one after the other,
     as before; the results are the same — benchmarks/bench_sweep.py times both)."""
@@ -393,6 +395,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                          param="budgets")
     for b in budgets:  # the rule compress applies, checked before any scene is rendered
         check_budget(nested[0], b, None)
+    proxy = parse_budget_proxy(budget_proxy)
     k = SceneKind.parse(kind) if kind is not None else None
     shared = read_codec(Path(codec)) if codec is not None else None
     for d in datasets:
@@ -462,7 +465,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                         root, sseed, methods=methods, dims=dims, qualities=qualities, features=features,
                         captions=captions, segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache,
                         ssr_cfg=ssr_cfg, profile=profile, vector_code=vector_code, device=device, progress=progress,
-                        shared=shared, budgets=list(budgets), emit=emit,
+                        shared=shared, budgets=list(budgets), budget_proxy=proxy, emit=emit,
                         runner=runner if pending is None else None,  # workers idle: perceive there
                         keep=None if rrd_for is None or si else rrd_for[:2])
                 except BaseException:
