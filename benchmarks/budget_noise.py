@@ -6,6 +6,8 @@ rooms: R@1 of the query traversal's detections against maps compressed under byt
         --grid 0:0,0.5:0.5,1:1,2:2,1:2,2:1 --method pca-image+llmzip
     python benchmarks/budget_noise.py --scenes /tmp/val100 /tmp/val101 --budgets 8,16,24 --grid 0:0 \
         --proxies richest:1,uniform:1,uniform:3
+    python benchmarks/budget_noise.py --scenes ROOM200 ROOM201 --budgets 8,16,24 --grid 0:0 \
+        --proxies richest:1:fused:p,richest:1:views:logp,richest:1:views:p,richest:1:fused:logp
 
 Each SCENE folder holds `dataset/` (ssrloc scene) and `map/` (ssrloc map). Prints one line per (σ, budget) with
 the mean R@1 over scenes, the uniform rows beside them, and the best setting.

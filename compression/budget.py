@@ -20,14 +20,25 @@ option (the first budgets' proxy: there an object's partner already looks told a
 caption that would separate the two looks worthless), "both" runs each and keeps the allocation whose realised
 value (each object at its choice, the others at theirs) is highest.
 
-with the stored vector decoded as the robot decodes it (quantized) and, as the observation of i, its own fused
-feature and caption embedding, optionally perturbed as a noisier view would be: unit(x + σ·‖x‖·ε/√D),
-ε ~ N(0, I), averaged over `draws` draws (an explicit generator). σ_image, σ_text (`ObservationNoise`) were
-chosen on validation scenes: σ = 0 ranked the options best there (views perturbed by 0.25–1 made the allocator
-spend on dimensions that did not pay in R@1). A unique object keeps
-p ≈ 1 at any size, so it gets the cheapest option; an object with look-alikes gains from every dimension or
-caption that tells it apart. Each object's value is weighted by how
-often it was detected while mapping (how often a robot will see it). The allocation maximises Σ w_i p_i(o_i)
+with the stored vector decoded as the robot decodes it (quantized). The observations of i (`option_values`):
+
+* "views" — the map's own single views of i (the detections the mapper fused into it, each with its own feature
+  and caption: what a robot's later views look like, noise and all), p_i the mean over them; an object without
+  a kept view is observed by its fused feature;
+* "fused" — its own fused feature and caption embedding, optionally perturbed as a noisier view would be:
+  unit(x + σ·‖x‖·ε/√D), ε ~ N(0, I), averaged over `draws` draws (an explicit generator; `ObservationNoise`,
+  σ = 0 chosen on validation rooms by R@1 among synthetic perturbations).
+
+An object's value is p_i(o) ("p") or log p_i(o), floored at LOGP_FLOOR ("logp": the information a view gives
+the filter about which object it saw — concave in p, so raising an ambiguous object from p = 0.01 to 0.05 is
+worth as much as raising one from 0.2 to 1, and the bytes spread over many objects instead of buying the largest
+size for a few). The default, views + logp ("auto:logp" in `compress_map`: views where the map kept them), was
+chosen on validation streets by global-mode success and on validation rooms by R@1 (README, "Byte budgets"): the
+fused feature observed noise-free rates a street object's 4-dim vector as telling it apart when its real views
+do not, and the probability value put nearly every object at 4 or 32 dims. A unique object keeps p ≈ 1 at any
+size, so it gets the cheapest option; an object with look-alikes gains from every dimension or caption that
+tells it apart; one that no size tells apart gains nothing and gets the cheapest. Each object's value is weighted
+by how often it was detected while mapping (how often a robot will see it). The allocation maximises Σ w_i v_i(o_i)
 under Σ cost_i(o_i) ≤ budget: a multiple-choice knapsack, solved by the greedy on each object's upper convex
 hull (value against cost) and then by filling what is left with the best single upgrades that fit.
 
@@ -206,8 +217,8 @@ def query_rows(codec, features: np.ndarray, caption_emb: np.ndarray | None, layo
 # ---------------------------------------------------------------- the value proxy and the allocation
 @dataclass(frozen=True)
 class ObservationNoise:
-    """How far a single view's feature and caption embedding lie from the map's fused ones, relative (module
-    docstring). Chosen on validation rooms (seeds 100, 101; `python benchmarks/budget_noise.py --scenes V100 V101
+    """How far a simulated view's feature and caption embedding lie from the map's fused ones, relative, for the
+    "fused" observations (module docstring). Chosen on validation rooms (seeds 100, 101; `python benchmarks/budget_noise.py --scenes V100 V101
     --budgets 16,24 --grid 0:0,0.25:0.25,0.5:0.5,1:1,0.5:1,1:0.5`, pca-image+llmzip): mean R@1 over the two
     budgets 0.171 at σ = 0 (0:0), 0.167 at 0.25, 0.150–0.160 at 0.5–1 — noise-free views rank the options
     best, so the default is 0 (the noise stays a knob for sensors whose views differ more)."""

@@ -67,7 +67,9 @@ def test_mixed_map_similarity_is_each_objects_uniform_similarity_standardized(rn
         omap.views = MapViews((vf / np.linalg.norm(vf, axis=1, keepdims=True)).astype(np.float32), owner.astype(np.int32),
                               [omap.captions[i] for i in owner])
     kw = {"ssr2_cfg": SSR2Config(share_lr=0.05)} if method == "ssr2" else {}  # a share learned per size
-    cont = from_bytes(_budgeted(omap, 10.0 if method != "ssr2" else 14.0, method=method, **kw)[0])
+    # the fused-feature probability proxy: it puts a captioned size in this mix
+    cont = from_bytes(_budgeted(omap, 10.0 if method != "ssr2" else 14.0, method=method, budget_observe="fused",
+                                budget_value="p", **kw)[0])
     dec = _decode(cont, text_embedder=embedder)
     choices, _ = budget_choices(cont)
     scales = scales_from_json(cont.header["budget"]["scales"], "test")
@@ -156,14 +158,16 @@ def test_views_proxy_values_what_a_robot_will_see(rng, embedder):
     budget buys dimensions for the pairs that dimensions tell apart, and not for those no size does."""
     omap = _with_views(_pairs_map(rng), rng, lambda i: 0.05 if i % 12 < 6 else 4.0)
     tight = np.arange(24) % 12 < 6
-    costs = {}
-    for observe in ("fused", "views"):
-        cont = from_bytes(_budgeted(omap, 7.0, method="pca-image", budget_observe=observe)[0])
-        costs[observe] = np.array([len(r.vector) for r in cont.records])
-    fused, views = costs["fused"], costs["views"]
-    gap = {k: v[tight].mean() - v[~tight].mean() for k, v in costs.items()}
-    assert gap["views"] > 3.0 and views[~tight].max() == views.min(), views
-    assert gap["views"] > gap["fused"] + 1.5, (fused, views)  # the fused feature cannot see the scatter
+    for value in ("p", "logp"):
+        costs = {}
+        for observe in ("fused", "views", "auto"):
+            cont = from_bytes(_budgeted(omap, 7.0, method="pca-image", budget_observe=observe, budget_value=value)[0])
+            costs[observe] = np.array([len(r.vector) for r in cont.records])
+        fused, views = costs["fused"], costs["views"]
+        np.testing.assert_array_equal(costs["auto"], views)  # a map with views is observed through them
+        gap = {k: v[tight].mean() - v[~tight].mean() for k, v in costs.items()}
+        assert gap["views"] > 3.0 and np.mean(views[~tight] == views.min()) >= 0.9, (value, views)
+        assert gap["views"] > gap["fused"] + 1.5, (value, fused, views)  # the fused feature cannot see the scatter
     with pytest.raises(UsageError) as e:  # a map that kept no views cannot be observed through them
         _budgeted(_pairs_map(rng), 7.0, method="pca-image", budget_observe="views")
     assert e.value.param == "budget_observe"

@@ -108,9 +108,10 @@ def _budget_proxy(text: str) -> tuple[str, str]:
 
 
 def _budget_proxy_arg(s) -> None:
-    s.add_argument("--budget-proxy", type=_budget_proxy, default=("fused", "p"), metavar="OBSERVE:VALUE",
-                   help="what the budget's value proxy observes (fused: each object's fused feature; views: the map's "
-                        "own single views) and values (p: association probability; logp: its log). Default fused:p")
+    s.add_argument("--budget-proxy", type=_budget_proxy, default=("auto", "logp"), metavar="OBSERVE:VALUE",
+                   help="what the budget's value proxy observes (views: the map's own single views; fused: each "
+                        "object's fused feature; auto: views where the map kept them) and values (logp: the log of "
+                        "the association probability; p: the probability). Default auto:logp")
 
 
 def _name_list(text: str) -> list[str]:

@@ -43,7 +43,8 @@ class CompressSummary:
     payload_bytes_per_object: float | None = None  # a budgeted container: its mean payload (vector field + caption)
     budget_bytes_per_object: float | None = None  # ... the budget it was given
     allocation: dict[str, int] | None = None  # ... how many objects got each option (dims, +caption)
-    value: float | None = None  # ... the proxy the allocation maximised, as a share of the richest option's
+    value: float | None = None  # ... the proxy the allocation maximised, as a share of the richest option's (logp:
+    # the ratio of their geometric-mean association probabilities)
     fit: dict | None = None  # ssr2: {views it trained on, epoch kept, held-out views' R@1 at the PCA start and kept}
 
 
@@ -54,7 +55,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  codec: SharedCodec | None = None, caption_cache: CaptionCache | None = None,
                  vector_code: str = DEFAULT_VECTOR_CODE, budget: float | None = None, budget_total: float | None = None,
                  budget_noise: ObservationNoise = ObservationNoise(), budget_rounds: int = 1,
-                 budget_proxy: str = "richest", budget_observe: str = "fused", budget_value: str = "p",
+                 budget_proxy: str = "richest", budget_observe: str = "auto", budget_value: str = "logp",
                  ssr2_cfg: SSR2Config | None = None,
                  progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest, or, with `budget`
@@ -62,9 +63,11 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     with or without its caption that a byte budget buys it (compression/budget.py). Captions go
     through `text_codec` (llmzip; raw, zlib, brotli, zstd for ablations), encoded once per caption set when a
     `caption_cache` is given. budget_rounds, budget_proxy: the allocator's rounds and first
-    values (`maps.build_budget_container`); budget_observe: what the value proxy observes, "fused" (each object's
-    fused feature, perturbed by `budget_noise`) or "views" (the map's own single views, where it kept them);
-    budget_value: "p" (association probability) or "logp" (its log; `budget.option_values`). vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
+    values (`maps.build_budget_container`); budget_observe: what the value proxy observes, "views" (the map's own
+    single views; an error where it kept none), "fused" (each object's fused feature, perturbed by `budget_noise`)
+    or "auto" (views where the map kept them, else fused); budget_value: "logp" (the log of the association
+    probability) or "p" (the probability; `budget.option_values`). The defaults (auto:logp) were chosen on
+    validation streets and rooms (README, "Byte budgets"). vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
     (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
     it by identity instead of carrying its weights."""
     if codec is not None:
@@ -114,8 +117,9 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
             streams = tc.encode_many(omap.captions, progress=progress_for(progress, "encode captions"))
         cfg = MCLConfig()  # the filter's default association temperature rule
         pv = None
-        if budget_observe == "views":
-            if omap.views is None or len(omap.views) == 0:
+        has_views = omap.views is not None and len(omap.views) > 0
+        if budget_observe == "views" or (budget_observe == "auto" and has_views):
+            if not has_views:
                 raise UsageError(f"{map_dir or 'the map'} kept no single views (mapped with keep_views 0): the budget "
                                  "proxy cannot observe them; use budget_observe 'fused'", param="budget_observe")
             vs = map_views(omap, embedder) if embedder is not None else None
@@ -154,7 +158,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     return data, summary
 
 
-BUDGET_OBSERVE = ("fused", "views")  # what the budget's value proxy observes (compress_map)
+BUDGET_OBSERVE = ("auto", "views", "fused")  # what the budget's value proxy observes (compress_map)
 
 
 def parse_budget_proxy(text: str, param: str = "budget_proxy") -> tuple[str, str]:

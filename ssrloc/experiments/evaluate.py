@@ -55,7 +55,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                   profile: Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
                   progress: Progress = None, keep: tuple[str, int] | None = None,
                   shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None,
-                  budget_proxy: tuple[str, str] = ("fused", "p"), emit: Callable[[SceneBundle, list[int]], None] | None = None):
+                  budget_proxy: tuple[str, str] = ("auto", "logp"), emit: Callable[[SceneBundle, list[int]], None] | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording.
 
@@ -360,7 +360,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
              text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, profile: Path | None = None,
              vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
-             budget_proxy: str = "fused:p", overlap_scenes: bool = True, progress: Progress = None) -> EvalSummary:
+             budget_proxy: str = "auto:logp", overlap_scenes: bool = True, progress: Progress = None) -> EvalSummary:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET (or a list of them, each a
     scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
     budgets: mean payload bytes per object; each nested vector method gets a budgeted row per budget (`dims`
