@@ -267,3 +267,9 @@ def test_cli_budget_compress_inspect_localize_eval(tmp_path, capsys, small_repli
     # paired against the method's best uniform row that spends no more bytes (2 or 4 dims, never 8)
     against = {p["b"] for p in s["paired"] if p["a"] == "pca-image@b4"}
     assert against & {"pca-image@2", "pca-image@4"} and "pca-image@8" not in against
+    assert json.loads((tmp_path / "rep" / "summary.json").read_text())["budget_proxy"] == "auto:logp"
+    # the proxy is named as OBSERVE:VALUE; anything else is refused before any work, naming the option
+    with pytest.raises(SystemExit) as e:
+        main(["compress", str(tmp_path / "map"), "--method", "pca-image", "--dims", "2,4,8", "--budget", "4",
+              "--budget-proxy", "views", "--out", str(tmp_path / "c.ssrz")])
+    assert e.value.code == 2 and "--budget-proxy" in capsys.readouterr().err and not (tmp_path / "c.ssrz").exists()

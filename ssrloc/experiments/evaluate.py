@@ -506,7 +506,8 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
             w.writerows(p.to_json() for p in paired)
         write_report(tmp, rows, front, maps, modes, paired)
         (tmp / "summary.json").write_text(json.dumps(strict_json({"frontier": front, "maps": [m.__dict__ for m in maps],
-                                                             "paired": [p.to_json() for p in paired]}),
+                                                             "paired": [p.to_json() for p in paired],
+                                                             "budget_proxy": ":".join(proxy) if budgets else None}),
                                                      indent=1, default=str) + "\n")
     return EvalSummary(str(out), rows, front, maps, round(time.perf_counter() - t0, 2), cache.decodes, n_cells,
                        None if rrd_path is None else str(out / rrd_path), cache.encodes, paired)
