@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ssrloc.compression import fit
+from ssrloc.compression.quantize import vector_bytes
 from ssrloc.mapping import ObjectMap
 
 
@@ -47,10 +48,9 @@ def main() -> None:
         full = codec.encode_vectors(omap.features, None, max(dims))
         levels = codec.decode_levels(full, max(dims))
         plug, mm = entropy_bits(levels)
-        fixed = fit(args.method, omap.features, None, dims, 8, seed=0, vector_code="fixed")
         for c in dims:
             coded = sum(len(b) for b in codec.encode_levels(levels[:, :c]))
-            flat = sum(len(b) for b in fixed.encode_vectors(omap.features, None, c))
+            flat = len(omap) * vector_bytes(c, 8)  # the fixed-length code
             print(f"{root.name} ({len(omap)} objects) {c:>2} dims: plug-in {plug[:c].mean():.2f} bits/dim "
                   f"(saving ≤ {1 - plug[:c].mean() / 8:.1%}), Miller–Madow {mm[:c].mean():.2f} "
                   f"(≤ {1 - mm[:c].mean() / 8:.1%}); the arithmetic code saves {1 - coded / flat:.1%}", flush=True)

@@ -65,6 +65,7 @@ from ssrloc.core.geometry import unit_rows
 
 from .methods import METHODS
 from .ssr import image_text_weights
+from .ssr2 import ViewSet
 
 TAG_BYTES = 1  # the size index at the start of a budgeted record's vector field
 
@@ -228,17 +229,6 @@ class ObservationNoise:
     draws: int = 4
 
 
-@dataclass(frozen=True)
-class ProxyViews:
-    """The map's own single views as the proxy's observations (`option_values`): features (V, D), caption
-    embeddings (V, T) or None, owner (V,) object index. An object without a view is observed by its fused
-    feature, as without views."""
-
-    features: np.ndarray
-    text: np.ndarray | None
-    owner: np.ndarray
-
-
 VALUE_KINDS = ("p", "logp")  # what an object's option is worth: its association probability, or its log
 LOGP_FLOOR = float(np.log(1e-4))  # log p below this counts as this (a view no size tells apart is worth as little)
 
@@ -255,13 +245,14 @@ def option_values(codec, options: list[Option], features: np.ndarray, text_emb: 
                   decoded: dict[int, np.ndarray], weights: np.ndarray, tau: float,
                   scales: dict[Option, tuple[float, float]], noise: ObservationNoise,
                   rng: np.random.Generator, others: list[Option] | str | None = None,
-                  views: ProxyViews | None = None, value: str = "p") -> np.ndarray:
+                  views: ViewSet | None = None, value: str = "p") -> np.ndarray:
     """(N, K) w_i · p_i(o) of the module docstring, on standardized similarities. decoded[c]: the (N, c) vectors
     as the robot decodes them; tau: the association temperature of standardized similarities; others: the option
     every other object is stored at (None: at the option valued, as in a map stored uniformly at it; "richest":
     every other object at the richest option, the proxy of the first budgets, kept for comparison). views: the
-    map's single views as the observations (each object's value the mean over its views; `noise` then unused),
-    None: each object's fused feature, perturbed by `noise`. value: "p" (the association probability) or "logp"
+    map's single views as the observations (ssr2's ViewSet; its text unused without `text_emb`; each object's value
+    the mean over its views, an object without a view observed by its fused feature; `noise` then unused), None:
+    each object's fused feature, perturbed by `noise`. value: "p" (the association probability) or "logp"
     (its log, floored at LOGP_FLOOR: the information a view gives the filter, concave in p)."""
     if value not in VALUE_KINDS:
         raise UsageError(f"{value!r} is not a value kind ({', '.join(VALUE_KINDS)})", param="value")

@@ -10,13 +10,14 @@ import numpy as np
 
 from ssrloc.core.errors import CodecError, ContainerError, UsageError
 
-from .budget import (MAX_SIZES, TAG_BYTES, ObservationNoise, Option, ProxyViews, allocate, allocate_consistent, allocation_histogram, blocks,
+from .budget import (MAX_SIZES, TAG_BYTES, ObservationNoise, Option, allocate, allocate_consistent, allocation_histogram, blocks,
                      map_rows, option_scales, option_values, options_for, pack_vector, query_rows, scales_from_json,
                      scales_to_json, unpack_vector)
 from .container import ByteStats, Container, byte_stats, text_codec_matches, to_bytes
 from .methods import MapCodec
 from .quantize import vector_bytes
 from .records import Record
+from .ssr2 import ViewSet
 
 
 class MapLike(Protocol):
@@ -95,7 +96,7 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
                            rng: np.random.Generator, noise: ObservationNoise = ObservationNoise(), text_codec=None,
                            text_embedder=None, map_text_emb: np.ndarray | None = None,
                            caption_streams: list[bytes] | None = None, rounds: int = 1, proxy: str = "richest",
-                           views: ProxyViews | None = None, value: str = "p", progress=None) -> tuple[bytes, Allocation]:
+                           views: ViewSet | None = None, value: str = "p", progress=None) -> tuple[bytes, Allocation]:
     """Encode a map under a byte budget (budget.py): `budget_total` payload bytes for the whole map (vector fields
     with their tag byte + caption streams). `caption_streams`: every caption already coded by `text_codec`
     (their lengths are the caption costs; the kept captions are coded again as one set). tau: the filter's

@@ -10,10 +10,10 @@ import pytest
 from helpers import CLASSES, synthetic_map
 
 from ssrloc.compression import decode_container, from_bytes, load_text_codec, to_bytes
-from ssrloc.compression.budget import (LOGP_FLOOR, ObservationNoise, Option, ProxyViews, allocate, allocate_consistent, blocks,
+from ssrloc.compression.budget import (LOGP_FLOOR, ObservationNoise, Option, allocate, allocate_consistent, blocks,
                                       map_rows, option_scales, option_values, options_for, query_rows, scales_from_json)
 from ssrloc.compression.maps import budget_choices
-from ssrloc.compression.ssr2 import SSR2Config
+from ssrloc.compression.ssr2 import SSR2Config, ViewSet
 from ssrloc.core.errors import ContainerError, UsageError
 from ssrloc.experiments.compress import compress_map, parse_budget_proxy
 from ssrloc.mapping import MapObject, MapViews, ObjectMap
@@ -187,12 +187,13 @@ def test_value_kinds_and_observations_agree_where_they_must(rng, embedder):
     args = (codec, options, omap.features, None, decoded, np.ones(len(omap)), 0.5, scales, ObservationNoise(0, 0),
             np.random.default_rng(0))
     p = option_values(*args)
-    same = ProxyViews(omap.features, None, np.arange(len(omap)))
+    same = ViewSet(omap.features, np.zeros((len(omap), 0), np.float32), np.arange(len(omap)))
     np.testing.assert_allclose(option_values(*args, views=same), p, rtol=1e-12)
     np.testing.assert_allclose(option_values(*args, views=same, value="logp"), np.maximum(np.log(p), LOGP_FLOOR),
                                atol=1e-6)  # float32 similarities
     assert p[12:, 0].max() < p[:12, 0].min()  # the chairs are the ambiguous ones at 4 dims
-    two = ProxyViews(np.concatenate([omap.features, omap.features]), None, np.tile(np.arange(len(omap)), 2))
+    two = ViewSet(np.concatenate([omap.features, omap.features]), np.zeros((2 * len(omap), 0), np.float32),
+                  np.tile(np.arange(len(omap)), 2))
     np.testing.assert_allclose(option_values(*args, views=two), p, rtol=1e-12)  # a mean over an object's views
     with pytest.raises(UsageError) as e:
         option_values(*args, value="prob")

@@ -9,7 +9,7 @@ import numpy as np
 
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit,
                                 from_bytes, get_method, load_text_codec, load_text_embedder, read_container, to_bytes)
-from ssrloc.compression.budget import VALUE_KINDS, ObservationNoise, ProxyViews, allocation_histogram, check_budget
+from ssrloc.compression.budget import VALUE_KINDS, ObservationNoise, allocation_histogram, check_budget
 from ssrloc.compression.maps import build_budget_container, decode_budget_vectors
 from ssrloc.compression.records import record_bytes
 from ssrloc.compression.ssr2 import SSR2Config, ViewSet
@@ -122,8 +122,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
             if not has_views:
                 raise UsageError(f"{map_dir or 'the map'} kept no single views (mapped with keep_views 0): the budget "
                                  "proxy cannot observe them; use budget_observe 'fused'", param="budget_observe")
-            vs = map_views(omap, embedder) if embedder is not None else None
-            pv = ProxyViews(omap.views.features, None if vs is None else vs.text, omap.views.owner.astype(np.int64))
+            pv = map_views(omap, embedder)
         data, alloc = build_budget_container(
             omap, codec, budget * len(omap) if budget is not None else budget_total,
             tau=association_temperature(np.zeros((0, 1)), cfg.tau, cfg.tau_spread, similarity_std=1.0),
@@ -172,11 +171,13 @@ def parse_budget_proxy(text: str, param: str = "budget_proxy") -> tuple[str, str
 
 
 def map_views(omap: ObjectMap, embedder):
-    """The map's single views with their captions embedded (ssr2's training inputs), or None where it kept none."""
+    """The map's single views with their captions embedded (ssr2's training inputs, the budget proxy's
+    observations), or None where it kept none; embedder None: no caption columns."""
     v = omap.views
     if v is None or len(v) == 0:
         return None
-    return ViewSet(v.features, embedder.embed(v.captions), v.owner.astype(np.int64))
+    text = embedder.embed(v.captions) if embedder is not None else np.zeros((len(v), 0), np.float32)
+    return ViewSet(v.features, text, v.owner.astype(np.int64))
 
 
 @dataclass
