@@ -73,6 +73,28 @@ OMP_CONFIGS = [(2, {}), (2, {"OMP_WAIT_POLICY": "ACTIVE"}), (2, {"OMP_WAIT_POLIC
                (2, {"GOMP_SPINCOUNT": "10000"}), (2, {"GOMP_SPINCOUNT": "100000"}), (1, {"OMP_WAIT_POLICY": "PASSIVE"})]
 
 
+def weight_pass_floor(model) -> tuple[float, float]:
+    """(MB, ms): the float32 weights one LM step must read (every parameter once; a tied embedding is the output
+    projection's, read whole there) and the fastest of five passes reading them (a sum over each tensor, at the
+    codec's two threads) -- no one-row step can be faster than that pass, whatever its overhead."""
+    import torch
+
+    params = {p.data_ptr(): p.detach() for p in model.parameters()}  # tied tensors once
+    mb = sum(p.numel() * p.element_size() for p in params.values()) / 1e6
+    old = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        best = float("inf")
+        for _ in range(5):
+            t = time.perf_counter()
+            for p in params.values():
+                p.sum()
+            best = min(best, time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(old)
+    return mb, best * 1e3
+
+
 def busy_table(caps: list[str]) -> None:
     with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
         json.dump(caps, f)
@@ -124,7 +146,12 @@ def main() -> None:
         assert one == caps[k]
         t = time.perf_counter(); s1 = z.encode(caps[k]); t_enc1 = time.perf_counter() - t
         t = time.perf_counter(); assert z.decode(s1) == caps[k]; t_dec1 = time.perf_counter() - t
-        print(f"one caption ({len(z.tokens(caps[k]))} tokens): encode {t_enc1 * 1e3:.0f} ms, decode {t_dec1 * 1e3:.0f} ms")
+        n1 = len(z.tokens(caps[k]))
+        mb, ms = weight_pass_floor(z.lm.model)
+        print(f"one caption ({n1} tokens): encode {t_enc1 * 1e3:.0f} ms, decode {t_dec1 * 1e3:.0f} ms "
+              f"({t_enc1 * 1e3 / (n1 - 1):.0f} / {t_dec1 * 1e3 / (n1 - 1):.0f} ms per LM step); one pass over the LM's "
+              f"{mb:.0f} MB of float32 weights takes {ms:.1f} ms here ({mb / ms:.1f} GB/s), so its {n1 - 1} one-row "
+              f"steps cannot take less than {(n1 - 1) * ms:.0f} ms (memory-bound)")
         ideal = z.ideal_bits(caps) / 8
         payload = np.array([len(s) - CHECKSUM_BYTES for s in streams])
         print(f"{len(caps)} map captions (replica seeds 0, 1), mean {np.mean([len(c.encode()) for c in caps]):.1f} "

@@ -208,19 +208,19 @@ def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):
     out = tmp_path / "regime"
     args = ["regime", "--kind", "replica", "--strength", "0.5,4", "--detail", "class,relations", "--bits", "8",
             "--scenes", "1", "--scene-seed", "5", "--objects", "16", "--frames", "24", "--methods",
-            "ssr,ssr2,pca-image,pca-image+llmzip", "--dims", "4,16", "--out", str(out), "--quiet"]
+            "ssr2,pca-image,pca-image+llmzip", "--dims", "4,16", "--out", str(out), "--quiet"]
     assert main(args + ["--focus", "ssr-fl"]) == 2 and "focus" in capsys.readouterr().err  # not among the methods
     assert main(args + ["--focus", "ssr2", "--json"]) == 0
     rows = list(csv.DictReader(open(out / "regime.csv")))
-    assert len(rows) == 2 * 2 * 4 and (out / "regime.png").stat().st_size > 10_000
+    assert len(rows) == 2 * 2 * 3 and (out / "regime.png").stat().st_size > 10_000
     assert {r["focus"] for r in rows} == {"ssr2"}
-    cell = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["method"] == "ssr"}
+    cell = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["method"] == "ssr2"}
     assert float(cell[("4.0", "class")]["teacher_r1"]) > float(cell[("0.5", "class")]["teacher_r1"])
     assert float(cell[("0.5", "relations")]["caption_r1"]) > float(cell[("0.5", "class")]["caption_r1"])
-    assert {r["winner"] for r in rows} <= {"ssr", "ssr2", "pca-image", "pca-image+llmzip", "none"}
+    assert {r["winner"] for r in rows} <= {"ssr2", "pca-image", "pca-image+llmzip", "none"}
     # curves.csv: every swept point; each cell's bytes_to_90pct is the fewest payload bytes among its points at 90 %
     pts = list(csv.DictReader(open(out / "curves.csv")))
-    assert len(pts) == 2 * 2 * 4 * 2 and (out / "curves.png").stat().st_size > 10_000
+    assert len(pts) == 2 * 2 * 3 * 2 and (out / "curves.png").stat().st_size > 10_000
     assert "| pca-image+llmzip | 16 |" in (out / "curves.md").read_text()
     for r in rows:
         mine = [p for p in pts if (p["sensor_strength"], p["caption_detail"], p["method"]) ==

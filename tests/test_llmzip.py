@@ -43,9 +43,12 @@ def fast_codec():
 
 
 def test_round_trip_varied_captions(fast_codec):
-    """Every special case and 12 scene captions, exactly (the 1000-caption version is marked slow)."""
+    """Every special case and 12 scene captions, exactly (the 1000-caption version is marked slow). The two texts
+    of over 40 tokens are coded on their own: one lockstep block runs every row to its longest text, so with them
+    the 24 short rows would run 51 steps instead of 30."""
     texts = SPECIAL + _captions(12, seed=7)
-    assert fast_codec.decode_many(fast_codec.encode_many(texts)) == texts
+    for part in ([t for t in texts if len(t) < 200], [t for t in texts if len(t) >= 200]):
+        assert len(part) >= 2 and fast_codec.decode_many(fast_codec.encode_many(part)) == part
 
 
 @pytest.mark.slow
