@@ -73,6 +73,10 @@ class Method:
     federated: ClassVar[bool] = False  # can be trained by SSR-FL nodes (compression/federated.py)
     uses_views: ClassVar[bool] = False  # trains on the map's single views (mapping.MapViews) where it has them
     prefix_projection: ClassVar[bool] = False  # every size is a prefix of one computation (full_projection)
+    # the filter's association temperature as a multiple of the map's similarity spread (MCLConfig.tau_spread) that
+    # this method's similarities want, where it differs from the rule's (chosen on validation scenes); a kind's
+    # filter takes it where its profile says so (MCLConfig.codec_tau_spread)
+    association_spread: ClassVar[float | None] = None
     fixed_bits: ClassVar[int | None] = None  # stores at this bit depth whatever is asked
     default_qualities: ClassVar[tuple[int, ...]] = ()  # image methods: the quality levels a sweep uses
     quality_help: ClassVar[str] = ""
@@ -438,6 +442,12 @@ class SSR2(Method):
 
     name = "ssr2"
     nested = uses_caption = needs_text = uses_views = federated = True
+    # Its view -> object training sharpens the top match against the spread the τ rule normalises by: on validation
+    # rooms 200-203 (sensor strength 0.5) a wrong top-1 match took p > 0.5 of the filter's association softmax for
+    # 19-26 % of query observations at 32 dims (pca-image+llmzip 1-8 %). Global success, tau_spread 0.3 / 0.6 / 1.0 /
+    # 1.6 (4 rooms x 2 filter seeds): ssr2@32 0.844 / 0.974 / 0.999 / 0.989, ssr2@8 0.934 / 0.973 / 0.992 / 0.917;
+    # pca-image+llmzip@32 0.989 / 0.998 / 0.993 / 0.994 (0.6, the rule, kept for every other method).
+    association_spread = 1.0
     config = _ssr2.SSR2Config()
 
     def param_shapes(self, dims, feature_dim):

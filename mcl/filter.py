@@ -51,6 +51,8 @@ class MCLConfig:
     # the same relative temperature (PCA cosines spread over [-1, 1], CNN features over ~0.55 ± 0.08). 0.6
     # reproduces the τ = 0.05 chosen for full features on validation scenes (benchmarks/tune_filter.py).
     tau_spread: float | None = 0.6
+    # take the map codec's own spread where its method states one (FilterMap.tau_spread) instead of tau_spread
+    codec_tau_spread: bool = False
     prior: str = "relative"  # association prior normalisation (kernel.associate)
     outlier_logp: float = -9.0  # log density of the outlier term
     truncation_sigmas: float = 6.0  # dense candidates: within this many σ (the spatial grid's cell)
@@ -98,7 +100,7 @@ MCL_RULES = {
     "motion_trans_per_m": _POS, "motion_trans_floor_m": _POS, "motion_rot_per_rad": _POS, "motion_rot_per_m": _POS,
     "motion_rot_floor_rad": _POS, "obs_sigma_m": Rule(float, 1e-4, 1e6), "obs_sigma_extent": _POS,
     "obs_sigma_range": _POS, "obs_box": Rule(float, 0.0, 1.0), "top_k": Rule(int, 1, 1000), "tau": Rule(float, 1e-6, 1e6),
-    "tau_spread": Rule(float, 1e-6, 1e6, optional=True), "prior": Rule(str, choices=("relative", "softmax")),
+    "tau_spread": Rule(float, 1e-6, 1e6, optional=True), "codec_tau_spread": Rule(bool), "prior": Rule(str, choices=("relative", "softmax")),
     "outlier_logp": Rule(float, -1e6, 1e6), "truncation_sigmas": Rule(float, 0.5, 100.0),
     "typical_range_m": Rule(float, 0.01, 1e6), "resample_ess": _FRAC, "alpha_slow": _FRAC, "alpha_fast": _FRAC,
     "max_inject": _FRAC, "inject_logweight": Rule(float, -1e6, 0.0), "inject_tracking": Rule(bool),

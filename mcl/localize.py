@@ -25,13 +25,16 @@ from .viz import NullLogger
 class FilterMap:
     """What the filter matches against. centroids, extents : (N, 3) metres, world frame; match : (N, M) unit
     match vectors; captions : N strings (shown in the viewer only); similarity_std : the spread of the observations'
-    similarities to the map where the map states it (a budgeted map's are standardized: 1), else None."""
+    similarities to the map where the map states it (a budgeted map's are standardized: 1), else None; tau_spread :
+    the association spread its codec's similarities want (compression Method.association_spread), else None: a
+    filter with `codec_tau_spread` uses it in place of its own `tau_spread`."""
 
     centroids: np.ndarray
     extents: np.ndarray
     match: np.ndarray
     captions: tuple[str, ...] = ()
     similarity_std: float | None = None
+    tau_spread: float | None = None
 
     def __post_init__(self):
         n = len(self.centroids)
@@ -39,6 +42,14 @@ class FilterMap:
                 or len(self.match) != n:
             raise ValueError(f"FilterMap: centroids {self.centroids.shape}, extents {self.extents.shape} and match "
                              f"{self.match.shape} must be (N, 3), (N, 3), (N, M)")
+
+
+def map_config(cfg: MCLConfig, fmap: FilterMap) -> MCLConfig:
+    """The settings `fmap` is filtered with: `cfg`, with the map codec's own association spread where it states one
+    and `cfg.codec_tau_spread` takes it."""
+    if cfg.codec_tau_spread and fmap.tau_spread is not None:
+        return replace(cfg, tau_spread=fmap.tau_spread)
+    return cfg
 
 
 @dataclass(frozen=True)
@@ -102,6 +113,7 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
         raise ValueError(f"{len(frames_obs)} query frames for a traversal of {n_all} frames")
     none = QueryFrame(np.zeros((0, 3)), np.zeros((0, fmap.match.shape[1]), np.float32))
     obs = [frames_obs[f] if observe and len(frames_obs[f]) else none for f in frames]
+    cfg = map_config(cfg, fmap)
     pf = ParticleFilter(cfg, rng, fmap.centroids, fmap.extents, fmap.match, fmap.similarity_std)
 
     if mode is LocalizationMode.GLOBAL:

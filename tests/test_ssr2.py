@@ -170,3 +170,33 @@ def test_a_corpus_view_is_scored_against_its_own_maps_objects_only(rng):
         s = (0.5 * img + 0.5 * n_(text[mine]) @ n_(vt[v])) / cfg.tau
         losses.append(np.log(np.exp(s - s.max()).sum()) + s.max() - s[mine == owner[v]][0])
     assert got == pytest.approx(float(np.mean(losses)), rel=1e-5)
+
+
+def test_rooms_filter_ssr2_maps_at_their_own_association_spread(rng, embedder):
+    """ssr2 states its association spread (1.0, chosen on validation rooms); the room profile's filter takes it and
+    the street profile's keeps the rule's 0.6; a PCA map keeps 0.6 in both. The temperature the filter then uses
+    is spread x the map's similarity std: 1.0 / 0.6 of the rule's for ssr2 in a room."""
+    from ssrloc.core.types import SceneKind
+    from ssrloc.experiments.localize import decode_map, filter_map
+    from ssrloc.experiments.profile import DEFAULT_PROFILES
+    from ssrloc.mcl import ParticleFilter
+    from ssrloc.mcl.localize import map_config
+
+    omap = synthetic_map(rng, 30, 0, captions=True)
+    owner = np.repeat(np.arange(len(omap)), 4)
+    vf = unit_rows(omap.features[owner] + 0.2 * rng.normal(0, 1, (len(owner), omap.features.shape[1]))).astype(np.float32)
+    omap.views = MapViews(vf, owner.astype(np.int32), [omap.captions[i] for i in owner])
+    room, street = (DEFAULT_PROFILES[k].filter for k in (SceneKind.REPLICA, SceneKind.KITTI))
+    assert room.codec_tau_spread and not street.codec_tau_spread and room.tau_spread == street.tau_spread == 0.6
+    taus = {}
+    for method in ("ssr2", "pca-image+llmzip"):
+        data, _ = compress_map(object_map=omap, method=method, dims=list(DIMS), text_codec="raw")
+        fmap = filter_map(decode_map(from_bytes(data), 8))
+        assert fmap.tau_spread == (1.0 if method == "ssr2" else None)
+        for name, cfg in (("room", room), ("street", street)):
+            used = map_config(cfg, fmap)
+            assert used.tau_spread == (1.0 if (method, name) == ("ssr2", "room") else 0.6)
+            taus[method, name] = ParticleFilter(used, np.random.default_rng(0), fmap.centroids, fmap.extents,
+                                                fmap.match).tau
+    assert taus["ssr2", "room"] == pytest.approx(taus["ssr2", "street"] / 0.6, rel=1e-6)
+    assert taus["pca-image+llmzip", "room"] == taus["pca-image+llmzip", "street"]

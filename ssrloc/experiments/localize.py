@@ -154,9 +154,11 @@ def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAU
 
 def filter_map(decoded) -> FilterMap:
     """A decoded map (or a control's) as the filter reads it."""
+    codec = getattr(decoded, "codec", None)
     return FilterMap(np.asarray(decoded.centroids, np.float64).reshape(-1, 3),
                      np.asarray(decoded.extents, np.float64).reshape(-1, 3), np.asarray(decoded.match, np.float32),
-                     tuple(decoded.captions), getattr(decoded, "similarity_std", None))
+                     tuple(decoded.captions), getattr(decoded, "similarity_std", None),
+                     None if codec is None else codec.method.association_spread)
 
 
 def shared_query(decoded, features: np.ndarray, caption_emb: np.ndarray | None, shared: dict | None, tag) -> np.ndarray:

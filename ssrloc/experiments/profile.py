@@ -74,7 +74,9 @@ _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, inj
                            unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1)
 
 DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
-    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER),
+    # Rooms take a codec's own association spread (compression Method.association_spread: ssr2 1.0, chosen on
+    # validation rooms 200-203); apartments and streets keep the rule's 0.6 for every method (not validated there).
+    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=replace(_INDOOR_FILTER, codec_tau_spread=True)),
     SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
     SceneKind.KITTI: KindProfile(
         SceneKind.KITTI,
