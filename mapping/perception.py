@@ -109,9 +109,12 @@ def largest_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
 
 
 def detection_points(frame: Frame, detection: Detection, cfg: PerceptionConfig) -> np.ndarray | None:
-    """Denoised camera-frame points of one detection, or None when too few survive."""
-    depth = np.where(frame.depth_m < cfg.max_depth_m, frame.depth_m, 0)
-    pts = backproject(depth, frame.K, detection.mask)
+    """Denoised camera-frame points of one detection, or None when too few survive. Only the detection's box is
+    read (its mask lies inside it: `Detection.bbox`), with the whole image's pixel coordinates."""
+    r0, c0, r1, c1 = detection.bbox
+    crop = frame.depth_m[r0:r1, c0:c1]
+    depth = np.where(crop < cfg.max_depth_m, crop, 0)
+    pts = backproject(depth, frame.K, detection.mask[r0:r1, c0:c1], origin=(r0, c0))
     if len(pts) < cfg.min_points:
         return None
     pts = largest_cluster(voxel_downsample(pts, cfg.voxel_m), max(cfg.cluster_m, cfg.voxel_m))

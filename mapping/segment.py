@@ -28,7 +28,8 @@ DETECTOR_SALT = 7949
 
 @dataclass
 class Detection:
-    """mask : (H, W) bool; bbox : (row0, col0, row1, col1) exclusive; gt_id : simulator instance or None;
+    """mask : (H, W) bool; bbox : (row0, col0, row1, col1) exclusive, the mask's box (perception reads only it);
+    gt_id : simulator instance or None;
     spurious : a simulated false positive (no object there)."""
 
     mask: np.ndarray

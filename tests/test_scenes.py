@@ -118,6 +118,8 @@ def test_backprojection_recovers_surface(ideal_replica):
     """Mask + depth + pose back-projects onto the object's mesh within one voxel (0.025 m), with ideal depth."""
     import open3d as o3d
 
+    from ssrloc.mapping.segment import _bbox
+
     scene, root = ideal_replica
     f = load_dataset(root).traversals["map"][3]
     ids, counts = np.unique(f.instance_id[f.instance_id > 0], return_counts=True)
@@ -129,6 +131,12 @@ def test_backprojection_recovers_surface(ideal_replica):
         rs.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
         dist = rs.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
         assert np.percentile(dist, 95) < 0.025, (oid, np.percentile(dist, 95))
+        # the detection's box alone gives the same points in the same order (perception reads only the box)
+        r0, c0, r1, c1 = _bbox(f.instance_id == oid)
+        crop = backproject(f.depth_m[r0:r1, c0:c1], f.K, (f.instance_id == oid)[r0:r1, c0:c1], origin=(r0, c0))
+        assert np.array_equal(crop, backproject(f.depth_m, f.K, f.instance_id == oid))
+        shifted = backproject(f.depth_m[r0:r1, c0:c1], f.K, (f.instance_id == oid)[r0:r1, c0:c1])
+        assert (r0, c0) == (0, 0) or not np.array_equal(shifted, crop)  # the origin is what makes them equal
         checked += 1
     assert checked >= 3
 

@@ -107,13 +107,18 @@ def transform_points(a_from_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
     return points_b @ a_from_b[:3, :3].T + a_from_b[:3, 3]
 
 
-def backproject(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """Pixels with depth > 0 (inside `mask`) -> camera-frame points (N, 3), metres, OpenCV axes."""
+def backproject(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None,
+                origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Pixels with depth > 0 (inside `mask`) -> camera-frame points (N, 3), metres, OpenCV axes, in row-major pixel
+    order. origin: the image's (row, col) of depth_m[0, 0] when depth_m and mask are a crop of the image (the same
+    points, in the same order, as the whole image gives when every masked pixel lies in the crop)."""
     valid = depth_m > 0
     if mask is not None:
         valid &= mask
     v, u = np.nonzero(valid)
     z = depth_m[v, u].astype(np.float64)
+    if origin != (0, 0):
+        v, u = v + origin[0], u + origin[1]
     x = (u - K[0, 2]) * z / K[0, 0]
     y = (v - K[1, 2]) * z / K[1, 1]
     return np.stack([x, y, z], axis=1)
