@@ -1,5 +1,5 @@
 """Pair one method's rows of two `ssrloc eval` runs over the same scenes and filter seeds (an ablation run beside the
-main one: another profile, the same maps), per size: per-scene A − B and a 95 % CI by bootstrap over the scenes.
+main one: another profile, the same maps), per size: A − B over the scenes and its 95 % CI by bootstrap over them (eval's own `paired.compare`).
 
     python benchmarks/pair_runs.py A/results.csv B/results.csv --method ssr2
 
@@ -11,6 +11,8 @@ import argparse
 import csv
 
 import numpy as np
+
+from ssrloc.experiments.paired import compare
 
 
 def load(path: str) -> dict:
@@ -24,7 +26,6 @@ def main() -> None:
     ap.add_argument("b", help="results.csv of run B")
     ap.add_argument("--method", default="ssr2")
     ap.add_argument("--metrics", default="success_rate,ape_rmse_m,recall_at_1")
-    ap.add_argument("--resamples", type=int, default=10_000)
     args = ap.parse_args()
     a, b = load(args.a), load(args.b)
     keys = sorted({k[1:] for k in a if k[2] == args.method and k in b})
@@ -33,13 +34,11 @@ def main() -> None:
     for mode, method, dims in keys:
         scenes = sorted({k[0] for k in a if k[1:] == (mode, method, dims) and k in b}, key=int)
         for metric in args.metrics.split(","):
-            va = np.array([float(a[(s, mode, method, dims)][metric]) for s in scenes])
-            vb = np.array([float(b[(s, mode, method, dims)][metric]) for s in scenes])
-            d = va - vb
-            rng = np.random.default_rng(0)
-            boot = d[rng.integers(0, len(d), (args.resamples, len(d)))].mean(1)
-            print(f"{mode} {method}@{dims} {metric}: A {va.mean():.3f}  B {vb.mean():.3f}  A - B {d.mean():+.4f} "
-                  f"[{np.percentile(boot, 2.5):+.4f}, {np.percentile(boot, 97.5):+.4f}]  ({len(scenes)} scenes)")
+            va = {s: [float(a[(s, mode, method, dims)][metric])] for s in scenes}  # a row: its scene's seed mean
+            vb = {s: [float(b[(s, mode, method, dims)][metric])] for s in scenes}
+            p = compare(va, vb, a_name="A", b_name="B", mode=mode, metric=metric)
+            print(f"{mode} {method}@{dims} {metric}: A {np.mean(list(va.values())):.3f}  B {np.mean(list(vb.values())):.3f}  "
+                  f"A - B {p.delta:+.4f} [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}]  ({p.scenes} scenes, over {p.ci_over})")
 
 
 if __name__ == "__main__":

@@ -38,6 +38,14 @@ def _task(rng, *, caption_signal: float, image_signal: float = 1.0, n: int = 40,
     return feats, text, views(per), views(3)
 
 
+def _with_views(omap, rng, per: int = 4):
+    """The map with `per` single views of each object: its feature plus noise (0.2), its caption."""
+    owner = np.repeat(np.arange(len(omap)), per)
+    vf = unit_rows(omap.features[owner] + 0.2 * rng.normal(0, 1, (len(owner), omap.features.shape[1]))).astype(np.float32)
+    omap.views = MapViews(vf, owner.astype(np.int32), [omap.captions[i] for i in owner])
+    return omap
+
+
 def _r1(codec, feats, text, q: ViewSet, c: int) -> float:
     m = codec.match_vectors(codec.decode_vectors(codec.encode_vectors(feats, text, c), c), text)
     return retrieval_metrics(codec.query(q.features, q.text, c), q.owner, m, np.arange(len(feats)))["recall_at_1"]
@@ -76,15 +84,11 @@ def test_caption_share_is_learned_per_task(rng, caption_signal, image_signal, lo
 
 
 def test_same_seed_same_bytes_and_the_share_travels_in_the_container(rng, embedder):
-    omap = synthetic_map(rng, 30, 0, captions=True)
-    vrng = np.random.default_rng(5)
-    owner = np.repeat(np.arange(len(omap)), 4)
-    vf = unit_rows(omap.features[owner] + 0.2 * vrng.normal(0, 1, (len(owner), omap.features.shape[1]))).astype(np.float32)
-    omap.views = MapViews(vf, owner.astype(np.int32), [omap.captions[i] for i in owner])
+    omap = _with_views(synthetic_map(rng, 30, 0, captions=True), np.random.default_rng(5))
     cfg = SSR2Config(share_lr=0.05)
     a, s = compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw", ssr2_cfg=cfg)
     b, _ = compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw", ssr2_cfg=cfg)
-    assert a == b and s.fit["views"] == len(owner)
+    assert a == b and s.fit["views"] == len(omap.views.owner)
     codec = from_bytes(a).codec()
     assert codec.text_weight_for(4) == pytest.approx(float(codec.params["s2.share"][0]))
     assert codec.text_weight_for(8) == pytest.approx(float(codec.params["s2.share"][1]))
@@ -182,10 +186,7 @@ def test_rooms_filter_ssr2_maps_at_their_own_association_spread(rng, embedder):
     from ssrloc.mcl import ParticleFilter
     from ssrloc.mcl.localize import map_config
 
-    omap = synthetic_map(rng, 30, 0, captions=True)
-    owner = np.repeat(np.arange(len(omap)), 4)
-    vf = unit_rows(omap.features[owner] + 0.2 * rng.normal(0, 1, (len(owner), omap.features.shape[1]))).astype(np.float32)
-    omap.views = MapViews(vf, owner.astype(np.int32), [omap.captions[i] for i in owner])
+    omap = _with_views(synthetic_map(rng, 30, 0, captions=True), rng)
     room, street = (DEFAULT_PROFILES[k].filter for k in (SceneKind.REPLICA, SceneKind.KITTI))
     assert room.codec_tau_spread and not street.codec_tau_spread and room.tau_spread == street.tau_spread == 0.6
     taus = {}
