@@ -75,13 +75,15 @@ def main() -> None:
                     help="a further shared ssr2 codec to test (compared with the corpus's own)")
     ap.add_argument("--skip-ssr2-per-map", action="store_true",
                     help="no per-map ssr2 fits (a rerun that only adds --codec rows; per-map fits are cached otherwise)")
+    ap.add_argument("--skip-ssr-shared", action="store_true",
+                    help="no shared `ssr` codec (a study of ssr2 codecs only: its training is the corpus's costliest)")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     cfg = SSR2Config(epochs=args.epochs) if args.epochs else None
     # a cached codec is reused only for the corpus and settings it was trained on: its file name carries their key
     key = hashlib.sha256(json.dumps([sorted(str(c.resolve()) for c in args.corpus), args.epochs]).encode()).hexdigest()[:12]
     shared = {}
-    for method in ("ssr2", "ssr"):
+    for method in ("ssr2",) if args.skip_ssr_shared else ("ssr2", "ssr"):
         path = args.work / f"fleet-{method}-{key}.ssrc"
         if not path.is_file():
             train_codec(maps=args.corpus, method=method, dims=list(DIMS), bits=8, out=path, overwrite=True,

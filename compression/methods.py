@@ -77,6 +77,7 @@ class Method:
     # this method's similarities want, where it differs from the rule's (chosen on validation scenes); a kind's
     # filter takes it where its profile says so (MCLConfig.codec_tau_spread)
     association_spread: ClassVar[float | None] = None
+    kind_offsets: ClassVar[bool] = False  # fit_kinds: one projection across scene kinds, an offset per kind
     fixed_bits: ClassVar[int | None] = None  # stores at this bit depth whatever is asked
     default_qualities: ClassVar[tuple[int, ...]] = ()  # image methods: the quality levels a sweep uses
     quality_help: ClassVar[str] = ""
@@ -448,6 +449,7 @@ class SSR2(Method):
     # 1.6 (4 rooms x 2 filter seeds): ssr2@32 0.844 / 0.974 / 0.999 / 0.989, ssr2@8 0.934 / 0.973 / 0.992 / 0.917;
     # pca-image+llmzip@32 0.989 / 0.998 / 0.993 / 0.994 (0.6, the rule, kept for every other method).
     association_spread = 1.0
+    kind_offsets = True
     config = _ssr2.SSR2Config()
 
     def param_shapes(self, dims, feature_dim):
@@ -467,8 +469,9 @@ class SSR2(Method):
         """The settings of `cfg` where it is ssr2's, else its validated defaults (an SSRConfig says nothing here)."""
         return (cfg if isinstance(cfg, _ssr2.SSR2Config) else self.config).hyperparameters()
 
-    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None):
-        params, fitted = _ssr2.train_ssr2(features, text_emb, views, dims, ssr2_cfg or self.config, seed, progress)
+    def fit_params(self, features, text_emb, dims, seed, ssr_cfg, progress, views=None, ssr2_cfg=None, kinds=None):
+        params, fitted = _ssr2.train_ssr2(features, text_emb, views, dims, ssr2_cfg or self.config, seed, progress,
+                                          kinds=kinds)
         # how the fit went travels with the codec: [epoch kept, held-out R@1 at the start, kept, views trained on]
         # (-1: not measured, no views; a container's parameters must be finite)
         params["s2.fit"] = np.array([fitted["epoch"], fitted.get("held_r1_start", -1.0), fitted.get("held_r1", -1.0),
@@ -743,3 +746,40 @@ def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bi
             set_priors(params, level_histograms(codec, features, text_emb))
     codec.train_s = time.perf_counter() - t0
     return codec
+
+
+def fit_kinds(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, kinds: np.ndarray,
+              bits: int = 32, seed: int = 0, progress=None, vector_code: str = DEFAULT_CODE, views=None,
+              ssr2_cfg=None) -> list[MapCodec]:
+    """A cross-kind fit with a kind-conditioned start (ssr2 only, `ssr2.kind_start`): one projection G trained on
+    the objects and views of every kind together, one offset per kind; returns one codec per kind (kinds (N,):
+    each object's kind 0..K-1), each with G, its kind's offset and quantization ranges (and entropy prior) from its
+    kind's own objects. A codec of kind k is an ordinary ssr2 codec: it decodes and matches as any other."""
+    m, features, dims, bits = check_fit_args(method, features, text_emb, dims, bits)
+    if not m.kind_offsets:
+        raise UsageError(f"{method} has no per-kind offsets; a kind-conditioned fit is for ssr2", param="method")
+    kinds = np.asarray(kinds)
+    if kinds.shape != (len(features),) or not np.issubdtype(kinds.dtype, np.integer) or kinds.min() < 0:
+        raise UsageError(f"kinds: want one kind index per object ({len(features)}), got shape {kinds.shape}", param="kinds")
+    k_n = int(kinds.max()) + 1
+    if k_n < 2 or any(not np.any(kinds == k) for k in range(k_n)):
+        raise UsageError(f"a kind-conditioned fit needs objects of at least two kinds, each present (kinds {np.unique(kinds).tolist()})",
+                         param="kinds")
+    t0 = time.perf_counter()
+    if views is not None:
+        views = replace(views, features=unit_rows(np.asarray(views.features, np.float32)))
+    joint = m.fit_params(features, text_emb, dims, int(seed), SSRConfig(), progress, views=views, ssr2_cfg=ssr2_cfg,
+                         kinds=kinds)
+    train_s = time.perf_counter() - t0
+    out = []
+    for k in range(k_n):
+        params = {**joint, "s2.bias": np.ascontiguousarray(joint["s2.bias"][k])}
+        own = kinds == k
+        codec = MapCodec(m, dims, bits, features.shape[1], params, m.text_weight(SSRConfig()), vector_code=vector_code)
+        t_own = None if text_emb is None else np.asarray(text_emb)[own]
+        set_ranges(m, params, vector_ranges(m, params, features[own], t_own, dims))
+        if codec.entropy:
+            set_priors(params, level_histograms(codec, features[own], t_own))
+        codec.train_s = train_s
+        out.append(codec)
+    return out

@@ -111,6 +111,28 @@ def pca_start(features: np.ndarray, c_max: int) -> tuple[np.ndarray, np.ndarray]
     return projection(*pca(features, c_max))
 
 
+def kind_start(features: np.ndarray, kinds: np.ndarray, c_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """A cross-kind start: (W (c_max, D), b (K, c_max)), one projection for every kind and one offset per kind
+    (kinds (N,): each object's kind, 0..K-1). W is the top c_max principal directions of the kinds' own scatters,
+    each about its own kind's mean and scaled to unit total variance (every kind weighs the same, however many
+    objects or however spread it is), b_k = −W μ_k. The pooled PCA start spends its first directions on the gap
+    between the kinds' means and on the more spread kind (benchmarks/cross_kind_subspace.py); this start has
+    neither."""
+    kinds = np.asarray(kinds)
+    k_n = int(kinds.max()) + 1
+    if kinds.shape != (len(features),) or kinds.min() < 0 or any(not np.any(kinds == k) for k in range(k_n)):
+        raise ValueError(f"kinds: want one index 0..K-1 per object, every kind present; got shape {kinds.shape}")
+    x = np.asarray(features, np.float64)
+    means = np.stack([x[kinds == k].mean(0) for k in range(k_n)])
+    parts = []
+    for k in range(k_n):
+        xc = x[kinds == k] - means[k]
+        parts.append(xc / np.sqrt(max(float((xc**2).sum()), 1e-12)))
+    _, comps = pca(np.concatenate(parts), c_max)  # the parts are centred: pca's own mean is ~0 and leaves W alone
+    W = comps.astype(np.float32)
+    return W, (-(means @ W.T.astype(np.float64))).astype(np.float32)
+
+
 def projection(mean: np.ndarray, comps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(W, b) of x -> comps (x − mean)."""
     return comps.astype(np.float32), (-(comps @ mean)).astype(np.float32)
@@ -163,7 +185,7 @@ def _split(n: int, holdout: float, owner: np.ndarray, rng: np.random.Generator) 
 class _Model:
     """G (linear, from the PCA start) and θ, with the loss of the module docstring (torch)."""
 
-    def __init__(self, features, text, views: ViewSet, dims, cfg: SSR2Config, W0, b0):
+    def __init__(self, features, text, views: ViewSet, dims, cfg: SSR2Config, W0, b0, kinds=None):
         import torch
         import torch.nn.functional as F
 
@@ -171,6 +193,10 @@ class _Model:
         self.W = torch.tensor(W0, requires_grad=True)
         self.b = torch.tensor(b0, requires_grad=True)
         self.theta = torch.zeros(len(dims), requires_grad=True)
+        # a cross-kind fit (kind_start): b is (K, c_max), one offset per kind; each object and view takes its kind's
+        self.kind = None if kinds is None else torch.from_numpy(np.asarray(kinds, np.int64))
+        if (self.kind is None) != (self.b.ndim == 1):
+            raise ValueError("ssr2: a per-kind bias (K, c) needs the objects' kinds, and kinds need one")
         self.z = torch.from_numpy(np.ascontiguousarray(features, np.float32))
         self.t = F.normalize(torch.from_numpy(np.ascontiguousarray(text, np.float32)), dim=-1)
         self.opt = torch.optim.Adam([{"params": [self.W, self.b]}, {"params": [self.theta], "lr": cfg.share_lr}], lr=cfg.lr)
@@ -221,21 +247,27 @@ class _Model:
             rest = self.view_sum[o] - zv
             ok = rest.norm(dim=-1) > 1e-6  # an object with one kept view: compare with its map feature
             loo = torch.where(ok[:, None], F.normalize(rest, dim=-1), self.z[o])
-        return zv, tt, target, loo, segs, pad
+        vk = None if self.kind is None else self.kind[o]
+        return zv, tt, target, loo, segs, pad, vk
+
+    def _bias(self, kind):
+        """The bias of rows of these kinds (None: the one bias of a fit within one kind)."""
+        return self.b if kind is None else self.b[kind]
 
     def projections(self, batch):
         """G of the batch's views, of every object and of the leave-one-out features at the largest size, once for
         all sizes (a corpus batch: the objects of every map are projected; each size takes its prefix)."""
-        zv, loo = batch[0], batch[3]
-        return (zv @ self.W.T + self.b, self.z @ self.W.T + self.b, None if loo is None else loo @ self.W.T + self.b)
+        zv, loo, vk = batch[0], batch[3], batch[6]
+        bv = self._bias(vk)  # a leave-one-out feature is of the view's own object: the view's kind
+        return (zv @ self.W.T + bv, self.z @ self.W.T + self._bias(self.kind), None if loo is None else loo @ self.W.T + bv)
 
-    def logits(self, zv, tt, target, loo, segs, pad, k: int, c: int, proj=None):
+    def logits(self, zv, tt, target, loo, segs, pad, vk, k: int, c: int, proj=None):
         """(B, K) q_c(v) · m_c(i) / τ = ((1 − w_c) cos(G(f_v)[:c], G(F_i)[:c]) + w_c cos(t_v, T_i)) / τ over the view's
         candidate objects, its own object leave-one-out. `proj`: `projections(batch)`, shared by the sizes (None:
         projected here, as one map's fit always has been)."""
         torch, F = self.torch, self.F
         w = torch.sigmoid(self.theta[k])
-        pv, pz, pl = proj if proj is not None else self.projections((zv, tt, target, loo))
+        pv, pz, pl = proj if proj is not None else self.projections((zv, tt, target, loo, segs, pad, vk))
         nq = F.normalize(pv[:, :c], dim=-1)
         mz = F.normalize(pz[:, :c], dim=-1)
         if segs is None:
@@ -255,7 +287,7 @@ class _Model:
     def _fused_kl(self, k: int, c: int):
         torch, F = self.torch, self.F
         w = torch.sigmoid(self.theta[k])
-        m = torch.cat([torch.sqrt(1 - w) * F.normalize((self.z @ self.W.T + self.b)[:, :c], dim=-1), torch.sqrt(w) * self.t], -1)
+        m = torch.cat([torch.sqrt(1 - w) * F.normalize((self.z @ self.W.T + self._bias(self.kind))[:, :c], dim=-1), torch.sqrt(w) * self.t], -1)
         log_q = F.log_softmax((m @ m.T / self.cfg.tau).masked_fill(self.eye, -1e9), -1)
         return F.kl_div(log_q, self.teacher, log_target=True, reduction="batchmean")
 
@@ -294,12 +326,12 @@ class SSR2Trainer:
     by the centralized fit (train_ssr2) and SSR-FL's ssr2 nodes (federated.fit_ssr2_federated): the same draws for
     the same seed, so one node alone trains as the centralized fit does."""
 
-    def __init__(self, features, text_emb, views: ViewSet, dims, cfg: SSR2Config, seed: int, W0, b0):
+    def __init__(self, features, text_emb, views: ViewSet, dims, cfg: SSR2Config, seed: int, W0, b0, kinds=None):
         import torch
 
         self.cfg = cfg
         self.train, self.held = _split(len(views), cfg.holdout, views.owner, np.random.default_rng(seed))
-        self.model = _Model(features, text_emb, views, dims, cfg, W0, b0)
+        self.model = _Model(features, text_emb, views, dims, cfg, W0, b0, kinds)
         self.rng = np.random.default_rng([seed, 1])
         self.gen = torch.Generator().manual_seed(seed)
         self.steps = max(1, int(np.ceil(len(self.train) / cfg.batch)))
@@ -326,19 +358,22 @@ class SSR2Trainer:
 
 
 def train_ssr2(features: np.ndarray, text_emb: np.ndarray, views: ViewSet | None, dims: tuple[int, ...],
-               cfg: SSR2Config = SSR2Config(), seed: int = 0, progress=None) -> tuple[dict[str, np.ndarray], dict]:
+               cfg: SSR2Config = SSR2Config(), seed: int = 0, progress=None,
+               kinds: np.ndarray | None = None) -> tuple[dict[str, np.ndarray], dict]:
     """Fit ssr2 for the nested sizes `dims`: unit features (N, D), caption embeddings (N, T), the map's views ->
     (params {"s2.weight", "s2.bias", "s2.share"}, provenance {"trained_on", "epoch", "held_r1_start",
-    "held_r1", "views"}). Deterministic for a seed (full-batch steps; the split drawn from `seed`)."""
+    "held_r1", "views"}). Deterministic for a seed (full-batch steps; the split drawn from `seed`).
+    kinds (N,): each object's kind 0..K-1 for a cross-kind fit from `kind_start`; "s2.bias" is then (K, c_max),
+    one offset per kind (methods.fit_kinds makes one codec of each)."""
     dims = tuple(sorted(dims))
-    W0, b0 = pca_start(features, max(dims))
+    W0, b0 = pca_start(features, max(dims)) if kinds is None else kind_start(features, kinds, max(dims))
     if views is None or len(views) == 0 or cfg.epochs == 0:
         return start_params(W0, b0, dims), {"trained_on": "none: no views, the PCA start", "epoch": 0, "views": 0}
     import torch
 
     with torch.random.fork_rng():
         torch.manual_seed(seed)
-        t = SSR2Trainer(features, text_emb, views, dims, cfg, seed, W0, b0)
+        t = SSR2Trainer(features, text_emb, views, dims, cfg, seed, W0, b0, kinds)
         best_r1, best, best_epoch = t.held_r1(), t.model.state(), 0
         start_r1 = best_r1
         for epoch in range(1, cfg.epochs + 1):

@@ -237,3 +237,44 @@ def test_train_codec_passes_ssr2_settings_and_refuses_ssrs(view_maps, tmp_path, 
     assert main(["train-codec", "--maps", *map(str, paths[:2]), "--method", "ssr2", "--dims", "4", "--kl", "forward",
                  "--out", str(tmp_path / "x.ssrc")]) == 2  # a usage error
     assert "kl" in capsys.readouterr().err and not (tmp_path / "x.ssrc").exists()
+
+
+def test_train_codec_per_kind_writes_one_codec_a_kind_with_one_projection(view_maps, tmp_path, capsys):
+    """`train-codec --method ssr2 --per-kind`: maps of two scene kinds give OUT.replica.ssrc and OUT.kitti.ssrc,
+    the same G, each its own offset, provenance naming its kind and every training seed; each compresses a map of
+    its kind. Maps of one kind, another method, or SSR-FL are refused by name and nothing is written."""
+    from ssrloc.cli import main
+    from ssrloc.mapping import ObjectMap
+
+    _, paths = view_maps
+    street = tmp_path / "street"
+    omap = ObjectMap.load(paths[3])
+    omap.scene = {"kind": "kitti", "seed": 900}
+    omap.save(street)
+    out = tmp_path / "cross.ssrc"
+
+    def argv(maps, *extra, to=out):
+        return ["train-codec", "--maps", *map(str, maps), "--method", "ssr2", "--dims", "4,8", "--epochs", "10",
+                "--per-kind", "--quiet", "--out", str(to), *extra]
+
+    assert main(argv([paths[0], paths[1], street])) == 0
+    room, kitti = read_codec(tmp_path / "cross.replica.ssrc"), read_codec(tmp_path / "cross.kitti.ssrc")
+    assert np.array_equal(room.codec.params["s2.weight"], kitti.codec.params["s2.weight"])
+    assert not np.allclose(room.codec.params["s2.bias"], kitti.codec.params["s2.bias"])
+    assert room.identity != kitti.identity and not out.exists()
+    for shared, kind in ((room, "replica"), (kitti, "kitti")):
+        prov = shared.header["provenance"]
+        assert prov["kind_offset"] == kind and prov["kinds"] == ["kitti", "replica"]
+        assert shared.training_seeds == {"replica": [310, 311], "kitti": [900]}
+    from ssrloc.experiments.compress import compress_map
+
+    _, s = compress_map(object_map=ObjectMap.load(paths[2]), codec=room, text_codec="raw")
+    assert s.method == "ssr2" and s.file_bytes_per_object > 0
+    capsys.readouterr()
+    x = tmp_path / "x.ssrc"
+    for bad, flag in ((argv(paths[:2], to=x), "two scene kinds"), (argv([paths[0], street], "--method", "ssr", to=x), "per-kind"),
+                      (argv([paths[0], street], "--federated", "2", to=x), "per-kind")):
+        assert main(bad) == 2, bad
+        err = capsys.readouterr().err
+        assert flag in err, (bad, err)
+    assert not list(tmp_path.glob("x*"))

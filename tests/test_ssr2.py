@@ -201,3 +201,76 @@ def test_rooms_filter_ssr2_maps_at_their_own_association_spread(rng, embedder):
                                                 fmap.match).tau
     assert taus["ssr2", "room"] == pytest.approx(taus["ssr2", "street"] / 0.6, rel=1e-6)
     assert taus["pca-image+llmzip", "room"] == taus["pca-image+llmzip", "street"]
+
+
+def _two_kinds(rng, n: int = 30, per: int = 4, d: int = 64):
+    """Two scene kinds (one map each) whose objects differ in different directions of the unit sphere: kind 0
+    about a mean along dims 8..11, spread over dims 0..7 (std ~0.17 a dim once unit), kind 1 about a mean along
+    dims 12..15, wider in each of dims 16..31 (~0.23), where kind 0's single views scatter too (a nuisance its
+    objects do not hold); captions say nothing (one text, a little noise).
+    -> (features, text, kinds, training views (grouped by map), fresh query views)."""
+    mu = np.zeros((2, d))
+    mu[0, 8:12], mu[1, 12:16] = 2.5, 2.5
+    spread = np.zeros((2, d))
+    spread[0, :8], spread[1, 16:32] = 1.0, 3.0
+    kinds = np.repeat([0, 1], n)
+    raw = mu[kinds] + spread[kinds] * rng.normal(0, 1, (2 * n, d))
+    text = (np.ones((2 * n, 8)) + 0.01 * rng.normal(0, 1, (2 * n, 8))).astype(np.float32)
+
+    def views(k):
+        owner = np.repeat(np.arange(2 * n), k)
+        nuisance = np.where(kinds[owner, None] == 0, spread[1] / 3, 0.0)
+        f = raw[owner] + (0.3 * spread[kinds[owner]] + nuisance) * rng.normal(0, 1, (len(owner), d))
+        return ViewSet(unit_rows(f).astype(np.float32), text[owner], owner, kinds[owner], kinds)
+
+    return unit_rows(raw).astype(np.float32), text, kinds, views(per), views(2)
+
+
+def test_kind_conditioned_start_keeps_each_kinds_directions(rng):
+    """The pooled PCA start spends its first directions on the gap between the kinds' means and on the wider
+    kind; `kind_start` (each kind about its own mean, scaled to unit variance) keeps the narrow kind's directions
+    and offsets each kind by its own mean."""
+    from ssrloc.compression.pca import pca
+    from ssrloc.compression.ssr2 import kind_start
+
+    feats, _, kinds, _, _ = _two_kinds(rng)
+    a = feats[kinds == 0] - feats[kinds == 0].mean(0)
+
+    def share(W):
+        return float(((a @ W.T) ** 2).sum() / (a**2).sum())
+
+    W, b = kind_start(feats, kinds, 8)
+    pooled = pca(feats, 8)[1]
+    assert share(W[:4]) > 0.4 and share(W) > 0.6, (share(W[:4]), share(W))  # measured 0.59, 0.72
+    assert share(pooled[:4]) < 0.05 and share(W) > share(pooled) + 0.3, (share(pooled[:4]), share(pooled))
+    for k in (0, 1):  # b_k = -W mu_k: each kind's objects projected about their own mean
+        assert np.abs((feats[kinds == k] @ W.T + b[k]).mean(0)).max() < 1e-5
+    with pytest.raises(ValueError, match="kinds"):
+        kind_start(feats, np.full(len(feats), 1), 8)  # kind 0 absent
+
+
+def test_per_kind_codecs_share_one_projection_and_retrieve_the_narrow_kind(rng):
+    """fit_kinds: one codec per kind, the same trained G, each with its kind's offset and ranges; on the narrow kind
+    its codec retrieves fresh views far better than one pooled ssr2 fit on the same corpus (whose first
+    directions are the other kind's); one kind, or a method without offsets, is refused by name."""
+    from ssrloc.compression import fit_kinds
+    from ssrloc.core.errors import UsageError
+
+    feats, text, kinds, train, query = _two_kinds(rng)
+    cfg = SSR2Config(epochs=20)
+    per_kind = fit_kinds("ssr2", feats, text, (4, 8), kinds, bits=8, views=train, ssr2_cfg=cfg)
+    pooled = fit("ssr2", feats, text, (4, 8), bits=8, views=train, ssr2_cfg=cfg)
+    assert len(per_kind) == 2
+    assert np.array_equal(per_kind[0].params["s2.weight"], per_kind[1].params["s2.weight"])
+    assert not np.allclose(per_kind[0].params["s2.bias"], per_kind[1].params["s2.bias"], atol=1e-3)
+    own = kinds == 0
+    q = np.flatnonzero(own[query.owner])
+    qv = ViewSet(query.features[q], query.text[q], query.owner[q])
+    for c in (4, 8):
+        a = _r1(per_kind[0], feats[own], text[own], qv, c)
+        b = _r1(pooled, feats[own], text[own], qv, c)
+        assert a >= b + 0.3, (c, a, b)
+    with pytest.raises(UsageError, match="two kinds"):
+        fit_kinds("ssr2", feats, text, (4,), np.zeros(len(feats), int), bits=8, views=train)
+    with pytest.raises(UsageError, match="offsets"):
+        fit_kinds("pca-image+llmzip", feats, text, (4,), kinds, bits=8)

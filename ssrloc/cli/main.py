@@ -7,6 +7,7 @@ Every failure is one line on stderr naming the file, record or argument: exit 2 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import re
 import signal
@@ -25,7 +26,8 @@ from ssrloc.mapping.segment import SEGMENTERS
 from ssrloc.mcl import MCLConfig
 from ssrloc.core.truth import CAPTION_DETAILS, MOTIONS
 from ssrloc.mcl.filter import MCL_RULES
-from ssrloc.experiments.codecs import check_validation, make_corpus, train_codec, training_seeds, validate_codec
+from ssrloc.experiments.codecs import (check_validation, make_corpus, train_codec, train_codec_kinds, training_seeds,
+                                      validate_codec)
 from ssrloc.experiments.federated import train_codec_federated
 from ssrloc.experiments.compress import append_map, compress_map, inspect_container, parse_budget_proxy
 from ssrloc.experiments.evaluate import evaluate
@@ -346,6 +348,20 @@ def cmd_train_codec(args):
         raise UsageError("give `rank` and `world_size` (and not `federated`, which starts local nodes)",
                          param="init_method")
     val = [Path(v) for v in args.val] if args.val else None
+    if args.per_kind:
+        if fed or val:
+            raise UsageError("a per-kind fit trains centrally and writes one codec per kind; test each with ssr2_fleet "
+                             "or eval (no --federated, --val)", param="per_kind")
+        if not ssr2:
+            raise UsageError(f"{args.method} has no per-kind offsets; a per-kind fit is for ssr2", param="per_kind")
+        ss = train_codec_kinds(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
+                               out=Path(args.out), seed=args.seed, text_model=args.text_model, ssr2_cfg=s2cfg,
+                               vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)
+        return {"codecs": [dataclasses.asdict(x) for x in ss]}, [
+            f"{x.method} codec {x.identity[:16]}: {x.out} ({fmt_bytes(x.file_bytes)}), dims {x.dims} at {x.bits} bits"
+            for x in ss] + [f"  one projection fitted on {ss[0].objects} objects of {ss[0].maps} maps in "
+                            f"{ss[0].train_s:.1f} s, an offset per kind; training scene seeds: "
+                            + "; ".join(f"{k} {v}" for k, v in ss[0].scene_seeds.items())]
     if val:  # before training: a bad --val loses nothing
         check_validation(val, training_seeds([Path(m) for m in args.maps]))
     if fed:
@@ -590,6 +606,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rank", type=_int_in(0, 1023), default=None, help="SSR-FL across machines: this node's rank")
     s.add_argument("--world-size", type=_int_in(1, 1024), default=None, help="SSR-FL across machines: number of nodes")
     s.add_argument("--timeout", type=float, default=300.0, help="SSR-FL: seconds to wait for a peer before giving up")
+    s.add_argument("--per-kind", action="store_true",
+                   help="ssr2 across scene kinds: one projection from a kind-conditioned start, an offset per kind; "
+                        "writes OUT's stem + .KIND.ssrc for each kind the maps hold")
     s.set_defaults(func=cmd_train_codec)
 
     s = _common(sub.add_parser("inspect", help="validate and summarise a .ssrz container", formatter_class=fmt))

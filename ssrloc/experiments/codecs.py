@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import (DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, fit, get_method, load_text_embedder, read_codec,
+from ssrloc.compression import (DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, fit, fit_kinds, get_method, load_text_embedder, read_codec,
                                 retrieval_metrics)
 from ssrloc.compression.ssr2 import ViewSet
 from ssrloc.core.errors import UsageError
@@ -171,6 +171,63 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
     write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=paths)
     return TrainCodecSummary(str(out), m.name, list(codec.dims), codec.bits, len(omaps), int(len(features)),
                              codec_from_bytes(data, str(out)).identity, seeds, len(data), round(codec.train_s, 3))
+
+
+def kind_codec_path(out: Path, kind: str) -> Path:
+    """Where a kind-conditioned fit writes kind's codec: OUT's stem + `.KIND` + its suffix (cross.ssrc ->
+    cross.replica.ssrc)."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}.{kind}{out.suffix or '.ssrc'}")
+
+
+def train_codec_kinds(*, maps: list[Path], method: str = "ssr2", dims: list[int] = list(DEFAULTS.dims),
+                      bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed,
+                      text_model: str = DEFAULTS.text_model, vector_code: str = DEFAULT_VECTOR_CODE,
+                      overwrite: bool = False, progress: Progress = None, ssr2_cfg=None) -> list[TrainCodecSummary]:
+    """A cross-kind codec with a kind-conditioned start (`compression.fit_kinds`): one projection trained on the
+    maps of every scene kind together, one offset per kind, written as one `.ssrc` per kind
+    (`kind_codec_path`). The maps must come from `ssrloc scene` / `corpus` (their kind is recorded) and span at
+    least two kinds. Each file's provenance names every training map and seed (evaluation refuses them all)."""
+    m = check_codec_method(method, dims)
+    if not m.kind_offsets:
+        raise UsageError(f"{method} has no per-kind offsets; a per-kind fit is for ssr2", param="method")
+    paths = expand_maps(maps)
+    omaps = load_training_maps(paths)
+    unknown = [str(p) for p, o in zip(paths, omaps) if o.scene is None]
+    if unknown:
+        raise UsageError(f"a per-kind fit needs each map's scene kind; these maps record none: {', '.join(unknown[:3])}",
+                         param="maps")
+    names = sorted({o.scene["kind"] for o in omaps})
+    if len(names) < 2:
+        raise UsageError(f"a per-kind fit needs maps of at least two scene kinds, got only {names}", param="maps")
+    outs = {k: kind_codec_path(out, k) for k in names}
+    for p in outs.values():  # before training: an existing output (or an input) is refused, nothing lost
+        check_output(p, what="out", overwrite=overwrite, inputs=paths)
+    features = np.concatenate([o.features for o in omaps])
+    kinds = np.concatenate([np.full(len(o), names.index(o.scene["kind"])) for o in omaps])
+    embedder = load_text_embedder(text_model)
+    text_emb = embedder.embed([c for o in omaps for c in o.captions])
+    views = corpus_views(omaps, embedder)
+    codecs = fit_kinds(method, features, text_emb, dims, kinds, bits, seed=seed,
+                       progress=progress_for(progress, f"fit {method} across {'+'.join(names)}"),
+                       vector_code=vector_code, views=views, ssr2_cfg=ssr2_cfg)
+    seeds = scene_seeds(omaps)
+    e, r0, r1, _ = (float(x) for x in codecs[0].params["s2.fit"])
+    summaries = []
+    for k, codec in zip(names, codecs):
+        provenance = {"maps": [str(p) for p in paths], "objects": int(len(features)), "scene_seeds": seeds,
+                      "seed": int(seed), "train_s": round(codec.train_s, 3), "training": "centralized",
+                      "hyperparameters": m.hyperparameters(ssr2_cfg), "kind_offset": k, "kinds": names,
+                      "kind_objects": int((kinds == names.index(k)).sum()),
+                      "views": 0 if views is None else int(len(views)), "epoch": int(e),
+                      "held_r1_start": round(r0, 4), "held_r1": round(r1, 4)}
+        data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend, text_model=embedder.fingerprint,
+                              provenance=provenance)
+        write_bytes_atomic(outs[k], data, overwrite=overwrite, inputs=paths)
+        summaries.append(TrainCodecSummary(str(outs[k]), m.name, list(codec.dims), codec.bits, len(omaps),
+                                           int(len(features)), codec_from_bytes(data, str(outs[k])).identity, seeds,
+                                           len(data), round(codec.train_s, 3)))
+    return summaries
 
 
 def corpus_views(omaps: list[ObjectMap], embedder):
