@@ -127,7 +127,8 @@ def main() -> None:
     others = [k for k in shared if k.startswith("ssr2 ") and k != "ssr2 shared"]
     for a, b in (("ssr2 shared", "ssr2 per-map"), ("ssr2 shared", "ssr shared"), ("ssr2 shared", "pca-image+llmzip per-map"),
                  ("ssr2 per-map", "pca-image+llmzip per-map"), *((k, "ssr2 shared") for k in others),
-                 *((k, "ssr2 per-map") for k in others), *((k, "pca-image+llmzip per-map") for k in others)):
+                 *((k, "ssr2 per-map") for k in others), *((k, "pca-image+llmzip per-map") for k in others),
+                 *((x, y) for i, x in enumerate(others) for y in others[i + 1:])):
         if a not in names or b not in names:
             continue
         for c in DIMS:

@@ -68,18 +68,21 @@ class SSR2Config:
     # that fuses image and caption similarity, its caption weight the one whose full-feature match retrieves the
     # views best), or "both" (their sum). Validation chose "views" (module docstring)
     target: str = "views"
+    # a cross-kind fit (kinds given): each kind's views weigh the same in the loss and the held-out R@1 that picks
+    # the epoch, however many views it has (False: every view alike)
+    kind_balance: bool = False
 
     def __post_init__(self):
         check_fields(self, {"epochs": Rule(int, 0, 100_000), "lr": Rule(float, 0.0, 10.0), "share_lr": Rule(float, 0.0, 10.0),
                             "tau": Rule(float, 1e-6, 1e6), "holdout": Rule(float, 0.0, 0.9), "batch": Rule(int, 1, 1 << 24),
                             "check_every": Rule(int, 1, 100_000), "leave_one_out": Rule(bool),
-                            "noise": Rule(float, 0.0, 100.0),
+                            "noise": Rule(float, 0.0, 100.0), "kind_balance": Rule(bool),
                             "target": Rule(str, choices=TARGETS)})
 
     def hyperparameters(self) -> dict:
         return {"epochs": self.epochs, "lr": self.lr, "share_lr": self.share_lr, "tau": self.tau,
                 "holdout": self.holdout, "batch": self.batch, "check_every": self.check_every, "leave_one_out": self.leave_one_out,
-                "noise": self.noise, "target": self.target}
+                "noise": self.noise, "target": self.target, **({"kind_balance": True} if self.kind_balance else {})}
 
 
 @dataclass(frozen=True)
@@ -197,6 +200,10 @@ class _Model:
         self.kind = None if kinds is None else torch.from_numpy(np.asarray(kinds, np.int64))
         if (self.kind is None) != (self.b.ndim == 1):
             raise ValueError("ssr2: a per-kind bias (K, c) needs the objects' kinds, and kinds need one")
+        self.kind_weight = None  # per kind: V / (K V_k), so that each kind's views sum to the same weight
+        if self.kind is not None and cfg.kind_balance:
+            counts = np.bincount(np.asarray(kinds)[views.owner], minlength=len(b0)).astype(np.float64)
+            self.kind_weight = torch.from_numpy(len(views) / (len(counts) * np.maximum(counts, 1))).float()
         self.z = torch.from_numpy(np.ascontiguousarray(features, np.float32))
         self.t = F.normalize(torch.from_numpy(np.ascontiguousarray(text, np.float32)), dim=-1)
         self.opt = torch.optim.Adam([{"params": [self.W, self.b]}, {"params": [self.theta], "lr": cfg.share_lr}], lr=cfg.lr)
@@ -302,7 +309,9 @@ class _Model:
         proj = self.projections(batch) if batch[4] is not None and target != "fused" else None
         for k, c in enumerate(self.dims):
             if target in ("views", "both"):
-                loss = loss + F.cross_entropy(self.logits(*batch, k, c, proj), batch[2])
+                logits = self.logits(*batch, k, c, proj)
+                loss = loss + (F.cross_entropy(logits, batch[2]) if self.kind_weight is None else
+                               self._mean(F.cross_entropy(logits, batch[2], reduction="none"), batch[6]))
             if target in ("fused", "both"):
                 loss = loss + self._fused_kl(k, c)
         self.opt.zero_grad()
@@ -314,8 +323,15 @@ class _Model:
         """Mean over sizes of the held-out views' recall@1 against the map (leave-one-out)."""
         with self.torch.no_grad():
             proj = self.projections(batch) if batch[4] is not None else None
-            return float(np.mean([(self.logits(*batch, k, c, proj).argmax(1) == batch[2]).float().mean().item()
+            return float(np.mean([self._mean((self.logits(*batch, k, c, proj).argmax(1) == batch[2]).float(), batch[6]).item()
                                   for k, c in enumerate(self.dims)]))
+
+    def _mean(self, x, vk):
+        """The mean of a per-view quantity; kind-balanced (`SSR2Config.kind_balance`) where the fit has kinds."""
+        if self.kind_weight is None:
+            return x.mean()  # (the unweighted loss keeps cross_entropy's own mean: the same bits as before)
+        w = self.kind_weight[vk]
+        return (x * w).sum() / w.sum()
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return (self.W.detach().numpy().copy(), self.b.detach().numpy().copy(), self.theta.detach().numpy().copy())

@@ -266,6 +266,10 @@ def test_train_codec_per_kind_writes_one_codec_a_kind_with_one_projection(view_m
         prov = shared.header["provenance"]
         assert prov["kind_offset"] == kind and prov["kinds"] == ["kitti", "replica"]
         assert shared.training_seeds == {"replica": [310, 311], "kitti": [900]}
+    assert "kind_balance" not in room.header["provenance"]["hyperparameters"]
+    assert main(argv([paths[0], paths[1], street], "--kind-balance", to=tmp_path / "bal.ssrc")) == 0
+    bal = read_codec(tmp_path / "bal.replica.ssrc")
+    assert bal.header["provenance"]["hyperparameters"]["kind_balance"] is True and bal.identity != room.identity
     from ssrloc.experiments.compress import compress_map
 
     _, s = compress_map(object_map=ObjectMap.load(paths[2]), codec=room, text_codec="raw")
@@ -273,7 +277,8 @@ def test_train_codec_per_kind_writes_one_codec_a_kind_with_one_projection(view_m
     capsys.readouterr()
     x = tmp_path / "x.ssrc"
     for bad, flag in ((argv(paths[:2], to=x), "two scene kinds"), (argv([paths[0], street], "--method", "ssr", to=x), "per-kind"),
-                      (argv([paths[0], street], "--federated", "2", to=x), "per-kind")):
+                      (argv([paths[0], street], "--federated", "2", to=x), "per-kind"),
+                      ([a for a in argv([paths[0], street], "--kind-balance", to=x) if a != "--per-kind"], "per-kind")):
         assert main(bad) == 2, bad
         err = capsys.readouterr().err
         assert flag in err, (bad, err)

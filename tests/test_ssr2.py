@@ -274,3 +274,29 @@ def test_per_kind_codecs_share_one_projection_and_retrieve_the_narrow_kind(rng):
         fit_kinds("ssr2", feats, text, (4,), np.zeros(len(feats), int), bits=8, views=train)
     with pytest.raises(UsageError, match="offsets"):
         fit_kinds("pca-image+llmzip", feats, text, (4,), kinds, bits=8)
+
+
+def test_kind_balance_weighs_each_kinds_views_alike(rng):
+    """`kind_balance`: in a cross-kind fit whose kinds have 2 and 6 views an object, the loss and the held-out R@1
+    are the mean of the two kinds' means, not of all views (which the 6-view kind would own three quarters of);
+    without it, the plain mean."""
+    import torch
+
+    from ssrloc.compression.ssr2 import _Model, kind_start
+
+    feats, text, kinds, _, _ = _two_kinds(rng, n=10)
+    per = np.where(kinds == 0, 2, 6)
+    owner = np.repeat(np.arange(len(feats)), per)
+    vf = unit_rows(feats[owner] + 0.1 * rng.normal(0, 1, (len(owner), feats.shape[1]))).astype(np.float32)
+    views = ViewSet(vf, text[owner], owner, kinds[owner], kinds)
+    W, b = kind_start(feats, kinds, 4)
+    for balance in (True, False):
+        model = _Model(feats, text, views, (4,), SSR2Config(kind_balance=balance), W, b, kinds)
+        batch = model._tensors(np.arange(len(owner)))
+        with torch.no_grad():
+            ce = torch.nn.functional.cross_entropy(model.logits(*batch, 0, 4), batch[2], reduction="none").numpy()
+            got = model._mean(torch.from_numpy(ce), batch[6]).item()
+        vk = kinds[owner]  # _tensors orders views by map; these are in map order already
+        want = 0.5 * (ce[vk == 0].mean() + ce[vk == 1].mean()) if balance else ce.mean()
+        assert got == pytest.approx(float(want), rel=1e-5), balance
+    assert abs(0.5 * (ce[vk == 0].mean() + ce[vk == 1].mean()) - ce.mean()) > 1e-3  # the two weightings differ here

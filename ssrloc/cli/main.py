@@ -348,7 +348,11 @@ def cmd_train_codec(args):
         raise UsageError("give `rank` and `world_size` (and not `federated`, which starts local nodes)",
                          param="init_method")
     val = [Path(v) for v in args.val] if args.val else None
+    if args.kind_balance and not args.per_kind:
+        raise UsageError("weighs each scene kind's views alike in a per-kind fit; give --per-kind", param="kind_balance")
     if args.per_kind:
+        if args.kind_balance and ssr2:
+            s2cfg = dataclasses.replace(s2cfg or SSR2Config(), kind_balance=True)
         if fed or val:
             raise UsageError("a per-kind fit trains centrally and writes one codec per kind; test each with ssr2_fleet "
                              "or eval (no --federated, --val)", param="per_kind")
@@ -609,6 +613,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--per-kind", action="store_true",
                    help="ssr2 across scene kinds: one projection from a kind-conditioned start, an offset per kind; "
                         "writes OUT's stem + .KIND.ssrc for each kind the maps hold")
+    s.add_argument("--kind-balance", action="store_true",
+                   help="with --per-kind: each kind's views weigh the same in the loss and the epoch's choice")
     s.set_defaults(func=cmd_train_codec)
 
     s = _common(sub.add_parser("inspect", help="validate and summarise a .ssrz container", formatter_class=fmt))
