@@ -64,12 +64,13 @@ def test_batched_coder_round_trips_and_a_decoder_batching_otherwise_is_never_wro
     batch) and 16 + 3 (a last block of < 8 runs alone, so it codes exactly what the first, block-at-a-time coder
     coded). Every stream decodes, one caption decodes with only its batch (decode_at), and a decoder that batches
     differently from the encoder (the 9-caption block alone) gets the right texts or a CodecError, never a wrong
-    text."""
+    text. The captions' first sentences (27 characters on average, 45 at most, against 67 / 85 whole): what is
+    tested is how blocks batch, and a block runs to its longest text (the whole captions: test_round_trip_*)."""
     from reference_llmzip import encode_blockwise
 
     assert llmzip._groups(25) == [[(0, 16), (16, 25)]]  # one forward for both blocks
     for n in (25, 19):
-        texts = _captions(n, seed=21 + n)
+        texts = [t.split("\n")[0] for t in _captions(n, seed=21 + n)]
         streams = llmzip.encode_many(texts)
         assert llmzip.decode_many(streams) == texts
         if n == 19:
