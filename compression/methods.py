@@ -735,16 +735,27 @@ def fit(method: str, features: np.ndarray, text_emb: np.ndarray | None, dims, bi
     cfg = ssr_cfg or SSRConfig()
     seed = int(seed)
     t0 = time.perf_counter()
-    if views is not None and m.uses_views:
-        views = replace(views, features=unit_rows(np.asarray(views.features, np.float32)))
-    params = m.fit_params(features, text_emb, dims, seed, cfg, progress, views=views if m.uses_views else None,
+    params = m.fit_params(features, text_emb, dims, seed, cfg, progress, views=_unit_views(views) if m.uses_views else None,
                           ssr2_cfg=ssr2_cfg)
-    codec = MapCodec(m, dims, bits, features.shape[1], params, m.text_weight(cfg), vector_code=vector_code)
-    if not m.image:  # quantization ranges from the map's own vectors; one range for a nested method
+    codec = _quantized(m, dims, bits, params, m.text_weight(cfg), vector_code, features, text_emb)
+    codec.train_s = time.perf_counter() - t0
+    return codec
+
+
+def _unit_views(views):
+    """Training views with unit features (None stays None)."""
+    return None if views is None else replace(views, features=unit_rows(np.asarray(views.features, np.float32)))
+
+
+def _quantized(m: Method, dims, bits: int, params: dict, text_weight: float, vector_code: str, features: np.ndarray,
+               text_emb: np.ndarray | None) -> MapCodec:
+    """The fitted parameters as a codec, a vector method's quantization ranges (and entropy prior) set from these
+    objects' own vectors (one range for a nested method)."""
+    codec = MapCodec(m, dims, bits, features.shape[1], params, text_weight, vector_code=vector_code)
+    if not m.image:
         set_ranges(m, params, vector_ranges(m, params, features, text_emb, dims))
         if codec.entropy:
             set_priors(params, level_histograms(codec, features, text_emb))
-    codec.train_s = time.perf_counter() - t0
     return codec
 
 
@@ -766,20 +777,15 @@ def fit_kinds(method: str, features: np.ndarray, text_emb: np.ndarray | None, di
         raise UsageError(f"a kind-conditioned fit needs objects of at least two kinds, each present (kinds {np.unique(kinds).tolist()})",
                          param="kinds")
     t0 = time.perf_counter()
-    if views is not None:
-        views = replace(views, features=unit_rows(np.asarray(views.features, np.float32)))
-    joint = m.fit_params(features, text_emb, dims, int(seed), SSRConfig(), progress, views=views, ssr2_cfg=ssr2_cfg,
-                         kinds=kinds)
+    joint = m.fit_params(features, text_emb, dims, int(seed), SSRConfig(), progress, views=_unit_views(views),
+                         ssr2_cfg=ssr2_cfg, kinds=kinds)
     train_s = time.perf_counter() - t0
     out = []
     for k in range(k_n):
-        params = {**joint, "s2.bias": np.ascontiguousarray(joint["s2.bias"][k])}
         own = kinds == k
-        codec = MapCodec(m, dims, bits, features.shape[1], params, m.text_weight(SSRConfig()), vector_code=vector_code)
-        t_own = None if text_emb is None else np.asarray(text_emb)[own]
-        set_ranges(m, params, vector_ranges(m, params, features[own], t_own, dims))
-        if codec.entropy:
-            set_priors(params, level_histograms(codec, features[own], t_own))
+        params = {**joint, "s2.bias": np.ascontiguousarray(joint["s2.bias"][k])}
+        codec = _quantized(m, dims, bits, params, m.text_weight(SSRConfig()), vector_code, features[own],
+                           None if text_emb is None else np.asarray(text_emb)[own])
         codec.train_s = train_s
         out.append(codec)
     return out

@@ -351,13 +351,11 @@ def cmd_train_codec(args):
     if args.kind_balance and not args.per_kind:
         raise UsageError("weighs each scene kind's views alike in a per-kind fit; give --per-kind", param="kind_balance")
     if args.per_kind:
-        if args.kind_balance and ssr2:
+        if args.kind_balance:
             s2cfg = dataclasses.replace(s2cfg or SSR2Config(), kind_balance=True)
         if fed or val:
             raise UsageError("a per-kind fit trains centrally and writes one codec per kind; test each with ssr2_fleet "
                              "or eval (no --federated, --val)", param="per_kind")
-        if not ssr2:
-            raise UsageError(f"{args.method} has no per-kind offsets; a per-kind fit is for ssr2", param="per_kind")
         ss = train_codec_kinds(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
                                out=Path(args.out), seed=args.seed, text_model=args.text_model, ssr2_cfg=s2cfg,
                                vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)

@@ -158,19 +158,26 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
     codec = fit(method, features, text_emb, dims, bits, ssr_cfg=ssr_cfg, seed=seed,
                 progress=progress_for(progress, f"fit {method}"), vector_code=vector_code, views=views, ssr2_cfg=ssr2_cfg)
     seeds = scene_seeds(omaps)
-    provenance = {"maps": [str(p) for p in paths], "objects": int(len(features)), "scene_seeds": seeds,
-                  "seed": int(seed), "train_s": round(codec.train_s, 3), "training": "centralized",
-                  "hyperparameters": m.hyperparameters(ssr2_cfg if m.uses_views and ssr2_cfg is not None else ssr_cfg)}
-    if views is not None:
-        provenance["views"] = int(len(views))
-        if m.uses_views:  # how the fit went: the epoch kept and the held-out R@1 at the start and kept
-            e, r0, r1, _ = (float(x) for x in codec.params["s2.fit"])
-            provenance.update(epoch=int(e), held_r1_start=round(r0, 4), held_r1=round(r1, 4))
+    provenance = _provenance(paths, len(features), seeds, seed, codec, views,
+                             m.hyperparameters(ssr2_cfg if m.uses_views and ssr2_cfg is not None else ssr_cfg))
     data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend,
                           text_model=embedder.fingerprint if embedder else None, provenance=provenance)
     write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=paths)
     return TrainCodecSummary(str(out), m.name, list(codec.dims), codec.bits, len(omaps), int(len(features)),
                              codec_from_bytes(data, str(out)).identity, seeds, len(data), round(codec.train_s, 3))
+
+
+def _provenance(paths: list[Path], objects: int, seeds: dict, seed: int, codec, views, hyperparameters: dict) -> dict:
+    """A centralized fit's provenance: its maps, objects, scene seeds, seed, time and settings; with views, their
+    count and (a method trained on them) how the fit went: the epoch kept and the held-out R@1 at the start and kept."""
+    provenance = {"maps": [str(p) for p in paths], "objects": int(objects), "scene_seeds": seeds, "seed": int(seed),
+                  "train_s": round(codec.train_s, 3), "training": "centralized", "hyperparameters": hyperparameters}
+    if views is not None:
+        provenance["views"] = int(len(views))
+        if codec.method.uses_views:
+            e, r0, r1, _ = (float(x) for x in codec.params["s2.fit"])
+            provenance.update(epoch=int(e), held_r1_start=round(r0, 4), held_r1=round(r1, 4))
+    return provenance
 
 
 def kind_codec_path(out: Path, kind: str) -> Path:
@@ -212,15 +219,10 @@ def train_codec_kinds(*, maps: list[Path], method: str = "ssr2", dims: list[int]
                        progress=progress_for(progress, f"fit {method} across {'+'.join(names)}"),
                        vector_code=vector_code, views=views, ssr2_cfg=ssr2_cfg)
     seeds = scene_seeds(omaps)
-    e, r0, r1, _ = (float(x) for x in codecs[0].params["s2.fit"])
     summaries = []
     for k, codec in zip(names, codecs):
-        provenance = {"maps": [str(p) for p in paths], "objects": int(len(features)), "scene_seeds": seeds,
-                      "seed": int(seed), "train_s": round(codec.train_s, 3), "training": "centralized",
-                      "hyperparameters": m.hyperparameters(ssr2_cfg), "kind_offset": k, "kinds": names,
-                      "kind_objects": int((kinds == names.index(k)).sum()),
-                      "views": 0 if views is None else int(len(views)), "epoch": int(e),
-                      "held_r1_start": round(r0, 4), "held_r1": round(r1, 4)}
+        provenance = {**_provenance(paths, len(features), seeds, seed, codec, views, m.hyperparameters(ssr2_cfg)),
+                      "kind_offset": k, "kinds": names, "kind_objects": int((kinds == names.index(k)).sum())}
         data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend, text_model=embedder.fingerprint,
                               provenance=provenance)
         write_bytes_atomic(outs[k], data, overwrite=overwrite, inputs=paths)
