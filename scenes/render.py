@@ -7,12 +7,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .generate import Scene
 
 LIGHT_DIR = np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
 AMBIENT = 0.35
+SKY = np.array([0.62, 0.72, 0.85], np.float32)  # where nothing is hit within range
 
 
 @dataclass
@@ -69,37 +71,54 @@ class Renderer:
         rays[..., 3:] = d_world
         hit = self._rs.cast_rays(self._o3d.core.Tensor(rays))
         t = hit["t_hit"].numpy()
-        gid = hit["geometry_ids"].numpy().astype(np.int64)
+        gid = hit["geometry_ids"].numpy()
         normal = hit["primitive_normals"].numpy()
-        miss = ~np.isfinite(t) | (t > self._max_depth)
-        gid = np.where(miss, len(self._inst) - 1, gid)
-        depth = np.where(miss, 0.0, t).astype(np.float32)
+        h, w = t.shape
+        rgb = np.empty((h, w, 3), np.uint8)
+        depth = np.empty((h, w), np.float32)
+        inst = np.empty((h, w), np.int32)
+        _shade(t.reshape(-1), gid.reshape(-1), normal.reshape(-1, 3), d_world.reshape(-1, 3),
+               np.ascontiguousarray(origin, np.float64), self._max_depth, self._albedo, self._inst, self._pattern,
+               self._freq, LIGHT_DIR, SKY, rgb.reshape(-1, 3), depth.reshape(-1), inst.reshape(-1))
+        return RenderOutput(rgb=rgb, depth_m=depth, instance_id=inst)
 
-        # Lambertian shading with a two-sided normal, plus a procedural texture in world coordinates
-        # (each pattern evaluated only on the pixels that show it).
-        lam = np.abs(normal @ LIGHT_DIR)
-        view = np.abs(np.sum(normal * d_world, -1)) / np.linalg.norm(d_world, axis=-1)
+
+@numba.njit(cache=True, nogil=True, fastmath=False)
+def _shade(t, gid, normal, d_world, origin, max_depth, albedo, inst, pattern, freq, light, sky, rgb, depth,
+           inst_out):  # pragma: no cover - compiled
+    """Per pixel: depth (0 on a miss), instance id, and the colour: Lambertian shading with a two-sided normal
+    and a procedural texture in world coordinates (stripes, checker, grain), sky where nothing is hit. Every
+    operation is the float64 one the numpy version did, in its order (its output, byte for byte)."""
+    miss_row = len(inst) - 1
+    for i in range(len(t)):
+        ti = t[i]
+        if not np.isfinite(ti) or ti > max_depth:
+            depth[i] = 0.0
+            inst_out[i] = inst[miss_row]
+            for c in range(3):
+                rgb[i, c] = np.uint8(min(max(np.float64(sky[c]) * 255.0 + 0.5, 0.0), 255.0))
+            continue
+        g = np.int64(gid[i])
+        depth[i] = np.float32(ti)
+        inst_out[i] = inst[g]
+        n0, n1, n2 = np.float64(normal[i, 0]), np.float64(normal[i, 1]), np.float64(normal[i, 2])
+        d0, d1, d2 = d_world[i, 0], d_world[i, 1], d_world[i, 2]
+        lam = abs(n0 * light[0] + n1 * light[1] + n2 * light[2])
+        view = abs(n0 * d0 + n1 * d1 + n2 * d2) / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         shade = AMBIENT + (1 - AMBIENT) * (0.7 * lam + 0.3 * view)
-        pat = self._pattern[gid]
-        tex = np.ones(pat.shape)
-        for code in (1, 2, 3):
-            m = pat == code
-            if not m.any():
-                continue
-            p = origin + d_world[m] * t[m][:, None]  # a pixel with a pattern is a hit
-            f = self._freq[gid[m]]
+        tex = 1.0
+        code = pattern[g]
+        if code != 0:
+            tt = np.float64(ti)
+            p0, p1, p2 = origin[0] + d0 * tt, origin[1] + d1 * tt, origin[2] + d2 * tt
+            f = np.float64(freq[g])
             if code == 1:  # stripes
-                tex[m] = 0.5 + 0.5 * np.sign(np.sin(f * (p[:, 0] + p[:, 1] + 0.5 * p[:, 2])))
+                tex = 0.5 + 0.5 * np.sign(np.sin(f * (p0 + p1 + 0.5 * p2)))
             elif code == 2:  # checker
-                tex[m] = (np.floor(f * 0.5 * p[:, 0]) + np.floor(f * 0.5 * p[:, 1]) + np.floor(f * 0.5 * p[:, 2])) % 2
+                tex = (np.floor(f * 0.5 * p0) + np.floor(f * 0.5 * p1) + np.floor(f * 0.5 * p2)) % 2
             else:  # grain
-                tex[m] = 0.5 + 0.5 * np.sin(f * 3.0 * p[:, 2] + 2.0 * np.sin(f * p[:, 0]))
+                tex = 0.5 + 0.5 * np.sin(np.float64(np.float32(freq[g] * np.float32(3.0))) * p2 + 2.0 * np.sin(f * p0))
         tex = 0.75 + 0.25 * tex
-        rgb = self._albedo[gid] * (shade * tex)[..., None]
-        sky = np.array([0.62, 0.72, 0.85], np.float32)
-        rgb = np.where(miss[..., None], sky, rgb)
-        return RenderOutput(
-            rgb=np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8),
-            depth_m=depth,
-            instance_id=self._inst[gid].astype(np.int32),
-        )
+        k = shade * tex
+        for c in range(3):
+            rgb[i, c] = np.uint8(min(max(np.float64(albedo[g, c]) * k * 255.0 + 0.5, 0.0), 255.0))

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+from pathlib import Path
+
 import numpy as np
 
 from ssrloc.compression import from_bytes, load_text_embedder
 from ssrloc.experiments.compress import compress_map
-from ssrloc.experiments.localize import decode_map, open_query, perceive_query
-from ssrloc.mapping import MapObject, ObjectMap
+from ssrloc.experiments.localize import Perceived, decode_map, open_query, perceive_query
+from ssrloc.mapping import MapObject, ObjectMap, embed_captions
 
 
 def container_of(omap, method: str, dims: list[int], bits: int = 8):
@@ -27,9 +30,22 @@ def decoded_of(omap, method: str, dims: list[int], bits: int = 8, at: int | None
     return decode_map(container_of(omap, method, dims, bits), at)
 
 
-def perceived_of(root, needs_text: bool = False):
-    ds, seq, prof = open_query(root, None)
-    return perceive_query(ds, seq, prof, embedder=load_text_embedder() if needs_text else None)
+_PERCEIVED: dict[str, Perceived] = {}
+
+
+def perceived_of(root, needs_text: bool = False) -> Perceived:
+    """The query traversal of the dataset at `root`, perceived once per test process (perception is seeded by its
+    profile, so a second `perceive_query` gives the same observations): each call gets its own observation
+    records, with caption embeddings when `needs_text`."""
+    key = str(Path(root).resolve())
+    if key not in _PERCEIVED:
+        ds, seq, prof = open_query(root, None)
+        _PERCEIVED[key] = perceive_query(ds, seq, prof)
+    p = _PERCEIVED[key]
+    obs = [replace(o) for o in p.observations]
+    if needs_text:
+        embed_captions(obs, load_text_embedder())
+    return replace(p, observations=obs)
 
 
 CLASSES = ["chair", "table", "lamp", "sofa", "plant", "shelf", "vase", "rug"]
