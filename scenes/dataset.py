@@ -27,7 +27,7 @@ from PIL import Image
 from ssrloc.core import formats as fmt
 from ssrloc.core.camera import KITTI_DEPTH_SCALE, REPLICA_DEPTH_SCALE, REPLICA_FULL, intrinsics
 from ssrloc.core.errors import DatasetError, UsageError
-from ssrloc.core.images import read_image
+from ssrloc.core.images import png_bytes, read_image
 from ssrloc.core.io import atomic_output
 from ssrloc.core.truth import FORMAT, SceneTruth
 from ssrloc.core.types import Frame, SceneKind, Sequence
@@ -66,14 +66,6 @@ class Dataset:
 
 
 # ------------------------------------------------------------------ writing
-def _png_bytes(arr: np.ndarray) -> bytes:
-    """Lossless PNG at zlib level 1: 2.4x faster to write than level 6 on rendered depth, ~5 % larger (the pixels
-    are the same; a scene's render time was a quarter PNG encoding)."""
-    buf = io.BytesIO()
-    Image.fromarray(arr).save(buf, format="PNG", optimize=False, compress_level=1)
-    return buf.getvalue()
-
-
 def _jpg_bytes(arr: np.ndarray) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(arr).save(buf, format="JPEG", quality=95, subsampling=0)
@@ -143,9 +135,9 @@ def write_scene(scene: Scene, out: Path, overwrite: bool = False,
                 depth = noisy_depth(r.depth_m, np.random.default_rng([scene.seed, ti, i, DEPTH_SALT]), sensing.depth,
                                     float(scene.K[0, 0]))
                 rgb_path = lay.rgb(i)
-                rgb_path.write_bytes(_jpg_bytes(r.rgb) if rgb_path.suffix == ".jpg" else _png_bytes(r.rgb))
-                lay.depth(i).write_bytes(_png_bytes(_depth_u16(depth, depth_scale)))
-                lay.instance(i).write_bytes(_png_bytes(_instance_u16(r.instance_id)))
+                rgb_path.write_bytes(_jpg_bytes(r.rgb) if rgb_path.suffix == ".jpg" else png_bytes(r.rgb))
+                lay.depth(i).write_bytes(png_bytes(_depth_u16(depth, depth_scale)))
+                lay.instance(i).write_bytes(png_bytes(_instance_u16(r.instance_id)))
                 done += 1
                 if progress:
                     progress(done, total)

@@ -99,6 +99,27 @@ def test_write_read_round_trip(ideal_replica):
             assert f.rgb.shape == (scene.height, scene.width, 3)
 
 
+@pytest.mark.parametrize("shape,dtype", [((1, 1), np.uint8), ((7, 5), np.uint8), ((6, 9, 3), np.uint8),
+                                         ((4, 3, 4), np.uint8), ((5, 8), np.uint16), ((1, 13), np.uint16)])
+def test_png_writer_round_trips_through_pillow(shape, dtype, rng):
+    """The scenes' PNG writer: Pillow (every dataset reader here) decodes exactly the pixels written, 16-bit
+    included (big-endian rows, the Up filter's modulo arithmetic across rows); other images are refused."""
+    import io
+
+    from PIL import Image
+
+    from ssrloc.core.images import png_bytes
+
+    a = rng.integers(0, np.iinfo(dtype).max, shape, endpoint=True).astype(dtype)
+    a.flat[0], a.flat[-1] = np.iinfo(dtype).max, 0
+    with Image.open(io.BytesIO(png_bytes(a))) as im:
+        back = np.asarray(im)
+    assert back.dtype == dtype and back.shape == a.shape and np.array_equal(back, a)
+    for bad in (a.astype(np.float32), a.astype(np.int16), a[..., None, None], a[:0]):
+        with pytest.raises(ValueError, match="png_bytes"):
+            png_bytes(bad)
+
+
 def test_kitti_write_read_round_trip(tmp_path):
     scene = make_scene("kitti", 1, SceneConfig(frames=12, kitti_start=500))
     write_scene(scene, tmp_path / "k")
