@@ -14,9 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numba
 import numpy as np
-from scipy import ndimage
 
+import ssrloc.core.parallel  # noqa: F401  (numba's threading layer, before any kernel compiles)
 from ssrloc.core.config import Rule, check_fields
 from ssrloc.core.geometry import backproject
 from ssrloc.core.types import Frame, FrameObservations, Sequence
@@ -90,7 +91,9 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
 
 def largest_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
     """Keep the largest 26-connected component of the cloud on a grid of `voxel` (DBSCAN-like, eps ~ the cell
-    diagonal)."""
+    diagonal). Components are ranked by their number of points; a tie goes to the component whose first cell
+    comes first in raster order — the component `scipy.ndimage.label` numbers first, so the choice is the one
+    labelling the dense grid made, without the grid."""
     if len(points) < 2:
         return points
     keys = voxel_keys(points, voxel)
@@ -98,14 +101,79 @@ def largest_cluster(points: np.ndarray, voxel: float) -> np.ndarray:
     shape = idx.max(0) + 1
     if np.prod(shape) > 30_000_000:  # absurdly spread detection: fall back to no denoising
         return points
-    grid = np.zeros(shape, bool)
-    grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-    labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
-    if n <= 1:
-        return points
-    lab = labels[idx[:, 0], idx[:, 1], idx[:, 2]]
-    best = np.bincount(lab)[1:].argmax() + 1
-    return points[lab == best]
+    keep = _largest_component(idx, shape)
+    return points if keep is None else points[keep]
+
+
+@numba.njit(cache=True, nogil=True)
+def _find(parent, i):  # pragma: no cover - compiled
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _largest_component_kernel(idx, shape):  # pragma: no cover - compiled
+    """(point mask of the chosen component, number of components) for (N, 3) nonnegative cell indices: a dense
+    grid of cell -> its slot among the occupied cells (at most 30e6 cells), union-find over the 26
+    neighbours, each component's root its first cell in raster order."""
+    n = len(idx)
+    sy, sz = shape[1], shape[2]
+    grid = np.full(shape[0] * sy * sz, -1, np.int32)
+    flat = np.empty(n, np.int64)
+    for i in range(n):
+        flat[i] = (idx[i, 0] * sy + idx[i, 1]) * sz + idx[i, 2]
+        grid[flat[i]] = 0
+    cells = np.empty(n, np.int64)  # occupied cells in raster order
+    nc = 0
+    for f in range(len(grid)):
+        if grid[f] == 0:
+            grid[f] = nc
+            cells[nc] = f
+            nc += 1
+    parent = np.arange(nc)
+    for c in range(nc):
+        f = cells[c]
+        x, y, z = f // (sy * sz), (f // sz) % sy, f % sz
+        for dx in range(-1, 1):
+            xx = x + dx
+            if xx < 0:
+                continue
+            for dy in range(-1, 2):
+                yy = y + dy
+                if yy < 0 or yy >= sy:
+                    continue
+                for dz in range(-1, 2):
+                    zz = z + dz
+                    if zz < 0 or zz >= sz:
+                        continue
+                    g = (xx * sy + yy) * sz + zz
+                    if g >= f:  # each pair once: the later cell joins the earlier's component
+                        continue
+                    o = grid[g]
+                    if o >= 0:
+                        ra, rb = _find(parent, c), _find(parent, o)
+                        if ra != rb:
+                            parent[max(ra, rb)] = min(ra, rb)  # a root is its component's first cell
+    comp_of_point = np.empty(n, np.int64)
+    size = np.zeros(nc, np.int64)
+    for i in range(n):
+        r = _find(parent, grid[flat[i]])
+        comp_of_point[i] = r
+        size[r] += 1
+    best, roots = -1, 0
+    for c in range(nc):  # roots in raster order: the first of equal sizes wins
+        if parent[c] == c:
+            roots += 1
+            if best < 0 or size[c] > size[best]:
+                best = c
+    return comp_of_point == best, roots
+
+
+def _largest_component(idx: np.ndarray, shape: np.ndarray) -> np.ndarray | None:
+    keep, components = _largest_component_kernel(np.ascontiguousarray(idx, np.int64), np.asarray(shape, np.int64))
+    return None if components <= 1 else keep
 
 
 def detection_points(frame: Frame, detection: Detection, cfg: PerceptionConfig) -> np.ndarray | None:

@@ -280,3 +280,36 @@ def test_the_mappers_fast_geometry_gives_the_reference_answers_exactly(rng):
         for k in (-3, -1, 1, 2, 4):
             ref = ndimage.binary_dilation(mask, iterations=k) if k > 0 else ndimage.binary_erosion(mask, iterations=-k)
             assert np.array_equal(_morph(mask, _bbox(mask), k), ref), (i, k)
+
+
+
+def test_largest_cluster_keeps_the_component_scipys_labelling_picks(rng):
+    """The denoising's union-find over occupied cells keeps the points `scipy.ndimage.label` (26-connectivity on
+    the dense grid) would keep — the largest component by points, a tie to the one labelled first — on clouds of
+    many small components where ties are common; and leaves a one-component cloud as it is."""
+    from scipy import ndimage
+
+    from ssrloc.mapping.perception import largest_cluster, voxel_keys
+
+    def reference(points, voxel):
+        idx = voxel_keys(points, voxel)
+        idx -= idx.min(0)
+        grid = np.zeros(idx.max(0) + 1, bool)
+        grid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+        lab = labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+        sizes = np.bincount(lab)[1:]
+        return (points if n <= 1 else points[lab == sizes.argmax() + 1]), n > 1 and (sizes == sizes.max()).sum() > 1
+
+    ties = 0
+    for trial in range(300):
+        cells = rng.integers(0, int(rng.integers(3, 9)), (int(rng.integers(2, 40)), 3))
+        points = (cells + rng.uniform(0.05, 0.95, cells.shape)) * 0.1
+        points = np.vstack([points, points[rng.integers(len(points), size=int(rng.integers(0, 5)))]])
+        want, tie = reference(points, 0.1)
+        got = largest_cluster(points, 0.1)
+        assert got.shape == want.shape and np.array_equal(got, want), trial
+        ties += tie
+    assert ties >= 30, ties  # the tie rule is what is tested
+    blob = rng.uniform(0, 0.3, (200, 3))
+    assert largest_cluster(blob, 0.1) is blob
