@@ -14,9 +14,9 @@ from ssrloc.compression.llmzip import CHECKSUM_BYTES
 from ssrloc.core.truth import SceneTruth, TruthObject
 from ssrloc.core.types import SceneKind
 
-SPECIAL = ["", "a", " ", "\t", "  leading and trailing  ", "tabs\tinside\tthe\ttext", "repeat " * 40,
+SPECIAL = ["", "a", " ", "\t", "  leading and trailing  ", "tabs\tinside\tthe\ttext", "repeat " * 34,
            "Ein grüner Stuhl steht neben dem Fenster.", "Une chaise bleue près de la fenêtre, très élégante.",
-           "一把红色的木椅子放在桌子旁边。", "A lamp 💡 next to a plant 🌱!", "line one\nline two\n", "x" * 200,
+           "一把红色的木椅子放在桌子旁边。", "A lamp 💡 next to a plant 🌱!", "line one\nline two\n", "x" * 120,
            "Mixed: 3.14159, [brackets], {braces} & <angles> — dashes…"]
 
 
@@ -43,12 +43,13 @@ def fast_codec():
 
 
 def test_round_trip_varied_captions(fast_codec):
-    """Every special case and 12 scene captions, exactly (the 1000-caption version is marked slow). The two texts
-    of over 40 tokens are coded on their own: one lockstep block runs every row to its longest text, so with them
-    the 24 short rows would run 51 steps instead of 30."""
+    """Every special case and 12 scene captions, exactly, in one lockstep block (the 1000-caption version is marked
+    slow). A step's forward costs about the same for 2 rows as for 26 (150 vs 250 ms here: the weights are read
+    once a step), so one block of 36 steps (the longest text, "repeat " x 34: past the check every 32 tokens)
+    is cheaper than the short rows' 30 steps plus the long ones' 51 apart."""
     texts = SPECIAL + _captions(12, seed=7)
-    for part in ([t for t in texts if len(t) < 200], [t for t in texts if len(t) >= 200]):
-        assert len(part) >= 2 and fast_codec.decode_many(fast_codec.encode_many(part)) == part
+    assert max(map(len, map(fast_codec.tokens, texts))) > fast_codec.cfg.check_every
+    assert fast_codec.decode_many(fast_codec.encode_many(texts)) == texts
 
 
 @pytest.mark.slow
@@ -64,13 +65,13 @@ def test_batched_coder_round_trips_and_a_decoder_batching_otherwise_is_never_wro
     batch) and 16 + 3 (a last block of < 8 runs alone, so it codes exactly what the first, block-at-a-time coder
     coded). Every stream decodes, one caption decodes with only its batch (decode_at), and a decoder that batches
     differently from the encoder (the 9-caption block alone) gets the right texts or a CodecError, never a wrong
-    text. The captions' first sentences (27 characters on average, 45 at most, against 67 / 85 whole): what is
-    tested is how blocks batch, and a block runs to its longest text (the whole captions: test_round_trip_*)."""
+    text. The first six words of each caption (at most 10 tokens; their first sentences 13): what is tested is how blocks
+    batch, and a block runs to its longest text (whole captions: test_round_trip_*)."""
     from reference_llmzip import encode_blockwise
 
     assert llmzip._groups(25) == [[(0, 16), (16, 25)]]  # one forward for both blocks
     for n in (25, 19):
-        texts = [t.split("\n")[0] for t in _captions(n, seed=21 + n)]
+        texts = [" ".join(t.split()[:6]) for t in _captions(n, seed=21 + n)]
         streams = llmzip.encode_many(texts)
         assert llmzip.decode_many(streams) == texts
         if n == 19:
@@ -155,7 +156,7 @@ def test_the_lm_cache_gives_the_gguf_models_streams_and_refuses_tampered_weights
     folder = tmp_path / "lm"
     _write_cache(folder, lm.tokenizer, lm.model)
     tok, model = _load_cached(folder, torch, AutoTokenizer, AutoModelForCausalLM)
-    texts = _captions(6, seed=11)
+    texts = [t.split("\n")[0] for t in _captions(6, seed=11)]  # any texts: the same bytes is what is tested
     cached = LLMZip(CausalLM(lm.name, model.eval(), tok, lm.fingerprint), llmzip.cfg)
     assert cached.encode_many(texts) == llmzip.encode_many(texts)
     with open(folder / "model.safetensors", "r+b") as f:  # one bit of the last weight
