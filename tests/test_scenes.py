@@ -99,6 +99,30 @@ def test_write_read_round_trip(ideal_replica):
             assert f.rgb.shape == (scene.height, scene.width, 3)
 
 
+@pytest.mark.parametrize("kind,seed,step", [("replica", 0, 40), ("kitti", 0, 60)])
+def test_compiled_shading_gives_the_numpy_frames_byte_for_byte(kind, seed, step):
+    """The renderer's compiled per-pixel pass (scenes/render.py::_shade) against the numpy formulation it replaced
+    (tests/reference_render.py): the same RGB, depth and instance bytes on frames that show every texture pattern
+    (stripes, checker, grain), plain surfaces and misses (sky)."""
+    from reference_render import render_numpy
+
+    from ssrloc.scenes.render import Renderer
+
+    scene = make_scene(kind, seed, SceneConfig())
+    r = Renderer(scene)
+    pattern_of = {o.id: o.pattern for o in scene.objects}
+    seen = set()
+    for trav in scene.traversals:
+        for pose in trav.world_from_cam[::step]:
+            a = r.render(pose, scene.K, scene.width, scene.height)
+            b = render_numpy(r, pose, scene.K, scene.width, scene.height)
+            for x, y in ((a.rgb, b.rgb), (a.depth_m, b.depth_m), (a.instance_id, b.instance_id)):
+                assert x.dtype == y.dtype and np.array_equal(x, y)
+            seen |= {pattern_of[i] for i in np.unique(a.instance_id).tolist() if i in pattern_of}
+            seen |= {"sky"} if (a.depth_m == 0).any() else set()
+    assert {"plain", "stripes", "checker", "grain", "sky"} <= seen, seen
+
+
 @pytest.mark.parametrize("shape,dtype", [((1, 1), np.uint8), ((7, 5), np.uint8), ((6, 9, 3), np.uint8),
                                          ((4, 3, 4), np.uint8), ((5, 8), np.uint16), ((1, 13), np.uint16)])
 def test_png_writer_round_trips_through_pillow(shape, dtype, rng):
