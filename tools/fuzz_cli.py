@@ -612,7 +612,7 @@ def lies(c: list[Case], f: dict[str, Path], work: Path, fresh_out, ctr_case, ds_
     # distributed training fails fast and in one line
     tc = ["train-codec", "--maps", str(omap), "--quiet", "--out", str(work / "t.ssrc")]
     c.append(Case("lie/train-rendezvous-unreachable", tc + ["--init-method", "tcp://127.0.0.1:9", "--rank", "1",
-                                                            "--world-size", "2"], inputs=[omap]))
+                                                            "--world-size", "2", "--timeout", "1"], inputs=[omap]))
     for v in ("inf", "nan", "0", "-5"):
         c.append(Case(f"lie/train-timeout-{v}", tc + ["--federated", "2", "--timeout", v], inputs=[omap]))
     for flags in (["--tau", "inf"], ["--noise", "-1"], ["--text-weight", "nan"]):

@@ -39,7 +39,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-CONNECT_S = 8.0  # a node that cannot reach rank 0's rendezvous in this long gives up (the job would hang)
+CONNECT_S = 8.0  # a node that cannot reach rank 0's rendezvous in this long (or its peer timeout) gives up
 
 
 def _check_rendezvous(init_method: str, rank: int, within_s: float = CONNECT_S) -> None:
@@ -59,7 +59,7 @@ def _check_rendezvous(init_method: str, rank: int, within_s: float = CONNECT_S) 
                 return
         except OSError as e:
             if time.monotonic() >= deadline:
-                raise FederatedError(f"rank {rank}: no rank 0 answers at {init_method} after {within_s:.0f} s "
+                raise FederatedError(f"rank {rank}: no rank 0 answers at {init_method} after {within_s:g} s "
                                      f"({e.strerror or e})") from None
             time.sleep(0.25)
 
@@ -82,7 +82,7 @@ def run_node(rank: int, world_size: int, init_method: str, maps: list[str], dims
     import torch.distributed as dist
 
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // world_size))
-    _check_rendezvous(init_method, rank)
+    _check_rendezvous(init_method, rank, min(CONNECT_S, timeout_s))  # a peer timeout below 8 s bounds this wait too
     try:
         dist.init_process_group("gloo", init_method=init_method, rank=rank, world_size=world_size,
                                 timeout=timedelta(seconds=timeout_s))
