@@ -116,7 +116,7 @@ def _shade(t, gid, normal, d_world, origin, max_depth, albedo, inst, pattern, fr
                 tex = 0.5 + 0.5 * np.sign(np.sin(f * (p0 + p1 + 0.5 * p2)))
             elif code == 2:  # checker
                 tex = (np.floor(f * 0.5 * p0) + np.floor(f * 0.5 * p1) + np.floor(f * 0.5 * p2)) % 2
-            else:  # grain
+            else:  # grain; f · 3 rounded to float32 first, as numpy's float32 array times a Python float was
                 tex = 0.5 + 0.5 * np.sin(np.float64(np.float32(freq[g] * np.float32(3.0))) * p2 + 2.0 * np.sin(f * p0))
         tex = 0.75 + 0.25 * tex
         k = shade * tex

@@ -34,8 +34,8 @@ _PERCEIVED: dict[str, Perceived] = {}
 
 
 def perceived_of(root, needs_text: bool = False) -> Perceived:
-    """The query traversal of the dataset at `root`, perceived once per test process (perception is seeded by its
-    profile, so a second `perceive_query` gives the same observations): each call gets its own observation
+    """The query traversal of the dataset at `root`, perceived once per test process (perception draws from its own
+    seeded generator, so a second `perceive_query` gives the same observations): each call gets its own observation
     records, with caption embeddings when `needs_text`."""
     key = str(Path(root).resolve())
     if key not in _PERCEIVED:

@@ -45,8 +45,8 @@ _PNG_COLOUR = {1: 0, 3: 2, 4: 6}  # channels -> PNG colour type (grey, RGB, RGBA
 def png_bytes(image: np.ndarray, level: int = 1) -> bytes:
     """A lossless PNG of an (H, W) or (H, W, 3|4) uint8 or uint16 image: every row filtered "Up" (the byte above
     subtracted), one zlib stream at `level`. Any PNG reader decodes the same pixels; on rendered frames it is as
-    small as Pillow's adaptive per-row choice (within 5 %) and 2-5x faster to write (Pillow's filter choice was
-    most of its time)."""
+    small as Pillow's adaptive per-row filter choice at level 1 (within 5 %) and 2.2-2.6x faster to write
+    (benchmarks/bench_render.py): choosing the filter was most of Pillow's time."""
     a = np.asarray(image)
     if a.dtype.kind != "u" or a.dtype.itemsize > 2 or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in _PNG_COLOUR) \
             or a.size == 0:
