@@ -62,7 +62,8 @@ class Renderer:
             self._rays_key = key
         return self._rays
 
-    def render(self, world_from_cam: np.ndarray, K: np.ndarray, width: int, height: int) -> RenderOutput:
+    def cast(self, world_from_cam: np.ndarray, K: np.ndarray, width: int, height: int):
+        """The rays of one pose and what they hit: (t_hit, geometry ids, normals, world ray directions, origin)."""
         d_cam = self._camera_rays(np.asarray(K, np.float64), width, height)
         rot, origin = world_from_cam[:3, :3], world_from_cam[:3, 3]
         d_world = d_cam @ rot.T
@@ -70,9 +71,10 @@ class Renderer:
         rays[..., :3] = origin
         rays[..., 3:] = d_world
         hit = self._rs.cast_rays(self._o3d.core.Tensor(rays))
-        t = hit["t_hit"].numpy()
-        gid = hit["geometry_ids"].numpy()
-        normal = hit["primitive_normals"].numpy()
+        return hit["t_hit"].numpy(), hit["geometry_ids"].numpy(), hit["primitive_normals"].numpy(), d_world, origin
+
+    def render(self, world_from_cam: np.ndarray, K: np.ndarray, width: int, height: int) -> RenderOutput:
+        t, gid, normal, d_world, origin = self.cast(world_from_cam, K, width, height)
         h, w = t.shape
         rgb = np.empty((h, w, 3), np.uint8)
         depth = np.empty((h, w), np.float32)

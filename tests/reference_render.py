@@ -9,16 +9,8 @@ from ssrloc.scenes.render import AMBIENT, LIGHT_DIR, SKY, RenderOutput
 
 
 def render_numpy(renderer, world_from_cam: np.ndarray, K: np.ndarray, width: int, height: int) -> RenderOutput:
-    d_cam = renderer._camera_rays(np.asarray(K, np.float64), width, height)
-    rot, origin = world_from_cam[:3, :3], world_from_cam[:3, 3]
-    d_world = d_cam @ rot.T
-    rays = np.empty(d_world.shape[:-1] + (6,), np.float32)
-    rays[..., :3] = origin
-    rays[..., 3:] = d_world
-    hit = renderer._rs.cast_rays(renderer._o3d.core.Tensor(rays))
-    t = hit["t_hit"].numpy()
-    gid = hit["geometry_ids"].numpy().astype(np.int64)
-    normal = hit["primitive_normals"].numpy()
+    t, gid, normal, d_world, origin = renderer.cast(world_from_cam, K, width, height)  # the same rays and hits
+    gid = gid.astype(np.int64)
     miss = ~np.isfinite(t) | (t > renderer._max_depth)
     gid = np.where(miss, len(renderer._inst) - 1, gid)
     depth = np.where(miss, 0.0, t).astype(np.float32)
