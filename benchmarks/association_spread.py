@@ -1,6 +1,7 @@
 """The filter's association spread (τ = spread × the map's similarity std) per map method, on validation scenes:
-global success and APE per spread, and how the association softmax at the rule's 0.6 treats the true object
-(the calibration that explains a method wanting another spread). Writes JSON lines to stdout.
+global success and APE per spread, and how the association softmax treats the true object
+(the calibration that explains a method wanting another spread) at every spread swept. Writes JSON lines to
+stdout; `--seeds 0`: the calibration alone.
 
     python benchmarks/association_spread.py /tmp/wv/replica-{200..203} --spreads 0.3,0.6,1.0,1.6 \\
         --methods ssr2,pca-image+llmzip --dims 8,32 > sweep.jsonl
@@ -48,6 +49,7 @@ def main() -> None:
     ap.add_argument("--methods", default="ssr2,pca-image+llmzip")
     ap.add_argument("--dims", default="8,32")
     ap.add_argument("--seeds", type=int, default=2, help="filter seeds per (scene, method, dims, spread)")
+    ap.add_argument("--particles", type=int, default=2000)
     a = ap.parse_args()
 
     from ssrloc.compression import from_bytes, load_text_embedder
@@ -71,15 +73,18 @@ def main() -> None:
             for c in dims:
                 dec = decode_map(cont, c)
                 row = {"scene": root.name, "method": method, "dims": c}
-                print(json.dumps({**row, **calibration(dec, shared_query(dec, qf, qe, None, "all"), qg, map_gt, 0.6)}),
-                      flush=True)
+                q = shared_query(dec, qf, qe, None, "all")
+                for spread in spreads:
+                    print(json.dumps({**row, "calibration_spread": spread, **calibration(dec, q, qg, map_gt, spread)}),
+                          flush=True)
                 frames = query_frames(dec, perceived.observations)
                 for spread in spreads:
                     f = replace(prof.filter, tau_spread=spread, codec_tau_spread=False)
                     p = replace(perceived, profile=replace(prof, filter=f))
                     for s in range(a.seeds):
-                        m = run_localization(p, dec, seed=s, mode="global", frames=frames).metrics
-                        print(json.dumps({**row, "spread": spread, "seed": s, "success": m.success_rate,
+                        m = run_localization(p, dec, particles=a.particles, seed=s, mode="global",
+                                         frames=frames).metrics
+                        print(json.dumps({**row, "spread": spread, "seed": s, "particles": a.particles, "success": m.success_rate,
                                           "ape": m.ape_rmse_m}), flush=True)
 
 
