@@ -50,9 +50,11 @@ def main() -> None:
     ap.add_argument("--dims", default="8,32")
     ap.add_argument("--seeds", type=int, default=2, help="filter seeds per (scene, method, dims, spread)")
     ap.add_argument("--particles", type=int, default=2000)
+    ap.add_argument("--ssr2-tau", type=float, default=None, help="ssr2's training temperature (default: its config's)")
     a = ap.parse_args()
 
     from ssrloc.compression import from_bytes, load_text_embedder
+    from ssrloc.compression.ssr2 import SSR2Config
     from ssrloc.experiments.compress import compress_map
     from ssrloc.experiments.localize import decode_map, open_query, perceive_query, query_frames, run_localization, shared_query
     from ssrloc.experiments.make_map import map_dataset
@@ -68,7 +70,9 @@ def main() -> None:
         qg = np.concatenate([o.gt_ids for o in seen])
         map_gt = np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects])
         for method in a.methods.split(","):
-            data, _ = compress_map(object_map=omap, method=method, dims=dims, bits=8, text_codec="raw")  # lossless
+            s2 = None if a.ssr2_tau is None or method != "ssr2" else replace(SSR2Config(), tau=a.ssr2_tau)
+            data, _ = compress_map(object_map=omap, method=method, dims=dims, bits=8, text_codec="raw",  # lossless
+                                   ssr2_cfg=s2)
             cont = from_bytes(data)
             for c in dims:
                 dec = decode_map(cont, c)

@@ -38,7 +38,35 @@ VARIANTS = {
     "views, 100 epochs": replace(BASE, epochs=100, share_lr=0.05),
     "views, noise 1.0, share learned": replace(BASE, noise=1.0, share_lr=0.05),
     "views, noise 1.0": replace(BASE, noise=1.0),
+    "views, noise 0.5": replace(BASE, noise=0.5),
+    "views, tau 0.2": replace(BASE, tau=0.2),
+    "views, tau 0.3": replace(BASE, tau=0.3),
+    "views, tau 0.5": replace(BASE, tau=0.5),
+    "views, tau 0.7": replace(BASE, tau=0.7),
+    "views, tau 1.0": replace(BASE, tau=1.0),
+    "views, epoch by held-out logp": replace(BASE, select="logp"),
+    "views, noise 1.0, epoch by held-out logp": replace(BASE, noise=1.0, select="logp"),
 }
+
+
+def codec_logp(codec, rs: RetrievalSet, c: int, spread: float) -> float:
+    """Mean log-probability of the true object (floored at log 1e-4) of rs's queries under the filter's association
+    softmax over the map stored with `codec` at c dims, at τ = spread × the std of the map's match similarities
+    (mcl.filter.association_temperature): the likelihood the particle filter weighs hypotheses by, which R@1 (its
+    top-1 alone) does not show."""
+    from ssrloc.mcl.filter import association_temperature
+
+    text = rs.map_text if codec.method.needs_text else None
+    vec = codec.decode_vectors(codec.encode_vectors(rs.map_features, text, c), c)
+    mapm = codec.match_vectors(vec, rs.map_text if codec.method.uses_caption else None)
+    q = codec.query(rs.query_features, rs.query_text if codec.method.needs_text or codec.method.uses_caption else None, c)
+    keep = np.isin(rs.query_gt, rs.map_gt) & (rs.query_gt >= 0)
+    z = q[keep] @ mapm.T / association_temperature(mapm, 0.05, spread)
+    z = z - z.max(1, keepdims=True)
+    logp = z - np.log(np.exp(z).sum(1, keepdims=True))
+    true = rs.map_gt[None, :] == rs.query_gt[keep][:, None]
+    p_true = (np.exp(logp) * true).sum(1)
+    return float(np.log(np.maximum(p_true, 1e-4)).mean())
 
 
 def scene(dataset: Path, work: Path, embedder) -> tuple[ObjectMap, RetrievalSet]:
@@ -57,24 +85,32 @@ def main() -> None:
     ap.add_argument("--work", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True, help="writes OUT.csv and OUT.md")
     ap.add_argument("--bits", type=int, default=8)
+    ap.add_argument("--variants", default=None, help="ssr2 variants to fit, '|'-separated names (default: all)")
+    ap.add_argument("--spread", default=None,
+                    help="also the queries' mean log-probability of the true object at these association spreads "
+                         "(comma-separated)")
     args = ap.parse_args()
+    spreads = [float(x) for x in args.spread.split(",")] if args.spread else []
     args.work.mkdir(parents=True, exist_ok=True)
     embedder = load_text_embedder()
     scenes = [scene(d, args.work, embedder) for d in tqdm(args.scenes, desc="scenes")]
     rows = []
-    runs = [("pca-image+llmzip", None), ("ssr", None)] + [("ssr2", v) for v in VARIANTS]
+    chosen = VARIANTS if args.variants is None else {k: VARIANTS[k] for k in args.variants.split("|")}
+    runs = [("pca-image+llmzip", None), ("ssr", None)] + [("ssr2", v) for v in chosen]
     for method, variant in tqdm(runs, desc="variants"):
         r1 = []
         for omap, rs in scenes:
             views = map_views(omap, embedder) if variant else None
             codec = fit(method, rs.map_features, rs.map_text, DIMS, args.bits, views=views,
                         ssr2_cfg=VARIANTS[variant] if variant else None)
-            r1.append([codec_retrieval(codec, rs, c)["recall_at_1"] for c in DIMS])
+            r1.append([codec_retrieval(codec, rs, c)["recall_at_1"] for c in DIMS]
+                      + [codec_logp(codec, rs, c, sp) for sp in spreads for c in DIMS])
         r1 = np.array(r1)
         for s, (_, rs) in enumerate(scenes):
             rows.append([method, variant or "-", rs.name, *[round(float(x), 4) for x in r1[s]]])
         rows.append([method, variant or "-", "mean", *[round(float(x), 4) for x in r1.mean(0)]])
-    header = ["method", "variant", "scene", *[f"r1_{c}" for c in DIMS]]
+    header = ["method", "variant", "scene", *[f"r1_{c}" for c in DIMS],
+              *[f"logp_{c}@{sp}" for sp in spreads for c in DIMS]]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out.with_suffix(".csv"), "w", newline="") as f:
         csv.writer(f).writerows([header, *rows])

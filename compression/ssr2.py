@@ -71,18 +71,22 @@ class SSR2Config:
     # a cross-kind fit (kinds given): each kind's views weigh the same in the loss and the held-out R@1 that picks
     # the epoch, however many views it has (False: every view alike)
     kind_balance: bool = False
+    # what picks the kept epoch on the held-out views: "r1" (their recall@1) or "logp" (their mean log-probability of
+    # the own object under the training softmax: the likelihood the filter weighs particles with, not only the top-1)
+    select: str = "r1"
 
     def __post_init__(self):
         check_fields(self, {"epochs": Rule(int, 0, 100_000), "lr": Rule(float, 0.0, 10.0), "share_lr": Rule(float, 0.0, 10.0),
                             "tau": Rule(float, 1e-6, 1e6), "holdout": Rule(float, 0.0, 0.9), "batch": Rule(int, 1, 1 << 24),
                             "check_every": Rule(int, 1, 100_000), "leave_one_out": Rule(bool),
                             "noise": Rule(float, 0.0, 100.0), "kind_balance": Rule(bool),
-                            "target": Rule(str, choices=TARGETS)})
+                            "target": Rule(str, choices=TARGETS), "select": Rule(str, choices=("r1", "logp"))})
 
     def hyperparameters(self) -> dict:
         return {"epochs": self.epochs, "lr": self.lr, "share_lr": self.share_lr, "tau": self.tau,
                 "holdout": self.holdout, "batch": self.batch, "check_every": self.check_every, "leave_one_out": self.leave_one_out,
-                "noise": self.noise, "target": self.target, **({"kind_balance": True} if self.kind_balance else {})}
+                "noise": self.noise, "target": self.target, **({"kind_balance": True} if self.kind_balance else {}),
+                **({"select": self.select} if self.select != "r1" else {})}
 
 
 @dataclass(frozen=True)
@@ -326,6 +330,14 @@ class _Model:
             return float(np.mean([self._mean((self.logits(*batch, k, c, proj).argmax(1) == batch[2]).float(), batch[6]).item()
                                   for k, c in enumerate(self.dims)]))
 
+    def held_logp(self, batch) -> float:
+        """Mean over sizes of the held-out views' log-probability of their own object (leave-one-out)."""
+        F = self.F
+        with self.torch.no_grad():
+            proj = self.projections(batch) if batch[4] is not None else None
+            return float(np.mean([self._mean(-F.cross_entropy(self.logits(*batch, k, c, proj), batch[2], reduction="none"),
+                                             batch[6]).item() for k, c in enumerate(self.dims)]))
+
     def _mean(self, x, vk):
         """The mean of a per-view quantity; kind-balanced (`SSR2Config.kind_balance`) where the fit has kinds."""
         if self.kind_weight is None:
@@ -367,6 +379,10 @@ class SSR2Trainer:
     def held_r1(self) -> float:
         return self.model.held_r1(self._hb)
 
+    def held_score(self) -> float:
+        """What picks the kept epoch (`SSR2Config.select`)."""
+        return self.model.held_r1(self._hb) if self.cfg.select == "r1" else self.model.held_logp(self._hb)
+
     def tensors(self) -> list:
         """The trained tensors (G's weight and bias, θ), in place: what a federated node averages."""
         m = self.model
@@ -390,18 +406,20 @@ def train_ssr2(features: np.ndarray, text_emb: np.ndarray, views: ViewSet | None
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         t = SSR2Trainer(features, text_emb, views, dims, cfg, seed, W0, b0, kinds)
-        best_r1, best, best_epoch = t.held_r1(), t.model.state(), 0
-        start_r1 = best_r1
+        best_score, best, best_epoch = t.held_score(), t.model.state(), 0
+        start_r1 = best_r1 = t.held_r1() if cfg.select != "r1" else best_score
         for epoch in range(1, cfg.epochs + 1):
             t.epoch()
             if epoch % cfg.check_every == 0 or epoch == cfg.epochs:
-                r1 = t.held_r1()
-                if r1 > best_r1:
-                    best_r1, best, best_epoch = r1, t.model.state(), epoch
+                score = t.held_score()
+                if score > best_score:
+                    best_score, best, best_epoch = score, t.model.state(), epoch
+                    best_r1 = score if cfg.select == "r1" else t.held_r1()
             if progress:
                 progress(epoch, cfg.epochs)
+    extra = {"held_logp": round(best_score, 4)} if cfg.select == "logp" else {}
     return trained_params(best), {"trained_on": "views", "epoch": best_epoch, "held_r1_start": round(start_r1, 4),
-                                  "held_r1": round(best_r1, 4), "views": len(views), "held_out": int(len(t.held))}
+                                  "held_r1": round(best_r1, 4), **extra, "views": len(views), "held_out": int(len(t.held))}
 
 
 def start_params(W0: np.ndarray, b0: np.ndarray, dims) -> dict[str, np.ndarray]:

@@ -21,6 +21,7 @@ from ssrloc.mcl import MCLConfig
 from ssrloc.mcl.filter import association_temperature
 
 from .localize import CaptionCache, attach_codec, caption_codec, load_model
+from .profile import map_ssr2_config
 from .settings import DEFAULTS
 
 
@@ -67,7 +68,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     single views; an error where it kept none), "fused" (each object's fused feature, perturbed by `budget_noise`)
     or "auto" (views where the map kept them, else fused); budget_value: "logp" (the log of the association
     probability) or "p" (the probability; `budget.option_values`). The defaults (auto:logp) were chosen on
-    validation streets and rooms (README, "Byte budgets"). vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()). codec: a shared `.ssrc` codec
+    validation streets and rooms (README, "Byte budgets"). vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()); ssr2_cfg: how ssr2 does (default: the map's kind's profile). codec: a shared `.ssrc` codec
     (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
     it by identity instead of carrying its weights."""
     if codec is not None:
@@ -102,6 +103,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         check_shared_codec(shared, omap.feature_backend, omap.features.shape[1], embedder)
         codec = shared.codec
     else:
+        if ssr2_cfg is None and m.uses_views:  # the map's kind's (a room's ssr2 trains at its own τ: profile.py)
+            ssr2_cfg = map_ssr2_config(omap.scene)
         codec = fit(method, omap.features, text_emb, sizes, bits, ssr_cfg=ssr_cfg, seed=seed,
                     progress=progress_for(progress, f"fit {method}"), vector_code=vector_code,
                     views=map_views(omap, embedder) if m.uses_views else None, ssr2_cfg=ssr2_cfg)

@@ -93,6 +93,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     qe = np.concatenate([o.caption_emb for o in seen], 0) if needs_text else None
     qg = np.concatenate([o.gt_ids for o in seen], 0)
     ssr_cfg = ssr_cfg or prof.ssr
+    ssr2_cfg = prof.ssr2
     entries: list[MapEntry] = []
     reference = kept = None
     light = Sequence(seq.name, seq.timestamps_s, seq.world_from_cam, seq.K, seq.width, seq.height, seq.odom_prev_from_cur,
@@ -128,7 +129,8 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
         m = METHODS[method]
         for group in m.sweep(dims, omap.features.shape[1], text_dim, qualities):
             data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm, text_model=text_model,
-                                   ssr_cfg=ssr_cfg, caption_cache=cache, vector_code=vector_code, progress=progress)
+                                   ssr_cfg=ssr_cfg, ssr2_cfg=ssr2_cfg, caption_cache=cache, vector_code=vector_code,
+                                   progress=progress)
             cont = from_bytes(data)
             for c in group:
                 decoded = add(method, cont, c, "map")
@@ -139,8 +141,8 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
             if budgets and m.budgetable:  # the same fit (same seed), each object at its own size
                 for budget in budgets:
                     data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm,
-                                           text_model=text_model, ssr_cfg=ssr_cfg, caption_cache=cache,
-                                           vector_code=vector_code, budget=budget, budget_observe=budget_proxy[0],
+                                           text_model=text_model, ssr_cfg=ssr_cfg, ssr2_cfg=ssr2_cfg,
+                                           caption_cache=cache, vector_code=vector_code, budget=budget, budget_observe=budget_proxy[0],
                                            budget_value=budget_proxy[1], progress=progress)
                     add(method, from_bytes(data), None, "budget", budget)
         flush()

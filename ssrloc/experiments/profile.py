@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ssrloc.compression import SSRConfig
+from ssrloc.compression.ssr2 import SSR2Config
 from ssrloc.core.config import Rule, check_fields, override
 from ssrloc.core.errors import UsageError
 from ssrloc.core.types import SceneKind
@@ -46,6 +47,7 @@ class KindProfile:
     mapper: MapperConfig = field(default_factory=MapperConfig)
     filter: MCLConfig = field(default_factory=MCLConfig)
     ssr: SSRConfig = field(default_factory=SSRConfig)
+    ssr2: SSR2Config = field(default_factory=SSR2Config)  # how ssr2 fits one map of this kind (eval, compress)
     eval: EvalProfile = field(default_factory=EvalProfile)
 
 
@@ -76,7 +78,14 @@ _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, inj
 DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # Rooms take a codec's own association spread (compression Method.association_spread: ssr2 1.0, chosen on
     # validation rooms 200-203); apartments and streets keep the rule's 0.6 for every method (not validated there).
-    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=replace(_INDOOR_FILTER, codec_tau_spread=True)),
+    # ssr2 on rooms trains at τ 0.5 (validation rooms 200-203, sensor strength 0.5, 8-bit, sizes 4 / 8 / 16 / 32,
+    # benchmarks/ssr2_study.py --spread 0.6,1.0): τ 0.05 / 0.1 / 0.2 / 0.3 / 0.5 / 0.7 gave query R@1 at 8 dims
+    # — / .212 / .251 / .275 / .280 / .195 (0.7 and 1.0 keep the PCA start) and the queries' mean log-probability of
+    # the true object under the filter's association at spread 0.6 −3.26 / −2.80 / −2.45 / −2.19 at τ 0.1 … 0.5
+    # (pca-image+llmzip −2.35): a sharper τ buys top-1 hits with a heavier tail the filter pays for. On 2 validation
+    # streets τ 0.5 loses R@1 (.100 / .118 vs .110 / .152 at 8 / 32): streets and apartments keep τ 0.1.
+    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=replace(_INDOOR_FILTER, codec_tau_spread=True),
+                                   ssr2=SSR2Config(tau=0.5)),
     SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
     SceneKind.KITTI: KindProfile(
         SceneKind.KITTI,
@@ -133,3 +142,10 @@ def load_profile(kind: SceneKind, path: Path | None = None) -> KindProfile:
 def with_particles(profile: KindProfile, particles: int) -> MCLConfig:
     """The kind's filter config with the run's particle count."""
     return replace(profile.filter, particles=particles)
+
+
+def map_ssr2_config(scene: dict | None) -> SSR2Config:
+    """How ssr2 fits a map: its kind's profile's settings, the kind read from the map's scene record (a map of no
+    known kind: SSR2Config's defaults)."""
+    kind = (scene or {}).get("kind")
+    return DEFAULT_PROFILES[SceneKind(kind)].ssr2 if kind in {k.value for k in SceneKind} else SSR2Config()
