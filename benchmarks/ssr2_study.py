@@ -44,8 +44,6 @@ VARIANTS = {
     "views, tau 0.5": replace(BASE, tau=0.5),
     "views, tau 0.7": replace(BASE, tau=0.7),
     "views, tau 1.0": replace(BASE, tau=1.0),
-    "views, epoch by held-out logp": replace(BASE, select="logp"),
-    "views, noise 1.0, epoch by held-out logp": replace(BASE, noise=1.0, select="logp"),
 }
 
 

@@ -31,6 +31,15 @@ leave-one-out .125 / .186 / .210 / .257; τ 0.05 .138 / .204 / .225 / .263; 100 
 view noise 1.0, learned / fixed share .177 / .189 / .211 / .274 and .169 / .202 / .212 / .249; SSR's similarity KL
 towards the fused image-and-caption teacher .188 / .178 / .181 / .175; views + that KL .145 / .174 / .210 / .288;
 pca-image+llmzip .190 / .180 / .185 / .178; ssr .162 / .166 / .165 / .164.
+
+The temperature, again (validation rooms 200-203, sensor strength 0.5, `ssr2_study.py --spread 0.6,1.0`): R@1 is
+not what the filter weighs. The queries' mean log-probability of their true object under the filter's association
+softmax is: at τ 0.1 ssr2 retrieves better than pca-image+llmzip (.212 vs .195 at 8 dims) and puts *less* mass on
+the truth (−3.26 vs −2.35 at spread 0.6), so success did not follow R@1. τ 0.2 / 0.3 / 0.5: R@1 .251 / .275 / .280,
+log-probability −2.80 / −2.45 / −2.19 (0.7 and 1.0 keep the PCA start); picking the epoch by the held-out views'
+log-probability instead of their R@1 (a variant tried at stop 45, not kept) gave .211 / −3.09 (at spread 1.0).
+Rooms train at τ 0.5 (the kind profile's `ssr2`); on 2 validation streets and 2 apartments τ 0.5 loses R@1 (.100 vs
+.110 and .318 vs .404 at 8 dims), so they keep 0.1.
 """
 
 from __future__ import annotations
@@ -58,7 +67,7 @@ class SSR2Config:
     # fused object more than a later traversal's detections do, so the learned share drops the caption to ~0.02-0.2
     # and R@1 falls by 0.03-0.05): the default keeps every size's share at 0.5, the baselines' rule
     share_lr: float = 0.0
-    tau: float = 0.1
+    tau: float = 0.1  # rooms train at 0.5: the room profile's (ssrloc/experiments/profile.py, validation there)
     holdout: float = 0.2  # share of the views held out to pick the epoch (never worse than the PCA start on them)
     batch: int = 4096  # views per step (one map's views fit in one: full-batch steps; a corpus goes in batches)
     check_every: int = 25  # epochs between held-out evaluations
@@ -71,22 +80,18 @@ class SSR2Config:
     # a cross-kind fit (kinds given): each kind's views weigh the same in the loss and the held-out R@1 that picks
     # the epoch, however many views it has (False: every view alike)
     kind_balance: bool = False
-    # what picks the kept epoch on the held-out views: "r1" (their recall@1) or "logp" (their mean log-probability of
-    # the own object under the training softmax: the likelihood the filter weighs particles with, not only the top-1)
-    select: str = "r1"
 
     def __post_init__(self):
         check_fields(self, {"epochs": Rule(int, 0, 100_000), "lr": Rule(float, 0.0, 10.0), "share_lr": Rule(float, 0.0, 10.0),
                             "tau": Rule(float, 1e-6, 1e6), "holdout": Rule(float, 0.0, 0.9), "batch": Rule(int, 1, 1 << 24),
                             "check_every": Rule(int, 1, 100_000), "leave_one_out": Rule(bool),
                             "noise": Rule(float, 0.0, 100.0), "kind_balance": Rule(bool),
-                            "target": Rule(str, choices=TARGETS), "select": Rule(str, choices=("r1", "logp"))})
+                            "target": Rule(str, choices=TARGETS)})
 
     def hyperparameters(self) -> dict:
         return {"epochs": self.epochs, "lr": self.lr, "share_lr": self.share_lr, "tau": self.tau,
                 "holdout": self.holdout, "batch": self.batch, "check_every": self.check_every, "leave_one_out": self.leave_one_out,
-                "noise": self.noise, "target": self.target, **({"kind_balance": True} if self.kind_balance else {}),
-                **({"select": self.select} if self.select != "r1" else {})}
+                "noise": self.noise, "target": self.target, **({"kind_balance": True} if self.kind_balance else {})}
 
 
 @dataclass(frozen=True)
@@ -330,14 +335,6 @@ class _Model:
             return float(np.mean([self._mean((self.logits(*batch, k, c, proj).argmax(1) == batch[2]).float(), batch[6]).item()
                                   for k, c in enumerate(self.dims)]))
 
-    def held_logp(self, batch) -> float:
-        """Mean over sizes of the held-out views' log-probability of their own object (leave-one-out)."""
-        F = self.F
-        with self.torch.no_grad():
-            proj = self.projections(batch) if batch[4] is not None else None
-            return float(np.mean([self._mean(-F.cross_entropy(self.logits(*batch, k, c, proj), batch[2], reduction="none"),
-                                             batch[6]).item() for k, c in enumerate(self.dims)]))
-
     def _mean(self, x, vk):
         """The mean of a per-view quantity; kind-balanced (`SSR2Config.kind_balance`) where the fit has kinds."""
         if self.kind_weight is None:
@@ -379,10 +376,6 @@ class SSR2Trainer:
     def held_r1(self) -> float:
         return self.model.held_r1(self._hb)
 
-    def held_score(self) -> float:
-        """What picks the kept epoch (`SSR2Config.select`)."""
-        return self.model.held_r1(self._hb) if self.cfg.select == "r1" else self.model.held_logp(self._hb)
-
     def tensors(self) -> list:
         """The trained tensors (G's weight and bias, θ), in place: what a federated node averages."""
         m = self.model
@@ -406,20 +399,18 @@ def train_ssr2(features: np.ndarray, text_emb: np.ndarray, views: ViewSet | None
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         t = SSR2Trainer(features, text_emb, views, dims, cfg, seed, W0, b0, kinds)
-        best_score, best, best_epoch = t.held_score(), t.model.state(), 0
-        start_r1 = best_r1 = t.held_r1() if cfg.select != "r1" else best_score
+        best_r1, best, best_epoch = t.held_r1(), t.model.state(), 0
+        start_r1 = best_r1
         for epoch in range(1, cfg.epochs + 1):
             t.epoch()
             if epoch % cfg.check_every == 0 or epoch == cfg.epochs:
-                score = t.held_score()
-                if score > best_score:
-                    best_score, best, best_epoch = score, t.model.state(), epoch
-                    best_r1 = score if cfg.select == "r1" else t.held_r1()
+                r1 = t.held_r1()
+                if r1 > best_r1:
+                    best_r1, best, best_epoch = r1, t.model.state(), epoch
             if progress:
                 progress(epoch, cfg.epochs)
-    extra = {"held_logp": round(best_score, 4)} if cfg.select == "logp" else {}
     return trained_params(best), {"trained_on": "views", "epoch": best_epoch, "held_r1_start": round(start_r1, 4),
-                                  "held_r1": round(best_r1, 4), **extra, "views": len(views), "held_out": int(len(t.held))}
+                                  "held_r1": round(best_r1, 4), "views": len(views), "held_out": int(len(t.held))}
 
 
 def start_params(W0: np.ndarray, b0: np.ndarray, dims) -> dict[str, np.ndarray]:

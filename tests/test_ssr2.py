@@ -203,6 +203,29 @@ def test_rooms_filter_ssr2_maps_at_their_own_association_spread(rng, embedder):
     assert taus["pca-image+llmzip", "room"] == taus["pca-image+llmzip", "street"]
 
 
+def test_a_rooms_ssr2_fit_takes_the_room_profiles_temperature(rng, embedder):
+    """compress_map fits ssr2 at the map's kind's settings (KindProfile.ssr2): a room map at the room's τ 0.5 (the
+    bytes of an explicit SSR2Config(tau=0.5), not of the default τ 0.1), the same map recorded as a street at SSR2Config's
+    default; a map of no known kind at the default too. Fails if compress_map ignores the profile."""
+    from dataclasses import replace
+
+    from ssrloc.experiments.profile import DEFAULT_PROFILES, map_ssr2_config
+    from ssrloc.core.types import SceneKind
+
+    assert DEFAULT_PROFILES[SceneKind.REPLICA].ssr2.tau == 0.5 and DEFAULT_PROFILES[SceneKind.KITTI].ssr2 == SSR2Config()
+    assert map_ssr2_config({"kind": "no-such-kind"}) == map_ssr2_config(None) == SSR2Config()
+    room = _with_views(synthetic_map(rng, 30, 0, captions=True), rng)  # scene {"kind": "replica", ...}
+    street = replace(room, scene={**room.scene, "kind": "kitti"})
+
+    def data(omap, cfg=None):
+        return compress_map(object_map=omap, method="ssr2", dims=list(DIMS), text_codec="raw", ssr2_cfg=cfg)[0]
+
+    at_default, at_room_tau = data(room, SSR2Config()), data(room, SSR2Config(tau=0.5))
+    assert at_default != at_room_tau  # the temperature changes the fit here (else the test could not fail)
+    assert data(room) == at_room_tau
+    assert data(street) == data(street, SSR2Config())
+
+
 def _two_kinds(rng, n: int = 30, per: int = 4, d: int = 64):
     """Two scene kinds (one map each) whose objects differ in different directions of the unit sphere: kind 0
     about a mean along dims 8..11, spread over dims 0..7 (std ~0.17 a dim once unit), kind 1 about a mean along

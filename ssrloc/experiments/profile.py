@@ -79,11 +79,12 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # Rooms take a codec's own association spread (compression Method.association_spread: ssr2 1.0, chosen on
     # validation rooms 200-203); apartments and streets keep the rule's 0.6 for every method (not validated there).
     # ssr2 on rooms trains at τ 0.5 (validation rooms 200-203, sensor strength 0.5, 8-bit, sizes 4 / 8 / 16 / 32,
-    # benchmarks/ssr2_study.py --spread 0.6,1.0): τ 0.05 / 0.1 / 0.2 / 0.3 / 0.5 / 0.7 gave query R@1 at 8 dims
-    # — / .212 / .251 / .275 / .280 / .195 (0.7 and 1.0 keep the PCA start) and the queries' mean log-probability of
-    # the true object under the filter's association at spread 0.6 −3.26 / −2.80 / −2.45 / −2.19 at τ 0.1 … 0.5
-    # (pca-image+llmzip −2.35): a sharper τ buys top-1 hits with a heavier tail the filter pays for. On 2 validation
-    # streets τ 0.5 loses R@1 (.100 / .118 vs .110 / .152 at 8 / 32): streets and apartments keep τ 0.1.
+    # benchmarks/ssr2_study.py --spread 0.6,1.0; docs/ssr2/temperature-validation/): τ 0.1 / 0.2 / 0.3 / 0.5 / 0.7 gave
+    # query R@1 at 8 dims .212 / .251 / .275 / .280 / .195 (0.7 and 1.0 keep the PCA start) and the queries' mean
+    # log-probability of the true object under the filter's association at spread 0.6 −3.26 / −2.80 / −2.45 / −2.19 /
+    # −2.35 (pca-image+llmzip −2.35): a sharp τ buys top-1 hits with a heavier tail, which the filter pays for. On 2
+    # validation streets (kitti 200 / 201) τ 0.5 loses R@1 (.100 / .118 vs .110 / .152 at 8 / 32 dims), on 2 rotated-twin
+    # apartments (200 / 201) too (.318 / .429 vs .404 / .506): streets and apartments keep τ 0.1.
     SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=replace(_INDOOR_FILTER, codec_tau_spread=True),
                                    ssr2=SSR2Config(tau=0.5)),
     SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
