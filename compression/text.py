@@ -134,7 +134,7 @@ class MeanPooledEncoder:
     """A sentence-transformers folder of exactly Transformer → mean pooling → Normalize, run through transformers
     itself in sentence-transformers' batching (texts longest first by characters, each batch padded to its longest,
     truncated at the folder's max_seq_length), so the embeddings are sentence-transformers' bit for bit
-    (tests/test_compression.py checks it) without importing that package: ~2.8 s less for every process that embeds."""
+    (tests/test_compression.py checks it) without importing that package: ~1.4 s less for every process that embeds."""
 
     # the state-dict names sentence-transformers gives the same weights (the fingerprint hashes them with the values)
     KEY_PREFIX = "0.model."

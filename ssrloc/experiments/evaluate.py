@@ -142,7 +142,8 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                 for budget in budgets:
                     data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm,
                                            text_model=text_model, ssr_cfg=ssr_cfg, ssr2_cfg=ssr2_cfg,
-                                           caption_cache=cache, vector_code=vector_code, budget=budget, budget_observe=budget_proxy[0],
+                                           caption_cache=cache, vector_code=vector_code, budget=budget,
+                                           budget_observe=budget_proxy[0],
                                            budget_value=budget_proxy[1], progress=progress)
                     add(method, from_bytes(data), None, "budget", budget)
         flush()
