@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ssrloc.compression import fit, load_text_embedder
 from ssrloc.compression.ssr2 import SSR2Config
-from ssrloc.experiments.codecs import RetrievalSet, codec_retrieval, retrieval_set
+from ssrloc.experiments.codecs import RetrievalSet, codec_matches, codec_retrieval, retrieval_set
 from ssrloc.experiments.compress import map_views
 from ssrloc.experiments.make_map import map_dataset
 from ssrloc.mapping import ObjectMap
@@ -54,10 +54,7 @@ def codec_logp(codec, rs: RetrievalSet, c: int, spread: float) -> float:
     top-1 alone) does not show."""
     from ssrloc.mcl.filter import association_temperature
 
-    text = rs.map_text if codec.method.needs_text else None
-    vec = codec.decode_vectors(codec.encode_vectors(rs.map_features, text, c), c)
-    mapm = codec.match_vectors(vec, rs.map_text if codec.method.uses_caption else None)
-    q = codec.query(rs.query_features, rs.query_text if codec.method.needs_text or codec.method.uses_caption else None, c)
+    q, mapm = codec_matches(codec, rs, c)
     keep = np.isin(rs.query_gt, rs.map_gt) & (rs.query_gt >= 0)
     z = q[keep] @ mapm.T / association_temperature(mapm, 0.05, spread)
     z = z - z.max(1, keepdims=True)

@@ -208,7 +208,12 @@ def load_text_embedder(name: str = DEFAULT_TEXT_MODEL) -> TextEmbedder:
             model = SentenceTransformer(path, device="cpu")
     except (OSError, ValueError) as e:
         raise BackendError(f"{name}: cannot load offline ({type(e).__name__}: {str(e)[:200]})", param="text_model") from None
+    return TextEmbedder(model, name, state_fingerprint(model))
+
+
+def state_fingerprint(model) -> str:
+    """SHA-256 over a model's state dict, names and values in name order: the embedder's identity."""
     h = hashlib.sha256()
     for k, v in sorted(model.state_dict().items()):
         h.update(k.encode()); h.update(v.detach().cpu().contiguous().numpy().tobytes())
-    return TextEmbedder(model, name, h.hexdigest())
+    return h.hexdigest()

@@ -306,11 +306,17 @@ def retrieval_set(dataset: Path, map_dir: Path, embedder, progress: Progress = N
                         np.concatenate([o.gt_ids for o in seen]))
 
 
-def codec_retrieval(codec, rs: RetrievalSet, c: int, k: int = 5) -> dict[str, float]:
-    """Recall@1, recall@k and mAP@k of rs's queries against its map stored with `codec` at c dims (the
-    stored vectors quantized and decoded, as a container holds them)."""
+def codec_matches(codec, rs: RetrievalSet, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """(query match vectors, map match vectors) of rs against its map stored with `codec` at c dims (the stored
+    vectors quantized and decoded, as a container holds them)."""
     text = rs.map_text if codec.method.needs_text else None
     vec = codec.decode_vectors(codec.encode_vectors(rs.map_features, text, c), c)
     mapm = codec.match_vectors(vec, rs.map_text if codec.method.uses_caption else None)
     q = codec.query(rs.query_features, rs.query_text if codec.method.needs_text or codec.method.uses_caption else None, c)
+    return q, mapm
+
+
+def codec_retrieval(codec, rs: RetrievalSet, c: int, k: int = 5) -> dict[str, float]:
+    """Recall@1, recall@k and mAP@k of rs's queries against its map stored with `codec` at c dims."""
+    q, mapm = codec_matches(codec, rs, c)
     return retrieval_metrics(q, rs.query_gt, mapm, rs.map_gt, k=k)
