@@ -4,6 +4,12 @@ main one: another profile, the same maps), per size: A − B over the scenes and
     python benchmarks/pair_runs.py A/results.csv B/results.csv --method ssr2
 
 Equal R@1 in both (it does not depend on the filter) says the two runs fitted the same codecs.
+
+With `--against B`, two methods instead: every results.csv given is pooled (runs over disjoint scenes: a benchmark
+grown by more scenes later), and METHOD − B is paired over all their scenes at each size, each scene's seed mean one
+unit of the bootstrap over scenes:
+
+    python benchmarks/pair_runs.py RUN1/results.csv RUN2/results.csv --method ssr2 --against pca-image+llmzip
 """
 from __future__ import annotations
 
@@ -22,11 +28,16 @@ def load(path: str) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("a", help="results.csv of run A")
-    ap.add_argument("b", help="results.csv of run B")
+    ap.add_argument("runs", nargs="+", help="results.csv of run A and of run B (with --against: any number, pooled)")
     ap.add_argument("--method", default="ssr2")
+    ap.add_argument("--against", default=None, help="pair --method against this method over the pooled runs")
     ap.add_argument("--metrics", default="success_rate,ape_rmse_m,recall_at_1")
     args = ap.parse_args()
+    if args.against is not None:
+        return against(args)
+    if len(args.runs) != 2:
+        raise SystemExit(f"error: runs: need A and B (two results.csv), got {len(args.runs)}")
+    args.a, args.b = args.runs
     a, b = load(args.a), load(args.b)
     keys = sorted({k[1:] for k in a if k[2] == args.method and k in b})
     if not keys:
@@ -39,6 +50,30 @@ def main() -> None:
             p = compare(va, vb, a_name="A", b_name="B", mode=mode, metric=metric)
             print(f"{mode} {method}@{dims} {metric}: A {np.mean(list(va.values())):.3f}  B {np.mean(list(vb.values())):.3f}  "
                   f"A - B {p.delta:+.4f} [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}]  ({p.scenes} scenes, over {p.ci_over})")
+
+
+def against(args) -> None:
+    rows: dict = {}
+    for path in args.runs:
+        for k, r in load(path).items():
+            if k in rows:
+                raise SystemExit(f"error: {path}: scene {k[0]} {k[2]}@{k[3]} ({k[1]}) is in an earlier run too")
+            rows[k] = r
+    sizes = sorted({k[1:2] + k[3:] for k in rows if k[2] == args.method}, key=lambda k: (k[0], int(k[1]) if k[1].isdigit() else 0))
+    if not sizes:
+        raise SystemExit(f"error: no {args.method} rows in {', '.join(args.runs)}")
+    for mode, dims in sizes:
+        scenes = sorted({k[0] for k in rows if k[1] == mode and k[3] == dims and k[2] == args.method
+                         and (k[0], mode, args.against, dims) in rows}, key=int)
+        if not scenes:
+            raise SystemExit(f"error: no {args.against}@{dims} rows beside {args.method}@{dims} ({mode})")
+        for metric in args.metrics.split(","):
+            va = {s: [float(rows[(s, mode, args.method, dims)][metric])] for s in scenes}
+            vb = {s: [float(rows[(s, mode, args.against, dims)][metric])] for s in scenes}
+            p = compare(va, vb, a_name=args.method, b_name=args.against, mode=mode, metric=metric)
+            print(f"{mode} {args.method}@{dims} - {args.against}@{dims} {metric}: {np.mean(list(va.values())):.4f} - "
+                  f"{np.mean(list(vb.values())):.4f} = {p.delta:+.4f} [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}]  "
+                  f"({p.scenes} scenes, over {p.ci_over})")
 
 
 if __name__ == "__main__":

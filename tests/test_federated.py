@@ -118,11 +118,12 @@ def test_a_killed_worker_stops_the_job_with_a_named_error_and_no_codec(maps, tmp
         deadline = time.time() + 120
         workers = []
         while time.time() < deadline and len(workers) < 2:
-            workers = [c for c in _children(p.pid)
-                       if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()] if p.poll() is None else []
+            # the workers are forks of the job's fork server, itself a child of the CLI
+            servers = [c for c in _children(p.pid) if b"forkserver" in Path(f"/proc/{c}/cmdline").read_bytes()]
+            workers = [w for srv in servers for w in _children(srv)] if p.poll() is None else []
             time.sleep(0.5)
         assert len(workers) == 2, p.communicate()[1][-2000:]
-        time.sleep(8)  # let them join the group and train
+        time.sleep(5)  # let them join the group and train
         os.kill(workers[1], signal.SIGKILL)
         _, err = p.communicate(timeout=120)
     finally:

@@ -108,8 +108,9 @@ def test_killed_at_random_points_output_absent_or_complete(fuzz_fixtures, comman
             _, err = _cli(["map" if command == "scene" else "compress", str(out), "--out", str(work / f"check-{command}-{k}"),
                            *(["--method", "pca-image", "--dims", "4"] if command == "map" else [])]).communicate()
             assert "error" not in err, err
-        p = _cli(_commands(f, out)[command] + ["--overwrite"])  # the next run sweeps the temporary and succeeds
-        _, err = p.communicate(timeout=300)
-        assert p.returncode == 0, err
-        assert not _leftovers(work, out.name)
+    # the next run into the last one's folder sweeps what the kill left and succeeds
+    p = _cli(_commands(f, out)[command] + ["--overwrite"])
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    assert not _leftovers(work, out.name)
     assert fuzz_cli._digest([f["ds"]]) == before

@@ -1,6 +1,6 @@
 """`train-codec --federated`: SSR-FL over torch.distributed (gloo), for `ssr` and `ssr2`.
 
-Local: N worker processes on this machine (torch.multiprocessing, spawn), each loading only its own
+Local: N worker processes on this machine (torch.multiprocessing, forks of a fork server), each loading only its own
 shard of the training maps (maps round-robin over the ranks); rank 0 hands the averaged codec to the
 parent, which writes the `.ssrc` file only when every worker finished. A worker that dies (killed,
 crashed) stops the job with a `FederatedError` naming it; the output is never written.
@@ -193,14 +193,24 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
                              shared.training_seeds, len(data), round(time.perf_counter() - t0, 3))
 
 
+# What the local workers' fork server imports once, before any thread starts, so that each worker is a fork of it
+# instead of a fresh interpreter importing torch, the trainers and transformers' model code (~5 s of CPU a worker
+# here); weights are loaded in the workers, never in the server (a fork after OpenMP's pool is up can hang).
+FORKSERVER_PRELOAD = ["torch", "torch.distributed", "ssrloc.experiments.federated", "transformers.modeling_utils"]
+
+
 def _spawn(world_size: int, init_method: str, shards: list[list[str]], kw: dict, progress: Progress) -> None:
-    """Start the local workers and wait; a worker that dies or raises becomes a FederatedError."""
+    """Start the local workers (forks of a fork server, FORKSERVER_PRELOAD imported) and wait; a worker that dies
+    or raises becomes a FederatedError."""
     import torch.multiprocessing as mp
 
-    q = mp.get_context("spawn").SimpleQueue()
+    method = "forkserver"
+    context = mp.get_context(method)
+    context.set_forkserver_preload(FORKSERVER_PRELOAD)
+    q = context.SimpleQueue()
     kw = dict(kw, progress_q=q)
     ctx = mp.start_processes(_worker, args=(world_size, init_method, shards, kw), nprocs=world_size, join=False,
-                             start_method="spawn")
+                             start_method=method)
     try:
         while True:
             try:
