@@ -12,9 +12,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the CLI does: spinning OpenMP waits collapse on a busy CI box
 # Under pytest-xdist each worker (and every process it starts) gets its share of the cores for torch's and numba's
-# thread pools, not all of them: two workers at two threads each on two cores ran ~N % slower (the README's
-# figures). What pins its own count keeps it: LLMZip codes at its codec's thread count, SSR-FL nodes at
-# cores // nodes.
+# thread pools, not all of them: two workers at two threads each on two cores took 391 s against 364 s so
+# (stop 46, one run each, idle). What pins its own count keeps it: LLMZip codes at its codec's thread count,
+# SSR-FL nodes at cores // nodes.
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _WORKERS > 1:
     _SHARE = str(max(1, (os.cpu_count() or 1) // _WORKERS))
