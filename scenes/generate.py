@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from ssrloc.core.camera import KITTI_FULL, REPLICA_FULL, WORLD_FROM_KITTI, intrinsics
 from ssrloc.core.errors import UsageError
@@ -22,6 +22,9 @@ from ssrloc.core.types import SceneKind
 
 from . import indoor, street
 from .objects import SceneObject
+
+if TYPE_CHECKING:
+    import trimesh
 
 DEFAULT_KITTI_POSES = Path(__file__).resolve().parent / "data" / "kitti_00_gt_poses.txt"
 TUM_FR2_DESK = Path(__file__).resolve().parent / "data" / "tum_fr2_desk_orb.txt"  # a real handheld path (data/README.md)

@@ -15,12 +15,15 @@ pair up across the rooms, so a descriptor cannot tell a chair from its mirror tw
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from ssrloc.core.geometry import camera_pose
+
+if TYPE_CHECKING:
+    import trimesh
 
 from .objects import INDOOR_CLASSES, Look, SceneObject, draw_look, make_object, textured
 
@@ -372,6 +375,7 @@ def furnish_room(f: Furnisher, room: Room, budget: int, scope: str, rng: np.rand
 
 def room_structure(rooms: list[Room], rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, tuple[int, int, int]]]:
     """Floor, ceiling and walls (with doorway gaps) of every room: [(mesh, rgb)]."""
+    import trimesh  # imported where meshes are built (objects.py)
     out = []
     wall_rgb = tuple(int(v) for v in rng.integers(170, 230, 3))
     for r in rooms:

@@ -7,12 +7,15 @@ and every object carries a hidden appearance latent: a caption alone cannot tell
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from ssrloc.core.geometry import make_pose, rot_z
 from ssrloc.core.vocabulary import COLOURS, LATENT_DIM, PATTERNS
+
+if TYPE_CHECKING:
+    import trimesh
 
 
 @dataclass
@@ -48,24 +51,28 @@ class SceneObject:
 
 
 def _box(ex, ey, ez, cx=0.0, cy=0.0, cz=0.0) -> trimesh.Trimesh:
+    import trimesh  # ~0.3 s with networkx: imported where meshes are built, not by every command
     m = trimesh.creation.box(extents=(ex, ey, ez))
     m.apply_translation((cx, cy, cz + ez / 2))
     return m
 
 
 def _cyl(r, h, cx=0.0, cy=0.0, cz=0.0, sections=16) -> trimesh.Trimesh:
+    import trimesh
     m = trimesh.creation.cylinder(radius=r, height=h, sections=sections)
     m.apply_translation((cx, cy, cz + h / 2))
     return m
 
 
 def _sphere(r, cx=0.0, cy=0.0, cz=0.0) -> trimesh.Trimesh:
+    import trimesh
     m = trimesh.creation.icosphere(subdivisions=2, radius=r)
     m.apply_translation((cx, cy, cz))
     return m
 
 
 def _cone(r, h, cz=0.0) -> trimesh.Trimesh:
+    import trimesh
     m = trimesh.creation.cone(radius=r, height=h, sections=16)
     m.apply_translation((0, 0, cz))
     return m
@@ -293,6 +300,7 @@ def make_object(obj_id: int, look: Look, rng: np.random.Generator, position: np.
                 group: int = 0) -> SceneObject:
     """Build one object of `look` placed at `position` (3,) with `yaw`. `group` > 0: a member of a look-alike
     group (shape and appearance within GROUP_SPREAD of the look); 0: a singleton with its own random shape."""
+    import trimesh
     builder = catalogue[look.cls][0]
     if group:
         size, shape, parts = builder(np.random.default_rng(look.shape_seed))

@@ -8,11 +8,15 @@ every object keeps its distance from every point of the path (KITTI 00 crosses i
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from .objects import STREET_CLASSES, Look, SceneObject, draw_look, make_object, textured
+
+if TYPE_CHECKING:
+    import trimesh
 
 LATERAL = {"car": 3.4, "pole": 5.4, "traffic sign": 5.2, "tree": 7.8, "trash bin": 5.8, "building": 15.0, "bench": 6.3}
 RADIUS = {"car": 2.6, "pole": 0.6, "traffic sign": 0.7, "tree": 2.0, "trash bin": 0.6, "building": 5.5, "bench": 1.1}
@@ -22,6 +26,7 @@ LINE = {"car": "kerb", "pole": "sidewalk", "traffic sign": "sidewalk", "trash bi
 
 
 def street_structure(path_xy: np.ndarray) -> list[tuple[trimesh.Trimesh, tuple[int, int, int]]]:
+    import trimesh  # imported where meshes are built (objects.py)
     lo, hi = path_xy.min(0) - 40, path_xy.max(0) + 40
     ground = trimesh.creation.box(extents=(hi[0] - lo[0], hi[1] - lo[1], 0.02))
     ground.apply_translation(((hi[0] + lo[0]) / 2, (hi[1] + lo[1]) / 2, -0.01))
