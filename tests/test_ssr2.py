@@ -176,10 +176,13 @@ def test_a_corpus_view_is_scored_against_its_own_maps_objects_only(rng):
     assert got == pytest.approx(float(np.mean(losses)), rel=1e-5)
 
 
-def test_rooms_filter_ssr2_maps_at_their_own_association_spread(rng, embedder):
-    """ssr2 states its association spread (1.0, chosen on validation rooms); the room profile's filter takes it and
-    the street profile's keeps the rule's 0.6; a PCA map keeps 0.6 in both. The temperature the filter then uses
-    is spread x the map's similarity std: 1.0 / 0.6 of the rule's for ssr2 in a room."""
+def test_a_filter_that_takes_codec_spreads_runs_ssr2_maps_at_their_own(rng, embedder):
+    """ssr2 states its association spread (1.0, chosen on validation rooms at τ 0.1); a filter with
+    `codec_tau_spread` takes it, the default profiles' filters (every kind since rooms train ssr2 at τ 0.5:
+    profile.py) keep the rule's 0.6; a PCA map keeps 0.6 in both. The temperature the filter then uses is spread x
+    the map's similarity std: 1.0 / 0.6 of the rule's for ssr2 under the codec's spread."""
+    from dataclasses import replace
+
     from ssrloc.core.types import SceneKind
     from ssrloc.experiments.localize import decode_map, filter_map
     from ssrloc.experiments.profile import DEFAULT_PROFILES
@@ -187,8 +190,10 @@ def test_rooms_filter_ssr2_maps_at_their_own_association_spread(rng, embedder):
     from ssrloc.mcl.localize import map_config
 
     omap = _with_views(synthetic_map(rng, 30, 0, captions=True), rng)
-    room, street = (DEFAULT_PROFILES[k].filter for k in (SceneKind.REPLICA, SceneKind.KITTI))
-    assert room.codec_tau_spread and not street.codec_tau_spread and room.tau_spread == street.tau_spread == 0.6
+    assert not any(p.filter.codec_tau_spread for p in DEFAULT_PROFILES.values())
+    street = DEFAULT_PROFILES[SceneKind.KITTI].filter
+    room = replace(DEFAULT_PROFILES[SceneKind.REPLICA].filter, codec_tau_spread=True)
+    assert room.tau_spread == street.tau_spread == 0.6
     taus = {}
     for method in ("ssr2", "pca-image+llmzip"):
         data, _ = compress_map(object_map=omap, method=method, dims=list(DIMS), text_codec="raw")

@@ -76,8 +76,12 @@ _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, inj
                            unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1)
 
 DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
-    # Rooms take a codec's own association spread (compression Method.association_spread: ssr2 1.0, chosen on
-    # validation rooms 200-203); apartments and streets keep the rule's 0.6 for every method (not validated there).
+    # Every kind keeps the rule's association spread 0.6 for every method. Rooms took a codec's own spread
+    # (Method.association_spread: ssr2 1.0, chosen on validation rooms 200-203 when ssr2 trained at τ 0.1) until ssr2
+    # trained at the rooms' τ 0.5: on the same validation rooms at the default 2000 particles (4 rooms x 2 filter
+    # seeds, benchmarks/association_spread.py --spreads 0.6,0.8,1.0; docs/ssr2/spread-validation-tau0.5/) τ-0.5 ssr2's
+    # global success at spread 0.6 / 0.8 / 1.0 reads 1.000 / 0.998 / 0.998 (8 dims) and 0.999 / 0.980 / 0.986 (32), APE
+    # 0.109 / 0.114 / 0.113 and 0.115 / 0.149 / 0.179 m: the rule's 0.6 (at 500 particles 1.0 had kept a small edge).
     # ssr2 on rooms trains at τ 0.5 (validation rooms 200-203, sensor strength 0.5, 8-bit, sizes 4 / 8 / 16 / 32,
     # benchmarks/ssr2_study.py --spread 0.6,1.0; docs/ssr2/temperature-validation/): τ 0.1 / 0.2 / 0.3 / 0.5 / 0.7 gave
     # query R@1 at 8 dims .212 / .251 / .275 / .280 / .195 (0.7 and 1.0 keep the PCA start) and the queries' mean
@@ -85,8 +89,7 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # −2.35 (pca-image+llmzip −2.35): a sharp τ buys top-1 hits with a heavier tail, which the filter pays for. On 2
     # validation streets (kitti 200 / 201) τ 0.5 loses R@1 (.100 / .118 vs .110 / .152 at 8 / 32 dims), on 2 rotated-twin
     # apartments (200 / 201) too (.318 / .429 vs .404 / .506): streets and apartments keep τ 0.1.
-    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=replace(_INDOOR_FILTER, codec_tau_spread=True),
-                                   ssr2=SSR2Config(tau=0.5)),
+    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER, ssr2=SSR2Config(tau=0.5)),
     SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
     SceneKind.KITTI: KindProfile(
         SceneKind.KITTI,
