@@ -10,6 +10,10 @@ grown by more scenes later), and METHOD − B is paired over all their scenes at
 unit of the bootstrap over scenes:
 
     python benchmarks/pair_runs.py RUN1/results.csv RUN2/results.csv --method ssr2 --against pca-image+llmzip
+
+`--against-runs` takes B's rows from other runs of the same scenes (an ablation of METHOD run alone):
+
+    python benchmarks/pair_runs.py NEW/results.csv --method ssr2 --against pca-image+llmzip --against-runs RUN1/results.csv RUN2/results.csv
 """
 from __future__ import annotations
 
@@ -31,6 +35,8 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", help="results.csv of run A and of run B (with --against: any number, pooled)")
     ap.add_argument("--method", default="ssr2")
     ap.add_argument("--against", default=None, help="pair --method against this method over the pooled runs")
+    ap.add_argument("--against-runs", nargs="+", default=None,
+                    help="take --against's rows from these runs instead (its rows of another eval of the same scenes)")
     ap.add_argument("--metrics", default="success_rate,ape_rmse_m,recall_at_1")
     args = ap.parse_args()
     if args.against is not None:
@@ -52,13 +58,21 @@ def main() -> None:
                   f"A - B {p.delta:+.4f} [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}]  ({p.scenes} scenes, over {p.ci_over})")
 
 
-def against(args) -> None:
+def _pool(paths: list[str], method: str) -> dict:
+    """`method`'s rows of runs over disjoint scenes, keyed as `load` keys them."""
     rows: dict = {}
-    for path in args.runs:
+    for path in paths:
         for k, r in load(path).items():
+            if k[2] != method:  # the controls each run repeats, the other methods: not pooled here
+                continue
             if k in rows:
                 raise SystemExit(f"error: {path}: scene {k[0]} {k[2]}@{k[3]} ({k[1]}) is in an earlier run too")
             rows[k] = r
+    return rows
+
+
+def against(args) -> None:
+    rows = {**_pool(args.runs, args.method), **_pool(args.against_runs or args.runs, args.against)}
     sizes = sorted({k[1:2] + k[3:] for k in rows if k[2] == args.method}, key=lambda k: (k[0], int(k[1]) if k[1].isdigit() else 0))
     if not sizes:
         raise SystemExit(f"error: no {args.method} rows in {', '.join(args.runs)}")
@@ -74,7 +88,6 @@ def against(args) -> None:
             print(f"{mode} {args.method}@{dims} - {args.against}@{dims} {metric}: {np.mean(list(va.values())):.4f} - "
                   f"{np.mean(list(vb.values())):.4f} = {p.delta:+.4f} [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}]  "
                   f"({p.scenes} scenes, over {p.ci_over})")
-
 
 if __name__ == "__main__":
     main()
