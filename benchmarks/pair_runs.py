@@ -89,5 +89,6 @@ def against(args) -> None:
                   f"{np.mean(list(vb.values())):.4f} = {p.delta:+.4f} [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}]  "
                   f"({p.scenes} scenes, over {p.ci_over})")
 
+
 if __name__ == "__main__":
     main()

@@ -22,10 +22,10 @@ from scipy.spatial import cKDTree
 
 from ssrloc.core.geometry import camera_pose
 
+from .objects import INDOOR_CLASSES, Look, SceneObject, draw_look, make_object, textured
+
 if TYPE_CHECKING:
     import trimesh
-
-from .objects import INDOOR_CLASSES, Look, SceneObject, draw_look, make_object, textured
 
 WALL_HEIGHT_M = 2.7
 WALKWAY_HALF_M = 0.6  # nothing is placed within this distance of the camera path
