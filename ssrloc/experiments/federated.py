@@ -195,7 +195,8 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
 
 # What the local workers' fork server imports once, before any thread starts, so that each worker is a fork of it
 # instead of a fresh interpreter importing torch, the trainers and transformers' model code (~5 s of CPU a worker
-# here); weights are loaded in the workers, never in the server (a fork after OpenMP's pool is up can hang).
+# here); weights are loaded in the workers, never in the server (a fork after OpenMP's pool is up can hang). The fork
+# server is multiprocessing's one per process: a host program's own forkserver processes get this preload too.
 FORKSERVER_PRELOAD = ["torch", "torch.distributed", "ssrloc.experiments.federated", "transformers.modeling_utils"]
 
 
