@@ -27,19 +27,15 @@ def calibration(dec, q: np.ndarray, qg: np.ndarray, map_gt: np.ndarray, spread: 
     """R@1 and, under the association softmax over all map objects at `spread` × std, the mean log-probability of
     the true object (floored at log 1e-4) and the share of observations whose top match is wrong yet takes p > 0.5."""
     from ssrloc.compression import retrieval_metrics
+    from ssrloc.experiments.codecs import association_softmax, true_logp
     from ssrloc.mcl.filter import association_temperature
 
     tau = association_temperature(dec.match, 0.05, spread, similarity_std=getattr(dec, "similarity_std", None))
-    keep = np.isin(qg, map_gt) & (qg >= 0)
-    z = q[keep] @ dec.match.T / tau
-    z -= z.max(1, keepdims=True)
-    p = np.exp(z) / np.exp(z).sum(1, keepdims=True)
-    true = map_gt[None, :] == qg[keep][:, None]
-    p_true = (p * true).sum(1)
+    p, true = association_softmax(q, qg, dec.match, map_gt, tau)
     top = p.argmax(1)
     wrong_sure = (~true[np.arange(len(top)), top]) & (p.max(1) > 0.5)
     return {"r1": retrieval_metrics(q, qg, dec.match, map_gt)["recall_at_1"], "tau": float(tau),
-            "mean_logp_true": float(np.log(np.maximum(p_true, 1e-4)).mean()), "wrong_top_p_gt_half": float(wrong_sure.mean())}
+            "mean_logp_true": true_logp(p, true), "wrong_top_p_gt_half": float(wrong_sure.mean())}
 
 
 def main() -> None:

@@ -21,7 +21,8 @@ from tqdm import tqdm
 
 from ssrloc.compression import fit, load_text_embedder
 from ssrloc.compression.ssr2 import SSR2Config
-from ssrloc.experiments.codecs import RetrievalSet, codec_matches, codec_retrieval, retrieval_set
+from ssrloc.experiments.codecs import (RetrievalSet, association_softmax, codec_matches, codec_retrieval, retrieval_set,
+                                       true_logp)
 from ssrloc.experiments.compress import map_views
 from ssrloc.experiments.make_map import map_dataset
 from ssrloc.mapping import ObjectMap
@@ -50,18 +51,11 @@ VARIANTS = {
 def codec_logp(codec, rs: RetrievalSet, c: int, spread: float) -> float:
     """Mean log-probability of the true object (floored at log 1e-4) of rs's queries under the filter's association
     softmax over the map stored with `codec` at c dims, at τ = spread × the std of the map's match similarities
-    (mcl.filter.association_temperature): the likelihood the particle filter weighs hypotheses by, which R@1 (its
-    top-1 alone) does not show."""
+    (mcl.filter.association_temperature)."""
     from ssrloc.mcl.filter import association_temperature
 
     q, mapm = codec_matches(codec, rs, c)
-    keep = np.isin(rs.query_gt, rs.map_gt) & (rs.query_gt >= 0)
-    z = q[keep] @ mapm.T / association_temperature(mapm, 0.05, spread)
-    z = z - z.max(1, keepdims=True)
-    logp = z - np.log(np.exp(z).sum(1, keepdims=True))
-    true = rs.map_gt[None, :] == rs.query_gt[keep][:, None]
-    p_true = (np.exp(logp) * true).sum(1)
-    return float(np.log(np.maximum(p_true, 1e-4)).mean())
+    return true_logp(*association_softmax(q, rs.query_gt, mapm, rs.map_gt, association_temperature(mapm, 0.05, spread)))
 
 
 def scene(dataset: Path, work: Path, embedder) -> tuple[ObjectMap, RetrievalSet]:

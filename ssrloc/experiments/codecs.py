@@ -316,6 +316,25 @@ def codec_matches(codec, rs: RetrievalSet, c: int) -> tuple[np.ndarray, np.ndarr
     return q, mapm
 
 
+def association_softmax(q: np.ndarray, q_gt: np.ndarray, match: np.ndarray, map_gt: np.ndarray,
+                        tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """How the filter's association softmax at temperature `tau` treats the queries whose true object is in the map:
+    (p, true), p (Q', N) each kept query's probabilities over the map's objects, true (Q', N) where the object is its
+    own. `true_logp(p, true)`: the mean log-probability of the truth, what the filter weighs hypotheses by and R@1
+    (the top match alone) does not show."""
+    keep = np.isin(q_gt, map_gt) & (q_gt >= 0)
+    z = q[keep] @ match.T / tau
+    z -= z.max(1, keepdims=True)
+    p = np.exp(z)
+    p /= p.sum(1, keepdims=True)
+    return p, map_gt[None, :] == q_gt[keep][:, None]
+
+
+def true_logp(p: np.ndarray, true: np.ndarray, floor: float = 1e-4) -> float:
+    """Mean over queries of log(probability of the true object), floored at log `floor`."""
+    return float(np.log(np.maximum((p * true).sum(1), floor)).mean())
+
+
 def codec_retrieval(codec, rs: RetrievalSet, c: int, k: int = 5) -> dict[str, float]:
     """Recall@1, recall@k and mAP@k of rs's queries against its map stored with `codec` at c dims."""
     q, mapm = codec_matches(codec, rs, c)
