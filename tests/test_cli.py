@@ -85,6 +85,32 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
     assert (rep / "paired.csv").is_file() and "Paired comparisons" in (rep / "results.md").read_text()
 
 
+def test_cli_eval_oracle_control(tmp_path, capsys, small_replica):
+    """`eval --oracle`: the ideal descriptor's rows beside the controls (no bytes, no R@1, not on the frontier),
+    every method paired against it; a dataset without ground-truth instance ids is refused before any work."""
+    import csv
+    import shutil
+
+    _, data = small_replica
+    rep = tmp_path / "rep"
+    assert main(["eval", str(data), "--methods", "pca-image", "--dims", "4", "--seeds", "1", "--particles", "200",
+                 "--oracle", "--out", str(rep), "--quiet", "--json"]) == 0
+    s = _json(capsys)
+    assert s["cells"] == 4  # pca-image, odometry-only, geometry-only, oracle
+    rows = {(r["scene_seed"], r["method"]): r for r in csv.DictReader(open(rep / "results.csv"))}
+    o = rows[("all", "oracle")]
+    assert float(o["bytes_per_object"]) == 0.0 and o["recall_at_1"] == "nan" and o["discriminated"] == "-"
+    assert 0.0 <= float(o["success_rate"]) <= 1.0 and ("3", "oracle") in rows
+    assert {(p["a"], p["b"]) for p in s["paired"] if p["metric"] == "success_rate"} >= {("pca-image@4", "oracle")}
+    assert not any(p["a"] == "oracle" for p in s["paired"]) and all(f["method"] != "oracle" for f in s["frontier"])
+    assert "oracle: every detection associated with its own ground-truth object" in (rep / "results.md").read_text()
+    bare = tmp_path / "bare"  # the layout of a real Replica download: no scene.json, no instance masks
+    shutil.copytree(data, bare, ignore=shutil.ignore_patterns("scene.json", "instances", "topdown.png"))
+    assert main(["eval", str(bare), "--methods", "pca-image", "--dims", "4", "--oracle", "--out", str(tmp_path / "r2")]) == 2
+    err = capsys.readouterr().err
+    assert str(bare) in err and "oracle" in err and not (tmp_path / "r2").exists()
+
+
 def test_compress_full_with_the_default_dims(tmp_path, capsys, small_replica):
     """The reference method stores every feature dimension at 32 bits whatever --dims / --bits say (it used to
     refuse the default four sizes)."""

@@ -6,7 +6,7 @@ import pytest
 
 from helpers import decoded_of, perceived_of
 from reference_kernel import observation_loglik_topk
-from ssrloc.experiments.controls import geometry_only, shuffled
+from ssrloc.experiments.controls import geometry_only, oracle, shuffled
 from ssrloc.experiments.localize import Perceived, run_localization
 from ssrloc.mapping import corrupt_observations
 from ssrloc.mcl import MCLConfig, ParticleFilter, systematic_resample
@@ -196,6 +196,42 @@ def test_global_converges_with_descriptors_and_fails_without(replica_full):
            for s in (0, 1)]
     assert all(m.converged and m.convergence_frame <= 30 for m in full), [m.convergence_frame for m in full]
     assert np.mean([m.success_rate for m in geo]) < np.mean([m.success_rate for m in full]) - 0.2
+
+
+def test_oracle_control_is_one_hot_by_ground_truth_and_refuses_descriptors():
+    decoded = type("D", (), {"centroids": np.zeros((4, 3)), "extents": np.ones((4, 3)), "captions": ["a"] * 4})()
+    o = oracle(decoded, np.array([5, 7, -1, 5]))  # object 2 spurious, objects 0 and 3 one instance split in two
+    np.testing.assert_array_equal(o.match, [[1, 0], [0, 1], [0, 0], [1, 0]])
+    q = o.truth_query(np.array([7, 3, -1, 5, 5, 7]))  # instance 3 is not in the map, -1 unknown
+    np.testing.assert_array_equal(q, [[0, 1], [0, 0], [0, 0], [1, 0], [1, 0], [0, 1]])
+    a = associate(q @ o.match.T, tau=0.05, top_k=8)  # the filter's own candidate rule (relative prior)
+    w = np.zeros((6, 4))
+    np.put_along_axis(w, a.sp_idx, np.exp(a.sp_logprior), 1)
+    np.testing.assert_allclose(w[0], [0, 1, 0, 0], atol=1e-8)  # its own object weighs 1, every other nothing
+    np.testing.assert_allclose(w[3], [1, 0, 0, 1], atol=1e-8)  # both halves of a split instance
+    assert w[1].max() < 1e-8 and w[2].max() < 1e-8  # an unmapped or unknown instance weighs as an outlier
+    with pytest.raises(TypeError, match="ground-truth"):
+        o.query(np.zeros((1, 2), np.float32), None)
+    with pytest.raises(ValueError, match="no ground-truth"):
+        oracle(decoded, np.full(4, -1))
+    with pytest.raises(ValueError, match="3 ground-truth ids for a map of 4"):
+        oracle(decoded, np.array([1, 2, 3]))
+
+
+def test_oracle_localizes_globally_where_geometry_alone_does_not(default_replica, replica_full):
+    """The ideal descriptor in global mode on the default room, 500 particles: it converges and succeeds beside
+    geometry-only; an oracle whose map ids are rolled by one (every association wrong) does not. Measured over
+    seeds 0, 1: oracle success 1.00 (converged at frame 0), geometry-only 0.63, rolled 0.03."""
+    _, omap, _ = default_replica
+    perceived, decoded = replica_full
+    gt = np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects])
+    runs = {name: [run_localization(perceived, m, particles=500, seed=s, mode="global").metrics for s in (0, 1)]
+            for name, m in (("oracle", oracle(decoded, gt)), ("rolled", oracle(decoded, np.roll(gt, 1))),
+                            ("geometry", geometry_only(decoded)))}
+    success = {k: np.mean([m.success_rate for m in v]) for k, v in runs.items()}
+    assert all(m.converged and m.convergence_frame <= 10 for m in runs["oracle"]), success
+    assert success["oracle"] >= 0.97 and success["oracle"] > success["geometry"] + 0.2, success
+    assert success["rolled"] < 0.5, success
 
 
 def test_kidnapped_robot_recovers(replica_full):

@@ -290,7 +290,7 @@ def cmd_eval(args):
                  ssr_cfg=_ssr_config(args), profile=args.profile, vector_code=_vector_code(args), overwrite=args.overwrite,
                  runner=make_runner(args.workers, args.ray),
                  codec=Path(args.codec) if args.codec else None, budgets=args.budget or [],
-                 budget_proxy=":".join(args.budget_proxy), progress=args.bars)
+                 budget_proxy=":".join(args.budget_proxy), with_oracle=args.oracle, progress=args.bars)
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
                                             f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs)"]
 
@@ -668,6 +668,9 @@ def build_parser() -> argparse.ArgumentParser:
     _models(s)
     _ssr_args(s)
     s.add_argument("--codec", default=None, help="a shared .ssrc codec, evaluated beside the per-map fits (rows 'METHOD:shared'); refused on its training seeds")
+    s.add_argument("--oracle", action="store_true",
+                   help="add the oracle control: association by ground-truth instance id (the ideal descriptor, the "
+                        "most any codec could give the filter; needs ground-truth ids: simulated scenes)")
     s.set_defaults(func=cmd_eval)
 
     s = _common(sub.add_parser("vpr", help="place recognition / image retrieval: codecs vs bytes per image",

@@ -34,7 +34,7 @@ from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 
 from .cells import MapEntry, SceneBundle, no_frames
 from .compress import compress_map, parse_budget_proxy
-from .controls import CONTROLS, control_map
+from .controls import ALL_CONTROLS, CONTROLS, ORACLE, control_map, oracle
 from .localize import (CaptionCache, Perceived, check_particles, decode_map, filter_map, open_query, parse_mode,
                        perceive_query, perceived_observations, query_frames, run_localization, shared_query)
 from .make_map import MapSummary, map_dataset
@@ -55,7 +55,8 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                   profile: Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
                   progress: Progress = None, keep: tuple[str, int] | None = None,
                   shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None,
-                  budget_proxy: tuple[str, str] = ("auto", "logp"), emit: Callable[[SceneBundle, list[int]], None] | None = None):
+                  budget_proxy: tuple[str, str] = ("auto", "logp"), emit: Callable[[SceneBundle, list[int]], None] | None = None,
+                  with_oracle: bool = False):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording.
 
@@ -65,7 +66,9 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
 
     With a `runner` and backends that compute the same numbers in any process (the `sim` sensor and captioner),
     the query traversal is perceived in a worker while this process maps the map traversal; its captions are
-    embedded here, as without (the text model's rounding follows this process's threads)."""
+    embedded here, as without (the text model's rounding follows this process's threads).
+
+    with_oracle: the `oracle` control too (association by ground-truth instance id: controls.oracle)."""
     ds, seq, prof = open_query(dataset, None, profile)
     beside = None
     if runner is not None and features == "sim" and captions in ("sim", "none"):
@@ -163,6 +166,13 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
         cmap, observe = control_map(control, reference)
         entries.append(MapEntry(method=control, fmap=filter_map(cmap), queries=[q.match for q in query_frames(cmap, obs)],
                                 observe=observe, codec="-"))
+    if with_oracle:
+        try:
+            cmap = oracle(reference, map_gt)
+        except ValueError as e:
+            raise UsageError(f"{dataset}: {e}", param="oracle") from None
+        entries.append(MapEntry(method=ORACLE, fmap=filter_map(cmap), queries=[q.match for q in query_frames(cmap, obs)],
+                                codec="-"))
     flush()
     return bundle, perceived, kept
 
@@ -242,10 +252,10 @@ def paired_table(agg: list[dict], units: dict, modes: list[str]) -> list[Paired]
         named = {row_name(r["method"], r["dims"], r["quality"]): r for r in rows}
         ref = next((n for n, r in named.items() if is_reference(r["method"])), None)
         for name, r in named.items():
-            if r["method"] in CONTROLS or is_reference(r["method"]):
+            if r["method"] in ALL_CONTROLS or is_reference(r["method"]):
                 continue
-            against = [c for c in CONTROLS if c in named] + ([ref] if ref else [])
-            peers = [(n, x) for n, x in named.items() if x["method"] not in CONTROLS and not is_reference(x["method"])
+            against = [c for c in ALL_CONTROLS if c in named] + ([ref] if ref else [])
+            peers = [(n, x) for n, x in named.items() if x["method"] not in ALL_CONTROLS and not is_reference(x["method"])
                      and x["method"] != r["method"] and r["bytes_per_object"] > 0
                      and abs(x["bytes_per_object"] - r["bytes_per_object"]) <= 0.15 * r["bytes_per_object"]]
             against += [n for n, _ in sorted(peers, key=lambda p: (p[1]["ape_rmse_m"], p[0]))]
@@ -293,7 +303,7 @@ def mark_discriminated(agg: list[dict], paired: list[Paired]) -> None:
     paired CI (yes), or not (no)."""
     by = {(p.mode, p.a, p.b): p for p in paired if p.metric == "ape_rmse_m"}
     for a in agg:
-        if a["method"] in CONTROLS:
+        if a["method"] in ALL_CONTROLS:
             continue
         p = by.get((a["mode"], row_name(a["method"], a["dims"], a["quality"]), CONTROLS[1]))
         if p is not None:
@@ -314,7 +324,7 @@ def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]
     limit = full["ape_rmse_m"] * (1 + tolerance)
     out = []
     for method in dict.fromkeys(r["method"] for r in agg):
-        if method in CONTROLS or is_reference(method):
+        if method in ALL_CONTROLS or is_reference(method):
             continue
         ok = [r for r in agg if r["method"] == method and r["ape_rmse_m"] <= limit]
         best_p = min(ok, key=lambda r: r["bytes_per_object"]) if ok else None
@@ -363,7 +373,8 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
              text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, profile: Path | None = None,
              vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
-             budget_proxy: str = "auto:logp", overlap_scenes: bool = True, progress: Progress = None) -> EvalSummary:
+             budget_proxy: str = "auto:logp", overlap_scenes: bool = True, with_oracle: bool = False,
+             progress: Progress = None) -> EvalSummary:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET (or a list of them, each a
     scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
     budgets: mean payload bytes per object; each nested vector method gets a budgeted row per budget (`dims`
@@ -371,7 +382,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     allocator's value proxy, OBSERVE:VALUE (compress.parse_budget_proxy).
     ssr_cfg: SSR's training settings (default: the kind's profile, `profile` a TOML override of it).
     overlap_scenes: prepare the next scene while the runner localizes in the last one (False: one after the other,
-    as before; the results are the same — benchmarks/bench_sweep.py times both)."""
+    as before; the results are the same — benchmarks/bench_sweep.py times both).
+    with_oracle: the `oracle` control beside the others in every mode: association by ground-truth instance id,
+    the most a descriptor could give this filter (its rows pair every method against it: the headroom)."""
     for m in methods:
         get_method(m, "methods")
     modes = [parse_mode(m, "mode").value for m in modes]
@@ -403,6 +416,10 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     shared = read_codec(Path(codec)) if codec is not None else None
     for d in datasets:
         open_query(d, None, profile)  # validate the datasets and the profile before any model loads
+        masks = [*d.glob("instances"), *d.glob("*/instances")] if with_oracle else []  # where instance ids come from
+        if with_oracle and load_dataset(d).truth is None and not any(m.is_dir() for m in masks):
+            raise UsageError(f"{d} has no ground truth (no scene.json, no instances/ masks): the oracle associates "
+                             "by ground-truth instance id", param="oracle")
     if shared is not None:  # never report on the scenes the codec was trained on
         trained = shared.training_seeds
         if datasets:
@@ -468,7 +485,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                         root, sseed, methods=methods, dims=dims, qualities=qualities, features=features,
                         captions=captions, segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache,
                         ssr_cfg=ssr_cfg, profile=profile, vector_code=vector_code, device=device, progress=progress,
-                        shared=shared, budgets=list(budgets), budget_proxy=proxy, emit=emit,
+                        shared=shared, budgets=list(budgets), budget_proxy=proxy, emit=emit, with_oracle=with_oracle,
                         runner=runner if pending is None else None,  # workers idle: perceive there
                         keep=None if rrd_for is None or si else rrd_for[:2])
                 except BaseException:

@@ -185,6 +185,8 @@ def query_frames(decoded, observations: list[FrameObservations], shared: dict | 
 
     m = decoded.match.shape[1]
     with threadpool_limits(1, user_api="blas"):
+        if getattr(decoded, "by_truth", False):  # the oracle control: by ground-truth instance id
+            return [QueryFrame(o.centroids_cam, decoded.truth_query(o.gt_ids)) for o in observations]
         return [QueryFrame(o.centroids_cam, shared_query(decoded, o.features, o.caption_emb, shared, ("frame", i))
                            if len(o) else np.zeros((0, m), np.float32)) for i, o in enumerate(observations)]
 

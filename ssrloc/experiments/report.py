@@ -19,10 +19,11 @@ import numpy as np
 from ssrloc.compression import REFERENCE
 from ssrloc.core.errors import ResultError
 
-from .controls import CONTROLS
+from .controls import CONTROLS, ORACLE
 
-# the reference lines of every plot: the controls and the uncompressed reference map
-CONTROL_STYLE = {CONTROLS[0]: ("grey", ":"), CONTROLS[1]: ("black", "--"), REFERENCE: ("tab:blue", "-.")}
+# the reference lines of every plot: the controls (the oracle where run) and the uncompressed reference map
+CONTROL_STYLE = {CONTROLS[0]: ("grey", ":"), CONTROLS[1]: ("black", "--"), ORACLE: ("tab:green", (0, (1, 1))),
+                 REFERENCE: ("tab:blue", "-.")}
 ROW_ORDER = {name: i for i, name in enumerate(CONTROL_STYLE)}  # controls first, then the reference, then methods
 
 
@@ -72,6 +73,10 @@ def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]
               "whole container (header, codec weights or PCA basis, per-record id/centroid/extent/lengths/CRC) over the "
               "objects. `discriminated = no`: the APE lies within the 95 % CI of geometry-only (association by position "
               "alone), so this benchmark cannot tell the descriptor from none.", ""]
+    if any(r["method"] == ORACLE for r in agg):
+        lines += ["oracle: every detection associated with its own ground-truth object (the ideal descriptor; no bytes): "
+                  "the most any descriptor could give this filter. A method's gap to it is the headroom a better codec "
+                  "has; a success or APE a codec cannot separate from the oracle's, no codec could improve.", ""]
     return "\n".join(lines)
 
 
