@@ -11,9 +11,11 @@ unit of the bootstrap over scenes:
 
     python benchmarks/pair_runs.py RUN1/results.csv RUN2/results.csv --method ssr2 --against pca-image+llmzip
 
-`--against-runs` takes B's rows from other runs of the same scenes (an ablation of METHOD run alone):
+`--against-runs` takes B's rows from other runs of the same scenes (an ablation of METHOD run alone); B may be a
+control or the oracle (`eval --oracle`), one row per scene paired against every size of METHOD:
 
     python benchmarks/pair_runs.py NEW/results.csv --method ssr2 --against pca-image+llmzip --against-runs RUN1/results.csv RUN2/results.csv
+    python benchmarks/pair_runs.py RUN/results.csv --method ssr2 --against oracle --against-runs ORACLE_RUN/results.csv
 """
 from __future__ import annotations
 
@@ -76,16 +78,23 @@ def against(args) -> None:
     sizes = sorted({k[1:2] + k[3:] for k in rows if k[2] == args.method}, key=lambda k: (k[0], int(k[1]) if k[1].isdigit() else 0))
     if not sizes:
         raise SystemExit(f"error: no {args.method} rows in {', '.join(args.runs)}")
+
+    def b_row(s: str, mode: str, dims: str):  # B at the same size; a control or the oracle has one size, "-"
+        return rows.get((s, mode, args.against, dims)) or rows.get((s, mode, args.against, "-"))
+
     for mode, dims in sizes:
         scenes = sorted({k[0] for k in rows if k[1] == mode and k[3] == dims and k[2] == args.method
-                         and (k[0], mode, args.against, dims) in rows}, key=int)
+                         and b_row(k[0], mode, dims) is not None}, key=int)
         if not scenes:
             raise SystemExit(f"error: no {args.against}@{dims} rows beside {args.method}@{dims} ({mode})")
         for metric in args.metrics.split(","):
+            if any(b_row(s, mode, dims)[metric] == "nan" for s in scenes):  # a control retrieves nothing
+                continue
             va = {s: [float(rows[(s, mode, args.method, dims)][metric])] for s in scenes}
-            vb = {s: [float(rows[(s, mode, args.against, dims)][metric])] for s in scenes}
+            vb = {s: [float(b_row(s, mode, dims)[metric])] for s in scenes}
             p = compare(va, vb, a_name=args.method, b_name=args.against, mode=mode, metric=metric)
-            print(f"{mode} {args.method}@{dims} - {args.against}@{dims} {metric}: {np.mean(list(va.values())):.4f} - "
+            b_name = args.against if b_row(scenes[0], mode, dims)["dims"] == "-" else f"{args.against}@{dims}"
+            print(f"{mode} {args.method}@{dims} - {b_name} {metric}: {np.mean(list(va.values())):.4f} - "
                   f"{np.mean(list(vb.values())):.4f} = {p.delta:+.4f} [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}]  "
                   f"({p.scenes} scenes, over {p.ci_over})")
 
