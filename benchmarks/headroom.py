@@ -20,19 +20,9 @@ import argparse
 
 import numpy as np
 
-from pair_runs import load
+from pair_runs import pool
 from ssrloc.experiments.controls import CONTROLS, ORACLE
 from ssrloc.experiments.paired import BOOTSTRAP, compare
-
-
-def pooled(paths: list[str]) -> dict:
-    rows: dict = {}
-    for path in paths:
-        for k, r in load(path).items():
-            if k in rows and rows[k] != r:
-                raise SystemExit(f"error: {path}: scene {k[0]} {k[2]}@{k[3]} ({k[1]}) differs from an earlier run's row")
-            rows[k] = r
-    return rows
 
 
 def share_ci(gain: np.ndarray, head: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
@@ -53,8 +43,8 @@ def main() -> None:
     ap.add_argument("--oracle-runs", nargs="+", default=None, help="results.csv holding the oracle rows (default: RUNS)")
     ap.add_argument("--metric", default="success_rate", choices=("success_rate", "ape_rmse_m"))
     args = ap.parse_args()
-    rows = pooled(args.runs)
-    orc = pooled(args.oracle_runs or args.runs)
+    rows = pool(args.runs, args.method, args.baseline, *CONTROLS)
+    orc = pool(args.oracle_runs or args.runs, ORACLE, *CONTROLS)
     for k, r in orc.items():  # the same scenes and filter settings: every control row in both must be the same row
         if k[2] in CONTROLS and k in rows and rows[k][args.metric] != r[args.metric]:
             raise SystemExit(f"error: scene {k[0]}: {k[2]} ({k[1]}) reads {rows[k][args.metric]} in RUNS and "

@@ -60,12 +60,12 @@ def main() -> None:
                   f"A - B {p.delta:+.4f} [{p.ci95_low:+.4f}, {p.ci95_high:+.4f}]  ({p.scenes} scenes, over {p.ci_over})")
 
 
-def _pool(paths: list[str], method: str) -> dict:
-    """`method`'s rows of runs over disjoint scenes, keyed as `load` keys them."""
+def pool(paths: list[str], *methods: str) -> dict:
+    """`methods`' rows of runs over disjoint scenes, keyed as `load` keys them."""
     rows: dict = {}
     for path in paths:
         for k, r in load(path).items():
-            if k[2] != method:  # the controls each run repeats, the other methods: not pooled here
+            if k[2] not in methods:  # the other methods: not pooled here
                 continue
             if k in rows:
                 raise SystemExit(f"error: {path}: scene {k[0]} {k[2]}@{k[3]} ({k[1]}) is in an earlier run too")
@@ -74,7 +74,7 @@ def _pool(paths: list[str], method: str) -> dict:
 
 
 def against(args) -> None:
-    rows = {**_pool(args.runs, args.method), **_pool(args.against_runs or args.runs, args.against)}
+    rows = {**pool(args.runs, args.method), **pool(args.against_runs or args.runs, args.against)}
     sizes = sorted({k[1:2] + k[3:] for k in rows if k[2] == args.method}, key=lambda k: (k[0], int(k[1]) if k[1].isdigit() else 0))
     if not sizes:
         raise SystemExit(f"error: no {args.method} rows in {', '.join(args.runs)}")
