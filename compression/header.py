@@ -76,6 +76,8 @@ def validate_header(header, name: str) -> dict:
         bad(f"codec {header.get('codec')!r} is not 'map' or 'shared' (shareable methods only)")
     if m.uses_caption and not (isinstance(header["text_codec"], str) and isinstance(header["text_model"], str)):
         bad(f"of a {m.name} container names no text codec / text model")
+    if "made_by" in header and not isinstance(header["made_by"], dict):
+        bad(f"made_by {str(header['made_by'])[:40]!r} is not an object")
     for key in ("feature_backend", "caption_backend"):
         if not isinstance(header[key], str):
             bad(f"{key} is not a string")

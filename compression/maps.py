@@ -32,7 +32,7 @@ class MapLike(Protocol):
 
 def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=None, text_embedder=None,
                     map_text_emb: np.ndarray | None = None, progress=None, shared_identity: str | None = None,
-                    caption_streams: list[bytes] | None = None) -> bytes:
+                    caption_streams: list[bytes] | None = None, made_by: dict | None = None) -> bytes:
     """Encode a map with a fitted codec at `dims` (image methods: the quality level); captions through
     `text_codec` when the method stores them (or `caption_streams`, the same captions already encoded by that
     codec). shared_identity: the codec is this `.ssrc` file, which the container references by its identity
@@ -54,12 +54,13 @@ def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=
                              param="caption_streams")
     else:
         captions = [b""] * len(object_map.objects)
-    header = _header(object_map, codec, dims, text_codec, text_embedder, shared_identity)
+    header = _header(object_map, codec, dims, text_codec, text_embedder, shared_identity, made_by)
     records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vectors, captions)]
     return to_bytes(header, {} if shared_identity is not None else codec.params, records)
 
 
-def _header(object_map: MapLike, codec: MapCodec, dims: int, text_codec, text_embedder, shared_identity) -> dict:
+def _header(object_map: MapLike, codec: MapCodec, dims: int, text_codec, text_embedder, shared_identity,
+            made_by: dict | None = None) -> dict:
     m = codec.method
     header = {
         "format": "ssrz", "method": m.name, "dims": list(codec.dims), "stored_dims": int(dims), "bits": codec.bits,
@@ -72,6 +73,8 @@ def _header(object_map: MapLike, codec: MapCodec, dims: int, text_codec, text_em
     }
     if shared_identity is not None:
         header["codec_identity"] = shared_identity
+    if made_by is not None:  # how it was made (settings, version, commit): what `inspect` shows
+        header["made_by"] = made_by
     return header
 
 
@@ -96,7 +99,8 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
                            rng: np.random.Generator, noise: ObservationNoise = ObservationNoise(), text_codec=None,
                            text_embedder=None, map_text_emb: np.ndarray | None = None,
                            caption_streams: list[bytes] | None = None, rounds: int = 1, proxy: str = "richest",
-                           views: ViewSet | None = None, value: str = "p", progress=None) -> tuple[bytes, Allocation]:
+                           views: ViewSet | None = None, value: str = "p", progress=None,
+                           made_by: dict | None = None) -> tuple[bytes, Allocation]:
     """Encode a map under a byte budget (budget.py): `budget_total` payload bytes for the whole map (vector fields
     with their tag byte + caption streams). `caption_streams`: every caption already coded by `text_codec`
     (their lengths are the caption costs; the kept captions are coded again as one set). tau: the filter's
@@ -165,7 +169,7 @@ def build_budget_container(object_map: MapLike, codec: MapCodec, budget_total: f
         target -= spent - budget_total
     else:
         raise CodecError(f"budget {budget_total:.0f} bytes: the kept captions' streams kept exceeding it")
-    header = _header(object_map, codec, max(codec.dims), text_codec, text_embedder, None)
+    header = _header(object_map, codec, max(codec.dims), text_codec, text_embedder, None, made_by)
     header["budget"] = {"sizes": sizes, "target_bytes": float(budget_total), "scales": scales_to_json(scales)}
     records = [Record(o.id, o.centroid, o.extent, v, c) for o, v, c in zip(object_map.objects, vecs, caps)]
     k_rich = max(range(len(options)), key=lambda k: (options[k].dims, options[k].caption))

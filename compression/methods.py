@@ -79,6 +79,11 @@ class Method:
     association_spread: ClassVar[float | None] = None
     kind_offsets: ClassVar[bool] = False  # fit_kinds: one projection across scene kinds, an offset per kind
     fixed_bits: ClassVar[int | None] = None  # stores at this bit depth whatever is asked
+    # the training settings it takes: the kind profile's section it trains from ("ssr": SSRConfig, "ssr2":
+    # SSR2Config; None: nothing it trains is set from outside) and the command-line flags that write into that
+    # section (flag -> config fields). A flag no method of a run takes is a usage error (cli.main.run_settings).
+    train_section: ClassVar[str | None] = None
+    train_flags: ClassVar[dict[str, tuple[str, ...]]] = {}
     default_qualities: ClassVar[tuple[int, ...]] = ()  # image methods: the quality levels a sweep uses
     quality_help: ClassVar[str] = ""
 
@@ -235,6 +240,9 @@ class SSR(Method):
 
     name = "ssr"
     nested = uses_caption = needs_text = federated = prefix_projection = True
+    train_section = "ssr"
+    train_flags = {"tau": ("tau_teacher", "tau_student"), "text_weight": ("text_weight",), "kl": ("kl",),
+                   "epochs": ("epochs",), "noise": ("noise",)}
 
     def text_weight(self, cfg):
         return cfg.text_weight
@@ -443,7 +451,11 @@ class SSR2(Method):
 
     name = "ssr2"
     nested = uses_caption = needs_text = uses_views = federated = True
-    # Its view -> object training sharpens the top match against the spread the τ rule normalises by: on validation
+    train_section = "ssr2"
+    train_flags = {"tau": ("tau",), "epochs": ("epochs",), "noise": ("noise",)}
+    # Applies only where a kind's filter sets codec_tau_spread, which no built-in profile does (profile.py: at the
+    # rooms' τ 0.5 the rule's 0.6 won on validation rooms 200-203). Measured when ssr2 trained at τ 0.1:
+    # its view -> object training sharpens the top match against the spread the τ rule normalises by: on validation
     # rooms 200-203 (sensor strength 0.5) a wrong top-1 match took p > 0.5 of the filter's association softmax for
     # 19-26 % of query observations at 32 dims (pca-image+llmzip 1-8 %). Global success, tau_spread 0.3 / 0.6 / 1.0 /
     # 1.6 (4 rooms x 2 filter seeds): ssr2@32 0.844 / 0.974 / 0.999 / 0.989, ssr2@8 0.934 / 0.973 / 0.992 / 0.917;

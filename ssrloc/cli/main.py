@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import re
 import signal
@@ -34,6 +35,7 @@ from ssrloc.experiments.evaluate import evaluate
 from ssrloc.experiments.localize import localize_dataset
 from ssrloc.experiments.make_map import map_dataset
 from ssrloc.experiments.make_scene import make_dataset
+from ssrloc.experiments.profile import Settings
 from ssrloc.experiments.settings import DEFAULTS
 from ssrloc.experiments.sweep import make_runner
 from ssrloc.experiments.regime import FOCUS as REGIME_FOCUS
@@ -167,7 +169,7 @@ def cmd_map(args):
 
     _, s = map_dataset(dataset=Path(args.dataset), out=Path(args.out), features=args.features, captions=args.captions, device=args.device,
                        segmenter=args.segmenter, traversal=args.traversal, seed=args.seed, with_points=args.ply,
-                       overwrite=args.overwrite, profile=args.profile, progress=args.bars)
+                       overwrite=args.overwrite, profile=run_settings(args, []), progress=args.bars)
     lines = [f"mapped {s.frames} frames of '{s.traversal}' -> {s.objects} objects in {s.out} ({s.frames_per_s} frames/s)"]
     if s.recovered is not None:
         lines.append(f"  vs ground truth: recovered {100 * s.recovered:.1f}% ({s.found}/{s.observable} observable), "
@@ -184,8 +186,9 @@ def cmd_compress(args):
         raise UsageError("only with `append`", param="to")
     sizes = [args.quality] if args.quality is not None else args.dims
     shared = read_codec(Path(args.codec)) if args.codec else None
+    settings = run_settings(args, [shared.codec.name if shared else args.method])
     _, s = compress_map(map_dir=Path(args.map), method=args.method, dims=sizes, bits=args.bits, out=Path(args.out),
-                        seed=args.seed, lm=args.lm, text_model=args.text_model, ssr_cfg=_ssr_config(args),
+                        seed=args.seed, lm=args.lm, text_model=args.text_model, profile=settings,
                         vector_code=_vector_code(args), overwrite=args.overwrite, codec=shared, budget=args.budget,
                         budget_total=args.budget_total, budget_observe=args.budget_proxy[0],
                         budget_value=args.budget_proxy[1], progress=args.bars)
@@ -224,17 +227,27 @@ def cmd_inspect(args):
                f"  {s.bytes_per_object:.1f} B/object payload ({s.vector_bytes:.1f} vector + {s.caption_bytes:.1f} caption), "
                f"file {fmt_bytes(s.file_bytes)} = {s.file_bytes_per_object:.1f} B/object"] + \
         (["  budgeted: objects per option: " + ", ".join(f"{k}: {v}" for k, v in s.allocation.items())]
-         if s.allocation is not None else [])
+         if s.allocation is not None else []) + _made_by_lines(s.made_by)
+
+
+def _made_by_lines(made_by: dict | None) -> list[str]:
+    if made_by is None:
+        return ["  made by: not recorded (a container of an earlier ssrloc, or of a shared codec: its .ssrc says)"]
+    changed = made_by.get("changed") or {}
+    return [f"  made by ssrloc {made_by.get('ssrloc')} (commit {made_by.get('commit')}), {made_by.get('kind') or 'no'} "
+            f"kind profile, settings digest {made_by.get('settings_sha')}",
+            "  settings changed from the kind's profile: " + ("none" if not changed else "; ".join(
+                f"{sec}.{k} = {v}" for sec, vals in changed.items() for k, v in vals.items()))]
 
 
 def cmd_localize(args):
 
-    s = localize_dataset(dataset=Path(args.dataset), map_path=Path(args.map), dims=args.dims, particles=args.particles,
+    s = localize_dataset(dataset=Path(args.dataset), map_path=Path(args.map), dims=args.dims,
                          features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
                          traversal=args.traversal, seed=args.seed, mode=args.mode,
                          rrd=Path(args.rrd) if args.rrd else None, spawn=args.spawn,
                          traj_out=Path(args.traj_out) if args.traj_out else None, lm=args.lm, text_model=args.text_model,
-                         profile=args.profile, overwrite=args.overwrite,
+                         profile=run_settings(args, []), overwrite=args.overwrite,
                          codec=Path(args.codec) if args.codec else None, progress=args.bars)
     conv = f"converged at frame {s.convergence_frame}" if s.convergence_frame >= 0 else "never converged"
     lines = [f"localized {s.frames} frames of '{s.traversal}' ({s.mode}) with {s.method}@{s.dims} "
@@ -286,8 +299,8 @@ def cmd_eval(args):
                  kind=args.kind, scenes=args.scenes, scene_seed=args.scene_seed,
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
                  modes=args.mode, features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
-                 bits=args.bits, seeds=args.seeds, particles=args.particles, lm=args.lm, text_model=args.text_model,
-                 ssr_cfg=_ssr_config(args), profile=args.profile, vector_code=_vector_code(args), overwrite=args.overwrite,
+                 bits=args.bits, seeds=args.seeds, lm=args.lm, text_model=args.text_model,
+                 profile=run_settings(args, args.methods), vector_code=_vector_code(args), overwrite=args.overwrite,
                  runner=make_runner(args.workers, args.ray),
                  codec=Path(args.codec) if args.codec else None, budgets=args.budget or [],
                  budget_proxy=":".join(args.budget_proxy), with_oracle=args.oracle, progress=args.bars)
@@ -302,45 +315,43 @@ def cmd_corpus(args):
                f"in {s.out} ({s.seconds:.0f} s)"]
 
 
-# SSR training settings a command takes: flag dest -> SSRConfig fields (--tau sets both temperatures)
-SSR_FLAGS = {"tau": ("tau_teacher", "tau_student"), "text_weight": ("text_weight",), "kl": ("kl",),
-             "epochs": ("epochs",), "noise": ("noise",)}
+TRAIN_FLAGS = tuple(dict.fromkeys(f for m in METHODS.values() for f in m.train_flags))  # every method's training flags
 
 
-def _ssr_config(args) -> SSRConfig | None:
-    """SSRConfig with the SSR flags the user gave over the defaults (None: none given, the profile's applies).
-    Each value is checked by SSRConfig's own rules; an error names the flag."""
-    given = {f: getattr(args, dest) for dest, fields in SSR_FLAGS.items() for f in fields
-             if getattr(args, dest, None) is not None}
-    if not given:
-        return None
-    try:
-        return SSRConfig(**given)
-    except UsageError as e:
-        dest = next((d for d, fields in SSR_FLAGS.items() if e.param in fields), e.param)
-        raise UsageError(e.message, param=dest) from None
+def run_settings(args, methods: list[str]) -> Settings:
+    """The one resolution step of a run (DESIGN §10): the kind profile, the `--profile` TOML over it, the flags
+    over both. Each method says which flags it takes and where they go (`Method.train_flags`); a training flag no
+    method of the run takes is a usage error naming the flag and the methods. Every value is checked by its
+    config's own rule now, before any work (an error names the flag)."""
+    overrides, flags = {}, {}
 
+    def put(section: str, key: str, value, dest: str) -> None:
+        overrides.setdefault(section, {})[key] = value
+        flags[(section, key)] = dest
 
-SSR2_FLAGS = {"tau": "tau", "epochs": "epochs", "noise": "noise"}  # the SSR flags that are ssr2 settings too
-
-
-def _ssr2_config(args):
-    """ssr2's SSR2Config with the flags given (`--epochs`, `--tau`, `--noise`) over its validated defaults; SSR's
-    own flags (`--text-weight`, `--kl`) are refused, naming the flag."""
-    for dest in ("text_weight", "kl"):
-        if getattr(args, dest, None) is not None:
-            raise UsageError("an SSR setting; ssr2 keeps a caption share per size and has no KL", param=dest)
-    given = {f: getattr(args, dest) for dest, f in SSR2_FLAGS.items() if getattr(args, dest, None) is not None}
-    try:
-        return SSR2Config(**given) if given else None
-    except UsageError as e:
-        raise UsageError(e.message, param=next((d for d, f in SSR2_FLAGS.items() if f == e.param), e.param)) from None
+    if getattr(args, "particles", None) is not None:
+        put("filter", "particles", args.particles, "particles")
+    for dest in TRAIN_FLAGS:
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        takers = [METHODS[m] for m in methods if m in METHODS and dest in METHODS[m].train_flags]
+        if not takers:
+            owners = [n for n, m in METHODS.items() if dest in m.train_flags]
+            raise UsageError(f"{', '.join(methods)} {'takes' if len(methods) == 1 else 'take'} no such setting "
+                             f"(a training setting of {', '.join(owners)})", param=dest)
+        for m in takers:
+            for key in m.train_flags[dest]:
+                put(m.train_section, key, value, dest)
+    settings = Settings(profile_file=getattr(args, "profile", None), overrides=overrides, flags=flags,
+                        command=tuple(["ssrloc", *args.argv]))
+    for kind in SceneKind:  # every value checked now, by its config's rule
+        settings.resolve(kind)
+    return settings
 
 
 def cmd_train_codec(args):
-    ssr2 = args.method == "ssr2"
-    cfg = (None if ssr2 else _ssr_config(args)) or SSRConfig()
-    s2cfg = _ssr2_config(args) if ssr2 else None
+    settings = run_settings(args, [args.method])
     fed = args.federated is not None or args.init_method is not None
     if not fed and (args.rank is not None or args.world_size is not None):
         raise UsageError("only with `init_method` (a multi-machine federated job)", param="rank")
@@ -352,12 +363,12 @@ def cmd_train_codec(args):
         raise UsageError("weighs each scene kind's views alike in a per-kind fit; give --per-kind", param="kind_balance")
     if args.per_kind:
         if args.kind_balance:
-            s2cfg = dataclasses.replace(s2cfg or SSR2Config(), kind_balance=True)
+            settings = settings.with_values("ssr2", kind_balance=True)
         if fed or val:
             raise UsageError("a per-kind fit trains centrally and writes one codec per kind; test each with ssr2_fleet "
                              "or eval (no --federated, --val)", param="per_kind")
         ss = train_codec_kinds(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
-                               out=Path(args.out), seed=args.seed, text_model=args.text_model, ssr2_cfg=s2cfg,
+                               out=Path(args.out), seed=args.seed, text_model=args.text_model, profile=settings,
                                vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)
         return {"codecs": [dataclasses.asdict(x) for x in ss]}, [
             f"{x.method} codec {x.identity[:16]}: {x.out} ({fmt_bytes(x.file_bytes)}), dims {x.dims} at {x.bits} bits"
@@ -369,14 +380,14 @@ def cmd_train_codec(args):
     if fed:
         s = train_codec_federated(maps=[Path(m) for m in args.maps], world_size=args.federated or args.world_size,
                                   method=args.method, dims=args.dims, bits=args.bits, out=Path(args.out), seed=args.seed,
-                                  text_model=args.text_model, ssr_cfg=cfg, ssr2_cfg=s2cfg, local_epochs=args.local_epochs,
+                                  text_model=args.text_model, profile=settings, local_epochs=args.local_epochs,
                                   init_method=args.init_method, rank=args.rank, timeout_s=args.timeout,
                                   vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)
         if not s.out:
             return s, [f"rank {args.rank}: done; rank 0 writes the codec"]
     else:
         s = train_codec(maps=[Path(m) for m in args.maps], method=args.method, dims=args.dims, bits=args.bits,
-                        out=Path(args.out), seed=args.seed, text_model=args.text_model, ssr_cfg=cfg, ssr2_cfg=s2cfg,
+                        out=Path(args.out), seed=args.seed, text_model=args.text_model, profile=settings,
                         vector_code=_vector_code(args), overwrite=args.overwrite, progress=args.bars)
     s = validate_codec(s, val, args.text_model, args.bars)
     seeds = "; ".join(f"{k} {v}" for k, v in s.scene_seeds.items()) or "unknown (maps not from `ssrloc scene`)"
@@ -402,8 +413,8 @@ def cmd_vpr(args):
     s = run_vpr(dataset=Path(args.dataset), out=Path(args.out), features=args.features, captions=args.captions,
                 methods=args.methods, dims=args.dims, bits=args.bits, qualities=args.qualities, stride=args.stride,
                 split=args.split, lm=args.lm, text_codec=args.text_codec, text_model=args.text_model, seed=args.seed,
-                ssr_cfg=_ssr_config(args), vector_code=_vector_code(args), device=args.device, overwrite=args.overwrite,
-                progress=args.bars)
+                profile=run_settings(args, args.methods), vector_code=_vector_code(args), device=args.device,
+                overwrite=args.overwrite, progress=args.bars)
     best = {}
     for r in s.rows:
         best.setdefault(r["method"], r)
@@ -418,7 +429,8 @@ def cmd_regime(args):
     s = run_regime(kind=args.kind, out=Path(args.out), strengths=args.strength, details=args.detail, bits_list=args.bits,
                    scenes=args.scenes, scene_seed=args.scene_seed, methods=args.methods, dims=args.dims,
                    backbones=args.backbones or [], objects=args.objects, frames=args.frames, lm=args.lm,
-                   text_model=args.text_model, focus=args.focus, overwrite=args.overwrite, progress=args.bars)
+                   text_model=args.text_model, focus=args.focus, overwrite=args.overwrite,
+                   profile=run_settings(args, args.methods), progress=args.bars)
     lines = [f"regime: {len(s.rows) // max(1, len(args.methods))} cells x {len(args.methods)} methods in {s.seconds:.0f} s "
              f"-> {s.out}/regime.csv, regime.png"]
     for r in s.rows:
@@ -429,6 +441,28 @@ def cmd_regime(args):
     return s, lines
 
 
+def cmd_settings(args):
+    settings = Settings(profile_file=args.profile, command=tuple(["ssrloc", *args.argv]))
+    rec = settings.record(args.kind)
+    lines = [f"# {args.kind}: built-in profile" + (f" + {args.profile}" if args.profile else "") +
+             " (flags of a command override these)"]
+    for section, values in rec["resolved"].items():
+        lines.append(f"[{args.kind}.{section}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items() if v is not None]
+        lines += [f"# {k}: unset" for k, v in values.items() if v is None]
+    return rec, lines
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
 def cmd_demo(args):
     t0 = time.perf_counter()
     out = Path(args.out)
@@ -436,7 +470,7 @@ def cmd_demo(args):
         methods, dims, seeds, particles, objects = list(DEFAULTS.quick_methods), [8, 32], 1, 1000, args.objects or 40
     else:
         methods, dims, seeds, particles, objects = (list(DEFAULTS.demo_methods), list(DEFAULTS.dims), DEFAULTS.seeds,
-                                                    MCLConfig.particles, args.objects)
+                                                    None, args.objects)
     with atomic_output(out, what="--out", overwrite=args.overwrite, folder=True) as tmp:
         make_dataset(kind="replica", seed=args.seed, out=tmp / "dataset", objects=objects, frames=args.frames,
                      progress=args.bars)
@@ -477,9 +511,15 @@ def _backends(sp: argparse.ArgumentParser) -> None:
                          "are; geometric: planes + DBSCAN on depth; auto: sim for generated data, else gt or geometric")
     sp.add_argument("--traversal", default=None,
                     help="traversal name (default: map -> the first, localize/eval -> the second, or the first)")
-    sp.add_argument("--profile", type=Path, default=None, help="TOML file overriding the per-kind settings")
+    _profile_arg(sp)
     sp.add_argument("--device", default=DEFAULTS.device,
                     help="torch device of the pixel backends: cpu | cuda | cuda:N (LLMZip always codes on the CPU)")
+
+
+def _profile_arg(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--profile", type=Path, default=None,
+                    help="TOML file overriding the per-kind settings ([KIND.SECTION] tables; `ssrloc settings --kind K` "
+                         "prints them); flags override it")
 
 
 def _vector_code(args) -> str:
@@ -490,14 +530,21 @@ def _ssr_args(sp: argparse.ArgumentParser) -> None:
     """SSR's training settings (checked by SSRConfig's rules; unset: the kind profile's, or SSRConfig's defaults)."""
     sp.add_argument("--fixed-length", action="store_true",
                     help="store vectors at a fixed bits per coefficient (default: entropy-coded, never longer)")
+    _train_args(sp)
+
+
+def _train_args(sp: argparse.ArgumentParser) -> None:
+    """The methods' training flags (Method.train_flags; unset: the kind profile's, as the TOML leaves it)."""
     d = SSRConfig()
-    sp.add_argument("--tau", type=float, default=None, help=f"SSR: teacher and student softmax temperature (default {d.tau_teacher})")
+    sp.add_argument("--tau", type=float, default=None,
+                    help=f"SSR: teacher and student softmax temperature; ssr2: its τ (default: the kind profile's; "
+                         f"SSR {d.tau_teacher}, ssr2 on rooms {SSR2Config(tau=0.5).tau}, elsewhere {SSR2Config().tau})")
     sp.add_argument("--text-weight", type=float, default=None,
                     help=f"SSR: share of the similarity from the caption (default {d.text_weight})")
     sp.add_argument("--kl", default=None, choices=["forward", "reverse"],
                     help=f"SSR: KL(teacher||student) (forward) or KL(student||teacher) (reverse, the paper's) (default {d.kl})")
     sp.add_argument("--epochs", type=_int_in(1, 100000), default=None,
-                    help=f"training epochs (default {d.epochs} for SSR, {SSR2Config().epochs} for train-codec --method ssr2)")
+                    help=f"training epochs of SSR and ssr2 (default: the kind profile's; SSR {d.epochs}, ssr2 {SSR2Config().epochs})")
     sp.add_argument("--noise", type=float, default=None,
                     help=f"SSR: feature-noise augmentation (relative norm) (default {d.noise})")
 
@@ -579,6 +626,7 @@ def build_parser() -> argparse.ArgumentParser:
     _models(s)
     _ssr_args(s)
     s.add_argument("--codec", default=None, help="a shared .ssrc codec (train-codec) instead of fitting on this map: method, dims and bits are its own; the container references it and carries no weights")
+    _profile_arg(s)
     s.set_defaults(func=cmd_compress)
 
     s = _common(sub.add_parser("corpus", help="generate and map a training corpus of scenes (for train-codec)",
@@ -613,6 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "writes OUT's stem + .KIND.ssrc for each kind the maps hold")
     s.add_argument("--kind-balance", action="store_true",
                    help="with --per-kind: each kind's views weigh the same in the loss and the epoch's choice")
+    _profile_arg(s)
     s.set_defaults(func=cmd_train_codec)
 
     s = _common(sub.add_parser("inspect", help="validate and summarise a .ssrz container", formatter_class=fmt))
@@ -629,7 +678,8 @@ def build_parser() -> argparse.ArgumentParser:
     _backends(s)
     s.add_argument("--map", required=True, help=".ssrz container to localize against")
     s.add_argument("--dims", type=_int_in(1, 65535), default=None, help="prefix size to decode (nested methods; default: stored)")
-    s.add_argument("--particles", type=_int_in(1, int(MCL_RULES["particles"].hi)), default=MCLConfig.particles, help="particles")
+    s.add_argument("--particles", type=_int_in(1, int(MCL_RULES["particles"].hi)), default=None,
+                   help=f"particles (default: the kind profile's filter.particles, {MCLConfig.particles} unless a --profile says)")
     s.add_argument("--mode", default=DEFAULTS.mode, choices=MODES,
                    help="tracking: start at the true pose; global: no initial pose; kidnapped: carried away unseen")
     s.add_argument("--global", dest="mode", action="store_const", const="global", help="alias of --mode global")
@@ -663,7 +713,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--seeds", type=_int_in(1, 1000), default=DEFAULTS.seeds, help="filter seeds per (scene, method, dims, mode)")
-    s.add_argument("--particles", type=_int_in(1, int(MCL_RULES["particles"].hi)), default=MCLConfig.particles, help="particles")
+    s.add_argument("--particles", type=_int_in(1, int(MCL_RULES["particles"].hi)), default=None,
+                   help=f"particles (default: the kind profile's filter.particles, {MCLConfig.particles} unless a --profile says)")
     s.add_argument("--out", required=True, help="report folder to write")
     _models(s)
     _ssr_args(s)
@@ -694,6 +745,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--device", default=DEFAULTS.device, help="torch device of the pixel backends: cpu | cuda | cuda:N")
     _models(s)
     _ssr_args(s)
+    _profile_arg(s)
     s.set_defaults(func=cmd_vpr)
 
     s = _common(sub.add_parser("regime", help="when does text-aided compression pay: strength x detail x bits",
@@ -715,7 +767,18 @@ def build_parser() -> argparse.ArgumentParser:
     _scene_size(s)
     s.add_argument("--out", required=True, help="report folder to write (regime.csv, regime.png)")
     _models(s)
+    _train_args(s)
+    _profile_arg(s)
     s.set_defaults(func=cmd_regime)
+
+    s = sub.add_parser("settings", help="print the resolved settings of a scene kind (kind profile <- --profile TOML)",
+                       formatter_class=fmt)
+    s.add_argument("--kind", required=True, choices=KINDS, help="scene kind")
+    s.add_argument("--profile", type=Path, default=None, help="TOML file overriding the per-kind settings")
+    s.add_argument("--json", action="store_true", help="print one JSON object (the resolved settings) as the last line")
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
+    s.add_argument("--debug", action="store_true", help="show a traceback on error")
+    s.set_defaults(func=cmd_settings)
 
     s = _common(sub.add_parser("demo", help="scene -> map -> compress -> localize -> report, offline defaults",
                                formatter_class=fmt), "scene seed")
@@ -761,7 +824,9 @@ def error_line(e: SsrlocError, flags: dict[str, str]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     flags = _flags(parser, args.command)
     _quiet_libraries()
     args.bars = Bars(enabled=not args.quiet)
@@ -792,7 +857,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prog}: error: {msg}", file=sys.stderr)
         return 1
     args.bars.close()
-    emit(args.json, summary, lines)
+    try:
+        emit(args.json, summary, lines)
+    except BrokenPipeError:  # `ssrloc ... | head`: the reader left; the outputs are written, nothing to report
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
 
 

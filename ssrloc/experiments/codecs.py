@@ -15,13 +15,14 @@ from ssrloc.compression import (DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes
 from ssrloc.compression.ssr2 import ViewSet
 from ssrloc.core.errors import UsageError
 from ssrloc.core.io import atomic_output, check_output, write_bytes_atomic
-from ssrloc.core.types import Progress, progress_for
+from ssrloc.core.types import Progress, SceneKind, progress_for
 from ssrloc.mapping import ObjectMap
 
 from .compress import map_views
 from .localize import open_query, perceive_query
 from .make_map import map_dataset
 from .make_scene import make_dataset
+from .profile import KindProfile, Settings, as_settings
 from .settings import DEFAULTS
 
 
@@ -140,16 +141,39 @@ def scene_seeds(omaps: list[ObjectMap]) -> dict[str, list[int]]:
     return seeds
 
 
+def maps_kind(paths: list[Path]) -> str | None:
+    """The one scene kind the training maps record (their objects.json `scene`), or None where they record none
+    or mix kinds."""
+    kinds = set()
+    for p in paths:
+        try:
+            scene = json.loads((Path(p) / "objects.json").read_text(encoding="utf-8")).get("scene")
+        except (OSError, ValueError, AttributeError):
+            scene = None  # ObjectMap.load names the broken file
+        kinds.add(scene.get("kind") if isinstance(scene, dict) else None)
+    return kinds.pop() if len(kinds) == 1 and None not in kinds and next(iter(kinds)) in {k.value for k in SceneKind} \
+        else None
+
+
+def training_profile(paths: list[Path], profile: "Settings | Path | None") -> KindProfile:
+    """The settings a fit on these maps trains with: their kind's profile (maps of one kind), or the stages'
+    defaults (mixed or unknown kinds), with the TOML's and the command line's values over it."""
+    return as_settings(profile).resolve(maps_kind(paths))
+
+
 def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[int] = list(DEFAULTS.dims),
                 bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed, text_model: str = DEFAULTS.text_model,
-                ssr_cfg: SSRConfig = SSRConfig(), vector_code: str = DEFAULT_VECTOR_CODE, overwrite: bool = False,
-                progress: Progress = None, ssr2_cfg=None) -> TrainCodecSummary:
+                ssr_cfg: SSRConfig | None = None, vector_code: str = DEFAULT_VECTOR_CODE, overwrite: bool = False,
+                progress: Progress = None, ssr2_cfg=None, profile: "Settings | Path | None" = None) -> TrainCodecSummary:
     """Fit `method` once on the objects of every map in `maps` (map folders, or corpus folders holding
-    corpus.json) and write the `.ssrc` codec with its provenance and training settings (ssr2_cfg: ssr2's,
-    None: its validated defaults)."""
+    corpus.json) and write the `.ssrc` codec with its provenance and training settings. How it trains: the maps'
+    kind's profile with `profile` (the run's Settings, or a TOML path) over it (`training_profile`), exactly as
+    `compress` and `eval` fit one map of that kind; ssr_cfg, ssr2_cfg: a library caller's configs over those."""
     m = check_codec_method(method, dims)
     paths = expand_maps(maps)
     check_output(Path(out), what="out", overwrite=overwrite, inputs=paths)
+    prof = training_profile(paths, profile)
+    ssr_cfg, ssr2_cfg = ssr_cfg or prof.ssr, ssr2_cfg or prof.ssr2
     omaps = load_training_maps(paths)
     features = np.concatenate([o.features for o in omaps])
     embedder = load_text_embedder(text_model) if m.needs_text else None
@@ -159,7 +183,7 @@ def train_codec(*, maps: list[Path], method: str = DEFAULTS.method, dims: list[i
                 progress=progress_for(progress, f"fit {method}"), vector_code=vector_code, views=views, ssr2_cfg=ssr2_cfg)
     seeds = scene_seeds(omaps)
     provenance = _provenance(paths, len(features), seeds, seed, codec, views,
-                             m.hyperparameters(ssr2_cfg if m.uses_views and ssr2_cfg is not None else ssr_cfg))
+                             m.hyperparameters(ssr2_cfg if m.uses_views else ssr_cfg))
     data = codec_to_bytes(codec, feature_backend=omaps[0].feature_backend,
                           text_model=embedder.fingerprint if embedder else None, provenance=provenance)
     write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=paths)
@@ -190,7 +214,8 @@ def kind_codec_path(out: Path, kind: str) -> Path:
 def train_codec_kinds(*, maps: list[Path], method: str = "ssr2", dims: list[int] = list(DEFAULTS.dims),
                       bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed,
                       text_model: str = DEFAULTS.text_model, vector_code: str = DEFAULT_VECTOR_CODE,
-                      overwrite: bool = False, progress: Progress = None, ssr2_cfg=None) -> list[TrainCodecSummary]:
+                      overwrite: bool = False, progress: Progress = None, ssr2_cfg=None,
+                      profile: "Settings | Path | None" = None) -> list[TrainCodecSummary]:
     """A cross-kind codec with a kind-conditioned start (`compression.fit_kinds`): one projection trained on the
     maps of every scene kind together, one offset per kind, written as one `.ssrc` per kind
     (`kind_codec_path`). The maps must come from `ssrloc scene` / `corpus` (their kind is recorded) and span at
@@ -207,6 +232,7 @@ def train_codec_kinds(*, maps: list[Path], method: str = "ssr2", dims: list[int]
     names = sorted({o.scene["kind"] for o in omaps})
     if len(names) < 2:
         raise UsageError(f"a per-kind fit needs maps of at least two scene kinds, got only {names}", param="maps")
+    ssr2_cfg = ssr2_cfg or training_profile(paths, profile).ssr2  # mixed kinds: the stages' defaults + the flags
     outs = {k: kind_codec_path(out, k) for k in names}
     for p in outs.values():  # before training: an existing output (or an input) is refused, nothing lost
         check_output(p, what="out", overwrite=overwrite, inputs=paths)

@@ -17,11 +17,11 @@ from ssrloc.core.errors import CodecError, ContainerError, ResultError, UsageErr
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
-from ssrloc.mcl import MCLConfig
 from ssrloc.mcl.filter import association_temperature
 
 from .localize import CaptionCache, attach_codec, caption_codec, load_model
-from .profile import map_ssr2_config
+from .profile import KindProfile, Settings, map_profile
+from .provenance import container_record
 from .settings import DEFAULTS
 
 
@@ -57,7 +57,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
                  vector_code: str = DEFAULT_VECTOR_CODE, budget: float | None = None, budget_total: float | None = None,
                  budget_noise: ObservationNoise = ObservationNoise(), budget_rounds: int = 1,
                  budget_proxy: str = "richest", budget_observe: str = "auto", budget_value: str = "logp",
-                 ssr2_cfg: SSR2Config | None = None,
+                 ssr2_cfg: SSR2Config | None = None, profile: "Settings | KindProfile | Path | None" = None,
                  progress: Progress = None) -> tuple[bytes, CompressSummary]:
     """Fit `method` on the map once for every size in `dims` and encode the map at the largest, or, with `budget`
     (mean payload bytes per object) or `budget_total` (payload bytes of the map), each object at the size and
@@ -68,7 +68,10 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     single views; an error where it kept none), "fused" (each object's fused feature, perturbed by `budget_noise`)
     or "auto" (views where the map kept them, else fused); budget_value: "logp" (the log of the association
     probability) or "p" (the probability; `budget.option_values`). The defaults (auto:logp) were chosen on
-    validation streets and rooms (README, "Byte budgets"). vector_code: arith (entropy-coded vectors, never longer) or fixed. ssr_cfg: how SSR trains (default: SSRConfig()); ssr2_cfg: how ssr2 does (default: the map's kind's profile). codec: a shared `.ssrc` codec
+    validation streets and rooms (README, "Byte budgets"). vector_code: arith (entropy-coded vectors, never longer) or fixed.
+    profile: the run's Settings (the CLI's; or a TOML path), resolved for the map's kind (its scene record), or a
+    KindProfile already resolved (eval's): how SSR and ssr2 train and the budget's association temperature (the kind's
+    filter); ssr_cfg, ssr2_cfg: a library caller's configs over it. codec: a shared `.ssrc` codec
     (train_codec) used instead of fitting: method, sizes and bits are its own, and the container references
     it by identity instead of carrying its weights."""
     if codec is not None:
@@ -87,6 +90,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     if out is not None:
         check_output(Path(out), what="out", overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     omap = object_map if object_map is not None else ObjectMap.load(Path(map_dir))
+    prof = profile if isinstance(profile, KindProfile) else map_profile(omap.scene, profile)
+    ssr_cfg, ssr2_cfg = ssr_cfg or prof.ssr, ssr2_cfg or prof.ssr2
     if len(omap) == 0:
         raise ResultError(f"{map_dir or 'the map'}: the object map has no objects; nothing to compress")
     if m.image and omap.feature_backend == "sim":
@@ -103,8 +108,6 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         check_shared_codec(shared, omap.feature_backend, omap.features.shape[1], embedder)
         codec = shared.codec
     else:
-        if ssr2_cfg is None and m.uses_views:  # the map's kind's (a room's ssr2 trains at its own τ: profile.py)
-            ssr2_cfg = map_ssr2_config(omap.scene)
         codec = fit(method, omap.features, text_emb, sizes, bits, ssr_cfg=ssr_cfg, seed=seed,
                     progress=progress_for(progress, f"fit {method}"), vector_code=vector_code,
                     views=map_views(omap, embedder) if m.uses_views else None, ssr2_cfg=ssr2_cfg)
@@ -118,7 +121,7 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     if budgeted:
         if streams is None and tc is not None:
             streams = tc.encode_many(omap.captions, progress=progress_for(progress, "encode captions"))
-        cfg = MCLConfig()  # the filter's default association temperature rule
+        cfg = prof.filter  # the kind's filter's association temperature rule
         pv = None
         has_views = omap.views is not None and len(omap.views) > 0
         if budget_observe == "views" or (budget_observe == "auto" and has_views):
@@ -131,11 +134,12 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
             tau=association_temperature(np.zeros((0, 1)), cfg.tau, cfg.tau_spread, similarity_std=1.0),
             rng=np.random.default_rng(seed), noise=budget_noise, text_codec=tc, text_embedder=embedder,
             map_text_emb=text_emb, caption_streams=streams, rounds=budget_rounds, proxy=budget_proxy, views=pv,
-            value=budget_value,
+            value=budget_value, made_by=container_record(prof),
             progress=progress_for(progress, "encode kept captions"))
     else:
         data = build_container(omap, codec, stored, tc, embedder, text_emb, progress_for(progress, "encode captions"),
-                               shared_identity=None if shared is None else shared.identity, caption_streams=streams)
+                               shared_identity=None if shared is None else shared.identity, caption_streams=streams,
+                               made_by=None if shared is not None else container_record(prof))
     if out is not None:
         write_bytes_atomic(Path(out), data, overwrite=overwrite, inputs=[p for p in (map_dir,) if p is not None])
     cont = from_bytes(data)
@@ -282,6 +286,7 @@ class InspectSummary:
     codec: str = "map"  # "map": the weights are inside; "shared": the .ssrc file it references
     payload_bytes_per_object: float | None = None  # a budgeted container: mean vector field + caption bytes
     allocation: dict[str, int] | None = None  # ... objects per option (dims, "+caption", "caption" alone)
+    made_by: dict | None = None  # how it was made: version, commit, kind, settings changed from the kind's, digest
 
 
 def check_shared_codec(shared: SharedCodec, feature_backend: str, feature_dim: int, embedder) -> None:
@@ -319,4 +324,4 @@ def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.l
                           round(s.file_bytes_per_object, 3), s.record_overhead_bytes, s.fixed_bytes,
                           h["weights_hash"][:16], h["text_codec"], h["feature_backend"],
                           captions and c.method.uses_caption, c.header.get("codec", "map"),
-                          round(s.payload_bytes, 3) if c.budgeted else None, allocation)
+                          round(s.payload_bytes, 3) if c.budgeted else None, allocation, h.get("made_by"))

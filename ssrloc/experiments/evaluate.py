@@ -29,7 +29,6 @@ from ssrloc.core.io import atomic_output, check_output, strict_json
 from ssrloc.core.types import Progress, SceneKind, Sequence
 from ssrloc.mapping import embed_captions
 from ssrloc.mapping.features import check_device, torch_device
-from ssrloc.mcl import MCLConfig
 from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 
 from .cells import MapEntry, SceneBundle, no_frames
@@ -39,6 +38,8 @@ from .localize import (CaptionCache, Perceived, check_particles, decode_map, fil
                        perceive_query, perceived_observations, query_frames, run_localization, shared_query)
 from .make_map import MapSummary, map_dataset
 from .paired import METRICS, Paired, compare
+from .profile import Settings, as_settings
+from .provenance import dataset_fingerprint, run_record, settings_header, write_settings_json
 from .report import write_report
 from .settings import DEFAULTS
 from .sweep import Runner, SerialRunner, Streams
@@ -52,7 +53,7 @@ CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits"
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
                   qualities: dict[str, list[int]] | None, features: str, captions: str, segmenter: str, bits: int,
                   lm: str, text_model: str, cache: CaptionCache, ssr_cfg: SSRConfig | None = None,
-                  profile: Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
+                  profile: Settings | Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device,
                   progress: Progress = None, keep: tuple[str, int] | None = None,
                   shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None,
                   budget_proxy: tuple[str, str] = ("auto", "logp"), emit: Callable[[SceneBundle, list[int]], None] | None = None,
@@ -133,7 +134,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
         for group in m.sweep(dims, omap.features.shape[1], text_dim, qualities):
             data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm, text_model=text_model,
                                    ssr_cfg=ssr_cfg, ssr2_cfg=ssr2_cfg, caption_cache=cache, vector_code=vector_code,
-                                   progress=progress)
+                                   profile=prof, progress=progress)
             cont = from_bytes(data)
             for c in group:
                 decoded = add(method, cont, c, "map")
@@ -145,7 +146,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                 for budget in budgets:
                     data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm,
                                            text_model=text_model, ssr_cfg=ssr_cfg, ssr2_cfg=ssr2_cfg,
-                                           caption_cache=cache, vector_code=vector_code, budget=budget,
+                                           caption_cache=cache, vector_code=vector_code, budget=budget, profile=prof,
                                            budget_observe=budget_proxy[0],
                                            budget_value=budget_proxy[1], progress=progress)
                     add(method, from_bytes(data), None, "budget", budget)
@@ -369,9 +370,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
              methods: list[str] = list(DEFAULTS.methods), dims: list[int] = list(DEFAULTS.dims),
              modes: list[str] = list(DEFAULTS.modes), features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
              segmenter: str = DEFAULTS.segmenter, bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds,
-             particles: int = MCLConfig.particles, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
-             text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, profile: Path | None = None,
-             vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
+             particles: int | None = None, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
+             text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None,
+             profile: Settings | Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
              budget_proxy: str = "auto:logp", overlap_scenes: bool = True, with_oracle: bool = False,
              progress: Progress = None) -> EvalSummary:
@@ -380,7 +381,8 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     budgets: mean payload bytes per object; each nested vector method gets a budgeted row per budget (`dims`
     b<B>, codec `budget`), paired against its best uniform row that spends no more bytes; budget_proxy: their
     allocator's value proxy, OBSERVE:VALUE (compress.parse_budget_proxy).
-    ssr_cfg: SSR's training settings (default: the kind's profile, `profile` a TOML override of it).
+    profile: the run's Settings (kind profile <- TOML <- command line, resolved per dataset kind; the CLI's) or a TOML
+    path; particles and ssr_cfg: a library caller's values over it (None: the profile's).
     overlap_scenes: prepare the next scene while the runner localizes in the last one (False: one after the other,
     as before; the results are the same — benchmarks/bench_sweep.py times both).
     with_oracle: the `oracle` control beside the others in every mode: association by ground-truth instance id,
@@ -441,6 +443,8 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     t0 = time.perf_counter()
     cache = CaptionCache()
     rows, maps, rrd_path, n_cells, units = [], [], None, 0, {}
+    settings = as_settings(profile)
+    fingerprints, kinds = {}, []
     runner = runner or SerialRunner()
     with atomic_output(out, what="out", overwrite=overwrite, inputs=datasets, folder=True) as tmp, \
             tempfile.TemporaryDirectory(prefix="ssrloc-scenes-") as scene_dir:
@@ -475,6 +479,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                     write_scene(make_scene(k, sseed, cfg), root,
                                 progress=(lambda a, b, si=si: progress(f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
                 streams = Streams()
+                fingerprints[f"{load_dataset(root).kind.value} {sseed}" if not datasets else str(root)] = \
+                    dataset_fingerprint(root)
+                kinds.append(load_dataset(root).kind)
 
                 def emit(partial: SceneBundle, indices: list[int]) -> None:  # a method's runs start at once
                     cells = [(e, mode, s) for mode in modes for e in indices for s in range(seeds)]
@@ -524,7 +531,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
             w = csv.DictWriter(f, list(Paired.__dataclass_fields__) + ["verdict"])
             w.writeheader()
             w.writerows(p.to_json() for p in paired)
-        write_report(tmp, rows, front, maps, modes, paired)
+        record = run_record(settings, kinds, fingerprints)
+        write_settings_json(tmp, record)
+        write_report(tmp, rows, front, maps, modes, paired, header=settings_header(record))
         (tmp / "summary.json").write_text(json.dumps(strict_json({"frontier": front, "maps": [m.__dict__ for m in maps],
                                                              "paired": [p.to_json() for p in paired],
                                                              "budget_proxy": ":".join(proxy) if budgets else None}),

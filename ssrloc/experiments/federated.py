@@ -21,14 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import (DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, get_method,
-                                load_text_embedder)
+from ssrloc.compression import (DEFAULT_VECTOR_CODE, SSRConfig, codec_from_bytes, codec_to_bytes, load_text_embedder)
 from ssrloc.compression.federated import Channel, fit_ssr2_federated, fit_ssr_federated
 from ssrloc.core.errors import ContainerError, FederatedError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress
 
-from .codecs import (TrainCodecSummary, check_codec_method, corpus_views, expand_maps, load_training_maps,
+from .profile import Settings
+from .codecs import (TrainCodecSummary, check_codec_method, corpus_views, expand_maps, load_training_maps, training_profile,
                      scene_seeds)
 from .settings import DEFAULTS
 
@@ -143,13 +143,16 @@ def _worker(rank: int, world_size: int, init_method: str, shards: list[list[str]
 def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DEFAULTS.method,
                           dims: list[int] = list(DEFAULTS.dims),
                           bits: int = DEFAULTS.bits, out: Path, seed: int = DEFAULTS.seed,
-                          text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig = SSRConfig(), ssr2_cfg=None,
+                          text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None, ssr2_cfg=None,
+                          profile: "Settings | Path | None" = None,
                           local_epochs: int = 1, init_method: str | None = None, rank: int | None = None,
                           vector_code: str = DEFAULT_VECTOR_CODE,
                           timeout_s: float = 300.0, overwrite: bool = False, log_dir: Path | None = None,
                           progress: Progress = None) -> TrainCodecSummary:
     """SSR-FL: `world_size` nodes, each with a disjoint shard of `maps`. Without `init_method`, all of them are
-    local processes (maps split round-robin); with it, this process is node `rank` holding all of `maps`."""
+    local processes (maps split round-robin); with it, this process is node `rank` holding all of `maps`. It trains
+    with the settings a centralized fit takes (codecs.training_profile: the maps' kind's profile, `profile` over it;
+    ssr_cfg, ssr2_cfg over those)."""
     m = check_codec_method(method, dims)
     if not m.federated:
         raise UsageError(f"{method} has no federated trainer (SSR-FL trains ssr and ssr2)", param="method")
@@ -161,7 +164,8 @@ def train_codec_federated(*, maps: list[Path], world_size: int, method: str = DE
     paths = expand_maps(maps)
     out = Path(out)
     check_output(out, what="out", overwrite=overwrite, inputs=paths)
-    cfg = (ssr2_cfg or get_method("ssr2").config) if m.uses_views else ssr_cfg
+    prof = training_profile(paths, profile)
+    cfg = (ssr2_cfg or prof.ssr2) if m.uses_views else (ssr_cfg or prof.ssr)
     kw = dict(dims=list(dims), bits=bits, seed=seed, text_model=text_model, cfg=cfg, local_epochs=local_epochs,
               vector_code=vector_code, method=m.name,
               timeout_s=timeout_s, log_dir=None if log_dir is None else str(log_dir))

@@ -17,12 +17,12 @@ from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import FrameObservations, LocalizationMode, Progress, Sequence, progress_for
 from ssrloc.mapping import make_caption_backend, make_feature_backend, make_segmenter, perceive_sequence
 from ssrloc.mapping.features import check_device
-from ssrloc.mcl import FilterMap, LocalizationResult, MCLConfig, QueryFrame, localize, write_trajectories
+from ssrloc.mcl import FilterMap, LocalizationResult, QueryFrame, localize, write_trajectories
 from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.mcl.viz import RerunLogger
 from ssrloc.scenes import Dataset, load_dataset
 
-from .profile import KindProfile, load_profile, with_particles
+from .profile import KindProfile, Settings, load_profile, with_particles
 from .settings import DEFAULTS
 
 
@@ -34,10 +34,10 @@ def parse_mode(mode: LocalizationMode | str, param: str = "mode") -> Localizatio
                          param=param) from None
 
 
-def check_particles(particles: int) -> int:
+def check_particles(particles: int | None) -> int | None:
     """The filter's own rule for `particles` (its working memory grows with particles x observations x
-    candidates)."""
-    return check_value("particles", particles, MCL_RULES["particles"])
+    candidates); None: the profile's count, checked where it is resolved."""
+    return None if particles is None else check_value("particles", particles, MCL_RULES["particles"])
 
 
 @dataclass
@@ -50,8 +50,9 @@ class Perceived:
     profile: KindProfile
 
 
-def open_query(dataset: Path, traversal: str | None, profile: Path | None = None) -> tuple[Dataset, Sequence, KindProfile]:
-    """Load the dataset and pick the query traversal (cheap: no model is loaded)."""
+def open_query(dataset: Path, traversal: str | None, profile: Settings | Path | None = None) -> tuple[Dataset, Sequence, KindProfile]:
+    """Load the dataset and pick the query traversal (cheap: no model is loaded); `profile`: the run's Settings
+    (or a TOML path), resolved for the dataset's kind."""
     ds = load_dataset(Path(dataset))
     seq = ds.traversal(traversal, "query")
     return ds, seq, load_profile(ds.kind, profile)
@@ -69,7 +70,7 @@ def perceive_query(ds: Dataset, seq: Sequence, prof: KindProfile, *, features: s
     return Perceived(ds, seq, obs, prof)
 
 
-def perceived_observations(dataset: Path, profile: Path | None, features: str, captions: str,
+def perceived_observations(dataset: Path, profile: Settings | Path | None, features: str, captions: str,
                            segmenter: str) -> list[FrameObservations]:
     """The query traversal's observations without caption embeddings, as `perceive_query` makes them: a
     module-level call for a worker process (`eval` perceives the query there while it maps)."""
@@ -191,12 +192,12 @@ def query_frames(decoded, observations: list[FrameObservations], shared: dict | 
                            if len(o) else np.zeros((0, m), np.float32)) for i, o in enumerate(observations)]
 
 
-def run_localization(perceived: Perceived, decoded, *, particles: int = MCLConfig.particles,
+def run_localization(perceived: Perceived, decoded, *, particles: int | None = None,
                      seed: int = DEFAULTS.seed, mode: LocalizationMode | str = DEFAULTS.mode, observe: bool = True,
                      rrd: str | None = None, spawn: bool = False, frames: list[QueryFrame] | None = None,
                      progress: Progress = None) -> LocalizationResult:
     """One filter run. `decoded`: a DecodedMap or a control map (controls.py); `frames`: its query frames when
-    already computed; observe=False: odometry only."""
+    already computed; observe=False: odometry only; particles None: the profile's."""
     prof = perceived.profile
     logger = RerunLogger(rrd, spawn) if (rrd or spawn) else None
     frames = frames if frames is not None else query_frames(decoded, perceived.observations)
@@ -233,14 +234,15 @@ class LocalizeSummary:
     rrd_bytes_per_frame: float | None = None
 
 
-def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, particles: int = MCLConfig.particles,
+def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, particles: int | None = None,
                      features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
                      segmenter: str = DEFAULTS.segmenter, traversal: str | None = None, seed: int = DEFAULTS.seed,
                      mode: LocalizationMode | str = DEFAULTS.mode, rrd: Path | None = None, spawn: bool = False,
                      traj_out: Path | None = None, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
-                     profile: Path | None = None, overwrite: bool = False, device: str = DEFAULTS.device,
+                     profile: Settings | Path | None = None, overwrite: bool = False, device: str = DEFAULTS.device,
                      codec: Path | None = None, progress: Progress = None) -> LocalizeSummary:
-    """Arguments, outputs and the dataset are validated before any model is loaded."""
+    """Arguments, outputs and the dataset are validated before any model is loaded. profile: the run's Settings
+    (the CLI's) or a TOML path; particles: a count over the profile's (None: the profile's)."""
     check_particles(particles)
     check_device(device)
     mode = parse_mode(mode)

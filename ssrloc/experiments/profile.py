@@ -15,9 +15,11 @@ writes into the same objects, and each field is checked by its config's own rule
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 from ssrloc.compression import SSRConfig
 from ssrloc.compression.ssr2 import SSR2Config
@@ -118,15 +120,11 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
 }
 
 
-def load_profile(kind: SceneKind, path: Path | None = None) -> KindProfile:
-    """The default profile of `kind`, with the `[<kind>.*]` tables of a TOML file applied on top. Every kind's
-    table in the file is checked, not only this kind's (a typo in another table is an error too)."""
-    profile = DEFAULT_PROFILES[SceneKind(kind)]
-    if path is None:
-        return profile
-    path = Path(path)
+def _read_toml(path: Path) -> dict:
     try:
         data = tomllib.loads(path.read_text())
+    except IsADirectoryError:
+        raise UsageError(f"{path} is a folder, not a TOML file", param="profile") from None
     except OSError as e:
         raise UsageError(f"cannot read {path} ({e.strerror or e})", param="profile") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
@@ -134,22 +132,127 @@ def load_profile(kind: SceneKind, path: Path | None = None) -> KindProfile:
     unknown = set(data) - {k.value for k in SceneKind}
     if unknown:
         raise UsageError(f"{path}: unknown scene kind table(s) {sorted(unknown)}", param="profile")
-    out = profile
-    for k in SceneKind:
-        if k.value in data:
-            applied = override(DEFAULT_PROFILES[k], data[k.value], f"{path}:[{k.value}]")
-            if k is profile.kind:
-                out = applied
+    return data
+
+
+SECTIONS = tuple(f.name for f in dataclasses.fields(KindProfile) if f.name != "kind")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What one run was told, resolved the same way by every command: the kind's built-in profile, then the
+    `[<kind>.*]` tables of the `--profile` TOML, then the command line's values, each later one over the earlier.
+    Built once at the CLI edge (cli.main.run_settings) and passed down whole; `resolve(kind)` gives the
+    KindProfile a stage reads its sub-configs from, so a TOML line and its flag make the same run.
+
+    overrides: section -> {field: value} from the command line (section one of SECTIONS); flags: (section, field)
+    -> the flag's name, so a bad value is reported as the flag the user typed; command: what the user typed."""
+
+    profile_file: Path | None = None
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    flags: dict[tuple[str, str], str] = field(default_factory=dict)
+    command: tuple[str, ...] = ()  # the command line as typed (provenance), () for a library call
+
+    def __post_init__(self):
+        tables = {}
+        if self.profile_file is not None:
+            object.__setattr__(self, "profile_file", Path(self.profile_file))
+            tables = _read_toml(self.profile_file)
+            _check_tables(self.profile_file, tables)
+        object.__setattr__(self, "_tables", tables)  # read once: every stage of the run sees the same file
+        bad = set(self.overrides) - set(SECTIONS)
+        if bad:
+            raise UsageError(f"unknown settings section(s) {sorted(bad)} (known: {', '.join(SECTIONS)})")
+
+    def resolve(self, kind: SceneKind | str | None) -> KindProfile:
+        """The settings of one run on a scene of `kind` (None: a dataset of no known kind: the stages' own
+        defaults and the command line's values; no TOML table applies)."""
+        prof = DEFAULT_PROFILES[SceneKind(kind)] if kind is not None else KindProfile(None)
+        if self.profile_file is not None and kind is not None:
+            table = self._tables.get(SceneKind(kind).value)
+            if table is not None:
+                prof = override(prof, table, f"{self.profile_file}:[{SceneKind(kind).value}]")
+        for section, values in self.overrides.items():
+            sub = getattr(prof, section)
+            for key, value in values.items():
+                try:
+                    sub = replace(sub, **{key: value})
+                except UsageError as e:
+                    raise UsageError(e.message, param=self.flags.get((section, key), f"{section}.{key}")) from None
+            prof = replace(prof, **{section: sub})
+        return prof
+
+    def with_values(self, section: str, **values) -> "Settings":
+        """These settings with more command-line values in `section` (checked when resolved)."""
+        merged = {s: dict(v) for s, v in self.overrides.items()}
+        merged.setdefault(section, {}).update(values)
+        return replace(self, overrides=merged, flags={**self.flags, **{(section, k): k for k in values}})
+
+    def record(self, kind: SceneKind | str | None) -> dict:
+        """What a report or a container records of these settings: the TOML file, the command line's values and
+        the resolved settings of `kind` (every field, JSON-ready)."""
+        return {"kind": None if kind is None else SceneKind(kind).value,
+                "profile_file": None if self.profile_file is None else str(self.profile_file),
+                "command_line": {s: dict(v) for s, v in self.overrides.items()},
+                "resolved": profile_dict(self.resolve(kind))}
+
+
+
+def profile_changes(prof: KindProfile) -> dict:
+    """A resolved profile where it differs from its kind's built-in one: section -> {field: value} (empty: the
+    kind's defaults). What a container header carries (small, exact)."""
+    base = profile_dict(DEFAULT_PROFILES[prof.kind] if prof.kind is not None else KindProfile(None))
+    now = profile_dict(prof)
+    out = {}
+    for section in SECTIONS:
+        diff = {k: v for k, v in now[section].items() if base[section].get(k) != v}
+        if diff:
+            out[section] = diff
     return out
 
 
-def with_particles(profile: KindProfile, particles: int) -> MCLConfig:
-    """The kind's filter config with the run's particle count."""
-    return replace(profile.filter, particles=particles)
+def profile_dict(prof: KindProfile) -> dict:
+    """A KindProfile as JSON-ready nested dicts (tuples as lists)."""
+    def plain(x):
+        if dataclasses.is_dataclass(x):
+            return {f.name: plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+        if isinstance(x, (tuple, list)):
+            return [plain(v) for v in x]
+        return getattr(x, "value", x)
+    d = plain(prof)
+    d.pop("kind", None)
+    return d
 
 
-def map_ssr2_config(scene: dict | None) -> SSR2Config:
-    """How ssr2 fits a map: its kind's profile's settings, the kind read from the map's scene record (a map of no
-    known kind: SSR2Config's defaults)."""
+def as_settings(settings: "Settings | Path | str | None") -> Settings:
+    """A Settings from what a library caller passes: Settings as is, a TOML path, or None (the defaults)."""
+    if isinstance(settings, Settings):
+        return settings
+    return Settings(profile_file=None if settings is None else Path(settings))
+
+
+def _check_tables(path: Path, data: dict) -> None:
+    """Every kind's table in the file is checked, not only the run's kind's (a typo in another table is an error
+    too)."""
+    for k in SceneKind:
+        if k.value in data:
+            override(DEFAULT_PROFILES[k], data[k.value], f"{path}:[{k.value}]")
+
+
+def load_profile(kind: SceneKind, settings: "Settings | Path | None" = None) -> KindProfile:
+    """The resolved settings of `kind`: its default profile, the TOML file's `[<kind>.*]` tables and the command
+    line's values (`settings`: a Settings, or a TOML path, or None)."""
+    return as_settings(settings).resolve(SceneKind(kind))
+
+
+def with_particles(profile: KindProfile, particles: int | None) -> MCLConfig:
+    """The kind's filter config, with `particles` where a library caller gives a count (None: the profile's, which
+    holds the TOML's and the command line's value)."""
+    return profile.filter if particles is None else replace(profile.filter, particles=particles)
+
+
+def map_profile(scene: dict | None, settings: "Settings | Path | None" = None) -> KindProfile:
+    """The resolved settings a map is compressed with: its kind read from the map's scene record (a map of no known
+    kind: the stages' defaults with the command line's values)."""
     kind = (scene or {}).get("kind")
-    return DEFAULT_PROFILES[SceneKind(kind)].ssr2 if kind in {k.value for k in SceneKind} else SSR2Config()
+    return as_settings(settings).resolve(kind if kind in {k.value for k in SceneKind} else None)

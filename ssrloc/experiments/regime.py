@@ -42,7 +42,7 @@ from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 from .codecs import RetrievalSet, codec_retrieval
 from .compress import map_views
 from .localize import CaptionCache
-from .profile import load_profile
+from .profile import Settings, load_profile
 from .settings import DEFAULTS
 
 REGIME_COLUMNS = ["sensor_strength", "caption_detail", "bits", "method", "teacher_r1", "caption_r1", "bytes_to_90pct",
@@ -100,9 +100,13 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                scenes: int = 2, scene_seed: int = 0, methods: list[str] = list(DEFAULT_METHODS),
                dims: list[int] = list(DEFAULT_DIMS), backbones: list[str] = (), objects: int | None = None,
                frames: int | None = None, lm: str = DEFAULTS.lm, text_model: str = DEFAULTS.text_model,
-               focus: str = FOCUS, overwrite: bool = False, progress: Progress = None) -> RegimeSummary:
+               focus: str = FOCUS, overwrite: bool = False, profile: "Settings | Path | None" = None,
+               progress: Progress = None) -> RegimeSummary:
+    """profile: the run's Settings (or a TOML path): the kind's profile with it over, how every cell's codecs
+    train (as `eval` and `compress` fit a map of the kind)."""
     t0 = time.perf_counter()
     k = SceneKind.parse(kind)
+    prof = load_profile(k, profile)
     for d in details:
         if d not in CAPTION_DETAILS:
             raise UsageError(f"{d!r} is not one of {', '.join(CAPTION_DETAILS)}", param="detail")
@@ -140,8 +144,8 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                 for bits in bits_list:
                     for m in methods:
                         for group in METHODS[m].sweep(dims, rs.map_features.shape[1], embedder.dim):
-                            codec = fit(m, rs.map_features, rs.map_text, group, bits, seed=seed,
-                                        views=views if METHODS[m].uses_views else None)
+                            codec = fit(m, rs.map_features, rs.map_text, group, bits, seed=seed, ssr_cfg=prof.ssr,
+                                        views=views if METHODS[m].uses_views else None, ssr2_cfg=prof.ssr2)
                             for c in group:
                                 blobs = codec.encode_vectors(rs.map_features, rs.map_text if METHODS[m].needs_text else None, c)
                                 payload = float(np.mean([len(b) for b in blobs])) + (cap_b if METHODS[m].uses_caption else 0)

@@ -187,10 +187,15 @@ def paired_markdown(paired) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes: list[str], paired=()) -> list[Path]:
-    """results.md and the figures, into `folder`. Returns the figure paths (PNG)."""
+def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes: list[str], paired=(),
+                 header: list[str] = ()) -> list[Path]:
+    """results.md (opening with `header`: provenance.settings_header) and the figures, into `folder`. Returns the
+    figure paths (PNG)."""
     folder = Path(folder)
-    (folder / "results.md").write_text(results_markdown(rows, front, maps, modes) + "\n" + paired_markdown(paired))
+    body = results_markdown(rows, front, maps, modes) + "\n" + paired_markdown(paired)
+    if header:
+        body = "# ssrloc eval\n\n" + "\n".join(header) + "\n" + body
+    (folder / "results.md").write_text(body)
     figs = []
     for mode in modes:
         p = folder / f"ape_vs_bytes_{mode}.png"

@@ -24,7 +24,7 @@ from ssrloc.scenes import load_dataset
 from ssrloc.scenes.vpr import VPRDataset, read_vpr_dataset
 
 from .localize import CaptionCache
-from .profile import load_profile
+from .profile import Settings, as_settings, load_profile
 from .settings import DEFAULTS
 
 KS = (1, 5, 10)
@@ -160,9 +160,11 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
             split: str = "test", lm: str = DEFAULTS.lm, text_codec: str = DEFAULTS.text_codec,
             text_model: str = DEFAULTS.text_model, seed: int = DEFAULTS.seed, ssr_cfg: SSRConfig | None = None,
             vector_code: str = DEFAULT_VECTOR_CODE, device: str = DEFAULTS.device, overwrite: bool = False,
-            progress: Progress = None) -> VPRSummary:
+            profile: "Settings | Path | None" = None, progress: Progress = None) -> VPRSummary:
     """Every method fitted on the database images, stored in a real container (vector methods) or image files
-    (image methods), decoded and matched against the queries. ssr_cfg: how SSR trains (default SSRConfig())."""
+    (image methods), decoded and matched against the queries. How SSR and ssr2 train: the dataset's kind's profile
+    (a simulated scene; the stages' defaults for a VPR benchmark) with `profile` (the run's Settings, or a TOML
+    path) over it; ssr_cfg: a library caller's SSR config over that."""
     t0 = time.perf_counter()
     check_output(Path(out), what="out", overwrite=overwrite, inputs=[Path(dataset)])
     for m in methods:
@@ -174,10 +176,13 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
         raise UsageError("sim: the sim sensor describes objects, not images; use efficientnet-lite0/1/2 "
                          "or hf:<model>", param="features")
     v = open_vpr(dataset, stride, split)
+    prof = as_settings(profile).resolve(v.notes.get("kind"))
+    ssr_cfg = ssr_cfg or prof.ssr
     if len(v.db) < 2 or not len(v.queries):
         raise DatasetError(f"{dataset}: {len(v.db)} database and {len(v.queries)} query images; need >= 2 and >= 1")
     if not v.positives.any():
-        raise ResultError(f"{dataset}: no query has a positive in the database ({v.notes}); recall and mAP would "
+        raise ResultError(f"{dataset}: no query has a positive in the database "
+                          f"({ {k: x for k, x in v.notes.items() if k != 'truth'} }); recall and mAP would "
                           "be undefined")
     needs_text = any(METHODS[m].needs_text or METHODS[m].uses_caption for m in methods)
     if needs_text and captions == "sim" and v.db_captions is None:
@@ -215,7 +220,8 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
     for method in methods:
         m = METHODS[method]
         for group in m.sweep(dims, db_f.shape[1], text_dim, qualities):
-            codec = fit(method, db_f, db_t, group, bits, ssr_cfg=ssr_cfg, seed=seed, vector_code=vector_code)
+            codec = fit(method, db_f, db_t, group, bits, ssr_cfg=ssr_cfg, seed=seed, vector_code=vector_code,
+                        ssr2_cfg=prof.ssr2)
             if m.image:  # a whole image per element, stored as its own file: its bytes are the payload and the file
                 for qual in group:
                     blobs = codec.encode_images(db_img, qual)
