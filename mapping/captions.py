@@ -162,6 +162,22 @@ class SimCaptioner:
         return self.caption_views(views, rng)
 
 
+class NoCaptioner:
+    """No captions: every object's and image's caption is empty. For a real dataset mapped without a captioning
+    model (none ships offline): the image-only methods run on it; `compress` refuses the caption methods."""
+
+    name = "none"
+
+    def caption_views(self, views: list[View], rng: np.random.Generator) -> list[str]:
+        return [""] * len(views)
+
+    def caption_image(self, frame: Frame, rng: np.random.Generator) -> str:
+        return ""
+
+    def caption(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> list[str]:
+        return [""] * len(detections)
+
+
 class HFCaptioner:
     """A transformers image-to-text model by id or local path (offline)."""
 
@@ -212,12 +228,14 @@ class HFCaptioner:
         return self.caption_crops([frame.rgb])[0]
 
 
-CAPTION_BACKENDS = ("sim", "hf:<id or path>")
+CAPTION_BACKENDS = ("sim", "none", "hf:<id or path>")
 
 
 def make_caption_backend(name: str, truth: SceneTruth | None = None, prompt: str = DEFAULT_PROMPT, device: str = "cpu"):
     if name == "sim":
         return SimCaptioner(truth)
+    if name == "none":
+        return NoCaptioner()
     if name.startswith("hf:") and len(name) > 3:
         return HFCaptioner(name[3:], prompt, device=device)
     raise BackendError(f"unknown caption backend {name!r}; choose one of {', '.join(CAPTION_BACKENDS)}", param="captions")

@@ -214,11 +214,11 @@ def test_a_rooms_ssr2_fit_takes_the_room_profiles_temperature(rng, embedder):
     default; a map of no known kind at the default too. Fails if compress_map ignores the profile."""
     from dataclasses import replace
 
-    from ssrloc.experiments.profile import DEFAULT_PROFILES, map_ssr2_config
+    from ssrloc.experiments.profile import DEFAULT_PROFILES, map_profile
     from ssrloc.core.types import SceneKind
 
     assert DEFAULT_PROFILES[SceneKind.REPLICA].ssr2.tau == 0.5 and DEFAULT_PROFILES[SceneKind.KITTI].ssr2 == SSR2Config()
-    assert map_ssr2_config({"kind": "no-such-kind"}) == map_ssr2_config(None) == SSR2Config()
+    assert map_profile({"kind": "no-such-kind"}).ssr2 == map_profile(None).ssr2 == SSR2Config()
     room = _with_views(synthetic_map(rng, 30, 0, captions=True), rng)  # scene {"kind": "replica", ...}
     street = replace(room, scene={**room.scene, "kind": "kitti"})
 

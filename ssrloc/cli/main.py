@@ -505,7 +505,8 @@ def _common(sp: argparse.ArgumentParser, seed_help: str = "random seed") -> argp
 
 def _backends(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--features", default=DEFAULTS.features, help="image features: sim | efficientnet-lite0 | efficientnet-lite1 | efficientnet-lite2 | hf:<id or path>")
-    sp.add_argument("--captions", default=DEFAULTS.captions, help="captioner: sim | hf:<id or path>")
+    sp.add_argument("--captions", default=DEFAULTS.captions,
+                    help="captioner: sim (simulated scenes) | none (no captions: image-only methods) | hf:<id or path>")
     sp.add_argument("--segmenter", default=DEFAULTS.segmenter, choices=list(SEGMENTERS),
                     help="sim: a detector with scene.json's error rates over the instance masks; gt: the masks as they "
                          "are; geometric: planes + DBSCAN on depth; auto: sim for generated data, else gt or geometric")

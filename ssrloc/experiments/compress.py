@@ -94,6 +94,10 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     ssr_cfg, ssr2_cfg = ssr_cfg or prof.ssr, ssr2_cfg or prof.ssr2
     if len(omap) == 0:
         raise ResultError(f"{map_dir or 'the map'}: the object map has no objects; nothing to compress")
+    if (m.uses_caption or m.needs_text) and omap.caption_backend == "none":
+        raise UsageError(f"{method} stores or embeds captions, and {map_dir or 'the map'} was mapped with `captions` "
+                         "none; use an image-only method (full, pca-image, ae-image, jpeg, jp2, hyperprior) or map "
+                         "with a captioner", param="method")
     if m.image and omap.feature_backend == "sim":
         raise UsageError(f"{method}: re-extracting features from decoded crops needs a pixel feature backend "
                          "(map with `features` efficientnet-lite0 or hf:<model>)", param="method")

@@ -42,6 +42,9 @@ def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | No
         raise UsageError(f"must be in 4..100000, got {frames}", param="frames")
     if path is not None and not Path(path).is_file():
         raise UsageError(f"{path} is not a file", param="path")
+    if path is not None and (frames is not None or length_m is not None):  # was silently ignored
+        raise UsageError(f"a scene around {path} takes its frames from the path's poses (cut the file to shorten it)",
+                         param="frames" if frames is not None else "length_m")
     check_output(Path(out), what="out", overwrite=overwrite, inputs=[path] if path else [])
     cfg = SceneConfig(full_resolution=full_resolution, objects=objects, frames=frames, length_m=length_m,
                       kitti_start=start, rooms=rooms, twin=twin, ideal=tuple(ideal), motion=motion, sensor_strength=sensor_strength,

@@ -30,7 +30,7 @@ ROW_ORDER = {name: i for i, name in enumerate(CONTROL_STYLE)}  # controls first,
 def _fmt(x, nd=3) -> str:
     if isinstance(x, str):
         return x
-    return "—" if not np.isfinite(x) else f"{x:.{nd}f}"
+    return "—" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 
 
 def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]) -> str:
