@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from importlib.metadata import entry_points
 from dataclasses import asdict, dataclass, field, replace
 from typing import ClassVar
 
@@ -507,6 +508,35 @@ IMAGE_METHODS = tuple(n for n, m in METHODS.items() if m.image)
 
 
 REFERENCE = Full.name  # the uncompressed map: the row every compressed method is compared with
+PLUGIN_GROUP = "ssrloc.methods"  # entry-point group of methods other packages add (docs/extending.md)
+
+
+def register_method(method: Method) -> Method:
+    """Add a compression method to the registry every command reads (`compress --method`, `eval --methods`, the
+    container reader). Its name must be new (a built-in is never replaced). Returns it."""
+    if not isinstance(method, Method) or not isinstance(getattr(method, "name", None), str) or not method.name:
+        raise UsageError(f"{method!r} is not a Method instance with a name", param="method")
+    if method.name in METHODS and type(METHODS[method.name]) is not type(method):
+        raise UsageError(f"a method named {method.name!r} is registered already ({type(METHODS[method.name]).__name__})",
+                         param="method")
+    METHODS[method.name] = method
+    return method
+
+
+def load_plugins() -> list[str]:
+    """Register the methods installed packages declare under the `ssrloc.methods` entry-point group (each entry
+    point: a Method subclass or instance). Returns their names; a broken plugin is a UsageError naming it."""
+    names = []
+    for ep in entry_points(group=PLUGIN_GROUP):
+        try:
+            obj = ep.load()
+            names.append(register_method(obj() if isinstance(obj, type) else obj).name)
+        except UsageError:
+            raise
+        except Exception as e:  # a plugin's own failure, named
+            raise UsageError(f"plugin {ep.name} ({ep.value}) failed to load: {type(e).__name__}: {e}",
+                             param="method") from None
+    return names
 
 
 def get_method(name: str, param: str = "method") -> Method:

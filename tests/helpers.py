@@ -61,3 +61,31 @@ def synthetic_map(rng, n, seed, d=64, captions: bool = False):
             for i, c in enumerate(cls)]
     feats /= np.linalg.norm(feats, axis=1, keepdims=True)
     return ObjectMap(objs, feats.astype(np.float32), "sim", "sim", "", {"kind": "replica", "seed": seed})
+
+
+def check_method_contract(method: str, feats: np.ndarray, embedder) -> None:
+    """The registry's rules hold in what a method does (every built-in, and the example method of
+    docs/extending.md): a nested method's prefix is the same vector a container truncated to it decodes; a
+    caption method's match vector moves with its caption and no other method's does; the reference stores the
+    whole feature at 32 bits whatever is asked. feats: (40, D) unit rows."""
+    from ssrloc.compression import METHODS, SSRConfig, fit
+
+    m = METHODS[method]
+    captions = [f"a {c} thing" for c in ("red", "blue", "green", "grey") * 10]
+    text = embedder.embed(captions)
+    codec = fit(method, feats, text, [4, 8] if m.nested else [4], bits=8, ssr_cfg=SSRConfig(epochs=3), seed=1)
+    if m.reference:
+        assert codec.dims == (feats.shape[1],) and codec.bits == 32
+    c = max(codec.dims)
+    vec = codec.decode_vectors(codec.encode_vectors(feats, text, c), c)
+    if m.nested:  # the first 4 of the 8 stored dims are the 4-dim vector (within one quantization step)
+        v4 = codec.decode_vectors(codec.encode_vectors(feats, text, 4), 4)
+        step = (codec.params["q.hi8"] - codec.params["q.lo8"])[:4] / 255
+        assert np.all(np.abs(vec[:, :4] - v4) <= step + 1e-6)
+    other = text[::-1].copy()
+    moved = np.linalg.norm(codec.match_vectors(vec, text) - codec.match_vectors(vec, other), axis=1).max() \
+        if m.uses_caption else 0.0
+    assert (moved > 0.1) == m.uses_caption, moved
+    q_same = codec.query(feats[:5], text[:5], c)
+    q_other = codec.query(feats[:5], other[:5], c)
+    assert (np.abs(q_same - q_other).max() > 1e-3) == (m.uses_caption or m.needs_text)

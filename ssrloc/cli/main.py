@@ -19,7 +19,8 @@ import warnings
 from pathlib import Path
 
 from ssrloc import __version__
-from ssrloc.compression import BITS, DEFAULT_VECTOR_CODE, IMAGE_METHODS, METHODS, TEXT_CODECS, SSR2Config, SSRConfig, read_codec
+from ssrloc.compression import (BITS, DEFAULT_VECTOR_CODE, IMAGE_METHODS, METHODS, TEXT_CODECS, SSR2Config, SSRConfig,
+                                load_plugins, read_codec)
 from ssrloc.core.errors import SsrlocError, UsageError
 from ssrloc.core.io import atomic_output
 from ssrloc.core.types import LocalizationMode, SceneKind
@@ -824,6 +825,11 @@ def error_line(e: SsrlocError, flags: dict[str, str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        load_plugins()  # methods other packages declare (entry points `ssrloc.methods`): before the parser lists them
+    except UsageError as e:
+        print(f"ssrloc: error: {e}", file=sys.stderr)
+        return 2
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
