@@ -274,4 +274,4 @@ def from_bytes(data: bytes, name: str = "<bytes>") -> Container:
 
 
 def read_container(path) -> Container:
-    return from_bytes(read_bytes(path), str(path))
+    return from_bytes(read_bytes(path, "container file"), str(path))

@@ -126,6 +126,10 @@ class Reader:
 def read_bytes(path: Path, what: str = "file") -> bytes:
     """A container or codec file's bytes, or a ContainerError naming it."""
     path = Path(path)
+    if path.is_dir():
+        hint = " (an object map folder: make a container of it with `ssrloc compress`)" \
+            if (path / "objects.json").is_file() else ""
+        raise ContainerError(f"{path}: is a folder, expected a {what}{hint}")
     if not path.is_file():
         raise ContainerError(f"{path}: {what} not found")
     try:

@@ -39,8 +39,12 @@ def build_container(object_map: MapLike, codec: MapCodec, dims: int, text_codec=
     instead of carrying the weights."""
     m = codec.method
     if m.image:
-        if any(o.crop is None for o in object_map.objects):
-            raise ContainerError(f"{m.name}: the object map has no stored crops (re-run `ssrloc map`)")
+        missing = [o.id for o in object_map.objects if o.crop is None]
+        if missing:
+            what = "no stored crops" if len(missing) == len(object_map.objects) else \
+                f"no stored crop for {len(missing)} of {len(object_map.objects)} objects (ids {missing[:5]}" + \
+                ("…" if len(missing) > 5 else "") + ")"
+            raise ContainerError(f"{m.name}: the object map has {what} (re-run `ssrloc map`)")
         vectors = codec.encode_images([o.crop for o in object_map.objects], dims)
     else:
         vectors = codec.encode_vectors(object_map.features, map_text_emb, dims)

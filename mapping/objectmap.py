@@ -98,6 +98,7 @@ class ObjectMap:
         records = [{
             "id": o.id, "caption": o.caption, "centroid": [float(c) for c in o.centroid],
             "extent": [float(e) for e in o.extent], "n_detections": o.n_detections, "gt_id": o.gt_id,
+            "crop": o.crop is not None,  # crops/<id>.png was written: a reader names it when it is missing
         } for o in self.objects]
         save_file({"features": np.ascontiguousarray(self.features, dtype=np.float32)}, str(folder / "features.safetensors"),
                   metadata={"format": FORMAT, "n": str(len(self.objects))})
@@ -176,11 +177,13 @@ class ObjectMap:
             objs.append(o)
         if len({o.id for o in objs}) != len(objs):
             raise MapError(f"{jpath}: object ids are not unique")
-        if (folder / "crops").is_dir():
-            for o in objs:
-                cp = folder / "crops" / f"{o.id}.png"
-                if cp.is_file():
-                    o.crop = read_image(cp, "crop", rgb=True, error=MapError)
+        for rec, o in zip(meta["objects"], objs):
+            cp = folder / "crops" / f"{o.id}.png"
+            if cp.is_file():
+                o.crop = read_image(cp, "crop", rgb=True, error=MapError)
+            elif isinstance(rec, dict) and rec.get("crop") is True:  # written, now gone
+                raise MapError(f"{cp}: missing (objects.json lists a crop for object {o.id}; a map folder keeps one "
+                               "per object for the image codecs)")
         scene = meta.get("scene")
         if scene is not None and not (isinstance(scene, dict) and isinstance(scene.get("kind"), str)
                                       and isinstance(scene.get("seed"), int)):

@@ -66,12 +66,16 @@ def _strings(cell) -> list[str]:
     return out
 
 
-DBSTRUCT_FIELDS = ("dbImage", "utmDb", "qImage", "utmQ", "posDistThr")
+# The released NetVLAD files (pitts30k_*.mat, tokyo247.mat; NetVLAD's dbPitts.m reads db.dbImageFns) name the image
+# lists dbImageFns / qImageFns; pytorch-NetVlad's Python namedtuple calls them dbImage / qImage: both are read.
+DBSTRUCT_ALIASES = {"dbImage": ("dbImageFns", "dbImage"), "qImage": ("qImageFns", "qImage")}
+DBSTRUCT_FIELDS = ("dbImageFns", "utmDb", "qImageFns", "utmQ", "posDistThr")
 
 
 def read_dbstruct(path: Path) -> dict:
-    """NetVLAD's dbStruct (.mat), read by field name (whichSet, dbImage, utmDb (2, N), qImage, utmQ (2, K),
-    numDb, numQ, posDistThr, ...; the order of the fields is the file's business). Values are checked: finite
+    """NetVLAD's dbStruct (.mat), read by field name (whichSet, dbImageFns, utmDb (2, N), qImageFns, utmQ (2, K),
+    numImages, numQueries, posDistThr, ...; the order of the fields is the file's business; dbImage / qImage, the
+    namedtuple's names, are read too). Values are checked: finite
     coordinates, a positive distance threshold, unique image names that stay inside the dataset folder."""
     from scipy.io import loadmat
 
@@ -84,12 +88,14 @@ def read_dbstruct(path: Path) -> dict:
     except Exception as e:  # scipy raises its own errors on truncated / non-.mat files
         raise DatasetError(f"{path}: unreadable .mat file ({type(e).__name__})") from None
     names = raw.dtype.names or ()
-    missing = [f for f in DBSTRUCT_FIELDS if f not in names]
+    found = {k: next((a for a in aliases if a in names), None) for k, aliases in DBSTRUCT_ALIASES.items()}
+    missing = [" or ".join(DBSTRUCT_ALIASES[k]) for k, v in found.items() if v is None] + \
+        [f for f in ("utmDb", "utmQ", "posDistThr") if f not in names]
     if missing:
         raise DatasetError(f"{path}: dbStruct lacks the field(s) {', '.join(missing)} (has {', '.join(names) or 'none'})")
     try:
         rec = raw.reshape(-1)[0]
-        db, q = _strings(rec["dbImage"]), _strings(rec["qImage"])
+        db, q = _strings(rec[found["dbImage"]]), _strings(rec[found["qImage"]])
         utm_db, utm_q = np.asarray(rec["utmDb"], np.float64).T, np.asarray(rec["utmQ"], np.float64).T
         thr = np.asarray(rec["posDistThr"], np.float64).reshape(-1)
     except (ValueError, IndexError, TypeError) as e:

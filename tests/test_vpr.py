@@ -104,6 +104,27 @@ def test_missing_files_are_named_dataset_errors(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("tokyo", [False, True], ids=["pitts30k", "tokyo247"])
+def test_the_released_dbstruct_field_names_read_and_give_the_namedtuples_metrics(tokyo, tmp_path, capsys):
+    """NetVLAD's released .mat files name the image lists dbImageFns / qImageFns (the reader required the
+    namedtuple's dbImage / qImage and refused the real files); both layouts read, and `ssrloc vpr` gives the same
+    metrics on each."""
+    from ssrloc.scenes.vpr import read_dbstruct
+
+    rel = tmp_path / "tokyo247.mat" if tokyo else tmp_path / "datasets" / "pitts30k_test.mat"
+    results = {}
+    for names in ("released", "namedtuple"):
+        root = make_pitts(tmp_path / names, tokyo=tokyo, names=names)
+        fields = read_dbstruct(root / rel.relative_to(tmp_path))
+        assert len(fields["db"]) == 8 and len(fields["q"]) == 4
+        assert main(["vpr", str(root), "--out", str(tmp_path / f"r-{names}"), "--captions", "none", "--methods",
+                     "full,pca-image", "--dims", "2", "--quiet"]) == 0
+        capsys.readouterr()
+        rows = list(csv.DictReader(open(tmp_path / f"r-{names}" / "results.csv")))
+        results[names] = [(r["method"], r["dims"], r["recall_at_1"], r["map_at_k"]) for r in rows]
+    assert results["released"] == results["namedtuple"] and len(results["released"]) == 2
+
+
 def test_dbstruct_is_read_by_field_name_and_its_values_are_checked(tmp_path):
     """A dbStruct whose fields come in another order reads the same (it used to be read by position: a distance
     threshold taken for the radius made every method score R@1 1.00); a missing field, a NaN or negative

@@ -26,12 +26,15 @@ def _save(path: Path, img: np.ndarray) -> str:
 
 
 def dbstruct(path: Path, db: list[str], utm_db: np.ndarray, q: list[str], utm_q: np.ndarray, pos_m: float = 25.0,
-             reverse_fields: bool = False, drop: str | None = None) -> None:
-    """NetVLAD's dbStruct .mat (reverse_fields: the same fields in the opposite order; drop: leave one out)."""
+             reverse_fields: bool = False, drop: str | None = None, names: str = "released") -> None:
+    """NetVLAD's dbStruct .mat as released (pitts30k_test.mat: dbImageFns, qImageFns, numImages, numQueries, ...;
+    names "namedtuple": pytorch-NetVlad's dbImage / qImage instead; reverse_fields: the same fields in the opposite
+    order; drop: leave one out)."""
     from scipy.io import savemat
 
     cell = lambda names: np.array([[n] for n in names], dtype=object)  # noqa: E731
-    struct = {"whichSet": "test", "dbImage": cell(db), "utmDb": utm_db.T, "qImage": cell(q), "utmQ": utm_q.T,
+    db_key, q_key = ("dbImageFns", "qImageFns") if names == "released" else ("dbImage", "qImage")
+    struct = {"whichSet": "test", db_key: cell(db), "utmDb": utm_db.T, q_key: cell(q), "utmQ": utm_q.T,
               "numImages": len(db), "numQueries": len(q), "posDistThr": pos_m, "posDistSqThr": pos_m ** 2,
               "nonTrivPosDistSqThr": 100.0}
     if reverse_fields:
@@ -42,7 +45,7 @@ def dbstruct(path: Path, db: list[str], utm_db: np.ndarray, q: list[str], utm_q:
     savemat(str(path), {"dbStruct": struct})
 
 
-def make_pitts(root: Path, tokyo: bool = False) -> Path:
+def make_pitts(root: Path, tokyo: bool = False, names: str = "released") -> Path:
     places = 4
     db, q, utm_db, utm_q = [], [], [], []
     for p in range(places):
@@ -57,7 +60,7 @@ def make_pitts(root: Path, tokyo: bool = False) -> Path:
         q.append(name)
         utm_q.append(xy + [3.0, 4.0])
     mat = root / "tokyo247.mat" if tokyo else root / "datasets" / "pitts30k_test.mat"
-    dbstruct(mat, db, np.array(utm_db), q, np.array(utm_q))
+    dbstruct(mat, db, np.array(utm_db), q, np.array(utm_q), names=names)
     return root
 
 

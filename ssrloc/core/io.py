@@ -5,6 +5,11 @@ it is fsynced and renamed over `path`; on any failure, KeyboardInterrupt include
 `path` is untouched. An existing output is refused unless `overwrite`; an output that is (or contains, or
 lies inside) one of the command's inputs is always refused. Temporaries left by a killed process are
 swept the next time the same output is written.
+
+Two writers of one output: a run holds `.<name>.lock` (its pid) beside the output for its lifetime, so a second
+run of any command given the same output stops at once, naming the first; and the final rename refuses when the
+output was created or replaced meanwhile by anything else (a writer that takes no lock), so nothing another process
+wrote is replaced unseen. A lock whose process is gone is taken over.
 """
 
 from __future__ import annotations
@@ -60,6 +65,50 @@ def _sweep_stale(parent: Path, name: str) -> None:
             pass
 
 
+def _identity(path: Path):
+    """What the output is now: None (absent), or (inode, mtime) of the file or folder there."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return None
+    return st.st_ino, st.st_mtime_ns
+
+
+def _take_lock(parent: Path, name: str, what: str, path: Path) -> Path:
+    """`.<name>.lock` beside the output, created exclusively with this pid; OutputError naming the holder when a
+    live process holds it."""
+    lock = parent / f".{name}.lock"
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                holder = int(lock.read_text().strip() or "0")
+            except (OSError, ValueError):
+                holder = 0
+            if holder == os.getpid():
+                raise OutputError(f"{path} is being written by this process already (an output given twice)",
+                                  param=what) from None
+            alive = holder > 0
+            if alive:
+                try:
+                    os.kill(holder, 0)
+                except ProcessLookupError:
+                    alive = False
+                except PermissionError:
+                    pass
+            if alive:
+                raise OutputError(f"{path} is being written by another ssrloc process (pid {holder}, lock {lock}); "
+                                  "wait for it to finish or choose another output", param=what) from None
+            with contextlib.suppress(OSError):  # its writer is gone: take it over
+                lock.unlink()
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{os.getpid()}\n")
+        return lock
+    raise OutputError(f"cannot take the lock {lock} of {path}", param=what)
+
+
 def _fsync_tree(path: Path) -> None:
     if path.is_dir():
         for root, _, files in os.walk(path):
@@ -90,6 +139,21 @@ def atomic_output(path: Path, *, what: str = "out", overwrite: bool = False, inp
     parent = path.parent if str(path.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot write {path} ({e.strerror or e})", param=what) from None
+    lock = _take_lock(parent, path.name, what, path)
+    try:
+        with _locked_output(path, parent, what, folder) as tmp:
+            yield tmp
+    finally:
+        with contextlib.suppress(OSError):
+            lock.unlink()
+
+
+@contextlib.contextmanager
+def _locked_output(path: Path, parent: Path, what: str, folder: bool) -> Iterator[Path]:
+    seen = _identity(path)  # what was there when the run began (checked again before the rename)
+    try:
         _sweep_stale(parent, path.name)
         prefix = f".{path.name}.tmp-{os.getpid()}-"
         if folder:
@@ -103,6 +167,10 @@ def atomic_output(path: Path, *, what: str = "out", overwrite: bool = False, inp
     try:
         yield tmp
         _fsync_tree(tmp)
+        if _identity(path) != seen:
+            raise OutputError(f"{path} was {'created' if seen is None else 'replaced'} by another process while this "
+                              "run wrote its output; refusing to replace it (this run's output is discarded)",
+                              param=what)
         if folder:
             os.chmod(tmp, 0o755)
             if path.exists() or path.is_symlink():

@@ -13,7 +13,7 @@ from ssrloc.compression.budget import VALUE_KINDS, ObservationNoise, allocation_
 from ssrloc.compression.maps import build_budget_container, decode_budget_vectors
 from ssrloc.compression.records import record_bytes
 from ssrloc.compression.ssr2 import SSR2Config, ViewSet
-from ssrloc.core.errors import CodecError, ContainerError, ResultError, UsageError
+from ssrloc.core.errors import CodecError, ContainerError, MapError, ResultError, UsageError
 from ssrloc.core.io import check_output, write_bytes_atomic
 from ssrloc.core.types import Progress, progress_for
 from ssrloc.mapping import ObjectMap
@@ -98,6 +98,13 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
         raise UsageError(f"{method} stores or embeds captions, and {map_dir or 'the map'} was mapped with `captions` "
                          "none; use an image-only method (full, pca-image, ae-image, jpeg, jp2, hyperprior) or map "
                          "with a captioner", param="method")
+    if m.image and map_dir is not None and any(o.crop is None for o in omap.objects):
+        missing = [o.id for o in omap.objects if o.crop is None]
+        raise MapError(f"{map_dir}: {method} stores each object's crop, and "
+                             + ("no object has one" if len(missing) == len(omap) else
+                                f"{len(missing)} of {len(omap)} objects have none: " +
+                                ", ".join(str(Path(map_dir) / 'crops' / f'{i}.png') for i in missing[:3]) +
+                                (" …" if len(missing) > 3 else "")) + " (re-run `ssrloc map`)")
     if m.image and omap.feature_backend == "sim":
         raise UsageError(f"{method}: re-extracting features from decoded crops needs a pixel feature backend "
                          "(map with `features` efficientnet-lite0 or hf:<model>)", param="method")
