@@ -76,6 +76,9 @@ def validate_header(header, name: str) -> dict:
         bad(f"codec {header.get('codec')!r} is not 'map' or 'shared' (shareable methods only)")
     if m.uses_caption and not (isinstance(header["text_codec"], str) and isinstance(header["text_model"], str)):
         bad(f"of a {m.name} container names no text codec / text model")
+    tk = header.get("text_codec_kernels")
+    if tk is not None and not (isinstance(tk, str) and 0 < len(tk) <= 100):
+        bad(f"text_codec_kernels {str(tk)[:40]!r} is not a kernel family name")
     if "made_by" in header and not isinstance(header["made_by"], dict):
         bad(f"made_by {str(header['made_by'])[:40]!r} is not an object")
     for key in ("feature_backend", "caption_backend"):

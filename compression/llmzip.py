@@ -270,6 +270,15 @@ class LLMZip:
              f"|t{c.threads}|p{c.precision}|c1|h{CHECKSUM_BYTES}f{c.first_check}k{c.check_every}|g{c.batch_min}x{c.batch_blocks}")
         return hashlib.sha256(s.encode()).hexdigest()[:32]
 
+    @property
+    def kernels(self) -> str:
+        """The float kernel family the LM's probabilities come from (torch version and its CPU capability,
+        `ATEN_CPU_CAPABILITY`): the same streams decode only under the same family — float sums in another order
+        give other probabilities. Recorded beside the identity in every container, checked before decoding."""
+        import torch
+
+        return f"torch {torch.__version__.split('+')[0]} {torch.backends.cpu.get_cpu_capability()}"
+
     def tokens(self, text: str) -> list[int]:
         ids = self.lm.tokenizer.encode(text, add_special_tokens=False)
         if self.lm.tokenizer.decode(ids, clean_up_tokenization_spaces=False) != text:

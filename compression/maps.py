@@ -77,6 +77,8 @@ def _header(object_map: MapLike, codec: MapCodec, dims: int, text_codec, text_em
     }
     if shared_identity is not None:
         header["codec_identity"] = shared_identity
+    if m.uses_caption and getattr(text_codec, "kernels", None):  # LLMZip: under which float kernels it coded
+        header["text_codec_kernels"] = text_codec.kernels
     if made_by is not None:  # how it was made (settings, version, commit): what `inspect` shows
         header["made_by"] = made_by
     return header
@@ -222,11 +224,20 @@ def decode_captions(container: Container, text_codec, name: str = "container", p
     if not text_codec_matches(container.header["text_codec"], text_codec.identity):
         raise ContainerError(f"{name}: captions were coded by text codec {container.header['text_codec']}, this decoder is "
                              f"{text_codec.identity} (another LM, context or settings); refusing to decode")
+    coded, here = container.header.get("text_codec_kernels"), getattr(text_codec, "kernels", None)
+    if coded is not None and here is not None and coded != here:  # before a token is decoded
+        raise ContainerError(f"{name}: its captions were coded under {coded} float kernels and this process runs "
+                             f"{here}: the float LM gives other probabilities under other kernels, so they cannot be "
+                             "decoded here (nothing is corrupt); decode on a machine of the same kernels (e.g. "
+                             f"ATEN_CPU_CAPABILITY={coded.rsplit(' ', 1)[-1].lower()}) or re-code the captions there")
     kept = [i for i, r in enumerate(container.records) if r.caption or not container.budgeted]
     try:  # a budgeted container codes only the captions it keeps, as one set in container order
         texts = text_codec.decode_many([container.records[i].caption for i in kept], progress=progress)
     except CodecError as e:
-        raise ContainerError(f"{name}: {e}") from None
+        hint = "" if coded is not None or here is None else \
+            (f" — or coded under other float kernels than this process's {here} (the container does not record its "
+             "coder's; ssrloc records them since the settings rework)")
+        raise ContainerError(f"{name}: {e}{hint}") from None
     out = [""] * len(container.records)
     for i, t in zip(kept, texts):
         out[i] = t

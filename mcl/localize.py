@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ssrloc.core.formats import write_kitti_poses, write_tum
 from ssrloc.core.geometry import compose_yaw_tilt, rotation_angle, split_yaw_tilt, tilt_from_gravity
@@ -170,6 +171,38 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
     return LocalizationResult(times.copy(), est, gt,
                               trajectory_metrics(gt, est, success_threshold_m, from_frame=jump, covered=covered),
                               1000 * t_update / n, injected, frames, tilt_source, ess, updated, gated)
+
+
+def unexplained_share(result: LocalizationResult, frames_obs: list[QueryFrame], fmap: FilterMap,
+                      radius_m: float, top_share: float = 0.1, top_min: int = 5) -> float:
+    """Does the map belong to the scene? The share of the run's observations with no plausible partner: no map object
+    that both lies near where the observation lands under the run's own estimate of that frame (within `radius_m`
+    of its box: centroid distance less half its largest extent) and looks like it (its match similarity ranks among
+    the observation's top max(top_min, top_share x map size) objects). A right map explains most observations once
+    the estimate is right; a map of another scene, or a run that never found its place, leaves most of them
+    unexplained (position alone is not enough: in a furnished room some object lies near any point). The threshold
+    per kind: EvalProfile.wrong_map_share. NaN when the run saw nothing."""
+    n = len(fmap.centroids)
+    if n == 0:
+        return float("nan")
+    tree = cKDTree(fmap.centroids)
+    half = 0.5 * np.max(fmap.extents, axis=1)
+    reach = radius_m + float(half.max(initial=0.0))
+    top = min(n, max(top_min, int(np.ceil(top_share * n))))
+    far = total = 0
+    for i, f in enumerate(result.frames):
+        o = frames_obs[int(f)]
+        if not len(o):
+            continue
+        world = o.centroids_cam @ result.estimate[i, :3, :3].T + result.estimate[i, :3, 3]
+        sims = o.match @ fmap.match.T  # (J, N)
+        kth = -np.partition(-sims, top - 1, axis=1)[:, top - 1]  # each observation's top-th similarity
+        for j, near in enumerate(tree.query_ball_point(world, reach)):
+            near = np.asarray(near, int)
+            near = near[np.linalg.norm(fmap.centroids[near] - world[j], axis=1) - half[near] <= radius_m]
+            far += not np.any(sims[j, near] >= kth[j])
+        total += len(world)
+    return far / total if total else float("nan")
 
 
 def write_trajectories(prefix: str | Path, result: LocalizationResult, overwrite: bool = False) -> list[Path]:

@@ -57,8 +57,10 @@ class RerunLogger:
         self.rec = rr.RecordingStream(app_id)
         if spawn:
             self.rec.spawn()
-        if rrd:
-            self.rec.save(rrd)
+        # A file is written by this process, not by rerun's writer thread: the recording is kept in memory and
+        # written at close(), so a full disk or a file-size limit is an OSError here (named, within seconds) instead
+        # of a writer thread that can block the flush forever (1 of 6 tries hung for 120 s under `ulimit -f 500`).
+        self._memory = self.rec.memory_recording() if rrd else None
         self.rec.send_blueprint(self.blueprint())
         self.rec.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._prev = None
@@ -130,7 +132,14 @@ class RerunLogger:
 
     def close(self) -> None:
         try:
-            self.rec.flush()
+            self.rec.flush(timeout_sec=30.0)  # the spawned viewer's connection, if any, is given 30 s at most
+            data = self._memory.drain_as_bytes() if self._memory is not None else None
             self.rec.disconnect()
-        except RuntimeError as e:  # rerun's file writer failed (disk full, file too large, removed folder)
+        except RuntimeError as e:  # rerun's sink failed
             raise OutputError(f"{self._rrd or 'rerun'}: writing the recording failed ({e})") from None
+        if data is not None:
+            try:
+                with open(self._rrd, "wb") as f:
+                    f.write(data)
+            except OSError as e:  # disk full, file too large, removed folder: the caller removes the partial file
+                raise OutputError(f"{self._rrd}: writing the recording failed ({e.strerror or e})") from None

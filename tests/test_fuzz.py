@@ -50,10 +50,12 @@ def _commands(f: dict[str, Path], out: Path) -> dict[str, list[str]]:
     return {"scene": ["scene", "--kind", "replica", "--objects", "20", "--frames", "16", "--out", str(out)],
             "map": ["map", str(f["ds"]), "--out", str(out)],
             "compress": ["compress", str(f["map"]), "--method", "pca-image", "--dims", "8", "--out", str(out)],
-            "localize": ["localize", str(f["ds"]), "--map", str(f["pca"]), "--particles", "300", "--rrd", str(out)]}
+            "localize": ["localize", str(f["ds"]), "--map", str(f["pca"]), "--particles", "300", "--rrd", str(out)],
+            "eval": ["eval", str(f["ds"]), "--methods", "pca-image", "--dims", "4", "--seeds", "1", "--particles", "100",
+                     "--mode", "tracking", "--out", str(out)]}
 
 
-@pytest.mark.parametrize("command", ["scene", "map", "compress", "localize"])
+@pytest.mark.parametrize("command", ["scene", "map", "compress", "localize", "eval"])
 def test_a_full_disk_leaves_no_partial_output(fuzz_fixtures, command):
     """RLIMIT_FSIZE makes every write past the limit fail with EFBIG (SIGXFSZ is ignored by Python), as a
     full disk does: the command fails with one line and leaves neither the output nor a temporary."""
@@ -114,3 +116,28 @@ def test_killed_at_random_points_output_absent_or_complete(fuzz_fixtures, comman
     assert p.returncode == 0, err
     assert not _leftovers(work, out.name)
     assert fuzz_cli._digest([f["ds"]]) == before
+
+
+def test_two_evals_racing_for_one_report_leave_one_complete_report_and_one_named_error(fuzz_fixtures):
+    """Two `eval` runs with the same --out (--dims 4 and --dims 8) both exited 0 and the folder ended holding only
+    the later one's report. Now the second stops at once naming the first (the output's lock), the first completes,
+    and the report is the first one's, whole."""
+    work, f = fuzz_fixtures
+    out = work / "race-rep"
+    base = ["eval", str(f["ds"]), "--methods", "pca-image", "--seeds", "1", "--particles", "100", "--mode", "tracking",
+            "--out", str(out)]
+    first = _cli(base + ["--dims", "4"])
+    deadline = time.time() + 120
+    while not (work / ".race-rep.lock").exists() and first.poll() is None and time.time() < deadline:
+        time.sleep(0.05)  # until the first holds the output
+    second = _cli(base + ["--dims", "8"])
+    _, err2 = second.communicate(timeout=300)
+    _, err1 = first.communicate(timeout=300)
+    assert first.returncode == 0, err1
+    assert second.returncode == 1 and "being written by another ssrloc process" in err2 and str(out) in err2, err2
+    assert len(err2.strip().splitlines()) == 1
+    import csv
+
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert {r["dims"] for r in rows if r["method"] == "pca-image"} == {"4"}  # the first run's, complete
+    assert (out / "settings.json").is_file() and not (work / ".race-rep.lock").exists()

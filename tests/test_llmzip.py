@@ -245,3 +245,31 @@ def test_text_embedder_offline(embedder):
     assert e.shape == (3, 384) and e.dtype == np.float32
     np.testing.assert_allclose(np.linalg.norm(e, axis=1), 1, atol=1e-5)
     assert e[0] @ e[1] > 0.999 and e[0] @ e[2] < 0.9
+
+
+def test_captions_coded_under_other_float_kernels_are_refused_naming_both_not_called_corrupt(llmzip, tmp_path, rng):
+    """A container's LLMZip captions decode only under the float kernels that coded them. Decoded in a process of
+    another kernel family (ATEN_CPU_CAPABILITY=default here, what torch runs on a CPU without AVX2), the container
+    used to be reported as corrupt; now it is refused before any token, naming both families."""
+    import os
+
+    import torch
+
+    from helpers import synthetic_map
+    from ssrloc.compression import read_container
+    from ssrloc.experiments.compress import compress_map
+
+    here = torch.backends.cpu.get_cpu_capability()
+    if here == "DEFAULT":
+        pytest.skip("this CPU runs torch's default kernels already: no other family to decode under")
+    omap = synthetic_map(rng, 12, 0, captions=True)
+    compress_map(object_map=omap, method="pca-image+llmzip", dims=[4], out=tmp_path / "c.ssrz")
+    assert read_container(tmp_path / "c.ssrz").header["text_codec_kernels"] == llmzip.kernels
+    r = subprocess.run([sys.executable, "-m", "ssrloc.cli", "inspect", str(tmp_path / "c.ssrz"), "--quiet"],
+                       capture_output=True, text=True, timeout=300, env=dict(os.environ, ATEN_CPU_CAPABILITY="default"))
+    assert r.returncode == 1, r.stderr
+    err = r.stderr.strip()
+    assert f"coded under {llmzip.kernels}" in err and "DEFAULT" in err and "corrupt (" not in err, err
+    ok = subprocess.run([sys.executable, "-m", "ssrloc.cli", "inspect", str(tmp_path / "c.ssrz"), "--quiet"],
+                        capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0 and "captions decoded and checked" in ok.stdout, ok.stderr

@@ -47,12 +47,13 @@ class Case:
     prepare: Callable[[], None] | None = None
     inputs: list[Path] = field(default_factory=list)  # must be byte-identical afterwards
     check_ok: Callable[[str], str | None] | None = None  # for "ok": output -> why the result is wrong, or None
+    names: str | None = None  # for "error": what the one-line error must name (a path, a pid); else "misnamed"
 
 
 @dataclass
 class Outcome:
     name: str
-    kind: str  # named | traceback | silent | hang | false-alarm | input-changed | ok
+    kind: str  # named | misnamed | traceback | silent | hang | false-alarm | input-changed | ok
     rc: int
     seconds: float
     message: str
@@ -63,7 +64,7 @@ def build_fixtures(work: Path, with_ssr: bool = True) -> dict[str, Path]:
     """A small room and street, their maps, a pca-image and (with_ssr, which loads the LM) an ssr container."""
     work.mkdir(parents=True, exist_ok=True)
     f = {"ds": work / "ds", "kds": work / "kds", "map": work / "map", "pca": work / "pca.ssrz", "ssr": work / "ssr.ssrz",
-         "codec": work / "codec.ssrc", "shared": work / "shared.ssrz"}
+         "codec": work / "codec.ssrc", "shared": work / "shared.ssrz", "ds2": work / "ds2", "pca2": work / "pca2.ssrz"}
     quiet = ["--quiet"]
     if not f["ds"].exists():
         _must(["scene", "--kind", "replica", "--objects", "20", "--frames", "16", "--out", str(f["ds"])] + quiet)
@@ -73,6 +74,12 @@ def build_fixtures(work: Path, with_ssr: bool = True) -> dict[str, Path]:
         _must(["map", str(f["ds"]), "--out", str(f["map"])] + quiet)
     if not f["pca"].exists():
         _must(["compress", str(f["map"]), "--method", "pca-image", "--dims", "8", "--out", str(f["pca"])] + quiet)
+    if not f["pca2"].exists():  # another room: the wrong map of `ds`
+        if not f["ds2"].exists():
+            _must(["scene", "--kind", "replica", "--seed", "7", "--objects", "20", "--frames", "16", "--out",
+                   str(f["ds2"])] + quiet)
+        _must(["map", str(f["ds2"]), "--out", str(work / "map2")] + quiet)
+        _must(["compress", str(work / "map2"), "--method", "pca-image", "--dims", "8", "--out", str(f["pca2"])] + quiet)
     if not f["codec"].exists():
         _must(["train-codec", "--maps", str(f["map"]), "--method", "pca-image", "--dims", "4,8", "--out", str(f["codec"])] + quiet)
     if not f["shared"].exists():
@@ -142,6 +149,8 @@ def run_case(case: Case) -> Outcome:
         msg = bad or msg
     else:
         kind = "named" if case.expect == "error" else "false-alarm"
+        if kind == "named" and case.names and case.names not in err:
+            kind, msg = "misnamed", f"does not name {case.names}: {msg}"
     return Outcome(case.name, kind, rc, dt, msg[:300])
 
 
@@ -475,7 +484,92 @@ def cases(f: dict[str, Path], work: Path, seed: int = 0) -> list[Case]:
     arg("unknown-command", ["frobnicate"])
     arg("no-command", [])
     lies(c, f, work, fresh_out, ctr_case, ds_case, k_case, arg, out)
+    leftovers(c, f, work, fresh_out, out)
     return c
+
+
+def _holder() -> int:
+    """A live process that is not this one (the other writer of a contested output): a sleeping child."""
+    import subprocess
+
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    _HOLDERS.append(p)
+    return p.pid
+
+
+_HOLDERS: list = []  # the children _holder started (ended at exit)
+
+
+def _end_holders() -> None:
+    for p in _HOLDERS:
+        p.kill()
+        p.wait()
+    _HOLDERS.clear()
+
+
+import atexit  # noqa: E402
+
+atexit.register(_end_holders)
+
+
+def leftovers(c: list[Case], f: dict[str, Path], work: Path, fresh_out, out: Path) -> None:
+    """The classes of the reliability issue: two writers of one output, a map of another scene, a missing member of
+    a map folder, a folder where a file is expected."""
+    ds, omap, pca = f["ds"], f["map"], f["pca"]
+
+    # two writers: another live ssrloc process holds the output's lock -> this run stops at once, naming it
+    def held(target: Path):
+        def prep():
+            fresh_out()
+            shutil.rmtree(target, ignore_errors=True) if target.is_dir() else target.unlink(missing_ok=True)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            (target.parent / f".{target.name}.lock").write_text(f"{_holder()}\n")
+        return prep
+
+    def said(needle):
+        return lambda text: None if needle in text else f"no '{needle}' in the output"
+
+    rep = work / "race-report"
+    for name, argv, target in (
+            ("eval", ["eval", str(ds), "--methods", "pca-image", "--dims", "4", "--seeds", "1", "--particles", "100",
+                      "--mode", "tracking", "--out", str(rep), "--quiet"], rep),
+            ("compress", ["compress", str(omap), "--method", "pca-image", "--dims", "4", "--out", str(out), "--quiet"], out),
+            ("map", ["map", str(ds), "--out", str(out), "--quiet"], out),
+            ("localize-rrd", ["localize", str(ds), "--map", str(pca), "--particles", "100", "--rrd", str(out), "--quiet"],
+             out),
+            ("scene", ["scene", "--kind", "replica", "--objects", "12", "--frames", "6", "--out", str(out), "--quiet"],
+             out)):
+        c.append(Case(f"race/{name}-output-held-by-another-writer", argv, "error", held(target), [ds, omap, pca],
+                      names="being written by another ssrloc process"))
+    # a map of another scene: tracking runs on odometry and reads well; the note must say so (and the right map: none)
+    wrong = ["localize", str(ds), "--map", str(f["pca2"]), "--particles", "300", "--mode", "tracking", "--json"]
+    c.append(Case("wrongmap/localize-tracking-another-rooms-map", wrong, "ok", fresh_out, [ds, f["pca2"]],
+                  said("does not explain the observations")))
+    c.append(Case("wrongmap/localize-global-another-rooms-map", wrong[:-2] + ["global", "--json"], "ok", fresh_out,
+                  [ds, f["pca2"]], said("does not explain the observations")))
+    right = ["localize", str(ds), "--map", str(pca), "--particles", "300", "--mode", "tracking", "--json"]
+    c.append(Case("wrongmap/localize-tracking-right-map-no-warning", right, "ok", fresh_out, [ds, pca],
+                  lambda text: "a false warning" if "does not explain" in text else None))
+    # a missing member of a map folder, named by its path; a folder where a file is expected, said so
+    gone = work / "map-crop-gone"
+
+    def prep_gone():
+        _copy(omap, gone)
+        first = sorted((gone / "crops").iterdir())[0]
+        first.unlink()
+        fresh_out()
+
+    first_crop = sorted((omap / "crops").iterdir())[0].name if (omap / "crops").is_dir() else "?"
+    for method in ("jpeg", "pca-image"):
+        c.append(Case(f"missing/map-crop-deleted-compress-{method}", ["compress", str(gone), "--method", method,
+                                                                      "--out", str(out), "--quiet"], "error", prep_gone,
+                      names=str(gone / "crops" / first_crop)))
+    c.append(Case("missing/map-features-deleted", ["compress", str(work / "map-feat-gone"), "--method", "pca-image",
+                                                   "--out", str(out)], "error",
+                  lambda: (_copy(omap, work / "map-feat-gone"), (work / "map-feat-gone" / "features.safetensors").unlink(),
+                           fresh_out()), names="features.safetensors"))
+    c.append(Case("missing/localize-map-folder-for-container", ["localize", str(ds), "--map", str(omap)], "error",
+                  fresh_out, [ds, omap], names="is a folder"))
 
 
 def _forge_codec(src: Path, dst: Path, header_fn=None, params_fn=None) -> None:
@@ -576,7 +670,7 @@ def lies(c: list[Case], f: dict[str, Path], work: Path, fresh_out, ctr_case, ds_
                 mat = root / "datasets" / "pitts30k_test.mat"
                 s = scipy.io.loadmat(str(mat))["dbStruct"].reshape(-1)[0]
                 names = lambda cell: [str(np.asarray(x).reshape(-1)[0]) for x in np.asarray(cell).reshape(-1)]  # noqa: E731
-                vpr_fixtures.dbstruct(mat, names(s["dbImage"]), np.asarray(s["utmDb"]).T, names(s["qImage"]),
+                vpr_fixtures.dbstruct(mat, names(s["dbImageFns"]), np.asarray(s["utmDb"]).T, names(s["qImageFns"]),
                                       np.asarray(s["utmQ"]).T + kw.get("shift", 0.0), **{k: v for k, v in kw.items()
                                                                                          if k != "shift"})
             fresh_out()
@@ -715,7 +809,7 @@ def main() -> int:
         if o.kind not in ("named", "ok"):
             print(f"[{i + 1}/{len(todo)}] {o.kind:13s} {o.name}  rc={o.rc}  {o.message}", flush=True)
     counts = {k: sum(o.kind == k for o in outcomes) for k in
-              ("named", "ok", "traceback", "silent", "hang", "false-alarm", "input-changed")}
+              ("named", "ok", "misnamed", "traceback", "silent", "hang", "false-alarm", "input-changed")}
     slow = max(outcomes, key=lambda o: o.seconds)
     print(f"{len(outcomes)} cases: " + ", ".join(f"{k} {v}" for k, v in counts.items())
           + f"; slowest {slow.name} {slow.seconds:.1f} s")

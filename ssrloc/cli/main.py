@@ -272,6 +272,7 @@ def _eval_lines(s) -> list[str]:
     lines = []
     for mode in dict.fromkeys(r["mode"] for r in agg):
         lines += [f"{mode}:"] + results_table([r for r in agg if r["mode"] == mode])
+    lines += [f"note: {r['mode']} {r['method']}@{r['dims']}: {r['note']}" for r in agg if r.get("note", "-") != "-"]
     if s.frontier:
         lines.append("frontier (fewest bytes/object within 10 % of the full map's APE): " + "; ".join(
             f"{f['mode']} {f['method']}: {f['payload_bytes_per_object']} B payload, {f['file_bytes_per_object']} B file"

@@ -19,6 +19,7 @@ import math
 import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -89,6 +90,11 @@ def _take_lock(parent: Path, name: str, what: str, path: Path) -> Path:
             if holder == os.getpid():
                 raise OutputError(f"{path} is being written by this process already (an output given twice)",
                                   param=what) from None
+            if holder <= 0:  # empty: a writer between creating its lock and writing its pid, unless it is old
+                with contextlib.suppress(OSError):
+                    if time.time() - lock.stat().st_mtime < 10.0:
+                        raise OutputError(f"{path} is being written by another ssrloc process (its lock {lock} was "
+                                          "just taken); wait for it to finish or choose another output", param=what)
             alive = holder > 0
             if alive:
                 try:
@@ -103,8 +109,15 @@ def _take_lock(parent: Path, name: str, what: str, path: Path) -> Path:
             with contextlib.suppress(OSError):  # its writer is gone: take it over
                 lock.unlink()
             continue
-        with os.fdopen(fd, "w") as f:
-            f.write(f"{os.getpid()}\n")
+        except OSError as e:  # a read-only or full file system
+            raise OutputError(f"cannot write {path} ({e.strerror or e})", param=what) from None
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{os.getpid()}\n")
+        except OSError as e:  # a full disk: no lock, no output
+            with contextlib.suppress(OSError):
+                lock.unlink()
+            raise OutputError(f"cannot write {path} ({e.strerror or e})", param=what) from None
         return lock
     raise OutputError(f"cannot take the lock {lock} of {path}", param=what)
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ssrloc.core.types import Sequence
-from ssrloc.mcl import FilterMap, QueryFrame, localize
+from ssrloc.mcl import FilterMap, QueryFrame, localize, unexplained_share
 
 from .make_map import MapSummary
 from .profile import KindProfile, with_particles
@@ -64,6 +64,9 @@ def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, partic
                    np.random.default_rng(seed), mode=mode, success_threshold_m=bundle.profile.eval.success_threshold_m,
                    observe=e.observe)
     m = res.metrics
+    seen = sum(len(frames[int(f)]) for f in res.frames)
     return {"ape": m.ape_rmse_m, "success": m.success_rate, "converged": float(m.converged),
             "frames_to_converge": m.frames_to_converge, "ms_per_update": res.ms_per_update, "coverage": m.coverage,
-            "p95": m.p95_m, "jumps": m.jumps}
+            "p95": m.p95_m, "jumps": m.jumps, "updated": float(res.updated.mean()),
+            "unmapped": float(res.gated.sum()) / max(seen, 1),
+            "unexplained": unexplained_share(res, frames, e.fmap, bundle.profile.eval.match_radius_m)}

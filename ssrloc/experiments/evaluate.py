@@ -34,7 +34,7 @@ from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 from .cells import MapEntry, SceneBundle, no_frames
 from .compress import compress_map, parse_budget_proxy
 from .controls import ALL_CONTROLS, CONTROLS, ORACLE, control_map, oracle
-from .localize import (CaptionCache, Perceived, check_particles, decode_map, filter_map, open_query, parse_mode,
+from .localize import (CaptionCache, Perceived, check_particles, decode_map, filter_map, map_use_notes, open_query, parse_mode,
                        perceive_query, perceived_observations, query_frames, run_localization, shared_query)
 from .make_map import MapSummary, map_dataset
 from .paired import METRICS, Paired, compare
@@ -47,7 +47,8 @@ from .sweep import Runner, SerialRunner, Streams
 CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
                "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
                "success_rate", "converged_rate", "frames_to_converge", "coverage", "p95_error_m", "jumps", "recall_at_1",
-               "map_at_k", "similarity_corr", "discriminated", "seeds", "scenes", "objects"]
+               "map_at_k", "similarity_corr", "discriminated", "seeds", "scenes", "objects", "updated", "unmapped",
+               "unexplained", "note"]
 
 
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
@@ -211,6 +212,11 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
                 "jumps": int(sum(c["jumps"] for c in cells)), "recall_at_1": e.recall_at_1,
                 "map_at_k": e.map_at_k, "similarity_corr": e.similarity_corr, "discriminated": "-", "seeds": seeds,
                 "scenes": 1, "objects": bundle.objects})
+            use = {k: _r(float(np.nanmean([c[k] for c in cells])) if any(np.isfinite(c[k]) for c in cells)
+                         else float("nan")) for k in ("updated", "unmapped", "unexplained")}
+            notes = [] if not e.observe else map_use_notes(use["updated"], use["unmapped"], use["unexplained"],
+                                                          bundle.profile.eval, f"the {e.method} map")
+            rows[-1].update(use, note="; ".join(notes) or "-")
     return rows
 
 
@@ -289,8 +295,11 @@ def aggregate(rows: list[dict]) -> list[dict]:
             a = dict(rs[0], scene_seed="all", scenes=len(rs), ape_rmse_m=_r(np.mean(apes)), ape_std_m=_r(np.std(apes)),
                      ape_ci95_m=_r(_ci95(apes)), objects=int(np.mean([r["objects"] for r in rs])))
             a["jumps"] = int(sum(r["jumps"] for r in rs))
+            notes = [f"scene {r['scene_seed']}: {r['note']}" for r in rs if r["note"] != "-"]
+            a["note"] = "; ".join(notes) or "-"
             for col in ("bytes_per_object", "file_bytes_per_object", "vector_bytes", "caption_bytes", "success_rate",
-                        "converged_rate", "coverage", "p95_error_m", "recall_at_1", "map_at_k", "similarity_corr"):
+                        "converged_rate", "coverage", "p95_error_m", "recall_at_1", "map_at_k", "similarity_corr",
+                        "updated", "unmapped", "unexplained"):
                 vals = [r[col] for r in rs if isinstance(r[col], (int, float)) and np.isfinite(r[col])]
                 a[col] = _r(np.mean(vals), 4) if vals else float("nan")
             fc = [r["frames_to_converge"] for r in rs if r["frames_to_converge"] >= 0]

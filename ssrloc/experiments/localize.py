@@ -12,12 +12,12 @@ import numpy as np
 from ssrloc.compression import (Container, DecodedMap, decode_captions, decode_container, load_text_codec, load_text_embedder,
                                 read_codec, read_container)
 from ssrloc.core.config import check_value
-from ssrloc.core.errors import ContainerError, ResultError, UsageError
+from ssrloc.core.errors import ContainerError, OutputError, ResultError, UsageError
 from ssrloc.core.io import atomic_output, check_output
 from ssrloc.core.types import FrameObservations, LocalizationMode, Progress, Sequence, progress_for
 from ssrloc.mapping import make_caption_backend, make_feature_backend, make_segmenter, perceive_sequence
 from ssrloc.mapping.features import check_device
-from ssrloc.mcl import FilterMap, LocalizationResult, QueryFrame, localize, write_trajectories
+from ssrloc.mcl import FilterMap, LocalizationResult, QueryFrame, localize, unexplained_share, write_trajectories
 from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.mcl.viz import RerunLogger
 from ssrloc.scenes import Dataset, load_dataset
@@ -207,6 +207,25 @@ def run_localization(perceived: Perceived, decoded, *, particles: int | None = N
                     progress=progress_for(progress, "localize"))
 
 
+def map_use_notes(updated: float, unmapped: float, unexplained: float | None, ev, map_name: str = "the map") -> list[str]:
+    """What a run's figures say of the map's part in it: a note where the filter hardly used the map (updates on
+    < 10 % of frames, > 90 % of the observations gated as unmapped: its APE is then dead reckoning's) and where the
+    map does not explain what the robot saw (EvalProfile.wrong_map_share: a map of another scene, or a run that
+    never found its place)."""
+    notes = []
+    if updated < 0.10:
+        notes.append(f"the map was hardly used: observation updates on {100 * updated:.0f}% of frames (the APE is "
+                     "mostly dead reckoning's)")
+    if unmapped > 0.90:
+        notes.append(f"{100 * unmapped:.0f}% of the observations were gated as unmapped: the filter ran on odometry")
+    if unexplained is not None and np.isfinite(unexplained) and unexplained > ev.wrong_map_share:
+        notes.append(f"{map_name} does not explain the observations: {100 * unexplained:.0f}% have no map object that "
+                     f"looks like them within {ev.match_radius_m:g} m of where they land under the run's estimate (a "
+                     f"right map of this kind: below {100 * ev.wrong_map_share:.0f}%) — is it this scene's map, and "
+                     "did the run find its place?")
+    return notes
+
+
 @dataclass
 class LocalizeSummary:
     ape_rmse_m: float
@@ -228,6 +247,7 @@ class LocalizeSummary:
     jumps: int  # frames where the estimate moved > 2 m further than the camera did
     updated: float  # share of frames with an observation update (AMCL gating, frames without detections)
     unmapped: float = 0.0  # share of the traversal's observations the unmapped gate left out (tracking)
+    unexplained: float | None = None  # share of observations landing (under the estimate) far from every map object
     note: str | None = None
     trajectories: list[str] | None = None
     rrd: str | None = None
@@ -266,13 +286,17 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
     embedder = load_text_embedder(text_model) if container.method.needs_text else None
     perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter, seed=seed,
                                embedder=embedder, device=device, progress=progress)
+    frames = query_frames(decoded, perceived.observations)
     if rrd is not None:
         with atomic_output(Path(rrd), what="rrd", overwrite=overwrite, inputs=inputs) as tmp:
-            res = run_localization(perceived, decoded, particles=particles, seed=seed, mode=mode,
-                                   rrd=str(tmp), spawn=spawn, progress=progress)
+            try:
+                res = run_localization(perceived, decoded, particles=particles, seed=seed, mode=mode,
+                                       rrd=str(tmp), spawn=spawn, frames=frames, progress=progress)
+            except OutputError as e:  # name the output the user gave, not its temporary
+                raise OutputError(str(e).replace(str(tmp), str(rrd)), param=None) from None
     else:
         res = run_localization(perceived, decoded, particles=particles, seed=seed, mode=mode, spawn=spawn,
-                               progress=progress)
+                               frames=frames, progress=progress)
     m = res.metrics
     if not math.isfinite(m.ape_rmse_m):
         raise ResultError(f"{map_path}: localization produced a non-finite estimate (APE {m.ape_rmse_m})")
@@ -288,7 +312,8 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                           trajectories=written,
                           rrd=None if rrd is None else str(rrd),
                           rrd_bytes_per_frame=None if rrd is None else round(Path(rrd).stat().st_size / m.frames, 1))
-    notes = []
+    out.unexplained = round(unexplained_share(res, frames, filter_map(decoded), prof.eval.match_radius_m), 4)
+    notes = map_use_notes(out.updated, out.unmapped, out.unexplained, prof.eval, str(map_path))
     if len(ds.traversals) == 1:
         notes.append("the dataset has one traversal: the query is the same frames as the map")
     elif seq is ds.traversal(None, "map"):

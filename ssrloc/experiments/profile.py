@@ -36,9 +36,15 @@ class EvalProfile:
     match_radius_m: float = 0.5  # map-quality matching of objects without instance ids
     vpr_positive_m: float = 1.5  # place recognition: a database image within this distance ...
     vpr_positive_deg: float = 45.0  # ... and this heading difference is a positive
+    # a run's map does not belong to its scene (or the run never found its place) when more of its observations than
+    # this have no plausible partner: no map object within match_radius_m of where they land that ranks among their
+    # most similar (mcl.unexplained_share). Chosen on validation rooms 100-102 (benchmarks/wrong_map.py, full maps,
+    # tracking and global): right maps 0.12-0.21, another room's map 0.57-0.75; streets: see DEFAULT_PROFILES
+    wrong_map_share: float = 0.4
 
     def __post_init__(self):
         check_fields(self, {"success_threshold_m": Rule(float, 1e-3, 1e6), "match_radius_m": Rule(float, 1e-3, 1e6),
+                            "wrong_map_share": Rule(float, 0.0, 1.0),
                             "vpr_positive_m": Rule(float, 1e-3, 1e6), "vpr_positive_deg": Rule(float, 0.0, 180.0)})
 
 
@@ -116,7 +122,10 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         filter=MCLConfig(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
                          init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
                          inject_logweight=-10.0, planar_z_noise=0.3, unmapped_gate_m=1.0, unmapped_gate_sigmas=1.0),
-        eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0)),
+        # wrong_map_share on validation kitti 100 / 101 (200 m, full maps; benchmarks/wrong_map.py): right maps
+        # 0.089-0.103, the other street's map 0.364-0.544 (tracking and global)
+        eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0,
+                         wrong_map_share=0.25)),
 }
 
 

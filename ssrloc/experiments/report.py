@@ -27,6 +27,10 @@ CONTROL_STYLE = {CONTROLS[0]: ("grey", ":"), CONTROLS[1]: ("black", "--"), ORACL
 ROW_ORDER = {name: i for i, name in enumerate(CONTROL_STYLE)}  # controls first, then the reference, then methods
 
 
+def row_label(r: dict) -> str:
+    return r["method"] + (f"@{r['dims']}" if r["dims"] not in ("-", None) and not str(r["method"]) == "full" else "")
+
+
 def _fmt(x, nd=3) -> str:
     if isinstance(x, str):
         return x
@@ -73,6 +77,14 @@ def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]
               "whole container (header, codec weights or PCA basis, per-record id/centroid/extent/lengths/CRC) over the "
               "objects. `discriminated = no`: the APE lies within the 95 % CI of geometry-only (association by position "
               "alone), so this benchmark cannot tell the descriptor from none.", ""]
+    noted = [r for r in agg if r.get("note", "-") != "-"]
+    lines += ["How each row used its map (means over runs): `updated` share of frames with an observation update, "
+              "`unmapped` share of observations the tracking gate left out, `unexplained` share of observations landing "
+              "far from every map object under the run's estimate (a map of another scene, or a run that never found "
+              "its place, leaves most of them unexplained).", ""]
+    if noted:
+        lines += ["**Notes** (rows whose runs hardly used the map, or whose map does not explain the observations):", ""]
+        lines += [f"- {r['mode']} {row_label(r)}: {r['note']}" for r in noted] + [""]
     if any(r["method"] == ORACLE for r in agg):
         lines += ["oracle: every detection associated with its own ground-truth object (the ideal descriptor; no bytes): "
                   "the most any descriptor could give this filter. A method's gap to it is the headroom a better codec "
