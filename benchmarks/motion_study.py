@@ -3,10 +3,13 @@ each rendered, mapped and localized with the kind's profile: mapping spurious / 
 (`--filter-seeds` seeds) dead reckoning, the full map and optionally SSR at `--ssr-dims`: APE, its ratio to
 dead reckoning, p95, estimate jumps > 2 m and coverage. One row per scene, then the checks of issue 23
 (full <= 0.5 x dead reckoning on every walked scene, <= dead reckoning + 0.05 m on handheld paths, no jump,
-coverage >= 0.9, spurious <= 0.15).
+coverage >= 0.9, spurious <= 0.15) and of issue 51 on real paths (updates on >= 5 % of frames, <= 50 % of the
+observations gated as unmapped; with --global, global success >= 0.8).
 
     python benchmarks/motion_study.py --scenes replica:walk:3 ... kitti:walk:3 ... replica:handheld:3 \
         [--path tum=../shared/data/tum_fr2_desk_orb.txt] --work /tmp/motion
+    python benchmarks/motion_study.py --scenes replica:euroc:3 ... --global \
+        --path euroc=scenes/data/euroc_v101_gt.txt@scenes/data/euroc_cam0_sensor.yaml   # FILE@EXTRINSIC: body poses
 """
 
 from __future__ import annotations
@@ -28,8 +31,12 @@ def scene(spec: str, work: Path, paths: dict[str, Path]):
     kind, motion, seed, *rest = spec.split(":")
     root = work / spec.replace(":", "-")
     if not (root / "dataset" / "scene.json").is_file():
-        make_dataset(kind=kind, seed=int(seed), out=root / "dataset", overwrite=True, frames=int(rest[0]) if rest else None,
-                     **({"path": paths[motion]} if motion in paths else {"motion": motion}))
+        if motion in paths:
+            file, _, extrinsic = str(paths[motion]).partition("@")
+            how = {"path": Path(file), "body_to_camera": Path(extrinsic) if extrinsic else None}
+        else:
+            how = {"motion": motion, "frames": int(rest[0]) if rest else None}
+        make_dataset(kind=kind, seed=int(seed), out=root / "dataset", overwrite=True, **how)
     omap, summary = map_dataset(dataset=root / "dataset", out=root / "map", overwrite=True)
     return root, omap, summary
 
@@ -42,12 +49,14 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=2000)
     ap.add_argument("--ssr-dims", type=int, default=0, help="also SSR at this size (0: off)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/motion"))
+    ap.add_argument("--global", dest="glob", action="store_true", help="also global mode (one run per filter seed)")
     a = ap.parse_args()
     paths = {k: Path(v) for k, v in (p.split("=", 1) for p in a.path)}
     embedder = load_text_embedder() if a.ssr_dims else None
     fails: list[str] = []
     print(f"{'scene':24s} {'obj':>4s} {'spur':>5s} {'recov':>5s} {'DR':>6s} {'full':>6s} {'ratio':>5s} {'p95':>6s} "
-          f"{'jumps':>5s} {'cover':>5s}" + (f" {'ssr':>6s} {'ratio':>5s}" if a.ssr_dims else "") + "   s", flush=True)
+          f"{'jumps':>5s} {'cover':>5s} {'upd':>5s} {'unmap':>5s}" + (f" {'ssr':>6s} {'ratio':>5s}" if a.ssr_dims else "")
+          + (f" {'glob':>5s} {'gAPE':>6s}" if a.glob else "") + "   s", flush=True)
     for spec in a.scenes:
         t0 = time.perf_counter()
         root, omap, ms = scene(spec, a.work, paths)
@@ -58,20 +67,32 @@ def main() -> None:
             maps["ssr"] = decode_map(from_bytes(compress_map(object_map=omap, method="ssr", dims=[a.ssr_dims],
                                                              text_codec="raw")[0]))
 
-        def runs(dec, observe=True):
-            return [run_localization(per, dec, particles=a.particles, seed=s, mode="tracking", observe=observe).metrics
-                    for s in range(a.filter_seeds)]
+        results = {}
+
+        def runs(dec, observe=True, mode="tracking", key=None):
+            out = [run_localization(per, dec, particles=a.particles, seed=s, mode=mode, observe=observe)
+                   for s in range(a.filter_seeds)]
+            if key:
+                results[key] = out
+            return [r.metrics for r in out]
 
         dr = float(np.mean([m.ape_rmse_m for m in runs(maps["full"], observe=False)]))
-        res = {k: runs(v) for k, v in maps.items()}
+        res = {k: runs(v, key=k) for k, v in maps.items()}
         f = res["full"]
+        n_obs = max(sum(len(per.observations[i]) for i in r.frames) for r in results["full"])
+        upd = float(np.mean([r.updated.mean() for r in results["full"]]))
+        unm = float(np.mean([r.gated.sum() / max(n_obs, 1) for r in results["full"]]))
         ape = float(np.mean([m.ape_rmse_m for m in f]))
         jumps, cov, p95 = sum(m.jumps for m in f), min(m.coverage for m in f), max(m.p95_m for m in f)
         line = (f"{spec:24s} {len(omap):4d} {ms.spurious:5.3f} {ms.recovered:5.3f} {dr:6.3f} {ape:6.3f} {ape / dr:5.2f} "
-                f"{p95:6.3f} {jumps:5d} {cov:5.2f}")
+                f"{p95:6.3f} {jumps:5d} {cov:5.2f} {upd:5.3f} {unm:5.3f}")
         if a.ssr_dims:
             sa = float(np.mean([m.ape_rmse_m for m in res["ssr"]]))
             line += f" {sa:6.3f} {sa / dr:5.2f}"
+        if a.glob:
+            g = runs(maps["full"], mode="global")
+            gs, ga = float(np.mean([m.success_rate for m in g])), float(np.mean([m.ape_rmse_m for m in g]))
+            line += f" {gs:5.3f} {ga:6.3f}"
         print(line + f"  {time.perf_counter() - t0:4.0f}", flush=True)
         walked = spec.split(":")[1] == "walk"
         for name, rs in res.items():
@@ -86,6 +107,13 @@ def main() -> None:
             fails.append(f"{spec}: coverage {cov:.2f} < 0.9")
         if ms.spurious > 0.15:
             fails.append(f"{spec}: spurious {ms.spurious:.3f} > 0.15")
+        if spec.split(":")[1] in paths:  # a real path: the map must take part
+            if upd < 0.05:
+                fails.append(f"{spec}: updates on {upd:.3f} < 5 % of frames")
+            if unm > 0.5:
+                fails.append(f"{spec}: {unm:.3f} > 50 % of observations gated as unmapped")
+            if a.glob and gs < 0.8:
+                fails.append(f"{spec}: global success {gs:.3f} < 0.8")
     print(f"\n{len(a.scenes)} scenes; checks failed: {len(fails)}", flush=True)
     for x in fails:
         print("  " + x)

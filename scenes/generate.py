@@ -132,7 +132,11 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
     if path_world_from_cam is not None:
         path_world_from_cam = level_path(path_world_from_cam)
         xy = path_world_from_cam[:, :2, 3]
-        lo, hi = xy.min(0) - indoor.RING_INSET_M, xy.max(0) + indoor.RING_INSET_M
+        # the room holds the path and what the camera looks at: each camera's view LOOK_M ahead on the floor plane
+        fwd = path_world_from_cam[:, :2, 2]
+        fwd = fwd / np.maximum(np.linalg.norm(fwd, axis=1, keepdims=True), 1e-9)
+        seen = np.concatenate([xy, xy + LOOK_M * fwd])
+        lo, hi = seen.min(0) - indoor.RING_INSET_M, seen.max(0) + indoor.RING_INSET_M
         rooms = [indoor.Room((lo + hi) / 2, np.maximum(hi - lo, 3.0), types[int(rng.integers(len(types)))])]
         map_path, map_t = path_world_from_cam, np.asarray(path_times, float)
         query_path = reverse_offset_path(map_path, rng, 0.25)
@@ -182,6 +186,9 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
                  w, h, K, 8.0, default_sensing(kind, motion).without(cfg.ideal),
                  {"rooms": [{"type": r.kind, "centre": np.round(r.centre, 4).tolist(), "size": np.round(r.size, 4).tolist()}
                             for r in rooms], "motion": motion, **({"twin": cfg.twin} if mirror else {})})
+
+
+LOOK_M = 1.5  # a path's room reaches this far past where its cameras look (the walls they see hold objects)
 
 
 def level_path(world_from_cam: np.ndarray) -> np.ndarray:
@@ -264,8 +271,10 @@ def make_kitti(seed: int, cfg: SceneConfig, path_world_from_cam: np.ndarray | No
                  w, h, K, 40.0, default_sensing(SceneKind.KITTI).without(cfg.ideal), {"motion": "drive"})
 
 
-def make_scene(kind: SceneKind | str, seed: int, cfg: SceneConfig = SceneConfig(), path: Path | None = None) -> Scene:
-    """Build a scene of `kind`; `path` (KITTI poses, Replica traj.txt or TUM file) replaces the camera path."""
+def make_scene(kind: SceneKind | str, seed: int, cfg: SceneConfig = SceneConfig(), path: Path | None = None,
+               body_from_cam: np.ndarray | None = None) -> Scene:
+    """Build a scene of `kind`; `path` (KITTI poses, Replica traj.txt or TUM file) replaces the camera path: the
+    camera's poses, or a rig body's with `body_from_cam` (formats.read_extrinsic)."""
     kind = SceneKind.parse(kind)
     if not (isinstance(cfg.sensor_strength, (int, float)) and 0 <= cfg.sensor_strength <= 100):
         raise UsageError(f"must be a number in [0, 100], got {cfg.sensor_strength!r}", param="sensor_strength")
@@ -273,8 +282,11 @@ def make_scene(kind: SceneKind | str, seed: int, cfg: SceneConfig = SceneConfig(
         raise UsageError(f"choose one of {', '.join(CAPTION_DETAILS)}, got {cfg.caption_detail!r}", param="caption_detail")
     world_from_cam = times = None
     if path is not None:
-        world_from_cam, times = read_trajectory_any(Path(path))
+        world_from_cam, times = read_trajectory_any(Path(path), body_from_cam)
     scene = make_kitti(seed, cfg, world_from_cam, times) if kind is SceneKind.KITTI else \
         make_indoor(kind, seed, cfg, world_from_cam, times)
     scene.extra.update(sensor_strength=float(cfg.sensor_strength), caption_detail=cfg.caption_detail)
+    if path is not None:
+        scene.extra["path_frame"] = "camera (x right, y down, z forward)" if body_from_cam is None else \
+            "body; camera = body @ body_from_camera " + str(np.round(body_from_cam, 6).tolist())
     return scene

@@ -160,8 +160,10 @@ def cmd_scene(args) -> tuple[object, list[str]]:
                      full_resolution=args.full_resolution, objects=args.objects, frames=args.frames,
                      length_m=args.length_m, start=args.start, rooms=args.rooms, twin=args.twin,
                      ideal=tuple(args.ideal or ()), motion=args.motion, sensor_strength=args.sensor_strength, caption_detail=args.caption_detail,
-                     overwrite=args.overwrite, progress=args.bars)
+                     overwrite=args.overwrite, body_to_camera=Path(args.body_to_camera) if args.body_to_camera else None,
+                     progress=args.bars)
     return s, [f"wrote {s.kind} scene (seed {s.seed}, {s.motion}, {s.objects} objects, {s.width}x{s.height}) to {s.out}",
+               *([f"  {args.path}: poses of the {s.path_frame}"] if s.path_frame else []),
                "  traversals: " + ", ".join(f"{k} ({v} frames, {s.length_m[k]:.0f} m)" for k, v in s.frames.items()),
                f"  top-down view: {s.topdown}  ({s.seconds:.1f} s)"]
 
@@ -574,7 +576,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = _common(sub.add_parser("scene", help="generate a dataset in the standard layouts", formatter_class=fmt),
                 "scene seed (layout, objects, paths, sensor noise)")
     s.add_argument("--kind", required=True, choices=KINDS, help="scene kind")
-    s.add_argument("--path", default=None, help="KITTI poses, Replica traj.txt or TUM file to build the scene around")
+    s.add_argument("--path", default=None, help="KITTI poses, Replica traj.txt or TUM file to build the scene around "
+                                                "(the camera's poses: x right, y down, z forward; see --body-to-camera)")
+    s.add_argument("--body-to-camera", default=None, metavar="EXTRINSIC",
+                   help="with --path: its poses are a rig body's (a MAV's IMU, a robot base), and this file gives "
+                        "body_from_camera: 16 numbers (a row-major 4x4) or a EuRoC sensor.yaml (T_BS)")
     s.add_argument("--out", required=True, help="dataset folder to write")
     s.add_argument("--objects", type=_int_in(1, 5000), default=None, help="objects (replica: 90, apartment: 150)")
     s.add_argument("--rooms", type=_int_in(2, 8), default=3, help="apartment: rooms (the first two are twins)")

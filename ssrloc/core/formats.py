@@ -8,6 +8,7 @@ happens here, once: KITTI camera-0 poses become z-up world poses of camera 2.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -125,10 +126,47 @@ def write_replica_traj(path: Path, poses: np.ndarray) -> None:
     _write_rows(path, poses, 4)
 
 
-def read_trajectory_any(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def read_extrinsic(path: Path) -> np.ndarray:
+    """A rig's body-to-camera extrinsic `body_from_cam` (4, 4): a text file of 16 numbers (the row-major 4x4; 12: its
+    top 3x4) or a EuRoC `sensor.yaml` (its `T_BS`, the sensor-to-body transform). Refused unless its rotation is a
+    rotation (orthonormal to 1e-3, determinant +1) and its last row 0 0 0 1."""
+    path = Path(path)
+    text = read_text(path)
+    if "T_BS" in text:  # EuRoC: T_BS: {cols: 4, rows: 4, data: [16 numbers]} (OpenCV-flavoured YAML)
+        m = re.search(r"T_BS\s*:.*?data\s*:\s*\[([^\]]*)\]", text, flags=re.S)
+        if m is None:
+            raise DatasetError(f"{path}: T_BS has no `data: [...]` list")
+        try:
+            vals = np.array([float(x) for x in m.group(1).replace(",", " ").split()])
+        except ValueError:
+            raise DatasetError(f"{path}: T_BS data is not numbers") from None
+    else:
+        vals = np.concatenate([v for _, v in read_rows(path, tuple(range(1, 17)))])
+    if len(vals) == 12:
+        vals = np.concatenate([vals, [0.0, 0.0, 0.0, 1.0]])
+    if len(vals) != 16 or not np.all(np.isfinite(vals)):
+        raise DatasetError(f"{path}: expected a 4x4 body-to-camera matrix (16 finite numbers), got {len(vals)} numbers")
+    t = vals.reshape(4, 4)
+    r = t[:3, :3]
+    if not np.allclose(t[3], [0, 0, 0, 1], atol=1e-9):
+        raise DatasetError(f"{path}: the last row of the extrinsic is {t[3].tolist()}, not 0 0 0 1")
+    err = float(np.abs(r @ r.T - np.eye(3)).max())
+    if err > 1e-3 or np.linalg.det(r) <= 0:
+        raise DatasetError(f"{path}: the extrinsic's rotation is not a rotation (|R R^T - I| = {err:.2e}, "
+                           f"det {np.linalg.det(r):.3f})")
+    u, _, vt = np.linalg.svd(r)  # the nearest rotation: the file's 1e-3 of rounding does not tilt the rig
+    t[:3, :3] = u @ vt
+    return t
+
+
+def read_trajectory_any(path: Path, body_from_cam: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A KITTI poses file (12 numbers a row, converted to the z-up world), a Replica traj.txt (16 a row) or a
-    TUM trajectory (8 a row, taken as world_from_cam in a z-up world with OpenCV camera axes)
-    -> (world_from_cam (N, 4, 4), times (N,) seconds from the first pose)."""
+    TUM trajectory (8 a row) -> (world_from_cam (N, 4, 4), times (N,) seconds from the first pose). Without
+    `body_from_cam` the poses are the camera's (OpenCV axes: x right, y down, z forward); with it they are a rig
+    body's (a MAV's IMU, a robot base), and the camera's are world_from_body @ body_from_cam."""
+    if body_from_cam is not None:
+        poses, times = read_trajectory_any(path)
+        return poses @ body_from_cam, times
     path = Path(path)
     first = read_rows(path, (8, 12, 16))[0][1]
     if len(first) == 12:

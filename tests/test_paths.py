@@ -1,0 +1,71 @@
+"""Poses of any rig (`scene --path FILE --body-to-camera EXTRINSIC`) and runs that say when the map took no part."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssrloc import DatasetError
+from ssrloc.cli.main import main
+from ssrloc.core.formats import read_extrinsic, read_replica_traj, read_trajectory_any
+
+DATA = Path(__file__).resolve().parent.parent / "scenes" / "data"
+EUROC, EUROC_CAM0 = DATA / "euroc_v101_gt.txt", DATA / "euroc_cam0_sensor.yaml"
+
+
+def test_the_euroc_extrinsic_reads_and_a_non_rotation_is_refused(tmp_path):
+    t = read_extrinsic(EUROC_CAM0)
+    np.testing.assert_allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-12)
+    assert t[0, 3] == pytest.approx(-0.0216401454975) and np.linalg.det(t[:3, :3]) == pytest.approx(1.0)
+    flat = tmp_path / "t.txt"
+    flat.write_text("\n".join(" ".join(map(str, row)) for row in t[:3]))  # the 3x4 form
+    np.testing.assert_allclose(read_extrinsic(flat), t, atol=1e-12)
+    for name, m in (("scaled", np.diag([2.0, 1.0, 1.0, 1.0])), ("mirror", np.diag([-1.0, 1.0, 1.0, 1.0])),
+                    ("row", np.vstack([np.eye(4)[:3], [0.0, 0.0, 1.0, 1.0]]))):
+        bad = tmp_path / f"{name}.txt"
+        bad.write_text("\n".join(" ".join(map(str, row)) for row in m))
+        with pytest.raises(DatasetError, match=f"{name}.txt"):
+            read_extrinsic(bad)
+
+
+def test_body_poses_with_the_extrinsic_give_an_upright_camera_and_the_scene_says_whose_poses(tmp_path, capsys):
+    """EuRoC's file holds the MAV body's poses; taken as camera poses, the camera's 'up' (-y) lies in the floor
+    plane, and the scene was built around a camera turned on its side (the flight tracked 3.75x worse than dead
+    reckoning). With T_BS the camera is upright, and scene.json and the output say which frame the file held."""
+    body, _ = read_trajectory_any(EUROC)
+    cam, _ = read_trajectory_any(EUROC, read_extrinsic(EUROC_CAM0))
+    assert abs(np.mean(-body[:, :3, 1], axis=0)[2]) < 0.1 and np.mean(-cam[:, :3, 1], axis=0)[2] > 0.9
+    cut = tmp_path / "euroc120.txt"
+    cut.write_text("".join(EUROC.read_text().splitlines(keepends=True)[:121]))  # header + 6 s of flight
+    assert main(["scene", "--kind", "replica", "--objects", "16", "--path", str(cut), "--body-to-camera",
+                 str(EUROC_CAM0), "--out", str(tmp_path / "s"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "poses of the body; camera = body @ body_from_camera" in out
+    assert json.loads((tmp_path / "s" / "scene.json").read_text())["path_frame"].startswith("body")
+    traj = read_replica_traj(tmp_path / "s" / "map" / "traj.txt")
+    assert len(traj) == 120 and np.mean(-traj[:, :3, 1], axis=0)[2] > 0.9  # the rendered camera is upright
+    assert main(["scene", "--kind", "replica", "--body-to-camera", str(EUROC_CAM0), "--out", str(tmp_path / "x")]) == 2
+    assert "--body-to-camera" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
+def test_a_run_that_never_used_its_map_says_so(tmp_path, capsys):
+    """An update gate that lets no update through (here: 100 m or a full turn of motion between updates) leaves the run
+    on dead reckoning; its APE then says nothing of the map, and the output says so (without it: no note)."""
+    data = tmp_path / "room"
+    assert main(["scene", "--kind", "replica", "--seed", "4", "--objects", "20", "--frames", "40", "--out", str(data),
+                 "--quiet"]) == 0
+    assert main(["map", str(data), "--out", str(tmp_path / "m"), "--quiet"]) == 0
+    assert main(["compress", str(tmp_path / "m"), "--method", "full", "--out", str(tmp_path / "f.ssrz"), "--quiet"]) == 0
+    gate = tmp_path / "gate.toml"
+    gate.write_text("[replica.filter]\nupdate_min_d = 100.0\nupdate_min_a = 6.28\n")
+    base = ["localize", str(data), "--map", str(tmp_path / "f.ssrz"), "--mode", "tracking", "--particles", "200",
+            "--json", "--quiet"]
+    assert main(base + ["--profile", str(gate)]) == 0
+    gated = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert gated["updated"] < 0.2 and "the map was hardly used" in (gated["note"] or "")
+    assert main(base) == 0
+    normal = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert normal["updated"] > 0.3 and "hardly used" not in (normal["note"] or "")
