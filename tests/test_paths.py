@@ -69,3 +69,42 @@ def test_a_run_that_never_used_its_map_says_so(tmp_path, capsys):
     assert main(base) == 0
     normal = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert normal["updated"] > 0.3 and "hardly used" not in (normal["note"] or "")
+
+
+def _flight(tmp_path, extrinsic: bool):
+    """30 s of the real EuRoC V1_01 flight (poses 900-1499, 13 m at 20 Hz) around a 40-object room: (dead
+    reckoning, the full map's tracking run, its share of updated frames, of observations gated as unmapped)."""
+    from helpers import perceived_of
+    from ssrloc.compression import REFERENCE, from_bytes
+    from ssrloc.experiments.compress import compress_map
+    from ssrloc.experiments.localize import decode_map, run_localization
+    from ssrloc.experiments.make_map import map_dataset
+    from ssrloc.experiments.make_scene import make_dataset
+
+    lines = EUROC.read_text().splitlines(keepends=True)
+    cut = tmp_path / "flight.txt"
+    cut.write_text(lines[0] + "".join(lines[1 + 900:1 + 1500]))
+    ds = tmp_path / ("rig" if extrinsic else "body-as-camera")
+    make_dataset(kind="replica", seed=11, objects=40, path=cut, out=ds,
+                 body_to_camera=EUROC_CAM0 if extrinsic else None)
+    omap, _ = map_dataset(dataset=ds, out=None)
+    per = perceived_of(ds)
+    full = decode_map(from_bytes(compress_map(object_map=omap, method=REFERENCE)[0]))
+    dr = run_localization(per, full, seed=0, mode="tracking", observe=False).metrics
+    res = run_localization(per, full, seed=0, mode="tracking")
+    seen = sum(len(per.observations[i]) for i in res.frames)
+    return dr, res.metrics, float(res.updated.mean()), float(res.gated.sum()) / max(seen, 1)
+
+
+def test_a_real_mav_flight_tracks_no_worse_than_dead_reckoning_with_the_map_taking_part(tmp_path):
+    """The regression of the real-trajectory suite for the EuRoC path: with the rig's extrinsic the full map tracks
+    within 5 cm of dead reckoning (here far below it), the true pose inside the cloud's 95 % region on >= 90 % of
+    frames, updates on >= 5 % of frames and <= 50 % of observations gated as unmapped. Without it (the body's poses
+    taken as the camera's, what `--path` did with this file) the bounds fail: the test that tells them apart.
+    Measured 2026-12-23 (2000 particles, seed 0): see the assertions' messages."""
+    dr, m, upd, unm = _flight(tmp_path, extrinsic=True)
+    assert m.ape_rmse_m <= dr.ape_rmse_m + 0.05, (m.ape_rmse_m, dr.ape_rmse_m)
+    assert m.coverage >= 0.9 and upd >= 0.05 and unm <= 0.5, (m.coverage, upd, unm)
+    dr0, m0, upd0, unm0 = _flight(tmp_path, extrinsic=False)
+    assert not (m0.ape_rmse_m <= dr0.ape_rmse_m + 0.05 and m0.coverage >= 0.9 and upd0 >= 0.05 and unm0 <= 0.5), \
+        (m0.ape_rmse_m, dr0.ape_rmse_m, m0.coverage, upd0, unm0)
