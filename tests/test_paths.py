@@ -101,7 +101,9 @@ def test_a_real_mav_flight_tracks_no_worse_than_dead_reckoning_with_the_map_taki
     within 5 cm of dead reckoning (here far below it), the true pose inside the cloud's 95 % region on >= 90 % of
     frames, updates on >= 5 % of frames and <= 50 % of observations gated as unmapped. Without it (the body's poses
     taken as the camera's, what `--path` did with this file) the bounds fail: the test that tells them apart.
-    Measured 2026-12-23 (2000 particles, seed 0): see the assertions' messages."""
+    Measured 2026-12-23 (2000 particles, seed 0): with the extrinsic dead reckoning 0.156 m, the full map 0.130 m,
+    coverage 1.00, updates on 8.8 % of frames, 24 % of observations gated; without it 0.100 / 0.246 m, updates on
+    1.2 %, 79 % gated."""
     dr, m, upd, unm = _flight(tmp_path, extrinsic=True)
     assert m.ape_rmse_m <= dr.ape_rmse_m + 0.05, (m.ape_rmse_m, dr.ape_rmse_m)
     assert m.coverage >= 0.9 and upd >= 0.05 and unm <= 0.5, (m.coverage, upd, unm)
