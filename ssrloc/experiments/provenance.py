@@ -73,7 +73,9 @@ def container_record(prof: KindProfile) -> dict:
     the commit, the kind, the resolved settings that differ from the kind's built-in profile, and a digest of every
     resolved field (two containers made with the same settings carry the same digest)."""
     full = json.dumps(profile_dict(prof), sort_keys=True, default=str)
-    return {"ssrloc": __version__, "commit": code_commit()[:12], "kind": None if prof.kind is None else prof.kind.value,
+    commit = code_commit()
+    short = commit if commit == "not a checkout" else commit[:12] + ("+dirty" if commit.endswith("+dirty") else "")
+    return {"ssrloc": __version__, "commit": short, "kind": None if prof.kind is None else prof.kind.value,
             "changed": profile_changes(prof), "settings_sha": hashlib.sha256(full.encode()).hexdigest()[:16]}
 
 
