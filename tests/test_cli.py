@@ -240,6 +240,10 @@ def test_regime_sweep_measures_the_knobs_it_turns(tmp_path, capsys):
     rows = list(csv.DictReader(open(out / "regime.csv")))
     assert len(rows) == 2 * 2 * 3 and (out / "regime.png").stat().st_size > 10_000
     assert {r["focus"] for r in rows} == {"ssr2"}
+    import json as _json
+
+    rec = _json.loads((out / "settings.json").read_text())  # what made it: the room profile's ssr2 tau
+    assert rec["settings"]["replica"]["ssr2"]["tau"] == 0.5 and rec["command"][:2] == ["ssrloc", "regime"]
     cell = {(r["sensor_strength"], r["caption_detail"]): r for r in rows if r["method"] == "ssr2"}
     assert float(cell[("4.0", "class")]["teacher_r1"]) > float(cell[("0.5", "class")]["teacher_r1"])
     assert float(cell[("0.5", "relations")]["caption_r1"]) > float(cell[("0.5", "class")]["caption_r1"])

@@ -121,6 +121,7 @@ def test_the_released_dbstruct_field_names_read_and_give_the_namedtuples_metrics
                      "full,pca-image", "--dims", "2", "--quiet"]) == 0
         capsys.readouterr()
         rows = list(csv.DictReader(open(tmp_path / f"r-{names}" / "results.csv")))
+        assert json.loads((tmp_path / f"r-{names}" / "settings.json").read_text())["command"][:2] == ["ssrloc", "vpr"]
         results[names] = [(r["method"], r["dims"], r["recall_at_1"], r["map_at_k"]) for r in rows]
     assert results["released"] == results["namedtuple"] and len(results["released"]) == 2
 

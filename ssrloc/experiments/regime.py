@@ -42,7 +42,8 @@ from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 from .codecs import RetrievalSet, codec_retrieval
 from .compress import map_views
 from .localize import CaptionCache
-from .profile import Settings, load_profile
+from .profile import Settings, as_settings, load_profile
+from .provenance import run_record, write_settings_json
 from .settings import DEFAULTS
 
 REGIME_COLUMNS = ["sensor_strength", "caption_detail", "bits", "method", "teacher_r1", "caption_r1", "bytes_to_90pct",
@@ -175,6 +176,8 @@ def run_regime(*, kind: str, out: Path, strengths: list[float], details: list[st
                              "winner": winner, "ssr_bytes_ratio": round(ratio, 3) if np.isfinite(ratio) else float("nan"),
                              "focus": focus})
     with atomic_output(out, what="out", overwrite=overwrite, folder=True) as tmp_out:
+        write_settings_json(tmp_out, run_record(as_settings(profile), [k],
+                                                {f"{k.value} {scene_seed + i}": "generated" for i in range(scenes)}))
         with open(tmp_out / "regime.csv", "w", newline="") as f:
             w = csv.DictWriter(f, REGIME_COLUMNS)
             w.writeheader()

@@ -25,6 +25,7 @@ from ssrloc.scenes.vpr import VPRDataset, read_vpr_dataset
 
 from .localize import CaptionCache
 from .profile import Settings, as_settings, load_profile
+from .provenance import dataset_fingerprint, run_record, write_settings_json
 from .settings import DEFAULTS
 
 KS = (1, 5, 10)
@@ -242,6 +243,8 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
     with atomic_output(out, what="out", overwrite=overwrite, folder=True) as tmp:
         cap_bytes = float(np.mean([len(b) for b in next(iter(cache.streams.values()))])) if cache.streams else 0.0
         _write(tmp, table, v, fb.name, captions, cap_bytes, no_positive, text_codec)
+        write_settings_json(tmp, run_record(as_settings(profile), [v.notes.get("kind")],
+                                            {str(dataset): dataset_fingerprint(Path(dataset))}))
     return VPRSummary(str(out), v.name, len(db_f), len(q_f), no_positive, table,
                       round(time.perf_counter() - t0, 2))
 
