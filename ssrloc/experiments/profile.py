@@ -206,7 +206,6 @@ class Settings:
                 "resolved": profile_dict(self.resolve(kind))}
 
 
-
 def profile_changes(prof: KindProfile) -> dict:
     """A resolved profile where it differs from its kind's built-in one: section -> {field: value} (empty: the
     kind's defaults). What a container header carries (small, exact)."""
