@@ -480,6 +480,7 @@ def cmd_demo(args):
                      progress=args.bars)
         s = evaluate(dataset=tmp / "dataset", out=tmp / "report", methods=methods, dims=dims, seeds=seeds,
                      modes=args.mode, particles=particles, rrd_for=(methods[1], dims[0], args.mode[0]),
+                     profile=Settings(command=tuple(["ssrloc", *args.argv])),
                      runner=make_runner(args.workers, None), progress=args.bars)
     secs = time.perf_counter() - t0
     s.report_dir = str(out / "report")

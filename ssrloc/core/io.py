@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -212,6 +213,13 @@ def _remove(tmp: Path) -> None:
     else:
         with contextlib.suppress(OSError):
             tmp.unlink()
+
+
+def final_path(path: Path) -> Path:
+    """`path` as it will read once every atomic output it lies in is renamed into place: each temporary component
+    `.<name>.tmp-<pid>-<random>` becomes `<name>` (what a report records of a dataset written beside it)."""
+    parts = [re.sub(r"^\.(.+)\.tmp-\d+-[^/]*$", r"\1", p) for p in Path(path).parts]
+    return Path(*parts) if parts else Path(path)
 
 
 def write_bytes_atomic(path: Path, data: bytes, *, what: str = "out", overwrite: bool = False,

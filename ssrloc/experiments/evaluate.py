@@ -25,7 +25,7 @@ from ssrloc.compression import (DEFAULT_VECTOR_CODE, METHODS, REFERENCE, SharedC
                                 load_text_embedder, read_codec, retrieval_metrics, similarity_replication)
 from ssrloc.compression.budget import check_budget
 from ssrloc.core.errors import UsageError
-from ssrloc.core.io import atomic_output, check_output, strict_json
+from ssrloc.core.io import atomic_output, check_output, final_path, strict_json
 from ssrloc.core.types import Progress, SceneKind, Sequence
 from ssrloc.mapping import embed_captions
 from ssrloc.mapping.features import check_device, torch_device
@@ -488,7 +488,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                     write_scene(make_scene(k, sseed, cfg), root,
                                 progress=(lambda a, b, si=si: progress(f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
                 streams = Streams()
-                fingerprints[f"{load_dataset(root).kind.value} {sseed}" if not datasets else str(root)] = \
+                fingerprints[f"{load_dataset(root).kind.value} {sseed}" if not datasets else str(final_path(root))] = \
                     dataset_fingerprint(root)
                 kinds.append(load_dataset(root).kind)
 
