@@ -9,6 +9,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_limits
 
 from ssrloc.core.formats import write_kitti_poses, write_tum
 from ssrloc.core.geometry import compose_yaw_tilt, rotation_angle, split_yaw_tilt, tilt_from_gravity
@@ -95,7 +96,19 @@ def localize(sequence, frames_obs: list[QueryFrame], fmap: FilterMap, cfg: MCLCo
     """Run the filter over a traversal: one QueryFrame per frame of `sequence`, matched against `fmap`.
     mode: tracking (start at the true first pose ± noise), global (no initial pose), kidnapped (tracking,
     then carried a quarter of the traversal ahead unseen by odometry; metrics count from the jump).
-    observe=False: no observation updates (the odometry-only control)."""
+    observe=False: no observation updates (the odometry-only control).
+
+    The filter's matrix products run on one BLAS thread, in every process: a product's last bits depend on the
+    BLAS thread count (OpenBLAS splits the work otherwise), and a particle filter carries a last-bit difference into
+    another resampling — on default room 100 a global run read APE 0.0798 m at one thread and 0.0802 m at two, so an
+    eval's serial runs (the parent's two threads) and its worker processes (one) disagreed. Its products are small
+    (tens of rows): a second thread only waited."""
+    with threadpool_limits(1, user_api="blas"):
+        return _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_threshold_m, observe, progress)
+
+
+def _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_threshold_m, observe,
+              progress) -> LocalizationResult:
     mode = LocalizationMode(mode)
     if mode is LocalizationMode.TRACKING and not cfg.inject_tracking:
         cfg = replace(cfg, max_inject=0.0)

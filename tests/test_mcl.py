@@ -296,3 +296,20 @@ def test_rrd_has_entities_blueprint_and_encoded_images(small_replica, tmp_path):
     # the image is the dataset's own JPEG bytes, not re-encoded pixels
     jpeg = (root / "query" / "results" / "frame000000.jpg").read_bytes()
     assert jpeg[:200] in rrd.read_bytes()
+
+
+def test_a_run_is_the_same_whatever_the_callers_blas_threads(default_replica):
+    """The filter's products run on one BLAS thread inside `localize`: a global run on the default room gives the
+    same estimates bit for bit whether its caller's BLAS pool has one thread (eval's workers) or two (eval's serial
+    runner, `localize`). Without the limit a third of this run's poses differed (and room 100's APE read 0.0798 m at
+    one thread, 0.0802 m at two), and an eval's serial and --workers results disagreed in p95 on room 3 (0.2172 vs
+    0.2185 m)."""
+    from threadpoolctl import threadpool_limits
+
+    root, omap, _ = default_replica
+    per, dec = perceived_of(root), decoded_of(omap, "full", [1], 32)
+    runs = []
+    for threads in (1, 2):
+        with threadpool_limits(threads, user_api="blas"):
+            runs.append(run_localization(per, dec, particles=2000, seed=0, mode="global").estimate)
+    np.testing.assert_array_equal(runs[0], runs[1])
