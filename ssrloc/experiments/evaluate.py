@@ -488,9 +488,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                     write_scene(make_scene(k, sseed, cfg), root,
                                 progress=(lambda a, b, si=si: progress(f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
                 streams = Streams()
-                fingerprints[f"{load_dataset(root).kind.value} {sseed}" if not datasets else str(final_path(root))] = \
+                kinds.append(load_dataset(root).kind)  # read once: its poses are parsed
+                fingerprints[f"{kinds[-1].value} {sseed}" if not datasets else str(final_path(root))] = \
                     dataset_fingerprint(root)
-                kinds.append(load_dataset(root).kind)
 
                 def emit(partial: SceneBundle, indices: list[int]) -> None:  # a method's runs start at once
                     cells = [(e, mode, s) for mode in modes for e in indices for s in range(seeds)]
