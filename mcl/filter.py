@@ -13,7 +13,7 @@ object that could be meant. Augmented MCL (Probabilistic Robotics §8.3.5) decid
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.special import logsumexp
@@ -41,6 +41,10 @@ class MCLConfig:
     motion_rot_per_rad: float = 0.08
     motion_rot_per_m: float = 0.01
     motion_rot_floor_rad: float = 0.005
+    # the motion noise from the odometry's stated accuracy (Sequence.odometry_noise) instead of the motion_* constants:
+    # this many times its per-step σ, its slow biases added to the per-metre terms (motion_from_odometry). None: the
+    # constants, on every traversal (as where the accuracy is not stated)
+    motion_scale: float | None = None
     obs_sigma_m: float = 0.15
     obs_sigma_extent: float = 0.2  # sigma grows with the map object's size
     obs_box: float = 0.0  # box model: residuals outside this share of each map object's half extent (0: its centre)
@@ -98,7 +102,8 @@ MCL_RULES = {
     "particles": Rule(int, 1, 200_000), "planar": Rule(bool), "planar_z_noise": Rule(float, 0.0, 100.0),
     "init_sigma_xy_m": _POS, "init_sigma_z_m": _POS, "init_sigma_yaw_rad": Rule(float, 0.0, 10.0),
     "motion_trans_per_m": _POS, "motion_trans_floor_m": _POS, "motion_rot_per_rad": _POS, "motion_rot_per_m": _POS,
-    "motion_rot_floor_rad": _POS, "obs_sigma_m": Rule(float, 1e-4, 1e6), "obs_sigma_extent": _POS,
+    "motion_rot_floor_rad": _POS, "motion_scale": Rule(float, 0.1, 100.0, optional=True),
+    "obs_sigma_m": Rule(float, 1e-4, 1e6), "obs_sigma_extent": _POS,
     "obs_sigma_range": _POS, "obs_box": Rule(float, 0.0, 1.0), "top_k": Rule(int, 1, 1000), "tau": Rule(float, 1e-6, 1e6),
     "tau_spread": Rule(float, 1e-6, 1e6, optional=True), "codec_tau_spread": Rule(bool), "prior": Rule(str, choices=("relative", "softmax")),
     "outlier_logp": Rule(float, -1e6, 1e6), "truncation_sigmas": Rule(float, 0.5, 100.0),
@@ -110,6 +115,25 @@ MCL_RULES = {
     "update_min_a": Rule(float, 0.0, 2 * np.pi), "obs_weight": Rule(float, 1e-3, 1.0), "switch_s": Rule(float, 0.0, 1e6),
     "coverage_cell_m": Rule(float, 1e-3, 1e3),
 }
+
+
+def motion_from_odometry(cfg: MCLConfig, noise) -> tuple[MCLConfig, str]:
+    """The filter's motion noise for odometry of stated accuracy `noise` (an OdometryNoise, or None: not stated):
+    cfg.motion_scale × its per-step σ, with the slow biases it states (a scale error, a yaw drift per metre and its
+    walk, a yaw error per radian turned) added to the per-metre and per-radian terms, so that a traversal whose
+    odometry is good (a slow hand, a calibrated rig) keeps its cloud as tight as that odometry and the map pulls it
+    only as far as the observations outweigh the motion; the per-frame floors stay per frame, as the odometry states
+    them. -> (config, where its motion noise came from)."""
+    if cfg.motion_scale is None:
+        return cfg, "the filter's constants"
+    if noise is None:
+        return cfg, "the filter's constants (the odometry states no accuracy)"
+    k = cfg.motion_scale
+    return replace(cfg, motion_trans_per_m=k * (noise.trans_per_m + noise.scale_bias_sigma),
+                   motion_trans_floor_m=k * noise.trans_floor_m,
+                   motion_rot_per_rad=k * (noise.rot_per_rad + noise.yaw_scale_sigma),
+                   motion_rot_per_m=k * (noise.rot_per_m + noise.yaw_bias_sigma_rad_per_m + noise.yaw_bias_walk),
+                   motion_rot_floor_rad=k * noise.rot_floor_rad), f"{k:g} x the odometry's stated accuracy"
 
 
 def association_temperature(map_match: np.ndarray, tau: float, spread: float | None, sample: int = 2000,

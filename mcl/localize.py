@@ -17,7 +17,7 @@ from ssrloc.core.io import atomic_output
 from ssrloc.core.types import LocalizationMode
 
 from .estimate import ModeTracker, covers
-from .filter import MCLConfig, ParticleFilter, apply_odometry
+from .filter import MCLConfig, ParticleFilter, apply_odometry, motion_from_odometry
 from .metrics import TrajectoryMetrics, trajectory_metrics
 
 from .viz import NullLogger
@@ -79,6 +79,7 @@ class LocalizationResult:
     ess: np.ndarray  # (N,) effective sample size after each update
     updated: np.ndarray | None = None  # (N,) bool: an observation update ran (AMCL gating, frames without detections)
     gated: np.ndarray | None = None  # (N,) observations left out as unmapped (tracking, MCLConfig.unmapped_gate_m)
+    motion_source: str = ""  # where the motion noise came from (filter.motion_from_odometry)
 
 
 def kidnap_plan(n: int, at: float = 1 / 3, skip: float = 0.25) -> tuple[np.ndarray, int]:
@@ -128,6 +129,7 @@ def _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_thresh
     none = QueryFrame(np.zeros((0, 3)), np.zeros((0, fmap.match.shape[1]), np.float32))
     obs = [frames_obs[f] if observe and len(frames_obs[f]) else none for f in frames]
     cfg = map_config(cfg, fmap)
+    cfg, motion_source = motion_from_odometry(cfg, sequence.odometry_noise)
     pf = ParticleFilter(cfg, rng, fmap.centroids, fmap.extents, fmap.match, fmap.similarity_std)
 
     if mode is LocalizationMode.GLOBAL:
@@ -183,7 +185,7 @@ def _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_thresh
     logger.close()
     return LocalizationResult(times.copy(), est, gt,
                               trajectory_metrics(gt, est, success_threshold_m, from_frame=jump, covered=covered),
-                              1000 * t_update / n, injected, frames, tilt_source, ess, updated, gated)
+                              1000 * t_update / n, injected, frames, tilt_source, ess, updated, gated, motion_source)
 
 
 def unexplained_share(result: LocalizationResult, frames_obs: list[QueryFrame], fmap: FilterMap,

@@ -29,6 +29,7 @@ from ssrloc.core.camera import KITTI_DEPTH_SCALE, REPLICA_DEPTH_SCALE, REPLICA_F
 from ssrloc.core.errors import DatasetError, UsageError
 from ssrloc.core.images import png_bytes, read_image
 from ssrloc.core.io import atomic_output
+from ssrloc.core.sensing import OdometryNoise, Sensing
 from ssrloc.core.truth import FORMAT, SceneTruth
 from ssrloc.core.types import Frame, SceneKind, Sequence
 
@@ -278,6 +279,14 @@ def load_dataset(path: Path) -> Dataset:
                 trav[name] = load_replica_sequence(root / name, name, kind)
     if not trav:
         raise DatasetError(f"{root}: no Replica traj.txt or KITTI sequences/ found")
+    # the odometry's stated accuracy: scene.json's, or the default drift a synthesized odometry was made with; a
+    # user's own odometry.txt states none
+    stated = Sensing.from_json(meta["sensing"], str(root / "scene.json")).odometry if "sensing" in meta else None
+    for seq in trav.values():
+        if "odometry synthesized" in seq.source:
+            seq.odometry_noise = OdometryNoise()
+        elif stated is not None:
+            seq.odometry_noise = stated if stated.enabled else None  # ideal odometry: the filter keeps its constants
     if truth and truth.kind is not kind:
         raise DatasetError(f"{root / 'scene.json'}: kind {truth.kind.value!r} does not match the {kind.value} layout")
     return Dataset(root, trav, truth, kind)

@@ -36,6 +36,7 @@ def test_cli_pipeline(tmp_path, capsys, small_replica):
                  "--mode", "tracking", "--traj-out", str(tmp_path / "t"), "--rrd", str(tmp_path / "r.rrd"), "--json"]) == 0
     loc = _json(capsys)
     assert loc["frames"] == 8 and loc["dims"] == 4 and loc["tilt_source"] == "gravity"
+    assert loc["motion_source"].endswith("the odometry's stated accuracy")
     assert 0 <= loc["ape_rmse_m"] < 1.0 and loc["mode"] == "tracking"  # an 8-frame track starting at the true pose
     assert 0.0 <= loc["unmapped"] <= 1.0  # the share the unmapped gate left out
     assert (tmp_path / "t.est.tum").is_file() and (tmp_path / "t.gt.kitti").is_file() and (tmp_path / "r.rrd").is_file()

@@ -313,3 +313,41 @@ def test_a_run_is_the_same_whatever_the_callers_blas_threads(default_replica):
         with threadpool_limits(threads, user_api="blas"):
             runs.append(run_localization(per, dec, particles=2000, seed=0, mode="global").estimate)
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_motion_noise_follows_the_odometrys_stated_accuracy(default_replica):
+    from dataclasses import replace
+
+    from ssrloc.core.sensing import OdometryNoise
+    from ssrloc.mcl.filter import motion_from_odometry
+    from ssrloc.scenes import load_dataset
+
+    odo = OdometryNoise(trans_per_m=0.02, trans_floor_m=0.002, rot_per_rad=0.02, rot_per_m=0.002, rot_floor_rad=0.001,
+                        scale_bias_sigma=0.02, yaw_bias_sigma_rad_per_m=0.006, yaw_bias_walk=0.002, yaw_scale_sigma=0.01)
+    cfg, src = motion_from_odometry(MCLConfig(motion_scale=2.0), odo)
+    got = (cfg.motion_trans_per_m, cfg.motion_trans_floor_m, cfg.motion_rot_per_rad, cfg.motion_rot_per_m,
+           cfg.motion_rot_floor_rad)
+    np.testing.assert_allclose(got, (0.08, 0.004, 0.06, 0.02, 0.002), rtol=1e-12)
+    assert "2 x" in src
+    # not stated, or not asked for: the constants, and the source says which
+    base = MCLConfig(motion_scale=2.0)
+    assert motion_from_odometry(base, None) == (base, "the filter's constants (the odometry states no accuracy)")
+    assert motion_from_odometry(MCLConfig(), odo)[0] == MCLConfig()
+    with pytest.raises(ValueError, match="motion_scale"):
+        MCLConfig(motion_scale=0.0)
+    # a generated dataset states its odometry's accuracy (scene.json), and a run says where its noise came from
+    root, omap, _ = default_replica
+    seq = load_dataset(root).traversal(None, "query")
+    assert seq.odometry_noise == load_dataset(root).truth.sensing.odometry
+    perceived = perceived_of(root)
+    decoded = decoded_of(omap, "full", [1], 32)
+    prof = perceived.profile
+    perceived.profile = replace(prof, filter=replace(prof.filter, motion_scale=3.0))
+    try:
+        res = run_localization(perceived, decoded, particles=300, seed=0, mode="tracking")
+    finally:
+        perceived.profile = prof
+    assert res.motion_source == "3 x the odometry's stated accuracy"
+    const = run_localization(perceived, decoded, particles=300, seed=0, mode="tracking")
+    assert const.motion_source.startswith("the filter's constants")
+    assert not np.array_equal(res.estimate, const.estimate)

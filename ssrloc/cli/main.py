@@ -259,7 +259,7 @@ def cmd_localize(args):
              f"error {s.rot_err_deg:.2f} deg, success {100 * s.success_rate:.1f}%, {conv}",
              f"  coverage {100 * s.coverage:.1f}% (true pose inside the particles' 95 % region), updates on "
              f"{100 * s.updated:.0f}% of frames, {100 * s.unmapped:.0f}% of observations gated as unmapped, "
-             f"{s.ms_per_update:.2f} ms/frame (roll/pitch from {s.tilt_source})"]
+             f"{s.ms_per_update:.2f} ms/frame (roll/pitch from {s.tilt_source}; motion noise from {s.motion_source})"]
     if s.note:
         lines.append(f"  note: {s.note}")
     if s.trajectories:

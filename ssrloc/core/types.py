@@ -84,6 +84,9 @@ class Sequence:
     kind: SceneKind = SceneKind.REPLICA
     gravity_cam: np.ndarray | None = None
     rgb_path: Callable[[int], Path] | None = field(default=None, repr=False)  # the frame's image file, if any
+    # the odometry's stated accuracy (an ssrloc.core.sensing.OdometryNoise: scene.json's sensing, or the default drift
+    # it was synthesized with); None: not stated (a user's odometry.txt), the filter then keeps its own constants
+    odometry_noise: object | None = None
 
     def __len__(self) -> int:
         return len(self.timestamps_s)

@@ -102,7 +102,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     entries: list[MapEntry] = []
     reference = kept = None
     light = Sequence(seq.name, seq.timestamps_s, seq.world_from_cam, seq.K, seq.width, seq.height, seq.odom_prev_from_cur,
-                     no_frames, seq.source, seq.kind, seq.gravity_cam)
+                     no_frames, seq.source, seq.kind, seq.gravity_cam, odometry_noise=seq.odometry_noise)
     bundle = SceneBundle(ds.kind.value, scene_seed, light, [o.centroids_cam for o in obs], entries, prof, len(omap),
                          map_summary)
     sent = 0

@@ -248,6 +248,7 @@ class LocalizeSummary:
     updated: float  # share of frames with an observation update (AMCL gating, frames without detections)
     unmapped: float = 0.0  # share of the traversal's observations the unmapped gate left out (tracking)
     unexplained: float | None = None  # share of observations landing (under the estimate) far from every map object
+    motion_source: str = ""  # where the filter's motion noise came from (mcl.filter.motion_from_odometry)
     note: str | None = None
     trajectories: list[str] | None = None
     rrd: str | None = None
@@ -309,7 +310,7 @@ def localize_dataset(*, dataset: Path, map_path: Path, dims: int | None = None, 
                           LocalizationMode(mode).value, m.frames_to_converge, res.tilt_source, round(m.coverage, 4),
                           round(m.p95_m, 4), m.jumps, round(float(res.updated.mean()), 4),
                           round(float(res.gated.sum()) / max(sum(len(perceived.observations[f]) for f in res.frames), 1), 4),
-                          trajectories=written,
+                          motion_source=res.motion_source, trajectories=written,
                           rrd=None if rrd is None else str(rrd),
                           rrd_bytes_per_frame=None if rrd is None else round(Path(rrd).stat().st_size / m.frames, 1))
     out.unexplained = round(unexplained_share(res, frames, filter_map(decoded), prof.eval.match_radius_m), 4)

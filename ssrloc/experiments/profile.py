@@ -80,8 +80,20 @@ class KindProfile:
 # it locked itself out: once the estimate erred by the gate, the observations that would correct it were gated,
 # 0.26 m, coverage 0.72 — excluded on that ground, found on a test scene); spread x 1: 0.113 (handheld 101
 # 0.148 / 0.148, walks 0.071-0.135 against 0.077-0.125 off); x 2: 0.120; x 3: 0.119.
+# Motion noise from the odometry's stated accuracy (2 x its per-step σ plus its biases, mcl.filter.motion_from_odometry)
+# and each update's likelihood at the power 0.5 (consecutive updates re-observe the same objects with the same map
+# error: not independent evidence): chosen on validation scenes (issue 51; full map, tracking, filter seeds 0/1, mean
+# APE [m] / min coverage; the constants and power 1 before -> these): TUM fr2_desk around rooms 100 / 101 / 102
+# 0.143 / 0.133 / 0.124 -> 0.136 / 0.120 / 0.117 (dead reckoning 0.083 / 0.088 / 0.116; global success 1.00 / 0.99 /
+# 1.00 -> 1.00 / 1.00 / 1.00), EuRoC V1_01 with its extrinsic around room 100 (one seed) 0.143 / 0.93 -> 0.130 / 0.93,
+# walks 100 / 101 0.087 / 0.123 -> 0.083 / 0.099, handheld 100 / 101 (900-frame maps) 0.139 / 0.148 -> 0.090 / 0.062.
+# Each alone: 2 x the odometry 0.128 / 0.129 / 0.125 on the TUM rooms but EuRoC coverage 0.88; power 0.5 alone
+# 0.140 / 0.119 / 0.118, walks 0.082 / 0.115, handheld 0.123 / 0.137; 1 x and 1.5 x the odometry: TUM 0.125-0.130.
+# Streets keep the constants: 2 x KITTI's stated odometry lost the car on validation kitti 100 / 101 (3.06 / 34.3 m
+# against 0.376 / 0.448), power 0.5 alone there 0.357 / 0.438 (not adopted: street global mode not re-validated).
 _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, inject_tracking=False,
-                           unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1)
+                           unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1,
+                           motion_scale=2.0, obs_weight=0.5)
 
 DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # Every kind keeps the rule's association spread 0.6 for every method. Rooms took a codec's own spread
