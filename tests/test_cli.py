@@ -304,3 +304,63 @@ def test_cli_budget_compress_inspect_localize_eval(tmp_path, capsys, small_repli
         main(["compress", str(tmp_path / "map"), "--method", "pca-image", "--dims", "2,4,8", "--budget", "4",
               "--budget-proxy", "views", "--out", str(tmp_path / "c.ssrz")])
     assert e.value.code == 2 and "--budget-proxy" in capsys.readouterr().err and not (tmp_path / "c.ssrz").exists()
+
+
+def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp_path, capsys, small_replica, monkeypatch):
+    """Issue 53: an eval killed (-9) mid-sweep keeps every run that finished in OUT.cache, the same command then
+    runs only the rest and writes the results.csv of an uninterrupted run; a torn cache file and a stray temporary
+    are run again, not read; a full disk costs the cache, never the results."""
+    import errno
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    _, data = small_replica
+    base = ["eval", str(data), "--methods", "full,pca-image", "--dims", "4", "--seeds", "2", "--particles", "300",
+            "--mode", "tracking,global", "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "ref"), "--no-cache"]) == 0
+    ref = (tmp_path / "ref" / "results.csv").read_bytes()
+    assert not (tmp_path / "ref.cache").exists()
+    out, runs = tmp_path / "b", tmp_path / "b.cache" / "runs"
+    proc = subprocess.Popen([sys.executable, "-m", "ssrloc.cli", *base, "--out", str(out)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    while proc.poll() is None and len(list(runs.rglob("*.json"))) < 3 and time.monotonic() - t0 < 300:
+        time.sleep(0.05)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = sorted(runs.rglob("*.json"))
+    assert done and not out.exists() or proc.returncode == 0, (len(done), proc.returncode)
+    done[0].write_text(done[0].read_text()[:10])  # a torn file (a disk that lost the rename's data)
+    (done[0].parent / f".{done[0].name}.stray").write_text("{")  # a temporary a kill left
+    assert main(base + ["--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    total = 16  # 4 rows (full, pca-image@4, the two controls) x 2 modes x 2 filter seeds
+    assert s["cells"] == total and s["runs_reused"] == len(done) - 1, (s["runs_reused"], len(done))
+    assert (out / "results.csv").read_bytes() == ref
+    assert json.loads(done[0].read_text())["ape"] > 0  # the torn run ran again and was rewritten whole
+    rec = json.loads((out / "settings.json").read_text())["cache"]
+    assert rec["runs_reused"] + rec["runs_executed"] == total
+    # --plan runs nothing and knows what is cached: all of it; a third filter seed: 8 more runs; a new size: unprepared
+    assert main(base + ["--out", str(out), "--plan", "--json"]) == 0
+    p = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (p["cached"], p["to_run"], p["unknown_scenes"]) == (total, 0, 0)
+    assert main([x if x != "2" else "3" for x in base] + ["--out", str(out), "--plan", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["to_run"] == 8
+    assert main([x if x != "4" else "4,8" for x in base] + ["--out", str(out), "--plan"]) == 0
+    assert "not prepared yet (every run to run): pca-image@8" in capsys.readouterr().out
+    # a full disk: no run is cached, none is lost, nothing half-written is left
+    real_replace = os.replace
+
+    def full(src, dst):
+        if str(dst).endswith(".json") and "full.cache" in str(dst):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", full)
+    assert main(base + ["--out", str(tmp_path / "full"), "--quiet"]) == 0
+    assert (tmp_path / "full" / "results.csv").read_bytes() == ref
+    assert not [p for p in (tmp_path / "full.cache").rglob("*") if p.is_file()]

@@ -31,6 +31,7 @@ tests/test_motion.py):
 
     motion  scene            map            gate switched off                        on: APE / coverage   off
     walk    replica seed 0   full           AMCL update gating (0.2 m / 0.5 rad)     0.0947 m / 1.00      0.1021 m / 0.98
+    walk, since issue 51 (2026-12-23): the gate and the tempered updates  0.0985 m / 1.00      0.1057 m / 0.97
     drive   kitti seed 0     pca-image 16   the unmapped gate (1.0 m + 1 x spread)   0.810 m / 0.98       0.860 m / 0.91
 
 On this machine's packages of 2026-12-18 (numpy 2.4.6, scipy 1.17.1, numba 0.68.1, open3d 0.20.0, trimesh 5.2.5;
@@ -100,14 +101,15 @@ def test_bounds_catch_a_map_that_is_wrong(kind, scenes):
 
 # kind -> (method, dims, the filter fields that switch its gate off, APE bound, coverage bound): the chosen
 # filter stays within the bound, the one without the gate does not
-GATES = {"replica": ("full", None, {"update_min_d": 0.0, "update_min_a": 0.0}, 0.098, None),
+GATES = {"replica": ("full", None, {"update_min_d": 0.0, "update_min_a": 0.0, "obs_weight": 1.0}, 0.102, None),
          "kitti": ("pca-image", 16, {"unmapped_gate_m": 0.0}, None, 0.93)}
 
 
 @pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.xdist_group(k)) for k in GATES])
 def test_the_gate_of_each_motion_holds_its_bound(kind, scenes):
-    """Walk: without AMCL's update gating every frame counts as new evidence and the full map's APE passes
-    0.098 m; drive: without the unmapped gate PCA-image@16's coverage (mean of filter seeds 0, 1) falls below 0.93
+    """Walk: without AMCL's update gating and the tempered updates (obs_weight 0.5, issue 51) every frame counts as
+    new evidence and the full map's APE passes 0.102 m (2026-12-23, seed 0: 0.0985 m with both, 0.1057 m without
+    either; either alone is enough here: 0.0981 m without the gate, 0.0979 m without the tempering); drive: without the unmapped gate PCA-image@16's coverage (mean of filter seeds 0, 1) falls below 0.93
     (the table above)."""
     method, dims, off, ape_bound, cov_bound = GATES[kind]
     perceived, omap, _ = scenes[kind]

@@ -294,7 +294,7 @@ def _eval_json(s) -> dict:
             best[key] = {"best_ape_m": r["ape_rmse_m"], "at_dims": r["dims"], "recall_at_1": r["recall_at_1"],
                          "success_rate": r["success_rate"]}
     return {"report_dir": s.report_dir, "seconds": s.seconds, "cells": s.cells, "caption_decodes": s.caption_decodes,
-            "caption_encodes": s.caption_encodes, "methods": best, "frontier": s.frontier, "rrd": s.rrd,
+            "caption_encodes": s.caption_encodes, "runs_reused": s.reused, "cache": s.cache, "methods": best, "frontier": s.frontier, "rrd": s.rrd,
             "paired": [p.to_json() for p in s.paired]}
 
 
@@ -307,9 +307,22 @@ def cmd_eval(args):
                  profile=run_settings(args, args.methods), vector_code=_vector_code(args), overwrite=args.overwrite,
                  runner=make_runner(args.workers, args.ray),
                  codec=Path(args.codec) if args.codec else None, budgets=args.budget or [],
-                 budget_proxy=":".join(args.budget_proxy), with_oracle=args.oracle, progress=args.bars)
+                 budget_proxy=":".join(args.budget_proxy), with_oracle=args.oracle,
+                 cache=False if args.no_cache else args.cache, plan=args.plan, progress=args.bars)
+    if args.plan:
+        lines = [f"plan (nothing run): cache {s.cache}"]
+        for r in s.scenes:
+            what = f"{r['cached']} of {r['runs']} runs cached, {r['runs'] - r['cached']} to run" if r["prepared"] else \
+                "rendered" if r["rendered"] else "to render"
+            if r["unprepared"]:
+                what += f"; not prepared yet (every run to run): {', '.join(r['unprepared'])}"
+            lines.append(f"  scene {r['scene']}: {what}")
+        lines.append(f"{s.cached} runs cached, {s.to_run} to run" +
+                     (f", and the runs of methods not prepared yet on {s.unknown_scenes} scene(s)" if s.unknown_scenes else ""))
+        return s, lines
+    reused = f", {s.reused} of them re-used from the cache {s.cache}" if s.cache else ", no cache"
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
-                                            f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs)"]
+                                            f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs{reused})"]
 
 
 def cmd_corpus(args):
@@ -718,6 +731,12 @@ def build_parser() -> argparse.ArgumentParser:
     _budget_proxy_arg(s)
     s.add_argument("--workers", type=_int_in(1, 256), default=1, help="worker processes for the localization runs")
     s.add_argument("--ray", default=None, help="run the localization runs as Ray tasks: auto (a running cluster, else local) or ADDRESS")
+    s.add_argument("--cache", default=None, metavar="DIR",
+                   help="keep finished runs and generated scenes here, by digest of what made them: the same command "
+                        "after a kill runs only what is missing, an extended one re-uses what it can (default: "
+                        "$SSRLOC_CACHE, else OUT.cache beside --out)")
+    s.add_argument("--no-cache", action="store_true", help="no cache: every run runs")
+    s.add_argument("--plan", action="store_true", help="run nothing: say per scene what is cached and what would run")
     _backends(s)
     s.add_argument("--methods", type=_name_list, default=list(DEFAULTS.methods), help="methods, comma-separated: " + _csv(METHODS))
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")

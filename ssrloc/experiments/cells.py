@@ -4,12 +4,14 @@ processes or Ray tasks and give the numbers of the serial run)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from ssrloc.core.types import Sequence
 from ssrloc.mcl import FilterMap, QueryFrame, localize, unexplained_share
 
+from .cache import write_json_atomic
 from .make_map import MapSummary
 from .profile import KindProfile, with_particles
 
@@ -56,8 +58,9 @@ def no_frames(i: int):
     raise RuntimeError("the evaluation replays no images")
 
 
-def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, particles: int) -> dict:
-    """One localization run: (scene, method, dims, mode, filter seed) -> its metrics."""
+def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, particles: int, store: str | None = None) -> dict:
+    """One localization run: (scene, method, dims, mode, filter seed) -> its metrics; `store`: a path (the run cache's,
+    cache.RunCache) its metrics are written to, atomically, by whichever process ran it."""
     e = bundle.entries[entry_index]
     frames = [QueryFrame(c, q) for c, q in zip(bundle.centroids_cam, e.queries)]
     res = localize(bundle.sequence, frames, e.fmap, with_particles(bundle.profile, particles),
@@ -65,8 +68,14 @@ def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, partic
                    observe=e.observe)
     m = res.metrics
     seen = sum(len(frames[int(f)]) for f in res.frames)
-    return {"ape": m.ape_rmse_m, "success": m.success_rate, "converged": float(m.converged),
-            "frames_to_converge": m.frames_to_converge, "ms_per_update": res.ms_per_update, "coverage": m.coverage,
-            "p95": m.p95_m, "jumps": m.jumps, "updated": float(res.updated.mean()),
-            "unmapped": float(res.gated.sum()) / max(seen, 1),
-            "unexplained": unexplained_share(res, frames, e.fmap, bundle.profile.eval.match_radius_m)}
+    out = {"ape": m.ape_rmse_m, "success": m.success_rate, "converged": float(m.converged),
+           "frames_to_converge": m.frames_to_converge, "ms_per_update": res.ms_per_update, "coverage": m.coverage,
+           "p95": m.p95_m, "jumps": m.jumps, "updated": float(res.updated.mean()),
+           "unmapped": float(res.gated.sum()) / max(seen, 1),
+           "unexplained": unexplained_share(res, frames, e.fmap, bundle.profile.eval.match_radius_m)}
+    if store is not None:
+        try:
+            write_json_atomic(Path(store), out)
+        except OSError:  # a full or read-only disk costs the cache this run, never the run (it is not half-written)
+            pass
+    return out

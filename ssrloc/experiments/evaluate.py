@@ -12,7 +12,10 @@ method whose APE lies within the geometry-only CI is marked `discriminated = no`
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
+import os
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field, replace
@@ -31,6 +34,7 @@ from ssrloc.mapping import embed_captions
 from ssrloc.mapping.features import check_device, torch_device
 from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 
+from .cache import RunCache, cache_dir, code_identity, digest
 from .cells import MapEntry, SceneBundle, no_frames
 from .compress import compress_map, parse_budget_proxy
 from .controls import ALL_CONTROLS, CONTROLS, ORACLE, control_map, oracle
@@ -38,11 +42,11 @@ from .localize import (CaptionCache, Perceived, check_particles, decode_map, fil
                        perceive_query, perceived_observations, query_frames, run_localization, shared_query)
 from .make_map import MapSummary, map_dataset
 from .paired import METRICS, Paired, compare
-from .profile import Settings, as_settings
+from .profile import Settings, as_settings, load_profile
 from .provenance import dataset_fingerprint, run_record, settings_header, write_settings_json
 from .report import write_report
 from .settings import DEFAULTS
-from .sweep import Runner, SerialRunner, Streams
+from .sweep import CachedRunner, Runner, SerialRunner, Streams
 
 CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
                "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
@@ -366,6 +370,45 @@ class EvalSummary:
     rrd: str | None = None
     caption_encodes: int = 0
     paired: list = field(default_factory=list)  # Paired comparisons (paired.py)
+    reused: int = 0  # runs taken from the run cache instead of run
+    cache: str | None = None  # the cache folder (None: no cache)
+
+
+@dataclass
+class EvalPlan:
+    """What `eval` would do with its cache (`--plan`): per scene, its runs cached and to run (None: not prepared yet,
+    so not known by digest)."""
+
+    cache: str
+    scenes: list[dict]  # scene, rendered, prepared, runs (of the rows prepared), cached, unprepared (methods)
+    cached: int
+    to_run: int
+    unknown_scenes: int  # scenes with a method not prepared yet: its runs are not known by digest
+
+
+def generated_targets(where: Path, kind: SceneKind, first: int, n: int, cfg: SceneConfig) -> list[tuple[Path, int]]:
+    """The folders generated scenes are rendered into, named by the digest of what makes them (kind, seed, size, and
+    the code of scenes/ and core/): a cached scene is found again."""
+    ident = code_identity("scenes", "ssrloc/core")
+    return [(where / f"{kind.value}-{first + i}-{digest(ident, kind, first + i, cfg)[:16]}", first + i) for i in range(n)]
+
+
+def _plan(runs: RunCache, datasets: list[Path], kind: SceneKind | None, scene_seed: int, scenes: int, cfg: SceneConfig,
+          prep_key, modes: list[str], seeds: int, particles, wanted, asked: set[str]) -> EvalPlan:
+    targets = ([(d, _scene_seed(d), False) for d in datasets] if datasets else
+               [(r, s, True) for r, s in generated_targets(runs.root / "scenes", kind, scene_seed, scenes, cfg)])
+    rows, cached, to_run, unknown = [], 0, 0, 0
+    for root, seed, generated in targets:
+        rendered = not generated or (root / "scene.json").is_file()
+        rec = runs.read_plan(prep_key(root, kind if generated else load_dataset(root).kind, generated)) if rendered else None
+        mine = [(m, d, e) for m, d, e in (rec or {"rows": {}})["rows"].values() if wanted(m, d)]
+        keys = [runs.key(e, mode, s, particles) for _, _, e in mine for mode in modes for s in range(seeds)]
+        hit = sum(runs.has(x) for x in keys)
+        missing = sorted(asked - {m if is_reference(m) or m in ALL_CONTROLS else f"{m}@{d}" for m, d, _ in mine})
+        rows.append({"scene": seed, "rendered": rendered, "prepared": rec is not None, "runs": len(keys), "cached": hit,
+                     "unprepared": missing})
+        cached, to_run, unknown = cached + hit, to_run + len(keys) - hit, unknown + bool(missing)
+    return EvalPlan(str(runs.root), rows, cached, to_run, unknown)
 
 
 def _scene_seed(root: Path) -> int | str:
@@ -384,7 +427,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
              profile: Settings | Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
              budget_proxy: str = "auto:logp", overlap_scenes: bool = True, with_oracle: bool = False,
-             progress: Progress = None) -> EvalSummary:
+             cache: Path | str | bool | None = None, plan: bool = False, progress: Progress = None) -> EvalSummary | EvalPlan:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET (or a list of them, each a
     scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
     budgets: mean payload bytes per object; each nested vector method gets a budgeted row per budget (`dims`
@@ -395,7 +438,12 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     overlap_scenes: prepare the next scene while the runner localizes in the last one (False: one after the other,
     as before; the results are the same — benchmarks/bench_sweep.py times both).
     with_oracle: the `oracle` control beside the others in every mode: association by ground-truth instance id,
-    the most a descriptor could give this filter (its rows pair every method against it: the headroom)."""
+    the most a descriptor could give this filter (its rows pair every method against it: the headroom).
+    cache: where finished runs and generated scenes are kept by digest (cache.py), so that the same call after a kill
+    runs only what is missing and an extended one re-uses what it can; None: $SSRLOC_CACHE, else OUT.cache beside
+    `out`; False: none. plan: run nothing, write nothing: say per scene what is cached and what would run (EvalPlan).
+    A scene's runs are known by digest once it has been prepared (mapped, its codecs fitted) by an eval with this
+    cache; an unprepared scene's runs are all to run."""
     for m in methods:
         get_method(m, "methods")
     modes = [parse_mode(m, "mode").value for m in modes]
@@ -448,13 +496,36 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     if not datasets and not 1 <= scenes <= 1000:
         raise UsageError(f"must be in 1..1000, got {scenes}", param="scenes")
     out = Path(out)
-    check_output(out, what="out", overwrite=overwrite, inputs=datasets)
+    if not plan:
+        check_output(out, what="out", overwrite=overwrite, inputs=datasets)
     t0 = time.perf_counter()
-    cache = CaptionCache()
+    captions_cache = CaptionCache()
     rows, maps, rrd_path, n_cells, units = [], [], None, 0, {}
     settings = as_settings(profile)
     fingerprints, kinds = {}, []
     runner = runner or SerialRunner()
+    runs = None
+    if cache is not False:
+        runs = RunCache(cache_dir(out, None if cache in (None, True) else cache), create=not plan)
+        runner = CachedRunner(runner, runs)
+    elif plan:
+        raise UsageError("a plan reads the cache: give --cache DIR (or drop --no-cache)", param="plan")
+    # what a scene's preparation depends on, beside its data and kind profile: its runs' digests are recorded under it
+    # (not the methods, sizes or budgets: each row's digest is recorded, and a plan picks the rows it asks for)
+    prep_inputs = (code_identity("ssrloc", "mcl", "mapping", "compression", "scenes"), features, captions, segmenter, bits,
+                   lm, text_model, ssr_cfg, vector_code, device,
+                   None if codec is None else hashlib.sha256(Path(codec).read_bytes()).hexdigest())
+
+    def prep_key(root: Path, kind_of: SceneKind, generated: bool) -> str:
+        return digest(root.name if generated else dataset_fingerprint(root), load_profile(kind_of, profile), *prep_inputs)
+
+    if plan:
+        wanted = set(methods) | set(CONTROLS) | ({ORACLE} if with_oracle else set())
+        asked = {m if is_reference(m) or m in ALL_CONTROLS else f"{m}@{d}" for m in wanted
+                 for d in (["-"] if is_reference(m) or m in ALL_CONTROLS else dims)}
+        return _plan(runs, datasets, k, scene_seed, scenes, SceneConfig(objects=objects, frames=frames, length_m=length_m),
+                     prep_key, modes, seeds, particles,
+                     lambda m, d: m in wanted and (is_reference(m) or not isinstance(d, int) or d in dims), asked)
     with atomic_output(out, what="out", overwrite=overwrite, inputs=datasets, folder=True) as tmp, \
             tempfile.TemporaryDirectory(prefix="ssrloc-scenes-") as scene_dir:
         if datasets:
@@ -467,7 +538,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                                  "its seed", param="dataset")
         else:
             cfg = SceneConfig(objects=objects, frames=frames, length_m=length_m)
-            targets = [(Path(scene_dir) / f"{k.value}-{scene_seed + i}", scene_seed + i) for i in range(scenes)]
+            targets = generated_targets(Path(scene_dir) if runs is None else runs.root / "scenes", k, scene_seed, scenes, cfg)
 
         def finish(si: int, bundle: SceneBundle, perceived, decoded_by_key, cells, handle) -> None:
             nonlocal rrd_path
@@ -484,9 +555,15 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
         pending = None
         try:
             for si, (root, sseed) in enumerate(targets):
-                if not datasets:
-                    write_scene(make_scene(k, sseed, cfg), root,
+                if not datasets and not (root / "scene.json").is_file():  # a cached scene is complete (renamed into place)
+                    part = root.with_name(f".{root.name}.{os.getpid()}")
+                    shutil.rmtree(part, ignore_errors=True)
+                    write_scene(make_scene(k, sseed, cfg), part,
                                 progress=(lambda a, b, si=si: progress(f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
+                    try:
+                        os.replace(part, root)
+                    except OSError:  # another eval rendered it meanwhile: the same bytes
+                        shutil.rmtree(part, ignore_errors=True)
                 streams = Streams()
                 kinds.append(load_dataset(root).kind)  # read once: its poses are parsed
                 fingerprints[f"{kinds[-1].value} {sseed}" if not datasets else str(final_path(root))] = \
@@ -499,7 +576,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                 try:
                     bundle, perceived, decoded_by_key = prepare_scene(
                         root, sseed, methods=methods, dims=dims, qualities=qualities, features=features,
-                        captions=captions, segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=cache,
+                        captions=captions, segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=captions_cache,
                         ssr_cfg=ssr_cfg, profile=profile, vector_code=vector_code, device=device, progress=progress,
                         shared=shared, budgets=list(budgets), budget_proxy=proxy, emit=emit, with_oracle=with_oracle,
                         runner=runner if pending is None else None,  # workers idle: perceive there
@@ -508,6 +585,8 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                     streams.cancel()
                     raise
                 maps.append(bundle.map_summary)
+                if runs is not None:
+                    runs.write_plan(prep_key(root, kinds[-1], not datasets), bundle)
                 cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
                 n_cells += len(cells)
                 prev, pending = pending, (si, bundle, perceived, decoded_by_key, cells, streams.pending())
@@ -541,11 +620,14 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
             w.writeheader()
             w.writerows(p.to_json() for p in paired)
         record = run_record(settings, kinds, fingerprints)
+        if runs is not None:
+            record["cache"] = {"folder": str(runs.root), "runs_reused": runs.reused, "runs_executed": runs.executed}
         write_settings_json(tmp, record)
         write_report(tmp, rows, front, maps, modes, paired, header=settings_header(record))
         (tmp / "summary.json").write_text(json.dumps(strict_json({"frontier": front, "maps": [m.__dict__ for m in maps],
                                                              "paired": [p.to_json() for p in paired],
                                                              "budget_proxy": ":".join(proxy) if budgets else None}),
                                                      indent=1, default=str) + "\n")
-    return EvalSummary(str(out), rows, front, maps, round(time.perf_counter() - t0, 2), cache.decodes, n_cells,
-                       None if rrd_path is None else str(out / rrd_path), cache.encodes, paired)
+    return EvalSummary(str(out), rows, front, maps, round(time.perf_counter() - t0, 2), captions_cache.decodes, n_cells,
+                       None if rrd_path is None else str(out / rrd_path), captions_cache.encodes, paired,
+                       runs.reused if runs else 0, None if runs is None else str(runs.root))

@@ -20,6 +20,7 @@ from ssrloc.core.errors import BackendError, UsageError
 from .cells import SceneBundle, run_cell
 
 Cells = list[tuple[int, str, int]]
+Stores = dict[tuple[int, str, int], str] | None  # cell -> where its worker writes its metrics (the run cache)
 Bar = Callable[[int, int], None] | None
 
 
@@ -72,7 +73,7 @@ class Runner:
 
     name = "runner"
 
-    def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
         raise NotImplementedError
 
     def run(self, bundle: SceneBundle, cells: Cells, particles: int, progress: Bar = None) -> dict:
@@ -87,11 +88,11 @@ class Runner:
 class SerialRunner(Runner):
     name = "serial"
 
-    def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
         def collect(progress: Bar) -> dict:
             out = {}
             for i, (k, mode, seed) in enumerate(cells):
-                out[(k, mode, seed)] = run_cell(bundle, k, mode, seed, particles)
+                out[(k, mode, seed)] = run_cell(bundle, k, mode, seed, particles, (stores or {}).get((k, mode, seed)))
                 if progress:
                     progress(i + 1, len(cells))
             return out
@@ -116,12 +117,12 @@ def _one_thread_per_process() -> None:
         _BLAS_LIMIT.append(threadpool_limits(1, user_api="blas"))  # held: the limit stays for the process's life
 
 
-def _worker_cell(path: str, k: int, mode: str, seed: int, particles: int) -> tuple[tuple, dict]:
+def _worker_cell(path: str, k: int, mode: str, seed: int, particles: int, store: str | None) -> tuple[tuple, dict]:
     if path not in _WORKER_BUNDLE:
         _WORKER_BUNDLE.clear()
         with open(path, "rb") as f:
             _WORKER_BUNDLE[path] = pickle.load(f)
-    return (k, mode, seed), run_cell(_WORKER_BUNDLE[path], k, mode, seed, particles)
+    return (k, mode, seed), run_cell(_WORKER_BUNDLE[path], k, mode, seed, particles, store)
 
 
 class ProcessRunner(Runner):
@@ -138,12 +139,13 @@ class ProcessRunner(Runner):
         self.workers = workers
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_one_thread_per_process)
 
-    def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
         fd, path = tempfile.mkstemp(prefix="ssrloc-scene-", suffix=".pkl")
         try:
             with os.fdopen(fd, "wb") as f:
                 pickle.dump(bundle, f, protocol=pickle.HIGHEST_PROTOCOL)
-            futures = [self.pool.submit(_worker_cell, path, k, mode, seed, particles) for k, mode, seed in cells]
+            futures = [self.pool.submit(_worker_cell, path, k, mode, seed, particles, (stores or {}).get((k, mode, seed)))
+                       for k, mode, seed in cells]
         except BaseException:
             os.unlink(path)
             raise
@@ -203,10 +205,11 @@ class RayRunner(Runner):
                 ray.init(address=address, **kw)
         self._task = ray.remote(num_cpus=1)(_ray_cell)
 
-    def submit(self, bundle: SceneBundle, cells: Cells, particles: int) -> Pending:
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
         ray = self.ray
         ref = ray.put(bundle)
-        pending = {self._task.remote(ref, k, mode, seed, particles): (k, mode, seed) for k, mode, seed in cells}
+        pending = {self._task.remote(ref, k, mode, seed, particles, (stores or {}).get((k, mode, seed))): (k, mode, seed)
+                   for k, mode, seed in cells}
 
         def collect(progress: Bar) -> dict:
             out = {}
@@ -238,9 +241,46 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise BackendError(f"no Ray head answers at {address} ({e.strerror or e})", param="ray") from None
 
 
-def _ray_cell(bundle: SceneBundle, k: int, mode: str, seed: int, particles: int) -> dict:
+def _ray_cell(bundle: SceneBundle, k: int, mode: str, seed: int, particles: int, store: str | None) -> dict:
     _one_thread_per_process()
-    return run_cell(bundle, k, mode, seed, particles)
+    return run_cell(bundle, k, mode, seed, particles, store)
+
+
+class CachedRunner(Runner):
+    """Another runner's cells, each looked up in a run cache first (cache.RunCache): a cached run is not run again,
+    and each run that does is written to the cache by the process that ran it, the moment it ends."""
+
+    def __init__(self, inner: Runner, cache):
+        self.inner, self.cache, self.name = inner, cache, inner.name
+
+    def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
+        c = self.cache
+        keys = c.entry_keys(bundle, sorted({k for k, _, _ in cells}))
+        hits, misses, paths = {}, [], {}
+        for cell in cells:
+            key = c.key(keys[cell[0]], cell[1], cell[2], particles)
+            got = c.get(key)
+            if got is not None:
+                hits[cell] = got
+            else:
+                misses.append(cell)
+                paths[cell] = str(c.path(key))
+        c.reused += len(hits)
+        c.executed += len(misses)
+        part = self.inner.submit(bundle, misses, particles, paths) if misses else None
+
+        def collect(progress: Bar) -> dict:
+            out = dict(hits)
+            if part is not None:
+                out.update(part.result((lambda a, b: progress(len(hits) + a, len(cells))) if progress else None))
+            elif progress:
+                progress(len(cells), len(cells))
+            return out
+
+        return Pending(collect, part.cancel if part is not None else (lambda: None))
+
+    def call(self, fn: Callable, *args) -> Pending:
+        return self.inner.call(fn, *args)
 
 
 def make_runner(workers: int = 1, ray: str | None = None):
