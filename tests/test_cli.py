@@ -320,9 +320,19 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     _, data = small_replica
     base = ["eval", str(data), "--methods", "full,pca-image", "--dims", "4", "--seeds", "2", "--particles", "300",
             "--mode", "tracking,global", "--quiet"]
-    assert main(base + ["--out", str(tmp_path / "ref"), "--no-cache"]) == 0
+    # the uninterrupted reference: a run on a full disk (no run can be cached, none is lost, nothing half-written left)
+    real_replace = os.replace
+
+    def full(src, dst):
+        if str(dst).endswith(".json") and "ref.cache" in str(dst):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", full)
+    assert main(base + ["--out", str(tmp_path / "ref")]) == 0
+    monkeypatch.setattr(os, "replace", real_replace)
     ref = (tmp_path / "ref" / "results.csv").read_bytes()
-    assert not (tmp_path / "ref.cache").exists()
+    assert not [p for p in (tmp_path / "ref.cache").rglob("*") if p.is_file() and "scenes" not in p.parts]
     out, runs = tmp_path / "b", tmp_path / "b.cache" / "runs"
     proc = subprocess.Popen([sys.executable, "-m", "ssrloc.cli", *base, "--out", str(out)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -342,8 +352,9 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     assert s["cells"] == total and s["runs_reused"] == len(done) - 1, (s["runs_reused"], len(done))
     assert (out / "results.csv").read_bytes() == ref
     assert json.loads(done[0].read_text())["ape"] > 0  # the torn run ran again and was rewritten whole
-    rec = json.loads((out / "settings.json").read_text())["cache"]
+    rec = json.loads((out / "summary.json").read_text())["cache"]
     assert rec["runs_reused"] + rec["runs_executed"] == total
+    assert json.loads((out / "settings.json").read_text())["cache"] == str(tmp_path / "b.cache")
     # --plan runs nothing and knows what is cached: all of it; a third filter seed: 8 more runs; a new size: unprepared
     assert main(base + ["--out", str(out), "--plan", "--json"]) == 0
     p = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -352,15 +363,3 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["to_run"] == 8
     assert main([x if x != "4" else "4,8" for x in base] + ["--out", str(out), "--plan"]) == 0
     assert "not prepared yet (every run to run): pca-image@8" in capsys.readouterr().out
-    # a full disk: no run is cached, none is lost, nothing half-written is left
-    real_replace = os.replace
-
-    def full(src, dst):
-        if str(dst).endswith(".json") and "full.cache" in str(dst):
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real_replace(src, dst)
-
-    monkeypatch.setattr(os, "replace", full)
-    assert main(base + ["--out", str(tmp_path / "full"), "--quiet"]) == 0
-    assert (tmp_path / "full" / "results.csv").read_bytes() == ref
-    assert not [p for p in (tmp_path / "full.cache").rglob("*") if p.is_file()]

@@ -348,6 +348,10 @@ def test_motion_noise_follows_the_odometrys_stated_accuracy(default_replica):
     finally:
         perceived.profile = prof
     assert res.motion_source == "3 x the odometry's stated accuracy"
-    const = run_localization(perceived, decoded, particles=300, seed=0, mode="tracking")
-    assert const.motion_source.startswith("the filter's constants")
+    perceived.profile = replace(prof, filter=replace(prof.filter, motion_scale=None))
+    try:
+        const = run_localization(perceived, decoded, particles=300, seed=0, mode="tracking")
+    finally:
+        perceived.profile = prof
+    assert const.motion_source == "the filter's constants"
     assert not np.array_equal(res.estimate, const.estimate)

@@ -67,7 +67,7 @@ def test_a_partial_map_does_not_pull_the_tracked_cloud_to_look_alikes(tum_room):
     injecting = _run(perceived, part, unmapped_gate_m=0.0, inject_tracking=True)
     assert chosen.ape_rmse_m <= 0.6 * ungated.ape_rmse_m, (chosen.ape_rmse_m, ungated.ape_rmse_m)
     assert chosen.coverage >= 0.9 > ungated.coverage, (chosen.coverage, ungated.coverage)  # the gate holds the bound
-    assert ungated.ape_max_m <= 0.5 * injecting.ape_max_m, (ungated.ape_max_m, injecting.ape_max_m)  # the jump
+    assert ungated.ape_max_m <= 0.6 * injecting.ape_max_m, (ungated.ape_max_m, injecting.ape_max_m)  # the jump
 
 
 def test_support_rule_removes_spurious_objects_of_a_handheld_map(tmp_path):

@@ -621,12 +621,15 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
             w.writerows(p.to_json() for p in paired)
         record = run_record(settings, kinds, fingerprints)
         if runs is not None:
-            record["cache"] = {"folder": str(runs.root), "runs_reused": runs.reused, "runs_executed": runs.executed}
+            record["cache"] = str(runs.root)  # the counts, which differ between a first run and a resumed one: summary.json
         write_settings_json(tmp, record)
         write_report(tmp, rows, front, maps, modes, paired, header=settings_header(record))
         (tmp / "summary.json").write_text(json.dumps(strict_json({"frontier": front, "maps": [m.__dict__ for m in maps],
                                                              "paired": [p.to_json() for p in paired],
-                                                             "budget_proxy": ":".join(proxy) if budgets else None}),
+                                                             "budget_proxy": ":".join(proxy) if budgets else None,
+                                                             "cache": None if runs is None else {
+                                                                 "folder": str(runs.root), "runs_reused": runs.reused,
+                                                                 "runs_executed": runs.executed}}),
                                                      indent=1, default=str) + "\n")
     return EvalSummary(str(out), rows, front, maps, round(time.perf_counter() - t0, 2), captions_cache.decodes, n_cells,
                        None if rrd_path is None else str(out / rrd_path), captions_cache.encodes, paired,
