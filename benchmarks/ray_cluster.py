@@ -63,11 +63,12 @@ def main() -> None:
     try:
         t = {"serial": ssrloc("eval", *base, "--out", str(a.work / "serial")),
              "--workers 2": ssrloc("eval", *base, "--workers", "2", "--out", str(a.work / "workers"))}
+        t[f"--ray 127.0.0.1:{a.port}"] = ssrloc("eval", *base, "--ray", f"127.0.0.1:{a.port}", "--out", str(a.work / "ray0"))
         log, stop = [], threading.Event()
         killer = threading.Thread(target=kill_one_running_cell, args=(log, stop))
         killer.start()
         try:
-            t[f"--ray 127.0.0.1:{a.port}"] = ssrloc("eval", *base, "--ray", f"127.0.0.1:{a.port}", "--out", str(a.work / "ray"))
+            t["--ray, a worker killed"] = ssrloc("eval", *base, "--ray", f"127.0.0.1:{a.port}", "--out", str(a.work / "ray"))
         finally:
             stop.set()
             killer.join()
@@ -78,9 +79,8 @@ def main() -> None:
     print("\n".join(log) or "no Ray worker was seen running a cell (nothing killed)")
     for f in ("results.csv", "paired.csv"):
         ref = (a.work / "serial" / f).read_bytes()
-        same = [(a.work / d / f).read_bytes() == ref for d in ("workers", "ray")]
-        print(f"{f}: --workers 2 {'identical' if same[0] else 'DIFFERS'}, --ray {'identical' if same[1] else 'DIFFERS'}"
-              " to the serial run")
+        same = {d: (a.work / d / f).read_bytes() == ref for d in ("workers", "ray0", "ray")}
+        print(f"{f}: " + ", ".join(f"{d} {'identical' if v else 'DIFFERS'}" for d, v in same.items()) + " to the serial run")
 
 
 if __name__ == "__main__":

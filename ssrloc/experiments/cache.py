@@ -5,8 +5,9 @@ Two artifacts are cached (DESIGN §10):
 - **a localization run** (one cell: scene x map x mode x filter seed) under the digest of everything the run reads —
   the query traversal (poses, odometry, its stated accuracy, gravity), the observations' centroids, the decoded
   map's arrays and the query's match vectors, the kind profile, the mode, the filter seed, the particles — and of
-  the code that runs it (the source of `ssrloc.mcl` and `experiments/cells.py`). The worker that ran it writes it
-  (atomically: a run is in the cache complete or not at all), so a kill loses only the runs in flight;
+  the code that runs it (the source of `ssrloc.mcl`, `ssrloc.core`, `experiments/cells.py` and `profile.py`). The
+  worker that ran it writes it (atomically: a run is in the cache complete or not at all), so a kill loses only
+  the runs in flight;
 - **a generated scene** (`eval --kind K`) under the digest of its kind, seed and size settings and the code that
   renders it (`ssrloc.scenes`, `ssrloc.core`); written to a temporary sibling and renamed into place.
 
@@ -119,7 +120,7 @@ class RunCache:
                 (self.root / "runs").mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise OutputError(f"{self.root}: cannot create the cache folder ({e.strerror or e})", param="cache") from None
-        self.code = code_identity("mcl", "ssrloc/experiments/cells.py")
+        self.code = code_identity("mcl", "ssrloc/core", "ssrloc/experiments/cells.py", "ssrloc/experiments/profile.py")
         self.reused = self.executed = 0
 
     def path(self, key: str) -> Path:
