@@ -5,11 +5,14 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
 
 from .errors import UsageError
+
+if TYPE_CHECKING:  # sensing imports this module
+    from .sensing import OdometryNoise
 
 
 class SceneKind(str, enum.Enum):
@@ -86,7 +89,7 @@ class Sequence:
     rgb_path: Callable[[int], Path] | None = field(default=None, repr=False)  # the frame's image file, if any
     # the odometry's stated accuracy (an ssrloc.core.sensing.OdometryNoise: scene.json's sensing, or the default drift
     # it was synthesized with); None: not stated (a user's odometry.txt), the filter then keeps its own constants
-    odometry_noise: object | None = None
+    odometry_noise: OdometryNoise | None = None
 
     def __len__(self) -> int:
         return len(self.timestamps_s)
