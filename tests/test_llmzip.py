@@ -273,3 +273,25 @@ def test_captions_coded_under_other_float_kernels_are_refused_naming_both_not_ca
     ok = subprocess.run([sys.executable, "-m", "ssrloc.cli", "inspect", str(tmp_path / "c.ssrz"), "--quiet"],
                         capture_output=True, text=True, timeout=300)
     assert ok.returncode == 0 and "captions decoded and checked" in ok.stdout, ok.stderr
+
+
+def test_an_evals_caption_cache_keeps_streams_across_processes_and_rejects_a_torn_file(llmzip, tmp_path):
+    """eval's cache keeps a caption set's LLMZip streams on disk (by codec identity, float kernels and the captions):
+    a new process's cache finds them without coding (encodes 0) and gets the same bytes; a torn file is coded
+    again and rewritten whole."""
+    from ssrloc.experiments.localize import CaptionCache
+
+    texts = ["a red office chair", "a wooden desk by the window", "a potted plant"]
+    first = CaptionCache(folder=tmp_path)
+    streams = first.encode(llmzip, texts)
+    assert first.encodes == 1 and llmzip.decode_many(streams) == texts
+    (kept,) = list((tmp_path / "streams").glob("*.json"))
+    again = CaptionCache(folder=tmp_path)
+    assert again.encode(llmzip, texts) == streams and again.encodes == 0
+    kept.write_text(kept.read_text()[:7])
+    torn = CaptionCache(folder=tmp_path)
+    assert torn.encode(llmzip, texts) == streams and torn.encodes == 1
+    assert CaptionCache(folder=tmp_path).encode(llmzip, texts) == streams  # rewritten whole
+    other = CaptionCache(folder=tmp_path)
+    other.encode(llmzip, texts[:2])  # another caption set: its own file
+    assert other.encodes == 1 and len(list((tmp_path / "streams").glob("*.json"))) == 2

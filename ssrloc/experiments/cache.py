@@ -1,6 +1,6 @@
 """A study's artifacts keyed by what made them, so that a killed `eval` resumes and an extended one re-uses (issue 53).
 
-Two artifacts are cached (DESIGN §10):
+Three artifacts are cached (DESIGN §10):
 
 - **a localization run** (one cell: scene x map x mode x filter seed) under the digest of everything the run reads —
   the query traversal (poses, odometry, its stated accuracy, gravity), the observations' centroids, the decoded
@@ -9,9 +9,12 @@ Two artifacts are cached (DESIGN §10):
   worker that ran it writes it (atomically: a run is in the cache complete or not at all), so a kill loses only
   the runs in flight;
 - **a generated scene** (`eval --kind K`) under the digest of its kind, seed and size settings and the code that
-  renders it (`ssrloc.scenes`, `ssrloc.core`); written to a temporary sibling and renamed into place.
+  renders it (`ssrloc.scenes`, `ssrloc.core`); written to a temporary sibling and renamed into place;
+- **a caption set's LLMZip streams and a container's decoded captions** (`localize.CaptionCache`): the language
+  model's coding, the slowest step of preparing a scene with a caption method (~35 s to code and ~11 s to decode a
+  90-object room's captions here), by the codec's identity, its float kernels and the captions.
 
-Scene preparation (perception, mapping, codec fitting, compression) is not cached: it is deterministic and runs
+The rest of scene preparation (perception, mapping, codec fitting) is not cached: it is deterministic and runs
 again, and the runs it feeds are found by their digests. The cache folder: `eval --cache DIR`, else the environment
 variable SSRLOC_CACHE (one cache shared by studies, or by a cluster's nodes on a shared file system), else
 `<out>.cache` beside the report. Deleting it loses nothing but time.

@@ -499,7 +499,6 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     if not plan:
         check_output(out, what="out", overwrite=overwrite, inputs=datasets)
     t0 = time.perf_counter()
-    captions_cache = CaptionCache()
     rows, maps, rrd_path, n_cells, units = [], [], None, 0, {}
     settings = as_settings(profile)
     fingerprints, kinds = {}, []
@@ -510,6 +509,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
         runner = CachedRunner(runner, runs)
     elif plan:
         raise UsageError("a plan reads the cache: give --cache DIR (or drop --no-cache)", param="plan")
+    captions_cache = CaptionCache(folder=None if runs is None or plan else runs.root / "captions")
     # what a scene's preparation depends on, beside its data and kind profile: its runs' digests are recorded under it
     # (not the methods, sizes or budgets: each row's digest is recorded, and a plan picks the rows it asks for)
     prep_inputs = (code_identity("ssrloc", "mcl", "mapping", "compression", "scenes"), features, captions, segmenter, bits,

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import base64
 import hashlib
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +24,7 @@ from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.mcl.viz import RerunLogger
 from ssrloc.scenes import Dataset, load_dataset
 
+from .cache import write_json_atomic
 from .profile import KindProfile, Settings, load_profile, with_particles
 from .settings import DEFAULTS
 
@@ -82,26 +85,58 @@ def perceived_observations(dataset: Path, profile: Settings | Path | None, featu
 class CaptionCache:
     """Caption streams by caption set, and decoded captions by container caption identity: a scene's captions
     are encoded once per text codec (every caption method stores the same streams) and each container's
-    captions are decoded once, reused across dims, modes and seeds. `encodes` / `decodes` count the real work."""
+    captions are decoded once, reused across dims, modes and seeds. `encodes` / `decodes` count the real work.
+    folder: also kept there across processes (eval's cache, cache.py): streams by the codec's identity, the float
+    kernels they were coded under and the caption set; decoded captions by the container's caption identity (a
+    lossless decode that passed its checks is the captions themselves, whichever machine decoded it)."""
 
     streams: dict[tuple[str, str], list[bytes]] = field(default_factory=dict)
     captions: dict[str, list[str]] = field(default_factory=dict)
     encodes: int = 0
     decodes: int = 0
+    folder: Path | None = None
+
+    def _file(self, kind: str, key: str) -> Path | None:
+        return None if self.folder is None else self.folder / kind / f"{hashlib.sha256(key.encode()).hexdigest()}.json"
+
+    def _load(self, path: Path | None):
+        try:
+            return None if path is None else json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+
+    def _keep(self, path: Path | None, value) -> None:
+        if path is not None:
+            try:
+                write_json_atomic(path, value)
+            except OSError:  # a full disk costs the cache, never the result
+                pass
 
     def encode(self, text_codec, texts: list[str], progress: Progress = None) -> list[bytes]:
 
         key = (text_codec.identity, hashlib.sha256("\x00".join(texts).encode()).hexdigest())
         if key not in self.streams:
-            self.streams[key] = text_codec.encode_many(texts, progress=progress_for(progress, "encode captions"))
-            self.encodes += 1
+            path = self._file("streams", f"{key[0]}\x00{getattr(text_codec, 'kernels', None)}\x00{key[1]}")
+            kept = self._load(path)
+            if isinstance(kept, list) and len(kept) == len(texts):
+                self.streams[key] = [base64.b64decode(b) for b in kept]
+            else:
+                self.streams[key] = text_codec.encode_many(texts, progress=progress_for(progress, "encode captions"))
+                self.encodes += 1
+                self._keep(path, [base64.b64encode(b).decode() for b in self.streams[key]])
         return self.streams[key]
 
     def get(self, container: Container, text_codec, name: str, progress: Progress = None) -> list[str]:
         key = container.caption_key()
         if key not in self.captions:
-            self.captions[key] = decode_captions(container, text_codec, name, progress_for(progress, "decode captions"))
-            self.decodes += 1
+            path = self._file("decoded", key)
+            kept = self._load(path)
+            if isinstance(kept, list) and all(isinstance(c, str) for c in kept):
+                self.captions[key] = kept
+            else:
+                self.captions[key] = decode_captions(container, text_codec, name, progress_for(progress, "decode captions"))
+                self.decodes += 1
+                self._keep(path, self.captions[key])
         return self.captions[key]
 
 
