@@ -363,3 +363,5 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["to_run"] == 8
     assert main([x if x != "4" else "4,8" for x in base] + ["--out", str(out), "--plan"]) == 0
     assert "not prepared yet (every run to run): pca-image@8" in capsys.readouterr().out
+    assert main(base + ["--out", str(tmp_path / "x"), "--cache", str(tmp_path / "c"), "--no-cache"]) == 2
+    assert "--no-cache" in capsys.readouterr().err and not (tmp_path / "x").exists()

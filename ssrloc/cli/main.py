@@ -299,6 +299,8 @@ def _eval_json(s) -> dict:
 
 
 def cmd_eval(args):
+    if args.no_cache and args.cache:
+        raise UsageError("give a cache folder or --no-cache, not both", param="cache")
     s = evaluate(out=Path(args.out), dataset=[Path(d) for d in args.dataset] or None,
                  kind=args.kind, scenes=args.scenes, scene_seed=args.scene_seed,
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
