@@ -113,6 +113,23 @@ def write_json_atomic(path: Path, data: dict) -> None:
         raise
 
 
+def read_cached(path: Path | None):
+    """A cached JSON value, or None (absent or unreadable — torn, stray: then it is made again and rewritten)."""
+    try:
+        return None if path is None else json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def keep_cached(path: Path | None, data) -> None:
+    """Cache `data` at `path` (write_json_atomic); a full or read-only disk costs the cache, never the result."""
+    if path is not None:
+        try:
+            write_json_atomic(Path(path), data)
+        except OSError:
+            pass
+
+
 class RunCache:
     """Localization runs by digest: `root/runs/<2 hex>/<digest>.json`."""
 
@@ -149,23 +166,14 @@ class RunCache:
         rec = self.read_plan(prep_key) or {"rows": {}}
         for i, e in enumerate(bundle.entries):
             rec["rows"][f"{e.method} {e.dims} {e.quality} {e.bits} {e.codec}"] = [e.method, e.dims, keys[i]]
-        try:
-            write_json_atomic(self.plan_path(prep_key), rec)
-        except OSError:  # as for a run: the cache is an optimization
-            pass
+        keep_cached(self.plan_path(prep_key), rec)
 
     def read_plan(self, prep_key: str) -> dict | None:
-        try:
-            return json.loads(self.plan_path(prep_key).read_text())
-        except (OSError, ValueError):
-            return None
+        return read_cached(self.plan_path(prep_key))
 
     def has(self, key: str) -> bool:
         return self.get(key) is not None
 
     def get(self, key: str) -> dict | None:
         """A cached run, or None (absent, or unreadable: then it runs again and is rewritten)."""
-        try:
-            return json.loads(self.path(key).read_text())
-        except (OSError, ValueError):
-            return None
+        return read_cached(self.path(key))

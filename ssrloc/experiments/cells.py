@@ -4,14 +4,13 @@ processes or Ray tasks and give the numbers of the serial run)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from ssrloc.core.types import Sequence
 from ssrloc.mcl import FilterMap, QueryFrame, localize, unexplained_share
 
-from .cache import write_json_atomic
+from .cache import keep_cached
 from .make_map import MapSummary
 from .profile import KindProfile, with_particles
 
@@ -73,9 +72,5 @@ def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, partic
            "p95": m.p95_m, "jumps": m.jumps, "updated": float(res.updated.mean()),
            "unmapped": float(res.gated.sum()) / max(seen, 1),
            "unexplained": unexplained_share(res, frames, e.fmap, bundle.profile.eval.match_radius_m)}
-    if store is not None:
-        try:
-            write_json_atomic(Path(store), out)
-        except OSError:  # a full or read-only disk costs the cache this run, never the run (it is not half-written)
-            pass
+    keep_cached(store, out)
     return out

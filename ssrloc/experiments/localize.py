@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import hashlib
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +23,7 @@ from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.mcl.viz import RerunLogger
 from ssrloc.scenes import Dataset, load_dataset
 
-from .cache import write_json_atomic
+from .cache import keep_cached, read_cached
 from .profile import KindProfile, Settings, load_profile, with_particles
 from .settings import DEFAULTS
 
@@ -99,44 +98,35 @@ class CaptionCache:
     def _file(self, kind: str, key: str) -> Path | None:
         return None if self.folder is None else self.folder / kind / f"{hashlib.sha256(key.encode()).hexdigest()}.json"
 
-    def _load(self, path: Path | None):
-        try:
-            return None if path is None else json.loads(path.read_text())
-        except (OSError, ValueError):
-            return None
-
-    def _keep(self, path: Path | None, value) -> None:
-        if path is not None:
-            try:
-                write_json_atomic(path, value)
-            except OSError:  # a full disk costs the cache, never the result
-                pass
-
     def encode(self, text_codec, texts: list[str], progress: Progress = None) -> list[bytes]:
 
         key = (text_codec.identity, hashlib.sha256("\x00".join(texts).encode()).hexdigest())
         if key not in self.streams:
             path = self._file("streams", f"{key[0]}\x00{getattr(text_codec, 'kernels', None)}\x00{key[1]}")
-            kept = self._load(path)
-            if isinstance(kept, list) and len(kept) == len(texts):
-                self.streams[key] = [base64.b64decode(b) for b in kept]
+            kept = read_cached(path)
+            try:
+                streams = [base64.b64decode(b, validate=True) for b in kept] if len(kept) == len(texts) else None
+            except (TypeError, ValueError):  # not a list of base64 strings: coded again
+                streams = None
+            if streams is not None:
+                self.streams[key] = streams
             else:
                 self.streams[key] = text_codec.encode_many(texts, progress=progress_for(progress, "encode captions"))
                 self.encodes += 1
-                self._keep(path, [base64.b64encode(b).decode() for b in self.streams[key]])
+                keep_cached(path, [base64.b64encode(b).decode() for b in self.streams[key]])
         return self.streams[key]
 
     def get(self, container: Container, text_codec, name: str, progress: Progress = None) -> list[str]:
         key = container.caption_key()
         if key not in self.captions:
             path = self._file("decoded", key)
-            kept = self._load(path)
+            kept = read_cached(path)
             if isinstance(kept, list) and all(isinstance(c, str) for c in kept):
                 self.captions[key] = kept
             else:
                 self.captions[key] = decode_captions(container, text_codec, name, progress_for(progress, "decode captions"))
                 self.decodes += 1
-                self._keep(path, self.captions[key])
+                keep_cached(path, self.captions[key])
         return self.captions[key]
 
 
