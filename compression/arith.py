@@ -85,10 +85,17 @@ class Decoder:
     def decode(self, cum: np.ndarray) -> int:
         """The next symbol under cumulative frequencies cum (V + 1,), cum[0] = 0, cum[-1] = total."""
         total = int(cum[-1])
+        sym = int(np.searchsorted(cum, self.target(total), side="right")) - 1
+        self.consume(int(cum[sym]), int(cum[sym + 1]), total)
+        return sym
+
+    def target(self, total: int) -> int:
+        """The count in [0, total) the next symbol's interval [lo, hi) must hold (then `consume` it)."""
+        return ((self.value - self.low + 1) * total - 1) // (self.high - self.low + 1)
+
+    def consume(self, lo: int, hi: int, total: int) -> None:
+        """Take the symbol of interval [lo, hi) of total (the one holding `target(total)`) off the stream."""
         span = self.high - self.low + 1
-        target = ((self.value - self.low + 1) * total - 1) // span
-        sym = int(np.searchsorted(cum, target, side="right")) - 1
-        lo, hi = int(cum[sym]), int(cum[sym + 1])
         self.high = self.low + span * hi // total - 1
         self.low = self.low + span * lo // total
         while True:
@@ -106,4 +113,3 @@ class Decoder:
                 break
             self.low, self.high = 2 * self.low, 2 * self.high + 1
             self.value = 2 * self.value + self._bit()
-        return sym

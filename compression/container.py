@@ -11,8 +11,9 @@ states (method, fitted dims, bits, feature dim, text weight, feature backend, te
 the codec file, so a map pays 34 fixed bytes + 8 for an LLMZip identity + its caption backend's name:
 
     magic "SSRZ" | u16 3 | 16 B codec identity (the first 128 bits of its weights hash) | u16 stored dims
-    | u8 text codec (0 none, 1 llmzip followed by the first 64 bits of its identity, 2 raw-utf8, 3 zlib,
-    4 brotli, 5 zstd) | u8 length + caption backend (ASCII) | RECORDS | u32 CRC32 of every byte before it
+    | u8 text codec (0 none, 1 float llmzip followed by the first 64 bits of its identity, 2 raw-utf8, 3 zlib,
+    4 brotli, 5 zstd, 6 portable llmzip followed by the first 64 bits of its identity after `int:`)
+    | u8 length + caption backend (ASCII) | RECORDS | u32 CRC32 of every byte before it
 
     RECORDS: records.py. The framing (magic, version, sections with CRCs, the file CRC): framing.py.
 
@@ -53,12 +54,14 @@ VERSION = 2  # carries its codec
 SHARED_VERSION = 3  # references a shared codec
 SHARED_ID_BYTES = 16  # of the codec's weights hash
 TEXT_ID_BYTES = 8  # of the LLMZip identity
-_TEXT_TAGS = {None: 0, "llmzip": 1, "raw-utf8": 2, "zlib": 3, "brotli": 4, "zstd": 5}
+_TEXT_TAGS = {None: 0, "llmzip": 1, "raw-utf8": 2, "zlib": 3, "brotli": 4, "zstd": 5, "llmzip-int": 6}
+PORTABLE_PREFIX = "int:"  # a portable LLMZip identity: int: + hex (portable.py)
 _TEXT_NAMES = {v: k for k, v in _TEXT_TAGS.items()}
 MAX_DIMS = 65535
 
 __all__ = ["Container", "ByteStats", "byte_stats", "to_bytes", "from_bytes", "read_container", "read_bytes", "Record",
-           "RECORD_OVERHEAD", "text_codec_matches"]
+           "RECORD_OVERHEAD", "text_codec_matches",
+           "is_portable_text_codec"]
 
 
 @dataclass
@@ -189,7 +192,13 @@ def byte_stats(container: Container) -> ByteStats:
 
 def text_codec_matches(stored: str, identity: str) -> bool:
     """A container's text codec field against a decoder's identity (a version-3 container stores a prefix)."""
-    return identity == stored or (len(stored) == 2 * TEXT_ID_BYTES and identity.startswith(stored))
+    family = PORTABLE_PREFIX if stored.startswith(PORTABLE_PREFIX) else ""
+    return identity == stored or (len(stored) == len(family) + 2 * TEXT_ID_BYTES and identity.startswith(stored))
+
+
+def is_portable_text_codec(stored: str | None) -> bool:
+    """Whether a container's captions were coded by the portable (exact-integer) LLMZip."""
+    return isinstance(stored, str) and stored.startswith(PORTABLE_PREFIX)
 
 
 def _shared_prelude(header: dict) -> bytes:
@@ -199,10 +208,15 @@ def _shared_prelude(header: dict) -> bytes:
     except (ValueError, KeyError):
         raise ContainerError(f"codec identity {header.get('codec_identity')!r} is not hex") from None
     tc = header["text_codec"]
-    if tc is None or tc in _TEXT_TAGS:
-        text = bytes([_TEXT_TAGS[tc]])
-    else:  # an LLMZip identity (hex)
-        text = bytes([_TEXT_TAGS["llmzip"]]) + bytes.fromhex(tc)[:TEXT_ID_BYTES]
+    try:
+        if tc is None or tc in _TEXT_TAGS:
+            text = bytes([_TEXT_TAGS[tc]])
+        elif is_portable_text_codec(tc):
+            text = bytes([_TEXT_TAGS["llmzip-int"]]) + bytes.fromhex(tc[len(PORTABLE_PREFIX):])[:TEXT_ID_BYTES]
+        else:  # a float LLMZip identity (hex)
+            text = bytes([_TEXT_TAGS["llmzip"]]) + bytes.fromhex(tc)[:TEXT_ID_BYTES]
+    except ValueError:
+        raise ContainerError(f"text codec identity {tc!r} is not hex") from None
     cb = header["caption_backend"].encode("ascii", "replace")
     if len(cb) > 255 or len(ident) != SHARED_ID_BYTES or not 1 <= header["stored_dims"] <= MAX_DIMS:
         raise ContainerError(f"caption backend {header['caption_backend'][:40]!r} (over 255 bytes), weights hash or "
@@ -237,7 +251,12 @@ def _read_shared_prelude(r: Reader) -> dict:
     tag = r.u8("text codec")
     if tag not in _TEXT_NAMES:
         r.fail(f"text codec tag {tag} is unknown (corrupt)")
-    text = r.take(TEXT_ID_BYTES, "text codec identity").hex() if _TEXT_NAMES[tag] == "llmzip" else _TEXT_NAMES[tag]
+    if _TEXT_NAMES[tag] == "llmzip":
+        text = r.take(TEXT_ID_BYTES, "text codec identity").hex()
+    elif _TEXT_NAMES[tag] == "llmzip-int":
+        text = PORTABLE_PREFIX + r.take(TEXT_ID_BYTES, "text codec identity").hex()
+    else:
+        text = _TEXT_NAMES[tag]
     cb = r.take(r.u8("caption backend length"), "caption backend")
     if sd < 1:
         r.fail("stored_dims 0 (corrupt)")

@@ -245,9 +245,11 @@ class _Batch:
 
 
 class LLMZip:
-    """`encode(text) -> bytes`, `decode(bytes) -> text`; batched `encode_many` / `decode_many`."""
+    """The float coder (`load_text_codec("llmzip-float")`; new containers take the portable one, portable.py):
+    `encode(text) -> bytes`, `decode(bytes) -> text`; batched `encode_many` / `decode_many`."""
 
-    name = "llmzip"
+    name = "llmzip-float"
+    portable = False
 
     def __init__(self, lm: CausalLM | None = None, cfg: LLMZipConfig = LLMZipConfig()):
         if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24 or cfg.check_every < 1 or cfg.batch_min < 1 \

@@ -13,7 +13,7 @@ from ssrloc.core.errors import CodecError, ContainerError, UsageError
 from .budget import (MAX_SIZES, TAG_BYTES, ObservationNoise, Option, allocate, allocate_consistent, allocation_histogram, blocks,
                      map_rows, option_scales, option_values, options_for, pack_vector, query_rows, scales_from_json,
                      scales_to_json, unpack_vector)
-from .container import ByteStats, Container, byte_stats, text_codec_matches, to_bytes
+from .container import ByteStats, Container, byte_stats, is_portable_text_codec, text_codec_matches, to_bytes
 from .methods import MapCodec
 from .quantize import vector_bytes
 from .records import Record
@@ -221,15 +221,21 @@ def decode_captions(container: Container, text_codec, name: str = "container", p
         return [""] * len(container.records)
     if text_codec is None:
         raise ContainerError(f"{name}: method {container.method.name} needs a text codec to decode")
-    if not text_codec_matches(container.header["text_codec"], text_codec.identity):
-        raise ContainerError(f"{name}: captions were coded by text codec {container.header['text_codec']}, this decoder is "
-                             f"{text_codec.identity} (another LM, context or settings); refusing to decode")
+    stored = container.header["text_codec"]
+    if not text_codec_matches(stored, text_codec.identity):
+        def family(ident):
+            return "the portable coder" if is_portable_text_codec(ident) else "a float coder" \
+                if ident not in ("raw-utf8", "zlib", "brotli", "zstd") else "a reference codec"
+        raise ContainerError(f"{name}: captions were coded by text codec {stored} ({family(stored)}), this decoder is "
+                             f"{text_codec.identity} ({family(text_codec.identity)}: another coder, LM, context or "
+                             "settings); refusing to decode")
     coded, here = container.header.get("text_codec_kernels"), getattr(text_codec, "kernels", None)
     if coded is not None and here is not None and coded != here:  # before a token is decoded
-        raise ContainerError(f"{name}: its captions were coded under {coded} float kernels and this process runs "
-                             f"{here}: the float LM gives other probabilities under other kernels, so they cannot be "
-                             "decoded here (nothing is corrupt); decode on a machine of the same kernels (e.g. "
-                             f"ATEN_CPU_CAPABILITY={coded.rsplit(' ', 1)[-1].lower()}) or re-code the captions there")
+        raise ContainerError(f"{name}: its captions were coded by the float coder {stored} under {coded} float kernels "
+                             f"and this process runs {here}: the float LM gives other probabilities under other kernels, "
+                             "so they cannot be decoded here (nothing is corrupt); on a machine of the coder's kernels "
+                             f"(e.g. ATEN_CPU_CAPABILITY={coded.rsplit(' ', 1)[-1].lower()}), `ssrloc recode` moves them "
+                             "to the portable coder, which decodes on any machine")
     kept = [i for i, r in enumerate(container.records) if r.caption or not container.budgeted]
     try:  # a budgeted container codes only the captions it keeps, as one set in container order
         texts = text_codec.decode_many([container.records[i].caption for i in kept], progress=progress)

@@ -14,8 +14,10 @@ import numpy as np
 
 from ssrloc.core.errors import BackendError, CodecError
 
+from .intlm import load_int_lm
 from .llmzip import LLMZip, LLMZipConfig
 from .lm import DEFAULT_LM, load_lm
+from .portable import PortableConfig, PortableLLMZip
 
 
 class RawCodec:
@@ -90,13 +92,18 @@ class ZstdCodec(_StdCodec):
         return _module("zstandard").ZstdDecompressor().decompress(b)
 
 
-TEXT_CODECS = ("llmzip", "raw", "zlib", "brotli", "zstd")
+TEXT_CODECS = ("llmzip", "llmzip-float", "raw", "zlib", "brotli", "zstd")
 
 
 def load_text_codec(name: str = "llmzip", **opts):
-    """`name` in llmzip | raw | zlib | brotli | zstd -> object with encode(str)->bytes, decode(bytes)->str.
-    llmzip options: lm= (model name or path), and any LLMZipConfig field (context=, block=, threads=...)."""
+    """`name` in llmzip | llmzip-float | raw | zlib | brotli | zstd -> object with encode(str)->bytes,
+    decode(bytes)->str. llmzip: the portable coder (the exact-integer LM: its streams decode on any machine),
+    options lm= and any PortableConfig field (context=, ...); llmzip-float: the float coder of earlier containers
+    (its streams decode only under the float kernels they were coded with), options lm= and any LLMZipConfig
+    field (context=, block=, threads=...)."""
     if name == "llmzip":
+        return PortableLLMZip(load_int_lm(opts.pop("lm", DEFAULT_LM)), PortableConfig(**opts))
+    if name == "llmzip-float":
         lm = load_lm(opts.pop("lm", DEFAULT_LM))
         return LLMZip(lm, LLMZipConfig(**opts))
     table = {"raw": RawCodec, "zlib": ZlibCodec, "brotli": BrotliCodec, "zstd": ZstdCodec}

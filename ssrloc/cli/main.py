@@ -20,7 +20,7 @@ from pathlib import Path
 
 from ssrloc import __version__
 from ssrloc.compression import (BITS, DEFAULT_VECTOR_CODE, IMAGE_METHODS, METHODS, TEXT_CODECS, SSR2Config, SSRConfig,
-                                load_plugins, read_codec)
+                                is_portable_text_codec, load_plugins, read_codec)
 from ssrloc.core.errors import SsrlocError, UsageError
 from ssrloc.core.io import atomic_output
 from ssrloc.core.types import LocalizationMode, SceneKind
@@ -31,7 +31,7 @@ from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.experiments.codecs import (check_validation, make_corpus, train_codec, train_codec_kinds, training_seeds,
                                       validate_codec)
 from ssrloc.experiments.federated import train_codec_federated
-from ssrloc.experiments.compress import append_map, compress_map, inspect_container, parse_budget_proxy
+from ssrloc.experiments.compress import append_map, compress_map, inspect_container, parse_budget_proxy, recode_container
 from ssrloc.experiments.evaluate import evaluate
 from ssrloc.experiments.localize import localize_dataset
 from ssrloc.experiments.make_map import map_dataset
@@ -191,7 +191,7 @@ def cmd_compress(args):
     shared = read_codec(Path(args.codec)) if args.codec else None
     settings = run_settings(args, [shared.codec.name if shared else args.method])
     _, s = compress_map(map_dir=Path(args.map), method=args.method, dims=sizes, bits=args.bits, out=Path(args.out),
-                        seed=args.seed, lm=args.lm, text_model=args.text_model, profile=settings,
+                        seed=args.seed, lm=args.lm, text_codec=args.text_codec, text_model=args.text_model, profile=settings,
                         vector_code=_vector_code(args), overwrite=args.overwrite, codec=shared, budget=args.budget,
                         budget_total=args.budget_total, budget_observe=args.budget_proxy[0],
                         budget_value=args.budget_proxy[1], progress=args.bars)
@@ -230,7 +230,28 @@ def cmd_inspect(args):
                f"  {s.bytes_per_object:.1f} B/object payload ({s.vector_bytes:.1f} vector + {s.caption_bytes:.1f} caption), "
                f"file {fmt_bytes(s.file_bytes)} = {s.file_bytes_per_object:.1f} B/object"] + \
         (["  budgeted: objects per option: " + ", ".join(f"{k}: {v}" for k, v in s.allocation.items())]
-         if s.allocation is not None else []) + _made_by_lines(s.made_by)
+         if s.allocation is not None else []) + _caption_coder_lines(s) + _made_by_lines(s.made_by)
+
+
+def _caption_coder_lines(s) -> list[str]:
+    tc = s.text_codec
+    if tc is None or tc in ("raw-utf8", "zlib", "brotli", "zstd"):
+        return [] if tc is None else [f"  captions: {tc}"]
+    if is_portable_text_codec(tc):
+        return [f"  captions: portable LLMZip {tc[:24]} (exact-integer LM: decodes on any machine)"]
+    kernels = f" under {s.text_codec_kernels} float kernels" if s.text_codec_kernels else ""
+    return [f"  captions: float LLMZip {tc[:16]}, coded{kernels}: decodes only under the same kernels "
+            "(`ssrloc recode` moves it to the portable coder)"]
+
+
+def cmd_recode(args):
+    s = recode_container(Path(args.container), Path(args.out), lm=args.lm, codec=Path(args.codec) if args.codec else None,
+                         overwrite=args.overwrite, progress=args.bars)
+    if s.already_portable:
+        return s, [f"{args.container}: its captions are the portable coder's already ({s.coder[:20]}); copied to {s.out}"]
+    return s, [f"{s.out}: {s.captions} captions re-coded from {s.coded_by[:20]} to the portable coder {s.coder[:20]} "
+               f"(decodes on any machine); caption {s.caption_bytes_before:.2f} -> {s.caption_bytes_after:.2f} B/object, "
+               f"file {fmt_bytes(s.file_bytes)}; vectors and records otherwise unchanged"]
 
 
 def _made_by_lines(made_by: dict | None) -> list[str]:
@@ -637,6 +658,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(image methods, instead of --dims)")
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--out", default=None, help=".ssrz container to write")
+    s.add_argument("--text-codec", default=DEFAULTS.text_codec, choices=list(TEXT_CODECS),
+                   help="caption codec: llmzip (portable: decodes on any machine), llmzip-float (the float coder of "
+                        "earlier containers: decodes only under the same float kernels), or a reference codec")
     s.add_argument("--append", default=None, metavar="MAP",
                    help="grow the shared-codec container --to by this map's objects (re-observed ones updated in place)")
     s.add_argument("--to", default=None, help="with --append: the .ssrz container to grow (replaced atomically)")
@@ -696,6 +720,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lm", default=DEFAULTS.lm, help="language model of the LLMZip captions")
     s.add_argument("--codec", default=None, help="the .ssrc file of a container that references a shared codec")
     s.set_defaults(func=cmd_inspect)
+
+    s = _common(sub.add_parser("recode", help="re-code a container's captions with the portable LLMZip coder",
+                                formatter_class=fmt))
+    s.add_argument("container", help=".ssrz container (its captions decoded by the coder that wrote them)")
+    s.add_argument("--out", required=True, help="the re-coded .ssrz (never the input)")
+    s.add_argument("--lm", default=DEFAULTS.lm, help="language model of the LLMZip captions")
+    s.add_argument("--codec", default=None, help="the .ssrc file of a container that references a shared codec")
+    s.set_defaults(func=cmd_recode)
 
     s = _common(sub.add_parser("localize", help="run MCL on a query traversal against a container", formatter_class=fmt),
                 "filter seed")

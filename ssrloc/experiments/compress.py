@@ -10,6 +10,7 @@ import numpy as np
 from ssrloc.compression import (DEFAULT_VECTOR_CODE, SharedCodec, SSRConfig, build_container, byte_stats, decode_captions, fit,
                                 from_bytes, get_method, load_text_codec, load_text_embedder, read_container, to_bytes)
 from ssrloc.compression.budget import VALUE_KINDS, ObservationNoise, allocation_histogram, check_budget
+from ssrloc.compression.container import is_portable_text_codec, text_codec_matches
 from ssrloc.compression.maps import build_budget_container, decode_budget_vectors
 from ssrloc.compression.records import record_bytes
 from ssrloc.compression.ssr2 import SSR2Config, ViewSet
@@ -125,7 +126,8 @@ def compress_map(*, map_dir: Path | None = None, object_map: ObjectMap | None = 
     stored = max(codec.dims)
     tc = streams = None
     if m.uses_caption:
-        tc = load_model(load_text_codec, "llmzip", progress, lm=lm) if text_codec == "llmzip" else load_text_codec(text_codec)
+        tc = load_model(load_text_codec, text_codec, progress, lm=lm) if text_codec.startswith("llmzip") \
+            else load_text_codec(text_codec)
         if caption_cache is not None:
             streams = caption_cache.encode(tc, omap.captions, progress)
     alloc = None
@@ -298,6 +300,7 @@ class InspectSummary:
     payload_bytes_per_object: float | None = None  # a budgeted container: mean vector field + caption bytes
     allocation: dict[str, int] | None = None  # ... objects per option (dims, "+caption", "caption" alone)
     made_by: dict | None = None  # how it was made: version, commit, kind, settings changed from the kind's, digest
+    text_codec_kernels: str | None = None  # the float kernels a float LLMZip coded its captions under
 
 
 def check_shared_codec(shared: SharedCodec, feature_backend: str, feature_dim: int, embedder) -> None:
@@ -335,4 +338,59 @@ def inspect_container(path: Path, *, captions: bool = True, lm: str = DEFAULTS.l
                           round(s.file_bytes_per_object, 3), s.record_overhead_bytes, s.fixed_bytes,
                           h["weights_hash"][:16], h["text_codec"], h["feature_backend"],
                           captions and c.method.uses_caption, c.header.get("codec", "map"),
-                          round(s.payload_bytes, 3) if c.budgeted else None, allocation, h.get("made_by"))
+                          round(s.payload_bytes, 3) if c.budgeted else None, allocation, h.get("made_by"),
+                          h.get("text_codec_kernels"))
+
+
+@dataclass
+class RecodeSummary:
+    out: str
+    objects: int
+    captions: int  # caption streams coded again
+    coded_by: str  # the input's caption coder identity
+    coder: str  # the output's (the portable coder)
+    already_portable: bool  # the input's captions were the portable coder's already (copied as they are)
+    caption_bytes_before: float  # mean caption stream bytes per record
+    caption_bytes_after: float
+    file_bytes: int
+
+
+def recode_container(path: Path, out: Path, *, lm: str = DEFAULTS.lm, codec: Path | None = None,
+                     overwrite: bool = False, progress: Progress = None) -> RecodeSummary:
+    """Re-code a container's captions with the portable LLMZip coder (its streams decode on any machine): the
+    captions are decoded with the coder that wrote them (a float coder's only under its own float kernels, a
+    named error elsewhere), coded again, and written to `out` with the same records otherwise (vectors,
+    geometry, ids, header, codec) and the new coder's identity. `out` is checked before any work and written
+    atomically; the input is never touched."""
+    path, out = Path(path), Path(out)
+    check_output(out, what="out", overwrite=overwrite, inputs=[path])
+    raw = read_container(path)
+    c = attach_codec(raw, codec, str(path))
+    if not c.method.uses_caption:
+        raise UsageError(f"{path}: method {c.method.name} stores no captions; nothing to re-code", param="container")
+    old = caption_codec(c, lm, progress)
+    portable = load_model(load_text_codec, "llmzip", progress, lm=lm)
+    stored = c.header["text_codec"]
+    kept = [i for i, r in enumerate(c.records) if r.caption or not c.budgeted]
+    before = float(np.mean([len(r.caption) for r in c.records])) if c.records else 0.0
+    if is_portable_text_codec(stored):
+        if not text_codec_matches(stored, portable.identity):
+            raise ContainerError(f"{path}: its captions were coded by the portable coder {stored}, this one is "
+                                 f"{portable.identity} (another LM or settings); refusing to re-code")
+        data = to_bytes(raw.header, raw.params, raw.records)
+        write_bytes_atomic(out, data, overwrite=overwrite, inputs=[path])
+        return RecodeSummary(str(out), len(c.records), 0, stored, portable.identity, True, before, before, len(data))
+    texts = decode_captions(c, old, str(path), progress_for(progress, "decode captions"))
+    streams = portable.encode_many([texts[i] for i in kept], progress=progress_for(progress, "encode captions"))
+    records = list(raw.records)
+    for i, s in zip(kept, streams):
+        records[i] = replace(records[i], caption=s)
+    header = {k: v for k, v in raw.header.items() if k != "text_codec_kernels"}
+    header["text_codec"] = portable.identity
+    data = to_bytes(header, raw.params, records)
+    back = from_bytes(data, str(out))  # what is written reads back whole, and its captions are the same texts
+    if decode_captions(attach_codec(back, codec, str(out)), portable, str(out)) != texts:
+        raise CodecError(f"{out}: the re-coded captions do not decode to the originals (not written)")
+    write_bytes_atomic(out, data, overwrite=overwrite, inputs=[path])
+    after = float(np.mean([len(r.caption) for r in records])) if records else 0.0
+    return RecodeSummary(str(out), len(records), len(streams), stored, portable.identity, False, before, after, len(data))

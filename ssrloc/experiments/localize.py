@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import (Container, DecodedMap, decode_captions, decode_container, load_text_codec, load_text_embedder,
-                                read_codec, read_container)
+from ssrloc.compression import (Container, DecodedMap, decode_captions, decode_container, is_portable_text_codec,
+                                load_text_codec, load_text_embedder, read_codec, read_container)
 from ssrloc.core.config import check_value
 from ssrloc.core.errors import ContainerError, OutputError, ResultError, UsageError
 from ssrloc.core.io import atomic_output, check_output
@@ -156,8 +156,12 @@ def caption_codec(container: Container, lm: str = DEFAULTS.lm, progress: Progres
     """The text codec a container's captions were coded with (None when it stores none)."""
     if not container.method.uses_caption:
         return None
-    named = {"raw-utf8": "raw", "zlib": "zlib", "brotli": "brotli", "zstd": "zstd"}.get(container.header["text_codec"])
-    return load_text_codec(named) if named else load_model(load_text_codec, "llmzip", progress, lm=lm)
+    tc = container.header["text_codec"]
+    named = {"raw-utf8": "raw", "zlib": "zlib", "brotli": "brotli", "zstd": "zstd"}.get(tc)
+    if named:
+        return load_text_codec(named)
+    # the portable coder for its own containers, the float coder for a container of the float coder
+    return load_model(load_text_codec, "llmzip" if is_portable_text_codec(tc) else "llmzip-float", progress, lm=lm)
 
 
 def decode_map(container: Container, dims: int | None = None, *, lm: str = DEFAULTS.lm,

@@ -201,7 +201,7 @@ def run_vpr(*, dataset: Path, out: Path, features: str = "efficientnet-lite0", c
     q_t = emb.embed(q_cap) if emb else None
     tc = None
     if any(METHODS[m].uses_caption for m in methods):
-        tc = load_text_codec(text_codec, lm=lm) if text_codec == "llmzip" else load_text_codec(text_codec)
+        tc = load_text_codec(text_codec, lm=lm) if text_codec.startswith("llmzip") else load_text_codec(text_codec)
     cache = CaptionCache()
     elements = _ElementSet([_Element(i + 1, np.zeros(3), np.zeros(3)) for i in range(len(db_f))], db_f,
                            db_cap or [""] * len(db_f), fb.name, captions)
