@@ -30,6 +30,7 @@ costs a few percent of code length; int8 weights are a quarter of the float32 by
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -819,6 +820,7 @@ def _cache_folder(source_key: str) -> Path:
     return cache_root() / "lm" / f"int-{hashlib.sha256(f'{SCHEME}|{source_key}'.encode()).hexdigest()[:24]}"
 
 
+@functools.lru_cache(maxsize=2)
 def load_int_lm(name: str = "smollm2") -> IntLM:
     """The integer model of a float LM, quantized once per machine and cached (`$SSRLOC_CACHE/lm/int-…`: the
     integer arrays, the tokenizer and a manifest; re-hashed on load and rebuilt if they differ)."""

@@ -81,9 +81,18 @@ def default_kitti(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def llmzip():
+    """The portable caption coder (the exact-integer SmolLM2), the default of new containers."""
     from ssrloc.compression import load_text_codec
 
     return load_text_codec("llmzip")
+
+
+@pytest.fixture(scope="session")
+def float_llmzip():
+    """The float coder of earlier containers (`llmzip-float`)."""
+    from ssrloc.compression import load_text_codec
+
+    return load_text_codec("llmzip-float")
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,7 @@
-"""LLMZip with the real offline SmolLM2-135M: exact round trips, determinism across processes and thread
-counts, size against the ideal code length, and corruption detection."""
+"""LLMZip with the real offline SmolLM2-135M: the portable coder (the exact-integer model, `llmzip`) and the float
+coder of earlier containers (`llmzip-float`): exact round trips, the same streams under other float kernels, thread
+counts and batches in other processes, size against the ideal code length and the float coder's, corruption
+detection, and re-coding a float container."""
 
 import json
 import subprocess
@@ -37,30 +39,136 @@ def _captions(n, seed=0):
                                   float(rng.uniform(0.5, 8)), bool(rng.random() < 0.2)), rng) for _ in range(n)]
 
 
-@pytest.fixture(scope="module")
-def fast_codec():
-    return load_text_codec("llmzip", block=64)
-
-
-def test_round_trip_varied_captions(fast_codec):
-    """Every special case and 12 scene captions, exactly, in one lockstep block (the 1000-caption version is marked
-    slow). A step's forward costs about the same for 2 rows as for 26 (150 vs 250 ms here: the weights are read
-    once a step), so one block of 36 steps (the longest text, "repeat " x 34: past the check every 32 tokens)
-    is cheaper than the short rows' 30 steps plus the long ones' 51 apart."""
+def test_round_trip_varied_captions(llmzip):
+    """Every special case and 12 scene captions, exactly (the longest text, "repeat " x 34, runs past the check
+    every 32 tokens; the 1000-caption version is marked slow)."""
     texts = SPECIAL + _captions(12, seed=7)
-    assert max(map(len, map(fast_codec.tokens, texts))) > fast_codec.cfg.check_every
-    assert fast_codec.decode_many(fast_codec.encode_many(texts)) == texts
+    assert max(map(len, map(llmzip.tokens, texts))) > llmzip.cfg.check_every
+    assert llmzip.decode_many(llmzip.encode_many(texts)) == texts
 
 
 @pytest.mark.slow
-def test_round_trip_1000_varied_captions(fast_codec):
+def test_round_trip_1000_varied_captions(llmzip):
     texts = SPECIAL + _captions(1000 - len(SPECIAL))
     assert len(texts) >= 1000
-    streams = fast_codec.encode_many(texts)
-    assert fast_codec.decode_many(streams) == texts
+    streams = llmzip.encode_many(texts)
+    assert llmzip.decode_many(streams) == texts
 
 
-def test_batched_coder_round_trips_and_a_decoder_batching_otherwise_is_never_wrong(llmzip):
+def test_the_integer_models_products_are_exact_on_both_engines_and_its_rows_independent_of_the_batch(llmzip):
+    """The two matrix-product engines (the int32 kernel below BLAS_MIN_ROWS rows, float32 BLAS over exact integer
+    chunks from it) give the int64 product at the int8 extremes, K past one BLAS chunk; the model's logits for a
+    row are the same computed alone, beside 29 other rows (BLAS) or in a prefill with its predecessors."""
+    from ssrloc.compression.intlm import BLAS_CHUNK, BLAS_MIN_ROWS, QLinear, _exact_matmul, _isqrt
+
+    rng = np.random.default_rng(1)
+    k = BLAS_CHUNK + 512
+    w = rng.integers(-127, 128, (37, k)).astype(np.int8)
+    w[:3] = 127
+    lin = QLinear(w, np.ones(37, np.int64), np.zeros(37, np.int64))
+    for rows in (1, BLAS_MIN_ROWS - 1, BLAS_MIN_ROWS, 70):
+        q = rng.integers(-127, 128, (rows, k)).astype(np.int8)
+        q[0] = 127
+        q[-1] = -127
+        ref = q.astype(np.int64) @ w.astype(np.int64).T
+        assert np.array_equal(np.asarray(_exact_matmul(q, lin)).astype(np.int64), ref), rows
+        assert abs(ref).max() >= 127 * 127 * k - 1  # the extreme rows reach the bound
+    for n in (0, 1, 3, 4, 2**52 - 1, 2**52, 2**61 + 12345, 2**62 - 1):
+        r = _isqrt(n)
+        assert r * r <= n < (r + 1) * (r + 1), n
+    model = llmzip.model
+    ids = np.array(llmzip.tokens("A red office chair next to the window.")[:-1])
+    m = len(ids)
+    c1 = model.new_cache(1)
+    alone = model.logits(model.forward(ids, np.zeros(m, np.int64), np.arange(m), c1))  # a prefill, int32 kernel
+    c30 = model.new_cache(30)
+    steps = []
+    for p in range(m):  # 30 sequences in lockstep, the same one in row 17: BLAS at every step
+        h = model.forward(np.full(30, ids[p]), np.arange(30), np.full(30, p), c30)
+        steps.append(model.logits(h[17:18])[0])
+    assert np.array_equal(alone, np.array(steps))
+    freq = model.frequencies(alone[:3], 24)
+    assert (freq >= 1).all() and (freq.sum(axis=1) == 1 << 24).all()
+
+
+def test_portable_streams_decode_bit_exactly_under_other_kernels_threads_and_batches(llmzip, tmp_path):
+    """The portable coder's streams, coded here, decode to the same texts and re-encode to the same bytes in fresh
+    processes under torch's default kernels and AVX2 (ATEN_CPU_CAPABILITY), at 1 and 2 threads (numba, BLAS,
+    torch), batched and one caption at a time (`decode_at`: its own one-row steps on the int32 kernel, where
+    the batch runs BLAS)."""
+    import os
+
+    texts = _captions(24, seed=3) + SPECIAL[1:3]  # 26 streams: the batched decode's first steps run BLAS
+    streams = llmzip.encode_many(texts)
+    assert streams[:5] == [llmzip.encode(t) for t in texts[:5]]  # one at a time: the same bytes
+    (tmp_path / "s.json").write_text(json.dumps({"texts": texts, "streams": [s.hex() for s in streams]}))
+    code = ("import json, sys\n"
+            "from ssrloc.compression import load_text_codec\n"
+            f"d = json.load(open({str(tmp_path / 's.json')!r}))\n"
+            "streams = [bytes.fromhex(h) for h in d['streams']]\n"
+            "z = load_text_codec('llmzip')\n"
+            "batched = z.decode_many(streams)\n"
+            "alone = [z.decode_at(streams, i) for i in (0, 7, len(streams) - 1)]\n"
+            "again = [s.hex() for s in z.encode_many(d['texts'])]\n"
+            "import torch\n"
+            "print(json.dumps({'identity': z.identity, 'batched': batched, 'alone': alone, 'again': again,\n"
+            "                  'kernels': torch.backends.cpu.get_cpu_capability()}))\n")
+    seen = set()
+    for cap, threads in (("default", 1), ("default", 2), ("avx2", 1), ("avx2", 2)):
+        env = dict(os.environ, ATEN_CPU_CAPABILITY=cap, NUMBA_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads),
+                   OPENBLAS_NUM_THREADS=str(threads))
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=env)
+        assert r.returncode == 0, r.stderr[-2000:]
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+        seen.add(res["kernels"])
+        assert res["identity"] == llmzip.identity
+        assert res["batched"] == texts, (cap, threads)
+        assert res["alone"] == [texts[0], texts[7], texts[-1]], (cap, threads)
+        assert res["again"] == [s.hex() for s in streams], (cap, threads)
+    assert "DEFAULT" in seen  # the other kernel family really ran
+
+
+def test_the_fast_tokenizer_gives_transformers_ids_and_text(float_llmzip, llmzip):
+    """The portable coder tokenizes through `tokenizers` alone (no transformers import): the same ids and the
+    same decoded text as the float coder's transformers tokenizer, and the same vocabulary hash."""
+    from ssrloc.compression.lm import _tokenizer_hash
+
+    ht, ft = float_llmzip.lm.tokenizer, llmzip.model.tokenizer
+    for t in SPECIAL + _captions(10, seed=2) + ["<|im_end|> special", " \u00a0nbsp"]:
+        ids = ht.encode(t, add_special_tokens=False)
+        assert ft.encode(t, add_special_tokens=False) == ids
+        assert ft.decode(ids, clean_up_tokenization_spaces=False) == ht.decode(ids, clean_up_tokenization_spaces=False)
+    assert _tokenizer_hash(ft) == _tokenizer_hash(ht) and ft.eos_token_id == ht.eos_token_id
+
+
+def test_portable_bytes_within_5_percent_of_the_float_coders(float_llmzip, llmzip):
+    """The integer model's code lengths against the float model's on 48 scene captions (the issue's bound: 5 %;
+    measured on the 176 map captions of rooms 0/1: benchmarks/bench_llmzip.py)."""
+    texts = _captions(48, seed=6)
+    portable = np.mean([len(s) for s in llmzip.encode_many(texts)])
+    floating = np.mean([len(s) for s in float_llmzip.encode_many(texts)])
+    assert portable <= 1.05 * floating, (portable, floating)
+    assert llmzip.ideal_bits(texts).mean() <= 1.05 * float_llmzip.ideal_bits(texts).mean()
+
+
+def test_a_tampered_integer_model_cache_is_rebuilt_not_used(llmzip, tmp_path, monkeypatch):
+    """The integer model cached per machine: loaded back it has the same identity; one flipped weight in the cache
+    and its identity no longer matches the manifest, so the cache is not used."""
+    from ssrloc.compression.intlm import _load_folder, _write_folder
+
+    folder = tmp_path / "int"
+    _write_folder(folder, llmzip.model)
+    back = _load_folder(folder, llmzip.model.name)
+    assert back is not None and back.identity == llmzip.model.identity
+    with np.load(folder / "arrays.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["l3.down.w"] = arrays["l3.down.w"].copy()
+    arrays["l3.down.w"][5, 7] ^= 1
+    np.savez(folder / "arrays.npz", **arrays)
+    assert _load_folder(folder, llmzip.model.name) is None
+
+
+def test_batched_coder_round_trips_and_a_decoder_batching_otherwise_is_never_wrong(float_llmzip):
     """All lockstep blocks of >= 8 captions advance in one forward: 16 + 9 captions (the last block runs in the
     batch) and 16 + 3 (a last block of < 8 runs alone, so it codes exactly what the first, block-at-a-time coder
     coded). Every stream decodes, one caption decodes with only its batch (decode_at), and a decoder that batches
@@ -69,26 +177,26 @@ def test_batched_coder_round_trips_and_a_decoder_batching_otherwise_is_never_wro
     batch, and a block runs to its longest text (whole captions: test_round_trip_*)."""
     from reference_llmzip import encode_blockwise
 
-    assert llmzip._groups(25) == [[(0, 16), (16, 25)]]  # one forward for both blocks
+    assert float_llmzip._groups(25) == [[(0, 16), (16, 25)]]  # one forward for both blocks
     for n in (25, 19):
         texts = [" ".join(t.split()[:6]) for t in _captions(n, seed=21 + n)]
-        streams = llmzip.encode_many(texts)
-        assert llmzip.decode_many(streams) == texts
+        streams = float_llmzip.encode_many(texts)
+        assert float_llmzip.decode_many(streams) == texts
         if n == 19:
-            assert llmzip.decode_at(streams, n - 1) == texts[-1] and llmzip.decode_at(streams, 0) == texts[0]
-            assert streams[16:] == encode_blockwise(llmzip, texts[16:])
+            assert float_llmzip.decode_at(streams, n - 1) == texts[-1] and float_llmzip.decode_at(streams, 0) == texts[0]
+            assert streams[16:] == encode_blockwise(float_llmzip, texts[16:])
         else:
             try:
-                assert llmzip.decode_many(streams[16:]) == texts[16:]
+                assert float_llmzip.decode_many(streams[16:]) == texts[16:]
             except CodecError as e:
                 assert "checksum" in str(e) or "corrupt" in str(e)
 
 
-def test_batches_are_at_most_batch_blocks_blocks_and_a_small_last_block_runs_alone(llmzip):
+def test_batches_are_at_most_batch_blocks_blocks_and_a_small_last_block_runs_alone(float_llmzip):
     b = [(s, s + 16) for s in range(0, 160, 16)]
-    assert llmzip._groups(163) == [b[0:4], b[4:8], b[8:10], [(160, 163)]]
-    assert llmzip._groups(169) == [b[0:4], b[4:8], b[8:10] + [(160, 169)]]
-    assert llmzip._groups(5) == [[(0, 5)]]
+    assert float_llmzip._groups(163) == [b[0:4], b[4:8], b[8:10], [(160, 163)]]
+    assert float_llmzip._groups(169) == [b[0:4], b[4:8], b[8:10] + [(160, 169)]]
+    assert float_llmzip._groups(5) == [[(0, 5)]]
 
 
 def test_any_corrupt_stream_costs_a_bounded_number_of_lm_steps(llmzip):
@@ -121,11 +229,11 @@ def test_a_stream_must_be_the_coders_own_stream_of_its_text(llmzip):
 
 
 @pytest.mark.slow
-def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
+def test_decode_in_fresh_process_with_other_thread_count(float_llmzip, tmp_path):
     import torch
 
     texts = _captions(20, seed=3) + SPECIAL[:5]
-    streams = llmzip.encode_many(texts)
+    streams = float_llmzip.encode_many(texts)
     (tmp_path / "s.json").write_text(json.dumps([s.hex() for s in streams]))
     other = 1 if torch.get_num_threads() != 1 else 2
     code = (
@@ -134,7 +242,7 @@ def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
         "from ssrloc.compression import load_text_codec\n"
         "from ssrloc import CodecError\n"
         f"streams = [bytes.fromhex(h) for h in json.load(open({str(tmp_path / 's.json')!r}))]\n"
-        "try:\n    out = load_text_codec('llmzip').decode_many(streams)\n    print(json.dumps({'ok': out}))\n"
+        "try:\n    out = load_text_codec('llmzip-float').decode_many(streams)\n    print(json.dumps({'ok': out}))\n"
         "except CodecError as e:\n    print(json.dumps({'codec_error': str(e)}))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -143,7 +251,7 @@ def test_decode_in_fresh_process_with_other_thread_count(llmzip, tmp_path):
     assert "ok" in res  # coding pins its own thread count, so the ambient count does not matter
 
 
-def test_the_lm_cache_gives_the_gguf_models_streams_and_refuses_tampered_weights(llmzip, tmp_path):
+def test_the_lm_cache_gives_the_gguf_models_streams_and_refuses_tampered_weights(float_llmzip, tmp_path):
     """The de-quantized SmolLM2 cached once per machine: loaded back it codes the same bytes as the model
     de-quantized from the GGUF file; a cache whose weights do not hash to its manifest is not used."""
     import torch
@@ -152,13 +260,13 @@ def test_the_lm_cache_gives_the_gguf_models_streams_and_refuses_tampered_weights
     from ssrloc.compression.llmzip import LLMZip
     from ssrloc.compression.lm import CausalLM, _load_cached, _write_cache
 
-    lm = llmzip.lm
+    lm = float_llmzip.lm
     folder = tmp_path / "lm"
     _write_cache(folder, lm.tokenizer, lm.model)
     tok, model = _load_cached(folder, torch, AutoTokenizer, AutoModelForCausalLM)
     texts = [t.split("\n")[0] for t in _captions(6, seed=11)]  # any texts: the same bytes is what is tested
-    cached = LLMZip(CausalLM(lm.name, model.eval(), tok, lm.fingerprint), llmzip.cfg)
-    assert cached.encode_many(texts) == llmzip.encode_many(texts)
+    cached = LLMZip(CausalLM(lm.name, model.eval(), tok, lm.fingerprint), float_llmzip.cfg)
+    assert cached.encode_many(texts) == float_llmzip.encode_many(texts)
     with open(folder / "model.safetensors", "r+b") as f:  # one bit of the last weight
         f.seek(-3, 2)
         b = f.read(1)[0]
@@ -187,11 +295,11 @@ def test_numba_kernels_leave_torchs_thread_count_alone():
 
 
 @pytest.mark.slow
-def test_decoder_with_other_coding_threads_is_exact_or_codec_error(llmzip):
+def test_decoder_with_other_coding_threads_is_exact_or_codec_error(float_llmzip):
     texts = _captions(8, seed=4)
-    streams = llmzip.encode_many(texts)
-    other = load_text_codec("llmzip", threads=1 if llmzip.cfg.threads != 1 else 2)
-    assert other.identity != llmzip.identity  # a container refuses it before decoding
+    streams = float_llmzip.encode_many(texts)
+    other = load_text_codec("llmzip-float", threads=1 if float_llmzip.cfg.threads != 1 else 2)
+    assert other.identity != float_llmzip.identity  # a container refuses it before decoding
     try:
         assert other.decode_many(streams) == texts
     except CodecError:
@@ -247,32 +355,76 @@ def test_text_embedder_offline(embedder):
     assert e[0] @ e[1] > 0.999 and e[0] @ e[2] < 0.9
 
 
-def test_captions_coded_under_other_float_kernels_are_refused_naming_both_not_called_corrupt(llmzip, tmp_path, rng):
-    """A container's LLMZip captions decode only under the float kernels that coded them. Decoded in a process of
-    another kernel family (ATEN_CPU_CAPABILITY=default here, what torch runs on a CPU without AVX2), the container
-    used to be reported as corrupt; now it is refused before any token, naming both families."""
+def test_a_float_container_is_refused_under_other_kernels_naming_both_and_recode_makes_it_portable(float_llmzip, llmzip,
+                                                                                                   tmp_path, rng):
+    """A float coder's captions decode only under the float kernels that coded them: under torch's default kernels
+    (what torch runs on a CPU without AVX2) the container is refused before any token, naming the coder and both
+    kernel families, never called corrupt. `ssrloc recode` (here, under the coder's kernels) writes a portable
+    container with the same decoded captions and records, which that other process then reads."""
     import os
 
     import torch
 
     from helpers import synthetic_map
-    from ssrloc.compression import read_container
-    from ssrloc.experiments.compress import compress_map
+    from ssrloc.compression import decode_captions, read_container
+    from ssrloc.experiments.compress import compress_map, recode_container
 
     here = torch.backends.cpu.get_cpu_capability()
     if here == "DEFAULT":
         pytest.skip("this CPU runs torch's default kernels already: no other family to decode under")
     omap = synthetic_map(rng, 12, 0, captions=True)
-    compress_map(object_map=omap, method="pca-image+llmzip", dims=[4], out=tmp_path / "c.ssrz")
-    assert read_container(tmp_path / "c.ssrz").header["text_codec_kernels"] == llmzip.kernels
-    r = subprocess.run([sys.executable, "-m", "ssrloc.cli", "inspect", str(tmp_path / "c.ssrz"), "--quiet"],
-                       capture_output=True, text=True, timeout=300, env=dict(os.environ, ATEN_CPU_CAPABILITY="default"))
+    compress_map(object_map=omap, method="pca-image+llmzip", dims=[4], out=tmp_path / "c.ssrz", text_codec="llmzip-float")
+    float_c = read_container(tmp_path / "c.ssrz")
+    assert float_c.header["text_codec_kernels"] == float_llmzip.kernels
+    assert float_c.header["text_codec"] == float_llmzip.identity
+    default = dict(os.environ, ATEN_CPU_CAPABILITY="default")
+
+    def cli(*args, env=None):
+        return subprocess.run([sys.executable, "-m", "ssrloc.cli", *args, "--quiet"], capture_output=True, text=True,
+                              timeout=300, env=env)
+    r = cli("inspect", str(tmp_path / "c.ssrz"), env=default)
     assert r.returncode == 1, r.stderr
     err = r.stderr.strip()
-    assert f"coded under {llmzip.kernels}" in err and "DEFAULT" in err and "corrupt (" not in err, err
-    ok = subprocess.run([sys.executable, "-m", "ssrloc.cli", "inspect", str(tmp_path / "c.ssrz"), "--quiet"],
-                        capture_output=True, text=True, timeout=300)
-    assert ok.returncode == 0 and "captions decoded and checked" in ok.stdout, ok.stderr
+    assert f"under {float_llmzip.kernels}" in err and "DEFAULT" in err and float_llmzip.identity in err, err
+    assert "corrupt (" not in err and "recode" in err, err
+    assert cli("recode", str(tmp_path / "c.ssrz"), "--out", str(tmp_path / "p.ssrz"), env=default).returncode == 1
+    ok = cli("recode", str(tmp_path / "c.ssrz"), "--out", str(tmp_path / "p.ssrz"))
+    assert ok.returncode == 0 and "re-coded" in ok.stdout, ok.stderr
+    portable = read_container(tmp_path / "p.ssrz")
+    assert portable.header["text_codec"] == llmzip.identity and "text_codec_kernels" not in portable.header
+    assert [r.vector for r in portable.records] == [r.vector for r in float_c.records]
+    assert decode_captions(portable, llmzip) == decode_captions(float_c, float_llmzip) == list(omap.captions)
+    there = cli("inspect", str(tmp_path / "p.ssrz"), env=default)
+    assert there.returncode == 0 and "captions decoded and checked" in there.stdout and "portable" in there.stdout, \
+        there.stderr
+    again = recode_container(tmp_path / "p.ssrz", tmp_path / "q.ssrz")
+    assert again.already_portable and again.captions == 0
+    assert (tmp_path / "q.ssrz").read_bytes() == (tmp_path / "p.ssrz").read_bytes()
+
+
+def test_a_portable_stream_failing_its_check_is_corrupt_and_another_coder_is_refused_naming_both(llmzip, tmp_path, rng):
+    """Under the portable coder's own identity a stream that fails a check says corrupt, naming the record; a
+    container of another portable identity (another context) is refused before decoding, naming both."""
+    from dataclasses import replace
+
+    from helpers import synthetic_map
+    from ssrloc import ContainerError
+    from ssrloc.compression import decode_captions, from_bytes, read_container, to_bytes
+    from ssrloc.experiments.compress import compress_map
+
+    omap = synthetic_map(rng, 6, 0, captions=True)
+    compress_map(object_map=omap, method="pca-image+llmzip", dims=[4], out=tmp_path / "c.ssrz")
+    c = read_container(tmp_path / "c.ssrz")
+    bad = list(c.records)
+    cap = bytearray(bad[2].caption)
+    cap[1] ^= 0xFF
+    bad[2] = replace(bad[2], caption=bytes(cap))
+    forged = from_bytes(to_bytes(c.header, c.params, bad))
+    with pytest.raises(ContainerError, match="stream 2 is corrupt|stream 2 failed|stream 2 is not"):
+        decode_captions(forged, llmzip, "c.ssrz")
+    other = load_text_codec("llmzip", context="Another instruction.\n")
+    with pytest.raises(ContainerError, match=f"{c.header['text_codec']}.*portable.*{other.identity}"):
+        decode_captions(c, other, "c.ssrz")
 
 
 def test_an_evals_caption_cache_keeps_streams_across_processes_and_rejects_a_torn_file(llmzip, tmp_path):

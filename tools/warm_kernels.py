@@ -1,5 +1,5 @@
 """Compile ssrloc's numba kernels into their on-disk cache (`cache=True`: `__pycache__` beside each module) by running
-the pipeline once on a tiny room: render, perceive, map, compress, localize, and one LLMZip caption. `make setup`
+the pipeline once on a tiny room: render, perceive, map, compress, localize, and LLMZip captions. `make setup`
 runs it, so the first `ssrloc demo` and each test worker load the kernels instead of compiling them (~11 s of CPU in
 `demo --quick` alone; each xdist worker and CLI subprocess compiled its own copy before the cache was written).
 
@@ -34,10 +34,13 @@ def main() -> int:
         d, seq, prof = open_query(ds, None)
         run_localization(perceive_query(d, seq, prof), decode_map(from_bytes(data)), particles=64, seed=0,
                          mode="global")  # the filter's likelihood kernel
-    codec = load_text_codec("llmzip")  # the arithmetic coder's kernel
-    caption = "a white table"
-    if codec.decode(codec.encode(caption)) != caption:
-        raise SystemExit("LLMZip round trip failed while warming its kernel")
+    # the portable coder: its integer model quantized once into its cache; its kernels at one row (the int32 product)
+    # and at a map's rows (BLAS products: other signatures); then the float coder's interval kernel
+    captions = [f"a white table number {i}" for i in range(30)]
+    for name, texts in (("llmzip", captions[:1]), ("llmzip", captions), ("llmzip-float", captions[:1])):
+        codec = load_text_codec(name)
+        if codec.decode_many(codec.encode_many(texts)) != texts:
+            raise SystemExit(f"{name} round trip failed while warming its kernels")
     print(f"numba kernels compiled and cached in {time.perf_counter() - t0:.1f} s (a second run loads them)")
     return 0
 
