@@ -46,6 +46,8 @@ import numpy as np
 import ssrloc.core.parallel  # noqa: F401  (numba's work-queue layer)
 from ssrloc.core.errors import BackendError, CodecError
 
+from .lm import DEFAULT_LM, _file_sha256, _tokenizer_hash, cache_root, load_lm, smollm2_path
+
 FRAC = 16  # activations: value × 2^FRAC
 ONE = 1 << FRAC
 CLIP = (1 << 31) - 1  # |activation| bound (2^15 in value)
@@ -664,8 +666,6 @@ class IntLM:
     def _identity(self) -> str:
         h = hashlib.sha256(SCHEME.encode())
         h.update(json.dumps({k: self.cfg[k] for k in _CFG_KEYS}, sort_keys=True).encode())
-        from .lm import _tokenizer_hash
-
         h.update(_tokenizer_hash(self.tokenizer).encode())
         for k, v in sorted(self.arrays().items()):
             h.update(k.encode()); h.update(str(v.dtype).encode()); h.update(np.ascontiguousarray(v).tobytes())
@@ -815,8 +815,6 @@ def _from_arrays(name: str, cfg: dict, tok, arrays, source: str, identity: str) 
 
 
 def _cache_folder(source_key: str) -> Path:
-    from .lm import cache_root
-
     return cache_root() / "lm" / f"int-{hashlib.sha256(f'{SCHEME}|{source_key}'.encode()).hexdigest()[:24]}"
 
 
@@ -824,8 +822,6 @@ def _cache_folder(source_key: str) -> Path:
 def load_int_lm(name: str = "smollm2") -> IntLM:
     """The integer model of a float LM, quantized once per machine and cached (`$SSRLOC_CACHE/lm/int-…`: the
     integer arrays, the tokenizer and a manifest; re-hashed on load and rebuilt if they differ)."""
-    from .lm import DEFAULT_LM, _file_sha256, smollm2_path
-
     key = f"{name}|{_file_sha256(smollm2_path())}" if name == DEFAULT_LM else None
     folder = _cache_folder(key) if key else None
     if folder is not None and folder.is_dir():
@@ -833,8 +829,6 @@ def load_int_lm(name: str = "smollm2") -> IntLM:
         if model is not None:
             model.self_check()
             return model
-    from .lm import load_lm
-
     model = build_int_model(load_lm(name))
     if folder is not None:
         _write_folder(folder, model)

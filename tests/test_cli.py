@@ -176,7 +176,7 @@ def test_every_option_of_every_command_has_help_and_one_default():
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     assert set(sub.choices) == {"scene", "map", "compress", "inspect", "localize", "eval", "demo", "corpus", "train-codec",
-                                "vpr", "regime", "settings"}
+                                "vpr", "regime", "settings", "recode"}
     for name, sp in sub.choices.items():
         fmt = sp.formatter_class(prog=name)
         for a in sp._actions:

@@ -192,7 +192,7 @@ def test_container_refuses_other_ssr_model_and_other_lm(rng, llmzip, embedder):
     with pytest.raises(ContainerError, match="weights hash mismatch"):
         decode_container(cont, text_codec=llmzip, text_embedder=embedder)
     other = load_text_codec("llmzip", context="Another instruction.\n")
-    with pytest.raises(ContainerError, match="another LM, context or settings"):
+    with pytest.raises(ContainerError, match="LM, context or settings"):
         decode_container(from_bytes(data), text_codec=other, text_embedder=embedder)
 
 
