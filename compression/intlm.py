@@ -272,17 +272,29 @@ def _dequant(acc, wm, we, amax, out):  # pragma: no cover (compiled)
             _dequant_row(acc, wm, we, amax, out, r)
 
 
+@numba.njit(cache=True, inline="always")
+def _dot_rows(q, w, out, n):  # pragma: no cover (compiled)
+    K = w.shape[1]
+    for r in range(q.shape[0]):
+        acc = np.int32(0)
+        for k in range(K):
+            acc += np.int32(w[n, k]) * np.int32(q[r, k])
+        out[r, n] = acc
+
+
 @numba.njit(parallel=True, cache=True)
 def _mm_i8(q, w, out):  # pragma: no cover (compiled)
     """out = q @ w.T exactly: int8 × int8 summed in int32 (|sum| <= K · 127², K <= 2^17)."""
-    N, K = w.shape
-    R = q.shape[0]
-    for n in numba.prange(N):
-        for r in range(R):
-            acc = np.int32(0)
-            for k in range(K):
-                acc += np.int32(w[n, k]) * np.int32(q[r, k])
-            out[r, n] = acc
+    for n in numba.prange(w.shape[0]):
+        _dot_rows(q, w, out, n)
+
+
+@numba.njit(cache=True)
+def _mm_i8_serial(q, w, out):  # pragma: no cover (compiled)
+    """`_mm_i8` on this thread: for a row or two, one thread streaming the weights beats two woken per product
+    (measured on a one-row step: 11 ms against 20 ms for the 121 products on numba's work-queue threads)."""
+    for n in range(w.shape[0]):
+        _dot_rows(q, w, out, n)
 
 
 @numba.njit(cache=True, inline="always")
@@ -556,13 +568,14 @@ class QLinear:
 
 
 def _exact_matmul(q: np.ndarray, lin: QLinear) -> np.ndarray:
-    """(R, K) int8 @ (N, K) int8 ^T -> (R, N) exact integers: the numba int32 kernel for a few rows; for more, float32
+    """(R, K) int8 @ (N, K) int8 ^T -> (R, N) exact integers: the numba int32 kernel for a few rows (on this thread
+    for one or two); for more, float32
     BLAS over chunks of <= 1024 terms (every partial sum an integer below 2^24: exact in any order), the chunks
     added in float64 (exact below 2^53). int32, float32 or float64 holding the same integers."""
     r = q.shape[0]
     if r < BLAS_MIN_ROWS:
         out = np.empty((r, lin.w.shape[0]), np.int32)
-        _mm_i8(q, lin.w, out)
+        (_mm_i8_serial if r <= SERIAL_ROWS else _mm_i8)(q, lin.w, out)
         return out
     qf = q.astype(np.float32)
     chunks = lin.chunks()

@@ -12,7 +12,11 @@ matching identity is corrupt, and says so.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import hashlib
+import os
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +42,64 @@ class PortableConfig:
     check_every: int = 32
     rows: int = 512  # token rows per prefill call while encoding (speed and memory only: not in the identity)
     streams: int = 256  # streams decoded in lockstep (speed and memory only: not in the identity)
+    threads: int | None = None  # threads while coding; None: the cores no other process is running on, per call
+    # (speed only: the streams are the same at any count)
+
+
+def _runnable_here() -> int:
+    """This process's threads in the run queue now (a BLAS pool still spinning after its last call counts)."""
+    n = 0
+    for t in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{t}/stat") as f:
+                n += f.read().rsplit(")", 1)[1].split()[0] == "R"
+        except (OSError, IndexError):
+            continue
+    return n
+
+
+def free_cores() -> int:
+    """The cores of this process's affinity that no other process's runnable task holds right now (Linux: the
+    runnable count of /proc/loadavg less this process's own runnable threads; the least of three reads 2 ms apart):
+    2 on an idle 2-core machine, 1 beside one CPU-bound process; all cores where /proc cannot be read. A static
+    thread split runs at the pace of its slowest thread, so a coder beside a competitor is faster on the one free
+    core than on two (measured: 2 threads fall from 294 to 167 tokens/s beside one, 1 thread keeps 201;
+    benchmarks/bench_llmzip.py)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    others = []
+    for k in range(3):
+        try:
+            with open("/proc/loadavg") as f:
+                running = int(f.read().split()[3].split("/")[0])
+            others.append(max(0, running - _runnable_here()))
+        except (OSError, ValueError, IndexError):
+            return cores
+        if k < 2:
+            time.sleep(0.002)
+    return max(1, cores - min(others))
+
+
+@contextlib.contextmanager
+def _coding_threads(n: int | None):
+    """numba's and BLAS's thread counts for one coding call (restored after)."""
+    import numba
+
+    n = max(1, min(n if n is not None else free_cores(), numba.config.NUMBA_NUM_THREADS))
+    old = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        with _blas_pools().limit(limits=n, user_api="blas"):
+            yield n
+    finally:
+        numba.set_num_threads(old)
+
+
+@functools.lru_cache(maxsize=1)
+def _blas_pools():
+    """threadpoolctl's view of the loaded BLAS pools, found once (a fresh lookup per call costs ~1 ms)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 class PortableLLMZip:
@@ -49,7 +111,7 @@ class PortableLLMZip:
 
     def __init__(self, model: IntLM | None = None, cfg: PortableConfig = PortableConfig()):
         if not 16 <= cfg.precision <= 24 or cfg.check_every < 1 or not 1 <= cfg.first_check <= cfg.check_every \
-                or cfg.rows < 1 or cfg.streams < 1 or cfg.max_tokens < 1:
+                or cfg.rows < 1 or cfg.streams < 1 or cfg.max_tokens < 1 or (cfg.threads is not None and cfg.threads < 1):
             raise UsageError(f"llmzip: impossible settings {cfg}")
         self.model = model or load_int_lm()
         self.cfg = cfg
@@ -152,7 +214,9 @@ class PortableLLMZip:
         toks = [self.tokens(t) for t in texts]
         total = 1 << self.cfg.precision
         out = []
-        for i, (t, (lo, hi)) in enumerate(zip(toks, self._intervals(toks, progress))):
+        with _coding_threads(self.cfg.threads):
+            intervals = self._intervals(toks, progress)
+        for i, (t, (lo, hi)) in enumerate(zip(toks, intervals)):
             enc = Encoder()
             for k in range(len(t)):
                 enc.encode(int(lo[k]), int(hi[k]), total)
@@ -169,8 +233,10 @@ class PortableLLMZip:
     def ideal_bits(self, texts: list[str]) -> np.ndarray:
         """Per text: the sum of -log2 of each token's coded probability (frequency / 2^precision)."""
         toks = [self.tokens(t) for t in texts]
+        with _coding_threads(self.cfg.threads):
+            intervals = self._intervals(toks)
         return np.array([float(np.sum(self.cfg.precision - np.log2((hi - lo).astype(np.float64))))
-                         for lo, hi in self._intervals(toks)])
+                         for lo, hi in intervals])
 
     def decode_many(self, streams: list[bytes], progress=None) -> list[str]:
         """The inverse of `encode_many`, `streams` streams at a time in lockstep (any grouping gives the same
@@ -180,17 +246,19 @@ class PortableLLMZip:
             if len(data) < CHECKSUM_BYTES:
                 raise CodecError(f"llmzip: stream {k} is {len(data)} bytes, shorter than its checksum")
         out: list[str] = []
-        for a in range(0, len(streams), self.cfg.streams):
-            out += self._decode(streams[a:a + self.cfg.streams], a)
-            if progress:
-                progress(len(out), len(streams))
+        with _coding_threads(self.cfg.threads):
+            for a in range(0, len(streams), self.cfg.streams):
+                out += self._decode(streams[a:a + self.cfg.streams], a)
+                if progress:
+                    progress(len(out), len(streams))
         return out
 
     def decode_at(self, streams: list[bytes], index: int) -> str:
         """One caption of a map, decoded alone (its numbers do not depend on the others)."""
         if not 0 <= index < len(streams):
             raise IndexError(f"caption {index} of {len(streams)}")
-        return self._decode([streams[index]], index)[0]
+        with _coding_threads(self.cfg.threads):
+            return self._decode([streams[index]], index)[0]
 
     def _decode(self, streams: list[bytes], first: int) -> list[str]:
         m = len(self._context_ids)

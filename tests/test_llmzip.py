@@ -66,7 +66,7 @@ def test_the_integer_models_products_are_exact_on_both_engines_and_its_rows_inde
     w = rng.integers(-127, 128, (37, k)).astype(np.int8)
     w[:3] = 127
     lin = QLinear(w, np.ones(37, np.int64), np.zeros(37, np.int64))
-    for rows in (1, BLAS_MIN_ROWS - 1, BLAS_MIN_ROWS, 70):
+    for rows in (1, 2, 3, BLAS_MIN_ROWS - 1, BLAS_MIN_ROWS, 70):  # serial, parallel int32; BLAS
         q = rng.integers(-127, 128, (rows, k)).astype(np.int8)
         q[0] = 127
         q[-1] = -127
