@@ -95,7 +95,8 @@ def test_portable_streams_decode_bit_exactly_under_other_kernels_threads_and_bat
     """The portable coder's streams, coded here, decode to the same texts and re-encode to the same bytes in fresh
     processes under torch's default kernels and AVX2 (ATEN_CPU_CAPABILITY), at 1 and 2 threads (numba, BLAS,
     torch), batched and one caption at a time (`decode_at`: its own one-row steps on the int32 kernel, where
-    the batch runs BLAS)."""
+    the batch runs BLAS) — and on another ISA's code altogether: numba compiled for a generic x86-64 CPU (no AVX)
+    and OpenBLAS's kernels for another core type (OPENBLAS_CORETYPE; its own blocking and summation order)."""
     import os
 
     texts = _captions(24, seed=3) + SPECIAL[1:3]  # 26 streams: the batched decode's first steps run BLAS
@@ -110,22 +111,26 @@ def test_portable_streams_decode_bit_exactly_under_other_kernels_threads_and_bat
             "batched = z.decode_many(streams)\n"
             "alone = [z.decode_at(streams, i) for i in (0, 7, len(streams) - 1)]\n"
             "again = [s.hex() for s in z.encode_many(d['texts'])]\n"
-            "import torch\n"
+            "import torch, threadpoolctl\n"
+            "blas = [i.get('architecture') for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas']\n"
             "print(json.dumps({'identity': z.identity, 'batched': batched, 'alone': alone, 'again': again,\n"
-            "                  'kernels': torch.backends.cpu.get_cpu_capability()}))\n")
-    seen = set()
-    for cap, threads in (("default", 1), ("default", 2), ("avx2", 1), ("avx2", 2)):
+            "                  'kernels': torch.backends.cpu.get_cpu_capability(), 'blas': blas}))\n")
+    seen, blas = set(), set()
+    generic = {"NUMBA_CPU_NAME": "generic", "OPENBLAS_CORETYPE": "Prescott"}
+    for cap, threads, isa in (("default", 1, generic), ("default", 2, {}), ("avx2", 1, {}), ("avx2", 2, {})):
         env = dict(os.environ, ATEN_CPU_CAPABILITY=cap, NUMBA_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads),
-                   OPENBLAS_NUM_THREADS=str(threads))
+                   OPENBLAS_NUM_THREADS=str(threads), **isa)
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=env)
         assert r.returncode == 0, r.stderr[-2000:]
         res = json.loads(r.stdout.strip().splitlines()[-1])
         seen.add(res["kernels"])
+        blas.update(res["blas"])
         assert res["identity"] == llmzip.identity
         assert res["batched"] == texts, (cap, threads)
         assert res["alone"] == [texts[0], texts[7], texts[-1]], (cap, threads)
         assert res["again"] == [s.hex() for s in streams], (cap, threads)
     assert "DEFAULT" in seen  # the other kernel family really ran
+    assert len(blas) >= 2, blas  # and another BLAS core type's kernels
 
 
 def test_the_fast_tokenizer_gives_transformers_ids_and_text(float_llmzip, llmzip):
