@@ -1,6 +1,9 @@
 """LLMZip (Valmeekam et al. 2023): lossless text coding with a causal LM's next-token distribution
 driving an arithmetic coder (`arith.py`: exact, byte-terminated).
 
+This module is the float coder (`llmzip-float`): its streams decode only under the float kernels that coded them.
+New containers take the portable coder (portable.py: the same stream format on an exact-integer model).
+
 Determinism is the whole game. Logits differ between a full forward pass and a cached incremental one
 (|Δ| ~ 4e-5) and between torch thread counts, so:
 - one step function (`_LockstepLM.step`) computes every position's distribution, for encoder and decoder

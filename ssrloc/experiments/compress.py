@@ -216,8 +216,9 @@ def append_map(*, to: Path, map_dir: Path, codec: SharedCodec, match_radius_m: f
     """Grow the shared-codec container `to` by the objects of `map_dir`: an object whose centroid lies within
     `match_radius_m` of a record's (the nearest, each record at most once) is a re-observation and replaces that
     record in place (keeping its id); every other object is appended with a fresh id. Nothing is retrained and
-    the codec identity is unchanged; untouched records keep their vectors and geometry byte for byte (LLMZip
-    captions are coded again as one set: a stream depends on the captions coded beside it). The new container
+    the codec identity is unchanged; untouched records keep their vectors and geometry byte for byte (captions are
+    coded again as one set: a float LLMZip stream depends on the captions coded beside it; a portable one does not,
+    so its untouched captions come back as the same bytes). The new container
     replaces the old one atomically: a killed append leaves the old file as it was."""
     if not (isinstance(match_radius_m, (int, float)) and 0 <= match_radius_m <= 1e3):
         raise UsageError(f"must be a distance in [0, 1000] metres, got {match_radius_m!r}", param="match_radius_m")
@@ -262,8 +263,8 @@ def append_map(*, to: Path, map_dir: Path, codec: SharedCodec, match_radius_m: f
         if texts is not None:  # the caption of record k is now this object's (k == len(texts): a new record)
             texts[k:k + 1] = [omap.captions[j]]
     if texts is not None:
-        # a caption stream of a lockstep LM code depends on the captions coded beside it (in container order), so
-        # the merged set is coded again as one (an independent code such as zlib gives the same bytes)
+        # a float LLMZip stream depends on the captions coded beside it (in container order), so the merged set is
+        # coded again as one (an independent code — the portable LLMZip, zlib — gives the same bytes again)
         streams = tc.encode_many(texts, progress=progress_for(progress, "encode captions"))
         records = [replace(r, caption=c) for r, c in zip(records, streams)]
     header = dict(old.header, objects=len(records))
