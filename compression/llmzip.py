@@ -78,6 +78,17 @@ def _token_check(tokens: list[int]) -> int:
     return zlib.crc32(np.asarray(tokens, np.int64).tobytes()) & 0xFF
 
 
+def text_tokens(tokenizer, eos_id: int, name: str, max_tokens: int, text: str) -> list[int]:
+    """A text's token ids and the end-of-text token, both coders' way: the tokenizer must give the text back exactly
+    (else a CodecError), and the text fit max_tokens (else a UsageError)."""
+    ids = tokenizer.encode(text, add_special_tokens=False)
+    if tokenizer.decode(ids, clean_up_tokenization_spaces=False) != text:
+        raise CodecError(f"llmzip: the tokenizer of {name} does not round-trip this text: {text[:40]!r}")
+    if len(ids) + 1 > max_tokens:
+        raise UsageError(f"llmzip: text of {len(ids)} tokens exceeds max_tokens={max_tokens}")
+    return list(ids) + [eos_id]
+
+
 def _checksum(text: str) -> bytes:
     return (zlib.crc32(text.encode("utf-8")) & 0xFF).to_bytes(CHECKSUM_BYTES, "big")
 
@@ -285,12 +296,7 @@ class LLMZip:
         return f"torch {torch.__version__.split('+')[0]} {torch.backends.cpu.get_cpu_capability()}"
 
     def tokens(self, text: str) -> list[int]:
-        ids = self.lm.tokenizer.encode(text, add_special_tokens=False)
-        if self.lm.tokenizer.decode(ids, clean_up_tokenization_spaces=False) != text:
-            raise CodecError(f"llmzip: the tokenizer of {self.lm.name} does not round-trip this text: {text[:40]!r}")
-        if len(ids) + 1 > self.cfg.max_tokens:
-            raise UsageError(f"llmzip: text of {len(ids)} tokens exceeds max_tokens={self.cfg.max_tokens}")
-        return list(ids) + [self.lm.eos_id]
+        return text_tokens(self.lm.tokenizer, self.lm.eos_id, self.lm.name, self.cfg.max_tokens, text)
 
     # ---------------------------------------------------------------- single
     def encode(self, text: str) -> bytes:

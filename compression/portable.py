@@ -27,7 +27,7 @@ from .arith import PRECISION as ARITH_BITS
 from .arith import Decoder, Encoder
 from .container import PORTABLE_PREFIX
 from .intlm import IntLM, load_int_lm
-from .llmzip import CHECK_LEVELS, CHECKSUM_BYTES, DEFAULT_CONTEXT, _checksum, _token_check
+from .llmzip import CHECK_LEVELS, CHECKSUM_BYTES, DEFAULT_CONTEXT, _checksum, _token_check, text_tokens
 
 LOGIT_ROWS = 256  # rows of logits (V int64 each) in memory at once
 
@@ -134,13 +134,7 @@ class PortableLLMZip:
         return PORTABLE_PREFIX + hashlib.sha256(s.encode()).hexdigest()[:32]
 
     def tokens(self, text: str) -> list[int]:
-        tok = self.model.tokenizer
-        ids = tok.encode(text, add_special_tokens=False)
-        if tok.decode(ids, clean_up_tokenization_spaces=False) != text:
-            raise CodecError(f"llmzip: the tokenizer of {self.model.name} does not round-trip this text: {text[:40]!r}")
-        if len(ids) + 1 > self.cfg.max_tokens:
-            raise UsageError(f"llmzip: text of {len(ids)} tokens exceeds max_tokens={self.cfg.max_tokens}")
-        return list(ids) + [self.model.eos_id]
+        return text_tokens(self.model.tokenizer, self.model.eos_id, self.model.name, self.cfg.max_tokens, text)
 
     def encode(self, text: str) -> bytes:
         return self.encode_many([text])[0]
