@@ -22,7 +22,7 @@ and every sum is exact:
   arbitrary precision, rounded to 2^-30) and exp(-x) as a two-level table (Python's `decimal`, correctly
   rounded, rounded to 2^-30); the tables are hashed into the identity;
 - **the next-token distribution**: integer frequencies (each >= 1, total 2^precision) from the exp table
-  and one exact integer division per token (`frequencies`).
+  and one integer division per row (`_row_freqs`).
 
 Cost against the float model on the 200 map captions: see `benchmarks/bench_llmzip.py` (the quantization
 costs a few percent of code length; int8 weights are a quarter of the float32 bytes each step reads).
@@ -60,7 +60,7 @@ SIG_STEP = 8  # sigmoid table: entries per 1/256
 SIG_MAX = 16  # sigmoid(x) = 1 for x >= 16
 BLAS_MIN_ROWS = 24  # from this many rows a product runs through float32 BLAS (exact, see above)
 BLAS_CHUNK = 1024  # terms per exact float32 partial product: 1024 · 127² < 2^24
-SCHEME = "int8w-a8row-q16-exp2lvl30-sig256lin30-rope30-v1"  # every constant above, named in the identity
+SCHEME = "int8w-a8row-q16-exp2lvl30-sig256lin30-rope30-freqinv32-v2"  # every constant above, named in the identity
 
 _CFG_KEYS = ("hidden_size", "intermediate_size", "num_hidden_layers", "num_attention_heads", "num_key_value_heads",
              "head_dim", "vocab_size", "rms_norm_eps", "rope_theta")
@@ -401,8 +401,10 @@ def _silu_mul(gu, inter, sig, out):  # pragma: no cover (compiled)
 
 
 @numba.njit(cache=True)
-def _row_exps(logits, r, ehi, elo, e):  # pragma: no cover (compiled)
-    """e_v = exp(l_v − max l) × 2^30 of row r (the table), their sum and the first most probable token."""
+def _row_freqs(logits, r, ehi, elo, f, total):  # pragma: no cover (compiled)
+    """Row r's integer frequencies into f: e_v = exp(l_v − max l) × 2^30 from the table, f_v = floor(e_v · inv / 2^32)
+    + 1 with inv = floor((total − V) 2^32 / Σe) (one division a row, none a token; f_v <= e_v (total − V) / Σe + 1,
+    so the sum stays within total), the remainder to the first most probable token: each >= 1, summing to total."""
     V = logits.shape[1]
     best, arg = logits[r, 0], 0
     for v in range(V):
@@ -410,79 +412,54 @@ def _row_exps(logits, r, ehi, elo, e):  # pragma: no cover (compiled)
             best, arg = logits[r, v], v
     s = np.int64(0)
     for v in range(V):
-        e[v] = _exp_neg(best - logits[r, v], ehi, elo)
-        s += e[v]
-    return s, arg
-
-
-@numba.njit(cache=True, inline="always")
-def _freq(e, s, room):  # pragma: no cover (compiled)
-    return (e * room) // s + 1
+        f[v] = _exp_neg(best - logits[r, v], ehi, elo)
+        s += f[v]
+    inv = ((total - V) << 32) // s  # s >= 2^30 (the best token's own term): inv < 2^26, f · inv < 2^56
+    acc = np.int64(0)
+    for v in range(V):
+        f[v] = ((f[v] * inv) >> 32) + 1
+        acc += f[v]
+    f[arg] += total - acc
 
 
 @numba.njit(parallel=True, cache=True)
 def _frequencies(logits, precision, ehi, elo, out):  # pragma: no cover (compiled)
-    """Per row: integer frequencies, each >= 1, summing to 2^precision: floor(e_v (2^p − V) / Σe) + 1 with
-    e_v = exp(l_v − max l) × 2^30 from the table, the remainder to the first most probable token."""
+    """Per row: the coder's integer frequencies (`_row_freqs`), each >= 1, summing to 2^precision."""
     R, V = logits.shape
-    total = np.int64(1) << precision
     for r in numba.prange(R):
-        e = np.empty(V, np.int64)
-        s, arg = _row_exps(logits, r, ehi, elo, e)
-        acc = np.int64(0)
+        f = np.empty(V, np.int64)
+        _row_freqs(logits, r, ehi, elo, f, np.int64(1) << precision)
         for v in range(V):
-            out[r, v] = _freq(e[v], s, total - V)
-            acc += out[r, v]
-        out[r, arg] += total - acc
+            out[r, v] = f[v]
 
 
 @numba.njit(parallel=True, cache=True)
 def _intervals(logits, syms, precision, ehi, elo, lo, hi):  # pragma: no cover (compiled)
-    """Per row r: the interval [lo, hi) of symbol syms[r] under `_frequencies` of row r (not materialised)."""
+    """Per row r: the interval [lo, hi) of symbol syms[r] under `_row_freqs` of row r."""
     R, V = logits.shape
-    total = np.int64(1) << precision
     for r in numba.prange(R):
-        e = np.empty(V, np.int64)
-        s, arg = _row_exps(logits, r, ehi, elo, e)
-        sym = syms[r]
-        acc = np.int64(0)
+        f = np.empty(V, np.int64)
+        _row_freqs(logits, r, ehi, elo, f, np.int64(1) << precision)
         below = np.int64(0)
-        for v in range(V):
-            f = _freq(e[v], s, total - V)
-            if v == sym:
-                below = acc
-            acc += f
-        f_sym = _freq(e[sym], s, total - V)
-        short = total - acc
-        if arg < sym:
-            below += short
-        elif arg == sym:
-            f_sym += short
-        lo[r], hi[r] = below, below + f_sym
+        for v in range(syms[r]):
+            below += f[v]
+        lo[r], hi[r] = below, below + f[syms[r]]
 
 
 @numba.njit(parallel=True, cache=True)
 def _find(logits, targets, precision, ehi, elo, syms, lo, hi):  # pragma: no cover (compiled)
-    """Per row r: the symbol whose `_frequencies` interval [lo, hi) holds targets[r]."""
+    """Per row r: the symbol whose `_row_freqs` interval [lo, hi) holds targets[r]."""
     R, V = logits.shape
-    total = np.int64(1) << precision
     for r in numba.prange(R):
-        e = np.empty(V, np.int64)
-        s, arg = _row_exps(logits, r, ehi, elo, e)
-        acc = np.int64(0)
-        for v in range(V):
-            acc += _freq(e[v], s, total - V)
-        short = total - acc
+        f = np.empty(V, np.int64)
+        _row_freqs(logits, r, ehi, elo, f, np.int64(1) << precision)
         c = np.int64(0)
         t = targets[r]
         for v in range(V):
-            f = _freq(e[v], s, total - V)
-            if v == arg:
-                f += short
-            if t < c + f:
-                syms[r], lo[r], hi[r] = v, c, c + f
+            if t < c + f[v]:
+                syms[r], lo[r], hi[r] = v, c, c + f[v]
                 break
-            c += f
+            c += f[v]
 
 
 @numba.njit(parallel=True, cache=True)
