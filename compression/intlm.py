@@ -7,7 +7,7 @@ product, norm and softmax of a float forward is a sum whose order the kernel pic
 threads, batch shape). Integer addition is associative, so here every number of a forward is an integer
 and every sum is exact:
 
-- **weights**: each matrix row int8 (|w| <= 127) times a row scale m·2^-e (m a 15-bit integer), quantized
+- **weights**: each matrix row int8 (|w| <= 127) times a row scale m·2^-e (m a 13-bit integer), quantized
   once from the float model (`build_int_model`) and hashed into the identity;
 - **activations**: int64 fixed point, value × 2^16 (`FRAC`), clipped to |x| < 2^31;
 - **matrix products**: each input row quantized to int8 by its own absolute maximum (so a row's numbers
@@ -19,13 +19,13 @@ and every sum is exact:
 - **RMSNorm**: an exact int64 sum of squares and an exact integer square root (a float sqrt corrected by
   integer comparisons);
 - **RoPE, softmax, SiLU**: tables, not libm: cos/sin of every position's angles (mpmath, pure-Python
-  arbitrary precision, rounded to 2^-30) and exp(-x) as a two-level table (Python's `decimal`, correctly
-  rounded, rounded to 2^-30); the tables are hashed into the identity;
+  arbitrary precision, rounded to 2^-30), exp(-x) as a two-level table and sigmoid as an interpolated one
+  (Python's `decimal`, correctly rounded, rounded to 2^-30); the tables are hashed into the identity;
 - **the next-token distribution**: integer frequencies (each >= 1, total 2^precision) from the exp table
   and one integer division per row (`_row_freqs`).
 
-Cost against the float model on the 200 map captions: see `benchmarks/bench_llmzip.py` (the quantization
-costs a few percent of code length; int8 weights are a quarter of the float32 bytes each step reads).
+Against the float model on the 176 map captions of rooms 0/1: +1.2 % bytes per caption; int8 weights are a
+quarter of the float32 bytes each step reads (benchmarks/bench_llmzip.py, docs/portable-captions).
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -60,7 +61,8 @@ SIG_STEP = 8  # sigmoid table: entries per 1/256
 SIG_MAX = 16  # sigmoid(x) = 1 for x >= 16
 BLAS_MIN_ROWS = 24  # from this many rows a product runs through float32 BLAS (exact, see above)
 BLAS_CHUNK = 1024  # terms per exact float32 partial product: 1024 · 127² < 2^24
-SCHEME = "int8w-a8row-q16-exp2lvl30-sig256lin30-rope30-freqinv32-v2"  # every constant above, named in the identity
+WM_BITS = 13  # weight row scales: a 13-bit mantissa (so a product's three factors stay below 2^51: see _dequant)
+SCHEME = "int8w13-a8row-q16-exp2lvl30-sig256lin30-rope30-freqinv32-f64exact-v3"  # every constant above, named in the identity
 
 _CFG_KEYS = ("hidden_size", "intermediate_size", "num_hidden_layers", "num_attention_heads", "num_key_value_heads",
              "head_dim", "vocab_size", "rms_norm_eps", "rope_theta")
@@ -251,25 +253,31 @@ def _quant(x, q, amax):  # pragma: no cover (compiled)
 
 
 @numba.njit(cache=True, inline="always")
-def _dequant_row(acc, wm, we, amax, out, r):  # pragma: no cover (compiled)
+def _dequant_row(acc, colf, amax, out, r):  # pragma: no cover (compiled)
     N = acc.shape[1]
-    er = 22 - _bitlen(amax[r])
-    mr = _rdiv(amax[r] << er, 127) if er >= 0 else _rdiv(amax[r] >> (-er), 127)
+    er = 20 - _bitlen(amax[r])
+    mr = _rdiv(amax[r] << er, 127) if er >= 0 else _rdiv(amax[r] >> (-er), 127)  # 13 bits (< 8257)
+    rowf = math.ldexp(np.float64(mr), -er)  # exact: an integer times a power of two
     for n in range(N):
-        out[r, n] = _clip(_rshift(np.int64(acc[r, n]) * wm[n] * mr, we[n] + er), CLIP)  # acc: exact integers
+        # acc (< 2^25) · wm (13 bits) · mr (13 bits) < 2^51, times powers of two: every product is exact in float64,
+        # and so is + 0.5 (below 2^52 units of the last scale), so this is round(acc · wm · mr / 2^(we + er)) exactly
+        v = np.float64(acc[r, n]) * colf[n] * rowf
+        out[r, n] = _clip(np.int64(np.floor(v + 0.5)), CLIP)
 
 
 @numba.njit(parallel=True, cache=True)
-def _dequant(acc, wm, we, amax, out):  # pragma: no cover (compiled)
-    """out[r, n] = acc[r, n] · (wm[n] 2^-we[n]) · (amax[r] / 127) in 2^16 fixed point: the row's int8 scale as a
-    15-bit mantissa mr·2^-er, then one rounded shift of acc · wm · mr (< 2^25 · 2^15 · 2^15.1)."""
+def _dequant(acc, colf, amax, out):  # pragma: no cover (compiled)
+    """out[r, n] = round(acc[r, n] · (wm[n] 2^-we[n]) · (amax[r] / 127)) in 2^16 fixed point, the row's int8 scale as
+    a 13-bit mantissa mr·2^-er and colf = wm · 2^-we (`QLinear.colf`): float64 products that are all exact (every
+    factor an integer of <= 25 bits times a power of two, their product below 2^51), vectorized where a 64-bit
+    integer product is not (AVX2 has none)."""
     R = acc.shape[0]
     if R <= SERIAL_ROWS:
         for r in range(R):
-            _dequant_row(acc, wm, we, amax, out, r)
+            _dequant_row(acc, colf, amax, out, r)
     else:
         for r in numba.prange(R):
-            _dequant_row(acc, wm, we, amax, out, r)
+            _dequant_row(acc, colf, amax, out, r)
 
 
 @numba.njit(cache=True, inline="always")
@@ -515,24 +523,29 @@ class FastTokenizer:
 
 @dataclass
 class QLinear:
-    """y = x W^T, W's row n = w[n] · wm[n] · 2^-we[n]; w int8 (N, K)."""
+    """y = x W^T, W's row n = w[n] · wm[n] · 2^-we[n]; w int8 (N, K), wm a 13-bit integer."""
 
     w: np.ndarray
     wm: np.ndarray
     we: np.ndarray
     _wf: list = field(default_factory=list, repr=False)  # float32 chunks of w (exact integers), made on first use
 
+    @functools.cached_property
+    def colf(self) -> np.ndarray:
+        """wm · 2^-we as float64: exact (a 13-bit integer times a power of two)."""
+        return np.ldexp(self.wm.astype(np.float64), -self.we)
+
     @staticmethod
     def quantize(weight: np.ndarray) -> "QLinear":
-        """Row-wise int8 of a float matrix: scale = max|row| / 127 as a 15-bit mantissa and an exponent, w =
+        """Row-wise int8 of a float matrix: scale = max|row| / 127 as a 13-bit mantissa and an exponent, w =
         round(row / scale) clipped to ±127. Float64 element-wise (correctly rounded) and frexp (exact)."""
         wt = np.asarray(weight, np.float64)
         s = np.abs(wt).max(axis=1) / 127.0
         s[s == 0] = 1.0
         mant, ex = np.frexp(s)
-        wm = np.round(mant * (1 << 15)).astype(np.int64)
-        we = (15 - ex).astype(np.int64)
-        scale = wm.astype(np.float64) * np.exp2(-we.astype(np.float64))
+        wm = np.round(mant * (1 << WM_BITS)).astype(np.int64)
+        we = (WM_BITS - ex).astype(np.int64)
+        scale = np.ldexp(wm.astype(np.float64), -we)
         w = np.clip(np.round(wt / scale[:, None]), -127, 127).astype(np.int8)
         return QLinear(np.ascontiguousarray(w), wm, we)
 
@@ -667,7 +680,7 @@ class IntLM:
     def _linear(self, q: np.ndarray, amax: np.ndarray, lin: QLinear) -> np.ndarray:
         acc = _exact_matmul(q, lin)
         out = np.empty(acc.shape, np.int64)
-        _dequant(acc, lin.wm, lin.we, amax, out)
+        _dequant(acc, lin.colf, amax, out)
         return out
 
     def forward(self, ids: np.ndarray, seq: np.ndarray, pos: np.ndarray, cache: KVCache) -> np.ndarray:
