@@ -16,6 +16,8 @@ and every sum is exact:
   integer of magnitude <= 1024 · 127² < 2^24, so every float addition is exact and the result is the exact
   integer in any order, any blocking, any thread count (`_exact_matmul`; the suite checks both engines
   against int64 products, and `IntLM` checks its engine on every load);
+- **rescaling**: a product's integers times its weight row's and input row's 13-bit scales, in float64 products
+  that are all exact (integers below 2^51 times powers of two);
 - **RMSNorm**: an exact int64 sum of squares and an exact integer square root (a float sqrt corrected by
   integer comparisons);
 - **RoPE, softmax, SiLU**: tables, not libm: cos/sin of every position's angles (mpmath, pure-Python
