@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.core.errors import BackendError, CodecError
+from ssrloc.core.errors import BackendError, CodecError, UsageError
 
 from .intlm import load_int_lm
 from .llmzip import LLMZip, LLMZipConfig
@@ -101,11 +101,16 @@ def load_text_codec(name: str = "llmzip", **opts):
     options lm= and any PortableConfig field (context=, ...); llmzip-float: the float coder of earlier containers
     (its streams decode only under the float kernels they were coded with), options lm= and any LLMZipConfig
     field (context=, block=, threads=...)."""
-    if name == "llmzip":
-        return PortableLLMZip(load_int_lm(opts.pop("lm", DEFAULT_LM)), PortableConfig(**opts))
-    if name == "llmzip-float":
-        lm = load_lm(opts.pop("lm", DEFAULT_LM))
-        return LLMZip(lm, LLMZipConfig(**opts))
+    if name in ("llmzip", "llmzip-float"):
+        config = PortableConfig if name == "llmzip" else LLMZipConfig
+        lm = opts.pop("lm", DEFAULT_LM)
+        known = set(config.__dataclass_fields__)
+        if set(opts) - known:
+            raise UsageError(f"{name}: no option {', '.join(sorted(set(opts) - known))} (it takes lm, "
+                             f"{', '.join(sorted(known))})", param="text_codec")
+        if name == "llmzip":
+            return PortableLLMZip(load_int_lm(lm), PortableConfig(**opts))
+        return LLMZip(load_lm(lm), LLMZipConfig(**opts))
     table = {"raw": RawCodec, "zlib": ZlibCodec, "brotli": BrotliCodec, "zstd": ZstdCodec}
     if name not in table:
         raise BackendError(f"unknown text codec {name!r}; choose one of {', '.join(TEXT_CODECS)}")

@@ -343,6 +343,13 @@ def test_flipped_bits_and_truncation_never_give_wrong_text(llmzip):
         assert out == text  # only a change in bits the coder never reads may decode, and then exactly
 
 
+def test_an_option_a_coder_does_not_take_is_a_usage_error_naming_it():
+    from ssrloc import UsageError
+
+    with pytest.raises(UsageError, match="no option block.*streams"):
+        load_text_codec("llmzip", block=64)  # the float coder's option, not the portable one's
+
+
 def test_reference_codecs_round_trip():
     for name in ("raw", "zlib", "brotli", "zstd"):
         c = load_text_codec(name)
