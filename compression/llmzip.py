@@ -258,12 +258,51 @@ class _Batch:
         self.sizes = [size for b, size in enumerate(self.sizes) if b not in blocks]
 
 
-class LLMZip:
+class StreamFormat:
+    """What both LLMZip coders share of the stream format (the module docstring): the token budget, where the
+    in-stream checks fall, and the verification of a stream when its end-of-text decodes. A coder gives `cfg`
+    (max_tokens, tokens_per_byte, first_check, check_every), `tokenizer` and `encode_many` / `decode_many`."""
+
+    cfg: object
+    tokenizer: object
+    _checksum_hint = "corrupt"  # what a failed checksum may mean besides corruption, per coder
+
+    def encode(self, text: str) -> bytes:
+        return self.encode_many([text])[0]
+
+    def decode(self, data: bytes) -> str:
+        return self.decode_many([data])[0]
+
+    def _token_budget(self, payload_bytes: int) -> int:
+        return min(self.cfg.max_tokens, 16 + self.cfg.tokens_per_byte * payload_bytes)
+
+    def _check_follows(self, n_tokens: int, ended: bool) -> bool:
+        """Whether a check symbol follows a text's n-th token (the last of them end-of-text or not): after its
+        `first_check`-th token (its last, if it has fewer) and after every `check_every`-th that is not its last.
+        Encoder and decoder ask the same question."""
+        if ended:
+            return n_tokens <= self.cfg.first_check
+        return n_tokens == self.cfg.first_check or n_tokens % self.cfg.check_every == 0
+
+    def _check(self, toks: list[int], data: bytes, index: int, shadow: Encoder) -> None:
+        """A stream, verified the moment its end-of-text token decodes: its checksum, and that it is exactly the
+        encoder's stream for the symbols decoded (the shadow encoder's bytes: termination, padding and length
+        included, so a corrupt stream that reaches an end-of-text must also end precisely as a valid one does)."""
+        text = self.tokenizer.decode(toks[:-1], clean_up_tokenization_spaces=False)
+        if _checksum(text) != data[:CHECKSUM_BYTES]:
+            raise CodecError(f"llmzip: stream {index} failed its checksum ({self._checksum_hint})")
+        if shadow.finish() != data[CHECKSUM_BYTES:]:
+            raise CodecError(f"llmzip: stream {index} is not the coder's own stream of its text (corrupt: its "
+                             "termination, padding or length differ)")
+
+
+class LLMZip(StreamFormat):
     """The float coder (`load_text_codec("llmzip-float")`; new containers take the portable one, portable.py):
     `encode(text) -> bytes`, `decode(bytes) -> text`; batched `encode_many` / `decode_many`."""
 
     name = "llmzip-float"
     portable = False
+    _checksum_hint = "corrupt data, or another model / thread count / block size than the encoder's"
 
     def __init__(self, lm: CausalLM | None = None, cfg: LLMZipConfig = LLMZipConfig()):
         if cfg.block < 1 or cfg.threads < 1 or not 16 <= cfg.precision <= 24 or cfg.check_every < 1 or cfg.batch_min < 1 \
@@ -271,6 +310,7 @@ class LLMZip:
             raise UsageError(f"llmzip: impossible settings {cfg}")
         self.lm = lm or load_lm()
         self.cfg = cfg
+        self.tokenizer = self.lm.tokenizer
         self._contexts: dict[int, tuple] = {}
         self.lm_steps = 0  # incremental forward passes run (each advances every running row by one token)
         self._context_ids = self.lm.tokenizer.encode(cfg.context, add_special_tokens=False)
@@ -298,20 +338,10 @@ class LLMZip:
     def tokens(self, text: str) -> list[int]:
         return text_tokens(self.lm.tokenizer, self.lm.eos_id, self.lm.name, self.cfg.max_tokens, text)
 
-    # ---------------------------------------------------------------- single
-    def encode(self, text: str) -> bytes:
-        return self.encode_many([text])[0]
-
-    def decode(self, data: bytes) -> str:
-        return self.decode_many([data])[0]
-
     # ---------------------------------------------------------------- batched
     def _blocks(self, n: int):
         for s in range(0, n, self.cfg.block):
             yield s, min(n, s + self.cfg.block)
-
-    def _token_budget(self, payload_bytes: int) -> int:
-        return min(self.cfg.max_tokens, 16 + self.cfg.tokens_per_byte * payload_bytes)
 
     def _context(self, batch: int):
         """The shared context's pass for `batch` rows: (per layer (keys, values), logits (batch, V)), exactly
@@ -321,14 +351,6 @@ class LLMZip:
             self._contexts[self.cfg.threads] = ([(layer.keys, layer.values) for layer in lm.past.layers], lm._logits)
         # (the tensors are never written to: a cache update concatenates into new ones)
         return _copied_rows(*self._contexts[self.cfg.threads], batch)
-
-    def _check_follows(self, n_tokens: int, ended: bool) -> bool:
-        """Whether a check symbol follows a text's n-th token (the last of them end-of-text or not): after its
-        `first_check`-th token (its last, if it has fewer) and after every `check_every`-th that is not its last.
-        Encoder and decoder ask the same question."""
-        if ended:
-            return n_tokens <= self.cfg.first_check
-        return n_tokens == self.cfg.first_check or n_tokens % self.cfg.check_every == 0
 
     def _groups(self, n: int) -> list[list[tuple[int, int]]]:
         """The lockstep blocks of n texts, grouped into what runs as one batch: consecutive blocks of at least
@@ -457,18 +479,6 @@ class LLMZip:
             if a <= index < b:
                 return self._decode_groups(streams, [group])[index]
         raise AssertionError("unreachable: the groups cover every index")
-
-    def _check(self, toks: list[int], data: bytes, index: int, shadow: Encoder) -> None:
-        """A stream, verified the moment its end-of-text token decodes: its checksum, and that it is exactly the
-        encoder's stream for the symbols decoded (the shadow encoder's bytes: termination, padding and length
-        included, so a corrupt stream that reaches an end-of-text must also end precisely as a valid one does)."""
-        text = self.lm.tokenizer.decode(toks[:-1], clean_up_tokenization_spaces=False)
-        if _checksum(text) != data[:CHECKSUM_BYTES]:
-            raise CodecError(f"llmzip: stream {index} failed its checksum (corrupt data, or another "
-                             f"model / thread count / block size than the encoder's)")
-        if shadow.finish() != data[CHECKSUM_BYTES:]:
-            raise CodecError(f"llmzip: stream {index} is not the coder's own stream of its text (corrupt: its "
-                             "termination, padding or length differ)")
 
     def ideal_bits(self, texts: list[str]) -> np.ndarray:
         """Per text: sum of -log2 p(token) under the LM (the same lockstep computation as coding)."""

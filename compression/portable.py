@@ -27,7 +27,7 @@ from .arith import PRECISION as ARITH_BITS
 from .arith import Decoder, Encoder
 from .container import PORTABLE_PREFIX
 from .intlm import IntLM, load_int_lm
-from .llmzip import CHECK_LEVELS, CHECKSUM_BYTES, DEFAULT_CONTEXT, _checksum, _token_check, text_tokens
+from .llmzip import CHECK_LEVELS, CHECKSUM_BYTES, DEFAULT_CONTEXT, StreamFormat, _checksum, _token_check, text_tokens
 
 LOGIT_ROWS = 256  # rows of logits (V int64 each) in memory at once
 
@@ -102,7 +102,7 @@ def _blas_pools():
     return ThreadpoolController()
 
 
-class PortableLLMZip:
+class PortableLLMZip(StreamFormat):
     """`encode(text) -> bytes`, `decode(bytes) -> text`; `encode_many` / `decode_many` / `decode_at`."""
 
     name = "llmzip"
@@ -115,10 +115,11 @@ class PortableLLMZip:
             raise UsageError(f"llmzip: impossible settings {cfg}")
         self.model = model or load_int_lm()
         self.cfg = cfg
+        self.tokenizer = self.model.tokenizer
         if len(self.model.tokenizer.encode(cfg.context, add_special_tokens=False)) + cfg.max_tokens > self.model.max_positions:
             raise UsageError(f"llmzip: context + max_tokens={cfg.max_tokens} exceed the integer model's "
                              f"{self.model.max_positions} positions")
-        tok = self.model.tokenizer
+        tok = self.tokenizer
         self._context_ids = tok.encode(cfg.context, add_special_tokens=False)
         if not self._context_ids:
             bos = tok.bos_token_id
@@ -135,20 +136,6 @@ class PortableLLMZip:
 
     def tokens(self, text: str) -> list[int]:
         return text_tokens(self.model.tokenizer, self.model.eos_id, self.model.name, self.cfg.max_tokens, text)
-
-    def encode(self, text: str) -> bytes:
-        return self.encode_many([text])[0]
-
-    def decode(self, data: bytes) -> str:
-        return self.decode_many([data])[0]
-
-    def _token_budget(self, payload_bytes: int) -> int:
-        return min(self.cfg.max_tokens, 16 + self.cfg.tokens_per_byte * payload_bytes)
-
-    def _check_follows(self, n_tokens: int, ended: bool) -> bool:
-        if ended:
-            return n_tokens <= self.cfg.first_check
-        return n_tokens == self.cfg.first_check or n_tokens % self.cfg.check_every == 0
 
     def _context(self):
         """The shared context's keys and values (one sequence) and the cumulative frequencies after it."""
@@ -303,11 +290,3 @@ class PortableLLMZip:
                 logits = self.model.logits(self.model.forward(ids, np.array(active, np.int64), pos, cache))
                 self.lm_steps += 1
         return [self.model.tokenizer.decode(t[:-1], clean_up_tokenization_spaces=False) for t in toks]
-
-    def _check(self, toks: list[int], data: bytes, index: int, shadow: Encoder) -> None:
-        text = self.model.tokenizer.decode(toks[:-1], clean_up_tokenization_spaces=False)
-        if _checksum(text) != data[:CHECKSUM_BYTES]:
-            raise CodecError(f"llmzip: stream {index} failed its checksum (corrupt)")
-        if shadow.finish() != data[CHECKSUM_BYTES:]:
-            raise CodecError(f"llmzip: stream {index} is not the coder's own stream of its text (corrupt: its "
-                             "termination, padding or length differ)")
