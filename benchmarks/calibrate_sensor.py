@@ -1,23 +1,29 @@
-"""Calibrate the `sim` feature sensor against efficientnet-lite0 on the same rendered scenes, and write
-docs/sensor_calibration.md.
+"""Calibrate the `sim` feature sensor of one scene kind against efficientnet-lite0 on the same rendered scenes, and
+write docs/sensor_calibration/<kind>.md.
 
-Both backends see exactly the same detections (the `sim` detector over the same frames). Per object, the
-map feature is the mean of its map-traversal views (association by ground truth, so the mapper's own
-errors stay out of it); queries are single views of the query traversal. Reported side by side:
+Both backends see exactly the same detections (the `sim` detector over the same frames). Per object, the map
+feature is the mean of its map-traversal views (association by ground truth, so the mapper's own errors stay out of
+it); queries are single views of the query traversal. Reported side by side, per scene:
 - the PCA spectrum of the map features (explained variance of the top components),
 - cosine of a query view to: its own object, a look-alike (same group), the same class, another class,
 - R@1 of query views against the map: full features and PCA to 4, 8, 16 dims.
-The weights of SimFeatureConfig were chosen on the calibration scenes (seeds 100, 101: not used for any
-reported result) with --search; the table is then measured on --report-seeds.
 
-    python benchmarks/calibrate_sensor.py                      # measure and write docs/sensor_calibration.md
-    python benchmarks/calibrate_sensor.py --search             # grid-search the sim weights on seeds 100, 101
+`--search` fits the kind's sim weights (SimFeatureConfig: the profile's `sensor` section) on the calibration seeds
+only (never a reported seed), by coordinate descent in log space on the summed absolute difference of those
+statistics, starting from the kind's current profile; the result goes into ssrloc/experiments/profile.py by hand.
+Without it, the table is measured on the calibration seeds and on unseen report seeds, with three columns: the
+kind's sim sensor, the rooms' sensor every kind used before issue 50 (`SimFeatureConfig()`), and efficientnet-lite0.
+`--backbones` also measures efficientnet-lite1 / lite2 on the calibration seeds and states the sensor strength
+(`scene --sensor-strength`) at which sim's full-feature R@1 equals each backbone's (log-linear between grid points).
+
+    python benchmarks/calibrate_sensor.py --kind kitti --search
+    python benchmarks/calibrate_sensor.py --kind kitti --backbones lite1,lite2
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
+import math
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
@@ -26,12 +32,19 @@ from pathlib import Path
 import numpy as np
 
 from ssrloc.experiments.make_scene import make_dataset
+from ssrloc.experiments.profile import DEFAULT_PROFILES
+from ssrloc.core.types import SceneKind
 from ssrloc.mapping import make_segmenter
-from ssrloc.mapping.features import EfficientNetFeatures, SimFeatureConfig, SimFeatures
+from ssrloc.mapping.features import EfficientNetFeatures, SimFeatureConfig, SimFeatures, crop
 from ssrloc.mapping.perception import PerceptionConfig, detection_points
 from ssrloc.scenes import load_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
+# scene size per kind for calibration (streets: a 200 m window, as the issue's street 43)
+SIZES = {"replica": {}, "apartment": {}, "kitti": {"length_m": 200.0}}
+SEARCHED = ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view", "w_scale", "w_occlusion",
+            "w_context", "noise")
+STRENGTHS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 
 
 @dataclass
@@ -45,11 +58,10 @@ class Views:
     cls: list
 
 
-def collect(root: Path, traversal: str, stride: int) -> Views:
+def collect(root: Path, traversal: str, stride: int, cfg: PerceptionConfig) -> Views:
     ds = load_dataset(root)
     seq = ds.traversals[traversal]
     seg = make_segmenter("sim", ds.truth, traversal)
-    cfg = PerceptionConfig()
     frames, dets = [], []
     for i in range(0, len(seq), stride):
         f = seq[i]
@@ -64,16 +76,11 @@ def collect(root: Path, traversal: str, stride: int) -> Views:
 
 
 def extract(backend, v: Views, rng) -> np.ndarray:
-    out = []
-    for k in range(0, len(v.dets), 64):  # batch crops per chunk (frames differ: extract one by one for sim)
-        chunk = range(k, min(k + 64, len(v.dets)))
-        if isinstance(backend, EfficientNetFeatures):
-            from ssrloc.mapping.features import crop
-
-            out.append(backend.embed_crops([crop(v.frames[i].rgb, v.dets[i].bbox) for i in chunk]))
-        else:
-            out.append(np.concatenate([backend.extract(v.frames[i], [v.dets[i]], rng) for i in chunk]))
-    return np.concatenate(out)
+    if isinstance(backend, EfficientNetFeatures):
+        return np.concatenate([backend.embed_crops([crop(v.frames[i].rgb, v.dets[i].bbox)
+                                                    for i in range(k, min(k + 64, len(v.dets)))])
+                               for k in range(0, len(v.dets), 64)])
+    return np.concatenate([backend.extract(f, [d], rng) for f, d in zip(v.frames, v.dets)])
 
 
 def pca_project(mapf: np.ndarray, x: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
@@ -117,90 +124,170 @@ def stats(map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray) -> dict:
     return out
 
 
-def measure(root: Path, stride: int, backends: dict) -> dict:
-    mv, qv = collect(root, "map", stride), collect(root, "query", stride)
-    return {name: stats(mv, extract(b, mv, np.random.default_rng(0)), qv, extract(b, qv, np.random.default_rng(1)))
-            for name, b in backends.items()}
-
-
 KEYS = ("cos_same", "cos_lookalike", "cos_same_class", "cos_other", "ev_top4", "ev_top8", "ev_top16",
         "r1_full", "r1_pca4", "r1_pca8", "r1_pca16")
+# the must-hold tolerances (issue 50): R@1 of the full feature and of PCA-8, each mean cosine, top-8 explained variance
+TOLERANCE = {"r1_full": 0.03, "r1_pca8": 0.03, "cos_same": 0.03, "cos_lookalike": 0.03, "cos_same_class": 0.03,
+             "cos_other": 0.03, "ev_top8": 0.05}
 
 
 def loss(sim: dict, ref: dict) -> float:
-    return float(sum(abs(sim[k] - ref[k]) for k in KEYS))
+    """Summed absolute differences, each over its tolerance where one is stated (a nan statistic counts 0)."""
+    return float(sum(0.0 if math.isnan(sim[k] - ref[k]) else abs(sim[k] - ref[k]) / TOLERANCE.get(k, 0.06)
+                     for k in KEYS))
 
 
-def write_doc(results: dict[int, dict], cfg: SimFeatureConfig, path: Path, cmd: str) -> None:
-    lines = ["# Calibrating the `sim` feature sensor against efficientnet-lite0", "",
-             "Regenerate: `" + cmd + "`", "",
-             "Both backends see the same detections (the `sim` detector on the same rendered frames of the default "
-             "replica scene). Map feature per object: the mean of its map-traversal views (association by ground "
-             "truth). Queries: single views of the query traversal. *look-alike*: another object of the same "
-             "look-alike group (same class, colour, material, shape); *same class*: same class, not a look-alike; "
-             "*other*: another class. ev_topK: share of the map features' variance in the top K principal "
-             "components. R@1: the query's nearest map object is its own.", "",
-             f"Sim weights (`SimFeatureConfig`, chosen on calibration seeds 100 and 101): `{asdict(cfg)}`", ""]
-    for seed, r in results.items():
-        s, e = r["sim"], r["efficientnet-lite0"]
-        lines += [f"## scene seed {seed} ({s['objects']} objects, {s['queries']} query views)", "",
-                  "| statistic | sim | efficientnet-lite0 | Δ |", "|---|---:|---:|---:|"]
-        for k in KEYS:
-            lines.append(f"| {k} | {s[k]:.3f} | {e[k]:.3f} | {s[k] - e[k]:+.3f} |")
-        lines += ["", "PCA spectrum (explained variance of components 1..12):", "",
-                  "| | " + " | ".join(str(i + 1) for i in range(12)) + " |", "|---|" + "---:|" * 12,
-                  "| sim | " + " | ".join(f"{v:.3f}" for v in s["ev_curve"][:12]) + " |",
-                  "| efficientnet-lite0 | " + " | ".join(f"{v:.3f}" for v in e["ev_curve"][:12]) + " |", ""]
-    path.write_text("\n".join(lines) + "\n")
+class Scene:
+    """A calibration or report scene: its views, lite0's statistics and whatever else was measured on it."""
+
+    def __init__(self, kind: str, seed: int, root: Path, stride: int):
+        make_dataset(kind=kind, seed=seed, out=root, **SIZES[kind])
+        self.seed, self.root = seed, root
+        prof = DEFAULT_PROFILES[SceneKind(kind)]
+        self.truth = load_dataset(root).truth
+        self.mv, self.qv = collect(root, "map", stride, prof.perception), collect(root, "query", stride, prof.perception)
+        self.ref: dict[str, dict] = {}
+
+    def measure_cnn(self, backend: EfficientNetFeatures) -> dict:
+        t = time.perf_counter()
+        self.ref[backend.name] = r = stats(self.mv, extract(backend, self.mv, None), self.qv, extract(backend, self.qv, None))
+        print(f"  seed {self.seed}: {backend.name} in {time.perf_counter() - t:.0f} s: "
+              + ", ".join(f"{k} {r[k]:.3f}" for k in KEYS), flush=True)
+        return r
+
+    def sim(self, cfg: SimFeatureConfig, strength: float | None = None) -> dict:
+        truth = self.truth if strength is None else replace(self.truth, sensor_strength=float(strength))
+        sim = SimFeatures(truth, cfg)
+        return stats(self.mv, extract(sim, self.mv, np.random.default_rng(0)), self.qv,
+                     extract(sim, self.qv, np.random.default_rng(1)))
+
+
+def search(scenes: list[Scene], start: SimFeatureConfig, rounds: int) -> SimFeatureConfig:
+    """Coordinate descent over SEARCHED in log space (multiplicative steps, halved when no step helps)."""
+    def total(cfg):
+        return sum(loss(s.sim(cfg), s.ref["efficientnet-lite0"]) for s in scenes)
+
+    best, best_loss, step = start, total(start), 1.6
+    print(f"start: loss {best_loss:.2f}", flush=True)
+    for r in range(rounds):
+        improved = False
+        for name in SEARCHED:
+            for factor in (step, 1 / step):
+                value = getattr(best, name) * factor if getattr(best, name) > 0 else 0.05
+                cand = replace(best, **{name: round(float(value), 4)})
+                cand_loss = total(cand)
+                if cand_loss < best_loss - 1e-9:
+                    best, best_loss, improved = cand, cand_loss, True
+                    print(f"  round {r + 1}: {name} = {getattr(best, name):g}: loss {best_loss:.2f}", flush=True)
+                    break
+        if not improved:
+            step = math.sqrt(step)
+            if step < 1.02:
+                break
+    print(f"best: loss {best_loss:.2f} with {asdict(best)}")
+    return best
+
+
+def strength_for(scenes: list[Scene], cfg: SimFeatureConfig, target: float) -> tuple[float, list]:
+    """The strength at which sim's mean full R@1 over `scenes` equals `target` (log-linear interpolation between
+    STRENGTHS; the grid's end when out of range) and the grid's curve."""
+    curve = [(s, float(np.mean([sc.sim(cfg, s)["r1_full"] for sc in scenes]))) for s in STRENGTHS]
+    for (s0, r0), (s1, r1) in zip(curve, curve[1:]):
+        if r0 <= target <= r1 and r1 > r0:
+            return float(math.exp(math.log(s0) + (target - r0) / (r1 - r0) * (math.log(s1) - math.log(s0)))), curve
+    return (curve[0][0] if target < curve[0][1] else curve[-1][0]), curve
+
+
+def table(rows: dict[str, dict], keys=KEYS) -> list[str]:
+    names = list(rows)
+    ref = rows["efficientnet-lite0"]
+    out = ["| statistic | " + " | ".join(names) + " | Δ (sim − lite0) | tolerance |",
+           "|---|" + "---:|" * (len(names) + 2)]
+    for k in keys:
+        d = rows["sim"][k] - ref[k]
+        tol = TOLERANCE.get(k)
+        mark = "" if tol is None else (f"{tol:.2f} ✓" if abs(d) <= tol else f"{tol:.2f} ✗")
+        out.append(f"| {k} | " + " | ".join(f"{rows[n][k]:.3f}" for n in names) + f" | {d:+.3f} | {mark} |")
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--search", action="store_true", help="grid-search the sim weights on the calibration seeds")
+    ap.add_argument("--kind", default="replica", choices=[k.value for k in SceneKind])
+    ap.add_argument("--search", action="store_true", help="fit the kind's sim weights on the calibration seeds")
+    ap.add_argument("--rounds", type=int, default=8, help="coordinate-descent rounds of --search")
     ap.add_argument("--calib-seeds", default="100,101")
-    ap.add_argument("--report-seeds", default="0,1")
+    ap.add_argument("--report-seeds", default="0,1,2", help="unseen seeds the table is also measured on")
+    ap.add_argument("--backbones", default="", help="also anchor these EfficientNet variants' strengths, e.g. lite1,lite2")
     ap.add_argument("--stride", type=int, default=3, help="every n-th frame")
-    ap.add_argument("--out", default=str(ROOT / "docs" / "sensor_calibration.md"))
+    ap.add_argument("--out", default=None, help="default docs/sensor_calibration/<kind>.md")
     args = ap.parse_args()
-    effnet = EfficientNetFeatures()
+    kind = args.kind
+    cfg = DEFAULT_PROFILES[SceneKind(kind)].sensor
+    lite0 = EfficientNetFeatures("lite0")
+    t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        seeds = [int(s) for s in (args.calib_seeds if args.search else args.report_seeds).split(",")]
-        cache = {}
-        for seed in seeds:
-            root = Path(tmp) / f"replica{seed}"
-            make_dataset(kind="replica", seed=seed, out=root)
-            t = time.perf_counter()
-            mv, qv = collect(root, "map", args.stride), collect(root, "query", args.stride)
-            ref = stats(mv, extract(effnet, mv, None), qv, extract(effnet, qv, None))
-            print(f"seed {seed}: efficientnet-lite0 measured in {time.perf_counter() - t:.0f} s: "
-                  + ", ".join(f"{k} {ref[k]:.3f}" for k in KEYS), flush=True)
-            cache[seed] = (root, mv, qv, ref)
+        def scenes_of(seeds: str) -> list[Scene]:
+            out = []
+            for s in (int(x) for x in seeds.split(",") if x):
+                sc = Scene(kind, s, Path(tmp) / f"{kind}{s}", args.stride)
+                sc.measure_cnn(lite0)
+                out.append(sc)
+            return out
+
+        calib = scenes_of(args.calib_seeds)
         if args.search:
-            best = None
-            base = SimFeatureConfig()
-            grid = {"w_common": (1.5, 2.0), "w_instance": (0.2, 0.35, 0.5), "w_view": (1.0, 1.5),
-                    "w_context": (0.5, 1.0), "noise": (0.5, 1.0)}
-            for values in itertools.product(*grid.values()):
-                cfg = replace(base, **dict(zip(grid, values)))
-                total = 0.0
-                for seed, (root, mv, qv, ref) in cache.items():
-                    sj = load_dataset(root).truth
-                    sim = SimFeatures(sj, cfg)
-                    total += loss(stats(mv, extract(sim, mv, np.random.default_rng(0)), qv,
-                                        extract(sim, qv, np.random.default_rng(1))), ref)
-                print(f"{dict(zip(grid, values))}: loss {total:.3f}", flush=True)
-                if best is None or total < best[0]:
-                    best = (total, cfg)
-            print(f"best: loss {best[0]:.3f} with {asdict(best[1])}")
+            search(calib, cfg, args.rounds)
             return
-        results = {}
-        for seed, (root, mv, qv, ref) in cache.items():
-            sim = SimFeatures(load_dataset(root).truth)
-            results[seed] = {"sim": stats(mv, extract(sim, mv, np.random.default_rng(0)), qv,
-                                          extract(sim, qv, np.random.default_rng(1))), "efficientnet-lite0": ref}
-            print(f"seed {seed}: sim " + ", ".join(f"{k} {results[seed]['sim'][k]:.3f}" for k in KEYS))
-        write_doc(results, SimFeatureConfig(), Path(args.out), "python benchmarks/calibrate_sensor.py")
-        print(f"wrote {args.out}")
+        report = scenes_of(args.report_seeds)
+        anchors = {"efficientnet-lite0": (1.0, None)}
+        for v in (b.strip() for b in args.backbones.split(",") if b.strip()):
+            fb = EfficientNetFeatures(v)
+            target = float(np.mean([sc.measure_cnn(fb)["r1_full"] for sc in calib]))
+            anchors[fb.name] = (*strength_for(calib, cfg, target)[:1], target)
+        lite0_strength, curve = strength_for(calib, cfg, float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib])))
+        anchors["efficientnet-lite0"] = (lite0_strength, float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib])))
+        out = Path(args.out) if args.out else ROOT / "docs" / "sensor_calibration" / f"{kind}.md"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        cmd = f"python benchmarks/calibrate_sensor.py --kind {kind}" + (f" --backbones {args.backbones}" if args.backbones else "")
+        lines = [f"# The `sim` feature sensor of `{kind}` scenes against efficientnet-lite0", "",
+                 f"Regenerate: `{cmd}` ({time.perf_counter() - t0:.0f} s on this machine). Fitted with "
+                 f"`python benchmarks/calibrate_sensor.py --kind {kind} --search` on calibration seeds {args.calib_seeds} "
+                 f"only; seeds {args.report_seeds} are unseen.", "",
+                 "Both backends see the same detections (the `sim` detector on the same rendered frames, every "
+                 f"{args.stride}rd frame). Map feature per object: the mean of its map-traversal views (association "
+                 "by ground truth). Queries: single views of the query traversal. *look-alike*: another object of "
+                 "the same look-alike group; *same class*: same class, not a look-alike; *other*: another class. "
+                 "ev_topK: share of the map features' variance in the top K principal components. R@1: the query's "
+                 "nearest map object is its own. Columns: `sim` — this kind's sensor (the profile's `sensor` "
+                 "section); `rooms' sim` — the sensor every kind used before (calibrated on rooms); "
+                 "`efficientnet-lite0` — the real CNN. Tolerances: the issue's (R@1 full and PCA-8, each mean cosine "
+                 "0.03; top-8 explained variance 0.05).", "",
+                 f"This kind's sensor (`[{kind}.sensor]` in a profile TOML overrides any field): `{asdict(cfg)}`", ""]
+        fails = []
+        for label, group in (("calibration", calib), ("unseen", report)):
+            for sc in group:
+                rows = {"sim": sc.sim(cfg), "rooms' sim": sc.sim(SimFeatureConfig()),
+                        "efficientnet-lite0": sc.ref["efficientnet-lite0"]}
+                lines += [f"## {label} seed {sc.seed} ({rows['sim']['objects']} objects, {rows['sim']['queries']} "
+                          "query views)", ""] + table(rows)
+                ev = rows["efficientnet-lite0"]["ev_curve"]
+                lines += ["", "PCA spectrum (explained variance of components 1..8): sim "
+                          + " ".join(f"{v:.3f}" for v in rows["sim"]["ev_curve"][:8]) + "; lite0 "
+                          + " ".join(f"{v:.3f}" for v in ev[:8]), ""]
+                if label == "unseen":
+                    fails += [f"seed {sc.seed} {k} {rows['sim'][k] - rows['efficientnet-lite0'][k]:+.3f}"
+                              for k, tol in TOLERANCE.items() if abs(rows["sim"][k] - rows["efficientnet-lite0"][k]) > tol]
+        lines += ["## Verdict on the unseen seeds", "",
+                  ("Every statistic within its tolerance." if not fails else
+                   f"Outside the tolerance: {'; '.join(fails)}."), "",
+                  "## The strength knob on this kind", "",
+                  "`scene --sensor-strength S` scales the sensor's instance part. Sim's full-feature R@1 on the "
+                  "calibration seeds by strength: " + ", ".join(f"{s:g}: {r:.3f}" for s, r in curve) + ".", "",
+                  "| backbone | its full R@1 (calibration seeds) | sim strength with that R@1 |", "|---|---:|---:|"]
+        lines += [f"| {name} | {r1:.3f} | {s:.2f} |" for name, (s, r1) in anchors.items()]
+        out.write_text("\n".join(lines) + "\n")
+        print(f"wrote {out}" + ("" if not fails else f"; outside tolerance: {'; '.join(fails)}"))
 
 
 if __name__ == "__main__":

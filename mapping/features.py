@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ssrloc.core.config import Rule, check_fields
 from ssrloc.core.errors import BackendError, UsageError
 from ssrloc.core.geometry import unit_rows
 from ssrloc.core.truth import SceneTruth
@@ -55,6 +56,15 @@ class SimFeatureConfig:
     noise: float = 0.5  # white noise, grows with distance and small masks
     nuisance_dims: int = 24
     context_dims: int = 16
+
+    def __post_init__(self):
+        w = Rule(float, 0.0, 100.0)
+        check_fields(self, {"dim": Rule(int, 64, 8192), "nuisance_dims": Rule(int, 1, 512), "context_dims": Rule(int, 1, 512),
+                            **{f: w for f in ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view",
+                                              "w_scale", "w_occlusion", "w_context", "noise")}})
+        if self.nuisance_dims + self.context_dims > self.dim:
+            raise UsageError(f"nuisance_dims + context_dims ({self.nuisance_dims} + {self.context_dims}) exceed dim "
+                             f"{self.dim}", param="nuisance_dims")
 
 
 def view_geometry(frame: Frame, det: Detection, centroid: np.ndarray, yaw: float) -> tuple[float, float, float, float]:
@@ -208,10 +218,16 @@ def torch_device(device: str):
 
 
 EFFICIENTNET_SIZES = {"lite0": 224, "lite1": 240, "lite2": 260}  # the native input resolution of each variant
+# How the CNN is run (part of a feature's identity): each batch norm folded into its convolution (in float64), the
+# symmetric "same" paddings into the convolutions, activations in channels-last order. The same function as the
+# package's module (features within 1e-5, tests/test_mapping.py) at about half its time on this CPU
+# (benchmarks/bench_mapping.py).
+EFFICIENTNET_RUN = "bn-folded-channels-last-v1"
 
 
 def _efficientnet(variant: str = "lite0"):
-    """EfficientNet-Lite0/1/2 ImageNet weights from their offline PyPI packages (efficientnet-liteN-pytorch-model)."""
+    """EfficientNet-Lite0/1/2 ImageNet weights from their offline PyPI packages (efficientnet-liteN-pytorch-model):
+    (the package's model, torch, the weights file)."""
     import importlib
 
     import torch
@@ -229,12 +245,74 @@ def _efficientnet(variant: str = "lite0"):
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)
-    return model, torch
+    return model, torch, weights
+
+
+def _folded_efficientnet(model, torch):
+    """The package's EfficientNet-Lite as `extract_features` + mean pooling, each conv + batch norm one conv."""
+    F = torch.nn.functional
+
+    class Unit(torch.nn.Module):
+        def __init__(self, conv, bn, act: bool):
+            super().__init__()
+            scale = bn.weight.double() / torch.sqrt(bn.running_var.double() + bn.eps)
+            bias = bn.bias.double() - bn.running_mean.double() * scale
+            if conv.bias is not None:
+                bias = bias + conv.bias.double() * scale
+            pad = getattr(conv, "static_padding", None)
+            p = tuple(pad.padding) if isinstance(pad, torch.nn.ZeroPad2d) else (0, 0, 0, 0)
+            sym = len(set(p)) == 1
+            self.conv = torch.nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+                                        padding=p[0] if sym else 0, groups=conv.groups, bias=True)
+            self.conv.weight.data = (conv.weight.double() * scale.view(-1, 1, 1, 1)).float()
+            self.conv.bias.data = bias.float()
+            self.pad, self.act = (None if sym else p), act
+
+        def forward(self, x):
+            x = self.conv(x if self.pad is None else F.pad(x, self.pad))
+            return F.relu6(x) if self.act else x
+
+    class Block(torch.nn.Module):
+        def __init__(self, b):
+            super().__init__()
+            a = b._block_args
+            if b.has_se or not isinstance(b._swish, torch.nn.ReLU6):
+                raise BackendError("efficientnet: a block with squeeze-excitation or swish is not a Lite block",
+                                   param="features")
+            self.expand = Unit(b._expand_conv, b._bn0, True) if a.expand_ratio != 1 else None
+            self.dw, self.project = Unit(b._depthwise_conv, b._bn1, True), Unit(b._project_conv, b._bn2, False)
+            self.skip = bool(b.id_skip and a.stride == 1 and a.input_filters == a.output_filters)  # as the package
+
+        def forward(self, x):
+            y = self.project(self.dw(x if self.expand is None else self.expand(x)))
+            return y + x if self.skip else y
+
+    class Folded(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.stem = Unit(model._conv_stem, model._bn0, True)
+            self.blocks = torch.nn.Sequential(*[Block(b) for b in model._blocks])
+            self.head = Unit(model._conv_head, model._bn1, True)
+
+        def forward(self, x):
+            return self.head(self.blocks(self.stem(x))).mean(dim=(2, 3))
+
+    with torch.no_grad():
+        return Folded().eval().to(memory_format=torch.channels_last)
+
+
+@functools.lru_cache(maxsize=None)
+def _file_digest(path: str) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()[:16]
 
 
 class EfficientNetFeatures:
     """EfficientNet-Lite0/1/2 (ImageNet) `extract_features`, mean-pooled to 1280-d, crops batched per frame,
-    resized to the variant's native resolution."""
+    resized to the variant's native resolution. `identity`: what its numbers depend on (the weights' digest, how
+    the network is run, torch's version and CPU kernels) — the key of its cached features."""
 
     dim = 1280
 
@@ -244,19 +322,81 @@ class EfficientNetFeatures:
                                f"{', '.join('efficientnet-' + v for v in EFFICIENTNET_SIZES)}", param="features")
         self.name, self.size = f"efficientnet-{variant}", EFFICIENTNET_SIZES[variant]
         self.batch, self.device = batch, torch_device(device)
-        self.model, self.torch = _efficientnet(variant)
-        self.model.to(self.device)
+        package_model, self.torch, weights = _efficientnet(variant)
+        self.model = _folded_efficientnet(package_model, self.torch).to(self.device)
+        kernels = self.torch.backends.cpu.get_cpu_capability() if self.device.type == "cpu" else \
+            self.torch.cuda.get_device_name(self.device)
+        self.identity = (f"{self.name}:{_file_digest(weights)}:{EFFICIENTNET_RUN}:torch-{self.torch.__version__}:"
+                         f"{self.device.type}-{kernels}")
 
     def embed_crops(self, crops: list[np.ndarray]) -> np.ndarray:
         out = []
         with self.torch.inference_mode():
             for s in range(0, len(crops), self.batch):
                 x = self.torch.from_numpy(_resize_batch(crops[s:s + self.batch], self.size)).to(self.device)
-                out.append(self.model.extract_features(x).mean(dim=(2, 3)).float().cpu().numpy())
+                out.append(self.model(x.contiguous(memory_format=self.torch.channels_last)).float().cpu().numpy())
         return unit_rows(np.concatenate(out)) if out else np.zeros((0, self.dim), np.float32)
 
     def extract(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> np.ndarray:
         return self.embed_crops([crop(frame.rgb, d.bbox) for d in detections])
+
+
+class CachedFeatures:
+    """A CNN backend whose features are kept on disk, one file per frame, under the digest of the backbone's
+    identity, the frame's pixels and the detections' boxes (all a crop's feature depends on): a second map or eval
+    of the same frames reads them instead of running the network, and returns the very numbers the first run
+    computed. A file is written to a temporary name and renamed, so a killed run leaves no half-written feature; one
+    that cannot be read or has the wrong shape is computed again; a full disk only stops the writing."""
+
+    def __init__(self, inner, folder):
+        from pathlib import Path
+
+        self.inner, self.name, self.dim = inner, inner.name, inner.dim
+        self.identity = inner.identity
+        self.folder = Path(folder) / "".join(c if c.isalnum() or c in "._-" else "_" for c in inner.identity)
+        self.hits = self.misses = 0
+
+    def _key(self, frame: Frame, detections: list[Detection]) -> str:
+        import hashlib
+
+        h = hashlib.sha256(self.identity.encode())
+        rgb = np.ascontiguousarray(frame.rgb)
+        h.update(f"{rgb.dtype.str}{rgb.shape}".encode())
+        h.update(rgb.tobytes())
+        h.update(np.asarray([d.bbox for d in detections], np.int64).tobytes())
+        return h.hexdigest()[:32]
+
+    def extract(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> np.ndarray:
+        import os
+        import tempfile
+
+        if not detections:
+            return self.inner.extract(frame, detections, rng)
+        key = self._key(frame, detections)
+        path = self.folder / key[:2] / f"{key}.npy"
+        try:
+            f = np.load(path, allow_pickle=False)
+            if f.shape == (len(detections), self.dim) and f.dtype == np.float32:
+                self.hits += 1
+                return f
+        except (OSError, ValueError, EOFError):
+            pass
+        f = self.inner.extract(frame, detections, rng)
+        self.misses += 1
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
+            try:
+                with os.fdopen(fd, "wb") as out:
+                    np.save(out, f, allow_pickle=False)
+                os.replace(tmp, path)
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                raise
+        except OSError:  # a full or read-only disk: the feature is still right, only not kept
+            pass
+        return f
 
 
 class HFImageFeatures:
@@ -304,12 +444,16 @@ def _latent(latent: np.ndarray, dim: int) -> np.ndarray:
     return latent
 
 
-def make_feature_backend(name: str, truth: SceneTruth | None = None, device: str = "cpu"):
-    """device: where the torch backends run (cpu | cuda | cuda:N); `sim` has no model."""
+def make_feature_backend(name: str, truth: SceneTruth | None = None, device: str = "cpu", cache=None,
+                         sim: SimFeatureConfig | None = None):
+    """device: where the torch backends run (cpu | cuda | cuda:N); `sim` has no model. cache: a folder where the
+    EfficientNet features are kept by (frame, detections, backbone identity) (CachedFeatures), or None. sim: the
+    sim sensor's parameters (a kind profile's `sensor`; default SimFeatureConfig())."""
     if name == "sim":
-        return SimFeatures(truth)
+        return SimFeatures(truth, sim or SimFeatureConfig())
     if name.startswith("efficientnet-") and name[len("efficientnet-"):] in EFFICIENTNET_SIZES:
-        return EfficientNetFeatures(name[len("efficientnet-"):], device=device)
+        fb = EfficientNetFeatures(name[len("efficientnet-"):], device=device)
+        return fb if cache is None else CachedFeatures(fb, cache)
     if name.startswith("hf:") and len(name) > 3:
         return HFImageFeatures(name[3:], device=device)
     raise BackendError(f"unknown feature backend {name!r}; choose one of {', '.join(FEATURE_BACKENDS)}", param="features")

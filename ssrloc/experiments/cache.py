@@ -47,6 +47,15 @@ def cache_dir(out: Path, given: Path | str | None = None) -> Path:
     return Path(env) if env else Path(out).parent / f"{Path(out).name}.cache"
 
 
+def feature_cache_dir(given: Path | str | None = None) -> Path | None:
+    """Where CNN features are kept (mapping.features.CachedFeatures): `given`, else $SSRLOC_CACHE/features, else
+    None (not kept). `eval` gives its cache's `features/` folder."""
+    if given is not None:
+        return Path(given)
+    env = os.environ.get(CACHE_ENV, "").strip()
+    return Path(env) / "features" if env else None
+
+
 @lru_cache(maxsize=None)
 def code_identity(*parts: str) -> str:
     """The digest of the source files of `parts` (package folders or files, relative to the source tree)."""

@@ -62,7 +62,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                   progress: Progress = None, keep: tuple[str, int] | None = None,
                   shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None,
                   budget_proxy: tuple[str, str] = ("auto", "logp"), emit: Callable[[SceneBundle, list[int]], None] | None = None,
-                  with_oracle: bool = False):
+                  with_oracle: bool = False, feature_cache: Path | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording.
 
@@ -74,14 +74,16 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     the query traversal is perceived in a worker while this process maps the map traversal; its captions are
     embedded here, as without (the text model's rounding follows this process's threads).
 
-    with_oracle: the `oracle` control too (association by ground-truth instance id: controls.oracle)."""
+    with_oracle: the `oracle` control too (association by ground-truth instance id: controls.oracle).
+    feature_cache: where CNN features are kept (cache.feature_cache_dir)."""
     ds, seq, prof = open_query(dataset, None, profile)
     beside = None
     if runner is not None and features == "sim" and captions in ("sim", "none"):
         beside = runner.call(perceived_observations, Path(dataset), profile, features, captions, segmenter)
     try:
         omap, map_summary = map_dataset(dataset=dataset, out=None, features=features, captions=captions,
-                                        segmenter=segmenter, device=device, profile=profile, progress=progress)
+                                        segmenter=segmenter, device=device, profile=profile, progress=progress,
+                                        feature_cache=feature_cache)
     except BaseException:
         if beside is not None:
             beside.cancel()
@@ -95,7 +97,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
             embed_captions(perceived.observations, embedder)
     else:
         perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter,
-                                   embedder=embedder, device=device, progress=progress)
+                                   embedder=embedder, device=device, progress=progress, feature_cache=feature_cache)
     obs = perceived.observations
     seen = [o for o in obs if len(o)]
     qf = np.concatenate([o.features for o in seen], 0)
@@ -580,6 +582,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                         ssr_cfg=ssr_cfg, profile=profile, vector_code=vector_code, device=device, progress=progress,
                         shared=shared, budgets=list(budgets), budget_proxy=proxy, emit=emit, with_oracle=with_oracle,
                         runner=runner if pending is None else None,  # workers idle: perceive there
+                        feature_cache=None if runs is None else runs.root / "features",
                         keep=None if rrd_for is None or si else rrd_for[:2])
                 except BaseException:
                     streams.cancel()

@@ -23,7 +23,7 @@ from ssrloc.mcl.filter import MCL_RULES
 from ssrloc.mcl.viz import RerunLogger
 from ssrloc.scenes import Dataset, load_dataset
 
-from .cache import keep_cached, read_cached
+from .cache import feature_cache_dir, keep_cached, read_cached
 from .profile import KindProfile, Settings, load_profile, with_particles
 from .settings import DEFAULTS
 
@@ -62,9 +62,11 @@ def open_query(dataset: Path, traversal: str | None, profile: Settings | Path | 
 
 def perceive_query(ds: Dataset, seq: Sequence, prof: KindProfile, *, features: str = DEFAULTS.features,
                    captions: str = DEFAULTS.captions, segmenter: str = DEFAULTS.segmenter, seed: int = DEFAULTS.seed,
-                   embedder=None, device: str = DEFAULTS.device, progress: Progress = None) -> Perceived:
+                   embedder=None, device: str = DEFAULTS.device, progress: Progress = None,
+                   feature_cache: Path | None = None) -> Perceived:
     obs = perceive_sequence(seq, make_segmenter(segmenter, ds.truth, seq.name),
-                            make_feature_backend(features, ds.truth, device),
+                            make_feature_backend(features, ds.truth, device, cache=feature_cache_dir(feature_cache),
+                                                 sim=prof.sensor),
                             make_caption_backend(captions, ds.truth, device=device), prof.perception,
                             np.random.default_rng(seed + 1000), embedder=embedder, progress=progress_for(progress, "observe"))
     if not any(len(o) for o in obs):

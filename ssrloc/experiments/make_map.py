@@ -16,6 +16,7 @@ from ssrloc.mapping import (ObjectMap, build_map, make_caption_backend, make_fea
 from ssrloc.mapping.features import check_device
 from ssrloc.scenes import load_dataset
 
+from .cache import feature_cache_dir
 from .profile import load_profile
 from .settings import DEFAULTS
 
@@ -40,8 +41,10 @@ class MapSummary:
 def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
                 segmenter: str = DEFAULTS.segmenter, traversal: str | None = None, seed: int = DEFAULTS.seed,
                 with_points: bool = False, overwrite: bool = False, profile: Path | None = None,
-                device: str = DEFAULTS.device, progress: Progress = None) -> tuple[ObjectMap, MapSummary]:
-    """Map the dataset's map traversal (or `traversal`); write the map folder `out` atomically."""
+                device: str = DEFAULTS.device, progress: Progress = None,
+                feature_cache: Path | None = None) -> tuple[ObjectMap, MapSummary]:
+    """Map the dataset's map traversal (or `traversal`); write the map folder `out` atomically. feature_cache: where
+    CNN features are kept (cache.feature_cache_dir: this, else $SSRLOC_CACHE/features, else nowhere)."""
     dataset = Path(dataset)
     check_device(device)
     if out is not None:
@@ -50,7 +53,7 @@ def map_dataset(*, dataset: Path, out: Path | None, features: str = DEFAULTS.fea
     seq = ds.traversal(traversal, "map")
     prof = load_profile(ds.kind, profile)
     seg = make_segmenter(segmenter, ds.truth, seq.name)
-    fb = make_feature_backend(features, ds.truth, device)
+    fb = make_feature_backend(features, ds.truth, device, cache=feature_cache_dir(feature_cache), sim=prof.sensor)
     cb = make_caption_backend(captions, ds.truth, device=device)
     t0 = time.perf_counter()
     omap = build_map(seq, seg, fb, cb, np.random.default_rng(seed), prof.mapper, prof.perception,

@@ -27,6 +27,7 @@ from ssrloc.core.config import Rule, check_fields, override
 from ssrloc.core.errors import UsageError
 from ssrloc.core.types import SceneKind
 from ssrloc.mapping import MapperConfig, PerceptionConfig
+from ssrloc.mapping.features import SimFeatureConfig
 from ssrloc.mcl import MCLConfig
 
 
@@ -57,6 +58,7 @@ class KindProfile:
     ssr: SSRConfig = field(default_factory=SSRConfig)
     ssr2: SSR2Config = field(default_factory=SSR2Config)  # how ssr2 fits one map of this kind (eval, compress)
     eval: EvalProfile = field(default_factory=EvalProfile)
+    sensor: SimFeatureConfig = field(default_factory=SimFeatureConfig)  # the `sim` feature sensor of this kind
 
 
 # Indoor filter: update only after 0.2 m or 0.5 rad of odometry, and let the reported estimate move to another mode

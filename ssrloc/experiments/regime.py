@@ -69,7 +69,7 @@ def _retrieval_set(ds, truth, features: str, embedder, seed: int,
     `with_views`, the map's single views beside (None without, or where it kept none)."""
     prof = load_profile(ds.kind)
     m_seq, q_seq = ds.traversal(None, "map"), ds.traversal(None, "query")
-    fb = make_feature_backend(features, truth)
+    fb = make_feature_backend(features, truth, sim=prof.sensor)
     cb = make_caption_backend("sim", truth)
     omap = build_map(m_seq, make_segmenter("auto", truth, m_seq.name), fb, cb, np.random.default_rng(seed),
                      prof.mapper, prof.perception)
