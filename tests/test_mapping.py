@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from ssrloc import BackendError, MapError
+from ssrloc import BackendError, MapError, UsageError
 from ssrloc.mapping import MapperConfig, ObjectMap, ObjectMapper, make_caption_backend, make_feature_backend
 from ssrloc.mapping.captions import unify_captions
 from ssrloc.mapping.features import EfficientNetFeatures
@@ -155,6 +155,86 @@ def test_efficientnet_features_real_cnn(small_replica, rng):
     assert np.abs(out["lite0"] - out["lite1"]).max() > 0.05 and np.abs(out["lite1"] - out["lite2"]).max() > 0.05
     with pytest.raises(BackendError, match="efficientnet-lite0, efficientnet-lite1"):
         EfficientNetFeatures("lite7")
+
+
+def test_folded_efficientnet_is_the_package_network(rng):
+    """The mapper's CNN (batch norms folded into the convolutions, channels-last) computes the package module's
+    `extract_features` + mean for all three variants: within 1e-4 on inputs of scale 1 (features of norm ~5)."""
+    import torch
+
+    from ssrloc.mapping.features import _efficientnet, _folded_efficientnet
+
+    for variant, size in (("lite0", 224), ("lite1", 240), ("lite2", 260)):
+        package, _, _ = _efficientnet(variant)
+        x = torch.from_numpy(rng.standard_normal((2, 3, size, size)).astype(np.float32))
+        with torch.inference_mode():
+            want = package.extract_features(x).mean(dim=(2, 3)).numpy()
+            got = _folded_efficientnet(package, torch)(x.contiguous(memory_format=torch.channels_last)).numpy()
+        assert np.abs(want).max() > 1.0
+        np.testing.assert_allclose(got, want, atol=1e-4, rtol=0)
+
+
+def test_cached_cnn_features_are_the_computed_ones(tmp_path, small_replica, rng):
+    """CachedFeatures: a second extraction of the same frame and boxes reads the very numbers the first computed;
+    other boxes or another frame are computed; a corrupt or wrongly shaped file is computed again (and replaced);
+    a half-written temporary is never read; a read-only cache still gives the features."""
+    from ssrloc.mapping import make_segmenter
+    from ssrloc.mapping.features import CachedFeatures
+    from ssrloc.scenes import load_dataset
+
+    _, root = small_replica
+    seq = load_dataset(root).traversals["map"]
+    f, g = seq[2], seq[5]
+    dets = make_segmenter("gt")(f)
+    fb = make_feature_backend("efficientnet-lite0", cache=tmp_path / "feat")
+    assert isinstance(fb, CachedFeatures) and fb.identity.startswith("efficientnet-lite0:")
+    x = fb.extract(f, dets, rng)
+    files = list((tmp_path / "feat").rglob("*.npy"))
+    assert (fb.hits, fb.misses) == (0, 1) and len(files) == 1
+    again = make_feature_backend("efficientnet-lite0", cache=tmp_path / "feat")
+    np.testing.assert_array_equal(again.extract(f, dets, rng), x)
+    assert (again.hits, again.misses) == (1, 0)
+    np.testing.assert_allclose(fb.inner.extract(f, dets, rng), x, atol=1e-6)  # the uncached numbers
+    again.extract(f, dets[:-1], rng)
+    again.extract(g, dets, rng)
+    assert again.misses == 2 and len(list((tmp_path / "feat").rglob("*.npy"))) == 3
+    files[0].write_bytes(b"\x93NUMPY truncated")
+    (files[0].parent / f".{files[0].stem}.abc.tmp").write_bytes(b"half")
+    np.testing.assert_array_equal(again.extract(f, dets, rng), x)
+    assert again.misses == 3 and np.load(files[0]).shape == x.shape
+    np.save(files[0], x[:1])  # a feature of the wrong shape
+    np.testing.assert_array_equal(again.extract(f, dets, rng), x)
+    assert again.misses == 4
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        blocked = make_feature_backend("efficientnet-lite0", cache=ro / "feat")
+        np.testing.assert_array_equal(blocked.extract(f, dets, rng), x)
+    finally:
+        ro.chmod(0o700)
+
+
+def test_sim_sensor_settings_are_checked_and_read_per_kind(tmp_path):
+    """The sim sensor's weights are a profile section: a bad value is a UsageError naming it; a TOML
+    `[kitti.sensor]` table changes the street sensor and no other kind's."""
+    from ssrloc.experiments.profile import DEFAULT_PROFILES, Settings
+    from ssrloc.core.types import SceneKind
+    from ssrloc.mapping.features import SimFeatureConfig
+
+    with pytest.raises(UsageError) as e:
+        SimFeatureConfig(noise=-1.0)
+    assert e.value.param == "noise"
+    with pytest.raises(UsageError, match="exceed dim"):
+        SimFeatureConfig(dim=64, nuisance_dims=40, context_dims=40)
+    toml = tmp_path / "p.toml"
+    toml.write_text("[kitti.sensor]\nw_instance = 2.5\n")
+    s = Settings(profile_file=toml)
+    assert s.resolve(SceneKind.KITTI).sensor.w_instance == 2.5
+    assert s.resolve(SceneKind.REPLICA).sensor == DEFAULT_PROFILES[SceneKind.REPLICA].sensor
+    toml.write_text("[kitti.sensor]\nw_instance = -2\n")
+    with pytest.raises(UsageError, match="w_instance"):
+        Settings(profile_file=toml)
 
 
 def test_geometric_segmenter_finds_objects(small_replica):

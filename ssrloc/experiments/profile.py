@@ -139,7 +139,13 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         # wrong_map_share on validation kitti 100 / 101 (200 m, full maps; benchmarks/wrong_map.py): right maps
         # 0.089-0.103, the other street's map 0.364-0.544 (tracking and global)
         eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0,
-                         wrong_map_share=0.25)),
+                         wrong_map_share=0.25),
+        # the street's sim sensor (issue 50): fitted against efficientnet-lite0 on calibration streets 100 / 101 (200 m)
+        # only, benchmarks/calibrate_sensor.py --kind kitti --search; docs/sensor_calibration/kitti.md. The rooms'
+        # sensor gave a street R@1 of 0.18-0.28 where lite0 gives 0.51-0.64: street crops are larger and cleaner
+        # (less noise), and class, viewpoint and context carry more of the feature
+        sensor=SimFeatureConfig(w_common=3.2, w_class=1.9084, w_colour=0.7156, w_material=1.5205, w_instance=0.896,
+                                w_view=2.1464, w_scale=0.7967, w_occlusion=0.3124, w_context=1.207, noise=0.3125)),
 }
 
 
