@@ -35,7 +35,8 @@ from ssrloc.experiments.make_scene import make_dataset
 from ssrloc.experiments.profile import DEFAULT_PROFILES
 from ssrloc.core.types import SceneKind
 from ssrloc.mapping import make_segmenter
-from ssrloc.mapping.features import EfficientNetFeatures, SimFeatureConfig, SimFeatures, crop
+from ssrloc.experiments.cache import feature_cache_dir
+from ssrloc.mapping.features import SimFeatureConfig, SimFeatures, make_feature_backend
 from ssrloc.mapping.perception import PerceptionConfig, detection_points
 from ssrloc.scenes import load_dataset
 
@@ -43,7 +44,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # scene size per kind for calibration (streets: a 200 m window, as the issue's street 43)
 SIZES = {"replica": {}, "apartment": {}, "kitti": {"length_m": 200.0}}
 SEARCHED = ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view", "w_scale", "w_occlusion",
-            "w_context", "noise")
+            "w_context", "noise", "nuisance_dims", "context_dims")
 STRENGTHS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 
 
@@ -76,11 +77,18 @@ def collect(root: Path, traversal: str, stride: int, cfg: PerceptionConfig) -> V
 
 
 def extract(backend, v: Views, rng) -> np.ndarray:
-    if isinstance(backend, EfficientNetFeatures):
-        return np.concatenate([backend.embed_crops([crop(v.frames[i].rgb, v.dets[i].bbox)
-                                                    for i in range(k, min(k + 64, len(v.dets)))])
-                               for k in range(0, len(v.dets), 64)])
-    return np.concatenate([backend.extract(f, [d], rng) for f, d in zip(v.frames, v.dets)])
+    """Every view's feature: the CNN once per frame (all its views in one batch, through the feature cache where
+    one is set), the sim sensor view by view."""
+    if isinstance(backend, SimFeatures):
+        return np.concatenate([backend.extract(f, [d], rng) for f, d in zip(v.frames, v.dets)])
+    out, k = [], 0
+    while k < len(v.dets):
+        j = k
+        while j < len(v.dets) and v.frames[j] is v.frames[k]:
+            j += 1
+        out.append(backend.extract(v.frames[k], v.dets[k:j], rng))
+        k = j
+    return np.concatenate(out)
 
 
 def pca_project(mapf: np.ndarray, x: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
@@ -148,7 +156,7 @@ class Scene:
         self.mv, self.qv = collect(root, "map", stride, prof.perception), collect(root, "query", stride, prof.perception)
         self.ref: dict[str, dict] = {}
 
-    def measure_cnn(self, backend: EfficientNetFeatures) -> dict:
+    def measure_cnn(self, backend) -> dict:
         t = time.perf_counter()
         self.ref[backend.name] = r = stats(self.mv, extract(backend, self.mv, None), self.qv, extract(backend, self.qv, None))
         print(f"  seed {self.seed}: {backend.name} in {time.perf_counter() - t:.0f} s: "
@@ -173,8 +181,12 @@ def search(scenes: list[Scene], start: SimFeatureConfig, rounds: int) -> SimFeat
         improved = False
         for name in SEARCHED:
             for factor in (step, 1 / step):
-                value = getattr(best, name) * factor if getattr(best, name) > 0 else 0.05
-                cand = replace(best, **{name: round(float(value), 4)})
+                now = getattr(best, name)
+                if isinstance(now, int):  # a subspace's dimension: at least one step of 1
+                    value = max(2, round(now * factor) if round(now * factor) != now else now + (1 if factor > 1 else -1))
+                else:
+                    value = round(float(now * factor if now > 0 else 0.05), 4)
+                cand = replace(best, **{name: value})
                 cand_loss = total(cand)
                 if cand_loss < best_loss - 1e-9:
                     best, best_loss, improved = cand, cand_loss, True
@@ -221,10 +233,12 @@ def main() -> None:
     ap.add_argument("--backbones", default="", help="also anchor these EfficientNet variants' strengths, e.g. lite1,lite2")
     ap.add_argument("--stride", type=int, default=3, help="every n-th frame")
     ap.add_argument("--out", default=None, help="default docs/sensor_calibration/<kind>.md")
+    ap.add_argument("--cache", default=None, help="CNN feature cache (default $SSRLOC_CACHE/features, else none)")
     args = ap.parse_args()
     kind = args.kind
     cfg = DEFAULT_PROFILES[SceneKind(kind)].sensor
-    lite0 = EfficientNetFeatures("lite0")
+    cache = feature_cache_dir(args.cache)
+    lite0 = make_feature_backend("efficientnet-lite0", cache=cache)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         def scenes_of(seeds: str) -> list[Scene]:
@@ -242,7 +256,7 @@ def main() -> None:
         report = scenes_of(args.report_seeds)
         anchors = {"efficientnet-lite0": (1.0, None)}
         for v in (b.strip() for b in args.backbones.split(",") if b.strip()):
-            fb = EfficientNetFeatures(v)
+            fb = make_feature_backend(f"efficientnet-{v}", cache=cache)
             target = float(np.mean([sc.measure_cnn(fb)["r1_full"] for sc in calib]))
             anchors[fb.name] = (*strength_for(calib, cfg, target)[:1], target)
         lite0_strength, curve = strength_for(calib, cfg, float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib])))

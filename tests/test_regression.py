@@ -14,6 +14,11 @@ KITTI). Each test states the control it must beat, so a filter that ignores the 
     kitti seed 0     pca-image   16    8     0.8595 / 0.8624 / 0.9048             0.8609     1.07   <= 0.5 x odometry-only
     kitti seed 0     ssr         16    8     0.7720 / 0.7682 / 0.7808             0.7701     0.965   <= 0.5 x odometry-only
 
+Re-measured when the street got its own sim sensor (issue 50, 2026-12-24, `--kinds kitti --seeds 0,1,2`): kitti seed 0
+full 0.7573 / 0.7514 / 0.7607 (mean(0,1) 0.7544; the bound 0.90 kept, 1.19x it), pca-image@16 0.7091 / 0.7064 /
+0.7063 (bound 1.25 x 0.7078 = 0.885), ssr@16 0.7720 / 0.7570 / 0.7546 (bound 1.25 x 0.7645 = 0.956); odometry-only
+30.52 m, shuffled descriptors 94.1 m.
+
 (Before the indoor profile the replica SSR row was 0.1085 / 0.2994: one seed jumped to a look-alike. With the
 support rule on for KITTI the PCA-image row diverged on seed 0, 26.8 m: the test caught it; profile.py says why
 the rule is off there.)
@@ -55,7 +60,7 @@ from ssrloc.experiments.controls import shuffled
 from ssrloc.experiments.localize import run_localization
 
 BOUNDS = {("replica", "full", None): 0.116, ("replica", "pca-image", 16): 0.116, ("replica", "ssr", 16): 0.116,
-          ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 1.07, ("kitti", "ssr", 16): 0.965}
+          ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 0.885, ("kitti", "ssr", 16): 0.956}
 
 
 def _ape(perceived, decoded, seeds=(0,), observe=True):

@@ -172,7 +172,8 @@ def cmd_map(args):
 
     _, s = map_dataset(dataset=Path(args.dataset), out=Path(args.out), features=args.features, captions=args.captions, device=args.device,
                        segmenter=args.segmenter, traversal=args.traversal, seed=args.seed, with_points=args.ply,
-                       overwrite=args.overwrite, profile=run_settings(args, []), progress=args.bars)
+                       overwrite=args.overwrite, profile=run_settings(args, []), progress=args.bars,
+                       feature_cache=None if args.feature_cache is None else Path(args.feature_cache))
     lines = [f"mapped {s.frames} frames of '{s.traversal}' -> {s.objects} objects in {s.out} ({s.frames_per_s} frames/s)"]
     if s.recovered is not None:
         lines.append(f"  vs ground truth: recovered {100 * s.recovered:.1f}% ({s.found}/{s.observable} observable), "
@@ -646,6 +647,9 @@ def build_parser() -> argparse.ArgumentParser:
     _backends(s)
     s.add_argument("--out", required=True, help="object map folder to write")
     s.add_argument("--ply", action="store_true", help="also write points/<id>.ply per object")
+    s.add_argument("--feature-cache", default=None, metavar="DIR",
+                   help="keep the CNN features here by (frame, boxes, backbone identity): mapping the same frames "
+                        "again reads them (default: $SSRLOC_CACHE/features, else none)")
     s.set_defaults(func=cmd_map)
 
     s = _common(sub.add_parser("compress", help="compress an object map into a .ssrz container", formatter_class=fmt),
