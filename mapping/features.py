@@ -39,9 +39,11 @@ def crop(rgb: np.ndarray, bbox: tuple[int, int, int, int], pad: float = 0.1) -> 
 
 @dataclass(frozen=True)
 class SimFeatureConfig:
-    """Weights of the sim sensor's parts (norms of each term before normalisation). Calibrated against
-    efficientnet-lite0 on rendered scenes (benchmarks/calibrate_sensor.py, docs/sensor_calibration.md). A scene's
-    `sensor_strength` scales the instance part: 1 is efficientnet-lite0, larger a more discriminative backbone."""
+    """Weights of the sim sensor's parts (norms of each term before normalisation). Each scene kind has its own,
+    fitted against efficientnet-lite0 on that kind's calibration scenes (a kind profile's `sensor` section;
+    benchmarks/calibrate_sensor.py --kind K, docs/sensor_calibration/); these defaults are the rooms'. A scene's
+    `sensor_strength` scales the instance part: 1 is about efficientnet-lite0, larger a more discriminative backbone
+    (each kind's page states the strength of lite0/1/2)."""
 
     dim: int = SIM_DIM
     w_common: float = 2.0  # what every object crop shares (CNN features are far from orthogonal)

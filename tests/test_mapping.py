@@ -237,6 +237,28 @@ def test_sim_sensor_settings_are_checked_and_read_per_kind(tmp_path):
         Settings(profile_file=toml)
 
 
+def test_a_street_is_mapped_with_the_street_sensor(tmp_path):
+    """`map` on a street reads the kitti profile's sensor (not the rooms'), and a TOML `[kitti.sensor]` value is the
+    run's: the same detections, other features."""
+    from ssrloc.core.types import SceneKind
+    from ssrloc.experiments.make_map import map_dataset
+    from ssrloc.experiments.make_scene import make_dataset
+    from ssrloc.experiments.profile import DEFAULT_PROFILES
+    from ssrloc.mapping.features import SimFeatureConfig
+
+    assert DEFAULT_PROFILES[SceneKind.KITTI].sensor != SimFeatureConfig()  # streets have their own
+    assert DEFAULT_PROFILES[SceneKind.REPLICA].sensor == SimFeatureConfig()
+    make_dataset(kind="kitti", seed=5, out=tmp_path / "street", length_m=25.0)
+    street, _ = map_dataset(dataset=tmp_path / "street", out=None)
+    toml = tmp_path / "p.toml"
+    toml.write_text("\n".join(["[kitti.sensor]"] + [f"{k} = {v!r}" for k, v in vars(SimFeatureConfig()).items()]) + "\n")
+    rooms, _ = map_dataset(dataset=tmp_path / "street", out=None, profile=toml)
+    assert len(street) == len(rooms) and len(street) >= 3
+    np.testing.assert_array_equal([o.centroid for o in street.objects], [o.centroid for o in rooms.objects])
+    cos = np.sum(street.features * rooms.features, axis=1)  # unit rows: the same objects seen by two sensors
+    assert cos.mean() < 0.97, cos  # (0.92 on 2026-12-24; the same sensor twice gives exactly 1)
+
+
 def test_geometric_segmenter_finds_objects(small_replica):
     from ssrloc.mapping import make_segmenter
     from ssrloc.scenes import load_dataset
