@@ -17,7 +17,12 @@ KITTI). Each test states the control it must beat, so a filter that ignores the 
 Re-measured when the street got its own sim sensor (issue 50, 2026-12-24, `--kinds kitti --seeds 0,1,2`): kitti seed 0
 full 0.7573 / 0.7514 / 0.7607 (mean(0,1) 0.7544; the bound 0.90 kept, 1.19x it), pca-image@16 0.7091 / 0.7064 /
 0.7063 (bound 1.25 x 0.7078 = 0.885), ssr@16 0.7720 / 0.7570 / 0.7546 (bound 1.25 x 0.7645 = 0.956); odometry-only
-30.52 m, shuffled descriptors 94.1 m.
+30.52 m, shuffled descriptors 94.1 m. The drive gate row with that sensor, filter seeds 0 / 1 / 2: on 0.709 / 0.706 /
+0.706 m, coverage 0.984 / 1.000 / 0.984; off 0.665 / 0.688 / 0.655 m, coverage 0.975 / 0.966 / 0.981: the mean
+coverage of seeds 0, 1 (0.992 on, 0.970 off) is now tested against 0.98. Here the gate costs APE; on the validation
+streets it was chosen on it still pays with the new sensor (benchmarks/tune_filter.py --scenes kitti:walk:100
+kitti:walk:101 --set - unmapped_gate_m=0: full map, tracking, 2 filter seeds, 0.427 m with it, 0.481 m without;
+global 0.517 m both), so the profile keeps it.
 
 (Before the indoor profile the replica SSR row was 0.1085 / 0.2994: one seed jumped to a look-alike. With the
 support rule on for KITTI the PCA-image row diverged on seed 0, 26.8 m: the test caught it; profile.py says why
@@ -42,7 +47,7 @@ tests/test_motion.py):
 On this machine's packages of 2026-12-18 (numpy 2.4.6, scipy 1.17.1, numba 0.68.1, open3d 0.20.0, trimesh 5.2.5;
 the code of the table above gives the same) the drive row reads, filter seeds 0 / 1 / 2: on 0.804 / 0.815 / 0.817
 m, coverage 0.947 / 0.969 / 0.941; off 0.850 / 0.894 / 1.097 m, coverage 0.916 / 0.894 / 0.888. The test takes
-the mean coverage of seeds 0 and 1 (0.958 on, 0.905 off) against 0.93, so that one seed's ±0.02 does not decide it.
+the mean coverage of seeds 0 and 1 (0.958 on, 0.905 off) against 0.93 (the street sensor of then; see below), so that one seed's ±0.02 does not decide it.
 
 With the unmapped gate (2026-12-18, seed 0) the rows read: replica full 0.0947, pca-image 0.0917, ssr 0.1105; kitti
 full 0.7536, pca-image 0.8099 — within the bounds above, which were set before it.
@@ -107,14 +112,14 @@ def test_bounds_catch_a_map_that_is_wrong(kind, scenes):
 # kind -> (method, dims, the filter fields that switch its gate off, APE bound, coverage bound): the chosen
 # filter stays within the bound, the one without the gate does not
 GATES = {"replica": ("full", None, {"update_min_d": 0.0, "update_min_a": 0.0, "obs_weight": 1.0}, 0.102, None),
-         "kitti": ("pca-image", 16, {"unmapped_gate_m": 0.0}, None, 0.93)}
+         "kitti": ("pca-image", 16, {"unmapped_gate_m": 0.0}, None, 0.98)}
 
 
 @pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.xdist_group(k)) for k in GATES])
 def test_the_gate_of_each_motion_holds_its_bound(kind, scenes):
     """Walk: without AMCL's update gating and the tempered updates (obs_weight 0.5, issue 51) every frame counts as
     new evidence and the full map's APE passes 0.102 m (2026-12-23, seed 0: 0.0985 m with both, 0.1057 m without
-    either; either alone is enough here: 0.0981 m without the gate, 0.0979 m without the tempering); drive: without the unmapped gate PCA-image@16's coverage (mean of filter seeds 0, 1) falls below 0.93
+    either; either alone is enough here: 0.0981 m without the gate, 0.0979 m without the tempering); drive: without the unmapped gate PCA-image@16's coverage (mean of filter seeds 0, 1) falls below 0.98
     (the table above)."""
     method, dims, off, ape_bound, cov_bound = GATES[kind]
     perceived, omap, _ = scenes[kind]
