@@ -309,7 +309,9 @@ def test_cli_budget_compress_inspect_localize_eval(tmp_path, capsys, small_repli
 def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp_path, capsys, small_replica, monkeypatch):
     """Issue 53: an eval killed (-9) mid-sweep keeps every run that finished in OUT.cache, the same command then
     runs only the rest and writes the results.csv of an uninterrupted run; a torn cache file and a stray temporary
-    are run again, not read; a full disk costs the cache, never the results."""
+    are run again, not read; a full disk costs the cache, never the results. What preparing the scene made — its
+    map, its perceived query, each codec's container — is kept too: the resumed run maps nothing (but the torn map
+    artifact), and a method added afterwards fits only itself and runs only its rows."""
     import errno
     import os
     import signal
@@ -324,7 +326,7 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     real_replace = os.replace
 
     def full(src, dst):
-        if str(dst).endswith(".json") and "ref.cache" in str(dst):
+        if "ref.cache" in str(dst) and "scenes" not in Path(dst).parts:
             raise OSError(errno.ENOSPC, "No space left on device")
         return real_replace(src, dst)
 
@@ -346,11 +348,26 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     assert done and not out.exists() or proc.returncode == 0, (len(done), proc.returncode)
     done[0].write_text(done[0].read_text()[:10])  # a torn file (a disk that lost the rename's data)
     (done[0].parent / f".{done[0].name}.stray").write_text("{")  # a temporary a kill left
+    kept = tmp_path / "b.cache" / "artifacts"
+    assert {p.parts[-3] for p in kept.rglob("*.pkl")} == {"map", "perception", "container"}  # written before the runs
+    (m,) = (kept / "map").rglob("*.pkl")
+    m.write_bytes(m.read_bytes()[:-100])  # a torn map artifact: made again, never unpickled
     assert main(base + ["--out", str(out), "--json"]) == 0
     s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     total = 16  # 4 rows (full, pca-image@4, the two controls) x 2 modes x 2 filter seeds
     assert s["cells"] == total and s["runs_reused"] == len(done) - 1, (s["runs_reused"], len(done))
+    assert s["artifacts"] == {"container": {"made": 0, "reused": 2}, "map": {"made": 1, "reused": 0},
+                              "perception": {"made": 0, "reused": 1}}
     assert (out / "results.csv").read_bytes() == ref
+    # a method added to the finished eval: only its container is fitted and only its 4 rows' runs (x 2 x 2) run
+    wider = [x if x != "full,pca-image" else "full,pca-image,pca-text" for x in base]
+    assert main(wider + ["--out", str(tmp_path / "wider"), "--cache", str(tmp_path / "b.cache"), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert s["artifacts"] == {"container": {"made": 1, "reused": 2}, "map": {"made": 0, "reused": 1},
+                              "perception": {"made": 0, "reused": 1}}
+    assert (s["cells"], s["runs_reused"]) == (total + 4, total)
+    old_rows = [r for r in ref.decode().splitlines() if r.split(",")[1] != "all"]
+    assert set(old_rows) <= set((tmp_path / "wider" / "results.csv").read_text().splitlines())
     assert json.loads(done[0].read_text())["ape"] > 0  # the torn run ran again and was rewritten whole
     rec = json.loads((out / "summary.json").read_text())["cache"]
     assert rec["runs_reused"] + rec["runs_executed"] == total

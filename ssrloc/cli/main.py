@@ -316,7 +316,7 @@ def _eval_json(s) -> dict:
             best[key] = {"best_ape_m": r["ape_rmse_m"], "at_dims": r["dims"], "recall_at_1": r["recall_at_1"],
                          "success_rate": r["success_rate"]}
     return {"report_dir": s.report_dir, "seconds": s.seconds, "cells": s.cells, "caption_decodes": s.caption_decodes,
-            "caption_encodes": s.caption_encodes, "runs_reused": s.reused, "cache": s.cache, "methods": best, "frontier": s.frontier, "rrd": s.rrd,
+            "caption_encodes": s.caption_encodes, "runs_reused": s.reused, "artifacts": s.artifacts, "cache": s.cache, "methods": best, "frontier": s.frontier, "rrd": s.rrd,
             "paired": [p.to_json() for p in s.paired]}
 
 
@@ -345,6 +345,9 @@ def cmd_eval(args):
                      (f", and the runs of methods not prepared yet on {s.unknown_scenes} scene(s)" if s.unknown_scenes else ""))
         return s, lines
     reused = f", {s.reused} of them re-used from the cache {s.cache}" if s.cache else ", no cache"
+    if s.artifacts:
+        reused += "; prepared: " + ", ".join(f"{kind}s {c['reused']} re-used / {c['made']} made"
+                                             for kind, c in s.artifacts.items())
     return _eval_json(s), _eval_lines(s) + [f"report: {s.report_dir}/results.md, results.csv, frontier.csv, "
                                             f"ape_vs_bytes_*.png ({s.seconds:.0f} s, {s.cells} runs{reused})"]
 

@@ -14,6 +14,9 @@ class SsrlocError(Exception):
         self.param, self.message = param, message
         super().__init__(f"{param}: {message}" if param else message)
 
+    def __reduce__(self):  # raised in a worker process (eval's pool, a Ray task): the same error in the caller
+        return type(self), (self.message, self.param)
+
 
 class UsageError(SsrlocError, ValueError):
     """An impossible argument or option combination (names the argument)."""

@@ -68,6 +68,32 @@ def code_identity(*parts: str) -> str:
     return h.hexdigest()[:16]
 
 
+def content_digest(root: Path) -> str:
+    """The digest of a dataset folder's content: every file's relative path and bytes (a cached map is the map of
+    these pixels, not of files of the same names and sizes)."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for p in sorted(q for q in root.rglob("*") if q.is_file()) if root.is_dir() else [root]:
+        h.update(f"{p.relative_to(root).as_posix() if root.is_dir() else p.name}\0{p.stat().st_size}\0".encode())
+        with open(p, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def float_kernels() -> str:
+    """What float results of torch depend on beside the inputs: its version, CPU kernels and intra-op threads."""
+    import torch
+
+    return f"torch-{torch.__version__}:{torch.backends.cpu.get_cpu_capability()}:{torch.get_num_threads()}"
+
+
+def feature_identity(features: str, device: str) -> str:
+    """The feature backend as a cache key: `sim` is its profile's settings (digested beside it); a network is its
+    name, device and float kernels (its weights are the package's, by version)."""
+    return features if features == "sim" else f"{features}:{device}:{float_kernels()}"
+
+
 def _feed(h, obj) -> None:
     """Feed a value into the digest: arrays by dtype, shape and bytes; dataclasses by their fields."""
     if isinstance(obj, np.ndarray):
@@ -186,3 +212,81 @@ class RunCache:
     def get(self, key: str) -> dict | None:
         """A cached run, or None (absent, or unreadable: then it runs again and is rewritten)."""
         return read_cached(self.path(key))
+
+
+_MISSING = object()
+
+
+class ArtifactCache:
+    """Scene preparation's artifacts by digest: `root/artifacts/<kind>/<2 hex>/<digest>.pkl` — a scene's object map
+    (`map`), its query traversal perceived (`perception`) and each fitted codec's container bytes (`container`).
+
+    Each file is a SHA-256 of its payload then the pickled payload, written to a temporary sibling and renamed: a
+    torn or foreign file fails the check and is made again (and rewritten); a full or read-only disk costs the
+    cache, never the result. The payload is a pickle, so the folder must be trusted as the code is (a cluster's
+    shared cache is written by its own nodes). `made` / `reused` count per kind."""
+
+    def __init__(self, root: Path | str):
+        self.root = Path(root) / "artifacts"
+        self.made: dict[str, int] = {}
+        self.reused: dict[str, int] = {}
+
+    def path(self, kind: str, key: str) -> Path:
+        return self.root / kind / key[:2] / f"{key}.pkl"
+
+    def get(self, kind: str, key: str):
+        """The artifact, or `_MISSING` (absent, torn or not this cache's)."""
+        import pickle
+
+        try:
+            raw = self.path(kind, key).read_bytes()
+        except OSError:
+            return _MISSING
+        if len(raw) < 32 or hashlib.sha256(raw[32:]).digest() != raw[:32]:
+            return _MISSING
+        try:
+            return pickle.loads(raw[32:])
+        except Exception:  # a payload of another code version that no longer unpickles: made again
+            return _MISSING
+
+    def has(self, kind: str, key: str) -> bool:
+        return self.path(kind, key).is_file()
+
+    def put(self, kind: str, key: str, value) -> None:
+        import pickle
+
+        payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        path = self.path(kind, key)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        except OSError:
+            return
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(hashlib.sha256(payload).digest())
+                f.write(payload)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except OSError:
+            pass
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+    def made_or_kept(self, kind: str, key: str, make):
+        """The artifact under `key`, made by `make()` (and kept) when it is not cached."""
+        got = self.get(kind, key)
+        if got is not _MISSING:
+            self.reused[kind] = self.reused.get(kind, 0) + 1
+            return got
+        value = make()
+        self.put(kind, key, value)
+        self.made[kind] = self.made.get(kind, 0) + 1
+        return value
+
+
+def made_or_kept(artifacts: ArtifactCache | None, kind: str, key, make):
+    """`make()` through `artifacts` (None: no cache; `key` None: not cacheable, made)."""
+    return make() if artifacts is None or key is None else artifacts.made_or_kept(kind, key, make)

@@ -34,7 +34,8 @@ from ssrloc.mapping import embed_captions
 from ssrloc.mapping.features import check_device, torch_device
 from ssrloc.scenes import SceneConfig, load_dataset, make_scene, write_scene
 
-from .cache import RunCache, cache_dir, code_identity, digest
+from .cache import (ArtifactCache, RunCache, cache_dir, code_identity, content_digest, digest, feature_identity, float_kernels,
+                    made_or_kept)
 from .cells import MapEntry, SceneBundle, no_frames
 from .compress import compress_map, parse_budget_proxy
 from .controls import ALL_CONTROLS, CONTROLS, ORACLE, control_map, oracle
@@ -46,7 +47,7 @@ from .profile import Settings, as_settings, load_profile
 from .provenance import dataset_fingerprint, run_record, settings_header, write_settings_json
 from .report import write_report
 from .settings import DEFAULTS
-from .sweep import CachedRunner, Runner, SerialRunner, Streams
+from .sweep import CachedRunner, Pending, Runner, SerialRunner, Streams
 
 CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
                "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
@@ -62,7 +63,8 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                   progress: Progress = None, keep: tuple[str, int] | None = None,
                   shared: SharedCodec | None = None, budgets: list[float] = (), runner: Runner | None = None,
                   budget_proxy: tuple[str, str] = ("auto", "logp"), emit: Callable[[SceneBundle, list[int]], None] | None = None,
-                  with_oracle: bool = False, feature_cache: Path | None = None):
+                  with_oracle: bool = False, feature_cache: Path | None = None, artifacts: ArtifactCache | None = None,
+                  scene_key: str | None = None):
     """Map, perceive, fit, decode: the shared work of one scene. -> (bundle, the perceived query, the decoded
     map of (method, dims) `keep` or None) — the last two for a rerun recording.
 
@@ -75,15 +77,25 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     embedded here, as without (the text model's rounding follows this process's threads).
 
     with_oracle: the `oracle` control too (association by ground-truth instance id: controls.oracle).
-    feature_cache: where CNN features are kept (cache.feature_cache_dir)."""
+    feature_cache: where CNN features are kept (cache.feature_cache_dir).
+    artifacts: where the map, the perceived query and each fitted codec's container are kept by digest (cache.py), so a
+    re-run or an extended eval prepares only what it has not made; scene_key: the scene's identity in those digests
+    (None: the digest of the dataset folder's content)."""
     ds, seq, prof = open_query(dataset, None, profile)
+    base = None
+    if artifacts is not None:
+        base = digest(scene_key or content_digest(Path(dataset)), prof, features, feature_identity(features, device),
+                      captions, segmenter, code_identity("mapping", "scenes", "ssrloc/core", "ssrloc/experiments/make_map.py",
+                                                         "ssrloc/experiments/localize.py"))
+    seen_key = None if base is None else digest("perception", base)
     beside = None
-    if runner is not None and features == "sim" and captions in ("sim", "none"):
+    if runner is not None and features == "sim" and captions in ("sim", "none") and \
+            not (artifacts is not None and artifacts.has("perception", seen_key)):
         beside = runner.call(perceived_observations, Path(dataset), profile, features, captions, segmenter)
     try:
-        omap, map_summary = map_dataset(dataset=dataset, out=None, features=features, captions=captions,
-                                        segmenter=segmenter, device=device, profile=profile, progress=progress,
-                                        feature_cache=feature_cache)
+        omap, map_summary = made_or_kept(artifacts, "map", base and digest("map", base), lambda: map_dataset(
+            dataset=dataset, out=None, features=features, captions=captions, segmenter=segmenter, device=device,
+            profile=profile, progress=progress, feature_cache=feature_cache))
     except BaseException:
         if beside is not None:
             beside.cancel()
@@ -91,14 +103,15 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     map_gt = np.array([o.gt_id if o.gt_id is not None else -1 for o in omap.objects])
     needs_text = any(METHODS[m].needs_text for m in methods) or (shared is not None and shared.codec.method.needs_text)
     embedder = load_text_embedder(text_model) if needs_text else None
-    if beside is not None:
-        perceived = Perceived(ds, seq, beside.result(), prof)
-        if embedder is not None:
-            embed_captions(perceived.observations, embedder)
-    else:
-        perceived = perceive_query(ds, seq, prof, features=features, captions=captions, segmenter=segmenter,
-                                   embedder=embedder, device=device, progress=progress, feature_cache=feature_cache)
-    obs = perceived.observations
+    # perceived without caption embeddings (kept so), then embedded here as perceive_query would: one call for all
+    obs = made_or_kept(artifacts, "perception", seen_key, lambda: beside.result() if beside is not None else perceive_query(
+        ds, seq, prof, features=features, captions=captions, segmenter=segmenter, device=device, progress=progress,
+        feature_cache=feature_cache).observations)
+    if beside is not None:  # (another eval kept the perception meanwhile: the worker's copy is not needed)
+        beside.cancel()
+    if embedder is not None:
+        embed_captions(obs, embedder)
+    perceived = Perceived(ds, seq, obs, prof)
     seen = [o for o in obs if len(o)]
     qf = np.concatenate([o.features for o in seen], 0)
     qe = np.concatenate([o.caption_emb for o in seen], 0) if needs_text else None
@@ -136,12 +149,19 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
         return decoded
 
     text_dim = embedder.dim if embedder is not None else None
+    fit_code = None if base is None else (code_identity("compression", "ssrloc/experiments/compress.py"), float_kernels())
+
+    def fitted(method: str, group, budget, make) -> bytes:  # a codec fitted and the map encoded: a container's bytes
+        key = None if base is None else digest("container", base, fit_code, method, list(group), bits, lm, text_model,
+                                               ssr_cfg, ssr2_cfg, vector_code, budget, budget_proxy if budget else None)
+        return made_or_kept(artifacts, "container", key, make)
+
     for method in methods:
         m = METHODS[method]
         for group in m.sweep(dims, omap.features.shape[1], text_dim, qualities):
-            data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm, text_model=text_model,
-                                   ssr_cfg=ssr_cfg, ssr2_cfg=ssr2_cfg, caption_cache=cache, vector_code=vector_code,
-                                   profile=prof, progress=progress)
+            data = fitted(method, group, None, lambda: compress_map(
+                object_map=omap, method=method, dims=list(group), bits=bits, lm=lm, text_model=text_model, ssr_cfg=ssr_cfg,
+                ssr2_cfg=ssr2_cfg, caption_cache=cache, vector_code=vector_code, profile=prof, progress=progress)[0])
             cont = from_bytes(data)
             for c in group:
                 decoded = add(method, cont, c, "map")
@@ -151,11 +171,10 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                     kept = decoded
             if budgets and m.budgetable:  # the same fit (same seed), each object at its own size
                 for budget in budgets:
-                    data, _ = compress_map(object_map=omap, method=method, dims=list(group), bits=bits, lm=lm,
-                                           text_model=text_model, ssr_cfg=ssr_cfg, ssr2_cfg=ssr2_cfg,
-                                           caption_cache=cache, vector_code=vector_code, budget=budget, profile=prof,
-                                           budget_observe=budget_proxy[0],
-                                           budget_value=budget_proxy[1], progress=progress)
+                    data = fitted(method, group, budget, lambda: compress_map(
+                        object_map=omap, method=method, dims=list(group), bits=bits, lm=lm, text_model=text_model,
+                        ssr_cfg=ssr_cfg, ssr2_cfg=ssr2_cfg, caption_cache=cache, vector_code=vector_code, budget=budget,
+                        profile=prof, budget_observe=budget_proxy[0], budget_value=budget_proxy[1], progress=progress)[0])
                     add(method, from_bytes(data), None, "budget", budget)
         flush()
     if shared is not None:  # the shared codec beside the per-map fits, on the same scene
@@ -183,6 +202,52 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
                                 codec="-"))
     flush()
     return bundle, perceived, kept
+
+
+def render_scene(root: Path, kind: SceneKind, seed: int, cfg: SceneConfig, progress=None) -> None:
+    """A generated scene rendered into `root` unless it is there: written to a temporary sibling and renamed, so a
+    scene folder is complete or absent (the cache's scenes; two evals rendering the same one write the same bytes)."""
+    if (root / "scene.json").is_file():
+        return
+    part = root.with_name(f".{root.name}.{os.getpid()}")
+    shutil.rmtree(part, ignore_errors=True)
+    write_scene(make_scene(kind, seed, cfg), part, progress=progress)
+    try:
+        os.replace(part, root)
+    except OSError:  # another eval rendered it meanwhile: the same bytes
+        shutil.rmtree(part, ignore_errors=True)
+
+
+def torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
+def prepare_task(root: Path, scene_seed, render: tuple[SceneKind, SceneConfig] | None, kw: dict,
+                 caption_folder: Path | None, cache_root: Path | None, scene_key: str | None,
+                 threads: int) -> tuple[SceneBundle, dict]:
+    """One scene rendered (`render`: its kind and size, None: a dataset) and prepared (prepare_scene, `kw`) in whichever
+    process runs it — an eval worker or a Ray task — at the caller's torch thread count, so its floats are the serial
+    run's. -> (bundle, counts: caption encodes / decodes, artifacts made / reused per kind)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    if render is not None:
+        render_scene(Path(root), render[0], scene_seed, render[1])
+    captions = CaptionCache(folder=caption_folder)
+    artifacts = None if cache_root is None else ArtifactCache(cache_root)
+    bundle, _, _ = prepare_scene(Path(root), scene_seed, **kw, cache=captions, artifacts=artifacts, scene_key=scene_key)
+    return bundle, {"encodes": captions.encodes, "decodes": captions.decodes,
+                    "made": artifacts.made if artifacts else {}, "reused": artifacts.reused if artifacts else {}}
+
+
+def artifact_counts(artifacts: ArtifactCache | None) -> dict:
+    """{kind: {"made": n, "reused": n}} of a preparation's cached artifacts ({} without a cache)."""
+    if artifacts is None:
+        return {}
+    return {kind: {"made": artifacts.made.get(kind, 0), "reused": artifacts.reused.get(kind, 0)}
+            for kind in sorted(set(artifacts.made) | set(artifacts.reused))}
 
 
 def _ci95(values: list[float]) -> float:
@@ -374,6 +439,7 @@ class EvalSummary:
     paired: list = field(default_factory=list)  # Paired comparisons (paired.py)
     reused: int = 0  # runs taken from the run cache instead of run
     cache: str | None = None  # the cache folder (None: no cache)
+    artifacts: dict = field(default_factory=dict)  # per artifact kind (map, perception, container): made / reused
 
 
 @dataclass
@@ -553,51 +619,99 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                 run_localization(perceived, decoded_by_key, particles=particles, seed=0, mode=rrd_for[2],
                                  rrd=str(tmp / rrd_path))
 
-        # a scene's cells run (in the workers) while the next scene is rendered and prepared here
+        prep_kw = dict(methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
+                       segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, ssr_cfg=ssr_cfg, profile=profile,
+                       vector_code=vector_code, device=device, shared=shared, budgets=list(budgets), budget_proxy=proxy,
+                       with_oracle=with_oracle, feature_cache=None if runs is None else runs.root / "features")
+        artifacts = None if runs is None else ArtifactCache(runs.root)
+        render = None if datasets else (k, cfg)
+
+        def scene_key(root: Path) -> str | None:
+            return root.name if not datasets else None  # a generated scene's folder is named by what made it
+
+        def opened(si: int, root: Path, sseed) -> None:
+            kinds.append(load_dataset(root).kind)  # read once: its poses are parsed
+            fingerprints[f"{kinds[-1].value} {sseed}" if not datasets else str(final_path(root))] = dataset_fingerprint(root)
+
+        def prepared(bundle: SceneBundle, root: Path, perceived, decoded_by_key, streams: Streams) -> tuple:
+            nonlocal n_cells
+            maps.append(bundle.map_summary)
+            if runs is not None:
+                runs.write_plan(prep_key(root, kinds[-1], not datasets), bundle)
+            cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
+            n_cells += len(cells)
+            return bundle, perceived, decoded_by_key, cells, streams.pending()
+
         pending = None
+        # In the pool (--workers, --ray): every scene is rendered and prepared by a task, `ahead` scenes at a time, and
+        # its cells queue behind the next scene's preparation, so every core works from the first minute and this
+        # process only collects. Serially (or for a rerun recording): here, the next scene while the last one's cells run.
+        in_pool = runner.slots > 1 and rrd_for is None
         try:
-            for si, (root, sseed) in enumerate(targets):
-                if not datasets and not (root / "scene.json").is_file():  # a cached scene is complete (renamed into place)
-                    part = root.with_name(f".{root.name}.{os.getpid()}")
-                    shutil.rmtree(part, ignore_errors=True)
-                    write_scene(make_scene(k, sseed, cfg), part,
-                                progress=(lambda a, b, si=si: progress(f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
+            if in_pool:
+                threads = torch_threads()
+                preps: dict[int, Pending] = {}
+
+                def start(si: int) -> None:
+                    if si < len(targets):
+                        root, sseed = targets[si]
+                        preps[si] = runner.call(prepare_task, root, sseed, render, prep_kw, captions_cache.folder,
+                                                None if artifacts is None else artifacts.root.parent, scene_key(root),
+                                                threads)
+
+                for si in range(runner.slots):
+                    start(si)
+                for si, (root, sseed) in enumerate(targets):
                     try:
-                        os.replace(part, root)
-                    except OSError:  # another eval rendered it meanwhile: the same bytes
-                        shutil.rmtree(part, ignore_errors=True)
-                streams = Streams()
-                kinds.append(load_dataset(root).kind)  # read once: its poses are parsed
-                fingerprints[f"{kinds[-1].value} {sseed}" if not datasets else str(final_path(root))] = \
-                    dataset_fingerprint(root)
+                        bundle, counts = preps.pop(si).result()
+                    except BaseException:
+                        for p in preps.values():
+                            p.cancel()
+                        raise
+                    start(si + runner.slots)
+                    captions_cache.encodes += counts["encodes"]
+                    captions_cache.decodes += counts["decodes"]
+                    if artifacts is not None:
+                        for kk in ("made", "reused"):
+                            for a, n in counts[kk].items():
+                                getattr(artifacts, kk)[a] = getattr(artifacts, kk).get(a, 0) + n
+                    if progress:
+                        progress("prepare scenes", si + 1, len(targets))
+                    opened(si, root, sseed)
+                    streams = Streams()
+                    streams.add(len(bundle.entries) * len(modes) * seeds, runner.submit(
+                        bundle, [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)],
+                        particles))
+                    prev, pending = pending, (si, *prepared(bundle, root, None, None, streams))
+                    if prev is not None:
+                        finish(*prev)
+            else:
+                for si, (root, sseed) in enumerate(targets):
+                    if render is not None:
+                        render_scene(root, k, sseed, cfg, (lambda a, b, si=si: progress(
+                            f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
+                    streams = Streams()
+                    opened(si, root, sseed)
 
-                def emit(partial: SceneBundle, indices: list[int]) -> None:  # a method's runs start at once
-                    cells = [(e, mode, s) for mode in modes for e in indices for s in range(seeds)]
-                    streams.add(len(cells), runner.submit(partial, cells, particles))
+                    def emit(partial: SceneBundle, indices: list[int]) -> None:  # a method's runs start at once
+                        cells = [(e, mode, s) for mode in modes for e in indices for s in range(seeds)]
+                        streams.add(len(cells), runner.submit(partial, cells, particles))
 
-                try:
-                    bundle, perceived, decoded_by_key = prepare_scene(
-                        root, sseed, methods=methods, dims=dims, qualities=qualities, features=features,
-                        captions=captions, segmenter=segmenter, bits=bits, lm=lm, text_model=text_model, cache=captions_cache,
-                        ssr_cfg=ssr_cfg, profile=profile, vector_code=vector_code, device=device, progress=progress,
-                        shared=shared, budgets=list(budgets), budget_proxy=proxy, emit=emit, with_oracle=with_oracle,
-                        runner=runner if pending is None else None,  # workers idle: perceive there
-                        feature_cache=None if runs is None else runs.root / "features",
-                        keep=None if rrd_for is None or si else rrd_for[:2])
-                except BaseException:
-                    streams.cancel()
-                    raise
-                maps.append(bundle.map_summary)
-                if runs is not None:
-                    runs.write_plan(prep_key(root, kinds[-1], not datasets), bundle)
-                cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
-                n_cells += len(cells)
-                prev, pending = pending, (si, bundle, perceived, decoded_by_key, cells, streams.pending())
-                if prev is not None:  # (a failure here still cancels the scene just submitted, below)
-                    finish(*prev)
-                if not overlap_scenes:
-                    done, pending = pending, None
-                    finish(*done)
+                    try:
+                        bundle, perceived, decoded_by_key = prepare_scene(
+                            root, sseed, **prep_kw, cache=captions_cache, progress=progress, emit=emit,
+                            runner=runner if pending is None else None,  # workers idle: perceive there
+                            keep=None if rrd_for is None or si else rrd_for[:2], artifacts=artifacts,
+                            scene_key=scene_key(root))
+                    except BaseException:
+                        streams.cancel()
+                        raise
+                    prev, pending = pending, (si, *prepared(bundle, root, perceived, decoded_by_key, streams))
+                    if prev is not None:  # (a failure here still cancels the scene just submitted, below)
+                        finish(*prev)
+                    if not overlap_scenes:
+                        done, pending = pending, None
+                        finish(*done)
             if pending is not None:
                 done, pending = pending, None
                 finish(*done)
@@ -632,8 +746,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                                                              "budget_proxy": ":".join(proxy) if budgets else None,
                                                              "cache": None if runs is None else {
                                                                  "folder": str(runs.root), "runs_reused": runs.reused,
-                                                                 "runs_executed": runs.executed}}),
+                                                                 "runs_executed": runs.executed,
+                                                                 "artifacts": artifact_counts(artifacts)}}),
                                                      indent=1, default=str) + "\n")
     return EvalSummary(str(out), rows, front, maps, round(time.perf_counter() - t0, 2), captions_cache.decodes, n_cells,
                        None if rrd_path is None else str(out / rrd_path), captions_cache.encodes, paired,
-                       runs.reused if runs else 0, None if runs is None else str(runs.root))
+                       runs.reused if runs else 0, None if runs is None else str(runs.root), artifact_counts(artifacts))

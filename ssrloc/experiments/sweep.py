@@ -69,9 +69,11 @@ class Streams:
 
 
 class Runner:
-    """How cells run: `submit` starts them, `run` waits for them."""
+    """How cells run: `submit` starts them, `run` waits for them. `slots`: how many tasks run at once (eval prepares
+    that many scenes as tasks when it is over 1)."""
 
     name = "runner"
+    slots = 1
 
     def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
         raise NotImplementedError
@@ -136,7 +138,7 @@ class ProcessRunner(Runner):
             raise UsageError(f"must be >= 1, got {workers}", param="workers")
         import multiprocessing as mp
 
-        self.workers = workers
+        self.workers = self.slots = workers
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_one_thread_per_process)
 
     def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
@@ -204,6 +206,8 @@ class RayRunner(Runner):
             else:
                 ray.init(address=address, **kw)
         self._task = ray.remote(num_cpus=1)(_ray_cell)
+        self._call = ray.remote(num_cpus=1)(_ray_call)
+        self.slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
 
     def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
         ray = self.ray
@@ -229,6 +233,12 @@ class RayRunner(Runner):
         return Pending(collect, cancel)
 
 
+    def call(self, fn: Callable, *args) -> Pending:
+        ray = self.ray
+        ref = self._call.remote(fn, *args)  # retried on another worker when its worker dies (Ray's task retries)
+        return Pending(lambda progress: ray.get(ref), lambda: ray.cancel(ref))
+
+
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     """Fail in seconds on an address nothing answers at (ray.init would retry for minutes)."""
     hostport = address.split("://", 1)[-1]
@@ -246,12 +256,17 @@ def _ray_cell(bundle: SceneBundle, k: int, mode: str, seed: int, particles: int,
     return run_cell(bundle, k, mode, seed, particles, store)
 
 
+def _ray_call(fn: Callable, *args):
+    _one_thread_per_process()
+    return fn(*args)
+
+
 class CachedRunner(Runner):
     """Another runner's cells, each looked up in a run cache first (cache.RunCache): a cached run is not run again,
     and each run that does is written to the cache by the process that ran it, the moment it ends."""
 
     def __init__(self, inner: Runner, cache):
-        self.inner, self.cache, self.name = inner, cache, inner.name
+        self.inner, self.cache, self.name, self.slots = inner, cache, inner.name, inner.slots
 
     def submit(self, bundle: SceneBundle, cells: Cells, particles: int, stores: Stores = None) -> Pending:
         c = self.cache
