@@ -340,6 +340,8 @@ def cmd_eval(args):
                 "rendered" if r["rendered"] else "to render"
             if r["unprepared"]:
                 what += f"; not prepared yet (every run to run): {', '.join(r['unprepared'])}"
+            if r["rendered"]:
+                what += f"; {' and '.join(r['artifacts']) or 'no map or perception'} kept"
             lines.append(f"  scene {r['scene']}: {what}")
         lines.append(f"{s.cached} runs cached, {s.to_run} to run" +
                      (f", and the runs of methods not prepared yet on {s.unknown_scenes} scene(s)" if s.unknown_scenes else ""))

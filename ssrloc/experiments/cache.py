@@ -1,6 +1,6 @@
 """A study's artifacts keyed by what made them, so that a killed `eval` resumes and an extended one re-uses (issue 53).
 
-Three artifacts are cached (DESIGN §10):
+What is cached (DESIGN §10):
 
 - **a localization run** (one cell: scene x map x mode x filter seed) under the digest of everything the run reads —
   the query traversal (poses, odometry, its stated accuracy, gravity), the observations' centroids, the decoded
@@ -10,12 +10,15 @@ Three artifacts are cached (DESIGN §10):
   the runs in flight;
 - **a generated scene** (`eval --kind K`) under the digest of its kind, seed and size settings and the code that
   renders it (`ssrloc.scenes`, `ssrloc.core`); written to a temporary sibling and renamed into place;
-- **a caption set's LLMZip streams and a container's decoded captions** (`localize.CaptionCache`): the language
-  model's coding, the slowest step of preparing a scene with a caption method (~35 s to code and ~11 s to decode a
-  90-object room's captions here), by the codec's identity, its float kernels and the captions.
+- **a scene's preparation** (`ArtifactCache`): its object map and its perceived query traversal under the digest of
+  the scene (a generated scene's folder name, else the dataset folder's content), the kind profile, the feature
+  backend (a network with its float kernels), captioner, segmenter and the code of mapping, scenes and core; each
+  fitted codec's container under that digest, the method, its sizes, bits, LM, text model, the SSR configs, the
+  vector code, a budget, the compression code and torch's float kernels. So adding a method fits only it;
+- **a caption set's LLMZip streams and a container's decoded captions** (`localize.CaptionCache`), by the codec's
+  identity, its float kernels and the captions; and CNN features per frame (`mapping.features.CachedFeatures`).
 
-The rest of scene preparation (perception, mapping, codec fitting) is not cached: it is deterministic and runs
-again, and the runs it feeds are found by their digests. The cache folder: `eval --cache DIR`, else the environment
+The cache folder: `eval --cache DIR`, else the environment
 variable SSRLOC_CACHE (one cache shared by studies, or by a cluster's nodes on a shared file system), else
 `<out>.cache` beside the report. Deleting it loses nothing but time.
 """

@@ -56,6 +56,16 @@ CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits"
                "unexplained", "note"]
 
 
+def preparation_key(dataset: Path, prof, features: str, device: str, captions: str, segmenter: str,
+                    scene_key: str | None = None) -> str:
+    """The digest a scene's map ("map" + it) and perceived query ("perception" + it) are kept under, and its fitted
+    codecs' containers derive from: the scene (`scene_key`, else the dataset folder's content), the kind profile, the
+    feature backend, captioner, segmenter and the code that maps and perceives."""
+    return digest(scene_key or content_digest(Path(dataset)), prof, features, feature_identity(features, device), captions,
+                  segmenter, code_identity("mapping", "scenes", "ssrloc/core", "ssrloc/experiments/make_map.py",
+                                           "ssrloc/experiments/localize.py"))
+
+
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
                   qualities: dict[str, list[int]] | None, features: str, captions: str, segmenter: str, bits: int,
                   lm: str, text_model: str, cache: CaptionCache, ssr_cfg: SSRConfig | None = None,
@@ -82,11 +92,7 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     re-run or an extended eval prepares only what it has not made; scene_key: the scene's identity in those digests
     (None: the digest of the dataset folder's content)."""
     ds, seq, prof = open_query(dataset, None, profile)
-    base = None
-    if artifacts is not None:
-        base = digest(scene_key or content_digest(Path(dataset)), prof, features, feature_identity(features, device),
-                      captions, segmenter, code_identity("mapping", "scenes", "ssrloc/core", "ssrloc/experiments/make_map.py",
-                                                         "ssrloc/experiments/localize.py"))
+    base = None if artifacts is None else preparation_key(dataset, prof, features, device, captions, segmenter, scene_key)
     seen_key = None if base is None else digest("perception", base)
     beside = None
     if runner is not None and features == "sim" and captions in ("sim", "none") and \
@@ -229,7 +235,8 @@ def prepare_task(root: Path, scene_seed, render: tuple[SceneKind, SceneConfig] |
                  threads: int) -> tuple[SceneBundle, dict]:
     """One scene rendered (`render`: its kind and size, None: a dataset) and prepared (prepare_scene, `kw`) in whichever
     process runs it — an eval worker or a Ray task — at the caller's torch thread count, so its floats are the serial
-    run's. -> (bundle, counts: caption encodes / decodes, artifacts made / reused per kind)."""
+    run's. -> (bundle, counts: caption encodes / decodes, artifacts made / reused per kind, and the scene's kind and
+    fingerprint: the caller need not see the folder, which a task on another node rendered on its own disk)."""
     import torch
 
     torch.set_num_threads(threads)
@@ -239,7 +246,8 @@ def prepare_task(root: Path, scene_seed, render: tuple[SceneKind, SceneConfig] |
     artifacts = None if cache_root is None else ArtifactCache(cache_root)
     bundle, _, _ = prepare_scene(Path(root), scene_seed, **kw, cache=captions, artifacts=artifacts, scene_key=scene_key)
     return bundle, {"encodes": captions.encodes, "decodes": captions.decodes,
-                    "made": artifacts.made if artifacts else {}, "reused": artifacts.reused if artifacts else {}}
+                    "made": artifacts.made if artifacts else {}, "reused": artifacts.reused if artifacts else {},
+                    "kind": load_dataset(Path(root)).kind, "fingerprint": dataset_fingerprint(Path(root))}
 
 
 def artifact_counts(artifacts: ArtifactCache | None) -> dict:
@@ -448,7 +456,8 @@ class EvalPlan:
     so not known by digest)."""
 
     cache: str
-    scenes: list[dict]  # scene, rendered, prepared, runs (of the rows prepared), cached, unprepared (methods)
+    scenes: list[dict]  # scene, rendered, prepared, runs (of the rows prepared), cached, unprepared (methods),
+    # artifacts (of map, perception: those kept)
     cached: int
     to_run: int
     unknown_scenes: int  # scenes with a method not prepared yet: its runs are not known by digest
@@ -462,10 +471,11 @@ def generated_targets(where: Path, kind: SceneKind, first: int, n: int, cfg: Sce
 
 
 def _plan(runs: RunCache, datasets: list[Path], kind: SceneKind | None, scene_seed: int, scenes: int, cfg: SceneConfig,
-          prep_key, modes: list[str], seeds: int, particles, wanted, asked: set[str]) -> EvalPlan:
+          prep_key, modes: list[str], seeds: int, particles, wanted, asked: set[str], artifact_key) -> EvalPlan:
     targets = ([(d, _scene_seed(d), False) for d in datasets] if datasets else
                [(r, s, True) for r, s in generated_targets(runs.root / "scenes", kind, scene_seed, scenes, cfg)])
     rows, cached, to_run, unknown = [], 0, 0, 0
+    artifacts = ArtifactCache(runs.root)
     for root, seed, generated in targets:
         rendered = not generated or (root / "scene.json").is_file()
         rec = runs.read_plan(prep_key(root, kind if generated else load_dataset(root).kind, generated)) if rendered else None
@@ -473,8 +483,12 @@ def _plan(runs: RunCache, datasets: list[Path], kind: SceneKind | None, scene_se
         keys = [runs.key(e, mode, s, particles) for _, _, e in mine for mode in modes for s in range(seeds)]
         hit = sum(runs.has(x) for x in keys)
         missing = sorted(asked - {m if is_reference(m) or m in ALL_CONTROLS else f"{m}@{d}" for m, d, _ in mine})
+        kept = []
+        if rendered:
+            base = artifact_key(root, generated)
+            kept = [a for a in ("map", "perception") if artifacts.has(a, digest(a, base))]
         rows.append({"scene": seed, "rendered": rendered, "prepared": rec is not None, "runs": len(keys), "cached": hit,
-                     "unprepared": missing})
+                     "unprepared": missing, "artifacts": kept})
         cached, to_run, unknown = cached + hit, to_run + len(keys) - hit, unknown + bool(missing)
     return EvalPlan(str(runs.root), rows, cached, to_run, unknown)
 
@@ -494,7 +508,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
              text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None,
              profile: Settings | Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
-             budget_proxy: str = "auto:logp", overlap_scenes: bool = True, with_oracle: bool = False,
+             budget_proxy: str = "auto:logp", with_oracle: bool = False,
              cache: Path | str | bool | None = None, plan: bool = False, progress: Progress = None) -> EvalSummary | EvalPlan:
     """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET (or a list of them, each a
     scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
@@ -503,8 +517,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     allocator's value proxy, OBSERVE:VALUE (compress.parse_budget_proxy).
     profile: the run's Settings (kind profile <- TOML <- command line, resolved per dataset kind; the CLI's) or a TOML
     path; particles and ssr_cfg: a library caller's values over it (None: the profile's).
-    overlap_scenes: prepare the next scene while the runner localizes in the last one (False: one after the other,
-    as before; the results are the same — benchmarks/bench_sweep.py times both).
+    A runner with more than one slot (--workers N, --ray) renders and prepares every scene as a task (prepare_task;
+    benchmarks/bench_prep_pool.py), with the serial run's results; serially (or for a rerun recording, which needs the
+    first scene's decoded maps here) this process prepares each scene, the next one while the last one's cells run.
     with_oracle: the `oracle` control beside the others in every mode: association by ground-truth instance id,
     the most a descriptor could give this filter (its rows pair every method against it: the headroom).
     cache: where finished runs and generated scenes are kept by digest (cache.py), so that the same call after a kill
@@ -593,7 +608,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                  for d in (["-"] if is_reference(m) or m in ALL_CONTROLS else dims)}
         return _plan(runs, datasets, k, scene_seed, scenes, SceneConfig(objects=objects, frames=frames, length_m=length_m),
                      prep_key, modes, seeds, particles,
-                     lambda m, d: m in wanted and (is_reference(m) or not isinstance(d, int) or d in dims), asked)
+                     lambda m, d: m in wanted and (is_reference(m) or not isinstance(d, int) or d in dims), asked,
+                     lambda root, generated: preparation_key(root, load_profile(load_dataset(root).kind, profile), features,
+                                                             device, captions, segmenter, root.name if generated else None))
     with atomic_output(out, what="out", overwrite=overwrite, inputs=datasets, folder=True) as tmp, \
             tempfile.TemporaryDirectory(prefix="ssrloc-scenes-") as scene_dir:
         if datasets:
@@ -629,9 +646,10 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
         def scene_key(root: Path) -> str | None:
             return root.name if not datasets else None  # a generated scene's folder is named by what made it
 
-        def opened(si: int, root: Path, sseed) -> None:
-            kinds.append(load_dataset(root).kind)  # read once: its poses are parsed
-            fingerprints[f"{kinds[-1].value} {sseed}" if not datasets else str(final_path(root))] = dataset_fingerprint(root)
+        def opened(si: int, root: Path, sseed, kind_of: SceneKind | None = None, fingerprint: str | None = None) -> None:
+            kinds.append(kind_of or load_dataset(root).kind)  # read once: its poses are parsed
+            fingerprints[f"{kinds[-1].value} {sseed}" if not datasets else str(final_path(root))] = \
+                fingerprint or dataset_fingerprint(root)
 
         def prepared(bundle: SceneBundle, root: Path, perceived, decoded_by_key, streams: Streams) -> tuple:
             nonlocal n_cells
@@ -677,7 +695,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                                 getattr(artifacts, kk)[a] = getattr(artifacts, kk).get(a, 0) + n
                     if progress:
                         progress("prepare scenes", si + 1, len(targets))
-                    opened(si, root, sseed)
+                    opened(si, root, sseed, counts["kind"], counts["fingerprint"])
                     streams = Streams()
                     streams.add(len(bundle.entries) * len(modes) * seeds, runner.submit(
                         bundle, [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)],
@@ -709,9 +727,6 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                     prev, pending = pending, (si, *prepared(bundle, root, perceived, decoded_by_key, streams))
                     if prev is not None:  # (a failure here still cancels the scene just submitted, below)
                         finish(*prev)
-                    if not overlap_scenes:
-                        done, pending = pending, None
-                        finish(*done)
             if pending is not None:
                 done, pending = pending, None
                 finish(*done)
