@@ -84,6 +84,40 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
     p = next(p for p in s["paired"] if p["b"] == "full" and p["metric"] == "recall_at_1")
     assert p["ci95_low"] <= p["delta"] <= p["ci95_high"] and p["n"] >= 5 and p["ci_over"] == "units"
     assert (rep / "paired.csv").is_file() and "Paired comparisons" in (rep / "results.md").read_text()
+    # the relocalization columns (DESIGN §10): shares of starts fixed within 1 / 5 / 20 frames grow with k and never pass
+    # the converged share; frames to fix (a never-converged run counts its whole length) are paired outside tracking only
+    for r in rows:
+        f1, f5, f20 = (float(r[f"fixed_within_{k}"]) for k in (1, 5, 20))
+        assert 0 <= f1 <= f5 <= f20 <= float(r["converged_rate"]) + 1e-9, r
+        assert float(r["frames_to_fix"]) >= max(float(r["frames_to_converge"]), 0) - 1e-9
+        if r["mode"] == "tracking":  # a tracking run starts at the true pose
+            assert float(r["frames_to_fix"]) <= 8 and float(r["fixed_within_20"]) == float(r["converged_rate"])
+    assert {p["mode"] for p in s["paired"] if p["metric"] == "frames_to_fix"} == {"global"}
+    front = {f["mode"]: f for f in s["frontier"] if f["method"] == "pca-image"}
+    assert front["tracking"]["fix_at_dims"] == "-" and front["global"]["full_frames_to_fix"] >= 0
+    assert (rep / "fixed_vs_bytes_global.png").stat().st_size > 1000 and not (rep / "fixed_vs_bytes_tracking.png").exists()
+
+
+def test_relocalization_metrics_count_never_as_the_whole_run_and_metres_along_the_true_path():
+    """frames_to_fix censors a run that never converged at its remaining length; fixed_within_k counts runs converged
+    within k frames; metres_to_converge is the true path from the start (or kidnapping) to the convergence frame."""
+    import numpy as np
+
+    from ssrloc.experiments.cells import metres_to_converge
+    from ssrloc.experiments.evaluate import fix_columns
+
+    cells = [{"frames_to_converge": 0, "frames_left": 50, "metres_to_converge": 0.0},
+             {"frames_to_converge": 4, "frames_left": 50, "metres_to_converge": 0.4},
+             {"frames_to_converge": 12, "frames_left": 50, "metres_to_converge": 1.2},
+             {"frames_to_converge": -1, "frames_left": 50, "metres_to_converge": float("nan")}]
+    c = fix_columns(cells)
+    assert c["frames_to_fix"] == (0 + 4 + 12 + 50) / 4 and c["metres_to_converge"] == pytest.approx(1.6 / 3, abs=1e-3)
+    assert (c["fixed_within_1"], c["fixed_within_5"], c["fixed_within_20"]) == (0.25, 0.5, 0.75)
+    gt = np.tile(np.eye(4), (10, 1, 1))
+    gt[:, 0, 3] = np.arange(10) * 0.5  # 0.5 m a frame along x
+    gt[6:, 1, 3] = 1.0  # then a 1 m side step at frame 6
+    assert metres_to_converge(gt, 2, 7) == pytest.approx(4 * 0.5 + np.hypot(0.5, 1.0))
+    assert metres_to_converge(gt, 3, 3) == 0.0 and np.isnan(metres_to_converge(gt, 0, -1))
 
 
 def test_cli_eval_oracle_control(tmp_path, capsys, small_replica):

@@ -57,6 +57,14 @@ def no_frames(i: int):
     raise RuntimeError("the evaluation replays no images")
 
 
+def metres_to_converge(gt: np.ndarray, start: int, converged_at: int) -> float:
+    """The robot's true path length from frame `start` (the start, or the kidnapping) to the convergence frame (NaN:
+    never converged): how far a robot drives before it knows where it is."""
+    if converged_at < 0:
+        return float("nan")
+    return float(np.linalg.norm(np.diff(gt[start:converged_at + 1, :3, 3], axis=0), axis=1).sum())
+
+
 def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, particles: int, store: str | None = None) -> dict:
     """One localization run: (scene, method, dims, mode, filter seed) -> its metrics; `store`: a path (the run cache's,
     cache.RunCache) its metrics are written to, atomically, by whichever process ran it."""
@@ -68,7 +76,9 @@ def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, partic
     m = res.metrics
     seen = sum(len(frames[int(f)]) for f in res.frames)
     out = {"ape": m.ape_rmse_m, "success": m.success_rate, "converged": float(m.converged),
-           "frames_to_converge": m.frames_to_converge, "ms_per_update": res.ms_per_update, "coverage": m.coverage,
+           "frames_to_converge": m.frames_to_converge, "frames_left": m.frames - m.from_frame,
+           "metres_to_converge": metres_to_converge(res.ground_truth, m.from_frame, m.convergence_frame),
+           "ms_per_update": res.ms_per_update, "coverage": m.coverage,
            "p95": m.p95_m, "jumps": m.jumps, "updated": float(res.updated.mean()),
            "unmapped": float(res.gated.sum()) / max(seen, 1),
            "unexplained": unexplained_share(res, frames, e.fmap, bundle.profile.eval.match_radius_m)}

@@ -51,7 +51,8 @@ from .sweep import CachedRunner, Pending, Runner, SerialRunner, Streams
 
 CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
                "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
-               "success_rate", "converged_rate", "frames_to_converge", "coverage", "p95_error_m", "jumps", "recall_at_1",
+               "success_rate", "converged_rate", "frames_to_converge", "frames_to_fix", "metres_to_converge",
+               "fixed_within_1", "fixed_within_5", "fixed_within_20", "coverage", "p95_error_m", "jumps", "recall_at_1",
                "map_at_k", "similarity_corr", "discriminated", "seeds", "scenes", "objects", "updated", "unmapped",
                "unexplained", "note"]
 
@@ -287,6 +288,7 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
                 "ape_ci95_m": _r(_ci95(apes)), "success_rate": _r(np.mean([c["success"] for c in cells])),
                 "converged_rate": _r(np.mean([c["converged"] for c in cells])),
                 "frames_to_converge": _r(np.mean(fc), 1) if fc else -1,
+                **fix_columns(cells),
                 "coverage": _r(np.mean([c["coverage"] for c in cells])), "p95_error_m": _r(np.mean([c["p95"] for c in cells])),
                 "jumps": int(sum(c["jumps"] for c in cells)), "recall_at_1": e.recall_at_1,
                 "map_at_k": e.map_at_k, "similarity_corr": e.similarity_corr, "discriminated": "-", "seeds": seeds,
@@ -297,6 +299,26 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
                                                           bundle.profile.eval, f"the {e.method} map")
             rows[-1].update(use, note="; ".join(notes) or "-")
     return rows
+
+
+FIXED_WITHIN = (1, 5, 20)  # the relocalization question: the share of starts localized within k frames
+
+
+def frames_to_fix(cell: dict) -> int:
+    """Frames from the start (global) or the kidnapping (kidnapped) to a correct fix; a run that never converged
+    counts its whole remaining length (censored), so never fixing is the worst, not left out."""
+    return cell["frames_to_converge"] if cell["frames_to_converge"] >= 0 else cell["frames_left"]
+
+
+def fix_columns(cells: list[dict]) -> dict:
+    """A row's relocalization columns over its runs (DESIGN §10): frames_to_fix (censored mean), metres_to_converge
+    (mean over the runs that converged), fixed_within_k (share of runs converged within k frames)."""
+    metres = [c["metres_to_converge"] for c in cells if np.isfinite(c["metres_to_converge"])]
+    out = {"frames_to_fix": _r(np.mean([frames_to_fix(c) for c in cells]), 2),
+           "metres_to_converge": _r(np.mean(metres), 3) if metres else float("nan")}
+    for k in FIXED_WITHIN:
+        out[f"fixed_within_{k}"] = _r(np.mean([0 <= c["frames_to_converge"] <= k for c in cells]))
+    return out
 
 
 def budget_label(budget: float) -> str:
@@ -325,6 +347,8 @@ def collect_units(bundle: SceneBundle, results: dict, modes: list[str], seeds: i
             cells = [results[(k, mode, s)] for s in range(seeds)]
             units.setdefault((mode, name, "ape_rmse_m"), {})[bundle.scene_seed] = [c["ape"] for c in cells]
             units.setdefault((mode, name, "success_rate"), {})[bundle.scene_seed] = [c["success"] for c in cells]
+            if mode != "tracking":  # (a tracking run starts localized)
+                units.setdefault((mode, name, "frames_to_fix"), {})[bundle.scene_seed] = [frames_to_fix(c) for c in cells]
             if e.query_hits is not None:
                 units.setdefault((mode, name, "recall_at_1"), {})[bundle.scene_seed] = e.query_hits
 
@@ -378,7 +402,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
             a["note"] = "; ".join(notes) or "-"
             for col in ("bytes_per_object", "file_bytes_per_object", "vector_bytes", "caption_bytes", "success_rate",
                         "converged_rate", "coverage", "p95_error_m", "recall_at_1", "map_at_k", "similarity_corr",
-                        "updated", "unmapped", "unexplained"):
+                        "updated", "unmapped", "unexplained", "frames_to_fix", "metres_to_converge",
+                        *(f"fixed_within_{k}" for k in FIXED_WITHIN)):
                 vals = [r[col] for r in rs if isinstance(r[col], (int, float)) and np.isfinite(r[col])]
                 a[col] = _r(np.mean(vals), 4) if vals else float("nan")
             fc = [r["frames_to_converge"] for r in rs if r["frames_to_converge"] >= 0]
@@ -400,12 +425,14 @@ def mark_discriminated(agg: list[dict], paired: list[Paired]) -> None:
 
 
 SUCCESS_SHARE = 0.9  # the frontier's success criterion: a share of the full map's success rate
+FIX_SHARE = 1.1  # its relocalization criterion: frames to a correct fix within this multiple of the full map's
 
 
 def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]:
     """Per method: the fewest payload bytes/object (and, separately, file bytes/object) whose APE is within
     `tolerance` of the full map's, in `mode` (aggregate rows); and the fewest payload bytes/object whose success
-    rate stays >= SUCCESS_SHARE of the full map's (budget rows included: the headline of a budgeted sweep)."""
+    rate stays >= SUCCESS_SHARE of the full map's (budget rows included: the headline of a budgeted sweep); outside
+    tracking, the fewest whose frames to a correct fix stay within FIX_SHARE x the full map's."""
     agg = [r for r in rows if r["scene_seed"] == "all" and r["mode"] == mode]
     full = next((r for r in agg if is_reference(r["method"])), None)
     if full is None:
@@ -422,6 +449,11 @@ def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]
         keep = [r for r in agg if r["method"] == method and np.isfinite(r["success_rate"])
                 and r["success_rate"] >= SUCCESS_SHARE * full["success_rate"]]
         best_s = min(keep, key=lambda r: r["bytes_per_object"]) if keep else None
+        # the relocalization question (not tracking's: a tracking run starts localized): the fewest bytes whose frames
+        # to a correct fix stay within FIX_SHARE x the full map's
+        fix = [r for r in agg if r["method"] == method and mode != "tracking" and np.isfinite(r["frames_to_fix"])
+               and r["frames_to_fix"] <= FIX_SHARE * full["frames_to_fix"] + 1e-9]
+        best_x = min(fix, key=lambda r: r["bytes_per_object"]) if fix else None
         out.append({"mode": mode, "method": method, "full_ape_m": full["ape_rmse_m"], "ape_limit_m": _r(limit),
                     "payload_bytes_per_object": best_p["bytes_per_object"] if best_p else float("nan"),
                     "at_dims": (best_p["dims"] if best_p["dims"] != "-" else best_p["quality"]) if best_p else "-",
@@ -429,7 +461,10 @@ def frontier(rows: list[dict], mode: str, tolerance: float = 0.10) -> list[dict]
                     "file_at_dims": (best_f["dims"] if best_f["dims"] != "-" else best_f["quality"]) if best_f else "-",
                     "reached": "yes" if ok else "no",
                     "success90_payload_bytes_per_object": best_s["bytes_per_object"] if best_s else float("nan"),
-                    "success90_at_dims": (best_s["dims"] if best_s["dims"] != "-" else best_s["quality"]) if best_s else "-"})
+                    "success90_at_dims": (best_s["dims"] if best_s["dims"] != "-" else best_s["quality"]) if best_s else "-",
+                    "full_frames_to_fix": full["frames_to_fix"] if mode != "tracking" else float("nan"),
+                    "fix_payload_bytes_per_object": best_x["bytes_per_object"] if best_x else float("nan"),
+                    "fix_at_dims": (best_x["dims"] if best_x["dims"] != "-" else best_x["quality"]) if best_x else "-"})
     return out
 
 

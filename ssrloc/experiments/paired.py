@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-METRICS = ("ape_rmse_m", "success_rate", "recall_at_1")
-LOWER_IS_BETTER = {"ape_rmse_m": True, "success_rate": False, "recall_at_1": False}
+METRICS = ("ape_rmse_m", "success_rate", "frames_to_fix", "recall_at_1")
+LOWER_IS_BETTER = {"ape_rmse_m": True, "success_rate": False, "frames_to_fix": True, "recall_at_1": False}
 BOOTSTRAP = 2000
 
 

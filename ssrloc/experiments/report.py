@@ -46,27 +46,33 @@ def results_markdown(rows: list[dict], front: list[dict], maps, modes: list[str]
         rs.sort(key=lambda r: (ROW_ORDER.get(r["method"], len(ROW_ORDER)), r["method"], r["bytes_per_object"]))
         lines += [f"## {mode} ({n_scenes} scene{'s' if n_scenes > 1 else ''}, {rs[0]['seeds'] if rs else 0} filter seeds each)", "",
                   "| method | dims | B/object (payload) | B/object (file) | APE [m] | ±95% CI | p95 [m] | success | converged | "
-                  "frames to converge | jumps > 2 m | coverage | R@1 | discriminated |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
+                  "frames to converge | frames to fix | m to fix | fixed ≤ 1 / 5 / 20 frames | jumps > 2 m | coverage | R@1 "
+                  "| discriminated |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|"]
         for r in rs:
             size = r["dims"] if r["dims"] != "-" else (f"q{r['quality']}" if r["quality"] != "-" else "-")
             lines.append(f"| {r['method']} | {size} | {_fmt(r['bytes_per_object'], 1)} | {_fmt(r['file_bytes_per_object'], 1)} "
                          f"| {_fmt(r['ape_rmse_m'])} | {_fmt(r['ape_ci95_m'])} | {_fmt(r['p95_error_m'])} "
                          f"| {_fmt(r['success_rate'], 2)} | {_fmt(r['converged_rate'], 2)} "
                          f"| {_fmt(r['frames_to_converge'], 1) if r['frames_to_converge'] != -1 else 'never'} "
+                         f"| {_fmt(r.get('frames_to_fix', float('nan')), 1)} | {_fmt(r.get('metres_to_converge', float('nan')), 2)} "
+                         f"| {' / '.join(_fmt(r.get(f'fixed_within_{k}', float('nan')), 2) for k in (1, 5, 20))} "
                          f"| {r['jumps']} | {_fmt(r['coverage'], 2)} | {_fmt(r['recall_at_1'])} | {r['discriminated']} |")
         lines.append("")
     if front:
         lines += ["## Frontier: fewest bytes per object within 10 % of the full map's APE", "",
-                  "(last two columns: the fewest payload bytes per object whose success rate stays ≥ 90 % of the full map's)",
+                  "(then: the fewest payload bytes per object whose success rate stays ≥ 90 % of the full map's; and, "
+                  "outside tracking, whose frames to a correct fix stay within 1.1× the full map's)",
                   "",
-                  "| mode | method | full APE [m] | payload B/object | at | file B/object | at | success ≥ 90 %: B/object | at |",
-                  "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+                  "| mode | method | full APE [m] | payload B/object | at | file B/object | at | success ≥ 90 %: B/object | at "
+                  "| fix ≤ 1.1× full's: B/object | at |",
+                  "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for f in front:
             lines.append(f"| {f['mode']} | {f['method']} | {_fmt(f['full_ape_m'])} | {_fmt(f['payload_bytes_per_object'], 1)} "
                          f"| {f['at_dims']} | {_fmt(f['file_bytes_per_object'], 1)} | {f['file_at_dims']} "
                          f"| {_fmt(f.get('success90_payload_bytes_per_object', float('nan')), 1)} "
-                         f"| {f.get('success90_at_dims', '-')} |")
+                         f"| {f.get('success90_at_dims', '-')} "
+                         f"| {_fmt(f.get('fix_payload_bytes_per_object', float('nan')), 1)} | {f.get('fix_at_dims', '-')} |")
         lines.append("")
     if maps:
         m = maps[0]
@@ -216,6 +222,10 @@ def write_report(folder: Path, rows: list[dict], front: list[dict], maps, modes:
         p = folder / f"success_vs_bytes_{mode}.png"
         _plot(rows, mode, "success_rate", "success rate (frames localized)", p, False)
         figs.append(p)
+        if mode != "tracking" and all("fixed_within_20" in r for r in rows):  # (a report of before the column: none)
+            p = folder / f"fixed_vs_bytes_{mode}.png"
+            _plot(rows, mode, "fixed_within_20", "starts localized within 20 frames", p, False)
+            figs.append(p)
     p = folder / "r1_vs_bytes.png"
     _plot(rows, None, "recall_at_1", "R@1 (query views → map objects)", p, False)
     figs.append(p)
