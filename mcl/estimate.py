@@ -5,7 +5,8 @@
 - `ModeTracker`: the reported estimate follows the mode it has been tracking and moves to another mode only
   after that one has been the heaviest for `switch_s` seconds, so a few frames of look-alikes do not teleport
   the estimate (hysteresis; before any mode holds `established` of the weight, as at a global start, the
-  estimate is simply the heaviest mode).
+  estimate is simply the heaviest mode). A tracked mode that holds less than `lost` of the weight has been left
+  by the cloud (a kidnapped robot): the estimate follows the heaviest mode at once.
 - `covers`: whether a position lies inside the particle cloud's 95 % highest-density region (a histogram
   over cells: the cells of highest weight that together hold 95 % of it). Over a run, the share of frames
   covered says whether the filter's spread is honest; a filter sure of the wrong place scores low.
@@ -59,6 +60,7 @@ class ModeTracker:
 
     radius_m: float
     switch_s: float = 0.0
+    lost: float = 0.0
     established: float = 0.5
     _locked: bool = False
     _since: float | None = None
@@ -82,6 +84,9 @@ class ModeTracker:
             self._since = None
             return pos, ang
         local, local_yaw, local_mass = mode_mean(xyz, yaw, w, p_pos[:2], self.radius_m)
+        if local_mass < self.lost:  # the cloud has left the tracked mode: nothing to wait for
+            self._since = None
+            return pos, ang
         return (local, local_yaw) if local_mass > 0 else (p_pos, p_yaw)
 
 

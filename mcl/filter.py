@@ -91,6 +91,9 @@ class MCLConfig:
     update_min_a: float = 0.0
     obs_weight: float = 1.0  # power of each update's likelihood (1: frames are independent evidence)
     switch_s: float = 0.0  # the estimate moves to another mode only after it has led this long (0: at once)
+    # ... but at once when the tracked mode holds less than this share of the weight: the cloud has left it (a
+    # kidnapped robot), so there is nothing to wait for (0: never; look-alikes flickering keep part of the weight)
+    switch_lost: float = 0.0
     coverage_cell_m: float = 0.25  # the grid of the 95 % region the coverage check uses
 
     def __post_init__(self):
@@ -113,6 +116,7 @@ MCL_RULES = {
     "unmapped_gate_floor": Rule(float, 1e-9, 1.0), "global_uniform": _FRAC,
     "global_margin_m": _POS, "estimate_radius_m": Rule(float, 1e-3, 1e6), "update_min_d": _POS,
     "update_min_a": Rule(float, 0.0, 2 * np.pi), "obs_weight": Rule(float, 1e-3, 1.0), "switch_s": Rule(float, 0.0, 1e6),
+    "switch_lost": _FRAC,
     "coverage_cell_m": Rule(float, 1e-3, 1e3),
 }
 

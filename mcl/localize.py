@@ -144,7 +144,7 @@ def _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_thresh
     updated, covered = np.zeros(n, bool), np.zeros(n, bool)
     gated = np.zeros(n, int)  # observations left out as unmapped (MCLConfig.unmapped_gate_m)
     gate = mode is LocalizationMode.TRACKING and cfg.unmapped_gate_m > 0
-    tracker = ModeTracker(cfg.estimate_radius_m, cfg.switch_s)
+    tracker = ModeTracker(cfg.estimate_radius_m, cfg.switch_s, cfg.switch_lost)
     moved_d = moved_a = np.inf  # motion since the last observation update (AMCL's gate): the first frame updates
     prev: tuple[np.ndarray, float] | None = None
     t_update = 0.0

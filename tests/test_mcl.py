@@ -355,3 +355,27 @@ def test_motion_noise_follows_the_odometrys_stated_accuracy(default_replica):
         perceived.profile = prof
     assert const.motion_source == "the filter's constants"
     assert not np.array_equal(res.estimate, const.estimate)
+
+
+def test_the_estimate_waits_out_look_alikes_but_follows_a_cloud_that_left_its_mode():
+    """ModeTracker: locked onto mode A, a mode B 5 m away that leads while A keeps 30 % of the weight is followed only
+    after switch_s; once A holds less than `lost` of the weight (the cloud moved: a kidnapped robot) B is followed at
+    once; with lost = 0 the estimate stays at A for switch_s although no particle is left there."""
+    from ssrloc.mcl.estimate import ModeTracker
+
+    rng = np.random.default_rng(0)
+    a = np.array([0.0, 0.0, 1.4]) + rng.normal(0, 0.05, (200, 3))
+    b = np.array([5.0, 0.0, 1.4]) + rng.normal(0, 0.05, (200, 3))
+    xyz, yaw = np.vstack([a, b]), np.zeros(400)
+    at_a, split, moved = (np.r_[np.ones(200), np.zeros(200)], np.r_[np.full(200, 0.3), np.full(200, 0.7)],
+                          np.r_[np.zeros(200), np.ones(200)])
+    for lost, at_once in ((0.05, True), (0.0, False)):
+        tr = ModeTracker(0.5, switch_s=3.0, lost=lost)
+        pos, _ = tr.estimate(0.0, xyz, yaw, at_a / at_a.sum(), None)  # locked onto A
+        assert abs(pos[0]) < 0.1
+        pos, _ = tr.estimate(0.1, xyz, yaw, split / split.sum(), (pos, 0.0))  # B leads, A keeps 30 %: wait
+        assert abs(pos[0]) < 0.1
+        pos, _ = tr.estimate(0.2, xyz, yaw, moved / moved.sum(), (pos, 0.0))  # A is empty
+        assert (abs(pos[0] - 5.0) < 0.1) == at_once, (lost, pos)
+        pos, _ = tr.estimate(3.3, xyz, yaw, moved / moved.sum(), (pos, 0.0))  # after switch_s: B either way
+        assert abs(pos[0] - 5.0) < 0.1

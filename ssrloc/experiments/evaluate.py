@@ -44,7 +44,7 @@ from .localize import (CaptionCache, Perceived, check_particles, decode_map, fil
 from .make_map import MapSummary, map_dataset
 from .paired import METRICS, Paired, compare
 from .profile import Settings, as_settings, load_profile
-from .provenance import dataset_fingerprint, run_record, settings_header, write_settings_json
+from .provenance import code_commit, dataset_fingerprint, run_record, settings_header, write_settings_json
 from .report import write_report
 from .settings import DEFAULTS
 from .sweep import CachedRunner, Pending, Runner, SerialRunner, Streams
@@ -57,14 +57,22 @@ CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits"
                "unexplained", "note"]
 
 
+def commit_form() -> str:
+    """How a container's record names the commit (provenance.container_record): its length is the container's."""
+    commit = code_commit()
+    return "not a checkout" if commit == "not a checkout" else "dirty" if commit.endswith("+dirty") else "clean"
+
+
 def preparation_key(dataset: Path, prof, features: str, device: str, captions: str, segmenter: str,
                     scene_key: str | None = None) -> str:
     """The digest a scene's map ("map" + it) and perceived query ("perception" + it) are kept under, and its fitted
-    codecs' containers derive from: the scene (`scene_key`, else the dataset folder's content), the kind profile, the
-    feature backend, captioner, segmenter and the code that maps and perceives."""
-    return digest(scene_key or content_digest(Path(dataset)), prof, features, feature_identity(features, device), captions,
-                  segmenter, code_identity("mapping", "scenes", "ssrloc/core", "ssrloc/experiments/make_map.py",
-                                           "ssrloc/experiments/localize.py"))
+    codecs' containers derive from: the scene (`scene_key`, else the dataset folder's content), the parts of the kind
+    profile that perceive and map (perception, mapper, sensor; eval's match radius scores the map), the feature
+    backend, captioner, segmenter and the code that maps and perceives (a filter setting changes no map)."""
+    return digest(scene_key or content_digest(Path(dataset)), prof.kind, prof.perception, prof.mapper, prof.sensor,
+                  prof.eval, features, feature_identity(features, device), captions, segmenter,
+                  code_identity("mapping", "scenes", "ssrloc/core", "ssrloc/experiments/make_map.py",
+                                "ssrloc/experiments/localize.py"))
 
 
 def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], dims: list[int],
@@ -159,8 +167,12 @@ def prepare_scene(dataset: Path, scene_seed: int | str, *, methods: list[str], d
     fit_code = None if base is None else (code_identity("compression", "ssrloc/experiments/compress.py"), float_kernels())
 
     def fitted(method: str, group, budget, make) -> bytes:  # a codec fitted and the map encoded: a container's bytes
-        key = None if base is None else digest("container", base, fit_code, method, list(group), bits, lm, text_model,
-                                               ssr_cfg, ssr2_cfg, vector_code, budget, budget_proxy if budget else None)
+        # (the whole profile: a container records the settings that made it, container_record; and the form of the
+        # commit it records — clean, +dirty, not a checkout — so a kept container has the bytes of a fresh one: it
+        # names the commit that made it, whose compression code is this one's)
+        key = None if base is None else digest("container", base, prof, fit_code, commit_form(), method, list(group),
+                                               bits, lm, text_model, ssr_cfg, ssr2_cfg, vector_code, budget,
+                                               budget_proxy if budget else None)
         return made_or_kept(artifacts, "container", key, make)
 
     for method in methods:

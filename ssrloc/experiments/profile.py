@@ -93,7 +93,14 @@ class KindProfile:
 # 0.140 / 0.119 / 0.118, walks 0.082 / 0.115, handheld 0.123 / 0.137; 1 x and 1.5 x the odometry: TUM 0.125-0.130.
 # Streets keep the constants: 2 x KITTI's stated odometry lost the car on validation kitti 100 / 101 (3.06 / 34.3 m
 # against 0.376 / 0.448), power 0.5 alone there 0.357 / 0.438 (not adopted: street global mode not re-validated).
-_INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, inject_tracking=False,
+# The estimate's hysteresis ends at once when the tracked mode keeps under 2 % of the weight (switch_lost: the cloud
+# has left it, as after a kidnapping; look-alikes flickering keep part of it): chosen on validation scenes (issue 55;
+# full map, filter seeds 0/1, benchmarks/tune_filter.py --modes tracking,kidnapped --set - switch_lost=0.02 / 0.1 /
+# 0.3): kidnapped frames to a fix on walks 100 / 101 34 / 35 -> 7.5 / 9.5 (global from a cold start: 7.5 on walk
+# 100), handheld 100 / 101 (900-frame maps) 168 / 388 -> 89 / 388 (101 never recovers: it is carried off its map);
+# tracking APE on all four unchanged (0.083 / 0.099 / 0.090 / 0.062 m), no jump. 0.1 and 0.3 fix as fast, with
+# more estimate jumps after the kidnapping (13 / 22 against 10).
+_INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, switch_lost=0.02, inject_tracking=False,
                            unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1,
                            motion_scale=2.0, obs_weight=0.5)
 
