@@ -1,7 +1,8 @@
 """An eval on a real Ray cluster (issue 53, item 4): `ray start --head` on this machine (its own processes, its own
 port, not `ray.init()` in the caller), the same eval serially, on `--workers 2` and as `--ray HOST:PORT` tasks with
-one Ray worker killed (-9) while it runs a cell: Ray retries the task, and results.csv and paired.csv must be the
-serial run's, byte for byte. Prints the wall times and the comparison; needs `pip install 'ray>=2.9'`.
+one Ray worker killed (-9) while it prepares a scene (scenes are rendered, mapped and fitted as Ray tasks too), and
+once while it runs a cell: Ray retries the task, and results.csv and paired.csv must be the serial run's, byte for
+byte. Prints the wall times and the comparison; needs `pip install 'ray>=2.9'`.
 
     python benchmarks/ray_cluster.py [--work /tmp/ray-cluster] [--port 6399]
 
@@ -28,14 +29,14 @@ def ssrloc(*args: str) -> float:
     return time.perf_counter() - t0
 
 
-def kill_one_running_cell(log: list[str], stop: threading.Event) -> None:
-    """Kill -9 the first Ray worker seen running a cell (its process title is ray::_ray_cell), once."""
+def kill_one_running_task(log: list[str], stop: threading.Event, title: str, what: str) -> None:
+    """Kill -9 the first Ray worker seen running a task of `title` (its process title, e.g. ray::_ray_cell), once."""
     while not stop.is_set():
-        p = subprocess.run(["pgrep", "-f", "ray::_ray_cell"], capture_output=True, text=True).stdout.split()
+        p = subprocess.run(["pgrep", "-f", title], capture_output=True, text=True).stdout.split()
         if p:
-            time.sleep(1.0)  # mid-cell
+            time.sleep(1.0)  # mid-task
             subprocess.run(["kill", "-9", p[0]])
-            log.append(f"killed Ray worker {p[0]} while it ran a cell")
+            log.append(f"killed Ray worker {p[0]} while it ran {what}")
             return
         time.sleep(0.1)
 
@@ -64,14 +65,18 @@ def main() -> None:
         t = {"serial": ssrloc("eval", *base, "--out", str(a.work / "serial")),
              "--workers 2": ssrloc("eval", *base, "--workers", "2", "--out", str(a.work / "workers"))}
         t[f"--ray 127.0.0.1:{a.port}"] = ssrloc("eval", *base, "--ray", f"127.0.0.1:{a.port}", "--out", str(a.work / "ray0"))
-        log, stop = [], threading.Event()
-        killer = threading.Thread(target=kill_one_running_cell, args=(log, stop))
-        killer.start()
-        try:
-            t["--ray, a worker killed"] = ssrloc("eval", *base, "--ray", f"127.0.0.1:{a.port}", "--out", str(a.work / "ray"))
-        finally:
-            stop.set()
-            killer.join()
+        log = []
+        # a worker killed while it prepares a scene (render, map, fit: a ray::_ray_call task), then one killed mid-cell
+        for out, title, what in (("rayprep", "ray::_ray_call", "a scene's preparation"), ("ray", "ray::_ray_cell", "a cell")):
+            stop = threading.Event()
+            killer = threading.Thread(target=kill_one_running_task, args=(log, stop, title, what))
+            killer.start()
+            try:
+                t[f"--ray, a worker killed in {what}"] = ssrloc("eval", *base, "--ray", f"127.0.0.1:{a.port}", "--out",
+                                                                str(a.work / out))
+            finally:
+                stop.set()
+                killer.join()
     finally:
         subprocess.run([ray, "stop", "--force"], capture_output=True)
     for name, s in t.items():
@@ -79,7 +84,7 @@ def main() -> None:
     print("\n".join(log) or "no Ray worker was seen running a cell (nothing killed)")
     for f in ("results.csv", "paired.csv"):
         ref = (a.work / "serial" / f).read_bytes()
-        same = {d: (a.work / d / f).read_bytes() == ref for d in ("workers", "ray0", "ray")}
+        same = {d: (a.work / d / f).read_bytes() == ref for d in ("workers", "ray0", "rayprep", "ray")}
         print(f"{f}: " + ", ".join(f"{d} {'identical' if v else 'DIFFERS'}" for d, v in same.items()) + " to the serial run")
 
 
