@@ -64,6 +64,7 @@ class ModeTracker:
     established: float = 0.5
     _locked: bool = False
     _since: float | None = None
+    lost_switches: int = 0  # times the estimate followed another mode at once because the tracked one was left
 
     def estimate(self, t: float, xyz: np.ndarray, yaw: np.ndarray, w: np.ndarray,
                  predicted: tuple[np.ndarray, float] | None) -> tuple[np.ndarray, float]:
@@ -86,6 +87,7 @@ class ModeTracker:
         local, local_yaw, local_mass = mode_mean(xyz, yaw, w, p_pos[:2], self.radius_m)
         if local_mass < self.lost:  # the cloud has left the tracked mode: nothing to wait for
             self._since = None
+            self.lost_switches += 1
             return pos, ang
         return (local, local_yaw) if local_mass > 0 else (p_pos, p_yaw)
 

@@ -80,6 +80,7 @@ class LocalizationResult:
     updated: np.ndarray | None = None  # (N,) bool: an observation update ran (AMCL gating, frames without detections)
     gated: np.ndarray | None = None  # (N,) observations left out as unmapped (tracking, MCLConfig.unmapped_gate_m)
     motion_source: str = ""  # where the motion noise came from (filter.motion_from_odometry)
+    lost_switches: int = 0  # the estimate followed another mode at once, its tracked mode left (MCLConfig.switch_lost)
 
 
 def kidnap_plan(n: int, at: float = 1 / 3, skip: float = 0.25) -> tuple[np.ndarray, int]:
@@ -185,7 +186,8 @@ def _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_thresh
     logger.close()
     return LocalizationResult(times.copy(), est, gt,
                               trajectory_metrics(gt, est, success_threshold_m, from_frame=jump, covered=covered),
-                              1000 * t_update / n, injected, frames, tilt_source, ess, updated, gated, motion_source)
+                              1000 * t_update / n, injected, frames, tilt_source, ess, updated, gated, motion_source,
+                              tracker.lost_switches)
 
 
 def unexplained_share(result: LocalizationResult, frames_obs: list[QueryFrame], fmap: FilterMap,

@@ -92,6 +92,7 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
         assert float(r["frames_to_fix"]) >= max(float(r["frames_to_converge"]), 0) - 1e-9
         if r["mode"] == "tracking":  # a tracking run starts at the true pose
             assert float(r["frames_to_fix"]) <= 8 and float(r["fixed_within_20"]) == float(r["converged_rate"])
+            assert r["method"] != "full" or r["lost_switches"] == "0"  # no false kidnap alarm on the full map
     assert {p["mode"] for p in s["paired"] if p["metric"] == "frames_to_fix"} == {"global"}
     front = {f["mode"]: f for f in s["frontier"] if f["method"] == "pca-image"}
     assert front["tracking"]["fix_at_dims"] == "-" and front["global"]["full_frames_to_fix"] >= 0

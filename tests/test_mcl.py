@@ -377,5 +377,6 @@ def test_the_estimate_waits_out_look_alikes_but_follows_a_cloud_that_left_its_mo
         assert abs(pos[0]) < 0.1
         pos, _ = tr.estimate(0.2, xyz, yaw, moved / moved.sum(), (pos, 0.0))  # A is empty
         assert (abs(pos[0] - 5.0) < 0.1) == at_once, (lost, pos)
+        assert tr.lost_switches == int(at_once)  # counted: a switch of this kind in tracking is a false kidnap alarm
         pos, _ = tr.estimate(3.3, xyz, yaw, moved / moved.sum(), (pos, 0.0))  # after switch_s: B either way
         assert abs(pos[0] - 5.0) < 0.1
