@@ -387,6 +387,7 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     assert {p.parts[-3] for p in kept.rglob("*.pkl")} == {"map", "perception", "container"}  # written before the runs
     (m,) = (kept / "map").rglob("*.pkl")
     m.write_bytes(m.read_bytes()[:-100])  # a torn map artifact: made again, never unpickled
+    (m.parent / f".{m.name}.k9").write_bytes(b"half")  # the temporary of a write a kill interrupted: never read
     assert main(base + ["--out", str(out), "--json"]) == 0
     s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     total = 16  # 4 rows (full, pca-image@4, the two controls) x 2 modes x 2 filter seeds
