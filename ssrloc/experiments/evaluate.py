@@ -571,8 +571,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
     first scene's decoded maps here) this process prepares each scene, the next one while the last one's cells run.
     with_oracle: the `oracle` control beside the others in every mode: association by ground-truth instance id,
     the most a descriptor could give this filter (its rows pair every method against it: the headroom).
-    cache: where finished runs and generated scenes are kept by digest (cache.py), so that the same call after a kill
-    runs only what is missing and an extended one re-uses what it can; None: $SSRLOC_CACHE, else OUT.cache beside
+    cache: where generated scenes, each scene's map, perceived query and fitted containers, caption streams and
+    finished runs are kept by digest (cache.py), so that the same call after a kill does only what is missing and an
+    extended one re-uses what it can; None: $SSRLOC_CACHE, else OUT.cache beside
     `out`; False: none. plan: run nothing, write nothing: say per scene what is cached and what would run (EvalPlan).
     A scene's runs are known by digest once it has been prepared (mapped, its codecs fitted) by an eval with this
     cache; an unprepared scene's runs are all to run."""
@@ -695,17 +696,20 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
         def scene_key(root: Path) -> str | None:
             return root.name if not datasets else None  # a generated scene's folder is named by what made it
 
-        def opened(si: int, root: Path, sseed, kind_of: SceneKind | None = None, fingerprint: str | None = None) -> None:
+        def opened(root: Path, sseed, kind_of: SceneKind | None = None, fingerprint: str | None = None) -> None:
             kinds.append(kind_of or load_dataset(root).kind)  # read once: its poses are parsed
             fingerprints[f"{kinds[-1].value} {sseed}" if not datasets else str(final_path(root))] = \
                 fingerprint or dataset_fingerprint(root)
+
+        def all_cells(bundle: SceneBundle) -> list[tuple[int, str, int]]:
+            return [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
 
         def prepared(bundle: SceneBundle, root: Path, perceived, decoded_by_key, streams: Streams) -> tuple:
             nonlocal n_cells
             maps.append(bundle.map_summary)
             if runs is not None:
                 runs.write_plan(prep_key(root, kinds[-1], not datasets), bundle)
-            cells = [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
+            cells = all_cells(bundle)
             n_cells += len(cells)
             return bundle, perceived, decoded_by_key, cells, streams.pending()
 
@@ -744,11 +748,10 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                                 getattr(artifacts, kk)[a] = getattr(artifacts, kk).get(a, 0) + n
                     if progress:
                         progress("prepare scenes", si + 1, len(targets))
-                    opened(si, root, sseed, counts["kind"], counts["fingerprint"])
+                    opened(root, sseed, counts["kind"], counts["fingerprint"])
                     streams = Streams()
-                    streams.add(len(bundle.entries) * len(modes) * seeds, runner.submit(
-                        bundle, [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)],
-                        particles))
+                    cells = all_cells(bundle)
+                    streams.add(len(cells), runner.submit(bundle, cells, particles))
                     prev, pending = pending, (si, *prepared(bundle, root, None, None, streams))
                     if prev is not None:
                         finish(*prev)
@@ -758,7 +761,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                         render_scene(root, k, sseed, cfg, (lambda a, b, si=si: progress(
                             f"render scene {si + 1}/{scenes}", a, b)) if progress else None)
                     streams = Streams()
-                    opened(si, root, sseed)
+                    opened(root, sseed)
 
                     def emit(partial: SceneBundle, indices: list[int]) -> None:  # a method's runs start at once
                         cells = [(e, mode, s) for mode in modes for e in indices for s in range(seeds)]
