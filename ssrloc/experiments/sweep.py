@@ -232,7 +232,6 @@ class RayRunner(Runner):
 
         return Pending(collect, cancel)
 
-
     def call(self, fn: Callable, *args) -> Pending:
         ray = self.ray
         ref = self._call.remote(fn, *args)  # retried on another worker when its worker dies (Ray's task retries)
