@@ -6,6 +6,11 @@ and fitted again). While each runs, the CPU time of the eval's own process and o
 did. results.csv and paired.csv of every run are compared byte for byte with the first run's.
 
     python benchmarks/bench_prep_pool.py [--rooms 10] [--objects 30] [--frames 60] [--before /tmp/before] [--ray]
+
+--before runs the other checkout's `ssrloc` package (PYTHONPATH), but with an editable install the stage packages
+(`ssrloc.scenes`, `.mapping`, `.compression`, `.mcl`) still resolve to the installed checkout (setuptools' editable
+finder maps them): compare checkouts whose stages are the same (as 58a19f3 and this change), or link them in the other
+checkout first (`for p in scenes mapping compression mcl; do ln -s ../$p /tmp/before/ssrloc/$p; done`).
 """
 
 from __future__ import annotations
