@@ -19,6 +19,7 @@ import numpy as np
 from ssrloc.core.config import Rule, check_fields
 from ssrloc.core.errors import BackendError, UsageError
 from ssrloc.core.geometry import unit_rows
+from ssrloc.core.io import replace_atomic
 from ssrloc.core.truth import SceneTruth
 from ssrloc.core.types import Frame
 from ssrloc.core.vocabulary import ALL_CLASSES, COLOURS, LATENT_DIM, MATERIALS, PATTERNS
@@ -369,9 +370,6 @@ class CachedFeatures:
         return h.hexdigest()[:32]
 
     def extract(self, frame: Frame, detections: list[Detection], rng: np.random.Generator) -> np.ndarray:
-        import os
-        import tempfile
-
         if not detections:
             return self.inner.extract(frame, detections, rng)
         key = self._key(frame, detections)
@@ -385,17 +383,10 @@ class CachedFeatures:
             pass
         f = self.inner.extract(frame, detections, rng)
         self.misses += 1
+        buf = io.BytesIO()
+        np.save(buf, f, allow_pickle=False)
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
-            try:
-                with os.fdopen(fd, "wb") as out:
-                    np.save(out, f, allow_pickle=False)
-                os.replace(tmp, path)
-            except BaseException:
-                with contextlib.suppress(OSError):
-                    os.unlink(tmp)
-                raise
+            replace_atomic(path, buf.getvalue())
         except OSError:  # a full or read-only disk: the feature is still right, only not kept
             pass
         return f

@@ -222,6 +222,25 @@ def final_path(path: Path) -> Path:
     return Path(*parts) if parts else Path(path)
 
 
+def replace_atomic(path: Path, data: bytes) -> None:
+    """A cache file: `data` at `path`, complete or absent — written to a temporary sibling, flushed to disk and renamed
+    over `path` (no lock, no overwrite check: the caches' files are keyed by their content's inputs). The temporary is
+    removed on failure; OSError (a full or read-only disk) is the caller's to swallow or raise."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
 def write_bytes_atomic(path: Path, data: bytes, *, what: str = "out", overwrite: bool = False,
                        inputs: Iterable[Path] = ()) -> Path:
     with atomic_output(path, what=what, overwrite=overwrite, inputs=inputs) as tmp:

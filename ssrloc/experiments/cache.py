@@ -30,13 +30,13 @@ import enum
 import hashlib
 import json
 import os
-import tempfile
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from ssrloc.core.errors import OutputError
+from ssrloc.core.io import replace_atomic
 
 CACHE_ENV = "SSRLOC_CACHE"
 _ROOT = Path(__file__).resolve().parent.parent.parent  # the source tree holding ssrloc/, mcl/, scenes/, ...
@@ -46,8 +46,14 @@ def cache_dir(out: Path, given: Path | str | None = None) -> Path:
     """Where `eval --out OUT` keeps its cache: `given`, else $SSRLOC_CACHE, else OUT.cache beside OUT."""
     if given is not None:
         return Path(given)
+    shared = shared_cache()
+    return shared if shared is not None else Path(out).parent / f"{Path(out).name}.cache"
+
+
+def shared_cache() -> Path | None:
+    """The cache $SSRLOC_CACHE names (one shared by studies, or by a cluster's nodes), or None."""
     env = os.environ.get(CACHE_ENV, "").strip()
-    return Path(env) if env else Path(out).parent / f"{Path(out).name}.cache"
+    return Path(env) if env else None
 
 
 def feature_cache_dir(given: Path | str | None = None) -> Path | None:
@@ -55,8 +61,8 @@ def feature_cache_dir(given: Path | str | None = None) -> Path | None:
     None (not kept). `eval` gives its cache's `features/` folder."""
     if given is not None:
         return Path(given)
-    env = os.environ.get(CACHE_ENV, "").strip()
-    return Path(env) / "features" if env else None
+    shared = shared_cache()
+    return None if shared is None else shared / "features"
 
 
 @lru_cache(maxsize=None)
@@ -136,19 +142,8 @@ def digest(*values) -> str:
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
-    """`data` at `path`, complete or absent: written to a temporary sibling, flushed, renamed."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """`data` at `path`, complete or absent (core.io.replace_atomic)."""
+    replace_atomic(path, json.dumps(data).encode())
 
 
 def read_cached(path: Path | None):
@@ -259,24 +254,10 @@ class ArtifactCache:
         import pickle
 
         payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
-        path = self.path(kind, key)
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        except OSError:
-            return
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(hashlib.sha256(payload).digest())
-                f.write(payload)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except OSError:
+            replace_atomic(self.path(kind, key), hashlib.sha256(payload).digest() + payload)
+        except OSError:  # a full or read-only disk costs the cache, never the result
             pass
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
 
     def made_or_kept(self, kind: str, key: str, make):
         """The artifact under `key`, made by `make()` (and kept) when it is not cached."""
