@@ -41,7 +41,8 @@ def parse_set(text: str) -> dict:
         k, v = kv.split("=")
         if k not in FIELDS:
             raise SystemExit(f"--set: {k} is not an MCLConfig field")
-        out[k] = v.lower() in ("1", "true") if FIELDS[k].type in ("bool", bool) else float(v)
+        t = FIELDS[k].type
+        out[k] = v.lower() in ("1", "true") if t in ("bool", bool) else int(v) if t in ("int", int) else float(v)
     return out
 
 
@@ -89,7 +90,7 @@ def main() -> None:
             over = parse_set(text)
             for name in ("full", "geometry-only") if args.controls else ("full",):
                 for mode in args.modes.split(","):
-                    ape, succ, div, conv, jumps, cov, upd, ratio, fix = [], [], [], [], [], [], [], [], []
+                    ape, succ, div, conv, jumps, cov, upd, ratio, fix, rs, frs = [], [], [], [], [], [], [], [], [], [], []
                     for spec, per, full, dr in scenes:
                         m = full if name == "full" else geometry_only(full)
                         cfg = replace(with_particles(per.profile, args.particles), **over)
@@ -103,15 +104,18 @@ def main() -> None:
                             ape.append(mt.ape_rmse_m); succ.append(mt.success_rate); div.append(mt.ape_rmse_m > 10 * thr)
                             conv.append(mt.converged); jumps.append(mt.jumps); cov.append(mt.coverage)
                             upd.append(r.updated.mean()); scene_ape.append(mt.ape_rmse_m)
+                            rs.append(r.reseeds); frs.append(r.false_reseeds)
                             fix.append(mt.frames_to_converge if mt.converged else mt.frames - mt.from_frame)
                         ratio.append(np.mean(scene_ape) / dr)
                         print(f"    {text} {name} {mode} {spec}: APE {np.mean(scene_ape):.3f} m ({np.mean(scene_ape) / dr:.2f} "
-                              f"x dead reckoning), frames to fix {np.mean(fix[-args.filter_seeds:]):.1f}", flush=True)
+                              f"x dead reckoning), frames to fix {np.mean(fix[-args.filter_seeds:]):.1f}, re-seeds "
+                              f"{sum(rs[-args.filter_seeds:])} (false {sum(frs[-args.filter_seeds:])})", flush=True)
                     print(f"{text:40s} {name:13s} {mode:9s} APE {np.mean(ape):7.3f} m (max {np.max(ape):.3f})  "
                           f"vs dead reckoning: mean {np.mean(ratio):.2f}x, worst {np.max(ratio):.2f}x  success "
                           f"{np.mean(succ):.2f}  diverged {np.mean(div):.2f}  converged {sum(conv)}/{len(conv)}  jumps "
                           f"{sum(jumps)}  coverage {np.mean(cov):.2f}  updated {np.mean(upd):.2f}  frames to fix "
-                          f"{np.mean(fix):.1f} (a run never converged: its remaining frames)", flush=True)
+                          f"{np.mean(fix):.1f} (a run never converged: its remaining frames)  re-seeds {sum(rs)} (false {sum(frs)})",
+                          flush=True)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,19 @@ object n with probability ∝ its association prior a_jn, a yaw uniformly, and p
 observation would land on that object: x = m_n − Rz(ψ) g_j. With discriminative descriptors the few
 candidates concentrate the particles; with look-alikes or none (geometry-only) they spread over every
 object that could be meant. Augmented MCL (Probabilistic Robotics §8.3.5) decides how many to inject.
+
+Kidnapping is detected from the data (`kidnap_hypotheses` > 0): at every update the filter also scores poses fitted to
+two observations at once — observations j1, j2 on candidate objects n1, n2 fix the yaw (the bearing of m_n2 − m_n1
+against that of g_j2 − g_j1) and the position (m_n1 − Rz(ψ) g_j1) — and compares the best of those farther than
+twice `estimate_radius_m` from the cloud's heaviest mode with the best explanation here (the best particle, or a fitted pose
+near the mode: a fitted pose is sharper than the nearest particle, which is no kidnapping): the log-likelihood ratio, a
+CUSUM over updates (less `kidnap_drift` per update, never below 0). A cloud that holds the robot's pose explains a frame
+as well as any pose elsewhere (look-alikes at most tie: the ratio stays near 0, or below); a cloud the robot has been
+carried away from explains it by the outlier term alone, and the ratio is tens of nats at the first frame.
+Past `kidnap_llr` the filter re-seeds as a global start does — every particle but a kept share (`reseed_keep`, drawn by
+weight, so a false alarm keeps the old pose) placed at fitted poses — and weighs them on the same frame. The fitted
+poses are drawn with their own generator (spawned from the filter's), so a detector that never fires leaves a run's
+particles bit for bit as without it.
 """
 
 from __future__ import annotations
@@ -95,6 +108,12 @@ class MCLConfig:
     # kidnapped robot), so there is nothing to wait for (0: never; look-alikes flickering keep part of the weight)
     switch_lost: float = 0.0
     coverage_cell_m: float = 0.25  # the grid of the 95 % region the coverage check uses
+    # kidnap detection (module docstring): fitted poses scored per update (0: off), the CUSUM's allowance per update
+    # and its threshold [nats], the share of the old cloud a re-seed keeps
+    kidnap_hypotheses: int = 0
+    kidnap_drift: float = 2.0
+    kidnap_llr: float = 12.0
+    reseed_keep: float = 0.1
 
     def __post_init__(self):
         check_fields(self, MCL_RULES)
@@ -118,6 +137,8 @@ MCL_RULES = {
     "update_min_a": Rule(float, 0.0, 2 * np.pi), "obs_weight": Rule(float, 1e-3, 1.0), "switch_s": Rule(float, 0.0, 1e6),
     "switch_lost": _FRAC,
     "coverage_cell_m": Rule(float, 1e-3, 1e3),
+    "kidnap_hypotheses": Rule(int, 0, 100_000), "kidnap_drift": Rule(float, 0.0, 1e6), "kidnap_llr": Rule(float, 0.0, 1e6),
+    "reseed_keep": _FRAC,
 }
 
 
@@ -178,6 +199,9 @@ class ParticleFilter:
         self._estimate = None
         self._posterior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last: tuple[np.ndarray, Association] | None = None
+        self._prep: tuple | None = None  # the last update's observation terms, for scoring other poses (_score)
+        self._detect_rng = rng.spawn(1)[0] if cfg.kidnap_hypotheses else None
+        self.cusum = 0.0  # the kidnap detector's statistic [nats]
 
     # ------------------------------------------------------------- initialisation
     def init_tracking(self, world_from_cam: np.ndarray) -> None:
@@ -197,19 +221,8 @@ class ParticleFilter:
 
     def _from_observations(self, n: int, g: np.ndarray, assoc: Association) -> tuple[np.ndarray, np.ndarray]:
         """n particles placed where observation j would land on a candidate object (sensor resetting)."""
-        J = len(g)
-        js = self.rng.integers(J, size=n)
-        objs = np.empty(n, np.int64)
-        for j in np.unique(js):
-            sel = np.flatnonzero(js == j)
-            if assoc.sp_n[j] > 0:
-                cand, lp = assoc.sp_idx[j, :assoc.sp_n[j]], assoc.sp_logprior[j, :assoc.sp_n[j]]
-            else:
-                row = assoc.dense_la[assoc.dense_row[j]]
-                cand = np.flatnonzero(np.isfinite(row))
-                lp = row[cand]
-            p = np.exp(lp - lp.max())
-            objs[sel] = cand[self.rng.choice(len(cand), size=len(sel), p=p / p.sum())]
+        js = self.rng.integers(len(g), size=n)
+        objs = _draw_objects(js, assoc, self.rng)
         yaw = self.rng.uniform(-np.pi, np.pi, n)
         c, s = np.cos(yaw), np.sin(yaw)
         gj = g[js]
@@ -218,6 +231,22 @@ class ParticleFilter:
         if self.cfg.planar:
             xyz[:, 2] = self.z_ref
         return xyz, yaw
+
+    def _from_pairs(self, n: int, g: np.ndarray, assoc: Association,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """n poses fitted to two observations each (module docstring), without noise; J >= 2."""
+        J = len(g)
+        j1 = rng.integers(J, size=n)
+        j2 = (j1 + 1 + rng.integers(J - 1, size=n)) % J
+        n1, n2 = _draw_objects(j1, assoc, rng), _draw_objects(j2, assoc, rng)
+        dm, dg = self.map_c[n2, :2] - self.map_c[n1, :2], g[j2, :2] - g[j1, :2]
+        yaw = np.arctan2(dm[:, 1], dm[:, 0]) - np.arctan2(dg[:, 1], dg[:, 0])
+        c, s = np.cos(yaw), np.sin(yaw)
+        gj = g[j1]
+        xyz = self.map_c[n1] - np.column_stack([c * gj[:, 0] - s * gj[:, 1], s * gj[:, 0] + c * gj[:, 1], gj[:, 2]])
+        if self.cfg.planar:
+            xyz[:, 2] = self.z_ref
+        return xyz, wrap_angle(yaw)
 
     def init_global(self, camera_height_m: float, centroids_cam: np.ndarray | None = None,
                     query_match: np.ndarray | None = None, tilt: np.ndarray | None = None) -> None:
@@ -269,6 +298,12 @@ class ParticleFilter:
         g, rng_m = self._gravity_frame(centroids_cam, tilt)
         assoc = associate(np.asarray(query_match, np.float32) @ self.map_match.T, self.tau, c.top_k, prior=c.prior)
         self._last = (g, assoc)
+        self._prep = self._terms(g, rng_m, assoc)
+        return self._score(self.xyz, self.yaw)
+
+    def _terms(self, g: np.ndarray, rng_m: np.ndarray, assoc: Association) -> tuple:
+        """The observation terms the kernel takes besides the poses."""
+        c = self.cfg
         rterm = c.obs_sigma_range * rng_m
         # log a_jn + log N(r; σ_nj): r² · (−1/2σ²) + log a_jn − 3 log σ − 1.5 log 2π
         sp_sig = self.map_sigma[assoc.sp_idx] + rterm[:, None]
@@ -280,10 +315,14 @@ class ParticleFilter:
         d_const = np.ascontiguousarray(assoc.dense_la - 3 * np.log(d_sig) - 1.5 * np.log(2 * np.pi))
         gr = self.grid
         cand_start, cand_items = dense_candidates(gr, assoc.dense_la)
-        return loglik_kernel(self.xyz[:, 0].copy(), self.xyz[:, 1].copy(), self.xyz[:, 2].copy(), self.yaw, g,
-                             assoc.sp_n, assoc.sp_idx, sp_scale, sp_const, assoc.dense_row, d_scale, d_const,
-                             self.map_c, self.map_h, gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start, gr.items,
-                             gr.obj_cell, cand_start, cand_items, float(c.outlier_logp))
+        return (g, assoc.sp_n, assoc.sp_idx, sp_scale, sp_const, assoc.dense_row, d_scale, d_const, self.map_c, self.map_h,
+                gr.origin, gr.cell, gr.shape[0], gr.shape[1], gr.start, gr.items, gr.obj_cell, cand_start, cand_items,
+                float(c.outlier_logp))
+
+    def _score(self, xyz: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """Per pose (xyz (K, 3), yaw (K,)): the log-likelihood of the last update's observations.  -> (K,)"""
+        return loglik_kernel(xyz[:, 0].copy(), xyz[:, 1].copy(), xyz[:, 2].copy(), np.ascontiguousarray(yaw),
+                             *self._prep)
 
     def mapped(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray, pos: np.ndarray, yaw: float,
                radius_m: float, sigmas: float, rel_floor: float) -> np.ndarray:
@@ -314,11 +353,14 @@ class ParticleFilter:
     def update(self, centroids_cam: np.ndarray, query_match: np.ndarray, tilt: np.ndarray) -> dict:
         c = self.cfg
         ll = self.observation_loglik(centroids_cam, query_match, tilt)
+        info = {"observations": int(len(centroids_cam)), "injected": 0, "reseeded": False}
+        if c.kidnap_hypotheses and self._last is not None and len(centroids_cam) >= 2 and self._kidnapped(ll):
+            ll = self._reseed()
+            info["reseeded"] = True
         if c.obs_weight != 1.0:
             ll = c.obs_weight * ll
         self.logw = self.logw + ll
         self.logw -= logsumexp(self.logw)
-        info = {"observations": int(len(centroids_cam)), "injected": 0}
         if len(centroids_cam):
             # augmented MCL on the mean per-observation likelihood
             w_avg = float(np.exp((logsumexp(ll) - np.log(c.particles)) / len(centroids_cam)))
@@ -349,6 +391,41 @@ class ParticleFilter:
             info["injected"] = n
         return info
 
+    def _kidnapped(self, ll: np.ndarray) -> bool:
+        """The detector's step (module docstring) on the particles' log-likelihood `ll` of this frame (before
+        `obs_weight`): True when the CUSUM passes its threshold (it is then reset)."""
+        c = self.cfg
+        g, assoc = self._last
+        xyz, yaw = self._from_pairs(c.kidnap_hypotheses, g, assoc, self._detect_rng)
+        fitted = self._score(xyz, yaw)
+        centre, _, _ = heaviest_mode(self.xyz, self.yaw, np.exp(self.logw - logsumexp(self.logw)), c.estimate_radius_m)
+        far = np.linalg.norm(xyz[:, :2] - centre[:2], axis=1) > 2 * c.estimate_radius_m
+        if not far.any():
+            return False
+        here = max(float(ll.max()), float(fitted[~far].max(initial=-np.inf)))
+        self.cusum = max(0.0, self.cusum + float(fitted[far].max()) - here - c.kidnap_drift)
+        if self.cusum <= c.kidnap_llr:
+            return False
+        self.cusum = 0.0
+        return True
+
+    def _reseed(self) -> np.ndarray:
+        """Every particle but a kept share placed at fitted poses (with the observation noise), the weights uniform, as
+        a global start; the augmented-MCL averages restart. -> the new particles' log-likelihood of this frame."""
+        c, P = self.cfg, self.cfg.particles
+        keep = int(round(c.reseed_keep * P))
+        w = np.exp(self.logw - logsumexp(self.logw))
+        old = self.rng.choice(P, keep, p=w) if keep else np.zeros(0, np.int64)
+        g, assoc = self._last
+        xyz, yaw = self._from_pairs(P - keep, g, assoc, self.rng)
+        objs_sigma = float(np.median(self.map_sigma))
+        xyz = xyz + self.rng.standard_normal(xyz.shape) * objs_sigma * np.array([1.0, 1.0, 0.0 if c.planar else 0.3])
+        yaw = wrap_angle(yaw + self.rng.standard_normal(len(yaw)) * c.init_sigma_yaw_rad)
+        self.xyz, self.yaw = np.vstack([self.xyz[old], xyz]), np.concatenate([self.yaw[old], yaw])
+        self.logw = np.full(P, -np.log(P))
+        self.w_slow = self.w_fast = None
+        return self._score(self.xyz, self.yaw)
+
     @property
     def last_association(self) -> tuple[np.ndarray, Association] | None:
         """(g (J, 3), association) of the last update's observations, or None."""
@@ -371,6 +448,22 @@ class ParticleFilter:
             pos, ang, _ = heaviest_mode(xyz, yaw, w, self.cfg.estimate_radius_m)
             self._estimate = (pos, ang)
         return self._estimate
+
+
+def _draw_objects(js: np.ndarray, assoc: Association, rng: np.random.Generator) -> np.ndarray:
+    """For each observation index in js: a candidate map object drawn with probability ∝ its association prior."""
+    objs = np.empty(len(js), np.int64)
+    for j in np.unique(js):
+        sel = np.flatnonzero(js == j)
+        if assoc.sp_n[j] > 0:
+            cand, lp = assoc.sp_idx[j, :assoc.sp_n[j]], assoc.sp_logprior[j, :assoc.sp_n[j]]
+        else:
+            row = assoc.dense_la[assoc.dense_row[j]]
+            cand = np.flatnonzero(np.isfinite(row))
+            lp = row[cand]
+        p = np.exp(lp - lp.max())
+        objs[sel] = cand[rng.choice(len(cand), size=len(sel), p=p / p.sum())]
+    return objs
 
 
 def _landing(xy: np.ndarray, yaw: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

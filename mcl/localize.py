@@ -81,6 +81,12 @@ class LocalizationResult:
     gated: np.ndarray | None = None  # (N,) observations left out as unmapped (tracking, MCLConfig.unmapped_gate_m)
     motion_source: str = ""  # where the motion noise came from (filter.motion_from_odometry)
     lost_switches: int = 0  # the estimate followed another mode at once, its tracked mode left (MCLConfig.switch_lost)
+    reseeded: np.ndarray | None = None  # (N,) bool: the kidnap detector re-seeded the cloud (MCLConfig.kidnap_hypotheses)
+    false_reseeds: int = 0  # ... while the estimate it had carried to that frame was within the success threshold
+
+    @property
+    def reseeds(self) -> int:
+        return 0 if self.reseeded is None else int(self.reseeded.sum())
 
 
 def kidnap_plan(n: int, at: float = 1 / 3, skip: float = 0.25) -> tuple[np.ndarray, int]:
@@ -144,6 +150,7 @@ def _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_thresh
     injected, ess = np.zeros(n, int), np.full(n, float(cfg.particles))
     updated, covered = np.zeros(n, bool), np.zeros(n, bool)
     gated = np.zeros(n, int)  # observations left out as unmapped (MCLConfig.unmapped_gate_m)
+    reseeded, false_reseeds = np.zeros(n, bool), 0
     gate = mode is LocalizationMode.TRACKING and cfg.unmapped_gate_m > 0
     tracker = ModeTracker(cfg.estimate_radius_m, cfg.switch_s, cfg.switch_lost)
     moved_d = moved_a = np.inf  # motion since the last observation update (AMCL's gate): the first frame updates
@@ -168,7 +175,10 @@ def _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_thresh
                 o = QueryFrame(o.centroids_cam[keep], o.match[keep])
         if due and len(o):
             info = pf.update(o.centroids_cam, o.match, tilts[i])
-            injected[i], ess[i], updated[i] = info["injected"], info.get("ess", cfg.particles), True
+            injected[i], ess[i], updated[i], reseeded[i] = (info["injected"], info.get("ess", cfg.particles), True,
+                                                            info["reseeded"])
+            if reseeded[i] and prev is not None:
+                false_reseeds += int(np.linalg.norm(prev[0][:2] - gt[i, :2, 3]) <= success_threshold_m)
             moved_d = moved_a = 0.0
         xyz, yaw_p, w = pf.posterior
         pos, yaw = tracker.estimate(float(times[i]), xyz, yaw_p, w, prev)
@@ -187,7 +197,7 @@ def _localize(sequence, frames_obs, fmap, cfg, rng, mode, logger, success_thresh
     return LocalizationResult(times.copy(), est, gt,
                               trajectory_metrics(gt, est, success_threshold_m, from_frame=jump, covered=covered),
                               1000 * t_update / n, injected, frames, tilt_source, ess, updated, gated, motion_source,
-                              tracker.lost_switches)
+                              tracker.lost_switches, reseeded, false_reseeds)
 
 
 def unexplained_share(result: LocalizationResult, frames_obs: list[QueryFrame], fmap: FilterMap,

@@ -6,7 +6,7 @@ Every function takes an explicit `numpy.random.Generator`; same seed, same scene
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -79,7 +79,8 @@ class SceneConfig:
     replica_scale: float = 4.0  # indoor images: Replica's 1200x680 / 4
     kitti_scale: float = 2.0  # outdoor images: KITTI's 1241x376 / 2
     objects: int | None = None  # replica: 90, apartment: 150 (kitti: set by the street length)
-    rooms: int = 3  # apartment
+    rooms: int | None = None  # apartment: 3; building: 6
+    variants: int = 2  # building: objects that make each room differ from the others (a recoloured one, an added one)
     twin: str = "mirror"  # apartment: room 2 is room 1 mirrored about their wall, or rotated by 180 degrees (`rotate`)
     frames: int | None = None  # frames of the map traversal (indoor: spacing adapts; kitti: window poses / stride)
     length_m: float | None = None  # kitti window length (default 500 m); float("inf"): the whole path
@@ -96,7 +97,10 @@ class SceneConfig:
 HANDHELD_SALT = 104_729  # the handheld paths draw from their own stream: the same seed furnishes the same room
 
 
-DEFAULT_OBJECTS = {SceneKind.REPLICA: 90, SceneKind.APARTMENT: 150}
+DEFAULT_OBJECTS = {SceneKind.REPLICA: 90, SceneKind.APARTMENT: 150, SceneKind.BUILDING: 300}
+DEFAULT_ROOMS = {SceneKind.APARTMENT: 3, SceneKind.BUILDING: 6}
+BUILDING_TYPES = ("office", "classroom", "bedroom")  # rooms a floor repeats: offices, classrooms, hotel rooms
+BUILDING_SPACING_M = 0.25  # a building's walk: a frame every 25 cm (4 m/s at 10 Hz: six rooms in ~560 frames)
 DEFAULT_KITTI_LENGTH_M = 500.0
 
 
@@ -122,6 +126,9 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
         raise UsageError(f"must be in 1..5000, got {n_obj}", param="objects")
     types = list(indoor.ROOM_TYPES)
     mirror: list[tuple[int, int]] = []
+    copies: tuple[int, list[int]] | None = None  # building: (template room, the rooms that repeat it)
+    if kind is SceneKind.BUILDING and cfg.frames is None and path_world_from_cam is None:
+        cfg = replace(cfg, frame_spacing_m=max(cfg.frame_spacing_m, BUILDING_SPACING_M))
     if cfg.motion not in MOTIONS:
         raise UsageError(f"unknown motion {cfg.motion!r}; choose one of {', '.join(MOTIONS)}", param="motion")
     if cfg.twin not in indoor.TWINS:
@@ -143,8 +150,12 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
         query_t = map_t[-1] - map_t[::-1]  # the same pace, backwards
         walks = [xy, query_path[:, :2, 3]]
     else:
-        if kind is SceneKind.APARTMENT:
-            k = max(2, int(cfg.rooms))
+        if kind is SceneKind.BUILDING:
+            rooms, doors, copies = building_rooms(n_obj, cfg.rooms or DEFAULT_ROOMS[kind], rng)
+        elif kind is SceneKind.APARTMENT:
+            k = max(2, int(cfg.rooms or DEFAULT_ROOMS[kind]))
+            if k > 8:
+                raise UsageError(f"an apartment has 2..8 rooms, got {k}", param="rooms")
             per = indoor.room_size_for(n_obj // k, rng)
             kinds = [types[int(rng.integers(len(types)))] for _ in range(k)]
             kinds[1] = kinds[0]
@@ -178,14 +189,35 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
             hm = indoor.HandheldMotion()
             map_path, map_t, covered = indoor.handheld_path(map_walk, hrng, 1.5, hm, cfg.frames)
             query_path, query_t, _ = indoor.handheld_path(indoor.offset_walk(covered[::-1], 0.3), hrng, 1.35, hm)
-    objects = indoor.furnish(rooms, walks, n_obj, rng, mirror, cfg.twin)
+    objects = indoor.furnish(rooms, walks, n_obj, rng, mirror, cfg.twin, copies, cfg.variants)
     structure = _structure(indoor.room_structure(rooms, rng))
     w, h, K = intrinsics(REPLICA_FULL, 1.0 if cfg.full_resolution else cfg.replica_scale)
     return Scene(kind, seed, "+".join(r.kind for r in rooms), objects, structure,
                  [Traversal("map", map_path, np.asarray(map_t, float)), Traversal("query", query_path, query_t)],
                  w, h, K, 8.0, default_sensing(kind, motion).without(cfg.ideal),
                  {"rooms": [{"type": r.kind, "centre": np.round(r.centre, 4).tolist(), "size": np.round(r.size, 4).tolist()}
-                            for r in rooms], "motion": motion, **({"twin": cfg.twin} if mirror else {})})
+                            for r in rooms], "motion": motion, **({"twin": cfg.twin} if mirror else {}),
+                  **({"copies_of_room": copies[0], "variants": cfg.variants} if copies else {})})
+
+
+def building_rooms(objects: int, k: int, rng: np.random.Generator) -> tuple[list, list, tuple[int, list[int]]]:
+    """A floor of k rooms of one type and size in a row along x, each door between neighbours at the same place of
+    their shared wall, so that every room is a translated copy of the one template (a middle room: it has both doors,
+    so its furniture clears every room's doorways). -> (rooms, doors, (template, copies))."""
+    if not 2 <= k <= 16:
+        raise UsageError(f"a building has 2..16 rooms, got {k}", param="rooms")
+    size = indoor.room_size_for(max(objects // k, 8), rng)
+    kind = BUILDING_TYPES[int(rng.integers(len(BUILDING_TYPES)))]
+    door_y = float(rng.uniform(-size[1] / 2 + 1.3, size[1] / 2 - 1.3))
+    x0 = -k * size[0] / 2
+    rooms = [indoor.Room(np.array([x0 + (i + 0.5) * size[0], 0.0]), size.copy(), kind) for i in range(k)]
+    doors = []
+    for a, b in zip(rooms, rooms[1:]):
+        doors.append(np.array([a.hi[0], door_y]))
+        a.doors.append(("+x", door_y))
+        b.doors.append(("-x", door_y))
+    template = 1 if k >= 3 else 0
+    return rooms, doors, (template, [i for i in range(k) if i != template])
 
 
 LOOK_M = 1.5  # a path's room reaches this far past where its cameras look (the walls they see hold objects)

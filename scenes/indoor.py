@@ -418,14 +418,25 @@ TWINS = ("mirror", "rotate")
 
 
 def furnish(rooms: list[Room], walks: list[np.ndarray], objects: int, rng: np.random.Generator,
-            mirror_pairs: list[tuple[int, int]] = (), twin: str = "mirror") -> list[SceneObject]:
+            mirror_pairs: list[tuple[int, int]] = (), twin: str = "mirror",
+            copies: tuple[int, list[int]] | None = None, variants: int = 2) -> list[SceneObject]:
     """Furnish every room with about `objects` objects in total (split by floor area). A (a, b) pair in
     `mirror_pairs` makes room b a copy of room a with the same looks: its layout mirrored about the x axis
     (`twin` mirror: geometry still tells the rooms apart, a reflection being no rigid motion) or rotated by 180
     degrees about the rooms' centres (`rotate`: the two layouts are congruent, only the looks' instances and
-    the rest of the apartment can tell them apart)."""
+    the rest of the apartment can tell them apart). `copies` (template, rooms): a building's rooms, each the
+    template's furniture translated (same looks, every object a look-alike of its counterparts), then made to differ
+    by `variants` objects: one recoloured, the rest added (a plant, a lamp) where there is room."""
     placer = _Placer(rooms, np.vstack([_resample(w, 0.2) for w in walks]))
     f = Furnisher(rng, placer)
+    if copies is not None:
+        src, dsts = copies
+        furnish_room(f, rooms[src], objects // len(rooms), f"room{src}", rng)
+        for k in dsts:
+            _copy_room(f, rooms[src], rooms[k], rng)
+        for k in [src, *dsts]:
+            _vary_room(f, rooms[k], variants, f"room{k}", rng)
+        return f.objects
     areas = np.array([float(np.prod(r.size)) for r in rooms])
     budgets = np.maximum(np.round(objects * areas / areas.sum()).astype(int), 1)
     mirrored = {b: a for a, b in mirror_pairs}
@@ -465,3 +476,43 @@ def _mirror_room(f: Furnisher, src: Room, dst: Room, rng: np.random.Generator, r
             mesh.invert()  # a reflection turns the faces inside out
         new.mesh, new.size, new.shape = mesh, o.size, dict(o.shape)
         f.objects.append(new)
+
+
+def _in_room(o: SceneObject, room: Room) -> bool:
+    return bool(np.all(np.asarray(o.position[:2]) >= room.lo) and np.all(np.asarray(o.position[:2]) <= room.hi))
+
+
+def _copy_room(f: Furnisher, src: Room, dst: Room, rng: np.random.Generator) -> None:
+    """Copy src's furniture into dst translated by the rooms' offset: the same shapes and looks, each copy a member of
+    its original's look-alike group (a singleton and its copies become a group)."""
+    shift = np.array([*(dst.centre - src.centre), 0.0])
+    for o in [o for o in f.objects if _in_room(o, src)]:
+        if o.group == 0:
+            o.group = f._next_group
+            f._next_group += 1
+        look = Look(o.cls, o.colour, o.material, o.pattern, o.pattern_freq, 0, o.latent)
+        new = make_object(len(f.objects) + 1, look, rng, np.asarray(o.position) + shift, o.yaw, INDOOR_CLASSES, o.group)
+        new.mesh, new.size, new.shape = o.mesh.copy(), o.size, dict(o.shape)
+        new.mesh.apply_translation(shift)
+        f.placer.boxes.append(np.stack([new.mesh.bounds[0, :2], new.mesh.bounds[1, :2]]))
+        f.objects.append(new)
+
+
+def _vary_room(f: Furnisher, room: Room, variants: int, scope: str, rng: np.random.Generator) -> None:
+    """Make one room of a building its own: its first variant recolours one object (another colour of its class, its
+    own appearance: no look-alike any more), the others add a free-standing object of a look of its own."""
+    if variants <= 0:
+        return
+    mine = [o for o in f.objects if _in_room(o, room) and len(INDOOR_CLASSES[o.cls][2]) > 1]
+    if mine:
+        o = mine[int(rng.integers(len(mine)))]
+        colours = [c for c in INDOOR_CLASSES[o.cls][2] if c != o.colour]
+        look = Look(o.cls, colours[int(rng.integers(len(colours)))], o.material, o.pattern, o.pattern_freq, 0,
+                    tuple(float(v) for v in rng.standard_normal(len(o.latent))))
+        new = make_object(o.id, look, rng, np.asarray(o.position), o.yaw, INDOOR_CLASSES, 0)
+        new.mesh, new.size, new.shape = o.mesh, o.size, dict(o.shape)
+        f.objects[o.id - 1] = new
+    for _ in range(variants - 1):
+        for cls in rng.permutation(["potted plant", "floor lamp", "armchair", "stool"]):
+            if f.place_filler(str(cls), room, False, scope):
+                break

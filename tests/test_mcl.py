@@ -380,3 +380,50 @@ def test_the_estimate_waits_out_look_alikes_but_follows_a_cloud_that_left_its_mo
         assert tr.lost_switches == int(at_once)  # counted: a switch of this kind in tracking is a false kidnap alarm
         pos, _ = tr.estimate(3.3, xyz, yaw, moved / moved.sum(), (pos, 0.0))  # after switch_s: B either way
         assert abs(pos[0] - 5.0) < 0.1
+
+
+def test_the_kidnap_detector_fires_on_a_moved_cloud_only_and_leaves_a_quiet_run_bit_for_bit(rng):
+    """Observations of a known pose: a cloud around that pose keeps the CUSUM at 0 (the fitted poses elsewhere explain
+    the frame no better); the same cloud moved 6 m has it pass kidnap_llr at the first frame and re-seeds every
+    particle but the kept share, which the frame then puts back at the pose. Without a re-seed the detector draws
+    only from its own generator: the particles are those of a filter without it, bit for bit."""
+    from ssrloc.core.geometry import BODY_FROM_CV
+
+    n_map = 60
+    cent = np.column_stack([rng.uniform(-8, 8, (n_map, 2)), rng.uniform(0.3, 1.5, n_map)])
+    ext = np.full((n_map, 3), 0.4)
+    match = rng.standard_normal((n_map, 32)).astype(np.float32)
+    match /= np.linalg.norm(match, axis=1, keepdims=True)
+    pose = np.array([0.5, -1.0, 1.4])
+    seen = np.flatnonzero(np.linalg.norm(cent[:, :2] - pose[:2], axis=1) < 5)[:8]
+    cam = (cent[seen] - pose) @ BODY_FROM_CV[:3, :3]  # yaw 0, level camera: world = body_from_cv · cam + pose
+    tilt = np.eye(3)
+    base = dict(particles=1000, tau_spread=None, kidnap_hypotheses=200, kidnap_llr=25.0, reseed_keep=0.1)
+    runs = {}
+    for name, offset in (("here", 0.0), ("moved", 6.0)):
+        for hyp in (200, 0):
+            pf = ParticleFilter(MCLConfig(**{**base, "kidnap_hypotheses": hyp}), np.random.default_rng(1), cent, ext, match)
+            pf.init_tracking(np.block([[np.eye(3) @ BODY_FROM_CV[:3, :3], (pose + [offset, 0, 0])[:, None]],
+                                       [np.zeros((1, 3)), np.ones((1, 1))]]))
+            info = pf.update(cam, match[seen], tilt)
+            runs[name, hyp] = (info, pf.xyz.copy(), pf.estimate()[0])
+    assert not runs["here", 200][0]["reseeded"]
+    assert np.array_equal(runs["here", 200][1], runs["here", 0][1])  # quiet: the same particles, bit for bit
+    info, xyz, est = runs["moved", 200]
+    assert info["reseeded"] and not runs["moved", 0][0]["reseeded"]
+    assert np.linalg.norm(est[:2] - pose[:2]) < 0.3, est  # re-seeded and weighed on the same frame: back at the pose
+    assert np.linalg.norm(runs["moved", 0][2][:2] - pose[:2]) > 4  # without the detector the estimate stays moved
+
+
+def test_a_kidnapped_robot_is_re_seeded_with_no_false_alarm(replica_full):
+    """The rooms' profile detects the kidnapping: every run re-seeds within 3 updates of the jump and fixes within 10
+    frames, and no re-seed fires while the estimate was right (false_reseeds), in tracking neither."""
+    perceived, decoded = replica_full
+    for s in range(2):
+        r = run_localization(perceived, decoded, particles=2000, seed=s, mode="kidnapped")
+        jump = r.metrics.from_frame
+        first = np.flatnonzero(r.reseeded)
+        assert len(first) and first[0] >= jump and r.updated[jump:first[0] + 1].sum() <= 3, (jump, first)
+        assert r.false_reseeds == 0 and r.metrics.converged and r.metrics.frames_to_converge <= 10, r.metrics
+        t = run_localization(perceived, decoded, particles=2000, seed=s, mode="tracking")
+        assert t.reseeds == 0

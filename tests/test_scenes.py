@@ -294,3 +294,34 @@ def test_apartment_twins_are_mirrored_or_rotated_copies():
         assert cKDTree(b).query(a * flip * [1.0, -1.0])[0].max() > 0.1  # and not the other copy
     with pytest.raises(UsageError, match="twin"):
         make_scene("apartment", 3, SceneConfig(objects=60, frames=20, twin="shift"))
+
+
+def test_a_building_repeats_one_room_that_a_few_objects_tell_apart():
+    """`building`: k rooms of one type and size in a row, each the template's furniture translated (every object a
+    look-alike of its counterparts: same class, colour, shape), and each made its own by its variants: one object
+    recoloured (a look no other room has) and one added; too many rooms is a named error."""
+    from scipy.spatial import cKDTree
+
+    from ssrloc import UsageError
+
+    sc = make_scene("building", 2, SceneConfig(objects=100, rooms=4, frames=20))
+    rooms = [(np.array(r["centre"]), np.array(r["size"])) for r in sc.extra["rooms"]]
+    assert len(rooms) == 4 and len({r["type"] for r in sc.extra["rooms"]}) == 1 and sc.extra["copies_of_room"] == 1
+    per = []
+    for c, s in rooms:
+        objs = [o for o in sc.objects if np.all(np.abs(np.asarray(o.position[:2]) - c) <= s / 2 + 1e-6)]
+        per.append(({(o.cls, o.colour) for o in objs}, np.array([o.position for o in objs]) - [*c, 0.0], objs))
+    _, t_xy, t_objs = per[1]
+    for k, (_, xy, objs) in enumerate(per):
+        assert abs(len(xy) - len(t_xy)) <= 1 and len(xy) >= 20
+        ref_xy, ref_objs = (per[0][1], per[0][2]) if k == 1 else (t_xy, t_objs)
+        d, j = cKDTree(ref_xy).query(xy)
+        assert (d < 1e-3).sum() >= len(ref_xy) - 1  # the template, translated (all but the added object)
+        recoloured = [o for o, dd, jj in zip(objs, d, j) if dd < 1e-3 and o.colour != ref_objs[jj].colour]
+        # its own recoloured object (a look of its own), and the reference room's
+        assert 1 <= len(recoloured) <= 2 and any(o.group == 0 for o in recoloured), recoloured
+        if k != 1:  # each copy in its original's look-alike group (all but the recoloured ones)
+            same = [o.group == ref_objs[jj].group != 0 for o, dd, jj in zip(objs, d, j) if dd < 1e-3]
+            assert sum(same) >= len(same) - 2, (k, sum(same), len(same))
+    with pytest.raises(UsageError, match="rooms"):
+        make_scene("building", 2, SceneConfig(objects=100, rooms=17, frames=20))

@@ -599,7 +599,7 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
 
 def _scene_size(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--objects", type=_int_in(1, 5000), default=None,
-                    help="objects per generated scene (replica 90, apartment 150; demo --quick 40)")
+                    help="objects per generated scene (replica 90, apartment 150, building 300; demo --quick 40)")
     sp.add_argument("--frames", type=_int_in(4, 100_000), default=None, help="frames of each map traversal")
 
 
@@ -625,8 +625,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --path: its poses are a rig body's (a MAV's IMU, a robot base), and this file gives "
                         "body_from_camera: 16 numbers (a row-major 4x4) or a EuRoC sensor.yaml (T_BS)")
     s.add_argument("--out", required=True, help="dataset folder to write")
-    s.add_argument("--objects", type=_int_in(1, 5000), default=None, help="objects (replica: 90, apartment: 150)")
-    s.add_argument("--rooms", type=_int_in(2, 8), default=3, help="apartment: rooms (the first two are twins)")
+    s.add_argument("--objects", type=_int_in(1, 5000), default=None,
+                   help="objects (replica: 90, apartment: 150, building: 300)")
+    s.add_argument("--rooms", type=_int_in(2, 16), default=None,
+                   help="apartment: rooms, the first two twins (default 3, at most 8); building: near-identical rooms "
+                        "in a row (default 6)")
     s.add_argument("--twin", choices=["mirror", "rotate"], default="mirror",
                    help="apartment: the second room is the first mirrored (the layout still differs) or rotated by "
                         "180 degrees (congruent layouts: geometry cannot tell them apart)")

@@ -20,6 +20,7 @@ class SceneKind(str, enum.Enum):
 
     REPLICA = "replica"  # one furnished room, handheld RGB-D camera
     APARTMENT = "apartment"  # several connected rooms, handheld RGB-D camera
+    BUILDING = "building"  # a floor of near-identical rooms in a row (offices, hotel rooms, classrooms)
     KITTI = "kitti"  # a street along a driving path, car-mounted camera
 
     @property

@@ -79,7 +79,8 @@ def run_cell(bundle: SceneBundle, entry_index: int, mode: str, seed: int, partic
            "frames_to_converge": m.frames_to_converge, "frames_left": m.frames - m.from_frame,
            "metres_to_converge": metres_to_converge(res.ground_truth, m.from_frame, m.convergence_frame),
            "ms_per_update": res.ms_per_update, "coverage": m.coverage,
-           "p95": m.p95_m, "jumps": m.jumps, "lost_switches": res.lost_switches, "updated": float(res.updated.mean()),
+           "p95": m.p95_m, "jumps": m.jumps, "lost_switches": res.lost_switches,
+           "reseeds": res.reseeds, "false_reseeds": res.false_reseeds, "updated": float(res.updated.mean()),
            "unmapped": float(res.gated.sum()) / max(seen, 1),
            "unexplained": unexplained_share(res, frames, e.fmap, bundle.profile.eval.match_radius_m)}
     keep_cached(store, out)

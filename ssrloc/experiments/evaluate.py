@@ -52,7 +52,8 @@ from .sweep import CachedRunner, Pending, Runner, SerialRunner, Streams
 CSV_COLUMNS = ["kind", "scene_seed", "mode", "method", "dims", "quality", "bits", "codec", "bytes_per_object",
                "file_bytes_per_object", "vector_bytes", "caption_bytes", "ape_rmse_m", "ape_std_m", "ape_ci95_m",
                "success_rate", "converged_rate", "frames_to_converge", "frames_to_fix", "metres_to_converge",
-               "fixed_within_1", "fixed_within_5", "fixed_within_20", "coverage", "p95_error_m", "jumps", "lost_switches", "recall_at_1",
+               "fixed_within_1", "fixed_within_5", "fixed_within_20", "coverage", "p95_error_m", "jumps", "lost_switches", "reseeds",
+               "false_reseeds", "recall_at_1",
                "map_at_k", "similarity_corr", "discriminated", "seeds", "scenes", "objects", "updated", "unmapped",
                "unexplained", "note"]
 
@@ -303,6 +304,7 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
                 **fix_columns(cells),
                 "coverage": _r(np.mean([c["coverage"] for c in cells])), "p95_error_m": _r(np.mean([c["p95"] for c in cells])),
                 "jumps": int(sum(c["jumps"] for c in cells)), "lost_switches": int(sum(c["lost_switches"] for c in cells)),
+                **{k: int(sum(c[k] for c in cells)) for k in ("reseeds", "false_reseeds")},
                 "recall_at_1": e.recall_at_1,
                 "map_at_k": e.map_at_k, "similarity_corr": e.similarity_corr, "discriminated": "-", "seeds": seeds,
                 "scenes": 1, "objects": bundle.objects})
@@ -411,7 +413,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
             a = dict(rs[0], scene_seed="all", scenes=len(rs), ape_rmse_m=_r(np.mean(apes)), ape_std_m=_r(np.std(apes)),
                      ape_ci95_m=_r(_ci95(apes)), objects=int(np.mean([r["objects"] for r in rs])))
             a["jumps"] = int(sum(r["jumps"] for r in rs))
-            a["lost_switches"] = int(sum(r["lost_switches"] for r in rs))
+            for col in ("lost_switches", "reseeds", "false_reseeds"):
+                a[col] = int(sum(r[col] for r in rs))
             notes = [f"scene {r['scene_seed']}: {r['note']}" for r in rs if r["note"] != "-"]
             a["note"] = "; ".join(notes) or "-"
             for col in ("bytes_per_object", "file_bytes_per_object", "vector_bytes", "caption_bytes", "success_rate",

@@ -100,9 +100,15 @@ class KindProfile:
 # 100), handheld 100 / 101 (900-frame maps) 168 / 388 -> 89 / 388 (101 never recovers: it is carried off its map);
 # tracking APE on all four unchanged (0.083 / 0.099 / 0.090 / 0.062 m), no jump. 0.1 and 0.3 fix as fast, with
 # more estimate jumps after the kidnapping (13 / 22 against 10).
+# Kidnap detection (mcl/filter.py: 200 poses fitted to observation pairs per update, a CUSUM of their log-likelihood
+# ratio against the cloud's explanation, drift 2, re-seed past kidnap_llr), chosen on the same validation scenes
+# (benchmarks/tune_filter.py --modes kidnapped,global,tracking --set kidnap_hypotheses=200,kidnap_llr=12 / 25 / 40):
+# kidnapped frames to a fix walk 100 / 101 / handheld 100 / 101 7.5 / 9.5 / 89 / 388 (no detector) -> 1 / 5 / 206.5 /
+# 388 at 12 (a false re-seed on handheld 100, one in a global run), 1 / 5 / 17.5 / 388 at 25, 1 / 8 / 23 / 388 at 40;
+# at 25 and 40 no false re-seed in 24 runs, tracking APE and global runs unchanged (docs/relocalization/).
 _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, switch_lost=0.02, inject_tracking=False,
                            unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1,
-                           motion_scale=2.0, obs_weight=0.5)
+                           motion_scale=2.0, obs_weight=0.5, kidnap_hypotheses=200, kidnap_llr=25.0)
 
 DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # Every kind keeps the rule's association spread 0.6 for every method. Rooms took a codec's own spread
@@ -120,6 +126,8 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # apartments (200 / 201) too (.318 / .429 vs .404 / .506): streets and apartments keep τ 0.1.
     SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER, ssr2=SSR2Config(tau=0.5)),
     SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
+    # a floor of near-identical rooms: the rooms' mapper, sensor and filter (not tuned on buildings of its own)
+    SceneKind.BUILDING: KindProfile(SceneKind.BUILDING, filter=_INDOOR_FILTER),
     SceneKind.KITTI: KindProfile(
         SceneKind.KITTI,
         # chosen on validation scene kitti seed 100 (benchmarks/tune_mapper.py): stereo depth noise needs a
