@@ -22,6 +22,14 @@ Past `kidnap_llr` the filter re-seeds as a global start does — every particle 
 weight, so a false alarm keeps the old pose) placed at fitted poses — and weighs them on the same frame. The fitted
 poses are drawn with their own generator (spawned from the filter's), so a detector that never fires leaves a run's
 particles bit for bit as without it.
+
+Where single frames cannot tell (a street: every observation matches every car a little, and a fitted pose explains a
+frame hardly better than a wrong cloud), the evidence has to be summed over frames: a **scout** (`kidnap_scout`
+particles) is a small filter started as a global start is, from one frame's observations, carried by the same odometry
+and weighed by the same frames, on its own generator. Its frames' marginal likelihood against the cloud's is a log
+Bayes factor summed since it started; past `kidnap_llr` with its heaviest mode far (twice `estimate_radius_m`) from
+the cloud's, the cloud is re-seeded from the scout's particles. A scout that has come to agree with the cloud, or has
+lived `kidnap_scout_updates` updates, is started afresh, so one is always looking elsewhere.
 """
 
 from __future__ import annotations
@@ -114,6 +122,8 @@ class MCLConfig:
     kidnap_drift: float = 2.0
     kidnap_llr: float = 12.0
     reseed_keep: float = 0.1
+    kidnap_scout: int = 0  # scout particles (0: no scout)
+    kidnap_scout_updates: int = 10  # a scout's longest life, in updates
 
     def __post_init__(self):
         check_fields(self, MCL_RULES)
@@ -138,7 +148,7 @@ MCL_RULES = {
     "switch_lost": _FRAC,
     "coverage_cell_m": Rule(float, 1e-3, 1e3),
     "kidnap_hypotheses": Rule(int, 0, 100_000), "kidnap_drift": Rule(float, 0.0, 1e6), "kidnap_llr": Rule(float, 0.0, 1e6),
-    "reseed_keep": _FRAC,
+    "reseed_keep": _FRAC, "kidnap_scout": Rule(int, 0, 100_000), "kidnap_scout_updates": Rule(int, 1, 100_000),
 }
 
 
@@ -200,7 +210,8 @@ class ParticleFilter:
         self._posterior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._last: tuple[np.ndarray, Association] | None = None
         self._prep: tuple | None = None  # the last update's observation terms, for scoring other poses (_score)
-        self._detect_rng = rng.spawn(1)[0] if cfg.kidnap_hypotheses else None
+        self._detect_rng = rng.spawn(1)[0] if cfg.kidnap_hypotheses or cfg.kidnap_scout else None
+        self._scout: list | None = None  # [xyz, yaw, log-weights, updates, log Bayes factor against the cloud]
         self.cusum = 0.0  # the kidnap detector's statistic [nats]
 
     # ------------------------------------------------------------- initialisation
@@ -219,16 +230,19 @@ class ParticleFilter:
         z = self.z_ref + self.rng.standard_normal(n) * self.cfg.init_sigma_z_m
         return np.column_stack([xy, z]), self.rng.uniform(-np.pi, np.pi, n)
 
-    def _from_observations(self, n: int, g: np.ndarray, assoc: Association) -> tuple[np.ndarray, np.ndarray]:
-        """n particles placed where observation j would land on a candidate object (sensor resetting)."""
-        js = self.rng.integers(len(g), size=n)
-        objs = _draw_objects(js, assoc, self.rng)
-        yaw = self.rng.uniform(-np.pi, np.pi, n)
+    def _from_observations(self, n: int, g: np.ndarray, assoc: Association, rng: np.random.Generator | None = None,
+                           observed_height: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """n particles placed where observation j would land on a candidate object (sensor resetting); a planar
+        filter's at the height it started at, or with `observed_height` at the height the observation implies."""
+        rng = rng or self.rng
+        js = rng.integers(len(g), size=n)
+        objs = _draw_objects(js, assoc, rng)
+        yaw = rng.uniform(-np.pi, np.pi, n)
         c, s = np.cos(yaw), np.sin(yaw)
         gj = g[js]
         xyz = self.map_c[objs] - np.column_stack([c * gj[:, 0] - s * gj[:, 1], s * gj[:, 0] + c * gj[:, 1], gj[:, 2]])
-        xyz += self.rng.standard_normal((n, 3)) * self.map_sigma[objs, None] * [1.0, 1.0, 0.3]
-        if self.cfg.planar:
+        xyz += rng.standard_normal((n, 3)) * self.map_sigma[objs, None] * [1.0, 1.0, 0.3]
+        if self.cfg.planar and not observed_height:
             xyz[:, 2] = self.z_ref
         return xyz, yaw
 
@@ -268,19 +282,24 @@ class ParticleFilter:
     # ------------------------------------------------------------- motion
     def predict(self, odom_prev_from_cur: np.ndarray, tilt_prev: np.ndarray, tilt_cur: np.ndarray) -> None:
         """Apply the noisy odometry increment to every particle, then add motion noise ∝ translation, rotation."""
-        c, P = self.cfg, self.cfg.particles
-        self.xyz, yaw = apply_odometry(self.xyz, self.yaw, odom_prev_from_cur, tilt_prev)
+        c = self.cfg
         t = odom_prev_from_cur[:3, 3]
         dist = float(np.linalg.norm(t))
         ang = float(rotation_angle(odom_prev_from_cur[:3, :3]))
         sig_t = c.motion_trans_per_m * dist + c.motion_trans_floor_m
         sig_r = c.motion_rot_per_rad * ang + c.motion_rot_per_m * dist + c.motion_rot_floor_rad
-        noise = self.rng.standard_normal((P, 3)) * sig_t
-        if c.planar:
-            noise[:, 2] *= c.planar_z_noise
-        self.xyz = self.xyz + noise
-        self.yaw = wrap_angle(yaw + self.rng.standard_normal(P) * sig_r)
+        self.xyz, self.yaw = self._moved(self.xyz, self.yaw, odom_prev_from_cur, tilt_prev, sig_t, sig_r, self.rng)
+        if self._scout is not None:
+            self._scout[:2] = self._moved(*self._scout[:2], odom_prev_from_cur, tilt_prev, sig_t, sig_r, self._detect_rng)
         self._estimate = self._posterior = None
+
+    def _moved(self, xyz: np.ndarray, yaw: np.ndarray, odom: np.ndarray, tilt_prev: np.ndarray, sig_t: float,
+               sig_r: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        xyz, yaw = apply_odometry(xyz, yaw, odom, tilt_prev)
+        noise = rng.standard_normal((len(yaw), 3)) * sig_t
+        if self.cfg.planar:
+            noise[:, 2] *= self.cfg.planar_z_noise
+        return xyz + noise, wrap_angle(yaw + rng.standard_normal(len(yaw)) * sig_r)
 
     # ------------------------------------------------------------- observation
     @staticmethod
@@ -357,6 +376,9 @@ class ParticleFilter:
         if c.kidnap_hypotheses and self._last is not None and len(centroids_cam) >= 2 and self._kidnapped(ll):
             ll = self._reseed()
             info["reseeded"] = True
+        elif c.kidnap_scout and self._last is not None and self._scout_step(ll):
+            ll = self._reseed(self._scout)
+            info["reseeded"] = True
         if c.obs_weight != 1.0:
             ll = c.obs_weight * ll
         self.logw = self.logw + ll
@@ -409,18 +431,58 @@ class ParticleFilter:
         self.cusum = 0.0
         return True
 
-    def _reseed(self) -> np.ndarray:
-        """Every particle but a kept share placed at fitted poses (with the observation noise), the weights uniform, as
-        a global start; the augmented-MCL averages restart. -> the new particles' log-likelihood of this frame."""
+    def _scout_step(self, ll: np.ndarray) -> bool:
+        """The scout's step (module docstring) on the cloud's log-likelihood `ll` of this frame (before `obs_weight`):
+        True when its log Bayes factor has passed `kidnap_llr` with its mode far from the cloud's."""
+        c, rng = self.cfg, self._detect_rng
+        g, assoc = self._last
+        if self._scout is None or self._scout[3] >= c.kidnap_scout_updates:
+            # this frame seeds it (no evidence), at the heights its observations imply: a street climbs
+            xyz, yaw = self._from_observations(c.kidnap_scout, g, assoc, rng, observed_height=True)
+            self._scout = [xyz, yaw, np.full(len(yaw), -np.log(len(yaw))), 0, 0.0]
+            return False
+        xyz, yaw, lw, k, bf = self._scout
+        post = lw + self._score(xyz, yaw)
+        bf += float(logsumexp(post) - (logsumexp(self.logw + ll) - logsumexp(self.logw)))
+        lw = post - logsumexp(post)
+        w = np.exp(lw)
+        r = 2 * c.estimate_radius_m
+        centre, _, mass = heaviest_mode(xyz, yaw, w, c.estimate_radius_m)
+        main, _, _ = heaviest_mode(self.xyz, self.yaw, np.exp(self.logw - logsumexp(self.logw)), c.estimate_radius_m)
+        far = float(np.linalg.norm(centre[:2] - main[:2])) > r
+        if bf > c.kidnap_llr and far:
+            self._scout = [xyz, yaw, lw, k + 1, bf]
+            return True
+        if not far and mass >= 0.5:  # it found what the cloud holds: look elsewhere from the next frame
+            self._scout = None
+            return False
+        if effective_sample_size(w) < c.resample_ess * len(w):
+            idx = systematic_resample(w, rng)
+            xyz, yaw, lw = xyz[idx], yaw[idx], np.full(len(idx), -np.log(len(idx)))
+        self._scout = [xyz, yaw, lw, k + 1, bf]
+        return False
+
+    def _reseed(self, scout: list | None = None) -> np.ndarray:
+        """Every particle but a kept share placed at fitted poses (with the observation noise), or drawn from the
+        `scout`'s weighted particles, the weights uniform, as a global start; the augmented-MCL averages restart.
+        -> the new particles' log-likelihood of this frame."""
         c, P = self.cfg, self.cfg.particles
         keep = int(round(c.reseed_keep * P))
         w = np.exp(self.logw - logsumexp(self.logw))
         old = self.rng.choice(P, keep, p=w) if keep else np.zeros(0, np.int64)
-        g, assoc = self._last
-        xyz, yaw = self._from_pairs(P - keep, g, assoc, self.rng)
-        objs_sigma = float(np.median(self.map_sigma))
-        xyz = xyz + self.rng.standard_normal(xyz.shape) * objs_sigma * np.array([1.0, 1.0, 0.0 if c.planar else 0.3])
-        yaw = wrap_angle(yaw + self.rng.standard_normal(len(yaw)) * c.init_sigma_yaw_rad)
+        sigma = float(np.median(self.map_sigma)) * np.array([1.0, 1.0, 0.0 if c.planar else 0.3])
+        if scout is None:
+            g, assoc = self._last
+            xyz, yaw = self._from_pairs(P - keep, g, assoc, self.rng)
+            yaw_sigma = c.init_sigma_yaw_rad
+        else:
+            sw = np.exp(scout[2] - logsumexp(scout[2]))
+            pick = self.rng.choice(len(sw), P - keep, p=sw)
+            xyz, yaw = scout[0][pick], scout[1][pick]
+            sigma, yaw_sigma = 0.5 * sigma, 0.5 * c.init_sigma_yaw_rad
+            self._scout = None
+        xyz = xyz + self.rng.standard_normal(xyz.shape) * sigma
+        yaw = wrap_angle(yaw + self.rng.standard_normal(len(yaw)) * yaw_sigma)
         self.xyz, self.yaw = np.vstack([self.xyz[old], xyz]), np.concatenate([self.yaw[old], yaw])
         self.logw = np.full(P, -np.log(P))
         self.w_slow = self.w_fast = None

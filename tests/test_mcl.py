@@ -427,3 +427,22 @@ def test_a_kidnapped_robot_is_re_seeded_with_no_false_alarm(replica_full):
         assert r.false_reseeds == 0 and r.metrics.converged and r.metrics.frames_to_converge <= 10, r.metrics
         t = run_localization(perceived, decoded, particles=2000, seed=s, mode="tracking")
         assert t.reseeds == 0
+
+
+def test_a_kidnapped_car_is_re_seeded_by_the_scout(default_kitti):
+    """Streets: single frames do not tell a carried-off cloud from the true place, the scout's summed evidence does
+    (the street profile: kidnap_scout). A kidnapped run on the default street is re-seeded after the jump, never
+    before it, and is localized again (within the success threshold) for most of the rest; without the scout the
+    same run never recovers. Tracking: no re-seed."""
+    from dataclasses import replace
+
+    root, omap, _ = default_kitti
+    perceived, decoded = perceived_of(root), decoded_of(omap, "full", [1], 32)
+    r = run_localization(perceived, decoded, particles=2000, seed=0, mode="kidnapped")
+    jump = r.metrics.from_frame
+    assert r.reseeds >= 1 and r.false_reseeds == 0 and np.flatnonzero(r.reseeded)[0] >= jump
+    assert r.metrics.success_rate >= 0.8, r.metrics
+    off = Perceived(perceived.dataset, perceived.sequence, perceived.observations,
+                    replace(perceived.profile, filter=replace(perceived.profile.filter, kidnap_scout=0)))
+    assert run_localization(off, decoded, particles=2000, seed=0, mode="kidnapped").metrics.success_rate < 0.5
+    assert run_localization(perceived, decoded, particles=2000, seed=0, mode="tracking").reseeds == 0

@@ -150,7 +150,14 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         # 0.455 / 0.456 (coverage 1.00 in all)
         filter=MCLConfig(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
                          init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
-                         inject_logweight=-10.0, planar_z_noise=0.3, unmapped_gate_m=1.0, unmapped_gate_sigmas=1.0),
+        # kidnap detection by a scout (mcl/filter.py): on validation kitti 100 / 101 (200 m, filter seeds 0 / 1) the
+        # fitted-pose detector of the rooms never fires (a fitted pose explains a street frame hardly better than a
+        # carried-off cloud) and a kidnapped run never recovers; a scout of 1000 particles, log Bayes factor 25, life
+        # 10 / 6 updates: kidnapped frames to a fix 23 / 13 / 9 / 6 and 13 / 13 / 4 / 6 (global fixes in 2 / 0 / 3 / 0),
+        # 2000 particles 3 / never / 3 / 3, factor 15 never / 13 / 9 / 6; no re-seed in tracking or global
+        # (docs/relocalization/streets-scout-validation.txt)
+                         inject_logweight=-10.0, planar_z_noise=0.3, unmapped_gate_m=1.0, unmapped_gate_sigmas=1.0,
+                         kidnap_scout=1000, kidnap_scout_updates=6, kidnap_llr=25.0),
         # wrong_map_share on validation kitti 100 / 101 (200 m, full maps; benchmarks/wrong_map.py): right maps
         # 0.089-0.103, the other street's map 0.364-0.544 (tracking and global)
         eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0,
