@@ -1,7 +1,8 @@
 """Per scene: does the map ever make the odometry worse? Unseen scene seeds (never the validation seeds 100..),
 each rendered, mapped and localized with the kind's profile: mapping spurious / recovered, then in tracking
 (`--filter-seeds` seeds) dead reckoning, the full map and optionally SSR at `--ssr-dims`: APE, its ratio to
-dead reckoning, p95, estimate jumps > 2 m and coverage. One row per scene, then the checks of issue 23
+dead reckoning, p95, estimate jumps > 2 m, the kidnap detector's re-seeds (in tracking each a false alarm) and
+coverage. One row per scene, then the checks of issue 23
 (full <= 0.5 x dead reckoning on every walked scene, <= dead reckoning + 0.05 m on handheld paths, no jump,
 coverage >= 0.9, spurious <= 0.15) and of issue 51 on real paths (updates on >= 5 % of frames, <= 50 % of the
 observations gated as unmapped; with --global, global success >= 0.8).
@@ -67,7 +68,7 @@ def main() -> None:
     embedder = load_text_embedder() if a.ssr_dims else None
     fails: list[str] = []
     print(f"{'scene':24s} {'obj':>4s} {'spur':>5s} {'recov':>5s} {'DR':>6s} {'full':>6s} {'ratio':>5s} {'p95':>6s} "
-          f"{'jumps':>5s} {'cover':>5s} {'upd':>5s} {'unmap':>5s}" + (f" {'ssr':>6s} {'ratio':>5s}" if a.ssr_dims else "")
+          f"{'jumps':>5s} {'reseed':>6s} {'cover':>5s} {'upd':>5s} {'unmap':>5s}" + (f" {'ssr':>6s} {'ratio':>5s}" if a.ssr_dims else "")
           + (f" {'glob':>5s} {'gAPE':>6s}" if a.glob else "")
           + (f" {'b:full':>6s} {'b:cov':>5s}" + (f" {'b:glob':>6s}" if a.glob else "") if before else "") + "   s", flush=True)
     for spec in a.scenes:
@@ -100,8 +101,9 @@ def main() -> None:
         unm = float(np.mean([r.gated.sum() / max(n_obs, 1) for r in results["full"]]))
         ape = float(np.mean([m.ape_rmse_m for m in f]))
         jumps, cov, p95 = sum(m.jumps for m in f), min(m.coverage for m in f), max(m.p95_m for m in f)
+        reseeds = sum(r.reseeds for r in results["full"])  # the kidnap detector in tracking: each one a false alarm
         line = (f"{spec:24s} {len(omap):4d} {ms.spurious:5.3f} {ms.recovered:5.3f} {dr:6.3f} {ape:6.3f} {ape / dr:5.2f} "
-                f"{p95:6.3f} {jumps:5d} {cov:5.2f} {upd:5.3f} {unm:5.3f}")
+                f"{p95:6.3f} {jumps:5d} {reseeds:6d} {cov:5.2f} {upd:5.3f} {unm:5.3f}")
         if a.ssr_dims:
             sa = float(np.mean([m.ape_rmse_m for m in res["ssr"]]))
             line += f" {sa:6.3f} {sa / dr:5.2f}"
@@ -125,6 +127,8 @@ def main() -> None:
                 fails.append(f"{spec} {name}: APE {v:.3f} > dead reckoning {dr:.3f} + 0.05")
         if jumps:
             fails.append(f"{spec}: {jumps} estimate jumps > 2 m")
+        if reseeds:
+            fails.append(f"{spec}: {reseeds} kidnap detections in tracking (false alarms)")
         if cov < 0.9:
             fails.append(f"{spec}: coverage {cov:.2f} < 0.9")
         if ms.spurious > 0.15:

@@ -93,6 +93,8 @@ def test_cli_eval_small(tmp_path, capsys, small_replica):
         if r["mode"] == "tracking":  # a tracking run starts at the true pose
             assert float(r["frames_to_fix"]) <= 8 and float(r["fixed_within_20"]) == float(r["converged_rate"])
             assert r["method"] != "full" or r["lost_switches"] == "0"  # no false kidnap alarm on the full map
+            assert r["method"] != "full" or r["reseeds"] == r["false_reseeds"] == "0"  # nor a re-seed
+        assert 0 <= int(r["false_reseeds"]) <= int(r["reseeds"])
     assert {p["mode"] for p in s["paired"] if p["metric"] == "frames_to_fix"} == {"global"}
     front = {f["mode"]: f for f in s["frontier"] if f["method"] == "pca-image"}
     assert front["tracking"]["fix_at_dims"] == "-" and front["global"]["full_frames_to_fix"] >= 0
