@@ -15,7 +15,10 @@ def plot_topdown(scene, out: Path) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon
 
-    fig, ax = plt.subplots(figsize=(8, 8), dpi=100)
+    xy = np.vstack([np.asarray(o.mesh.vertices)[:, :2] for o in scene.objects]
+                   + [t.world_from_cam[:, :2, 3] for t in scene.traversals])
+    span = np.ptp(xy, axis=0) + 1.0
+    fig, ax = plt.subplots(figsize=(10, float(np.clip(8.0 * span[1] / span[0], 3.0, 8.0))), dpi=100)  # a long floor: wide
     classes = sorted({o.cls for o in scene.objects})
     cmap = plt.get_cmap("tab20")
     for o in scene.objects:
@@ -44,8 +47,10 @@ def plot_topdown(scene, out: Path) -> None:
     ax.set_aspect("equal")
     ax.autoscale_view()
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]")
-    ax.set_title(f"{scene.kind.value} scene, seed {scene.seed} ({scene.layout}, {len(scene.objects)} objects)")
+    rooms = scene.layout.split("+")
+    layout = f"{len(rooms)} x {rooms[0]}" if len(rooms) > 2 and len(set(rooms)) == 1 else scene.layout
+    ax.set_title(f"{scene.kind.value} scene, seed {scene.seed} ({layout}, {len(scene.objects)} objects)")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
-    fig.savefig(out, metadata={"Software": None})
+    fig.savefig(out, metadata={"Software": None}, bbox_inches="tight")  # the legend outside the axes kept whole
     plt.close(fig)
