@@ -628,8 +628,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--objects", type=_int_in(1, 5000), default=None,
                    help="objects (replica: 90, apartment: 150, building: 300)")
     s.add_argument("--rooms", type=_int_in(2, 16), default=None,
-                   help="apartment: rooms, the first two twins (default 3, at most 8); building: near-identical rooms "
-                        "in a row (default 6)")
+                   help="rooms of an apartment (the first two twins; 2..8, default 3) or of a building (near-identical "
+                        "rooms in a row; 6)")
     s.add_argument("--twin", choices=["mirror", "rotate"], default="mirror",
                    help="apartment: the second room is the first mirrored (the layout still differs) or rotated by "
                         "180 degrees (congruent layouts: geometry cannot tell them apart)")
