@@ -4,7 +4,8 @@ Each `--set` is one candidate: comma-separated MCLConfig fields over the kind's 
 it is). For every validation scene (`KIND:MOTION:SEED[:FRAMES]`, rendered and mapped once under --work), the
 full (uncompressed) map in each mode with `--filter-seeds` seeds, beside odometry-only in tracking: APE, its
 ratio to dead reckoning (per scene, the worst), success, the share of diverged runs (APE > 10 × the success
-threshold), converged runs, estimate jumps > 2 m, coverage and the share of frames updated. The chosen values
+threshold), converged runs, estimate jumps > 2 m, coverage, the share of frames updated, frames to a fix and the kidnap
+detector's re-seeds (false: fired while the estimate was right). The chosen values
 live in the kind's profile (ssrloc/experiments/profile.py).
 
     python benchmarks/tune_filter.py --scenes replica:walk:100 replica:handheld:100:900 kitti:walk:100 \

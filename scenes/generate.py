@@ -78,7 +78,7 @@ class SceneConfig:
     full_resolution: bool = False
     replica_scale: float = 4.0  # indoor images: Replica's 1200x680 / 4
     kitti_scale: float = 2.0  # outdoor images: KITTI's 1241x376 / 2
-    objects: int | None = None  # replica: 90, apartment: 150 (kitti: set by the street length)
+    objects: int | None = None  # replica: 90, apartment: 150, building: 300 (kitti: set by the street length)
     rooms: int | None = None  # apartment: 3; building: 6
     variants: int = 2  # building: objects that make each room differ from the others (a recoloured one, an added one)
     twin: str = "mirror"  # apartment: room 2 is room 1 mirrored about their wall, or rotated by 180 degrees (`rotate`)
@@ -100,7 +100,7 @@ HANDHELD_SALT = 104_729  # the handheld paths draw from their own stream: the sa
 DEFAULT_OBJECTS = {SceneKind.REPLICA: 90, SceneKind.APARTMENT: 150, SceneKind.BUILDING: 300}
 DEFAULT_ROOMS = {SceneKind.APARTMENT: 3, SceneKind.BUILDING: 6}
 BUILDING_TYPES = ("office", "classroom", "bedroom")  # rooms a floor repeats: offices, classrooms, hotel rooms
-BUILDING_SPACING_M = 0.25  # a building's walk: a frame every 25 cm (4 m/s at 10 Hz: six rooms in ~560 frames)
+BUILDING_SPACING_M = 0.25  # a building's walk: a frame every 25 cm (2.5 m/s at 10 Hz: six rooms of 50 objects in ~780 frames)
 DEFAULT_KITTI_LENGTH_M = 500.0
 
 
