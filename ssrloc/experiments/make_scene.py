@@ -36,8 +36,8 @@ def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | No
                  rooms: int | None = None, twin: str = "mirror", ideal: tuple[str, ...] = (), motion: str = "walk", sensor_strength: float = 1.0,
                  caption_detail: str = "attributes", overwrite: bool = False, body_to_camera: Path | None = None,
                  progress: Progress = None) -> SceneSummary:
-    """Generate and write a dataset. objects: replica / apartment / building size; rooms: apartment (3) / building (6); frames: map-traversal frames (handheld:
-    the map traversal is cut after this many); length_m: kitti window (inf: the whole KITTI 00 path); start:
+    """Generate and write a dataset. objects: replica / apartment / building size; rooms: apartment (3) / building
+    (6); frames: map-traversal frames (handheld: the map traversal is cut after this many); length_m: kitti window (inf: the whole KITTI 00 path); start:
     first KITTI pose; ideal: sensor parts switched off; motion: walk | handheld (indoor kinds); body_to_camera: with
     `path`, the rig's body-to-camera extrinsic (a 4x4 text file or a EuRoC sensor.yaml): the path's poses are then the
     body's (formats.read_extrinsic), else the camera's."""

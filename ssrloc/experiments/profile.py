@@ -104,7 +104,7 @@ class KindProfile:
 # ratio against the cloud's explanation, drift 2, re-seed past kidnap_llr), chosen on the same validation scenes
 # (benchmarks/tune_filter.py --modes kidnapped,global,tracking --set kidnap_hypotheses=200,kidnap_llr=12 / 25 / 40):
 # kidnapped frames to a fix walk 100 / 101 / handheld 100 / 101 7.5 / 9.5 / 89 / 388 (no detector) -> 1 / 5 / 206.5 /
-# 388 at 12 (a false re-seed on handheld 100, one in a global run), 1 / 5 / 17.5 / 388 at 25, 1 / 8 / 23 / 388 at 40;
+# 388 at 12 (a false re-seed on handheld 100), 1 / 5 / 17.5 / 388 at 25, 1 / 8 / 23 / 388 at 40;
 # at 25 and 40 no false re-seed in 24 runs, tracking APE and global runs unchanged (docs/relocalization/).
 _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, switch_lost=0.02, inject_tracking=False,
                            unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1,
@@ -148,14 +148,14 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         # the unmapped gate (as indoors) at 1.0 m + 1 x the landing spread: on validation kitti 100 / 101, filter seeds
         # 0/1, tracking: off 0.525 / 0.494, 0.497 / 0.476 m; 1.0 m 0.383 / 0.370, 0.443 / 0.453; 2.0 m 0.450 / 0.440,
         # 0.455 / 0.456 (coverage 1.00 in all)
-        filter=MCLConfig(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
-                         init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
         # kidnap detection by a scout (mcl/filter.py): on validation kitti 100 / 101 (200 m, filter seeds 0 / 1) the
         # fitted-pose detector of the rooms never fires (a fitted pose explains a street frame hardly better than a
         # carried-off cloud) and a kidnapped run never recovers; a scout of 1000 particles, log Bayes factor 25, life
         # 10 / 6 updates: kidnapped frames to a fix 23 / 13 / 9 / 6 and 13 / 13 / 4 / 6 (global fixes in 2 / 0 / 3 / 0),
         # 2000 particles 3 / never / 3 / 3, factor 15 never / 13 / 9 / 6; no re-seed in tracking or global
         # (docs/relocalization/streets-scout-validation.txt)
+        filter=MCLConfig(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
+                         init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
                          inject_logweight=-10.0, planar_z_noise=0.3, unmapped_gate_m=1.0, unmapped_gate_sigmas=1.0,
                          kidnap_scout=1000, kidnap_scout_updates=6, kidnap_llr=25.0),
         # wrong_map_share on validation kitti 100 / 101 (200 m, full maps; benchmarks/wrong_map.py): right maps
