@@ -3,13 +3,15 @@ street window (scene seed 0), sim features; then efficientnet-lite0 on the room,
 
 - `package`: the CNN as the efficientnet_lite_pytorch module runs it (batch norms apart, NCHW) — the mapper before
   issue 50;
-- `folded`: as `ssrloc map --features efficientnet-lite0` runs it now (batch norms folded into the convolutions,
-  channels-last), no feature cache;
+- `torch folded`: batch norms folded into the convolutions, channels-last, run by torch (issue 50's first step;
+  `engine="torch"`);
+- `onnxruntime`: the same folded network exported to ONNX and run by ONNX Runtime, as `ssrloc map --features
+  efficientnet-lite0` runs it on the CPU now, no feature cache;
 - `cold cache`: the same with an empty feature cache (computed and written);
 - `warm cache`: the same again, every feature read from the cache.
 
-The maps of `folded`, `cold cache` and `warm cache` must be identical (features bit for bit, same objects); the
-`package` map is compared to `folded` by its largest feature difference and its objects.
+The maps of `onnxruntime`, `cold cache` and `warm cache` must be identical (features bit for bit, same objects); the
+`package` and `torch folded` maps are compared to it by their largest feature difference and their objects.
 
     python benchmarks/bench_mapping.py [--kinds replica,kitti] [--no-cnn] [--cnn-kind replica]
 """
@@ -44,33 +46,36 @@ class PackageModel:
 def cnn_runs(root: Path, cache: Path) -> None:
     ds = load_dataset(root)
     seq, prof = ds.traversal(None, "map"), load_profile(ds.kind)
-    folded = EfficientNetFeatures("lite0")
-    package = EfficientNetFeatures("lite0")
+    ort = EfficientNetFeatures("lite0", engine="onnxruntime")
+    folded = EfficientNetFeatures("lite0", engine="torch")
+    package = EfficientNetFeatures("lite0", engine="torch")
     package.model = PackageModel(_efficientnet("lite0")[0])
-    cached = CachedFeatures(folded, cache)
-    maps = {}
-    for label, fb in (("package", package), ("folded", folded), ("cold cache", cached), ("warm cache", cached)):
+    cached = CachedFeatures(ort, cache)
+    maps, rates = {}, {}
+    for label, fb in (("package", package), ("torch folded", folded), ("onnxruntime", ort), ("cold cache", cached),
+                      ("warm cache", cached)):
         t = time.perf_counter()
         omap = build_map(seq, make_segmenter("auto", ds.truth, seq.name), fb, make_caption_backend("sim", ds.truth),
                          np.random.default_rng(0), prof.mapper, prof.perception)
         dt = time.perf_counter() - t
-        maps[label] = omap
+        maps[label], rates[label] = omap, len(seq) / dt
         extra = f"  (cache: {cached.hits} read, {cached.misses} computed)" if fb is cached else ""
-        print(f"{ds.kind.value:8s} map efficientnet-lite0 {label:10s}: {len(seq) / dt:6.2f} frames/s  "
-              f"{len(omap)} objects{extra}", flush=True)
+        print(f"{ds.kind.value:8s} map efficientnet-lite0 {label:12s}: {rates[label]:6.2f} frames/s "
+              f"({rates[label] / rates['package']:4.1f}x the package's)  {len(omap)} objects{extra}", flush=True)
         cached.hits = cached.misses = 0
-    ref = maps["folded"]
+    ref = maps["onnxruntime"]
     for label in ("cold cache", "warm cache"):
         m = maps[label]
         same = len(m) == len(ref) and np.array_equal(m.features, ref.features) and \
             np.array_equal(np.array([o.centroid for o in m.objects]), np.array([o.centroid for o in ref.objects]))
         print(f"  {label} map identical to the uncached map: {same}")
-    p = maps["package"]
-    if len(p) == len(ref):
-        print(f"  package vs folded: same {len(p)} objects, largest feature difference "
-              f"{np.abs(p.features - ref.features).max():.2e}")
-    else:
-        print(f"  package vs folded: {len(p)} vs {len(ref)} objects")
+    for label in ("package", "torch folded"):
+        p = maps[label]
+        if len(p) == len(ref):
+            print(f"  {label} vs onnxruntime: same {len(p)} objects, largest feature difference "
+                  f"{np.abs(p.features - ref.features).max():.2e}")
+        else:
+            print(f"  {label} vs onnxruntime: {len(p)} vs {len(ref)} objects")
 
 
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

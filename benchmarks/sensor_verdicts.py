@@ -21,7 +21,8 @@ from pair_runs import pool  # noqa: E402
 
 from ssrloc.experiments.paired import compare  # noqa: E402
 
-METHODS = ("full", "pca-image", "pca-image+llmzip", "ssr2")
+METHODS = ("full", "pca-image", "pca-image+llmzip", "ssr", "ssr2", "oracle", "geometry-only")
+COMPRESSED = ("pca-image", "pca-image+llmzip", "ssr", "ssr2")
 
 
 def mean_of(rows: dict, mode: str, method: str, dims: str, metric: str) -> float:
@@ -42,13 +43,13 @@ def paired(rows: dict, mode: str, a: tuple[str, str], b: tuple[str, str], metric
     return f"{p.delta:+.3f} [{p.ci95_low:+.3f}, {p.ci95_high:+.3f}]{word}"
 
 
-def fewest_bytes(rows: dict, mode: str) -> str:
-    """The fewest mean payload bytes per object of a compressed row whose mean success is ≥ 90 % of full's."""
-    full = mean_of(rows, mode, "full", next(k[3] for k in rows if k[2] == "full"), "success_rate")
+def fewest_bytes(rows: dict, mode: str, metric: str = "success_rate") -> str:
+    """The fewest mean payload bytes per object of a compressed row whose mean `metric` is ≥ 90 % of full's."""
+    full = mean_of(rows, mode, "full", next(k[3] for k in rows if k[2] == "full"), metric)
     best = None
-    for method in METHODS[1:]:
+    for method in COMPRESSED:
         for dims in sorted({k[3] for k in rows if k[2] == method}, key=int):
-            if mean_of(rows, mode, method, dims, "success_rate") >= 0.9 * full:
+            if mean_of(rows, mode, method, dims, metric) >= 0.9 * full:
                 b = mean_of(rows, mode, method, dims, "bytes_per_object")
                 if best is None or b < best[0]:
                     best = (b, f"{method}@{dims}")
@@ -72,15 +73,27 @@ def main() -> None:
     for d in dims:
         rows.append((f"pca-image@{d} R@1", {lab: f"{mean_of(r, a.mode, 'pca-image', d, 'recall_at_1'):.3f}"
                                              for lab, r in sensors.items()}))
+    for control in ("oracle", "geometry-only"):
+        if any((k[2] == control) for r in sensors.values() for k in r):
+            rows.append((f"{control} success", {lab: f"{mean_of(r, a.mode, control, '-', 'success_rate'):.3f}"
+                                                for lab, r in sensors.items()}))
+    rows.append(("full success", {lab: f"{mean_of(r, a.mode, 'full', full_dims[lab], 'success_rate'):.3f}"
+                                  for lab, r in sensors.items()}))
+    for method in ("ssr2", "ssr"):
+        if not any(k[2] == method for r in sensors.values() for k in r):
+            continue
+        for metric, name in (("success_rate", "success"), ("recall_at_1", "R@1"), ("ape_rmse_m", "APE [m]")):
+            for d in dims:
+                rows.append((f"{method} − pca-image+llmzip @{d}, {name}",
+                             {lab: paired(r, a.mode, (method, d), ("pca-image+llmzip", d), metric)
+                              for lab, r in sensors.items()}))
     for metric, name in (("success_rate", "success"), ("recall_at_1", "R@1"), ("ape_rmse_m", "APE [m]")):
-        for d in dims:
-            rows.append((f"ssr2 − pca-image+llmzip @{d}, {name}",
-                         {lab: paired(r, a.mode, ("ssr2", d), ("pca-image+llmzip", d), metric) for lab, r in sensors.items()}))
-    for metric, name in (("success_rate", "success"), ("recall_at_1", "R@1")):
         for d in dims:
             rows.append((f"text in the baseline: pca-image+llmzip − pca-image @{d}, {name}",
                          {lab: paired(r, a.mode, ("pca-image+llmzip", d), ("pca-image", d), metric) for lab, r in sensors.items()}))
-    rows.append(("fewest payload bytes at ≥ 90 % of full's success", {lab: fewest_bytes(r, a.mode) for lab, r in sensors.items()}))
+    for metric, name in (("success_rate", "success"), ("recall_at_1", "R@1")):
+        rows.append((f"fewest payload bytes at ≥ 90 % of full's {name}",
+                     {lab: fewest_bytes(r, a.mode, metric) for lab, r in sensors.items()}))
     labels = list(sensors)
     print(f"| verdict ({a.mode}; A − B, 95 % CI over scenes; **A**/**B**: the CI excludes 0) | " + " | ".join(labels) + " |")
     print("|---|" + "---|" * len(labels))

@@ -3,7 +3,8 @@
 - `sim`: a sensor model over the object's ground-truth attributes and hidden instance latent through a
   fixed random projection, plus view-dependent noise. The class / colour / material part overlaps what a
   caption says; the instance part (latent, shape, texture) does not.
-- `efficientnet-lite0`: a real ImageNet CNN whose weights ship in a PyPI package (offline), batched crops.
+- `efficientnet-lite0`: a real ImageNet CNN whose weights ship in a PyPI package (offline), batched crops; on the
+  CPU run by ONNX Runtime (the same function, ~3x torch's time here), else by torch.
 - `hf:<id or path>`: DINO / DINOv2 / ViT / CLIP image features through transformers.
 """
 
@@ -226,6 +227,11 @@ EFFICIENTNET_SIZES = {"lite0": 224, "lite1": 240, "lite2": 260}  # the native in
 # package's module (features within 1e-5, tests/test_mapping.py) at about half its time on this CPU
 # (benchmarks/bench_mapping.py).
 EFFICIENTNET_RUN = "bn-folded-channels-last-v1"
+# The same folded network exported to ONNX and run by ONNX Runtime's CPU kernels: features within 1e-5 of the
+# package's module, and a crop's feature does not depend on the crops batched with it nor on the thread count
+# (tests/test_mapping.py), ~3x faster than torch's eager run on this CPU (benchmarks/bench_mapping.py).
+EFFICIENTNET_ORT_RUN = "bn-folded-onnx-v1"
+ENGINES = ("auto", "onnxruntime", "torch")
 
 
 def _efficientnet(variant: str = "lite0"):
@@ -304,6 +310,40 @@ def _folded_efficientnet(model, torch):
         return Folded().eval().to(memory_format=torch.channels_last)
 
 
+def _onnxruntime():
+    try:
+        import onnxruntime
+    except ImportError:
+        return None
+    return onnxruntime
+
+
+def efficientnet_engine(device: str = "cpu", engine: str = "auto") -> str:
+    """What runs the EfficientNets on `device` for `engine`: 'onnxruntime-<version>' or 'torch'."""
+    ort = _onnxruntime() if device == "cpu" and engine != "torch" else None
+    return "torch" if ort is None else f"onnxruntime-{ort.__version__}"
+
+
+@functools.lru_cache(maxsize=None)
+def _onnx_model(variant: str) -> bytes:
+    """The folded EfficientNet-Lite exported to ONNX (any batch size), once per process."""
+    import warnings
+
+    package_model, torch, _ = _efficientnet(variant)
+    folded = _folded_efficientnet(package_model, torch).to(memory_format=torch.contiguous_format)
+    size = EFFICIENTNET_SIZES[variant]
+    buf = io.BytesIO()
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), torch.no_grad():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(folded, (torch.zeros(1, 3, size, size),), buf, input_names=["x"], output_names=["f"],
+                              dynamic_axes={"x": {0: "n"}}, dynamo=False)
+    except Exception as e:  # torch's exporter needs the onnx package
+        raise BackendError(f"efficientnet-{variant}: cannot export to ONNX ({type(e).__name__}: {str(e)[:200]}); "
+                           f"install onnx, or run with engine='torch'", param="features") from None
+    return buf.getvalue()
+
+
 @functools.lru_cache(maxsize=None)
 def _file_digest(path: str) -> str:
     import hashlib
@@ -314,29 +354,49 @@ def _file_digest(path: str) -> str:
 
 class EfficientNetFeatures:
     """EfficientNet-Lite0/1/2 (ImageNet) `extract_features`, mean-pooled to 1280-d, crops batched per frame,
-    resized to the variant's native resolution. `identity`: what its numbers depend on (the weights' digest, how
-    the network is run, torch's version and CPU kernels) — the key of its cached features."""
+    resized to the variant's native resolution. engine: `onnxruntime` (the CPU default where it is installed),
+    `torch`, or `auto`. `identity`: what its numbers depend on (the weights' digest, how the network is run,
+    the engine's version and CPU kernels) — the key of its cached features."""
 
     dim = 1280
 
-    def __init__(self, variant: str = "lite0", batch: int = 32, device: str = "cpu"):
+    def __init__(self, variant: str = "lite0", batch: int = 32, device: str = "cpu", engine: str = "auto"):
         if variant not in EFFICIENTNET_SIZES:
             raise BackendError(f"unknown EfficientNet variant {variant!r}; choose one of "
                                f"{', '.join('efficientnet-' + v for v in EFFICIENTNET_SIZES)}", param="features")
+        if engine not in ENGINES:
+            raise UsageError(f"expected one of {', '.join(ENGINES)}, got {engine!r}", param="engine")
         self.name, self.size = f"efficientnet-{variant}", EFFICIENTNET_SIZES[variant]
         self.batch, self.device = batch, torch_device(device)
         package_model, self.torch, weights = _efficientnet(variant)
-        self.model = _folded_efficientnet(package_model, self.torch).to(self.device)
+        ort = _onnxruntime() if self.device.type == "cpu" and engine != "torch" else None
+        if engine == "onnxruntime" and ort is None:
+            raise BackendError("engine onnxruntime: " + ("install onnxruntime" if self.device.type == "cpu" else
+                                                         f"runs on the CPU only, not {device}"), param="engine")
         kernels = self.torch.backends.cpu.get_cpu_capability() if self.device.type == "cpu" else \
             self.torch.cuda.get_device_name(self.device)
-        self.identity = (f"{self.name}:{_file_digest(weights)}:{EFFICIENTNET_RUN}:torch-{self.torch.__version__}:"
-                         f"{self.device.type}-{kernels}")
+        if ort is not None:
+            self.engine, self.model = "onnxruntime", None
+            opts = ort.SessionOptions()
+            opts.intra_op_num_threads, opts.inter_op_num_threads = self.torch.get_num_threads(), 1
+            opts.log_severity_level = 3
+            self.session = ort.InferenceSession(_onnx_model(variant), opts, providers=["CPUExecutionProvider"])
+            run = f"{EFFICIENTNET_ORT_RUN}:onnxruntime-{ort.__version__}"
+        else:
+            self.engine, self.session = "torch", None
+            self.model = _folded_efficientnet(package_model, self.torch).to(self.device)
+            run = f"{EFFICIENTNET_RUN}:torch-{self.torch.__version__}"
+        self.identity = f"{self.name}:{_file_digest(weights)}:{run}:{self.device.type}-{kernels}"
 
     def embed_crops(self, crops: list[np.ndarray]) -> np.ndarray:
         out = []
         with self.torch.inference_mode():
             for s in range(0, len(crops), self.batch):
-                x = self.torch.from_numpy(_resize_batch(crops[s:s + self.batch], self.size)).to(self.device)
+                x = _resize_batch(crops[s:s + self.batch], self.size)
+                if self.session is not None:
+                    out.append(self.session.run(None, {"x": x})[0].astype(np.float32, copy=False))
+                    continue
+                x = self.torch.from_numpy(x).to(self.device)
                 out.append(self.model(x.contiguous(memory_format=self.torch.channels_last)).float().cpu().numpy())
         return unit_rows(np.concatenate(out)) if out else np.zeros((0, self.dim), np.float32)
 

@@ -174,6 +174,27 @@ def test_folded_efficientnet_is_the_package_network(rng):
         np.testing.assert_allclose(got, want, atol=1e-4, rtol=0)
 
 
+
+
+def test_onnxruntime_efficientnet_is_the_package_network(rng):
+    """The CPU default engine (the folded network exported to ONNX, run by ONNX Runtime) computes the package
+    module's features for all three variants (within 1e-5 on unit rows), a crop's feature is the same bit for bit
+    whatever crops share its batch, the identity names the engine, and a wrong engine is refused by name."""
+    from ssrloc.mapping.features import _efficientnet
+
+    crops = [rng.integers(0, 256, (int(rng.integers(16, 140)), int(rng.integers(16, 140)), 3), dtype=np.uint8)
+             for _ in range(5)]
+    for variant in ("lite0", "lite1", "lite2"):
+        ort = EfficientNetFeatures(variant, engine="onnxruntime")
+        eager = EfficientNetFeatures(variant, engine="torch")
+        assert ort.engine == "onnxruntime" and ":onnxruntime-" in ort.identity and ":torch-" in eager.identity
+        package = _efficientnet(variant)[0]
+        eager.model = lambda x, p=package: p.extract_features(x.contiguous()).mean(dim=(2, 3))
+        got = ort.embed_crops(crops)
+        np.testing.assert_allclose(got, eager.embed_crops(crops), atol=1e-5, rtol=0)
+        assert np.array_equal(ort.embed_crops(crops[3:4])[0], got[3])  # batch-independent, bit for bit
+    with pytest.raises(UsageError, match="engine"):
+        EfficientNetFeatures("lite0", engine="tensorrt")
 def test_cached_cnn_features_are_the_computed_ones(tmp_path, small_replica, rng):
     """CachedFeatures: a second extraction of the same frame and boxes reads the very numbers the first computed;
     other boxes or another frame are computed; a corrupt or wrongly shaped file is computed again (and replaced);

@@ -37,6 +37,7 @@ import numpy as np
 
 from ssrloc.core.errors import OutputError
 from ssrloc.core.io import replace_atomic
+from ssrloc.mapping.features import efficientnet_engine
 
 CACHE_ENV = "SSRLOC_CACHE"
 _ROOT = Path(__file__).resolve().parent.parent.parent  # the source tree holding ssrloc/, mcl/, scenes/, ...
@@ -99,8 +100,11 @@ def float_kernels() -> str:
 
 def feature_identity(features: str, device: str) -> str:
     """The feature backend as a cache key: `sim` is its profile's settings (digested beside it); a network is its
-    name, device and float kernels (its weights are the package's, by version)."""
-    return features if features == "sim" else f"{features}:{device}:{float_kernels()}"
+    name, device, float kernels and engine (its weights are the package's, by version)."""
+    if features == "sim":
+        return features
+    engine = efficientnet_engine(device) if features.startswith("efficientnet-") else "torch"
+    return f"{features}:{device}:{float_kernels()}:{engine}"
 
 
 def _feed(h, obj) -> None:

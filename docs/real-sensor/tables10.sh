@@ -1,0 +1,24 @@
+#!/bin/bash
+# issue 50: the 10-room and 10-street paired tables, each once with the kind's sim sensor and once with
+# efficientnet-lite0 (the same generated scenes; SSRLOC_CACHE shared, so scenes render once and a second eval reads
+# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim [rooms|streets]
+set -u
+S=/work/main/.venv/bin/ssrloc
+W=${W:-/tmp/t50}; mkdir -p $W; cd $W
+export SSRLOC_CACHE=${SSRLOC_CACHE:-/tmp/b50/ev/cache}
+FEAT=$1; KINDS=${2:-rooms streets}
+COMMON="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global,tracking --oracle --workers 2 --quiet --json"
+for k in $KINDS; do
+  case $k in
+    rooms) KA="--kind replica --scenes 10 --scene-seed 0" ;;
+    streets) KA="--kind kitti --scenes 10 --scene-seed 0 --length-m 200" ;;
+  esac
+  case $FEAT in
+    sim) FA="--features sim" ;;
+    lite0) FA="--features efficientnet-lite0" ;;
+    rooms-sim) FA="--features sim --profile /work/main/docs/real-sensor/rooms-sensor.toml" ;;
+  esac
+  t0=$(date +%s)
+  $S eval $KA $COMMON $FA --out $k-$FEAT --overwrite > $k-$FEAT.json
+  echo "$k-$FEAT: rc $? $(( $(date +%s) - t0 )) s (commit $(git -C /work/main rev-parse --short HEAD))"
+done
