@@ -43,8 +43,8 @@ from ssrloc.scenes import load_dataset
 ROOT = Path(__file__).resolve().parent.parent
 # scene size per kind for calibration (streets: a 200 m window, as the issue's street 43)
 SIZES = {"replica": {}, "apartment": {}, "kitti": {"length_m": 200.0}}
-SEARCHED = ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view", "w_scale", "w_occlusion",
-            "w_context", "noise", "nuisance_dims", "context_dims")
+SEARCHED = ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view", "w_view_look", "w_scale",
+            "w_occlusion", "w_context", "noise", "nuisance_dims", "context_dims")
 STRENGTHS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 
 
@@ -228,6 +228,8 @@ def main() -> None:
     ap.add_argument("--kind", default="replica", choices=[k.value for k in SceneKind])
     ap.add_argument("--search", action="store_true", help="fit the kind's sim weights on the calibration seeds")
     ap.add_argument("--rounds", type=int, default=8, help="coordinate-descent rounds of --search")
+    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="start the search (or report) from the kind's sensor with these fields changed")
     ap.add_argument("--calib-seeds", default="100,101")
     ap.add_argument("--report-seeds", default="0,1,2", help="unseen seeds the table is also measured on")
     ap.add_argument("--backbones", default="", help="also anchor these EfficientNet variants' strengths, e.g. lite1,lite2")
@@ -237,6 +239,11 @@ def main() -> None:
     args = ap.parse_args()
     kind = args.kind
     cfg = DEFAULT_PROFILES[SceneKind(kind)].sensor
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in SEARCHED:
+            ap.error(f"--set {item}: not a sensor field ({', '.join(SEARCHED)})")
+        cfg = replace(cfg, **{name: type(getattr(cfg, name))(float(value))})
     cache = feature_cache_dir(args.cache)
     lite0 = make_feature_backend("efficientnet-lite0", cache=cache)
     t0 = time.perf_counter()

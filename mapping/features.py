@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,7 @@ class SimFeatureConfig:
     w_material: float = 0.35
     w_instance: float = 0.35  # identity within a look-alike group: a small signal
     w_view: float = 1.0  # viewpoint: a class-specific response in a shared high-variance subspace
+    w_view_look: float = 0.0  # viewpoint: a response of the object's own shape (look-alikes share it; 0: none)
     w_scale: float = 0.35  # apparent size (distance)
     w_occlusion: float = 0.5  # cut-off or partial masks
     w_context: float = 0.5  # what is behind the object: a smooth function of where the camera stands
@@ -65,7 +67,7 @@ class SimFeatureConfig:
         w = Rule(float, 0.0, 100.0)
         check_fields(self, {"dim": Rule(int, 64, 8192), "nuisance_dims": Rule(int, 1, 512), "context_dims": Rule(int, 1, 512),
                             **{f: w for f in ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view",
-                                              "w_scale", "w_occlusion", "w_context", "noise")}})
+                                              "w_view_look", "w_scale", "w_occlusion", "w_context", "noise")}})
         if self.nuisance_dims + self.context_dims > self.dim:
             raise UsageError(f"nuisance_dims + context_dims ({self.nuisance_dims} + {self.context_dims}) exceed dim "
                              f"{self.dim}", param="nuisance_dims")
@@ -88,12 +90,13 @@ class SimFeatures:
     """A sensor model that behaves like a CNN's global feature of an object crop:
 
         f = n( w_0 e_0 + w_c e_class + w_col e_colour + w_m e_material + w_i n(P latent + e_pattern + S size)
-               + w_v U M_class h(α) + w_s log(d/2) U m_s + w_o (cut + 1 - fill) U m_o
+               + U (w_v M_class + w_vl M_look) h(α) + w_s log(d/2) U m_s + w_o (cut + 1 - fill) U m_o
                + w_ctx V φ(camera) + ε ),   ε ~ N(0, σ² I / D),  σ = noise (1 + d/4) (1 + 400/area)^½
 
     e_*: fixed unit vectors per name; P, S: fixed projections of the hidden latent and the size; h(α):
     three harmonics of the camera's azimuth α around the object, through a class-specific matrix M_class
-    into a shared K-dim nuisance subspace U (viewpoint, scale and occlusion live there, as the high-variance
+    (and M_look, one per look-alike group or singleton: how its own shape answers viewpoint) into a shared K-dim
+    nuisance subspace U (viewpoint, scale and occlusion live there, as the high-variance
     directions of real CNN features do); φ: random Fourier features of the camera position and heading
     (background context) into another subspace V. Class and colour dominate the structure; identity within a
     look-alike group is the small w_i part. Simulated false positives get a clutter feature."""
@@ -105,7 +108,8 @@ class SimFeatures:
             raise UsageError("sim needs a simulated dataset (a scene.json of ground-truth objects)", param="features")
         self.cfg, self.dim = cfg, cfg.dim
         self.tab = tab = _sim_tables(cfg)
-        self._clean, self._obj = {}, {}
+        self._clean, self._obj, self._view_look = {}, {}, {}
+        k = cfg.nuisance_dims
         for o in truth.objects:
             for table, key in (("class", o.cls), ("colour", o.colour), ("material", o.material), ("pattern", o.pattern)):
                 if key not in tab[table]:
@@ -118,15 +122,22 @@ class SimFeatures:
                  + cfg.w_instance * truth.sensor_strength * unit_rows(inst).astype(np.float64))
             self._clean[o.id] = f.astype(np.float64)
             self._obj[o.id] = (o.centroid, o.yaw, o.cls)
+            if cfg.w_view_look > 0:  # fixed per look: from the class and the group (a singleton: its own id)
+                look = zlib.crc32(f"{o.cls}:{'g' if o.group else 'o'}{o.group or o.id}".encode())
+                self._view_look[o.id] = cfg.w_view_look * (
+                    np.random.default_rng([SIM_FEATURE_SEED, look]).standard_normal((k, 6)) / np.sqrt(k))
 
     def clean_feature(self, gt_id: int) -> np.ndarray:
         return unit_rows(self._clean[gt_id])
 
-    def _nuisance(self, cls: str, az: float, dist: float, fill: float, cut: float, cam: np.ndarray) -> np.ndarray:
+    def _nuisance(self, cls: str, az: float, dist: float, fill: float, cut: float, cam: np.ndarray,
+                  view_look: np.ndarray | None = None) -> np.ndarray:
         c, t = self.cfg, self.tab
         h = np.array([np.cos(az), np.sin(az), np.cos(2 * az), np.sin(2 * az), np.cos(3 * az), np.sin(3 * az)]) / np.sqrt(3)
         k = c.w_view * (t["view"][cls] @ h) + c.w_scale * np.log(max(dist, 0.3) / 2.0) * t["scale"] \
             + c.w_occlusion * (cut + 1.0 - fill) * t["occlusion"]
+        if view_look is not None:  # w_vl M_look h(α), already weighted
+            k = k + view_look @ h
         phi = np.cos(t["ctx_freq"] @ cam + t["ctx_phase"]) * np.sqrt(2.0 / len(t["ctx_phase"]))
         return t["nuisance"] @ k + c.w_context * (t["context"] @ phi)
 
@@ -138,16 +149,18 @@ class SimFeatures:
             if d.spurious:
                 base = self._clutter(rng)
                 cls, centroid, yaw = self.tab["classes"][int(rng.integers(len(self.tab["classes"])))], None, 0.0
+                view_look = None
             elif d.gt_id is None or d.gt_id not in self._clean:
                 raise UsageError("sim needs ground-truth instance ids (`segmenter` sim or gt)", param="features")
             else:
                 base = self._clean[d.gt_id]
                 centroid, yaw, cls = self._obj[d.gt_id]
+                view_look = self._view_look.get(d.gt_id)
             if centroid is None:
                 centroid = frame.world_from_cam[:3, 3] + 3.0 * frame.world_from_cam[:3, 2]
             az, dist, fill, cut = view_geometry(frame, d, centroid, yaw)
             sigma = self.cfg.noise * (1 + dist / 4) * np.sqrt(1 + 400 / max(d.area, 1))
-            f = base + self._nuisance(cls, az, dist, fill, cut, cam) + sigma * rng.standard_normal(self.dim) / np.sqrt(self.dim)
+            f = base + self._nuisance(cls, az, dist, fill, cut, cam, view_look) + sigma * rng.standard_normal(self.dim) / np.sqrt(self.dim)
             out[k] = unit_rows(f)
         return out
 

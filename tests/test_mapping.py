@@ -134,6 +134,42 @@ def test_sim_features_have_cnn_like_structure(default_replica):
     assert np.mean(other) > 0.3
 
 
+
+def test_sim_viewpoint_response_of_the_look(default_replica):
+    """w_view_look: the viewpoint answer of an object's own shape. Two look-alikes seen from the same side move
+    together, two same-class objects of other looks do not; at 0 (every kind's sensor before) the features are
+    the sensor's without the term, bit for bit."""
+    from dataclasses import replace
+
+    from ssrloc.mapping import make_segmenter
+    from ssrloc.mapping.features import SimFeatureConfig, SimFeatures
+
+    root, _, _ = default_replica
+    truth = load_dataset(root).truth
+    base = SimFeatureConfig()
+    plain, off = SimFeatures(truth, base), SimFeatures(truth, replace(base, w_view_look=0.0))
+    on = SimFeatures(truth, replace(base, w_view_look=2.0))
+    objs = truth.objects
+    look = next((a, b) for i, a in enumerate(objs) for b in objs[i + 1:] if a.group and a.group == b.group)
+    other = next((a, b) for i, a in enumerate(objs) for b in objs[i + 1:]
+                 if a.cls == b.cls and not (a.group and a.group == b.group))
+    cam = np.array([0.0, 0.0, 1.0, 0.0])
+
+    def moved(fb, o, az):  # the nuisance at azimuth az minus at 0: how the feature moves with viewpoint
+        vl = fb._view_look.get(o.id)
+        return (fb._nuisance(o.cls, az, 2.0, 1.0, 0.0, cam, vl) - fb._nuisance(o.cls, 0.0, 2.0, 1.0, 0.0, cam, vl))
+
+    cosine = lambda u, v: float(u @ v / np.linalg.norm(u) / np.linalg.norm(v))  # noqa: E731
+    for fb in (plain, off):  # the class response only: look-alikes and other looks of a class move alike
+        assert cosine(moved(fb, look[0], 1.5), moved(fb, look[1], 1.5)) == pytest.approx(1.0, abs=1e-9)
+    assert cosine(moved(on, look[0], 1.5), moved(on, look[1], 1.5)) == pytest.approx(1.0, abs=1e-9)
+    assert cosine(moved(on, other[0], 1.5), moved(on, other[1], 1.5)) < 0.8
+    assert not off._view_look and len(on._view_look) == len(objs)
+    seq = load_dataset(root).traversals["map"]
+    dets = make_segmenter("gt")(seq[4])
+    rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
+    np.testing.assert_array_equal(plain.extract(seq[4], dets, rng_a), off.extract(seq[4], dets, rng_b))
+
 def test_efficientnet_features_real_cnn(small_replica, rng):
     """The three offline backbones: 1280-d unit rows, deterministic, and three different networks (same crops,
     features of one instance agree better with each other than with another class's)."""

@@ -325,3 +325,17 @@ def test_a_building_repeats_one_room_that_a_few_objects_tell_apart():
             assert sum(same) >= len(same) - 2, (k, sum(same), len(same))
     with pytest.raises(UsageError, match="rooms"):
         make_scene("building", 2, SceneConfig(objects=100, rooms=17, frames=20))
+    # more variants: more objects of a copy that are not the template's (added ones, and one recoloured)
+    more = make_scene("building", 2, SceneConfig(objects=100, rooms=4, frames=20, variants=5))
+    assert len(more.objects) >= len(sc.objects) + 2 * 3 and more.extra["variants"] == 5
+
+
+def test_variants_are_a_buildings_only(tmp_path):
+    from ssrloc import UsageError
+    from ssrloc.experiments.make_scene import make_dataset
+
+    with pytest.raises(UsageError, match="^variants: .*replica scene has none"):
+        make_dataset(kind="replica", seed=0, out=tmp_path / "r", variants=3)
+    with pytest.raises(UsageError, match="^variants: must be in 0..20"):
+        make_dataset(kind="building", seed=0, out=tmp_path / "b", variants=21)
+    assert not (tmp_path / "r").exists() and not (tmp_path / "b").exists()

@@ -20,5 +20,5 @@ for k in $KINDS; do
   esac
   t0=$(date +%s)
   $S eval $KA $COMMON $FA --out $k-$FEAT --overwrite > $k-$FEAT.json
-  echo "$k-$FEAT: rc $? $(( $(date +%s) - t0 )) s (commit $(git -C /work/main rev-parse --short HEAD))"
+  echo "$k-$FEAT: rc $? $(( $(date +%s) - t0 )) s (commit $(git -C "$(dirname "$0")" rev-parse --short HEAD))"
 done

@@ -158,7 +158,7 @@ def _modes(text: str) -> list[str]:
 def cmd_scene(args) -> tuple[object, list[str]]:
     s = make_dataset(kind=args.kind, seed=args.seed, out=Path(args.out), path=Path(args.path) if args.path else None,
                      full_resolution=args.full_resolution, objects=args.objects, frames=args.frames,
-                     length_m=args.length_m, start=args.start, rooms=args.rooms, twin=args.twin,
+                     length_m=args.length_m, start=args.start, rooms=args.rooms, variants=args.variants, twin=args.twin,
                      ideal=tuple(args.ideal or ()), motion=args.motion, sensor_strength=args.sensor_strength, caption_detail=args.caption_detail,
                      overwrite=args.overwrite, body_to_camera=Path(args.body_to_camera) if args.body_to_camera else None,
                      progress=args.bars)
@@ -630,6 +630,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rooms", type=_int_in(2, 16), default=None,
                    help="rooms of an apartment (the first two twins; 2..8, default 3) or of a building (near-identical "
                         "rooms in a row; 6)")
+    s.add_argument("--variants", type=_int_in(0, 20), default=None,
+                   help="building: objects that make each room its own (one recoloured, the rest added; default 2)")
     s.add_argument("--twin", choices=["mirror", "rotate"], default="mirror",
                    help="apartment: the second room is the first mirrored (the layout still differs) or rotated by "
                         "180 degrees (congruent layouts: geometry cannot tell them apart)")
