@@ -13,7 +13,9 @@ street window (scene seed 0), sim features; then efficientnet-lite0 on the room,
 The maps of `onnxruntime`, `cold cache` and `warm cache` must be identical (features bit for bit, same objects); the
 `package` and `torch folded` maps are compared to it by their largest feature difference and their objects.
 
-    python benchmarks/bench_mapping.py [--kinds replica,kitti] [--no-cnn] [--cnn-kind replica]
+    python benchmarks/bench_mapping.py [--kinds replica,kitti] [--no-cnn] [--cnn-kind replica] [--rounds 2]
+
+The CNN runs go in interleaved rounds and each shows its best frames/s (the machine's load drifts between runs).
 """
 import argparse
 import os
@@ -43,26 +45,30 @@ class PackageModel:
         return self.model.extract_features(x.contiguous()).mean(dim=(2, 3))
 
 
-def cnn_runs(root: Path, cache: Path) -> None:
+def cnn_runs(root: Path, cache: Path, rounds: int) -> None:
     ds = load_dataset(root)
     seq, prof = ds.traversal(None, "map"), load_profile(ds.kind)
     ort = EfficientNetFeatures("lite0", engine="onnxruntime")
     folded = EfficientNetFeatures("lite0", engine="torch")
     package = EfficientNetFeatures("lite0", engine="torch")
     package.model = PackageModel(_efficientnet("lite0")[0])
-    cached = CachedFeatures(ort, cache)
-    maps, rates = {}, {}
-    for label, fb in (("package", package), ("torch folded", folded), ("onnxruntime", ort), ("cold cache", cached),
-                      ("warm cache", cached)):
-        t = time.perf_counter()
-        omap = build_map(seq, make_segmenter("auto", ds.truth, seq.name), fb, make_caption_backend("sim", ds.truth),
-                         np.random.default_rng(0), prof.mapper, prof.perception)
-        dt = time.perf_counter() - t
-        maps[label], rates[label] = omap, len(seq) / dt
-        extra = f"  (cache: {cached.hits} read, {cached.misses} computed)" if fb is cached else ""
+    maps, rates, counts = {}, {}, {}
+    labels = ("package", "torch folded", "onnxruntime", "cold cache", "warm cache")
+    for r in range(rounds):  # interleaved rounds, the best of each: the shared machine's load drifts
+        cached = CachedFeatures(ort, cache / f"round{r}")
+        for label, fb in zip(labels, (package, folded, ort, cached, cached)):
+            t = time.perf_counter()
+            omap = build_map(seq, make_segmenter("auto", ds.truth, seq.name), fb, make_caption_backend("sim", ds.truth),
+                             np.random.default_rng(0), prof.mapper, prof.perception)
+            rate = len(seq) / (time.perf_counter() - t)
+            maps[label], rates[label] = omap, max(rate, rates.get(label, 0.0))
+            if fb is cached:
+                counts[label] = f"  (cache: {cached.hits} read, {cached.misses} computed)"
+                cached.hits = cached.misses = 0
+    for label in labels:
         print(f"{ds.kind.value:8s} map efficientnet-lite0 {label:12s}: {rates[label]:6.2f} frames/s "
-              f"({rates[label] / rates['package']:4.1f}x the package's)  {len(omap)} objects{extra}", flush=True)
-        cached.hits = cached.misses = 0
+              f"({rates[label] / rates['package']:4.1f}x the package's)  {len(maps[label])} objects{counts.get(label, '')}",
+              flush=True)
     ref = maps["onnxruntime"]
     for label in ("cold cache", "warm cache"):
         m = maps[label]
@@ -82,6 +88,7 @@ ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDe
 ap.add_argument("--kinds", default="replica,kitti")
 ap.add_argument("--no-cnn", action="store_true", help="skip the efficientnet-lite0 runs")
 ap.add_argument("--cnn-kind", default="replica", help="the kind whose scene the CNN runs map")
+ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the CNN runs (the best of each is shown)")
 a = ap.parse_args()
 with tempfile.TemporaryDirectory() as d:
     for kind in a.kinds.split(","):
@@ -97,4 +104,4 @@ with tempfile.TemporaryDirectory() as d:
               f"{m.recovered:.3f} spurious {m.spurious:.3f} median centroid error {m.median_centroid_error_m:.3f} m "
               f"({m.found}/{m.observable} observable of {m.gt_objects})", flush=True)
         if not a.no_cnn and kind == a.cnn_kind:
-            cnn_runs(root, Path(d) / "features")
+            cnn_runs(root, Path(d) / "features", a.rounds)

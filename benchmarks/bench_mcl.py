@@ -6,6 +6,10 @@ queries are noisy copies of their objects' descriptors (sparse candidates); `geo
 (every observation dense, candidates from the spatial grid).
 
     python benchmarks/bench_mcl.py
+
+Each row also gives the terms per (particle, observation): the candidates scored and those within 37 nats of the
+pair's largest, which the kernel must exponentiate (below that a term cannot change a float64 sum): the cost of
+an update follows that count, and the look-alike rows hold 10-35 of them where a distinct observation holds 1.
 """
 
 from __future__ import annotations
@@ -48,6 +52,31 @@ def setup(n_map: int, particles: int, rng, geometry_only: bool = False, groups: 
     return pf, obs_cam, q
 
 
+def terms_per_pair(pf, obs, q, n: int = 500) -> tuple[float, float]:
+    """Per (particle, observation), over the first n particles: the candidates the kernel scores, and how many of
+    their terms lie within 37 nats of the pair's largest (the ones it must exponentiate: below that a term cannot
+    change the sum in float64). The kernel's cost follows the second."""
+    tilt = np.eye(3)
+    pf.observation_loglik(obs, q, tilt)
+    (g, a), prep = pf._last, pf._prep
+    c, s = np.cos(pf.yaw[:n]), np.sin(pf.yaw[:n])
+    cand = near = 0
+    for j in range(len(g)):
+        w = np.column_stack([pf.xyz[:n, 0] + c * g[j, 0] - s * g[j, 1], pf.xyz[:n, 1] + s * g[j, 0] + c * g[j, 1],
+                             pf.xyz[:n, 2] + g[j, 2]])
+        if a.sp_n[j] > 0:
+            idx, scale, const = a.sp_idx[j, :a.sp_n[j]], prep[3][j, :a.sp_n[j]], prep[4][j, :a.sp_n[j]]
+        else:
+            row = a.dense_row[j]
+            idx = np.flatnonzero(prep[7][row] != -np.inf)
+            scale, const = prep[6][row, idx], prep[7][row, idx]
+        r = np.maximum(np.abs(w[:, None, :] - pf.map_c[idx][None]) - pf.map_h[idx][None], 0.0)
+        t = (r ** 2).sum(-1) * scale + const
+        cand += t.size
+        near += int((t > t.max(1, keepdims=True) - 37.0).sum())
+    return cand / n / len(g), near / n / len(g)
+
+
 def time_it(fn, reps: int = 25) -> float:
     """Best of `reps` calls in ms (the shared machine's other tenants make single calls 1-2x slower)."""
     fn()  # warm up (compilation, caches)
@@ -69,7 +98,7 @@ def main() -> None:
             new = time_it(lambda: pf.observation_loglik(obs, q, tilt))
             old = time_it(lambda: observation_loglik_topk(pf.xyz, pf.yaw, pf.map_c, pf.map_sigma, pf.map_match, obs, q, tilt))
             label = f"{particles // 1000}k particles, {n_map // 1000}k obj{' geo' if geo else ''}"
-            print(f"{label:<28}{new:>10.2f}{old:>17.2f}{old / new:>8.2f}")
+            print(f"{label:<28}{new:>10.2f}{old:>17.2f}{old / new:>8.2f}   terms/pair {'%.1f scored, %.1f within 37 nats' % terms_per_pair(pf, obs, q)}")
     # look-alike groups in a room (90 objects over ~65 m², as `replica`): each dense observation walks its
     # candidates, not every object of the cells around its landing point; and at street density, where the cells
     # hold fewer objects than the candidates and the cell walk is kept
@@ -88,7 +117,8 @@ def main() -> None:
         same = np.array_equal(la, pf.observation_loglik(obs, q, tilt))
         mf.dense_candidates = walk
         label = f"10k particles, {label} {n_map} obj, {per}/group"
-        print(f"{label:<34}{a:>11.2f}{b:>11.2f}{b / a:>8.2f}  {'identical' if same else 'DIFFER'}")
+        print(f"{label:<34}{a:>11.2f}{b:>11.2f}{b / a:>8.2f}  {'identical' if same else 'DIFFER'}   terms/pair "
+              f"{'%.1f scored, %.1f within 37 nats' % terms_per_pair(pf, obs, q)}")
     # a whole filter step (predict + update + estimate), the figure the issue's goal is about
     pf, obs, q = setup(1000, 10000, rng)
     odom = np.eye(4)
