@@ -393,6 +393,8 @@ class EfficientNetFeatures:
             opts = ort.SessionOptions()
             opts.intra_op_num_threads, opts.inter_op_num_threads = self.torch.get_num_threads(), 1
             opts.log_severity_level = 3
+            # no spinning between runs: the mapper's own work shares these cores between two CNN calls
+            opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
             self.session = ort.InferenceSession(_onnx_model(variant), opts, providers=["CPUExecutionProvider"])
             run = f"{EFFICIENTNET_ORT_RUN}:onnxruntime-{ort.__version__}"
         else:
