@@ -37,7 +37,7 @@ def paired(rows: dict, mode: str, a: tuple[str, str], b: tuple[str, str], metric
     va = {s: [float(rows[(s, mode, *a)][metric])] for s in scenes}
     vb = {s: [float(rows[(s, mode, *b)][metric])] for s in scenes}
     p = compare(va, vb, a_name=a[0], b_name=b[0], mode=mode, metric=metric)
-    better = metric != "ape_rmse_m"
+    better = metric not in ("ape_rmse_m", "frames_to_fix")  # lower is better for these
     sep = p.ci95_low > 0 or p.ci95_high < 0
     word = "" if not sep else (" **A**" if (p.delta > 0) == better else " **B**")
     return f"{p.delta:+.3f} [{p.ci95_low:+.3f}, {p.ci95_high:+.3f}]{word}"
@@ -79,10 +79,13 @@ def main() -> None:
                                                 for lab, r in sensors.items()}))
     rows.append(("full success", {lab: f"{mean_of(r, a.mode, 'full', full_dims[lab], 'success_rate'):.3f}"
                                   for lab, r in sensors.items()}))
+    metrics = [("success_rate", "success"), ("recall_at_1", "R@1"), ("ape_rmse_m", "APE [m]")]
+    if a.mode != "tracking":
+        metrics.append(("frames_to_fix", "frames to a fix"))
     for method in ("ssr2", "ssr"):
         if not any(k[2] == method for r in sensors.values() for k in r):
             continue
-        for metric, name in (("success_rate", "success"), ("recall_at_1", "R@1"), ("ape_rmse_m", "APE [m]")):
+        for metric, name in metrics:
             for d in dims:
                 rows.append((f"{method} − pca-image+llmzip @{d}, {name}",
                              {lab: paired(r, a.mode, (method, d), ("pca-image+llmzip", d), metric)
