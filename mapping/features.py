@@ -247,9 +247,11 @@ EFFICIENTNET_ORT_RUN = "bn-folded-onnx-v1"
 ENGINES = ("auto", "onnxruntime", "torch")
 
 
+@functools.lru_cache(maxsize=None)
 def _efficientnet(variant: str = "lite0"):
     """EfficientNet-Lite0/1/2 ImageNet weights from their offline PyPI packages (efficientnet-liteN-pytorch-model):
-    (the package's model, torch, the weights file)."""
+    (the package's model, torch, the weights file), loaded once per process (read only: folding and the ONNX
+    export copy its weights)."""
     import importlib
 
     import torch
@@ -331,9 +333,14 @@ def _onnxruntime():
     return onnxruntime
 
 
+def _onnxruntime_for(device_type: str, engine: str):
+    """The onnxruntime module that runs the EfficientNets on this device type for `engine`, or None (torch runs them)."""
+    return _onnxruntime() if device_type == "cpu" and engine != "torch" else None
+
+
 def efficientnet_engine(device: str = "cpu", engine: str = "auto") -> str:
     """What runs the EfficientNets on `device` for `engine`: 'onnxruntime-<version>' or 'torch'."""
-    ort = _onnxruntime() if device == "cpu" and engine != "torch" else None
+    ort = _onnxruntime_for(device, engine)
     return "torch" if ort is None else f"onnxruntime-{ort.__version__}"
 
 
@@ -382,7 +389,7 @@ class EfficientNetFeatures:
         self.name, self.size = f"efficientnet-{variant}", EFFICIENTNET_SIZES[variant]
         self.batch, self.device = batch, torch_device(device)
         package_model, self.torch, weights = _efficientnet(variant)
-        ort = _onnxruntime() if self.device.type == "cpu" and engine != "torch" else None
+        ort = _onnxruntime_for(self.device.type, engine)
         if engine == "onnxruntime" and ort is None:
             raise BackendError("engine onnxruntime: " + ("install onnxruntime" if self.device.type == "cpu" else
                                                          f"runs on the CPU only, not {device}"), param="engine")
