@@ -81,6 +81,7 @@ class SceneConfig:
     objects: int | None = None  # replica: 90, apartment: 150, building: 300 (kitti: set by the street length)
     rooms: int | None = None  # apartment: 3; building: 6
     variants: int = 2  # building: objects that make each room differ from the others (a recoloured one, an added one)
+    layout: str = "corridor"  # building: rooms off one corridor (`corridor`), or in a row, each opening into the next (`row`)
     twin: str = "mirror"  # apartment: room 2 is room 1 mirrored about their wall, or rotated by 180 degrees (`rotate`)
     frames: int | None = None  # frames of the map traversal (indoor: spacing adapts; kitti: window poses / stride)
     length_m: float | None = None  # kitti window length (default 500 m); float("inf"): the whole path
@@ -100,6 +101,8 @@ HANDHELD_SALT = 104_729  # the handheld paths draw from their own stream: the sa
 DEFAULT_OBJECTS = {SceneKind.REPLICA: 90, SceneKind.APARTMENT: 150, SceneKind.BUILDING: 300}
 DEFAULT_ROOMS = {SceneKind.APARTMENT: 3, SceneKind.BUILDING: 6}
 BUILDING_TYPES = ("office", "classroom", "bedroom")  # rooms a floor repeats: offices, classrooms, hotel rooms
+BUILDING_LAYOUTS = ("corridor", "row")
+CORRIDOR_WIDTH_M = 2.4
 BUILDING_SPACING_M = 0.25  # a building's walk: a frame every 25 cm (2.5 m/s at 10 Hz: six rooms of 50 objects in ~780 frames)
 DEFAULT_KITTI_LENGTH_M = 500.0
 
@@ -127,6 +130,12 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
     types = list(indoor.ROOM_TYPES)
     mirror: list[tuple[int, int]] = []
     copies: tuple[int, list[int]] | None = None  # building: (template room, the rooms that repeat it)
+    hall: list[indoor.Room] = []  # building, corridor layout: the corridor the rooms open onto
+    start_room: int | None = None  # ... and the room its query traversal starts in
+    if cfg.layout not in BUILDING_LAYOUTS:
+        raise UsageError(f"unknown layout {cfg.layout!r}; choose one of {', '.join(BUILDING_LAYOUTS)}", param="layout")
+    if cfg.layout != "corridor" and kind is not SceneKind.BUILDING:
+        raise UsageError(f"a layout arranges a building's rooms; a {kind.value} scene has none", param="layout")
     if kind is SceneKind.BUILDING and cfg.frames is None and path_world_from_cam is None:
         cfg = replace(cfg, frame_spacing_m=max(cfg.frame_spacing_m, BUILDING_SPACING_M))
     if cfg.motion not in MOTIONS:
@@ -151,7 +160,7 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
         walks = [xy, query_path[:, :2, 3]]
     else:
         if kind is SceneKind.BUILDING:
-            rooms, doors, copies = building_rooms(n_obj, cfg.rooms or DEFAULT_ROOMS[kind], rng)
+            rooms, doors, copies, hall = building_rooms(n_obj, cfg.rooms or DEFAULT_ROOMS[kind], rng, cfg.layout)
         elif kind is SceneKind.APARTMENT:
             k = max(2, int(cfg.rooms or DEFAULT_ROOMS[kind]))
             if k > 8:
@@ -177,8 +186,14 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
         else:
             rooms = [indoor.Room(np.zeros(2), indoor.room_size_for(n_obj, rng), types[int(rng.integers(len(types)))])]
             doors = []
-        map_walk = indoor.walkway(rooms, doors, rng, +1, indoor.RING_INSET_M)
-        query_walk = indoor.walkway(rooms[::-1], doors[::-1], rng, -1, indoor.RING_INSET_M - 0.3)
+        if hall:  # the map walks the rooms off the corridor in order; the query starts inside a room drawn here
+            start_room = int(rng.integers(len(rooms)))
+            order = list(range(start_room, len(rooms))) + list(range(start_room - 1, -1, -1))
+            map_walk = indoor.corridor_walkway(rooms, hall[0], list(range(len(rooms))), rng, +1, indoor.RING_INSET_M, False)
+            query_walk = indoor.corridor_walkway(rooms, hall[0], order, rng, -1, indoor.RING_INSET_M - 0.3, True)
+        else:
+            map_walk = indoor.walkway(rooms, doors, rng, +1, indoor.RING_INSET_M)
+            query_walk = indoor.walkway(rooms[::-1], doors[::-1], rng, -1, indoor.RING_INSET_M - 0.3)
         walks = [map_walk, query_walk]
         map_path = _indoor_cameras(map_walk, rng, cfg, 1.5, cfg.frames)
         map_t = np.arange(len(map_path)) / 10.0
@@ -189,35 +204,47 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
             hm = indoor.HandheldMotion()
             map_path, map_t, covered = indoor.handheld_path(map_walk, hrng, 1.5, hm, cfg.frames)
             query_path, query_t, _ = indoor.handheld_path(indoor.offset_walk(covered[::-1], 0.3), hrng, 1.35, hm)
-    objects = indoor.furnish(rooms, walks, n_obj, rng, mirror, cfg.twin, copies, cfg.variants)
-    structure = _structure(indoor.room_structure(rooms, rng))
+    objects = indoor.furnish(rooms + hall, walks, n_obj, rng, mirror, cfg.twin, copies, cfg.variants)
+    structure = _structure(indoor.room_structure(rooms + hall, rng))
     w, h, K = intrinsics(REPLICA_FULL, 1.0 if cfg.full_resolution else cfg.replica_scale)
     return Scene(kind, seed, "+".join(r.kind for r in rooms), objects, structure,
                  [Traversal("map", map_path, np.asarray(map_t, float)), Traversal("query", query_path, query_t)],
                  w, h, K, 8.0, default_sensing(kind, motion).without(cfg.ideal),
                  {"rooms": [{"type": r.kind, "centre": np.round(r.centre, 4).tolist(), "size": np.round(r.size, 4).tolist()}
                             for r in rooms], "motion": motion, **({"twin": cfg.twin} if mirror else {}),
-                  **({"copies_of_room": copies[0], "variants": cfg.variants} if copies else {})})
+                  **({"copies_of_room": copies[0], "variants": cfg.variants, "layout": cfg.layout} if copies else {}),
+                  **({"corridor": {"centre": np.round(hall[0].centre, 4).tolist(), "size": np.round(hall[0].size, 4).tolist()},
+                      "query_starts_in_room": start_room} if hall else {})})
 
 
-def building_rooms(objects: int, k: int, rng: np.random.Generator) -> tuple[list, list, tuple[int, list[int]]]:
-    """A floor of k rooms of one type and size in a row along x, each door between neighbours at the same place of
-    their shared wall, so that every room is a translated copy of the one template (a middle room: it has both doors,
-    so its furniture clears every room's doorways). -> (rooms, doors, (template, copies))."""
+def building_rooms(objects: int, k: int, rng: np.random.Generator, layout: str = "corridor",
+                   ) -> tuple[list, list, tuple[int, list[int]], list]:
+    """A floor of k rooms of one type and size in a row along x, so that every room is a translated copy of the one
+    template (a middle room). `row`: each door between neighbours at the same place of their shared wall (the
+    template has both doors, so its furniture clears every room's doorways). `corridor`: every room's one door at
+    the same place of its -y wall, onto a corridor (`CORRIDOR_WIDTH_M`, unfurnished) that runs along the row.
+    -> (rooms, doors between neighbours, (template, copies), [the corridor] or [])."""
     if not 2 <= k <= 16:
         raise UsageError(f"a building has 2..16 rooms, got {k}", param="rooms")
     size = indoor.room_size_for(max(objects // k, 8), rng)
     kind = BUILDING_TYPES[int(rng.integers(len(BUILDING_TYPES)))]
-    door_y = float(rng.uniform(-size[1] / 2 + 1.3, size[1] / 2 - 1.3))
     x0 = -k * size[0] / 2
+    template = 1 if k >= 3 else 0
+    if layout == "corridor":
+        door_x = float(rng.uniform(-size[0] / 2 + 1.0, size[0] / 2 - 1.0))
+        rooms = [indoor.Room(np.array([x0 + (i + 0.5) * size[0], size[1] / 2]), size.copy(), kind, [("-y", door_x)])
+                 for i in range(k)]
+        hall = indoor.Room(np.array([0.0, -CORRIDOR_WIDTH_M / 2]), np.array([k * size[0], CORRIDOR_WIDTH_M]), "corridor",
+                           [("+y", float(r.centre[0] + door_x)) for r in rooms])
+        return rooms, [], (template, [i for i in range(k) if i != template]), [hall]
+    door_y = float(rng.uniform(-size[1] / 2 + 1.3, size[1] / 2 - 1.3))
     rooms = [indoor.Room(np.array([x0 + (i + 0.5) * size[0], 0.0]), size.copy(), kind) for i in range(k)]
     doors = []
     for a, b in zip(rooms, rooms[1:]):
         doors.append(np.array([a.hi[0], door_y]))
         a.doors.append(("+x", door_y))
         b.doors.append(("-x", door_y))
-    template = 1 if k >= 3 else 0
-    return rooms, doors, (template, [i for i in range(k) if i != template])
+    return rooms, doors, (template, [i for i in range(k) if i != template]), []
 
 
 LOOK_M = 1.5  # a path's room reaches this far past where its cameras look (the walls they see hold objects)

@@ -141,6 +141,34 @@ def walkway(rooms: list[Room], doors: list[np.ndarray], rng: np.random.Generator
     return np.array(pts)
 
 
+def corridor_walkway(rooms: list[Room], corridor: Room, order: list[int], rng: np.random.Generator, direction: int,
+                     inset: float, start_in_room: bool) -> np.ndarray:
+    """The camera path of a building whose rooms open onto one corridor (each room's doorway on its -y wall, the
+    corridor's matching ones on its +y wall): rooms visited in `order`, each entered from the corridor, walked round
+    once at `inset` from its walls (turning `direction`) from the ring point nearest its doorway and left the way it was
+    entered; between rooms, along the corridor's middle. `start_in_room`: the walk starts inside the first room (at a
+    random point of its loop) instead of in the corridor at that room's door. (K, 2) waypoints."""
+    y_mid = float(corridor.centre[1])
+    pts: list[np.ndarray] = []
+    for k, i in enumerate(order):
+        room = rooms[i]
+        side, off = next(d for d in room.doors if d[0] == "-y")
+        door = np.array([room.centre[0] + off, room.lo[1]])
+        inside, outside = door + [0.0, 0.7], door - [0.0, 0.7]
+        ring = _ring(room, inset)[::direction]
+        at_door = int(np.argmin(np.linalg.norm(ring - inside, axis=1)))
+        if k == 0 and start_in_room:
+            loop = np.roll(ring, -int(rng.integers(len(ring))), axis=0)
+            to_door = int(np.argmin(np.linalg.norm(loop - inside, axis=1)))
+            pts += list(loop) + [loop[0]] + list(loop[1:to_door + 1])
+        else:
+            pts += [np.array([door[0], y_mid]), outside, door, inside]
+            loop = np.roll(ring, -at_door, axis=0)
+            pts += list(loop) + [loop[0]]
+        pts += [inside, door, outside, np.array([door[0], y_mid])]
+    return np.array(pts)
+
+
 def camera_path(walk_xy: np.ndarray, rng: np.random.Generator, height: float, sweep_rad: float, spacing: float,
                 ) -> np.ndarray:
     """Handheld camera poses along a walkway: heading along the path, a slow yaw sweep to look at both sides,

@@ -296,7 +296,8 @@ def test_apartment_twins_are_mirrored_or_rotated_copies():
         make_scene("apartment", 3, SceneConfig(objects=60, frames=20, twin="shift"))
 
 
-def test_a_building_repeats_one_room_that_a_few_objects_tell_apart():
+@pytest.mark.parametrize("layout", ["corridor", "row"])
+def test_a_building_repeats_one_room_that_a_few_objects_tell_apart(layout):
     """`building`: k rooms of one type and size in a row, each the template's furniture translated (every object a
     look-alike of its counterparts: same class, colour, shape), and each made its own by its variants: one object
     recoloured (a look no other room has) and one added; too many rooms is a named error."""
@@ -304,7 +305,7 @@ def test_a_building_repeats_one_room_that_a_few_objects_tell_apart():
 
     from ssrloc import UsageError
 
-    sc = make_scene("building", 2, SceneConfig(objects=100, rooms=4, frames=20))
+    sc = make_scene("building", 2, SceneConfig(objects=100, rooms=4, frames=20, layout=layout))
     rooms = [(np.array(r["centre"]), np.array(r["size"])) for r in sc.extra["rooms"]]
     assert len(rooms) == 4 and len({r["type"] for r in sc.extra["rooms"]}) == 1 and sc.extra["copies_of_room"] == 1
     per = []
@@ -326,8 +327,50 @@ def test_a_building_repeats_one_room_that_a_few_objects_tell_apart():
     with pytest.raises(UsageError, match="rooms"):
         make_scene("building", 2, SceneConfig(objects=100, rooms=17, frames=20))
     # more variants: more objects of a copy that are not the template's (added ones, and one recoloured)
-    more = make_scene("building", 2, SceneConfig(objects=100, rooms=4, frames=20, variants=5))
+    more = make_scene("building", 2, SceneConfig(objects=100, rooms=4, frames=20, variants=5, layout=layout))
     assert len(more.objects) >= len(sc.objects) + 2 * 3 and more.extra["variants"] == 5
+
+
+def test_a_corridor_building_is_walked_through_its_doors_and_queried_from_inside_a_room():
+    """The corridor layout: every room's one doorway at the same place of its -y wall, onto an unfurnished corridor;
+    the map walk enters and leaves each room through its doorway (it crosses the rooms' wall nowhere else) and visits
+    every room; the query starts inside the room the scene drew, and over seeds that room varies."""
+    sc = make_scene("building", 3, SceneConfig(objects=120, rooms=4))
+    rooms = [(np.array(r["centre"]), np.array(r["size"])) for r in sc.extra["rooms"]]
+    hall_c, hall_s = (np.array(sc.extra["corridor"][k]) for k in ("centre", "size"))
+    wall_y = hall_c[1] + hall_s[1] / 2
+    assert all(abs((c[1] - s[1] / 2) - wall_y) < 1e-9 for c, s in rooms)  # the rooms open onto the corridor
+    in_hall = [o for o in sc.objects if np.all(np.abs(np.asarray(o.position[:2]) - hall_c) < hall_s / 2)]
+    assert not in_hall  # unfurnished
+    for t in sc.traversals:
+        xy = t.world_from_cam[:, :2, 3]
+        cross = np.flatnonzero(np.sign(xy[:-1, 1] - wall_y) != np.sign(xy[1:, 1] - wall_y))
+        assert len(cross) >= 2
+        at = xy[cross, 0] + (xy[cross + 1, 0] - xy[cross, 0]) * (wall_y - xy[cross, 1]) / (xy[cross + 1, 1] - xy[cross, 1])
+        off = at[:, None] - np.array([c[0] for c, _ in rooms])[None]
+        # every crossing at one offset from its room's centre (one doorway per room, at the same place of each)
+        nearest = off[np.arange(len(at)), np.abs(off).argmin(axis=1)]
+        assert np.ptp(nearest) < 0.55 * 2, (t.name, nearest)
+    visited = {int(np.argmin([np.abs(p[0] - c[0]) for c, _ in rooms])) for p in sc.traversals[0].world_from_cam[:, :2, 3]
+               if p[1] > wall_y + 1.0}
+    assert visited == set(range(4))
+    first = sc.traversals[1].world_from_cam[0, :2, 3]
+    c, s = rooms[sc.extra["query_starts_in_room"]]
+    assert np.all(np.abs(first - c) < s / 2)
+    starts = {make_scene("building", seed, SceneConfig(objects=40, rooms=4, frames=8)).extra["query_starts_in_room"]
+              for seed in range(6)}
+    assert len(starts) >= 2
+
+
+def test_a_layout_is_a_buildings_only(tmp_path):
+    from ssrloc import UsageError
+    from ssrloc.experiments.make_scene import make_dataset
+
+    with pytest.raises(UsageError, match="^layout: .*replica scene has none"):
+        make_dataset(kind="replica", seed=0, out=tmp_path / "r", layout="row")
+    with pytest.raises(UsageError, match="^layout: unknown layout 'ring'"):
+        make_scene("building", 0, SceneConfig(objects=40, rooms=2, frames=8, layout="ring"))
+    assert not (tmp_path / "r").exists()
 
 
 def test_variants_are_a_buildings_only(tmp_path):

@@ -158,7 +158,8 @@ def _modes(text: str) -> list[str]:
 def cmd_scene(args) -> tuple[object, list[str]]:
     s = make_dataset(kind=args.kind, seed=args.seed, out=Path(args.out), path=Path(args.path) if args.path else None,
                      full_resolution=args.full_resolution, objects=args.objects, frames=args.frames,
-                     length_m=args.length_m, start=args.start, rooms=args.rooms, variants=args.variants, twin=args.twin,
+                     length_m=args.length_m, start=args.start, rooms=args.rooms, variants=args.variants, layout=args.layout,
+                     twin=args.twin,
                      ideal=tuple(args.ideal or ()), motion=args.motion, sensor_strength=args.sensor_strength, caption_detail=args.caption_detail,
                      overwrite=args.overwrite, body_to_camera=Path(args.body_to_camera) if args.body_to_camera else None,
                      progress=args.bars)
@@ -629,9 +630,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="objects (replica: 90, apartment: 150, building: 300)")
     s.add_argument("--rooms", type=_int_in(2, 16), default=None,
                    help="rooms of an apartment (the first two twins; 2..8, default 3) or of a building (near-identical "
-                        "rooms in a row; 6)")
+                        "rooms; 6)")
     s.add_argument("--variants", type=_int_in(0, 20), default=None,
                    help="building: objects that make each room its own (one recoloured, the rest added; default 2)")
+    s.add_argument("--layout", choices=["corridor", "row"], default=None,
+                   help="building: rooms off one corridor, the query starting inside a room drawn per scene (corridor, "
+                        "the default), or in a row, each opening into the next, the query starting in the last (row)")
     s.add_argument("--twin", choices=["mirror", "rotate"], default="mirror",
                    help="apartment: the second room is the first mirrored (the layout still differs) or rotated by "
                         "180 degrees (congruent layouts: geometry cannot tell them apart)")

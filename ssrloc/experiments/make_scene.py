@@ -33,11 +33,12 @@ class SceneSummary:
 
 def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | None = None, full_resolution: bool = False,
                  objects: int | None = None, frames: int | None = None, length_m: float | None = None, start: int = 0,
-                 rooms: int | None = None, variants: int | None = None, twin: str = "mirror", ideal: tuple[str, ...] = (), motion: str = "walk", sensor_strength: float = 1.0,
+                 rooms: int | None = None, variants: int | None = None, layout: str | None = None, twin: str = "mirror", ideal: tuple[str, ...] = (), motion: str = "walk", sensor_strength: float = 1.0,
                  caption_detail: str = "attributes", overwrite: bool = False, body_to_camera: Path | None = None,
                  progress: Progress = None) -> SceneSummary:
     """Generate and write a dataset. objects: replica / apartment / building size; rooms: apartment (3) / building
-    (6); variants: building, the objects that make each room its own (2); frames: map-traversal frames (handheld: the map traversal is cut after this many); length_m: kitti window (inf: the whole KITTI 00 path); start:
+    (6); variants: building, the objects that make each room its own (2); layout: building, its rooms off a corridor
+    (`corridor`) or each opening into the next (`row`); frames: map-traversal frames (handheld: the map traversal is cut after this many); length_m: kitti window (inf: the whole KITTI 00 path); start:
     first KITTI pose; ideal: sensor parts switched off; motion: walk | handheld (indoor kinds); body_to_camera: with
     `path`, the rig's body-to-camera extrinsic (a 4x4 text file or a EuRoC sensor.yaml): the path's poses are then the
     body's (formats.read_extrinsic), else the camera's."""
@@ -56,10 +57,14 @@ def make_dataset(*, kind: SceneKind | str, seed: int, out: Path, path: Path | No
                          param="variants")
     if variants is not None and not (isinstance(variants, int) and 0 <= variants <= 20):
         raise UsageError(f"must be in 0..20, got {variants!r}", param="variants")
+    if layout is not None and SceneKind.parse(kind) is not SceneKind.BUILDING:
+        raise UsageError(f"a layout arranges a building's rooms; a {SceneKind.parse(kind).value} scene has none",
+                         param="layout")
     body_from_cam = read_extrinsic(Path(body_to_camera)) if body_to_camera is not None else None
     check_output(Path(out), what="out", overwrite=overwrite, inputs=[path] if path else [])
     cfg = SceneConfig(full_resolution=full_resolution, objects=objects, frames=frames, length_m=length_m,
-                      kitti_start=start, rooms=rooms, **({} if variants is None else {"variants": variants}), twin=twin, ideal=tuple(ideal), motion=motion, sensor_strength=sensor_strength,
+                      kitti_start=start, rooms=rooms, **({} if variants is None else {"variants": variants}),
+                      **({} if layout is None else {"layout": layout}), twin=twin, ideal=tuple(ideal), motion=motion, sensor_strength=sensor_strength,
                       caption_detail=caption_detail)
     scene = make_scene(SceneKind.parse(kind), seed, cfg, path, body_from_cam)
     write_scene(scene, Path(out), overwrite=overwrite, progress=progress_for(progress, "render"))
