@@ -204,7 +204,7 @@ def make_indoor(kind: SceneKind, seed: int, cfg: SceneConfig, path_world_from_ca
             hm = indoor.HandheldMotion()
             map_path, map_t, covered = indoor.handheld_path(map_walk, hrng, 1.5, hm, cfg.frames)
             query_path, query_t, _ = indoor.handheld_path(indoor.offset_walk(covered[::-1], 0.3), hrng, 1.35, hm)
-    objects = indoor.furnish(rooms + hall, walks, n_obj, rng, mirror, cfg.twin, copies, cfg.variants)
+    objects = indoor.furnish(rooms, walks, n_obj, rng, mirror, cfg.twin, copies, cfg.variants, hall[0] if hall else None)
     structure = _structure(indoor.room_structure(rooms + hall, rng))
     w, h, K = intrinsics(REPLICA_FULL, 1.0 if cfg.full_resolution else cfg.replica_scale)
     return Scene(kind, seed, "+".join(r.kind for r in rooms), objects, structure,
@@ -222,7 +222,7 @@ def building_rooms(objects: int, k: int, rng: np.random.Generator, layout: str =
     """A floor of k rooms of one type and size in a row along x, so that every room is a translated copy of the one
     template (a middle room). `row`: each door between neighbours at the same place of their shared wall (the
     template has both doors, so its furniture clears every room's doorways). `corridor`: every room's one door at
-    the same place of its -y wall, onto a corridor (`CORRIDOR_WIDTH_M`, unfurnished) that runs along the row.
+    the same place of its -y wall, onto a corridor (`CORRIDOR_WIDTH_M`) that runs along the row.
     -> (rooms, doors between neighbours, (template, copies), [the corridor] or [])."""
     if not 2 <= k <= 16:
         raise UsageError(f"a building has 2..16 rooms, got {k}", param="rooms")

@@ -28,6 +28,8 @@ if TYPE_CHECKING:
     import trimesh
 
 WALL_HEIGHT_M = 2.7
+CORRIDOR_FILLERS = ("potted plant", "trash bin", "stool")  # what a building's corridor holds, one every few metres
+CORRIDOR_FILLER_EVERY_M = 3.0
 WALKWAY_HALF_M = 0.6  # nothing is placed within this distance of the camera path
 RING_INSET_M = 1.75  # the camera's loop runs this far from the walls
 FRAME_SPACING_M = 0.1  # handheld camera: 1 m/s at 10 Hz
@@ -447,21 +449,31 @@ TWINS = ("mirror", "rotate")
 
 def furnish(rooms: list[Room], walks: list[np.ndarray], objects: int, rng: np.random.Generator,
             mirror_pairs: list[tuple[int, int]] = (), twin: str = "mirror",
-            copies: tuple[int, list[int]] | None = None, variants: int = 2) -> list[SceneObject]:
+            copies: tuple[int, list[int]] | None = None, variants: int = 2,
+            corridor: Room | None = None) -> list[SceneObject]:
     """Furnish every room with about `objects` objects in total (split by floor area). A (a, b) pair in
     `mirror_pairs` makes room b a copy of room a with the same looks: its layout mirrored about the x axis
     (`twin` mirror: geometry still tells the rooms apart, a reflection being no rigid motion) or rotated by 180
     degrees about the rooms' centres (`rotate`: the two layouts are congruent, only the looks' instances and
     the rest of the apartment can tell them apart). `copies` (template, rooms): a building's rooms, each the
     template's furniture translated (same looks, every object a look-alike of its counterparts), then made to differ
-    by `variants` objects: one recoloured, the rest added (a plant, a lamp) where there is room."""
-    placer = _Placer(rooms, np.vstack([_resample(w, 0.2) for w in walks]))
+    by `variants` objects: one recoloured, the rest added (a plant, a lamp) where there is room. A building's
+    `corridor`: the stretch in front of the template room gets a few fillers along its walls (one look per class, as a
+    building's plants and bins are), every other room's stretch their translated copies: the corridor repeats too."""
+    placer = _Placer(rooms + ([corridor] if corridor is not None else []), np.vstack([_resample(w, 0.2) for w in walks]))
     f = Furnisher(rng, placer)
     if copies is not None:
         src, dsts = copies
         furnish_room(f, rooms[src], objects // len(rooms), f"room{src}", rng)
         for k in dsts:
             _copy_room(f, rooms[src], rooms[k], rng)
+        if corridor is not None:
+            stretch = [Room(np.array([r.centre[0], corridor.centre[1]]), np.array([r.size[0], corridor.size[1]]),
+                            "corridor") for r in rooms]
+            for i in range(max(1, int(round(stretch[src].size[0] / CORRIDOR_FILLER_EVERY_M)))):
+                f.place_filler(CORRIDOR_FILLERS[i % len(CORRIDOR_FILLERS)], stretch[src], True, "corridor")
+            for k in dsts:
+                _copy_room(f, stretch[src], stretch[k], rng)
         for k in [src, *dsts]:
             _vary_room(f, rooms[k], variants, f"room{k}", rng)
         return f.objects

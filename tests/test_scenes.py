@@ -332,7 +332,8 @@ def test_a_building_repeats_one_room_that_a_few_objects_tell_apart(layout):
 
 
 def test_a_corridor_building_is_walked_through_its_doors_and_queried_from_inside_a_room():
-    """The corridor layout: every room's one doorway at the same place of its -y wall, onto an unfurnished corridor;
+    """The corridor layout: every room's one doorway at the same place of its -y wall, onto a corridor that repeats
+    with the rooms;
     the map walk enters and leaves each room through its doorway (it crosses the rooms' wall nowhere else) and visits
     every room; the query starts inside the room the scene drew, and over seeds that room varies."""
     sc = make_scene("building", 3, SceneConfig(objects=120, rooms=4))
@@ -340,8 +341,11 @@ def test_a_corridor_building_is_walked_through_its_doors_and_queried_from_inside
     hall_c, hall_s = (np.array(sc.extra["corridor"][k]) for k in ("centre", "size"))
     wall_y = hall_c[1] + hall_s[1] / 2
     assert all(abs((c[1] - s[1] / 2) - wall_y) < 1e-9 for c, s in rooms)  # the rooms open onto the corridor
-    in_hall = [o for o in sc.objects if np.all(np.abs(np.asarray(o.position[:2]) - hall_c) < hall_s / 2)]
-    assert not in_hall  # unfurnished
+    # the corridor repeats too: the stretch in front of each room holds the template stretch's fillers, translated
+    stretch = [np.array([o.position[:2] for o in sc.objects if abs(o.position[1] - hall_c[1]) < hall_s[1] / 2
+                         and abs(o.position[0] - c[0]) < s[0] / 2]) - [c[0], hall_c[1]] for c, s in rooms]
+    assert all(len(x) == len(stretch[0]) >= 2 for x in stretch), [len(x) for x in stretch]
+    assert all(np.abs(np.sort(x, axis=0) - np.sort(stretch[0], axis=0)).max() < 1e-3 for x in stretch)
     for t in sc.traversals:
         xy = t.world_from_cam[:, :2, 3]
         cross = np.flatnonzero(np.sign(xy[:-1, 1] - wall_y) != np.sign(xy[1:, 1] - wall_y))
