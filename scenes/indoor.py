@@ -154,7 +154,7 @@ def corridor_walkway(rooms: list[Room], corridor: Room, order: list[int], rng: n
     pts: list[np.ndarray] = []
     for k, i in enumerate(order):
         room = rooms[i]
-        side, off = next(d for d in room.doors if d[0] == "-y")
+        off = next(o for s, o in room.doors if s == "-y")
         door = np.array([room.centre[0] + off, room.lo[1]])
         inside, outside = door + [0.0, 0.7], door - [0.0, 0.7]
         ring = _ring(room, inset)[::direction]
