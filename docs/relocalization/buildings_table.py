@@ -1,16 +1,17 @@
-"""The buildings study's table: per map row (global starts, mean over the scenes) frames to a fix, fixed within
+"""The buildings study's table: per map row (global starts, or MODE's, mean over the scenes) frames to a fix, fixed within
 1 / 5 / 20 frames, success, R@1, bytes per object; then every compressed row paired (eval's paired.compare, bootstrap
 over scenes) against the full map and against pca-image+llmzip at the same dims, and pca-image@8 against the oracle,
 in frames to a fix and success. Prints markdown.
 
-    python docs/relocalization/buildings_table.py /tmp/r58/buildings/results.csv
+    python docs/relocalization/buildings_table.py /tmp/r58/buildings/results.csv [MODE]
 """
 import csv
 import sys
 
 from ssrloc.experiments.paired import compare
 
-rows = [r for r in csv.DictReader(open(sys.argv[1])) if r["mode"] == "global"]
+MODE = sys.argv[2] if len(sys.argv) > 2 else "global"
+rows = [r for r in csv.DictReader(open(sys.argv[1])) if r["mode"] == MODE]
 agg = [r for r in rows if r["scene_seed"] == "all"]
 per = [r for r in rows if r["scene_seed"] != "all"]
 
@@ -41,7 +42,7 @@ pairs += [("pca-image@8", "oracle"), ("pca-image+llmzip@8", "oracle"), ("full", 
 for a, b in pairs:
     cells = []
     for m in ("frames_to_fix", "success_rate"):
-        p = compare(units.get((a, m), {}), units.get((b, m), {}), a_name=a, b_name=b, mode="global", metric=m) \
+        p = compare(units.get((a, m), {}), units.get((b, m), {}), a_name=a, b_name=b, mode=MODE, metric=m) \
             if (a, m) in units and (b, m) in units else None
         cells.append("—" if p is None else f"{p.delta:+.3f} [{p.ci95_low:+.3f}, {p.ci95_high:+.3f}]")
     print(f"| {a} | {b} | {cells[0]} | {cells[1]} |")
