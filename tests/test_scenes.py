@@ -333,9 +333,8 @@ def test_a_building_repeats_one_room_that_a_few_objects_tell_apart(layout):
 
 def test_a_corridor_building_is_walked_through_its_doors_and_queried_from_inside_a_room():
     """The corridor layout: every room's one doorway at the same place of its -y wall, onto a corridor that repeats
-    with the rooms;
-    the map walk enters and leaves each room through its doorway (it crosses the rooms' wall nowhere else) and visits
-    every room; the query starts inside the room the scene drew, and over seeds that room varies."""
+    with the rooms; the map walk enters and leaves each room through its doorway (it crosses the rooms' wall nowhere
+    else) and visits every room; the query starts inside the room the scene drew, and over seeds that room varies."""
     sc = make_scene("building", 3, SceneConfig(objects=120, rooms=4))
     rooms = [(np.array(r["centre"]), np.array(r["size"])) for r in sc.extra["rooms"]]
     hall_c, hall_s = (np.array(sc.extra["corridor"][k]) for k in ("centre", "size"))
