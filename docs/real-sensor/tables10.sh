@@ -21,7 +21,7 @@ for k in $KINDS; do
     rooms-sim) FA="--features sim --profile /work/main/docs/real-sensor/rooms-sensor.toml" ;;
   esac
   C=$COMMON
-  [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8 --seeds 1 --mode global --oracle --workers 1 --quiet --json"
+  [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8 --seeds 1 --mode global --oracle --workers 2 --quiet --json"
   t0=$(date +%s)
   $S eval $KA $C $FA --out $k-$FEAT --overwrite > $k-$FEAT.json
   echo "$k-$FEAT: rc $? $(( $(date +%s) - t0 )) s (commit $(git -C "$(dirname "$0")" rev-parse --short HEAD))"
