@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ssrloc.experiments.make_scene import make_dataset
-from ssrloc.experiments.profile import DEFAULT_PROFILES
+from ssrloc.experiments.profile import DEFAULT_PROFILES, load_profile
 from ssrloc.core.types import SceneKind
 from ssrloc.mapping import make_segmenter
 from ssrloc.experiments.cache import feature_cache_dir
@@ -43,8 +43,14 @@ from ssrloc.scenes import load_dataset
 ROOT = Path(__file__).resolve().parent.parent
 # scene size per kind for calibration (streets: a 200 m window, as the issue's street 43)
 SIZES = {"replica": {}, "apartment": {}, "kitti": {"length_m": 200.0}}
-SEARCHED = ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view", "w_view_look", "w_scale",
-            "w_occlusion", "w_context", "noise", "nuisance_dims", "context_dims")
+SEARCHED = ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view", "w_view_look", "w_shape",
+            "w_scale", "w_occlusion", "w_context", "noise", "nuisance_dims", "context_dims")
+# what the least-squares fit moves (the subspaces' dimensions stay: integers)
+FITTED = tuple(n for n in SEARCHED if not n.endswith("_dims"))
+# how each kind's profile sensor was fitted (the flags after `--kind K`)
+FITTED_WITH = {"kitti": "--fit --calib-seeds 100,101,102,103 --start docs/real-sensor/streets-sensor-v1.toml "
+                        "--set w_shape=1.5 w_class=1.2",
+               "replica": "--search", "apartment": "--search"}
 STRENGTHS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 
 
@@ -200,6 +206,50 @@ def search(scenes: list[Scene], start: SimFeatureConfig, rounds: int) -> SimFeat
     return best
 
 
+def residuals(scenes: list[Scene], cfg: SimFeatureConfig) -> np.ndarray:
+    """Per scene and statistic, (sim − lite0) over its tolerance (0.06 where none is stated; nan counts 0)."""
+    out = []
+    for s in scenes:
+        sim, ref = s.sim(cfg), s.ref["efficientnet-lite0"]
+        out += [0.0 if math.isnan(sim[k] - ref[k]) else (sim[k] - ref[k]) / TOLERANCE.get(k, 0.06) for k in KEYS]
+    return np.array(out)
+
+
+def fit(scenes: list[Scene], start: SimFeatureConfig, rounds: int, log) -> SimFeatureConfig:
+    """Levenberg–Marquardt on `residuals` in the log of every FITTED weight (a weight at 0 starts at 0.1): all
+    weights move together, which coordinate steps cannot do where two statistics pull against each other. The
+    Jacobian is a forward difference of 0.1 in log space; a rejected step raises the damping tenfold."""
+    names = list(FITTED)
+    theta = np.log([max(getattr(start, n), 0.1) for n in names])
+
+    def cfg_of(t):
+        return replace(start, **{n: round(float(np.exp(v)), 4) for n, v in zip(names, t)})
+
+    r = residuals(scenes, cfg_of(theta))
+    lam, h = 1.0, 0.1
+    log(f"start: squared {r @ r:.2f}, summed {np.abs(r).sum() / len(scenes):.2f} per scene")
+    for it in range(rounds):
+        jac = np.stack([(residuals(scenes, cfg_of(theta + h * np.eye(len(names))[j])) - r) / h
+                        for j in range(len(names))], axis=1)
+        g, a = jac.T @ r, jac.T @ jac
+        for _ in range(6):
+            step = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-9), g)
+            cand = np.clip(theta + np.clip(step, -1.0, 1.0), np.log(1e-3), np.log(50.0))
+            rc = residuals(scenes, cfg_of(cand))
+            if rc @ rc < r @ r:
+                theta, r, lam = cand, rc, max(lam / 3, 1e-4)
+                break
+            lam *= 10
+        else:
+            log(f"  iteration {it + 1}: no step lowers the loss; stop")
+            break
+        log(f"  iteration {it + 1}: squared {r @ r:.2f}, summed {np.abs(r).sum() / len(scenes):.2f} per scene; "
+            + ", ".join(f"{n} {np.exp(v):.3g}" for n, v in zip(names, theta)))
+    best = cfg_of(theta)
+    log(f"best: {asdict(best)}")
+    return best
+
+
 def strength_for(scenes: list[Scene], cfg: SimFeatureConfig, target: float) -> tuple[float, list]:
     """The strength at which sim's mean full R@1 over `scenes` equals `target` (log-linear interpolation between
     STRENGTHS; the grid's end when out of range) and the grid's curve."""
@@ -226,24 +276,37 @@ def table(rows: dict[str, dict], keys=KEYS) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--kind", default="replica", choices=[k.value for k in SceneKind])
-    ap.add_argument("--search", action="store_true", help="fit the kind's sim weights on the calibration seeds")
+    ap.add_argument("--search", action="store_true", help="fit the kind's sim weights on the calibration seeds "
+                    "(coordinate descent, one weight at a time)")
+    ap.add_argument("--fit", action="store_true", help="fit the kind's sim weights on the calibration seeds "
+                    "(Levenberg–Marquardt, every weight at once)")
     ap.add_argument("--rounds", type=int, default=8, help="coordinate-descent rounds of --search")
+    ap.add_argument("--start", default=None, metavar="TOML",
+                    help="start from the sensor of this profile TOML's [<kind>.sensor] instead of the kind's profile")
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="start the search (or report) from the kind's sensor with these fields changed")
     ap.add_argument("--calib-seeds", default="100,101")
     ap.add_argument("--report-seeds", default="0,1,2", help="unseen seeds the table is also measured on")
     ap.add_argument("--backbones", default="", help="also anchor these EfficientNet variants' strengths, e.g. lite1,lite2")
+    ap.add_argument("--column", nargs="*", default=[], metavar="NAME=TOML",
+                    help="a further column: the sensor of a profile TOML's [<kind>.sensor] (e.g. an earlier fit)")
     ap.add_argument("--stride", type=int, default=3, help="every n-th frame")
     ap.add_argument("--out", default=None, help="default docs/sensor_calibration/<kind>.md")
     ap.add_argument("--cache", default=None, help="CNN feature cache (default $SSRLOC_CACHE/features, else none)")
     args = ap.parse_args()
     kind = args.kind
-    cfg = DEFAULT_PROFILES[SceneKind(kind)].sensor
+    cfg = (load_profile(SceneKind(kind), Path(args.start)) if args.start else DEFAULT_PROFILES[SceneKind(kind)]).sensor
     for item in args.set:
         name, _, value = item.partition("=")
         if name not in SEARCHED:
             ap.error(f"--set {item}: not a sensor field ({', '.join(SEARCHED)})")
         cfg = replace(cfg, **{name: type(getattr(cfg, name))(float(value))})
+    columns = {}
+    for item in args.column:
+        name, _, path = item.partition("=")
+        if not name or not path:
+            ap.error(f"--column {item}: want NAME=TOML")
+        columns[name] = load_profile(SceneKind(kind), Path(path)).sensor
     cache = feature_cache_dir(args.cache)
     lite0 = make_feature_backend("efficientnet-lite0", cache=cache)
     t0 = time.perf_counter()
@@ -260,6 +323,9 @@ def main() -> None:
         if args.search:
             search(calib, cfg, args.rounds)
             return
+        if args.fit:
+            fit(calib, cfg, args.rounds, lambda m: print(m, flush=True))
+            return
         report = scenes_of(args.report_seeds)
         anchors = {"efficientnet-lite0": (1.0, None)}
         for v in (b.strip() for b in args.backbones.split(",") if b.strip()):
@@ -270,11 +336,13 @@ def main() -> None:
         anchors["efficientnet-lite0"] = (lite0_strength, float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib])))
         out = Path(args.out) if args.out else ROOT / "docs" / "sensor_calibration" / f"{kind}.md"
         out.parent.mkdir(parents=True, exist_ok=True)
-        cmd = f"python benchmarks/calibrate_sensor.py --kind {kind}" + (f" --backbones {args.backbones}" if args.backbones else "")
+        cmd = (f"python benchmarks/calibrate_sensor.py --kind {kind} --calib-seeds {args.calib_seeds} "
+               f"--report-seeds {args.report_seeds}" + (f" --backbones {args.backbones}" if args.backbones else "")
+               + (f" --column {' '.join(args.column)}" if args.column else ""))
         lines = [f"# The `sim` feature sensor of `{kind}` scenes against efficientnet-lite0", "",
                  f"Regenerate: `{cmd}` ({time.perf_counter() - t0:.0f} s on this machine). Fitted with "
-                 f"`python benchmarks/calibrate_sensor.py --kind {kind} --search` on calibration seeds {args.calib_seeds} "
-                 f"only; seeds {args.report_seeds} are unseen.", "",
+                 f"`python benchmarks/calibrate_sensor.py --kind {kind} {FITTED_WITH[kind]}` on calibration seeds only; "
+                 f"seeds {args.report_seeds} are unseen.", "",
                  "Both backends see the same detections (the `sim` detector on the same rendered frames, every "
                  f"{args.stride}rd frame). Map feature per object: the mean of its map-traversal views (association "
                  "by ground truth). Queries: single views of the query traversal. *look-alike*: another object of "
@@ -282,6 +350,7 @@ def main() -> None:
                  "ev_topK: share of the map features' variance in the top K principal components. R@1: the query's "
                  "nearest map object is its own. Columns: `sim` — this kind's sensor (the profile's `sensor` "
                  "section); `rooms' sim` — the sensor every kind used before (calibrated on rooms); "
+                 + "".join(f"`{n}` — the sensor of {p}; " for n, p in (c.partition("=")[::2] for c in args.column)) +
                  "`efficientnet-lite0` — the real CNN. Tolerances: the issue's (R@1 full and PCA-8, each mean cosine "
                  "0.03; top-8 explained variance 0.05).", "",
                  f"This kind's sensor (`[{kind}.sensor]` in a profile TOML overrides any field): `{asdict(cfg)}`", ""]
@@ -289,6 +358,7 @@ def main() -> None:
         for label, group in (("calibration", calib), ("unseen", report)):
             for sc in group:
                 rows = {"sim": sc.sim(cfg), "rooms' sim": sc.sim(SimFeatureConfig()),
+                        **{name: sc.sim(c) for name, c in columns.items()},
                         "efficientnet-lite0": sc.ref["efficientnet-lite0"]}
                 lines += [f"## {label} seed {sc.seed} ({rows['sim']['objects']} objects, {rows['sim']['queries']} "
                           "query views)", ""] + table(rows)
@@ -303,7 +373,7 @@ def main() -> None:
                   ("Every statistic within its tolerance." if not fails else
                    f"Outside the tolerance: {'; '.join(fails)}."), "",
                   "## The strength knob on this kind", "",
-                  "`scene --sensor-strength S` scales the sensor's instance part. Sim's full-feature R@1 on the "
+                  "`scene --sensor-strength S` scales the sensor's instance and shape parts. Sim's full-feature R@1 on the "
                   "calibration seeds by strength: " + ", ".join(f"{s:g}: {r:.3f}" for s, r in curve) + ".", "",
                   "| backbone | its full R@1 (calibration seeds) | sim strength with that R@1 |", "|---|---:|---:|"]
         lines += [f"| {name} | {r1:.3f} | {s:.2f} |" for name, (s, r1) in anchors.items()]

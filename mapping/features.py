@@ -45,7 +45,8 @@ class SimFeatureConfig:
     """Weights of the sim sensor's parts (norms of each term before normalisation). Each scene kind has its own,
     fitted against efficientnet-lite0 on that kind's calibration scenes (a kind profile's `sensor` section;
     benchmarks/calibrate_sensor.py --kind K, docs/sensor_calibration/); these defaults are the rooms'. A scene's
-    `sensor_strength` scales the instance part: 1 is about efficientnet-lite0, larger a more discriminative backbone
+    `sensor_strength` scales the instance and shape parts (what tells one object, or one look, from the rest of its
+    class): 1 is about efficientnet-lite0, larger a more discriminative backbone
     (each kind's page states the strength of lite0/1/2)."""
 
     dim: int = SIM_DIM
@@ -56,6 +57,7 @@ class SimFeatureConfig:
     w_instance: float = 0.35  # identity within a look-alike group: a small signal
     w_view: float = 1.0  # viewpoint: a class-specific response in a shared high-variance subspace
     w_view_look: float = 0.0  # viewpoint: a response of the object's own shape (look-alikes share it; 0: none)
+    w_shape: float = 0.0  # the object's shape (its look: look-alikes share it, other looks of the class do not; 0: none)
     w_scale: float = 0.35  # apparent size (distance)
     w_occlusion: float = 0.5  # cut-off or partial masks
     w_context: float = 0.5  # what is behind the object: a smooth function of where the camera stands
@@ -67,7 +69,8 @@ class SimFeatureConfig:
         w = Rule(float, 0.0, 100.0)
         check_fields(self, {"dim": Rule(int, 64, 8192), "nuisance_dims": Rule(int, 1, 512), "context_dims": Rule(int, 1, 512),
                             **{f: w for f in ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_view",
-                                              "w_view_look", "w_scale", "w_occlusion", "w_context", "noise")}})
+                                              "w_view_look", "w_shape", "w_scale", "w_occlusion", "w_context",
+                                              "noise")}})
         if self.nuisance_dims + self.context_dims > self.dim:
             raise UsageError(f"nuisance_dims + context_dims ({self.nuisance_dims} + {self.context_dims}) exceed dim "
                              f"{self.dim}", param="nuisance_dims")
@@ -89,11 +92,11 @@ def view_geometry(frame: Frame, det: Detection, centroid: np.ndarray, yaw: float
 class SimFeatures:
     """A sensor model that behaves like a CNN's global feature of an object crop:
 
-        f = n( w_0 e_0 + w_c e_class + w_col e_colour + w_m e_material + w_i n(P latent + e_pattern + S size)
+        f = n( w_0 e_0 + w_c e_class + w_col e_colour + w_m e_material + w_i n(P latent + e_pattern + S size) + w_sh e_look
                + U (w_v M_class + w_vl M_look) h(α) + w_s log(d/2) U m_s + w_o (cut + 1 - fill) U m_o
                + w_ctx V φ(camera) + ε ),   ε ~ N(0, σ² I / D),  σ = noise (1 + d/4) (1 + 400/area)^½
 
-    e_*: fixed unit vectors per name; P, S: fixed projections of the hidden latent and the size; h(α):
+    e_*: fixed unit vectors per name (e_look: per look-alike group or singleton, its shape); P, S: fixed projections of the hidden latent and the size; h(α):
     three harmonics of the camera's azimuth α around the object, through a class-specific matrix M_class
     (and M_look, one per look-alike group or singleton: how its own shape answers viewpoint) into a shared K-dim
     nuisance subspace U (viewpoint, scale and occlusion live there, as the high-variance
@@ -120,10 +123,14 @@ class SimFeatures:
             f = (cfg.w_common * tab["common"] + cfg.w_class * tab["class"][o.cls] + cfg.w_colour * tab["colour"][o.colour]
                  + cfg.w_material * tab["material"][o.material]
                  + cfg.w_instance * truth.sensor_strength * unit_rows(inst).astype(np.float64))
+            # fixed per look, from the class and the group (a singleton: its own id)
+            look = zlib.crc32(f"{o.cls}:{'g' if o.group else 'o'}{o.group or o.id}".encode())
+            if cfg.w_shape > 0:
+                shape = np.random.default_rng([SIM_FEATURE_SEED, look, 1]).standard_normal(cfg.dim)
+                f = f + cfg.w_shape * truth.sensor_strength * unit_rows(shape)
             self._clean[o.id] = f.astype(np.float64)
             self._obj[o.id] = (o.centroid, o.yaw, o.cls)
-            if cfg.w_view_look > 0:  # fixed per look: from the class and the group (a singleton: its own id)
-                look = zlib.crc32(f"{o.cls}:{'g' if o.group else 'o'}{o.group or o.id}".encode())
+            if cfg.w_view_look > 0:
                 self._view_look[o.id] = cfg.w_view_look * (
                     np.random.default_rng([SIM_FEATURE_SEED, look]).standard_normal((k, 6)) / np.sqrt(k))
 

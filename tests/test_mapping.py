@@ -170,6 +170,39 @@ def test_sim_viewpoint_response_of_the_look(default_replica):
     rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
     np.testing.assert_array_equal(plain.extract(seq[4], dets, rng_a), off.extract(seq[4], dets, rng_b))
 
+def test_sim_shape_term_of_the_look(default_replica):
+    """w_shape: a vector per look. Look-alikes share it exactly, so their clean features (nearly alike already) stay
+    as close; two objects of one class and other looks draw apart; at 0 (the rooms' sensor) the features are the
+    sensor's without the term, bit for bit."""
+    from dataclasses import replace
+
+    from ssrloc.mapping import make_segmenter
+    from ssrloc.mapping.features import SimFeatureConfig, SimFeatures
+
+    root, _, _ = default_replica
+    truth = load_dataset(root).truth
+    base = SimFeatureConfig()
+    plain, off, on = (SimFeatures(truth, replace(base, w_shape=w)) for w in (base.w_shape, 0.0, 1.5))
+    objs = truth.objects
+    look = [(a, b) for i, a in enumerate(objs) for b in objs[i + 1:] if a.group and a.group == b.group]
+    other = [(a, b) for i, a in enumerate(objs) for b in objs[i + 1:]
+             if a.cls == b.cls and not (a.group and a.group == b.group)]
+    assert look and other
+
+    def gain(pairs):  # mean change of the clean features' cosine with the term on
+        return float(np.mean([on.clean_feature(a.id) @ on.clean_feature(b.id)
+                              - off.clean_feature(a.id) @ off.clean_feature(b.id) for a, b in pairs]))
+    assert gain(look) > -1e-3 and gain(other) < -0.05
+    for o in objs:  # the shape part of the clean feature is its look's: equal within a group, not across
+        assert np.linalg.norm(on._clean[o.id] - off._clean[o.id]) == pytest.approx(1.5, abs=1e-6)
+    a, b = look[0]
+    np.testing.assert_allclose(on._clean[a.id] - off._clean[a.id], on._clean[b.id] - off._clean[b.id], atol=1e-6)
+    seq = load_dataset(root).traversals["map"]
+    dets = make_segmenter("gt")(seq[4])
+    np.testing.assert_array_equal(plain.extract(seq[4], dets, np.random.default_rng(3)),
+                                  off.extract(seq[4], dets, np.random.default_rng(3)))
+
+
 def test_efficientnet_features_real_cnn(small_replica, rng):
     """The three offline backbones: 1280-d unit rows, deterministic, and three different networks (same crops,
     features of one instance agree better with each other than with another class's)."""

@@ -162,12 +162,16 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         # 0.089-0.103, the other street's map 0.364-0.544 (tracking and global)
         eval=EvalProfile(success_threshold_m=2.0, match_radius_m=3.0, vpr_positive_m=25.0, vpr_positive_deg=90.0,
                          wrong_map_share=0.25),
-        # the street's sim sensor (issue 50): fitted against efficientnet-lite0 on calibration streets 100 / 101 (200 m)
-        # only, benchmarks/calibrate_sensor.py --kind kitti --search; docs/sensor_calibration/kitti.md. The rooms'
-        # sensor gave a street R@1 of 0.18-0.28 where lite0 gives 0.51-0.64: street crops are larger and cleaner
-        # (less noise), and class, viewpoint and context carry more of the feature
-        sensor=SimFeatureConfig(w_common=3.2, w_class=1.9084, w_colour=0.7156, w_material=1.5205, w_instance=0.896,
-                                w_view=2.1464, w_scale=0.7967, w_occlusion=0.3124, w_context=1.207, noise=0.3125)),
+        # the street's sim sensor (issue 50): fitted against efficientnet-lite0 on calibration streets 100-103 (200 m)
+        # only, jointly (benchmarks/calibrate_sensor.py --kind kitti --fit: Levenberg-Marquardt on every statistic over
+        # its tolerance; no step lowers it on streets 100-105 either); docs/sensor_calibration/kitti.md. The rooms'
+        # sensor gave a street R@1 of 0.18-0.28 where lite0 gives 0.51-0.64: street crops are larger and cleaner, and
+        # class, viewpoint and context carry more of the feature; the shape term (a look's own vector) is what makes
+        # two cars of different models less alike than two of one model, as lite0 finds them. The first street
+        # sensor (coordinate descent on 100 / 101, no shape term): docs/real-sensor/streets-sensor-v1.toml
+        sensor=SimFeatureConfig(w_common=3.7785, w_class=1.7318, w_colour=0.4453, w_material=2.3759, w_instance=0.9401,
+                                w_view=3.2221, w_view_look=0.112, w_shape=1.2639, w_scale=1.2799, w_occlusion=0.3438,
+                                w_context=0.877, noise=0.4357)),
 }
 
 
