@@ -215,11 +215,12 @@ def residuals(scenes: list[Scene], cfg: SimFeatureConfig) -> np.ndarray:
     return np.array(out)
 
 
-def fit(scenes: list[Scene], start: SimFeatureConfig, rounds: int, log) -> SimFeatureConfig:
+def fit(scenes: list[Scene], start: SimFeatureConfig, rounds: int, log, hold: tuple[str, ...] = ()) -> SimFeatureConfig:
     """Levenberg–Marquardt on `residuals` in the log of every FITTED weight (a weight at 0 starts at 0.1): all
     weights move together, which coordinate steps cannot do where two statistics pull against each other. The
-    Jacobian is a forward difference of 0.1 in log space; a rejected step raises the damping tenfold."""
-    names = list(FITTED)
+    Jacobian is a forward difference of 0.1 in log space; a rejected step raises the damping tenfold. `hold`: weights
+    kept at their start."""
+    names = [n for n in FITTED if n not in hold]
     theta = np.log([max(getattr(start, n), 0.1) for n in names])
 
     def cfg_of(t):
@@ -280,6 +281,7 @@ def main() -> None:
                     "(coordinate descent, one weight at a time)")
     ap.add_argument("--fit", action="store_true", help="fit the kind's sim weights on the calibration seeds "
                     "(Levenberg–Marquardt, every weight at once)")
+    ap.add_argument("--hold", nargs="*", default=[], metavar="FIELD", help="weights --fit keeps at their start")
     ap.add_argument("--rounds", type=int, default=8, help="coordinate-descent rounds of --search")
     ap.add_argument("--start", default=None, metavar="TOML",
                     help="start from the sensor of this profile TOML's [<kind>.sensor] instead of the kind's profile")
@@ -295,6 +297,8 @@ def main() -> None:
     ap.add_argument("--cache", default=None, help="CNN feature cache (default $SSRLOC_CACHE/features, else none)")
     args = ap.parse_args()
     kind = args.kind
+    if bad := [h for h in args.hold if h not in FITTED]:
+        ap.error(f"--hold {' '.join(bad)}: not a fitted weight ({', '.join(FITTED)})")
     cfg = (load_profile(SceneKind(kind), Path(args.start)) if args.start else DEFAULT_PROFILES[SceneKind(kind)]).sensor
     for item in args.set:
         name, _, value = item.partition("=")
@@ -324,7 +328,7 @@ def main() -> None:
             search(calib, cfg, args.rounds)
             return
         if args.fit:
-            fit(calib, cfg, args.rounds, lambda m: print(m, flush=True))
+            fit(calib, cfg, args.rounds, lambda m: print(m, flush=True), hold=tuple(args.hold))
             return
         report = scenes_of(args.report_seeds)
         anchors = {"efficientnet-lite0": (1.0, None)}

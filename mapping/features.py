@@ -96,12 +96,12 @@ class SimFeatures:
                + U (w_v M_class + w_vl M_look) h(α) + w_s log(d/2) U m_s + w_o (cut + 1 - fill) U m_o
                + w_ctx V φ(camera) + ε ),   ε ~ N(0, σ² I / D),  σ = noise (1 + d/4) (1 + 400/area)^½
 
-    e_*: fixed unit vectors per name (e_look: per look-alike group or singleton, its shape); P, S: fixed projections of the hidden latent and the size; h(α):
-    three harmonics of the camera's azimuth α around the object, through a class-specific matrix M_class
-    (and M_look, one per look-alike group or singleton: how its own shape answers viewpoint) into a shared K-dim
-    nuisance subspace U (viewpoint, scale and occlusion live there, as the high-variance
-    directions of real CNN features do); φ: random Fourier features of the camera position and heading
-    (background context) into another subspace V. Class and colour dominate the structure; identity within a
+    e_*: fixed unit vectors per name (e_look: one per look-alike group or singleton, its shape); P, S: fixed
+    projections of the hidden latent and the size; h(α): three harmonics of the camera's azimuth α around the
+    object, through a class-specific matrix M_class (and M_look, one per look-alike group or singleton: how its own
+    shape answers viewpoint) into a shared K-dim nuisance subspace U (viewpoint, scale and occlusion live there, as
+    the high-variance directions of real CNN features do); φ: random Fourier features of the camera position and
+    heading (background context) into another subspace V. Class and colour dominate the structure; identity within a
     look-alike group is the small w_i part. Simulated false positives get a clutter feature."""
 
     name = "sim"

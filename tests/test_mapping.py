@@ -170,6 +170,7 @@ def test_sim_viewpoint_response_of_the_look(default_replica):
     rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
     np.testing.assert_array_equal(plain.extract(seq[4], dets, rng_a), off.extract(seq[4], dets, rng_b))
 
+
 def test_sim_shape_term_of_the_look(default_replica):
     """w_shape: a vector per look. Look-alikes share it exactly, so their clean features (nearly alike already) stay
     as close; two objects of one class and other looks draw apart; at 0 (the rooms' sensor) the features are the
@@ -197,6 +198,9 @@ def test_sim_shape_term_of_the_look(default_replica):
         assert np.linalg.norm(on._clean[o.id] - off._clean[o.id]) == pytest.approx(1.5, abs=1e-6)
     a, b = look[0]
     np.testing.assert_allclose(on._clean[a.id] - off._clean[a.id], on._clean[b.id] - off._clean[b.id], atol=1e-6)
+    a, b = other[0]
+    shape_a, shape_b = on._clean[a.id] - off._clean[a.id], on._clean[b.id] - off._clean[b.id]
+    assert abs(shape_a @ shape_b) / 1.5**2 < 0.3  # two looks: two (near-orthogonal) shape vectors
     seq = load_dataset(root).traversals["map"]
     dets = make_segmenter("gt")(seq[4])
     np.testing.assert_array_equal(plain.extract(seq[4], dets, np.random.default_rng(3)),
