@@ -342,22 +342,27 @@ def main() -> None:
         out.parent.mkdir(parents=True, exist_ok=True)
         cmd = (f"python benchmarks/calibrate_sensor.py --kind {kind} --calib-seeds {args.calib_seeds} "
                f"--report-seeds {args.report_seeds}" + (f" --backbones {args.backbones}" if args.backbones else "")
-               + (f" --column {' '.join(args.column)}" if args.column else ""))
+               + (f" --column {' '.join(args.column)}" if args.column else "")
+               + (f" --start {args.start}" if args.start else "") + (f" --out {args.out}" if args.out else ""))
+        fitted = (f"The sensor is the one of `{args.start}` (not the profile's)" if args.start else
+                  f"Fitted with `python benchmarks/calibrate_sensor.py --kind {kind} {FITTED_WITH[kind]}` on "
+                  "calibration seeds only")
         lines = [f"# The `sim` feature sensor of `{kind}` scenes against efficientnet-lite0", "",
-                 f"Regenerate: `{cmd}` ({time.perf_counter() - t0:.0f} s on this machine). Fitted with "
-                 f"`python benchmarks/calibrate_sensor.py --kind {kind} {FITTED_WITH[kind]}` on calibration seeds only; "
+                 f"Regenerate: `{cmd}` ({time.perf_counter() - t0:.0f} s on this machine). {fitted}; "
                  f"seeds {args.report_seeds} are unseen.", "",
                  "Both backends see the same detections (the `sim` detector on the same rendered frames, every "
                  f"{args.stride}rd frame). Map feature per object: the mean of its map-traversal views (association "
                  "by ground truth). Queries: single views of the query traversal. *look-alike*: another object of "
                  "the same look-alike group; *same class*: same class, not a look-alike; *other*: another class. "
                  "ev_topK: share of the map features' variance in the top K principal components. R@1: the query's "
-                 "nearest map object is its own. Columns: `sim` — this kind's sensor (the profile's `sensor` "
-                 "section); `rooms' sim` — the sensor every kind used before (calibrated on rooms); "
+                 "nearest map object is its own. Columns: `sim` — "
+                 + ("the sensor measured here; " if args.start else "this kind's sensor (the profile's `sensor` section); ")
+                 + "`rooms' sim` — the sensor every kind used before (calibrated on rooms); "
                  + "".join(f"`{n}` — the sensor of {p}; " for n, p in (c.partition("=")[::2] for c in args.column)) +
                  "`efficientnet-lite0` — the real CNN. Tolerances: the issue's (R@1 full and PCA-8, each mean cosine "
                  "0.03; top-8 explained variance 0.05).", "",
-                 f"This kind's sensor (`[{kind}.sensor]` in a profile TOML overrides any field): `{asdict(cfg)}`", ""]
+                 (f"The sensor measured here (`{args.start}`)" if args.start else
+                  f"This kind's sensor (`[{kind}.sensor]` in a profile TOML overrides any field)") + f": `{asdict(cfg)}`", ""]
         fails = []
         for label, group in (("calibration", calib), ("unseen", report)):
             for sc in group:
