@@ -1,7 +1,8 @@
 #!/bin/bash
 # issue 50: the 10-room and 10-street paired tables, each once with the kind's sim sensor and once with
 # efficientnet-lite0 (the same generated scenes; SSRLOC_CACHE shared, so scenes render once and a second eval reads
-# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim [rooms|streets]
+# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim [rooms|streets|apartments5]
+# (apartments5: 5 unseen apartments, global only, 8 and 32 dims, one worker: what fits a stop beside the others)
 set -u
 S=/work/main/.venv/bin/ssrloc
 W=${W:-/tmp/t50}; mkdir -p $W; cd $W
@@ -12,13 +13,16 @@ for k in $KINDS; do
   case $k in
     rooms) KA="--kind replica --scenes 10 --scene-seed 0" ;;
     streets) KA="--kind kitti --scenes 10 --scene-seed 0 --length-m 200" ;;
+    apartments5) KA="--kind apartment --scenes 5 --scene-seed 0" ;;
   esac
   case $FEAT in
     sim) FA="--features sim" ;;
     lite0) FA="--features efficientnet-lite0" ;;
     rooms-sim) FA="--features sim --profile /work/main/docs/real-sensor/rooms-sensor.toml" ;;
   esac
+  C=$COMMON
+  [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global --oracle --workers ${WORKERS:-1} --quiet --json"
   t0=$(date +%s)
-  $S eval $KA $COMMON $FA --out $k-$FEAT --overwrite > $k-$FEAT.json
+  $S eval $KA $C $FA --out $k-$FEAT --overwrite > $k-$FEAT.json
   echo "$k-$FEAT: rc $? $(( $(date +%s) - t0 )) s (commit $(git -C "$(dirname "$0")" rev-parse --short HEAD))"
 done
