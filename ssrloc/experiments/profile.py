@@ -125,18 +125,14 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # validation streets (kitti 200 / 201) τ 0.5 loses R@1 (.100 / .118 vs .110 / .152 at 8 / 32 dims), on 2 rotated-twin
     # apartments (200 / 201) too (.318 / .429 vs .404 / .506): streets and apartments keep τ 0.1.
     SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER, ssr2=SSR2Config(tau=0.5)),
-    # the apartments' sim sensor (issue 50): fitted against efficientnet-lite0 on calibration apartments 100 / 101 only,
-    # jointly from the rooms' sensor with the instance weight held at the rooms' 0.35 (benchmarks/calibrate_sensor.py
-    # --kind apartment --fit --rounds 10 --hold w_instance; summed loss 9.47 -> 1.55 per apartment), so the strength
-    # knob keeps its range (lite0 at 0.99); docs/sensor_calibration/apartment.md. The rooms' sensor found two objects
-    # of one class and different looks 0.05-0.07 more alike than lite0 and a flatter spectrum (top-8 variance
-    # 0.07-0.09 low): here the shape term and a stronger occlusion response (the high-variance nuisance directions)
-    # close both. Before it apartments used the rooms' sensor (studies measured before 2026-12-24 evening say so).
-    SceneKind.APARTMENT: KindProfile(
-        SceneKind.APARTMENT, filter=_INDOOR_FILTER,
-        sensor=SimFeatureConfig(w_common=1.4477, w_class=0.724, w_colour=0.8735, w_material=0.5077, w_instance=0.35,
-                                w_view=0.9864, w_view_look=0.0829, w_shape=0.3107, w_scale=2.6265, w_occlusion=4.8064,
-                                w_context=1.1174, noise=0.4265)),
+    # Apartments keep the rooms' sensor (issue 50): a joint fit on calibration apartments 100 / 101 (benchmarks/
+    # calibrate_sensor.py --kind apartment --fit --rounds 10 --hold w_instance; docs/sensor_calibration/
+    # apartment-sensor-fit-candidate.toml) matched lite0 on 20 of 21 statistics on unseen apartments 0-2 (the rooms'
+    # sensor 11), but on 5 unseen apartments its full map localized worse than lite0's (global success 0.868 against
+    # 0.991, the rooms' sensor 0.976; 7 false kidnap re-seeds against 0) and its localization verdicts agreed with
+    # lite0's on 5 of 22 rows against the rooms' sensor's 16 (docs/real-sensor/README.md): the statistics it was fitted
+    # on do not hold what the filter's verdicts depend on
+    SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
     # a floor of near-identical rooms: the rooms' mapper, sensor and filter (not tuned on buildings of its own)
     SceneKind.BUILDING: KindProfile(SceneKind.BUILDING, filter=_INDOOR_FILTER),
     SceneKind.KITTI: KindProfile(
