@@ -1,7 +1,7 @@
 #!/bin/bash
 # issue 50: the 10-room and 10-street paired tables, each once with the kind's sim sensor and once with
 # efficientnet-lite0 (the same generated scenes; SSRLOC_CACHE shared, so scenes render once and a second eval reads
-# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim [rooms|streets|apartments5]
+# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim|apartment-fit [rooms|streets|apartments5]
 # (apartments5: 5 unseen apartments, global only, 8 and 32 dims, one worker: what fits a stop beside the others)
 set -u
 S=/work/main/.venv/bin/ssrloc
@@ -19,6 +19,7 @@ for k in $KINDS; do
     sim) FA="--features sim" ;;
     lite0) FA="--features efficientnet-lite0" ;;
     rooms-sim) FA="--features sim --profile /work/main/docs/real-sensor/rooms-sensor.toml" ;;
+    apartment-fit) FA="--features sim --profile /work/main/docs/sensor_calibration/apartment-sensor-fit-candidate.toml" ;;
   esac
   C=$COMMON
   [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global --oracle --workers ${WORKERS:-1} --quiet --json"
