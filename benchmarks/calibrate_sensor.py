@@ -135,11 +135,31 @@ def stats(map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray) -> dict:
     for c in (4, 8, 16):
         mp, qp = pca_project(mapf, q, c)
         out[f"r1_pca{c}"] = recall_at_1(mp, ids, qp, qid)
+    # what the filter weighs beyond the means (not fitted): each view's margin, its own map entry's cosine over the
+    # best other's; and retrieval on partly seen views (cut by the border or filling under half their box) and the rest
+    margin = cos[same] - np.where(same, -np.inf, cos).max(1)
+    occl = np.array([occlusion(d) for d, k in zip(q_v.dets, keep) if k]) >= 0.5
+    hit = ids[np.argmax(cos, axis=1)] == qid
+    out.update({"margin_p10": float(np.quantile(margin, 0.1)), "margin_median": float(np.median(margin)),
+                "wrong_by_0.05": float((margin < -0.05).mean()), "occluded_share": float(occl.mean()),
+                "r1_occluded": float(hit[occl].mean()) if occl.any() else float("nan"),
+                "r1_clear": float(hit[~occl].mean()) if (~occl).any() else float("nan")})
     return out
+
+
+def occlusion(d) -> float:
+    """The sim sensor's occlusion proxy of a detection: cut by the image border (0/1) + 1 − the share of its box its
+    mask fills (mapping.features.view_geometry)."""
+    r0, c0, r1, c1 = d.bbox
+    h, w = d.mask.shape
+    return float(r0 == 0 or c0 == 0 or r1 == h or c1 == w) + 1.0 - d.area / max((r1 - r0) * (c1 - c0), 1)
 
 
 KEYS = ("cos_same", "cos_lookalike", "cos_same_class", "cos_other", "ev_top4", "ev_top8", "ev_top16",
         "r1_full", "r1_pca4", "r1_pca8", "r1_pca16")
+# per-view evidence, reported beside KEYS and not fitted (issue 50: a sensor fitted on KEYS matched lite0's means on
+# apartments and localized unlike it)
+EVIDENCE = ("margin_p10", "margin_median", "wrong_by_0.05", "occluded_share", "r1_clear", "r1_occluded")
 # the must-hold tolerances (issue 50): R@1 of the full feature and of PCA-8, each mean cosine, top-8 explained variance
 TOLERANCE = {"r1_full": 0.03, "r1_pca8": 0.03, "cos_same": 0.03, "cos_lookalike": 0.03, "cos_same_class": 0.03,
              "cos_other": 0.03, "ev_top8": 0.05}
@@ -370,7 +390,9 @@ def main() -> None:
                         **{name: sc.sim(c) for name, c in columns.items()},
                         "efficientnet-lite0": sc.ref["efficientnet-lite0"]}
                 lines += [f"## {label} seed {sc.seed} ({rows['sim']['objects']} objects, {rows['sim']['queries']} "
-                          "query views)", ""] + table(rows)
+                          "query views)", ""] + table(rows) + ["", "Per-view evidence (not fitted; margin: a view's cosine "
+                          "to its own map entry minus its best other's; occluded: cut by the border or filling under "
+                          "half its box):", ""] + table(rows, EVIDENCE)
                 ev = rows["efficientnet-lite0"]["ev_curve"]
                 lines += ["", "PCA spectrum (explained variance of components 1..8): sim "
                           + " ".join(f"{v:.3f}" for v in rows["sim"]["ev_curve"][:8]) + "; lite0 "
