@@ -36,7 +36,7 @@ from ssrloc.experiments.profile import DEFAULT_PROFILES, load_profile
 from ssrloc.core.types import SceneKind
 from ssrloc.mapping import make_segmenter
 from ssrloc.experiments.cache import feature_cache_dir
-from ssrloc.mapping.features import SimFeatureConfig, SimFeatures, make_feature_backend
+from ssrloc.mapping.features import SimFeatureConfig, SimFeatures, make_feature_backend, mask_visibility
 from ssrloc.mapping.perception import PerceptionConfig, detection_points
 from ssrloc.scenes import load_dataset
 
@@ -138,21 +138,14 @@ def stats(map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray) -> dict:
     # what the filter weighs beyond the means (not fitted): each view's margin, its own map entry's cosine over the
     # best other's; and retrieval on partly seen views (cut by the border or filling under half their box) and the rest
     margin = cos[same] - np.where(same, -np.inf, cos).max(1)
-    occl = np.array([occlusion(d) for d, k in zip(q_v.dets, keep) if k]) >= 0.5
+    vis = [mask_visibility(d) for d, k in zip(q_v.dets, keep) if k]
+    occl = np.array([cut + 1.0 - fill for fill, cut in vis]) >= 0.5
     hit = ids[np.argmax(cos, axis=1)] == qid
     out.update({"margin_p10": float(np.quantile(margin, 0.1)), "margin_median": float(np.median(margin)),
                 "wrong_by_0.05": float((margin < -0.05).mean()), "occluded_share": float(occl.mean()),
                 "r1_occluded": float(hit[occl].mean()) if occl.any() else float("nan"),
                 "r1_clear": float(hit[~occl].mean()) if (~occl).any() else float("nan")})
     return out
-
-
-def occlusion(d) -> float:
-    """The sim sensor's occlusion proxy of a detection: cut by the image border (0/1) + 1 − the share of its box its
-    mask fills (mapping.features.view_geometry)."""
-    r0, c0, r1, c1 = d.bbox
-    h, w = d.mask.shape
-    return float(r0 == 0 or c0 == 0 or r1 == h or c1 == w) + 1.0 - d.area / max((r1 - r0) * (c1 - c0), 1)
 
 
 KEYS = ("cos_same", "cos_lookalike", "cos_same_class", "cos_other", "ev_top4", "ev_top8", "ev_top16",

@@ -76,16 +76,23 @@ class SimFeatureConfig:
                              f"{self.dim}", param="nuisance_dims")
 
 
+def mask_visibility(det: Detection) -> tuple[float, float]:
+    """(visible fraction proxy: the share of its box the mask fills, cut off by the image border 0/1) of one
+    detection; the sim sensor's occlusion term is w_occlusion (cut + 1 - fill)."""
+    r0, c0, r1, c1 = det.bbox
+    h, w = det.mask.shape
+    cut = float(r0 == 0 or c0 == 0 or r1 == h or c1 == w)
+    fill = det.area / max((r1 - r0) * (c1 - c0), 1)  # masks eroded, split or occluded fill their box less
+    return fill, cut
+
+
 def view_geometry(frame: Frame, det: Detection, centroid: np.ndarray, yaw: float) -> tuple[float, float, float, float]:
     """(azimuth of the camera around the object in the object's frame, distance m, visible fraction proxy,
     cut off by the image border 0/1) of one detection."""
     cam = frame.world_from_cam[:3, 3]
     rel = cam - centroid
     az = float(np.arctan2(rel[1], rel[0]) - yaw)
-    r0, c0, r1, c1 = det.bbox
-    h, w = det.mask.shape
-    cut = float(r0 == 0 or c0 == 0 or r1 == h or c1 == w)
-    fill = det.area / max((r1 - r0) * (c1 - c0), 1)  # masks eroded, split or occluded fill their box less
+    fill, cut = mask_visibility(det)
     return az, float(np.linalg.norm(rel)), fill, cut
 
 
