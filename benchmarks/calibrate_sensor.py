@@ -141,7 +141,9 @@ def stats(map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray) -> dict:
     vis = [mask_visibility(d) for d, k in zip(q_v.dets, keep) if k]
     occl = np.array([cut + 1.0 - fill for fill, cut in vis]) >= 0.5
     hit = ids[np.argmax(cos, axis=1)] == qid
+    rank = (cos > cos[same][:, None]).sum(1)  # map entries above the view's own: the filter weighs its top 5 (top_k)
     out.update({"margin_p10": float(np.quantile(margin, 0.1)), "margin_median": float(np.median(margin)),
+                "r5_full": float((rank < 5).mean()),
                 "wrong_by_0.05": float((margin < -0.05).mean()), "occluded_share": float(occl.mean()),
                 "r1_occluded": float(hit[occl].mean()) if occl.any() else float("nan"),
                 "r1_clear": float(hit[~occl].mean()) if (~occl).any() else float("nan")})
@@ -152,7 +154,7 @@ KEYS = ("cos_same", "cos_lookalike", "cos_same_class", "cos_other", "ev_top4", "
         "r1_full", "r1_pca4", "r1_pca8", "r1_pca16")
 # per-view evidence, reported beside KEYS and not fitted (issue 50: a sensor fitted on KEYS matched lite0's means on
 # apartments and localized unlike it)
-EVIDENCE = ("margin_p10", "margin_median", "wrong_by_0.05", "occluded_share", "r1_clear", "r1_occluded")
+EVIDENCE = ("margin_p10", "margin_median", "r5_full", "wrong_by_0.05", "occluded_share", "r1_clear", "r1_occluded")
 # the must-hold tolerances (issue 50): R@1 of the full feature and of PCA-8, each mean cosine, top-8 explained variance
 TOLERANCE = {"r1_full": 0.03, "r1_pca8": 0.03, "cos_same": 0.03, "cos_lookalike": 0.03, "cos_same_class": 0.03,
              "cos_other": 0.03, "ev_top8": 0.05}
@@ -219,37 +221,49 @@ def search(scenes: list[Scene], start: SimFeatureConfig, rounds: int) -> SimFeat
     return best
 
 
-def residuals(scenes: list[Scene], cfg: SimFeatureConfig) -> np.ndarray:
-    """Per scene and statistic, (sim − lite0) over its tolerance (0.06 where none is stated; nan counts 0)."""
+def residuals(scenes: list[Scene], cfg: SimFeatureConfig, targets: dict[str, float] | None = None) -> np.ndarray:
+    """Per scene and statistic, (sim − lite0) over its tolerance (0.06 where none is stated; nan counts 0); `targets`:
+    further statistics (per-view evidence) fitted too, each with its tolerance."""
+    tol = {**{k: TOLERANCE.get(k, 0.06) for k in KEYS}, **(targets or {})}
     out = []
     for s in scenes:
         sim, ref = s.sim(cfg), s.ref["efficientnet-lite0"]
-        out += [0.0 if math.isnan(sim[k] - ref[k]) else (sim[k] - ref[k]) / TOLERANCE.get(k, 0.06) for k in KEYS]
+        out += [0.0 if math.isnan(sim[k] - ref[k]) else (sim[k] - ref[k]) / t for k, t in tol.items()]
     return np.array(out)
 
 
-def fit(scenes: list[Scene], start: SimFeatureConfig, rounds: int, log, hold: tuple[str, ...] = ()) -> SimFeatureConfig:
+def fit(scenes: list[Scene], start: SimFeatureConfig, rounds: int, log, hold: tuple[str, ...] = (),
+        targets: dict[str, float] | None = None) -> SimFeatureConfig:
     """Levenberg–Marquardt on `residuals` in the log of every FITTED weight (a weight at 0 starts at 0.1): all
     weights move together, which coordinate steps cannot do where two statistics pull against each other. The
     Jacobian is a forward difference of 0.1 in log space; a rejected step raises the damping tenfold. `hold`: weights
-    kept at their start."""
+    kept at their start; `targets`: evidence statistics fitted beside KEYS (name: tolerance)."""
     names = [n for n in FITTED if n not in hold]
     theta = np.log([max(getattr(start, n), 0.1) for n in names])
 
     def cfg_of(t):
         return replace(start, **{n: round(float(np.exp(v)), 4) for n, v in zip(names, t)})
 
-    r = residuals(scenes, cfg_of(theta))
+    def res(t):
+        return residuals(scenes, cfg_of(t), targets)
+
+    targets = targets or {}
+
+    def shown(r):  # the targets' mean sim − lite0 over the scenes
+        per = r.reshape(len(scenes), -1)[:, len(KEYS):]
+        return "".join(f"; {k} Δ {per[:, i].mean() * t:+.3f}" for i, (k, t) in enumerate(targets.items()))
+
+    r = res(theta)
     lam, h = 1.0, 0.1
-    log(f"start: squared {r @ r:.2f}, summed {np.abs(r).sum() / len(scenes):.2f} per scene")
+    log(f"start: squared {r @ r:.2f}, summed {np.abs(r).sum() / len(scenes):.2f} per scene{shown(r)}")
     for it in range(rounds):
-        jac = np.stack([(residuals(scenes, cfg_of(theta + h * np.eye(len(names))[j])) - r) / h
+        jac = np.stack([(res(theta + h * np.eye(len(names))[j]) - r) / h
                         for j in range(len(names))], axis=1)
         g, a = jac.T @ r, jac.T @ jac
         for _ in range(6):
             step = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-9), g)
             cand = np.clip(theta + np.clip(step, -1.0, 1.0), np.log(1e-3), np.log(50.0))
-            rc = residuals(scenes, cfg_of(cand))
+            rc = res(cand)
             if rc @ rc < r @ r:
                 theta, r, lam = cand, rc, max(lam / 3, 1e-4)
                 break
@@ -257,8 +271,8 @@ def fit(scenes: list[Scene], start: SimFeatureConfig, rounds: int, log, hold: tu
         else:
             log(f"  iteration {it + 1}: no step lowers the loss; stop")
             break
-        log(f"  iteration {it + 1}: squared {r @ r:.2f}, summed {np.abs(r).sum() / len(scenes):.2f} per scene; "
-            + ", ".join(f"{n} {np.exp(v):.3g}" for n, v in zip(names, theta)))
+        log(f"  iteration {it + 1}: squared {r @ r:.2f}, summed {np.abs(r).sum() / len(scenes):.2f} per scene"
+            f"{shown(r)}; " + ", ".join(f"{n} {np.exp(v):.3g}" for n, v in zip(names, theta)))
     best = cfg_of(theta)
     log(f"best: {asdict(best)}")
     return best
@@ -295,6 +309,8 @@ def main() -> None:
     ap.add_argument("--fit", action="store_true", help="fit the kind's sim weights on the calibration seeds "
                     "(Levenberg–Marquardt, every weight at once)")
     ap.add_argument("--hold", nargs="*", default=[], metavar="FIELD", help="weights --fit keeps at their start")
+    ap.add_argument("--target", nargs="*", default=[], metavar="STAT=TOL",
+                    help=f"--fit also fits these per-view evidence statistics ({', '.join(EVIDENCE)}), each over TOL")
     ap.add_argument("--rounds", type=int, default=8, help="coordinate-descent rounds of --search")
     ap.add_argument("--start", default=None, metavar="TOML",
                     help="start from the sensor of this profile TOML's [<kind>.sensor] instead of the kind's profile")
@@ -312,6 +328,15 @@ def main() -> None:
     kind = args.kind
     if bad := [h for h in args.hold if h not in FITTED]:
         ap.error(f"--hold {' '.join(bad)}: not a fitted weight ({', '.join(FITTED)})")
+    targets = {}
+    for item in args.target:
+        name, _, tol = item.partition("=")
+        try:
+            targets[name] = float(tol)
+        except ValueError:
+            ap.error(f"--target {item}: want STAT=TOL with a number TOL")
+        if name not in EVIDENCE or targets[name] <= 0:
+            ap.error(f"--target {item}: want an evidence statistic ({', '.join(EVIDENCE)}) and a tolerance > 0")
     cfg = (load_profile(SceneKind(kind), Path(args.start)) if args.start else DEFAULT_PROFILES[SceneKind(kind)]).sensor
     for item in args.set:
         name, _, value = item.partition("=")
@@ -341,7 +366,7 @@ def main() -> None:
             search(calib, cfg, args.rounds)
             return
         if args.fit:
-            fit(calib, cfg, args.rounds, lambda m: print(m, flush=True), hold=tuple(args.hold))
+            fit(calib, cfg, args.rounds, lambda m: print(m, flush=True), hold=tuple(args.hold), targets=targets)
             return
         report = scenes_of(args.report_seeds)
         anchors = {"efficientnet-lite0": (1.0, None)}

@@ -6,7 +6,8 @@ scenes (eval's own `paired.compare`: A − B and its 95 % CI by bootstrap over s
         --sensor "rooms' sim=docs/real-sensor/streets3-rooms-sim/results.csv,docs/real-sensor/streets4-rooms-sim/results.csv" \\
         --sensor "street sim=..." --sensor "efficientnet-lite0=..."
 
-Prints one markdown table: a row per verdict, a column per sensor.
+Prints one markdown table: a row per verdict, a column per sensor; its last row counts, per sensor, the paired
+verdicts classified (A, B or not separated) as the reference sensor's (`--reference`, default the last one).
 """
 from __future__ import annotations
 
@@ -61,6 +62,8 @@ def main() -> None:
     ap.add_argument("--sensor", action="append", required=True, help="LABEL=RESULTS.csv[,RESULTS.csv...]")
     ap.add_argument("--mode", default="global")
     ap.add_argument("--dims", default="8,32")
+    ap.add_argument("--reference", default=None, help="the sensor whose verdicts the others are counted against "
+                    "(default: the last --sensor)")
     a = ap.parse_args()
     sensors = {}
     for spec in a.sensor:
@@ -98,6 +101,17 @@ def main() -> None:
         rows.append((f"fewest payload bytes at ≥ 90 % of full's {name}",
                      {lab: fewest_bytes(r, a.mode, metric) for lab, r in sensors.items()}))
     labels = list(sensors)
+    ref = a.reference or labels[-1]
+    if ref not in sensors:
+        ap.error(f"--reference {ref}: not a --sensor label ({', '.join(labels)})")
+
+    def verdict(cell: str) -> str:
+        return "A" if cell.endswith("**A**") else "B" if cell.endswith("**B**") else "-"
+
+    pairs = [vals for _, vals in rows if "[" in vals[ref]]
+    rows.append((f"paired verdicts classified as {ref}'s (A, B or not separated)",
+                 {lab: f"{sum(verdict(v[lab]) == verdict(v[ref]) for v in pairs if '[' in v[lab])} of "
+                       f"{sum('[' in v[lab] for v in pairs)}" for lab in labels}))
     print(f"| verdict ({a.mode}; A − B, 95 % CI over scenes; **A**/**B**: the CI excludes 0) | " + " | ".join(labels) + " |")
     print("|---|" + "---|" * len(labels))
     for name, vals in rows:

@@ -1,14 +1,14 @@
 #!/bin/bash
 # issue 50: the 10-room and 10-street paired tables, each once with the kind's sim sensor and once with
 # efficientnet-lite0 (the same generated scenes; SSRLOC_CACHE shared, so scenes render once and a second eval reads
-# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim|apartment-fit [rooms|streets|apartments5]
+# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim|apartment-fit|rooms-candidate|apartment-margin [rooms|streets|apartments5]
 # (apartments5: 5 unseen apartments, global only, 8 and 32 dims, one worker: what fits a stop beside the others)
 set -u
 S=/work/main/.venv/bin/ssrloc
 W=${W:-/tmp/t50}; mkdir -p $W; cd $W
 export SSRLOC_CACHE=${SSRLOC_CACHE:-/tmp/b50/ev/cache}
 FEAT=$1; KINDS=${2:-rooms streets}
-COMMON="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global,tracking --oracle --workers 2 --quiet --json"
+COMMON="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global,tracking --oracle --workers ${WORKERS:-2} --quiet --json"
 for k in $KINDS; do
   case $k in
     rooms) KA="--kind replica --scenes 10 --scene-seed 0" ;;
@@ -20,6 +20,8 @@ for k in $KINDS; do
     lite0) FA="--features efficientnet-lite0" ;;
     rooms-sim) FA="--features sim --profile /work/main/docs/real-sensor/rooms-sensor.toml" ;;
     apartment-fit) FA="--features sim --profile /work/main/docs/sensor_calibration/apartment-sensor-fit-candidate.toml" ;;
+    apartment-margin) FA="--features sim --profile /work/main/docs/sensor_calibration/apartment-sensor-margin-candidate.toml" ;;
+    rooms-candidate) FA="--features sim --profile /work/main/docs/sensor_calibration/rooms-sensor-v2-candidate.toml" ;;
   esac
   C=$COMMON
   [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global --oracle --workers ${WORKERS:-1} --quiet --json"
