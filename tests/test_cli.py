@@ -1,5 +1,6 @@
 """Every command runs end to end with small arguments; --json puts one JSON object on the last line."""
 
+import csv
 import json
 from pathlib import Path
 
@@ -418,5 +419,22 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["to_run"] == 8
     assert main([x if x != "4" else "4,8" for x in base] + ["--out", str(out), "--plan"]) == 0
     assert "not prepared yet (every run to run): pca-image@8" in capsys.readouterr().out
+    # a disjoint draw of filters (--first-seed 1): the second filter seed of the 2-seed eval, every run read from the
+    # cache; each scene row's APE and success are the mean of the two one-seed rows'
+    one = [x if x != "2" else "1" for x in base]
+    assert main(one + ["--first-seed", "1", "--out", str(out), "--plan", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["to_run"] == 0
+    rows = {}
+    for first in (0, 1):
+        got = tmp_path / f"seed{first}"
+        assert main(one + ["--first-seed", str(first), "--out", str(got), "--cache", str(tmp_path / "b.cache"), "--json"]) == 0
+        assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["runs_reused"] == total // 2
+        assert json.loads((got / "settings.json").read_text())["filter_seeds"] == [first]
+        rows[first] = {(r["mode"], r["method"], r["dims"]): r for r in csv.DictReader(open(got / "results.csv"))}
+    both = {(r["mode"], r["method"], r["dims"]): r for r in csv.DictReader(ref.decode().splitlines())}
+    for k, r in both.items():
+        for col in ("ape_rmse_m", "success_rate"):
+            assert float(r[col]) == pytest.approx((float(rows[0][k][col]) + float(rows[1][k][col])) / 2, abs=2e-4), (k, col)
+    assert any(rows[0][k]["ape_rmse_m"] != rows[1][k]["ape_rmse_m"] for k in both)  # two draws, not one twice
     assert main(base + ["--out", str(tmp_path / "x"), "--cache", str(tmp_path / "c"), "--no-cache"]) == 2
     assert "--no-cache" in capsys.readouterr().err and not (tmp_path / "x").exists()

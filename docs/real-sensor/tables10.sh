@@ -2,7 +2,8 @@
 # issue 50: the 10-room and 10-street paired tables, each once with the kind's sim sensor and once with
 # efficientnet-lite0 (the same generated scenes; SSRLOC_CACHE shared, so scenes render once and a second eval reads
 # the CNN features). Usage: tables10.sh sim|lite0|rooms-sim|apartment-fit|rooms-candidate|apartment-margin [rooms|streets|apartments5]
-# (apartments5: 5 unseen apartments, global only, 8 and 32 dims, one worker: what fits a stop beside the others)
+# (apartments5: 5 unseen apartments, global only, 8 and 32 dims, one worker: what fits a stop beside the others;
+# FIRST=K: filter seed K instead of 0, into <kind>-<sensor>-seedK: a second draw of filters on the same maps)
 set -u
 S=/work/main/.venv/bin/ssrloc
 W=${W:-/tmp/t50}; mkdir -p $W; cd $W
@@ -25,7 +26,8 @@ for k in $KINDS; do
   esac
   C=$COMMON
   [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global --oracle --workers ${WORKERS:-1} --quiet --json"
+  O=$k-$FEAT${FIRST:+-seed$FIRST}
   t0=$(date +%s)
-  $S eval $KA $C $FA --out $k-$FEAT --overwrite > $k-$FEAT.json
-  echo "$k-$FEAT: rc $? $(( $(date +%s) - t0 )) s (commit $(git -C "$(dirname "$0")" rev-parse --short HEAD))"
+  $S eval $KA $C $FA --first-seed ${FIRST:-0} --out $O --overwrite > $O.json
+  echo "$O: rc $? $(( $(date +%s) - t0 )) s (commit $(git -C "$(dirname "$0")" rev-parse --short HEAD))"
 done

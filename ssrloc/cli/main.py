@@ -328,7 +328,7 @@ def cmd_eval(args):
                  kind=args.kind, scenes=args.scenes, scene_seed=args.scene_seed,
                  objects=args.objects, frames=args.frames, length_m=args.length_m, methods=args.methods, dims=args.dims,
                  modes=args.mode, features=args.features, captions=args.captions, device=args.device, segmenter=args.segmenter,
-                 bits=args.bits, seeds=args.seeds, lm=args.lm, text_model=args.text_model,
+                 bits=args.bits, seeds=args.seeds, first_seed=args.first_seed, lm=args.lm, text_model=args.text_model,
                  profile=run_settings(args, args.methods), vector_code=_vector_code(args), overwrite=args.overwrite,
                  runner=make_runner(args.workers, args.ray),
                  codec=Path(args.codec) if args.codec else None, budgets=args.budget or [],
@@ -794,6 +794,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dims", type=_int_list, default=list(DEFAULTS.dims), help="vector sizes")
     s.add_argument("--bits", type=int, default=DEFAULTS.bits, choices=list(BITS), help="bits per vector dimension")
     s.add_argument("--seeds", type=_int_in(1, 1000), default=DEFAULTS.seeds, help="filter seeds per (scene, method, dims, mode)")
+    s.add_argument("--first-seed", type=_int_in(0, 10**6), default=0,
+                   help="the first filter seed (runs use FIRST .. FIRST + SEEDS - 1): a second, disjoint draw of filters")
     s.add_argument("--particles", type=_int_in(1, int(MCL_RULES["particles"].hi)), default=None,
                    help=f"particles (default: the kind profile's filter.particles, {MCLConfig.particles} unless a --profile says)")
     s.add_argument("--out", required=True, help="report folder to write")

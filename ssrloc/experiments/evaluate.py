@@ -286,11 +286,11 @@ def _r(x: float, nd: int = 4):
     return round(float(x), nd) if np.isfinite(x) else float("nan")
 
 
-def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int) -> list[dict]:
+def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: range) -> list[dict]:
     rows = []
     for mode in modes:
         for k, e in enumerate(bundle.entries):
-            cells = [results[(k, mode, s)] for s in range(seeds)]
+            cells = [results[(k, mode, s)] for s in seeds]
             apes = [c["ape"] for c in cells]
             fc = [c["frames_to_converge"] for c in cells if c["frames_to_converge"] >= 0]
             rows.append({
@@ -306,7 +306,7 @@ def scene_rows(bundle: SceneBundle, results: dict, modes: list[str], seeds: int)
                 "jumps": int(sum(c["jumps"] for c in cells)), "lost_switches": int(sum(c["lost_switches"] for c in cells)),
                 **{k: int(sum(c[k] for c in cells)) for k in ("reseeds", "false_reseeds")},
                 "recall_at_1": e.recall_at_1,
-                "map_at_k": e.map_at_k, "similarity_corr": e.similarity_corr, "discriminated": "-", "seeds": seeds,
+                "map_at_k": e.map_at_k, "similarity_corr": e.similarity_corr, "discriminated": "-", "seeds": len(seeds),
                 "scenes": 1, "objects": bundle.objects})
             use = {k: _r(float(np.nanmean([c[k] for c in cells])) if any(np.isfinite(c[k]) for c in cells)
                          else float("nan")) for k in ("updated", "unmapped", "unexplained")}
@@ -354,12 +354,12 @@ def row_name(method: str, dims, quality) -> str:
     return method
 
 
-def collect_units(bundle: SceneBundle, results: dict, modes: list[str], seeds: int, units: dict) -> None:
+def collect_units(bundle: SceneBundle, results: dict, modes: list[str], seeds: range, units: dict) -> None:
     """Per (mode, row name, metric): scene -> the row's per-unit values (per filter seed; per query for R@1)."""
     for mode in modes:
         for k, e in enumerate(bundle.entries):
             name = row_name(e.method, e.dims, e.quality)
-            cells = [results[(k, mode, s)] for s in range(seeds)]
+            cells = [results[(k, mode, s)] for s in seeds]
             units.setdefault((mode, name, "ape_rmse_m"), {})[bundle.scene_seed] = [c["ape"] for c in cells]
             units.setdefault((mode, name, "success_rate"), {})[bundle.scene_seed] = [c["success"] for c in cells]
             if mode != "tracking":  # (a tracking run starts localized)
@@ -523,7 +523,7 @@ def generated_targets(where: Path, kind: SceneKind, first: int, n: int, cfg: Sce
 
 
 def _plan(runs: RunCache, datasets: list[Path], kind: SceneKind | None, scene_seed: int, scenes: int, cfg: SceneConfig,
-          prep_key, modes: list[str], seeds: int, particles, wanted, asked: set[str], artifact_key) -> EvalPlan:
+          prep_key, modes: list[str], seeds: range, particles, wanted, asked: set[str], artifact_key) -> EvalPlan:
     targets = ([(d, _scene_seed(d), False) for d in datasets] if datasets else
                [(r, s, True) for r, s in generated_targets(runs.root / "scenes", kind, scene_seed, scenes, cfg)])
     rows, cached, to_run, unknown = [], 0, 0, 0
@@ -532,7 +532,7 @@ def _plan(runs: RunCache, datasets: list[Path], kind: SceneKind | None, scene_se
         rendered = not generated or (root / "scene.json").is_file()
         rec = runs.read_plan(prep_key(root, kind if generated else load_dataset(root).kind, generated)) if rendered else None
         mine = [(m, d, e) for m, d, e in (rec or {"rows": {}})["rows"].values() if wanted(m, d)]
-        keys = [runs.key(e, mode, s, particles) for _, _, e in mine for mode in modes for s in range(seeds)]
+        keys = [runs.key(e, mode, s, particles) for _, _, e in mine for mode in modes for s in seeds]
         hit = sum(runs.has(x) for x in keys)
         missing = sorted(asked - {m if is_reference(m) or m in ALL_CONTROLS else f"{m}@{d}" for m, d, _ in mine})
         kept = []
@@ -555,15 +555,15 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
              scene_seed: int = 0, objects: int | None = None, frames: int | None = None, length_m: float | None = None,
              methods: list[str] = list(DEFAULTS.methods), dims: list[int] = list(DEFAULTS.dims),
              modes: list[str] = list(DEFAULTS.modes), features: str = DEFAULTS.features, captions: str = DEFAULTS.captions,
-             segmenter: str = DEFAULTS.segmenter, bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds,
+             segmenter: str = DEFAULTS.segmenter, bits: int = DEFAULTS.bits, seeds: int = DEFAULTS.seeds, first_seed: int = 0,
              particles: int | None = None, qualities: dict[str, list[int]] | None = None, lm: str = DEFAULTS.lm,
              text_model: str = DEFAULTS.text_model, ssr_cfg: SSRConfig | None = None,
              profile: Settings | Path | None = None, vector_code: str = DEFAULT_VECTOR_CODE, rrd_for: tuple[str, int, str] | None = None, overwrite: bool = False, runner=None,
              device: str = DEFAULTS.device, codec: Path | None = None, budgets: list[float] = (),
              budget_proxy: str = "auto:logp", with_oracle: bool = False,
              cache: Path | str | bool | None = None, plan: bool = False, progress: Progress = None) -> EvalSummary | EvalPlan:
-    """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds on one DATASET (or a list of them, each a
-    scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
+    """Evaluate `methods` x `dims` x `modes` x `seeds` filter seeds (first_seed..first_seed + seeds − 1) on one
+    DATASET (or a list of them, each a scene) or on `scenes` generated scenes of `kind` (seeds scene_seed..). `runner`: how cells run (serial by default; see sweep.py).
     budgets: mean payload bytes per object; each nested vector method gets a budgeted row per budget (`dims`
     b<B>, codec `budget`), paired against its best uniform row that spends no more bytes; budget_proxy: their
     allocator's value proxy, OBSERVE:VALUE (compress.parse_budget_proxy).
@@ -587,6 +587,9 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
         raise UsageError("give at least one of tracking, global, kidnapped", param="mode")
     if not isinstance(seeds, int) or seeds < 1:
         raise UsageError(f"must be >= 1, got {seeds}", param="seeds")
+    if not isinstance(first_seed, int) or first_seed < 0:
+        raise UsageError(f"must be >= 0, got {first_seed}", param="first_seed")
+    fseeds = range(first_seed, first_seed + seeds)  # the filter seeds every cell runs with
     check_particles(particles)
     check_device(device)
     if device != "cpu" and features != "sim":
@@ -660,7 +663,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
         asked = {m if is_reference(m) or m in ALL_CONTROLS else f"{m}@{d}" for m in wanted
                  for d in (["-"] if is_reference(m) or m in ALL_CONTROLS else dims)}
         return _plan(runs, datasets, k, scene_seed, scenes, SceneConfig(objects=objects, frames=frames, length_m=length_m),
-                     prep_key, modes, seeds, particles,
+                     prep_key, modes, fseeds, particles,
                      lambda m, d: m in wanted and (is_reference(m) or not isinstance(d, int) or d in dims), asked,
                      lambda root, generated: preparation_key(root, load_profile(load_dataset(root).kind, profile), features,
                                                              device, captions, segmenter, root.name if generated else None))
@@ -682,11 +685,11 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
             nonlocal rrd_path
             results = handle.result((lambda a, b: progress(f"localize scene {si + 1}/{len(targets)}", a, b))
                                     if progress else None)
-            rows.extend(scene_rows(bundle, results, modes, seeds))
-            collect_units(bundle, results, modes, seeds, units)
+            rows.extend(scene_rows(bundle, results, modes, fseeds))
+            collect_units(bundle, results, modes, fseeds, units)
             if rrd_for is not None and si == 0 and decoded_by_key is not None:
                 rrd_path = f"{rrd_for[0]}-{rrd_for[1]}-{rrd_for[2]}.rrd"
-                run_localization(perceived, decoded_by_key, particles=particles, seed=0, mode=rrd_for[2],
+                run_localization(perceived, decoded_by_key, particles=particles, seed=first_seed, mode=rrd_for[2],
                                  rrd=str(tmp / rrd_path))
 
         prep_kw = dict(methods=methods, dims=dims, qualities=qualities, features=features, captions=captions,
@@ -705,7 +708,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                 fingerprint or dataset_fingerprint(root)
 
         def all_cells(bundle: SceneBundle) -> list[tuple[int, str, int]]:
-            return [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in range(seeds)]
+            return [(e, mode, s) for mode in modes for e in range(len(bundle.entries)) for s in fseeds]
 
         def prepared(bundle: SceneBundle, root: Path, perceived, decoded_by_key, streams: Streams) -> tuple:
             nonlocal n_cells
@@ -767,7 +770,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
                     opened(root, sseed)
 
                     def emit(partial: SceneBundle, indices: list[int]) -> None:  # a method's runs start at once
-                        cells = [(e, mode, s) for mode in modes for e in indices for s in range(seeds)]
+                        cells = [(e, mode, s) for mode in modes for e in indices for s in fseeds]
                         streams.add(len(cells), runner.submit(partial, cells, particles))
 
                     try:
@@ -807,6 +810,7 @@ def evaluate(*, out: Path, dataset: Path | list[Path] | None = None, kind: str |
             w.writeheader()
             w.writerows(p.to_json() for p in paired)
         record = run_record(settings, kinds, fingerprints)
+        record["filter_seeds"] = list(fseeds)
         if runs is not None:
             record["cache"] = str(runs.root)  # the counts, which differ between a first run and a resumed one: summary.json
         write_settings_json(tmp, record)
