@@ -3,13 +3,14 @@
 # efficientnet-lite0 (the same generated scenes; SSRLOC_CACHE shared, so scenes render once and a second eval reads
 # the CNN features). Usage: tables10.sh sim|lite0|rooms-sim|apartment-fit|rooms-candidate|apartment-margin [rooms|streets|apartments5]
 # (apartments5: 5 unseen apartments, global only, 8 and 32 dims, one worker: what fits a stop beside the others;
-# FIRST=K: filter seed K instead of 0, into <kind>-<sensor>-seedK: a second draw of filters on the same maps)
+# FIRST=K: filter seed K instead of 0, into <kind>-<sensor>-seedK: a second draw of filters on the same maps;
+# SEEDS=N: N filter seeds from FIRST, into <kind>-<sensor>-seedsK-L; the run cache gives the runs made before)
 set -u
 S=/work/main/.venv/bin/ssrloc
 W=${W:-/tmp/t50}; mkdir -p $W; cd $W
 export SSRLOC_CACHE=${SSRLOC_CACHE:-/tmp/b50/ev/cache}
 FEAT=$1; KINDS=${2:-rooms streets}
-COMMON="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global,tracking --oracle --workers ${WORKERS:-2} --quiet --json"
+COMMON="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds ${SEEDS:-1} --mode global,tracking --oracle --workers ${WORKERS:-2} --quiet --json"
 for k in $KINDS; do
   case $k in
     rooms) KA="--kind replica --scenes 10 --scene-seed 0" ;;
@@ -25,8 +26,9 @@ for k in $KINDS; do
     rooms-candidate) FA="--features sim --profile /work/main/docs/sensor_calibration/rooms-sensor-v2-candidate.toml" ;;
   esac
   C=$COMMON
-  [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds 1 --mode global --oracle --workers ${WORKERS:-1} --quiet --json"
-  O=$k-$FEAT${FIRST:+-seed$FIRST}
+  [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds ${SEEDS:-1} --mode global --oracle --workers ${WORKERS:-1} --quiet --json"
+  N=${SEEDS:-1}; F=${FIRST:-0}
+  if [ "$N" -gt 1 ]; then O=$k-$FEAT-seeds$F-$((F + N - 1)); elif [ "$F" -gt 0 ]; then O=$k-$FEAT-seed$F; else O=$k-$FEAT; fi
   t0=$(date +%s)
   $S eval $KA $C $FA --first-seed ${FIRST:-0} --out $O --overwrite > $O.json
   echo "$O: rc $? $(( $(date +%s) - t0 )) s (commit $(git -C "$(dirname "$0")" rev-parse --short HEAD))"

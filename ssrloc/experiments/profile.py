@@ -129,9 +129,10 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # calibrate_sensor.py --kind apartment --fit --rounds 10 --hold w_instance; docs/sensor_calibration/
     # apartment-sensor-fit-candidate.toml) matched lite0 on 20 of 21 statistics on unseen apartments 0-2 (the rooms'
     # sensor 11), but on 5 unseen apartments its full map localized worse than lite0's (global success 0.868 against
-    # 0.991, the rooms' sensor 0.976; 7 false kidnap re-seeds against 0) and its localization verdicts agreed with
-    # lite0's on 5 of 22 rows against the rooms' sensor's 16 (docs/real-sensor/README.md): the statistics it was fitted
-    # on do not hold what the filter's verdicts depend on
+    # 0.991, the rooms' sensor 0.976; 7 false kidnap re-seeds against 0); a second fit that also matched lite0's margin
+    # tail (--target margin_p10=0.03 margin_median=0.02, apartment-sensor-margin-candidate.toml) localized at 0.94 over
+    # two filter draws (lite0 0.975-0.991, the rooms' sensor 0.974-0.976) with 4 false re-seeds per draw
+    # (docs/real-sensor/README.md): the statistics it was fitted on do not hold what the filter depends on
     SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
     # a floor of near-identical rooms: the rooms' mapper, sensor and filter (not tuned on buildings of its own)
     SceneKind.BUILDING: KindProfile(SceneKind.BUILDING, filter=_INDOOR_FILTER),
