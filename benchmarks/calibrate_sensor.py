@@ -244,10 +244,10 @@ def fit(scenes: list[Scene], start: SimFeatureConfig, rounds: int, log, hold: tu
     def cfg_of(t):
         return replace(start, **{n: round(float(np.exp(v)), 4) for n, v in zip(names, t)})
 
+    targets = targets or {}
+
     def res(t):
         return residuals(scenes, cfg_of(t), targets)
-
-    targets = targets or {}
 
     def shown(r):  # the targets' mean sim − lite0 over the scenes
         per = r.reshape(len(scenes), -1)[:, len(KEYS):]
