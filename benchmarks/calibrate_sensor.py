@@ -142,8 +142,13 @@ def stats(map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray) -> dict:
     occl = np.array([cut + 1.0 - fill for fill, cut in vis]) >= 0.5
     hit = ids[np.argmax(cos, axis=1)] == qid
     rank = (cos > cos[same][:, None]).sum(1)  # map entries above the view's own: the filter weighs its top 5 (top_k)
+    # per frame (the filter multiplies a frame's views): the mean margin of each frame with two or more views
+    fid = np.array([id(f) for f, k in zip(q_v.frames, keep) if k])
+    _, inv, cnt = np.unique(fid, return_inverse=True, return_counts=True)
+    fmean = (np.bincount(inv, weights=margin) / cnt)[cnt >= 2]
     out.update({"margin_p10": float(np.quantile(margin, 0.1)), "margin_median": float(np.median(margin)),
                 "r5_full": float((rank < 5).mean()),
+                "frame_margin_p10": float(np.quantile(fmean, 0.1)), "frame_margin_sd": float(fmean.std()),
                 "wrong_by_0.05": float((margin < -0.05).mean()), "occluded_share": float(occl.mean()),
                 "r1_occluded": float(hit[occl].mean()) if occl.any() else float("nan"),
                 "r1_clear": float(hit[~occl].mean()) if (~occl).any() else float("nan")})
@@ -154,7 +159,7 @@ KEYS = ("cos_same", "cos_lookalike", "cos_same_class", "cos_other", "ev_top4", "
         "r1_full", "r1_pca4", "r1_pca8", "r1_pca16")
 # per-view evidence, reported beside KEYS and not fitted (issue 50: a sensor fitted on KEYS matched lite0's means on
 # apartments and localized unlike it)
-EVIDENCE = ("margin_p10", "margin_median", "r5_full", "wrong_by_0.05", "occluded_share", "r1_clear", "r1_occluded")
+EVIDENCE = ("margin_p10", "margin_median", "r5_full", "frame_margin_p10", "frame_margin_sd", "wrong_by_0.05", "occluded_share", "r1_clear", "r1_occluded")
 # the must-hold tolerances (issue 50): R@1 of the full feature and of PCA-8, each mean cosine, top-8 explained variance
 TOLERANCE = {"r1_full": 0.03, "r1_pca8": 0.03, "cos_same": 0.03, "cos_lookalike": 0.03, "cos_same_class": 0.03,
              "cos_other": 0.03, "ev_top8": 0.05}
