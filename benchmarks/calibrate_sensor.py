@@ -50,7 +50,10 @@ FITTED = tuple(n for n in SEARCHED if not n.endswith("_dims"))
 # how each kind's profile sensor was fitted (the flags after `--kind K`)
 FITTED_WITH = {"kitti": "--fit --calib-seeds 100,101,102,103 --start docs/real-sensor/streets-sensor-v1.toml "
                         "--set w_shape=1.5 w_class=1.2",
-               "replica": "--search", "apartment": "--search"}
+               "replica": "--search",
+               "apartment": "--fit --rounds 8 --hold w_instance --start docs/sensor_calibration/apartment-sensor-margin-"
+                            "candidate.toml --target margin_p10=0.03 margin_median=0.02 frame_margin_p10=0.03 "
+                            "frame_margin_sd=0.01"}
 STRENGTHS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 
 

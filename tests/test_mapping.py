@@ -341,6 +341,7 @@ def test_a_street_is_mapped_with_the_street_sensor(tmp_path):
     from ssrloc.mapping.features import SimFeatureConfig
 
     assert DEFAULT_PROFILES[SceneKind.KITTI].sensor != SimFeatureConfig()  # streets have their own
+    assert DEFAULT_PROFILES[SceneKind.APARTMENT].sensor not in (SimFeatureConfig(), DEFAULT_PROFILES[SceneKind.KITTI].sensor)
     assert DEFAULT_PROFILES[SceneKind.REPLICA].sensor == SimFeatureConfig()
     make_dataset(kind="kitti", seed=5, out=tmp_path / "street", length_m=25.0)
     street, _ = map_dataset(dataset=tmp_path / "street", out=None)

@@ -125,15 +125,20 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # validation streets (kitti 200 / 201) τ 0.5 loses R@1 (.100 / .118 vs .110 / .152 at 8 / 32 dims), on 2 rotated-twin
     # apartments (200 / 201) too (.318 / .429 vs .404 / .506): streets and apartments keep τ 0.1.
     SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER, ssr2=SSR2Config(tau=0.5)),
-    # Apartments keep the rooms' sensor (issue 50): a joint fit on calibration apartments 100 / 101 (benchmarks/
-    # calibrate_sensor.py --kind apartment --fit --rounds 10 --hold w_instance; docs/sensor_calibration/
-    # apartment-sensor-fit-candidate.toml) matched lite0 on 20 of 21 statistics on unseen apartments 0-2 (the rooms'
-    # sensor 11), but on 5 unseen apartments its full map localized worse than lite0's (global success 0.868 against
-    # 0.991, the rooms' sensor 0.976; 7 false kidnap re-seeds against 0); a second fit that also matched lite0's margin
-    # tail (--target margin_p10=0.03 margin_median=0.02, apartment-sensor-margin-candidate.toml) localized at 0.94 over
-    # two filter draws (lite0 0.975-0.991, the rooms' sensor 0.974-0.976) with 4 false re-seeds per draw
-    # (docs/real-sensor/README.md): the statistics it was fitted on do not hold what the filter depends on
-    SceneKind.APARTMENT: KindProfile(SceneKind.APARTMENT, filter=_INDOOR_FILTER),
+    # The apartments' own sensor (issue 50), fitted on calibration apartments 100 / 101 only, the instance weight held
+    # at 0.35 (the strength knob keeps its range), on the statistics, the margin's tail and median and the per-frame
+    # margin (benchmarks/calibrate_sensor.py --kind apartment --fit --rounds 8 --hold w_instance --start
+    # docs/sensor_calibration/apartment-sensor-margin-candidate.toml --target margin_p10=0.03 margin_median=0.02
+    # frame_margin_p10=0.03 frame_margin_sd=0.01): every statistic within the tolerance on unseen apartments 0-2 (the
+    # rooms' sensor 11 of 21), and on 5 unseen apartments (two filter seeds) its full map localizes as lite0's (global
+    # success 0.989 against 0.983 / 0.986, no kidnap re-seed). Two fits before it matched the statistics (20 of 21) and
+    # not the localization (0.87-0.94, 4-7 false re-seeds a draw): their bad views came in bad frames, which a
+    # per-view statistic does not see (docs/sensor_calibration/README.md, docs/real-sensor/README.md)
+    SceneKind.APARTMENT: KindProfile(
+        SceneKind.APARTMENT, filter=_INDOOR_FILTER,
+        sensor=SimFeatureConfig(w_common=2.8284, w_class=1.1506, w_colour=1.7617, w_material=0.7116, w_instance=0.35,
+                                w_view=1.6138, w_view_look=0.004, w_shape=0.0793, w_scale=0.1902, w_occlusion=6.2636,
+                                w_context=1.2347, noise=0.9081)),
     # a floor of near-identical rooms: the rooms' mapper, sensor and filter (not tuned on buildings of its own)
     SceneKind.BUILDING: KindProfile(SceneKind.BUILDING, filter=_INDOOR_FILTER),
     SceneKind.KITTI: KindProfile(
