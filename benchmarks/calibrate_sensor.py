@@ -410,6 +410,7 @@ def main() -> None:
                  (f"The sensor measured here (`{args.start}`)" if args.start else
                   f"This kind's sensor (`[{kind}.sensor]` in a profile TOML overrides any field)") + f": `{asdict(cfg)}`", ""]
         fails = []
+        within: dict[str, int] = {}  # per column: checks within the tolerance on the unseen seeds
         for label, group in (("calibration", calib), ("unseen", report)):
             for sc in group:
                 rows = {"sim": sc.sim(cfg), "rooms' sim": sc.sim(SimFeatureConfig()),
@@ -424,11 +425,17 @@ def main() -> None:
                           + " ".join(f"{v:.3f}" for v in rows["sim"]["ev_curve"][:8]) + "; lite0 "
                           + " ".join(f"{v:.3f}" for v in ev[:8]), ""]
                 if label == "unseen":
+                    for name in rows:
+                        within[name] = within.get(name, 0) + sum(
+                            abs(rows[name][k] - rows["efficientnet-lite0"][k]) <= tol for k, tol in TOLERANCE.items())
                     fails += [f"seed {sc.seed} {k} {rows['sim'][k] - rows['efficientnet-lite0'][k]:+.3f}"
                               for k, tol in TOLERANCE.items() if abs(rows["sim"][k] - rows["efficientnet-lite0"][k]) > tol]
         lines += ["## Verdict on the unseen seeds", "",
                   ("Every statistic within its tolerance." if not fails else
                    f"Outside the tolerance: {'; '.join(fails)}."), "",
+                  f"Checks within the tolerance on the {len(report)} unseen seeds, per column (of "
+                  f"{len(report) * len(TOLERANCE)}): " + ", ".join(f"{n} {c}" for n, c in within.items()
+                                                               if n != "efficientnet-lite0") + ".", "",
                   "## The strength knob on this kind", "",
                   "`scene --sensor-strength S` scales the sensor's instance and shape parts. Sim's full-feature R@1 on the "
                   "calibration seeds by strength: " + ", ".join(f"{s:g}: {r:.3f}" for s, r in curve) + ".", "",
