@@ -48,8 +48,9 @@ SEARCHED = ("w_common", "w_class", "w_colour", "w_material", "w_instance", "w_vi
 # what the least-squares fit moves (the subspaces' dimensions stay: integers)
 FITTED = tuple(n for n in SEARCHED if not n.endswith("_dims"))
 # how each kind's profile sensor was fitted (the flags after `--kind K`)
-FITTED_WITH = {"kitti": "--fit --calib-seeds 100,101,102,103 --start docs/real-sensor/streets-sensor-v1.toml "
-                        "--set w_shape=1.5 w_class=1.2",
+FITTED_WITH = {"kitti": "--fit --rounds 8 --calib-seeds 100,101,102,103 --start docs/real-sensor/streets-sensor-v2.toml "
+                        "--set w_occlusion=5 --target margin_p10=0.03 margin_median=0.02 frame_margin_p10=0.03 "
+                        "frame_margin_sd=0.01",
                "replica": "--search",
                "apartment": "--fit --rounds 8 --hold w_instance --start docs/sensor_calibration/apartment-sensor-margin-"
                             "candidate.toml --target margin_p10=0.03 margin_median=0.02 frame_margin_p10=0.03 "

@@ -34,6 +34,20 @@ mean coverage of seeds 0, 1 (0.978 on, 0.969 off) is tested against 0.975. On th
 pays with v2 (the tune_filter.py command above: 0.419 m with it, 0.468 m without; global 0.512 m both;
 docs/sensor_calibration/tune-gate-kitti-v2.txt), so the profile keeps it.
 
+Re-measured with the street sensor v3 (fitted on lite0's confident errors too, issue 50, stop 66, 2026-12-25,
+`--kinds kitti --seeds 0,1,2`): kitti seed 0 full 0.8028 / 0.8529 / 0.8019 (bound 1.25 x seed 0 = 1.00),
+pca-image@16 0.7726 / 0.7826 / 0.7939 (bound 0.966), ssr@16 0.8562 / 0.8089 / 0.8370 (bound 1.07); odometry-only
+30.52 m, shuffled descriptors 9.26 m (v3's wrong descriptors mislead the filter as lite0's would: 9x the bound).
+**The drive gate row no longer holds on this street**, so it left test_the_gate_of_each_motion_holds_its_bound: with
+v3 the unmapped gate costs APE in every row here, filter seeds 0 / 1 (/ 2): pca-image@16 on 0.773 / 0.783 / 0.794 m,
+coverage 0.978 / 0.978 / 0.981, off 0.690 / 0.681 / 0.686 m, coverage 0.975 / 0.978 / 0.972 (the mean coverage of
+seeds 0, 1: 0.978 on, 0.977 off, no longer either side of 0.975); full on 0.803 / 0.853 m, coverage 0.978 / 0.956,
+off 0.708 / 0.702 m, 0.953 / 0.963; ssr@16 on 0.856 / 0.809 m, off 0.695 / 0.705 m; global pca-image@16 the same
+with and without. On the validation streets it was chosen on it still pays (tune_filter.py as above: tracking 0.418
+m with it, 0.482 m without; street 100 0.370 against 0.487, street 101 0.465 against 0.477; global 0.539 m both;
+docs/sensor_calibration/tune-gate-kitti-v3.txt), so the profile keeps it: a setting is chosen on validation scenes,
+and this street is a report scene on which it is measured to cost 0.1 m.
+
 (Before the indoor profile the replica SSR row was 0.1085 / 0.2994: one seed jumped to a look-alike. With the
 support rule on for KITTI the PCA-image row diverged on seed 0, 26.8 m: the test caught it; profile.py says why
 the rule is off there.)
@@ -75,7 +89,7 @@ from ssrloc.experiments.controls import shuffled
 from ssrloc.experiments.localize import run_localization
 
 BOUNDS = {("replica", "full", None): 0.116, ("replica", "pca-image", 16): 0.116, ("replica", "ssr", 16): 0.116,
-          ("kitti", "full", None): 0.90, ("kitti", "pca-image", 16): 0.903, ("kitti", "ssr", 16): 0.954}
+          ("kitti", "full", None): 1.00, ("kitti", "pca-image", 16): 0.966, ("kitti", "ssr", 16): 1.07}
 
 
 def _ape(perceived, decoded, seeds=(0,), observe=True):
@@ -119,27 +133,22 @@ def test_bounds_catch_a_map_that_is_wrong(kind, scenes):
     assert ape > BOUNDS[(kind, "full", None)], ape
 
 
-# kind -> (method, dims, the filter fields that switch its gate off, APE bound, coverage bound): the chosen
-# filter stays within the bound, the one without the gate does not
-GATES = {"replica": ("full", None, {"update_min_d": 0.0, "update_min_a": 0.0, "obs_weight": 1.0}, 0.102, None),
-         "kitti": ("pca-image", 16, {"unmapped_gate_m": 0.0}, None, 0.975)}
+# kind -> (method, dims, the filter fields that switch its gate off, APE bound): the chosen filter stays within the
+# bound, the one without the gate does not. The drive row (kitti, pca-image@16, the unmapped gate, the mean coverage
+# of filter seeds 0, 1 against 0.975) held until the street sensor v3: on this street the gate now costs APE (the
+# docstring above), and it stays in the profile by the validation streets (docs/sensor_calibration/tune-gate-kitti-v3.txt)
+GATES = {"replica": ("full", None, {"update_min_d": 0.0, "update_min_a": 0.0, "obs_weight": 1.0}, 0.102)}
 
 
 @pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.xdist_group(k)) for k in GATES])
 def test_the_gate_of_each_motion_holds_its_bound(kind, scenes):
     """Walk: without AMCL's update gating and the tempered updates (obs_weight 0.5, issue 51) every frame counts as
     new evidence and the full map's APE passes 0.102 m (2026-12-23, seed 0: 0.0985 m with both, 0.1057 m without
-    either; either alone is enough here: 0.0981 m without the gate, 0.0979 m without the tempering); drive: without the unmapped gate PCA-image@16's coverage (mean of filter seeds 0, 1) falls below 0.975
-    (the table above)."""
-    method, dims, off, ape_bound, cov_bound = GATES[kind]
+    either; either alone is enough here: 0.0981 m without the gate, 0.0979 m without the tempering)."""
+    method, dims, off, ape_bound = GATES[kind]
     perceived, omap, _ = scenes[kind]
     decoded = regression_decoded(omap, method, dims)
     ungated = replace(perceived, profile=replace(perceived.profile, filter=replace(perceived.profile.filter, **off)))
-    if ape_bound is not None:
-        on, without = (run_localization(p, decoded, particles=2000, seed=0, mode="tracking").metrics
-                       for p in (perceived, ungated))
-        assert on.ape_rmse_m <= ape_bound < without.ape_rmse_m, (on.ape_rmse_m, without.ape_rmse_m)
-    if cov_bound is not None:
-        on, without = (np.mean([run_localization(p, decoded, particles=2000, seed=s, mode="tracking").metrics.coverage
-                                for s in (0, 1)]) for p in (perceived, ungated))
-        assert on >= cov_bound > without, (on, without)
+    on, without = (run_localization(p, decoded, particles=2000, seed=0, mode="tracking").metrics
+                   for p in (perceived, ungated))
+    assert on.ape_rmse_m <= ape_bound < without.ape_rmse_m, (on.ape_rmse_m, without.ape_rmse_m)

@@ -177,14 +177,17 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
                          wrong_map_share=0.25),
         # the street's sim sensor (issue 50): fitted against efficientnet-lite0 on calibration streets 100-103 (200 m)
         # only, jointly (benchmarks/calibrate_sensor.py --kind kitti --fit: Levenberg-Marquardt on every statistic over
-        # its tolerance; no step lowers it on streets 100-105 either); docs/sensor_calibration/kitti.md. The rooms'
-        # sensor gave a street R@1 of 0.18-0.28 where lite0 gives 0.51-0.64: street crops are larger and cleaner, and
-        # class, viewpoint and context carry more of the feature; the shape term (a look's own vector) is what makes
-        # two cars of different models less alike than two of one model, as lite0 finds them. The first street
-        # sensor (coordinate descent on 100 / 101, no shape term): docs/real-sensor/streets-sensor-v1.toml
-        sensor=SimFeatureConfig(w_common=3.7785, w_class=1.7318, w_colour=0.4453, w_material=2.3759, w_instance=0.9401,
-                                w_view=3.2221, w_view_look=0.112, w_shape=1.2639, w_scale=1.2799, w_occlusion=0.3438,
-                                w_context=0.877, noise=0.4357)),
+        # its tolerance) and, since stop 66, on the margin's tail and median and the per-frame margin too (--target
+        # margin_p10=0.03 margin_median=0.02 frame_margin_p10=0.03 frame_margin_sd=0.01, started with the occlusion
+        # weight at 5: from v2 no step lowers that loss; docs/sensor_calibration/fit-kitti-frame.txt, kitti.md). The
+        # rooms' sensor gave a street R@1 of 0.18-0.28 where lite0 gives 0.51-0.64; v2 (docs/real-sensor/
+        # streets-sensor-v2.toml) matched the means and erred far less confidently than lite0 (10th percentile of a
+        # view's margin -0.04 against -0.12), which understated ssr2's street margin by half; this sensor's
+        # occlusion and context terms give lite0's confident errors (its class term all but vanishes: class lives in
+        # the shape, colour and material parts). The first street sensor: docs/real-sensor/streets-sensor-v1.toml
+        sensor=SimFeatureConfig(w_common=3.3648, w_class=0.0377, w_colour=2.5569, w_material=2.4145, w_instance=1.2828,
+                                w_view=3.2028, w_view_look=0.1324, w_shape=1.9821, w_scale=1.2561, w_occlusion=9.0691,
+                                w_context=2.7075, noise=0.3329)),
 }
 
 
