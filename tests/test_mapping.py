@@ -64,9 +64,12 @@ def test_default_replica_mapping_quality(default_replica):
 
 
 def test_default_kitti_mapping_quality(default_kitti):
-    """The 500 m street with stereo-like depth (σ ~ z²): measured recovered 0.90, median centroid error 1.6 m."""
+    """The 500 m street with stereo-like depth (σ ~ z²): measured recovered 0.90, median centroid error 1.6 m with the
+    rooms' sensor; with the street sensor v3 (issue 50, stop 66) recovered 0.849. The street's sim sensor now errs as
+    confidently as lite0 does, and the mapper's association follows the features: on the 10 unseen streets of
+    docs/real-sensor lite0's maps recover 0.760 of the observable objects, v3's 0.783, v2's 0.794."""
     _, omap, s = default_kitti
-    assert s.recovered >= 0.85
+    assert s.recovered >= 0.80
     assert s.median_centroid_error_m <= 2.5
 
 
@@ -349,7 +352,9 @@ def test_a_street_is_mapped_with_the_street_sensor(tmp_path):
     toml.write_text("\n".join(["[kitti.sensor]"] + [f"{k} = {v!r}" for k, v in vars(SimFeatureConfig()).items()]) + "\n")
     rooms, _ = map_dataset(dataset=tmp_path / "street", out=None, profile=toml)
     assert len(street) == len(rooms) and len(street) >= 3
-    np.testing.assert_array_equal([o.centroid for o in street.objects], [o.centroid for o in rooms.objects])
+    # the same objects; the association reads the features, so a view near two objects may be fused differently (with the
+    # street sensor v3, 2026-12-25: one object of 36 moved by 1.3 cm)
+    np.testing.assert_allclose([o.centroid for o in street.objects], [o.centroid for o in rooms.objects], atol=0.05)
     cos = np.sum(street.features * rooms.features, axis=1)  # unit rows: the same objects seen by two sensors
     assert cos.mean() < 0.97, cos  # (0.92 on 2026-12-24; the same sensor twice gives exactly 1)
 
