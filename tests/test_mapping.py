@@ -65,7 +65,7 @@ def test_default_replica_mapping_quality(default_replica):
 
 def test_default_kitti_mapping_quality(default_kitti):
     """The 500 m street with stereo-like depth (σ ~ z²): measured recovered 0.90, median centroid error 1.6 m with the
-    rooms' sensor; with the street sensor v3 (issue 50, stop 66) recovered 0.849. The street's sim sensor now errs as
+    rooms' sensor; with the street sensor v3 (issue 50, stop 66) recovered 0.849. The street's sim sensor now errs about as
     confidently as lite0 does, and the mapper's association follows the features: on the 10 unseen streets of
     docs/real-sensor lite0's maps recover 0.760 of the observable objects, v3's 0.783, v2's 0.794."""
     _, omap, s = default_kitti

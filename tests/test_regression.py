@@ -37,7 +37,7 @@ docs/sensor_calibration/tune-gate-kitti-v2.txt), so the profile keeps it.
 Re-measured with the street sensor v3 (fitted on lite0's confident errors too, issue 50, stop 66, 2026-12-25,
 `--kinds kitti --seeds 0,1,2`): kitti seed 0 full 0.8028 / 0.8529 / 0.8019 (bound 1.25 x seed 0 = 1.00),
 pca-image@16 0.7726 / 0.7826 / 0.7939 (bound 0.966), ssr@16 0.8562 / 0.8089 / 0.8370 (bound 1.07); odometry-only
-30.52 m, shuffled descriptors 9.26 m (v3's wrong descriptors mislead the filter as lite0's would: 9x the bound).
+30.52 m, shuffled descriptors 9.26 m (9x the bound; with v2 1.52 m).
 **The drive gate row no longer holds on this street**, so it left test_the_gate_of_each_motion_holds_its_bound: with
 v3 the unmapped gate costs APE in every row here, filter seeds 0 / 1 (/ 2): pca-image@16 on 0.773 / 0.783 / 0.794 m,
 coverage 0.978 / 0.978 / 0.981, off 0.690 / 0.681 / 0.686 m, coverage 0.975 / 0.978 / 0.972 (the mean coverage of
