@@ -426,11 +426,12 @@ def main() -> None:
                           + " ".join(f"{v:.3f}" for v in rows["sim"]["ev_curve"][:8]) + "; lite0 "
                           + " ".join(f"{v:.3f}" for v in ev[:8]), ""]
                 if label == "unseen":
-                    for name in rows:
-                        within[name] = within.get(name, 0) + sum(
-                            abs(rows[name][k] - rows["efficientnet-lite0"][k]) <= tol for k, tol in TOLERANCE.items())
-                    fails += [f"seed {sc.seed} {k} {rows['sim'][k] - rows['efficientnet-lite0'][k]:+.3f}"
-                              for k, tol in TOLERANCE.items() if abs(rows["sim"][k] - rows["efficientnet-lite0"][k]) > tol]
+                    ref = rows["efficientnet-lite0"]
+                    outside = {name: [k for k, tol in TOLERANCE.items() if abs(row[k] - ref[k]) > tol]
+                               for name, row in rows.items()}
+                    for name, keys in outside.items():
+                        within[name] = within.get(name, 0) + len(TOLERANCE) - len(keys)
+                    fails += [f"seed {sc.seed} {k} {rows['sim'][k] - ref[k]:+.3f}" for k in outside["sim"]]
         lines += ["## Verdict on the unseen seeds", "",
                   ("Every statistic within its tolerance." if not fails else
                    f"Outside the tolerance: {'; '.join(fails)}."), "",

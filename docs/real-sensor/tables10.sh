@@ -10,7 +10,7 @@ S=/work/main/.venv/bin/ssrloc
 W=${W:-/tmp/t50}; mkdir -p $W; cd $W
 export SSRLOC_CACHE=${SSRLOC_CACHE:-/tmp/b50/ev/cache}
 FEAT=$1; KINDS=${2:-rooms streets}
-COMMON="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds ${SEEDS:-1} --mode global,tracking --oracle --workers ${WORKERS:-2} --quiet --json"
+RUN="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds ${SEEDS:-1} --oracle --quiet --json"
 for k in $KINDS; do
   case $k in
     rooms) KA="--kind replica --scenes 10 --scene-seed 0" ;;
@@ -28,8 +28,8 @@ for k in $KINDS; do
     streets-frame) FA="--features sim --profile /work/main/docs/sensor_calibration/street-sensor-frame-candidate.toml" ;;
     rooms-candidate) FA="--features sim --profile /work/main/docs/sensor_calibration/rooms-sensor-v2-candidate.toml" ;;
   esac
-  C=$COMMON
-  [ $k = apartments5 ] && C="--methods full,pca-image,pca-image+llmzip,ssr,ssr2 --dims 8,32 --seeds ${SEEDS:-1} --mode global --oracle --workers ${WORKERS:-1} --quiet --json"
+  C="$RUN --mode global,tracking --workers ${WORKERS:-2}"
+  [ $k = apartments5 ] && C="$RUN --mode global --workers ${WORKERS:-1}"
   N=${SEEDS:-1}; F=${FIRST:-0}
   if [ "$N" -gt 1 ]; then O=$k-$FEAT-seeds$F-$((F + N - 1)); elif [ "$F" -gt 0 ]; then O=$k-$FEAT-seed$F; else O=$k-$FEAT; fi
   t0=$(date +%s)
