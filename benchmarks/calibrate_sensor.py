@@ -38,6 +38,7 @@ from ssrloc.mapping import make_segmenter
 from ssrloc.experiments.cache import feature_cache_dir
 from ssrloc.mapping.features import SimFeatureConfig, SimFeatures, make_feature_backend, mask_visibility
 from ssrloc.mapping.perception import PerceptionConfig, detection_points
+from ssrloc.mcl import MCLConfig
 from ssrloc.scenes import load_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,6 +56,7 @@ FITTED_WITH = {"kitti": "--fit --rounds 8 --calib-seeds 100,101,102,103 --start 
                "apartment": "--fit --rounds 8 --hold w_instance --start docs/sensor_calibration/apartment-sensor-margin-"
                             "candidate.toml --target margin_p10=0.03 margin_median=0.02 frame_margin_p10=0.03 "
                             "frame_margin_sd=0.01"}
+TAU_SPREAD = MCLConfig().tau_spread  # the filter's association temperature over the map similarities' std
 STRENGTHS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 
 
@@ -150,7 +152,14 @@ def stats(map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray) -> dict:
     fid = np.array([id(f) for f, k in zip(q_v.frames, keep) if k])
     _, inv, cnt = np.unique(fid, return_inverse=True, return_counts=True)
     fmean = (np.bincount(inv, weights=margin) / cnt)[cnt >= 2]
+    # and in the filter's own units: its association temperature is TAU_SPREAD x the std of the map's pairwise
+    # similarities, so a sensor whose map similarities spread wider is read less sharply at the same margin
+    pair = mapf @ mapf.T
+    sim_std = float(pair[np.triu_indices(len(pair), 1)].std())
     out.update({"margin_p10": float(np.quantile(margin, 0.1)), "margin_median": float(np.median(margin)),
+                "margin_p90": float(np.quantile(margin, 0.9)), "map_sim_std": sim_std,
+                "margin_tau_p10": float(np.quantile(margin, 0.1)) / (TAU_SPREAD * sim_std),
+                "margin_tau_p90": float(np.quantile(margin, 0.9)) / (TAU_SPREAD * sim_std),
                 "r5_full": float((rank < 5).mean()),
                 "frame_margin_p10": float(np.quantile(fmean, 0.1)), "frame_margin_sd": float(fmean.std()),
                 "wrong_by_0.05": float((margin < -0.05).mean()), "occluded_share": float(occl.mean()),
@@ -163,7 +172,8 @@ KEYS = ("cos_same", "cos_lookalike", "cos_same_class", "cos_other", "ev_top4", "
         "r1_full", "r1_pca4", "r1_pca8", "r1_pca16")
 # per-view evidence, reported beside KEYS and not fitted (issue 50: a sensor fitted on KEYS matched lite0's means on
 # apartments and localized unlike it)
-EVIDENCE = ("margin_p10", "margin_median", "r5_full", "frame_margin_p10", "frame_margin_sd", "wrong_by_0.05", "occluded_share", "r1_clear", "r1_occluded")
+EVIDENCE = ("margin_p10", "margin_median", "margin_p90", "map_sim_std", "margin_tau_p10", "margin_tau_p90", "r5_full",
+            "frame_margin_p10", "frame_margin_sd", "wrong_by_0.05", "occluded_share", "r1_clear", "r1_occluded")
 # the must-hold tolerances (issue 50): R@1 of the full feature and of PCA-8, each mean cosine, top-8 explained variance
 TOLERANCE = {"r1_full": 0.03, "r1_pca8": 0.03, "cos_same": 0.03, "cos_lookalike": 0.03, "cos_same_class": 0.03,
              "cos_other": 0.03, "ev_top8": 0.05}

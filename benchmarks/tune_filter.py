@@ -6,7 +6,9 @@ full (uncompressed) map in each mode with `--filter-seeds` seeds, beside odometr
 ratio to dead reckoning (per scene, the worst), success, the share of diverged runs (APE > 10 × the success
 threshold), converged runs, estimate jumps > 2 m, coverage, the share of frames updated, frames to a fix and the kidnap
 detector's re-seeds (false: fired while the estimate was right). The chosen values
-live in the kind's profile (ssrloc/experiments/profile.py).
+live in the kind's profile (ssrloc/experiments/profile.py). `--profile TOML` maps and perceives under other settings
+(another `sim` sensor), `--features` with another backend (the real CNN: are the settings chosen under `sim` the ones
+lite0 would choose?); each keeps its own maps under --work.
 
     python benchmarks/tune_filter.py --scenes replica:walk:100 replica:handheld:100:900 kitti:walk:100 \
         --set - obs_box=1,obs_sigma_extent=0 obs_box=1,obs_sigma_extent=0,update_min_d=0.2 --work W
@@ -47,18 +49,22 @@ def parse_set(text: str) -> dict:
     return out
 
 
-def load_scene(spec: str, work: Path):
+def load_scene(spec: str, work: Path, profile: Path | None = None, features: str = "sim"):
+    """The validation scene's dataset (shared by every sensor), its map and query observations under `profile` (a
+    settings TOML: e.g. another `sim` sensor) and `features` (a backend name: the real CNN), kept per sensor."""
     parts = spec.split(":")
     kind, motion, seed = parts[0], parts[1], int(parts[2])
     frames = int(parts[3]) if len(parts) > 3 else None
     root = work / spec.replace(":", "-")
     if not (root / "dataset" / "scene.json").is_file():
         make_dataset(kind=kind, seed=seed, motion=motion, frames=frames, out=root / "dataset", overwrite=True)
-    if not (root / "map" / "objects.json").is_file():
-        map_dataset(dataset=root / "dataset", out=root / "map", overwrite=True)
-    omap = ObjectMap.load(root / "map")
-    ds, seq, prof = open_query(root / "dataset", None)
-    per = perceive_query(ds, seq, prof)
+    sensor = "-".join(x for x in (features if features != "sim" else "", profile.stem if profile else "") if x)
+    maps = root / (f"map-{sensor}" if sensor else "map")
+    if not (maps / "objects.json").is_file():
+        map_dataset(dataset=root / "dataset", out=maps, overwrite=True, profile=profile, features=features)
+    omap = ObjectMap.load(maps)
+    ds, seq, prof = open_query(root / "dataset", None, profile)
+    per = perceive_query(ds, seq, prof, features=features)
     full = decode_map(from_bytes(compress_map(object_map=omap, method=REFERENCE)[0]))
     return spec, per, full
 
@@ -72,12 +78,14 @@ def main() -> None:
     ap.add_argument("--filter-seeds", type=int, default=2)
     ap.add_argument("--particles", type=int, default=2000)
     ap.add_argument("--work", default=None, help="keep the validation scenes and maps here (reused when present)")
+    ap.add_argument("--profile", type=Path, default=None, help="a settings TOML over the kind's profile (e.g. a sensor)")
+    ap.add_argument("--features", default="sim", help="feature backend of the maps and queries (e.g. efficientnet-lite0)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.work or tmp)
         scenes = []
         for spec in args.scenes:
-            spec, per, full = load_scene(spec, work)
+            spec, per, full = load_scene(spec, work, args.profile, args.features)
             dr = []
             for s in range(args.filter_seeds):
                 r = localize(per.sequence, query_frames(full, per.observations), filter_map(full),

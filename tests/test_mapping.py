@@ -345,7 +345,8 @@ def test_a_street_is_mapped_with_the_street_sensor(tmp_path):
 
     assert DEFAULT_PROFILES[SceneKind.KITTI].sensor != SimFeatureConfig()  # streets have their own
     assert DEFAULT_PROFILES[SceneKind.APARTMENT].sensor not in (SimFeatureConfig(), DEFAULT_PROFILES[SceneKind.KITTI].sensor)
-    assert DEFAULT_PROFILES[SceneKind.REPLICA].sensor == SimFeatureConfig()
+    assert DEFAULT_PROFILES[SceneKind.REPLICA].sensor not in (SimFeatureConfig(), DEFAULT_PROFILES[SceneKind.APARTMENT].sensor)
+    assert DEFAULT_PROFILES[SceneKind.BUILDING].sensor == DEFAULT_PROFILES[SceneKind.REPLICA].sensor  # a floor of rooms
     make_dataset(kind="kitti", seed=5, out=tmp_path / "street", length_m=25.0)
     street, _ = map_dataset(dataset=tmp_path / "street", out=None)
     toml = tmp_path / "p.toml"

@@ -177,16 +177,20 @@ def test_convergence_frame_definition():
 
 
 def test_tracking_beats_dead_reckoning_and_needs_the_descriptors(replica_full):
-    """Tracking on the default room: the full map beats odometry alone by 3x (measured: 0.107 vs 1.12 m) and
-    does worse when the map's descriptors are shuffled among its objects."""
+    """Tracking on the default room: the full map beats odometry alone by 3x (measured 2026-12-25: 0.101 vs 1.09 m)
+    and does worse when the map's descriptors are shuffled among its objects: by 1.5x on the mean of filter seeds 0 / 1
+    (each shuffled by its seed). Measured (benchmarks/sensor_filter_checks.py, seeds 0 / 1 / 2 / 3, shuffled over
+    full): the rooms' sensor of stop 67 1.65 / 1.94 / 2.05 / 1.81, the sensor before it 2.27 / 1.99 / 1.52 / 2.92,
+    efficientnet-lite0 27.5 (the cloud lost) / 1.45 / 1.60 / 2.22: one seed's 2x, the bound before, was a draw."""
     perceived, decoded = replica_full
-    full = run_localization(perceived, decoded, particles=2000, seed=0, mode="tracking").metrics
+    full = [run_localization(perceived, decoded, particles=2000, seed=s, mode="tracking").metrics for s in (0, 1)]
     odo = run_localization(perceived, decoded, particles=2000, seed=0, mode="tracking", observe=False).metrics
-    shuf = run_localization(perceived, shuffled(decoded, np.random.default_rng(0)), particles=2000, seed=0,
-                            mode="tracking").metrics
-    assert full.ape_rmse_m <= odo.ape_rmse_m / 3, (full.ape_rmse_m, odo.ape_rmse_m)
-    assert full.success_rate >= 0.9
-    assert shuf.ape_rmse_m > 2 * full.ape_rmse_m, (shuf.ape_rmse_m, full.ape_rmse_m)
+    shuf = [run_localization(perceived, shuffled(decoded, np.random.default_rng(s)), particles=2000, seed=s,
+                             mode="tracking").metrics for s in (0, 1)]
+    assert full[0].ape_rmse_m <= odo.ape_rmse_m / 3, (full[0].ape_rmse_m, odo.ape_rmse_m)
+    assert min(m.success_rate for m in full) >= 0.9
+    ratio = np.mean([s.ape_rmse_m / f.ape_rmse_m for s, f in zip(shuf, full)])
+    assert ratio > 1.5, [(s.ape_rmse_m, f.ape_rmse_m) for s, f in zip(shuf, full)]
 
 
 def test_global_converges_with_descriptors_and_fails_without(replica_full):

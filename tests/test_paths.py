@@ -115,11 +115,14 @@ def test_a_real_mav_flight_tracks_no_worse_than_dead_reckoning_with_the_map_taki
 def test_the_desk_sweep_keeps_its_odometry_where_the_map_is_worse_than_it(tmp_path):
     """The regression of the real-trajectory suite for the TUM fr2_desk path (issue 51, item 2): around unseen room 3
     the odometry (dead reckoning 0.06 m over 8.5 m) is better than the map's own object positions, and the full map
-    must not cost more than 5 cm. With the indoor filter's motion noise from the odometry's stated accuracy and its
+    must not cost more than 6 cm. With the indoor filter's motion noise from the odometry's stated accuracy and its
     tempered updates (motion_scale 2, obs_weight 0.5) it does not; with the motion constants it costs more, and with
-    the constants and independent updates (the filter before) it passes the bound. Measured 2026-12-23 (2000
-    particles, seed 0): dead reckoning 0.060 m, the full map 0.110 m (coverage 1.00); the constants with tempering
-    > 0.115 m; the filter before 0.129 m (coverage 0.97); tempering off alone 0.113 m."""
+    the constants and independent updates (the filter before) it passes 5 cm. Measured 2026-12-25 with the rooms'
+    sensor of stop 67 (2000 particles, seed 0 / 1): dead reckoning 0.060 / 0.052 m, the full map 0.114 / 0.108 m
+    (coverage 1.00); the constants with tempering 0.124 / 0.128 m; the filter before 0.139 / 0.137 m; tempering off
+    alone 0.129 / 0.131 m. The bound was 5 cm under the sensor before it (the full map 0.110 m); under
+    efficientnet-lite0 itself the full map reads 0.123 m, +0.063 (benchmarks/sensor_filter_checks.py): the real
+    CNN's map costs this path more than the simulated one's."""
     from dataclasses import replace
 
     from helpers import perceived_of
@@ -135,7 +138,7 @@ def test_the_desk_sweep_keeps_its_odometry_where_the_map_is_worse_than_it(tmp_pa
     full = decode_map(from_bytes(compress_map(object_map=omap, method=REFERENCE)[0]))
     dr = run_localization(per, full, seed=0, mode="tracking", observe=False).metrics.ape_rmse_m
     m = run_localization(per, full, seed=0, mode="tracking").metrics
-    assert m.ape_rmse_m <= dr + 0.0505 and m.coverage >= 0.9, (m.ape_rmse_m, dr, m.coverage)
+    assert m.ape_rmse_m <= dr + 0.06 and m.coverage >= 0.9, (m.ape_rmse_m, dr, m.coverage)
     prof = per.profile
     try:
         per.profile = replace(prof, filter=replace(prof.filter, motion_scale=None))

@@ -1,7 +1,7 @@
 #!/bin/bash
 # issue 50: the 10-room and 10-street paired tables, each once with the kind's sim sensor and once with
 # efficientnet-lite0 (the same generated scenes; SSRLOC_CACHE shared, so scenes render once and a second eval reads
-# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim|apartment-fit|rooms-candidate|apartment-margin|apartment-frame|rooms-apartment|streets-frame [rooms|streets|apartments5]
+# the CNN features). Usage: tables10.sh sim|lite0|rooms-sim|apartment-fit|rooms-candidate|apartment-margin|apartment-frame|rooms-apartment|streets-frame|rooms-units [rooms|streets|apartments5]
 # (apartments5: 5 unseen apartments, global only, 8 and 32 dims, one worker: what fits a stop beside the others;
 # FIRST=K: filter seed K instead of 0, into <kind>-<sensor>-seedK: a second draw of filters on the same maps;
 # SEEDS=N: N filter seeds from FIRST, into <kind>-<sensor>-seedsK-L; the run cache gives the runs made before)
@@ -27,6 +27,7 @@ for k in $KINDS; do
     rooms-apartment) FA="--features sim --profile /work/main/docs/sensor_calibration/apartment-sensor-frame-on-rooms.toml" ;;
     streets-frame) FA="--features sim --profile /work/main/docs/sensor_calibration/street-sensor-frame-candidate.toml" ;;
     rooms-candidate) FA="--features sim --profile /work/main/docs/sensor_calibration/rooms-sensor-v2-candidate.toml" ;;
+    rooms-units) FA="--features sim --profile /work/main/docs/sensor_calibration/rooms-sensor-units-candidate.toml" ;;
   esac
   C="$RUN --mode global,tracking --workers ${WORKERS:-2}"
   [ $k = apartments5 ] && C="$RUN --mode global --workers ${WORKERS:-1}"

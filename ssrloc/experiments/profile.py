@@ -110,6 +110,23 @@ _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, swi
                            unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1,
                            motion_scale=2.0, obs_weight=0.5, kidnap_hypotheses=200, kidnap_llr=25.0)
 
+# The rooms' sim sensor (issue 50, stop 67): fitted against efficientnet-lite0 on calibration rooms 100 / 101 only,
+# from the apartments' sensor, the instance weight held (the strength knob keeps its range), on the statistics, the
+# margin's tail and median, the per-frame margin and, new, in the filter's own units: the spread of the map's pairwise
+# similarities (the association temperature is 0.6 x it) and the margin's upper tail over that temperature
+# (benchmarks/calibrate_sensor.py --kind replica --fit --rounds 8 --hold w_instance --start
+# docs/sensor_calibration/apartment-sensor-frame-on-rooms.toml --target margin_p10=0.03 margin_median=0.02
+# frame_margin_p10=0.03 frame_margin_sd=0.01 map_sim_std=0.005 margin_tau_p90=0.1). On unseen rooms 0-2: 17 of 21
+# checks within the tolerance (the sensor before it, SimFeatureConfig(), 13; the apartments' 19). On the filter tests'
+# own scenes (benchmarks/sensor_filter_checks.py) it is the nearer to lite0: global success on the default room 0.954
+# (lite0 0.945, the sensor before 0.995: rooms sat at the ceiling), geometry only 0.704 (0.743, 0.546), the TUM desk
+# path's cost over dead reckoning +0.054 m (+0.063, +0.050); the kidnap detector fires within one update as under
+# lite0 (under the apartments' sensor it did not: its map similarities spread 20 % wider than lite0's, so the filter
+# read its margins less sharply). docs/sensor_calibration/README.md
+_ROOMS_SENSOR = SimFeatureConfig(w_common=3.2155, w_class=0.8924, w_colour=1.7268, w_material=0.8442, w_instance=0.35,
+                                 w_view=1.5478, w_view_look=0.0175, w_shape=0.6001, w_scale=1.7687, w_occlusion=4.2973,
+                                 w_context=1.2905, noise=0.8278)
+
 DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # Every kind keeps the rule's association spread 0.6 for every method. Rooms took a codec's own spread
     # (Method.association_spread: ssr2 1.0, chosen on validation rooms 200-203 when ssr2 trained at τ 0.1) until ssr2
@@ -124,7 +141,8 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
     # −2.35 (pca-image+llmzip −2.35): a sharp τ buys top-1 hits with a heavier tail, which the filter pays for. On 2
     # validation streets (kitti 200 / 201) τ 0.5 loses R@1 (.100 / .118 vs .110 / .152 at 8 / 32 dims), on 2 rotated-twin
     # apartments (200 / 201) too (.318 / .429 vs .404 / .506): streets and apartments keep τ 0.1.
-    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER, ssr2=SSR2Config(tau=0.5)),
+    SceneKind.REPLICA: KindProfile(SceneKind.REPLICA, filter=_INDOOR_FILTER, ssr2=SSR2Config(tau=0.5),
+                                   sensor=_ROOMS_SENSOR),
     # The apartments' own sensor (issue 50), fitted on calibration apartments 100 / 101 only, the instance weight held
     # at 0.35 (the strength knob keeps its range), on the statistics, the margin's tail and median and the per-frame
     # margin (benchmarks/calibrate_sensor.py --kind apartment --fit --rounds 8 --hold w_instance --start
@@ -140,7 +158,7 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
                                 w_view=1.6138, w_view_look=0.004, w_shape=0.0793, w_scale=0.1902, w_occlusion=6.2636,
                                 w_context=1.2347, noise=0.9081)),
     # a floor of near-identical rooms: the rooms' mapper, sensor and filter (not tuned on buildings of its own)
-    SceneKind.BUILDING: KindProfile(SceneKind.BUILDING, filter=_INDOOR_FILTER),
+    SceneKind.BUILDING: KindProfile(SceneKind.BUILDING, filter=_INDOOR_FILTER, sensor=_ROOMS_SENSOR),
     SceneKind.KITTI: KindProfile(
         SceneKind.KITTI,
         # chosen on validation scene kitti seed 100 (benchmarks/tune_mapper.py): stereo depth noise needs a
