@@ -12,7 +12,8 @@ it); queries are single views of the query traversal. Reported side by side, per
 only (never a reported seed), by coordinate descent in log space on the summed absolute difference of those
 statistics, starting from the kind's current profile; the result goes into ssrloc/experiments/profile.py by hand.
 Without it, the table is measured on the calibration seeds and on unseen report seeds, with three columns: the
-kind's sim sensor, the rooms' sensor every kind used before issue 50 (`SimFeatureConfig()`), and efficientnet-lite0.
+kind's sim sensor, the sensor every kind used before issue 50 (`SimFeatureConfig()`, "sim before #50"), and
+efficientnet-lite0.
 `--backbones` also measures efficientnet-lite1 / lite2 on the calibration seeds and states the sensor strength
 (`scene --sensor-strength`) at which sim's full-feature R@1 equals each backbone's (log-linear between grid points).
 
@@ -52,7 +53,9 @@ FITTED = tuple(n for n in SEARCHED if not n.endswith("_dims"))
 FITTED_WITH = {"kitti": "--fit --rounds 8 --calib-seeds 100,101,102,103 --start docs/real-sensor/streets-sensor-v2.toml "
                         "--set w_occlusion=5 --target margin_p10=0.03 margin_median=0.02 frame_margin_p10=0.03 "
                         "frame_margin_sd=0.01",
-               "replica": "--search",
+               "replica": "--fit --rounds 8 --hold w_instance --start docs/sensor_calibration/apartment-sensor-frame-on-"
+                          "rooms.toml --target margin_p10=0.03 margin_median=0.02 frame_margin_p10=0.03 frame_margin_sd=0.01 "
+                          "map_sim_std=0.005 margin_tau_p90=0.1",
                "apartment": "--fit --rounds 8 --hold w_instance --start docs/sensor_calibration/apartment-sensor-margin-"
                             "candidate.toml --target margin_p10=0.03 margin_median=0.02 frame_margin_p10=0.03 "
                             "frame_margin_sd=0.01"}
@@ -414,7 +417,7 @@ def main() -> None:
                  "ev_topK: share of the map features' variance in the top K principal components. R@1: the query's "
                  "nearest map object is its own. Columns: `sim` — "
                  + ("the sensor measured here; " if args.start else "this kind's sensor (the profile's `sensor` section); ")
-                 + "`rooms' sim` — the sensor every kind used before (calibrated on rooms); "
+                 + "`sim before #50` — the sensor every kind used before issue 50 (calibrated on two rooms); "
                  + "".join(f"`{n}` — the sensor of {p}; " for n, p in (c.partition("=")[::2] for c in args.column)) +
                  "`efficientnet-lite0` — the real CNN. Tolerances: the issue's (R@1 full and PCA-8, each mean cosine "
                  "0.03; top-8 explained variance 0.05).", "",
@@ -424,7 +427,7 @@ def main() -> None:
         within: dict[str, int] = {}  # per column: checks within the tolerance on the unseen seeds
         for label, group in (("calibration", calib), ("unseen", report)):
             for sc in group:
-                rows = {"sim": sc.sim(cfg), "rooms' sim": sc.sim(SimFeatureConfig()),
+                rows = {"sim": sc.sim(cfg), "sim before #50": sc.sim(SimFeatureConfig()),
                         **{name: sc.sim(c) for name, c in columns.items()},
                         "efficientnet-lite0": sc.ref["efficientnet-lite0"]}
                 lines += [f"## {label} seed {sc.seed} ({rows['sim']['objects']} objects, {rows['sim']['queries']} "

@@ -48,6 +48,11 @@ m with it, 0.482 m without; street 100 0.370 against 0.487, street 101 0.465 aga
 docs/sensor_calibration/tune-gate-kitti-v3.txt), so the profile keeps it: a setting is chosen on validation scenes,
 and this street is a report scene on which it is measured to cost 0.1 m.
 
+Re-measured when rooms got their own sim sensor (fitted in the filter's units, issue 50, stop 67, 2026-12-25,
+`--kinds replica --seeds 0,1,2,3`): replica seed 0 full 0.1011 / 0.1022 / 0.1033 / 0.1017 (the bound 0.116 kept,
+1.15x seed 0), pca-image@16 0.1013 / 0.1008 / 0.1007 / 0.1006 (0.116 kept), ssr@16 0.1108 / 0.1127 / 0.1122 / 0.1080
+(bound 0.116 -> 0.125, 1.13x seed 0); odometry-only 1.064 m, shuffled descriptors 0.1665 m (the sensor before 0.22 m).
+
 (Before the indoor profile the replica SSR row was 0.1085 / 0.2994: one seed jumped to a look-alike. With the
 support rule on for KITTI the PCA-image row diverged on seed 0, 26.8 m: the test caught it; profile.py says why
 the rule is off there.)
@@ -88,7 +93,7 @@ from helpers import perceived_of, regression_decoded
 from ssrloc.experiments.controls import shuffled
 from ssrloc.experiments.localize import run_localization
 
-BOUNDS = {("replica", "full", None): 0.116, ("replica", "pca-image", 16): 0.116, ("replica", "ssr", 16): 0.116,
+BOUNDS = {("replica", "full", None): 0.116, ("replica", "pca-image", 16): 0.116, ("replica", "ssr", 16): 0.125,
           ("kitti", "full", None): 1.00, ("kitti", "pca-image", 16): 0.966, ("kitti", "ssr", 16): 1.07}
 
 
@@ -137,14 +142,17 @@ def test_bounds_catch_a_map_that_is_wrong(kind, scenes):
 # bound, the one without the gate does not. The drive row (kitti, pca-image@16, the unmapped gate, the mean coverage
 # of filter seeds 0, 1 against 0.975) held until the street sensor v3: on this street the gate now costs APE (the
 # docstring above), and it stays in the profile by the validation streets (docs/sensor_calibration/tune-gate-kitti-v3.txt)
-GATES = {"replica": ("full", None, {"update_min_d": 0.0, "update_min_a": 0.0, "obs_weight": 1.0}, 0.102)}
+GATES = {"replica": ("full", None, {"update_min_d": 0.0, "update_min_a": 0.0, "obs_weight": 1.0}, 0.1035)}
 
 
 @pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.xdist_group(k)) for k in GATES])
 def test_the_gate_of_each_motion_holds_its_bound(kind, scenes):
     """Walk: without AMCL's update gating and the tempered updates (obs_weight 0.5, issue 51) every frame counts as
-    new evidence and the full map's APE passes 0.102 m (2026-12-23, seed 0: 0.0985 m with both, 0.1057 m without
-    either; either alone is enough here: 0.0981 m without the gate, 0.0979 m without the tempering)."""
+    new evidence and the full map's APE passes 0.1035 m. With the rooms' sensor of stop 67 (2026-12-25, filter seeds
+    0 / 1): 0.1011 / 0.1022 m with both, 0.1058 / 0.1045 m without either; either alone reads lower here (0.0975 /
+    0.0963 without the gate, 0.0994 / 0.1000 without the tempering), and on the validation rooms both pay in coverage
+    and global success (docs/sensor_calibration/tune-filter-rooms-units.txt). Under the sensor before (2026-12-23,
+    seed 0): 0.0985 m with both, 0.1057 m without either, against a bound of 0.102."""
     method, dims, off, ape_bound = GATES[kind]
     perceived, omap, _ = scenes[kind]
     decoded = regression_decoded(omap, method, dims)

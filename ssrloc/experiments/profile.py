@@ -106,6 +106,11 @@ class KindProfile:
 # kidnapped frames to a fix walk 100 / 101 / handheld 100 / 101 7.5 / 9.5 / 89 / 388 (no detector) -> 1 / 5 / 206.5 /
 # 388 at 12 (a false re-seed on handheld 100), 1 / 5 / 17.5 / 388 at 25, 1 / 8 / 23 / 388 at 40;
 # at 25 and 40 no false re-seed in 24 runs, tracking APE and global runs unchanged (docs/relocalization/).
+# Re-checked under the rooms' sensor of stop 67 (the same validation rooms, --profile its TOML;
+# docs/sensor_calibration/tune-filter-rooms-units.txt): tracking 0.100 m with the update gate and the tempering, 0.100 /
+# 0.103 / 0.105 without the gate / the tempering / either (coverage 0.98 against 0.88 / 0.93 / 0.83), global success
+# 0.91 against 0.80 / 0.87 / 0.78: kept. The kidnap threshold there (tune-kidnap-rooms-units.txt): kidnapped frames to a
+# fix 1 / 8 / 28.5 / 388 at 25, no false re-seed; 50 / 5 / 206.5 / 388 at 12 (4 false); 1 / 8 / 45 / 388 at 40: kept.
 _INDOOR_FILTER = MCLConfig(update_min_d=0.2, update_min_a=0.5, switch_s=3.0, switch_lost=0.02, inject_tracking=False,
                            unmapped_gate_m=0.3, unmapped_gate_sigmas=1.0, unmapped_gate_floor=0.1,
                            motion_scale=2.0, obs_weight=0.5, kidnap_hypotheses=200, kidnap_llr=25.0)
@@ -185,6 +190,12 @@ DEFAULT_PROFILES: dict[SceneKind, KindProfile] = {
         # 10 / 6 updates: kidnapped frames to a fix 23 / 13 / 9 / 6 and 13 / 13 / 4 / 6 (global fixes in 2 / 0 / 3 / 0),
         # 2000 particles 3 / never / 3 / 3, factor 15 never / 13 / 9 / 6; no re-seed in tracking or global
         # (docs/relocalization/streets-scout-validation.txt)
+        # re-checked under the street sensor v3 and under efficientnet-lite0 itself (issue 50, stop 67; validation kitti
+        # 100-103, filter seeds 0 / 1, tracking APE mean; docs/sensor_calibration/tune-filter-kitti-v3.txt, -lite0.txt):
+        # these settings 0.518 / 0.537 m; the gate at 0.5 m 0.487 / 0.519, inject_logweight -5 0.498 / 0.505 (each better
+        # on 3 of 4 streets under both, the fourth worse or equal: not separated, kept); the gate off 0.609 under lite0;
+        # obs_weight 0.5 0.553, obs_sigma_m 0.6 / 1.0 0.520 / 0.527, planar_z_noise 0.1 0.598 under v3 (global 0.616 m:
+        # 0.622 / 0.610 / 0.616 / 0.660; the gate and the injection act in tracking only)
         filter=MCLConfig(planar=True, obs_sigma_m=0.8, obs_sigma_range=0.03, init_sigma_xy_m=1.0,
                          init_sigma_yaw_rad=0.05, global_margin_m=5.0, estimate_radius_m=5.0, typical_range_m=20.0,
                          inject_logweight=-10.0, planar_z_noise=0.3, unmapped_gate_m=1.0, unmapped_gate_sigmas=1.0,
