@@ -159,10 +159,10 @@ def stats(map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray) -> dict:
     # similarities, so a sensor whose map similarities spread wider is read less sharply at the same margin
     pair = mapf @ mapf.T
     sim_std = float(pair[np.triu_indices(len(pair), 1)].std())
-    out.update({"margin_p10": float(np.quantile(margin, 0.1)), "margin_median": float(np.median(margin)),
-                "margin_p90": float(np.quantile(margin, 0.9)), "map_sim_std": sim_std,
-                "margin_tau_p10": float(np.quantile(margin, 0.1)) / (TAU_SPREAD * sim_std),
-                "margin_tau_p90": float(np.quantile(margin, 0.9)) / (TAU_SPREAD * sim_std),
+    m10, m90 = (float(q) for q in np.quantile(margin, [0.1, 0.9]))
+    out.update({"margin_p10": m10, "margin_median": float(np.median(margin)), "margin_p90": m90,
+                "map_sim_std": sim_std, "margin_tau_p10": m10 / (TAU_SPREAD * sim_std),
+                "margin_tau_p90": m90 / (TAU_SPREAD * sim_std),
                 "r5_full": float((rank < 5).mean()),
                 "frame_margin_p10": float(np.quantile(fmean, 0.1)), "frame_margin_sd": float(fmean.std()),
                 "wrong_by_0.05": float((margin < -0.05).mean()), "occluded_share": float(occl.mean()),

@@ -28,25 +28,20 @@ from pathlib import Path
 
 import numpy as np
 
-from ssrloc.compression import REFERENCE, from_bytes
-from ssrloc.experiments.compress import compress_map
 from ssrloc.experiments.controls import geometry_only, shuffled
-from ssrloc.experiments.localize import decode_map, open_query, perceive_query, run_localization
-from ssrloc.experiments.make_map import map_dataset
+from ssrloc.experiments.localize import run_localization
 from ssrloc.experiments.make_scene import make_dataset
 
-from tune_filter import parse_set
+from tune_filter import parse_set, sensed
 
 TUM = Path(__file__).resolve().parent.parent / "scenes" / "data" / "tum_fr2_desk_orb.txt"
 
 
 def perceived_and_map(dataset: Path, spec: str, over: dict):
+    """`sensed` under the column's SPEC, the filter's fields `over` set on the profile."""
     profile = None if spec == "-" or spec.startswith("features:") else Path(spec)
-    features = spec.split(":", 1)[1] if spec.startswith("features:") else "sim"
-    omap, _ = map_dataset(dataset=dataset, out=None, profile=profile, features=features)
-    ds, seq, prof = open_query(dataset, None, profile)
-    per = perceive_query(ds, seq, replace(prof, filter=replace(prof.filter, **over)), features=features)
-    return per, decode_map(from_bytes(compress_map(object_map=omap, method=REFERENCE)[0]))
+    per, full = sensed(dataset, profile, spec.split(":", 1)[1] if spec.startswith("features:") else "sim")
+    return replace(per, profile=replace(per.profile, filter=replace(per.profile.filter, **over))), full
 
 
 def main() -> None:

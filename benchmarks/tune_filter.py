@@ -49,9 +49,24 @@ def parse_set(text: str) -> dict:
     return out
 
 
+def sensed(dataset: Path, profile: Path | None = None, features: str = "sim", maps: Path | None = None):
+    """The dataset's query perceived and its map traversal mapped under `profile` (a settings TOML: e.g. another `sim`
+    sensor) and `features` (a backend name: the real CNN); `maps`: a map folder kept there (made when absent).
+    Returns (perceived, the full map decoded)."""
+    if maps is None:
+        omap, _ = map_dataset(dataset=dataset, out=None, profile=profile, features=features)
+    else:
+        if not (maps / "objects.json").is_file():
+            map_dataset(dataset=dataset, out=maps, overwrite=True, profile=profile, features=features)
+        omap = ObjectMap.load(maps)
+    ds, seq, prof = open_query(dataset, None, profile)
+    return perceive_query(ds, seq, prof, features=features), decode_map(from_bytes(compress_map(object_map=omap,
+                                                                                                method=REFERENCE)[0]))
+
+
 def load_scene(spec: str, work: Path, profile: Path | None = None, features: str = "sim"):
-    """The validation scene's dataset (shared by every sensor), its map and query observations under `profile` (a
-    settings TOML: e.g. another `sim` sensor) and `features` (a backend name: the real CNN), kept per sensor."""
+    """The validation scene's dataset (shared by every sensor), its map and query observations (`sensed`), the map
+    kept per sensor."""
     parts = spec.split(":")
     kind, motion, seed = parts[0], parts[1], int(parts[2])
     frames = int(parts[3]) if len(parts) > 3 else None
@@ -59,13 +74,7 @@ def load_scene(spec: str, work: Path, profile: Path | None = None, features: str
     if not (root / "dataset" / "scene.json").is_file():
         make_dataset(kind=kind, seed=seed, motion=motion, frames=frames, out=root / "dataset", overwrite=True)
     sensor = "-".join(x for x in (features if features != "sim" else "", profile.stem if profile else "") if x)
-    maps = root / (f"map-{sensor}" if sensor else "map")
-    if not (maps / "objects.json").is_file():
-        map_dataset(dataset=root / "dataset", out=maps, overwrite=True, profile=profile, features=features)
-    omap = ObjectMap.load(maps)
-    ds, seq, prof = open_query(root / "dataset", None, profile)
-    per = perceive_query(ds, seq, prof, features=features)
-    full = decode_map(from_bytes(compress_map(object_map=omap, method=REFERENCE)[0]))
+    per, full = sensed(root / "dataset", profile, features, root / (f"map-{sensor}" if sensor else "map"))
     return spec, per, full
 
 
