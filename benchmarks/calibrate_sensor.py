@@ -182,6 +182,68 @@ TOLERANCE = {"r1_full": 0.03, "r1_pca8": 0.03, "cos_same": 0.03, "cos_lookalike"
              "cos_other": 0.03, "ev_top8": 0.05}
 
 
+class Checked:
+    """The must-hold statistics (TOLERANCE's) of one sensor on one scene as functions of per-object weights, so a
+    bootstrap over the scene's objects can redraw them without re-extracting: weights of 1 give `stats`' figures.
+    An object drawn k times weighs k in every mean (its query views and its map entry) and in the PCA; R@1 ranks the
+    drawn objects' map entries."""
+
+    def __init__(self, map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray):
+        self.ids = ids = np.unique(map_v.gt)
+        mapf = np.stack([map_f[map_v.gt == i].mean(0) for i in ids])
+        self.mapf = mapf / np.linalg.norm(mapf, axis=1, keepdims=True)
+        keep = np.isin(q_v.gt, ids)
+        self.q = q_f[keep]
+        self.qpos = np.searchsorted(ids, q_v.gt[keep])  # each query view's object, as an index into ids
+        grp = {i: g for i, g in zip(map_v.gt, map_v.group)}
+        cls = {i: c for i, c in zip(map_v.gt, map_v.cls)}
+        mgroup, mcls = np.array([grp[i] for i in ids]), np.array([cls[i] for i in ids])
+        self.cos = (self.q / np.linalg.norm(self.q, axis=1, keepdims=True)) @ self.mapf.T
+        same = np.arange(len(ids))[None, :] == self.qpos[:, None]
+        look = (mgroup[None, :] == mgroup[self.qpos][:, None]) & ~same
+        self.masks = {"cos_lookalike": look, "cos_same_class": (mcls[None, :] == mcls[self.qpos][:, None]) & ~same & ~look,
+                      "cos_other": mcls[None, :] != mcls[self.qpos][:, None]}
+        self.cos_own = self.cos[np.arange(len(self.q)), self.qpos]
+
+    def __call__(self, w: np.ndarray) -> dict:
+        wq = w[self.qpos].astype(float)
+        out = {"cos_same": float(wq @ self.cos_own / wq.sum())}
+        for k, m in self.masks.items():
+            ww = wq[:, None] * w[None, :] * m
+            out[k] = float((ww * self.cos).sum() / ww.sum()) if ww.sum() > 0 else float("nan")
+        drawn = w > 0
+        mean = w @ self.mapf / w.sum()
+        _, sv, vt = np.linalg.svd(np.sqrt(w)[:, None] * (self.mapf - mean), full_matrices=False)
+        ev = sv**2 / (sv**2).sum()
+        out["ev_top8"] = float(ev[:8].sum())
+
+        def r1(m, q):
+            m = m / np.linalg.norm(m, axis=1, keepdims=True)
+            c = (q / np.linalg.norm(q, axis=1, keepdims=True)) @ m[drawn].T
+            return float(wq @ (np.flatnonzero(drawn)[np.argmax(c, axis=1)] == self.qpos) / wq.sum())
+
+        out["r1_full"] = r1(self.mapf, self.q)
+        out["r1_pca8"] = r1((self.mapf - mean) @ vt[:8].T, (self.q - mean) @ vt[:8].T)
+        return out
+
+
+def paired_halves(a: Checked, b: Checked, draws: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Per must-hold statistic, a − b on `draws` random halves of the scene's objects (both sensors on the same half),
+    centred on their mean: the delete-d jackknife with d = n/2, whose variance estimate is the plain mean square of
+    these deviations (Shao & Wu 1989; it holds for non-smooth statistics such as R@1, where a bootstrap with
+    replacement shrinks the gallery to its distinct draws and shifts R@1). So the deviations read as draws of the
+    scene's own sampling noise in a − b: another room of the same kind moves it by about that much."""
+    n = len(a.ids)
+    out: dict[str, list] = {k: [] for k in TOLERANCE}
+    for _ in range(draws):
+        w = np.zeros(n, dtype=int)
+        w[rng.permutation(n)[: n // 2]] = 1
+        ra, rb = a(w), b(w)
+        for k in TOLERANCE:
+            out[k].append(ra[k] - rb[k])
+    return {k: np.array(v) - np.mean(v) for k, v in out.items()}
+
+
 def loss(sim: dict, ref: dict) -> float:
     """Summed absolute differences, each over its tolerance where one is stated (a nan statistic counts 0)."""
     return float(sum(0.0 if math.isnan(sim[k] - ref[k]) else abs(sim[k] - ref[k]) / TOLERANCE.get(k, 0.06)
@@ -198,19 +260,24 @@ class Scene:
         self.truth = load_dataset(root).truth
         self.mv, self.qv = collect(root, "map", stride, prof.perception), collect(root, "query", stride, prof.perception)
         self.ref: dict[str, dict] = {}
+        self.feat: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # per CNN: its map views' and query views' features
 
     def measure_cnn(self, backend) -> dict:
         t = time.perf_counter()
-        self.ref[backend.name] = r = stats(self.mv, extract(backend, self.mv, None), self.qv, extract(backend, self.qv, None))
+        self.feat[backend.name] = f = (extract(backend, self.mv, None), extract(backend, self.qv, None))
+        self.ref[backend.name] = r = stats(self.mv, f[0], self.qv, f[1])
         print(f"  seed {self.seed}: {backend.name} in {time.perf_counter() - t:.0f} s: "
               + ", ".join(f"{k} {r[k]:.3f}" for k in KEYS), flush=True)
         return r
 
-    def sim(self, cfg: SimFeatureConfig, strength: float | None = None) -> dict:
+    def sim_features(self, cfg: SimFeatureConfig, strength: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         truth = self.truth if strength is None else replace(self.truth, sensor_strength=float(strength))
         sim = SimFeatures(truth, cfg)
-        return stats(self.mv, extract(sim, self.mv, np.random.default_rng(0)), self.qv,
-                     extract(sim, self.qv, np.random.default_rng(1)))
+        return extract(sim, self.mv, np.random.default_rng(0)), extract(sim, self.qv, np.random.default_rng(1))
+
+    def sim(self, cfg: SimFeatureConfig, strength: float | None = None) -> dict:
+        mf, qf = self.sim_features(cfg, strength)
+        return stats(self.mv, mf, self.qv, qf)
 
 
 def search(scenes: list[Scene], start: SimFeatureConfig, rounds: int) -> SimFeatureConfig:
@@ -271,9 +338,11 @@ def fit(scenes: list[Scene], start: SimFeatureConfig, rounds: int, log, hold: tu
     def res(t):
         return residuals(scenes, cfg_of(t), targets)
 
+    order = list({**dict.fromkeys(KEYS), **targets})  # residuals' columns: KEYS, then the evidence targets
+
     def shown(r):  # the targets' mean sim − lite0 over the scenes
-        per = r.reshape(len(scenes), -1)[:, len(KEYS):]
-        return "".join(f"; {k} Δ {per[:, i].mean() * t:+.3f}" for i, (k, t) in enumerate(targets.items()))
+        per = r.reshape(len(scenes), -1)
+        return "".join(f"; {k} Δ {per[:, order.index(k)].mean() * t:+.3f}" for k, t in targets.items())
 
     r = res(theta)
     lam, h = 1.0, 0.1
@@ -310,16 +379,28 @@ def strength_for(scenes: list[Scene], cfg: SimFeatureConfig, target: float) -> t
     return (curve[0][0] if target < curve[0][1] else curve[-1][0]), curve
 
 
-def table(rows: dict[str, dict], keys=KEYS) -> list[str]:
+def verdict(d: float, tol: float, se: float | None) -> str:
+    """A check's mark: within its tolerance; outside it but within the scene's sampling noise (Δ ± 1.96 SE reaches
+    into the band); or a measured miss (the whole interval lies outside the band)."""
+    if abs(d) <= tol:
+        return "✓"
+    if se is None:
+        return "✗"
+    return "✗ (noise)" if abs(d) - 1.96 * se <= tol else "✗ measured"
+
+
+def table(rows: dict[str, dict], keys=KEYS, se: dict[str, float] | None = None) -> list[str]:
+    """`se`: the sampling SE of each checked Δ (paired_halves), shown in its own column and used by the marks."""
     names = list(rows)
     ref = rows["efficientnet-lite0"]
-    out = ["| statistic | " + " | ".join(names) + " | Δ (sim − lite0) | tolerance |",
-           "|---|" + "---:|" * (len(names) + 2)]
+    out = ["| statistic | " + " | ".join(names) + " | Δ (sim − lite0) | " + ("Δ's sampling SE | " if se else "")
+           + "tolerance |", "|---|" + "---:|" * (len(names) + 2 + bool(se))]
     for k in keys:
         d = rows["sim"][k] - ref[k]
         tol = TOLERANCE.get(k)
-        mark = "" if tol is None else (f"{tol:.2f} ✓" if abs(d) <= tol else f"{tol:.2f} ✗")
-        out.append(f"| {k} | " + " | ".join(f"{rows[n][k]:.3f}" for n in names) + f" | {d:+.3f} | {mark} |")
+        mark = "" if tol is None else f"{tol:.2f} {verdict(d, tol, se and se.get(k))}"
+        out.append(f"| {k} | " + " | ".join(f"{rows[n][k]:.3f}" for n in names) + f" | {d:+.3f} | "
+                   + (f"{se[k]:.3f} | " if se and k in se else "| " if se else "") + f"{mark} |")
     return out
 
 
@@ -332,7 +413,8 @@ def main() -> None:
                     "(Levenberg–Marquardt, every weight at once)")
     ap.add_argument("--hold", nargs="*", default=[], metavar="FIELD", help="weights --fit keeps at their start")
     ap.add_argument("--target", nargs="*", default=[], metavar="STAT=TOL",
-                    help=f"--fit also fits these per-view evidence statistics ({', '.join(EVIDENCE)}), each over TOL")
+                    help=f"--fit also fits these per-view evidence statistics ({', '.join(EVIDENCE)}), each over TOL; "
+                    "a fitted statistic named here is fitted over TOL instead of its tolerance")
     ap.add_argument("--rounds", type=int, default=8, help="coordinate-descent rounds of --search")
     ap.add_argument("--start", default=None, metavar="TOML",
                     help="start from the sensor of this profile TOML's [<kind>.sensor] instead of the kind's profile")
@@ -343,11 +425,16 @@ def main() -> None:
     ap.add_argument("--backbones", default="", help="also anchor these EfficientNet variants' strengths, e.g. lite1,lite2")
     ap.add_argument("--column", nargs="*", default=[], metavar="NAME=TOML",
                     help="a further column: the sensor of a profile TOML's [<kind>.sensor] (e.g. an earlier fit)")
+    ap.add_argument("--noise", type=int, default=200, metavar="N",
+                    help="on the unseen seeds, the sampling noise of each checked Δ from N random halves of the "
+                         "objects (0: none)")
     ap.add_argument("--stride", type=int, default=3, help="every n-th frame")
     ap.add_argument("--out", default=None, help="default docs/sensor_calibration/<kind>.md")
     ap.add_argument("--cache", default=None, help="CNN feature cache (default $SSRLOC_CACHE/features, else none)")
     args = ap.parse_args()
     kind = args.kind
+    if args.noise < 0 or args.noise == 1:
+        ap.error(f"--noise {args.noise}: want 0 (none) or at least 2 halves")
     if bad := [h for h in args.hold if h not in FITTED]:
         ap.error(f"--hold {' '.join(bad)}: not a fitted weight ({', '.join(FITTED)})")
     targets = {}
@@ -357,8 +444,8 @@ def main() -> None:
             targets[name] = float(tol)
         except ValueError:
             ap.error(f"--target {item}: want STAT=TOL with a number TOL")
-        if name not in EVIDENCE or targets[name] <= 0:
-            ap.error(f"--target {item}: want an evidence statistic ({', '.join(EVIDENCE)}) and a tolerance > 0")
+        if name not in EVIDENCE + KEYS or targets[name] <= 0:
+            ap.error(f"--target {item}: want a statistic ({', '.join(KEYS + EVIDENCE)}) and a tolerance > 0")
     cfg = (load_profile(SceneKind(kind), Path(args.start)) if args.start else DEFAULT_PROFILES[SceneKind(kind)]).sensor
     for item in args.set:
         name, _, value = item.partition("=")
@@ -425,13 +512,28 @@ def main() -> None:
                   f"This kind's sensor (`[{kind}.sensor]` in a profile TOML overrides any field)") + f": `{asdict(cfg)}`", ""]
         fails = []
         within: dict[str, int] = {}  # per column: checks within the tolerance on the unseen seeds
+        deltas, ses, joint = [], [], []  # per unseen seed: sim − lite0 and its sampling SE per check; P(all within)
+        noise_rng = np.random.default_rng(0)
         for label, group in (("calibration", calib), ("unseen", report)):
             for sc in group:
-                rows = {"sim": sc.sim(cfg), "sim before #50": sc.sim(SimFeatureConfig()),
+                mf, qf = sc.sim_features(cfg)
+                rows = {"sim": stats(sc.mv, mf, sc.qv, qf), "sim before #50": sc.sim(SimFeatureConfig()),
                         **{name: sc.sim(c) for name, c in columns.items()},
                         "efficientnet-lite0": sc.ref["efficientnet-lite0"]}
+                se = None
+                if label == "unseen" and args.noise:
+                    chk = Checked(sc.mv, mf, sc.qv, qf)
+                    unit = chk(np.ones(len(chk.ids), dtype=int))  # weights of 1: stats' own figures, or a defect here
+                    if bad := [k for k in TOLERANCE if not abs(unit[k] - rows["sim"][k]) <= 1e-9]:
+                        raise RuntimeError(f"seed {sc.seed}: Checked disagrees with stats on {', '.join(bad)}")
+                    dev = paired_halves(chk, Checked(sc.mv, sc.feat["efficientnet-lite0"][0], sc.qv,
+                                                     sc.feat["efficientnet-lite0"][1]), args.noise, noise_rng)
+                    se = {k: float(np.sqrt(np.mean(v**2))) for k, v in dev.items()}
+                    ses.append(se)
+                    joint.append(float(np.mean(np.all([np.abs(dev[k]) <= t for k, t in TOLERANCE.items()], axis=0))))
+                    deltas.append({k: rows["sim"][k] - rows["efficientnet-lite0"][k] for k in TOLERANCE})
                 lines += [f"## {label} seed {sc.seed} ({rows['sim']['objects']} objects, {rows['sim']['queries']} "
-                          "query views)", ""] + table(rows) + ["", "Per-view evidence (not fitted; margin: a view's cosine "
+                          "query views)", ""] + table(rows, se=se) + ["", "Per-view evidence (not fitted; margin: a view's cosine "
                           "to its own map entry minus its best other's; occluded: cut by the border or filling under "
                           "half its box):", ""] + table(rows, EVIDENCE)
                 ev = rows["efficientnet-lite0"]["ev_curve"]
@@ -444,14 +546,52 @@ def main() -> None:
                                for name, row in rows.items()}
                     for name, keys in outside.items():
                         within[name] = within.get(name, 0) + len(TOLERANCE) - len(keys)
-                    fails += [f"seed {sc.seed} {k} {rows['sim'][k] - ref[k]:+.3f}" for k in outside["sim"]]
+                    fails += [f"seed {sc.seed} {k} {rows['sim'][k] - ref[k]:+.3f}"
+                              + (f" ({verdict(rows['sim'][k] - ref[k], TOLERANCE[k], se[k])[2:].strip('()')})" if se else "")
+                              for k in outside["sim"]]
         lines += ["## Verdict on the unseen seeds", "",
                   ("Every statistic within its tolerance." if not fails else
                    f"Outside the tolerance: {'; '.join(fails)}."), "",
                   f"Checks within the tolerance on the {len(report)} unseen seeds, per column (of "
                   f"{len(report) * len(TOLERANCE)}): " + ", ".join(f"{n} {c}" for n, c in within.items()
-                                                               if n != "efficientnet-lite0") + ".", "",
-                  "## The strength knob on this kind", "",
+                                                               if n != "efficientnet-lite0") + ".", ""]
+        if ses:
+            n = len(ses)
+            lines += ["### Against the scenes' own sampling noise", "",
+                      f"Each unseen seed's Δ was redrawn on {args.noise} random halves of its objects, both sensors on the "
+                      "same half (`paired_halves`: the delete-half jackknife). Its SE is how far another scene of this "
+                      "kind moves Δ on its own, with the sensor unchanged. A miss is *measured* when Δ ± 1.96 SE lies "
+                      "wholly outside the band, and *noise* when it reaches into it.", "",
+                      f"A sensor equal to lite0 in expectation would clear all {len(TOLERANCE)} checks on one seed "
+                      "with probability " + " / ".join(f"{j:.2f}" for j in joint) + f" (seeds {args.report_seeds}), "
+                      f"so on all {n} with probability {float(np.prod(joint)):.2f}.", "",
+                      f"Pooled over the {n} unseen seeds: the mean Δ, its 95 % interval (± 1.96 √(Σ SE²)/{n}) and "
+                      "the mark against the tolerance (*shown*: the whole interval inside the band):", "",
+                      "| check | mean Δ | 95 % interval | median per-seed SE | tolerance |", "|---|---:|---:|---:|---:|"]
+            for k, tol in TOLERANCE.items():
+                d = float(np.mean([x[k] for x in deltas]))
+                e = float(np.sqrt(sum(x[k] ** 2 for x in ses)) / n)
+                mark = "✓ shown" if abs(d) + 1.96 * e <= tol else verdict(d, tol, e)
+                lines.append(f"| {k} | {d:+.3f} | [{d - 1.96 * e:+.3f}, {d + 1.96 * e:+.3f}] | "
+                             f"{float(np.median([x[k] for x in ses])):.3f} | {tol:.2f} {mark} |")
+            lines.append("")
+        siblings = [name for name in anchors if name != "efficientnet-lite0"]
+        if siblings:
+            sim_calib = [sc.sim(cfg) for sc in calib]
+            lines += ["### A yardstick: the sibling CNNs against lite0", "",
+                      f"The same checks for the real backbones measured beside lite0 on the {len(calib)} calibration "
+                      "seeds (there only): how far two real CNNs of one family sit from each other by this tolerance. "
+                      "Per check, the range of Δ over the seeds and how many seeds are within.", "",
+                      "| check | tolerance | " + " | ".join(["sim (calibration seeds)"] + siblings) + " |",
+                      "|---|---:|" + "---|" * (1 + len(siblings))]
+            for k, tol in TOLERANCE.items():
+                cells = []
+                for got in [sim_calib] + [[sc.ref[b] for sc in calib] for b in siblings]:
+                    d = [g[k] - sc.ref["efficientnet-lite0"][k] for g, sc in zip(got, calib)]
+                    cells.append(f"{min(d):+.3f} … {max(d):+.3f} ({sum(abs(x) <= tol for x in d)} of {len(d)})")
+                lines.append(f"| {k} | {tol:.2f} | " + " | ".join(cells) + " |")
+            lines.append("")
+        lines += ["## The strength knob on this kind", "",
                   "`scene --sensor-strength S` scales the sensor's instance and shape parts. Sim's full-feature R@1 on the "
                   "calibration seeds by strength: " + ", ".join(f"{s:g}: {r:.3f}" for s, r in curve) + ".", "",
                   "| backbone | its full R@1 (calibration seeds) | sim strength with that R@1 |", "|---|---:|---:|"]

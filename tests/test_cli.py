@@ -377,7 +377,9 @@ def test_a_killed_eval_resumes_from_its_cache_with_the_uninterrupted_results(tmp
     proc = subprocess.Popen([sys.executable, "-m", "ssrloc.cli", *base, "--out", str(out)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     t0 = time.monotonic()
-    while proc.poll() is None and len(list(runs.rglob("*.json"))) < 3 and time.monotonic() - t0 < 300:
+    # no deadline short of a hang: a kill before the child's first run leaves nothing to resume, and on a loaded
+    # machine its imports and mapping may take minutes
+    while proc.poll() is None and len(list(runs.rglob("*.json"))) < 3 and time.monotonic() - t0 < 1800:
         time.sleep(0.05)
     if proc.poll() is None:
         os.kill(proc.pid, signal.SIGKILL)
