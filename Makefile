@@ -32,9 +32,10 @@ demo: setup
 	$(BIN)/ssrloc demo
 
 # Two pytest-xdist workers (the machine's two cores); the tests of one default scene stay on one worker
-# (tests/conftest.py), so each default scene is built once.
+# (tests/conftest.py), so each default scene is built once. The 15 slowest tests are listed at the end (where the
+# suite's time goes; no test asserts a time).
 test: setup
-	$(BIN)/python -m pytest -q -m "not slow" -n 2 --dist loadgroup tests
+	$(BIN)/python -m pytest -q -m "not slow" -n 2 --dist loadgroup --durations=15 tests
 
 test-all: setup
 	$(BIN)/python -m pytest -q tests

@@ -15,7 +15,11 @@ Without it, the table is measured on the calibration seeds and on unseen report 
 kind's sim sensor, the sensor every kind used before issue 50 (`SimFeatureConfig()`, "sim before #50"), and
 efficientnet-lite0.
 `--backbones` also measures efficientnet-lite1 / lite2 on the calibration seeds and states the sensor strength
-(`scene --sensor-strength`) at which sim's full-feature R@1 equals each backbone's (log-linear between grid points).
+(`scene --sensor-strength`) at which sim's full-feature R@1 equals each backbone's (log-linear between grid points),
+and how far each sits from lite0 by the same checks (a yardstick: two real CNNs of one family).
+On the unseen seeds each checked Δ (sim − lite0) gets its sampling SE from `--noise` random halves of the scene's
+objects, both sensors on the same half (a paired delete-half jackknife): a miss is *measured* when Δ ± 1.96 SE lies
+wholly outside the tolerance band, *noise* when it reaches in; the page also pools Δ over the unseen seeds.
 
     python benchmarks/calibrate_sensor.py --kind kitti --search
     python benchmarks/calibrate_sensor.py --kind kitti --backbones lite1,lite2
@@ -524,7 +528,7 @@ def main() -> None:
                 if label == "unseen" and args.noise:
                     chk = Checked(sc.mv, mf, sc.qv, qf)
                     unit = chk(np.ones(len(chk.ids), dtype=int))  # weights of 1: stats' own figures, or a defect here
-                    if bad := [k for k in TOLERANCE if not abs(unit[k] - rows["sim"][k]) <= 1e-9]:
+                    if bad := [k for k in TOLERANCE if not abs(unit[k] - rows["sim"][k]) <= 1e-5]:  # float32 features
                         raise RuntimeError(f"seed {sc.seed}: Checked disagrees with stats on {', '.join(bad)}")
                     dev = paired_halves(chk, Checked(sc.mv, sc.feat["efficientnet-lite0"][0], sc.qv,
                                                      sc.feat["efficientnet-lite0"][1]), args.noise, noise_rng)
@@ -581,8 +585,9 @@ def main() -> None:
             lines += ["### A yardstick: the sibling CNNs against lite0", "",
                       f"The same checks for the real backbones measured beside lite0 on the {len(calib)} calibration "
                       "seeds (there only): how far two real CNNs of one family sit from each other by this tolerance. "
-                      "Per check, the range of Δ over the seeds and how many seeds are within.", "",
-                      "| check | tolerance | " + " | ".join(["sim (calibration seeds)"] + siblings) + " |",
+                      "Per check, the range of Δ over the seeds and how many seeds are within (sim's column for scale only: "
+                      "it was fitted on these seeds).", "",
+                      "| check | tolerance | " + " | ".join(["sim (fitted here)"] + siblings) + " |",
                       "|---|---:|" + "---|" * (1 + len(siblings))]
             for k, tol in TOLERANCE.items():
                 cells = []
