@@ -19,7 +19,8 @@ efficientnet-lite0.
 and how far each sits from lite0 by the same checks (a yardstick: two real CNNs of one family).
 On the unseen seeds each checked Δ (sim − lite0) gets its sampling SE from `--noise` random halves of the scene's
 objects, both sensors on the same half (a paired delete-half jackknife): a miss is *measured* when Δ ± 1.96 SE lies
-wholly outside the tolerance band, *noise* when it reaches in; the page also pools Δ over the unseen seeds.
+wholly outside the tolerance band, *noise* when it reaches in. Across the unseen seeds the page pools Δ (its mean
+and a t interval from its spread over the seeds, which needs no model of the noise).
 
     python benchmarks/calibrate_sensor.py --kind kitti --search
     python benchmarks/calibrate_sensor.py --kind kitti --backbones lite1,lite2
@@ -35,6 +36,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import norm, t as student_t
 
 from ssrloc.experiments.make_scene import make_dataset
 from ssrloc.experiments.profile import DEFAULT_PROFILES, load_profile
@@ -188,7 +190,7 @@ TOLERANCE = {"r1_full": 0.03, "r1_pca8": 0.03, "cos_same": 0.03, "cos_lookalike"
 
 class Checked:
     """The must-hold statistics (TOLERANCE's) of one sensor on one scene as functions of per-object weights, so a
-    bootstrap over the scene's objects can redraw them without re-extracting: weights of 1 give `stats`' figures.
+    redraw of the scene's objects re-measures them without re-extracting: weights of 1 give `stats`' figures.
     An object drawn k times weighs k in every mean (its query views and its map entry) and in the PCA; R@1 ranks the
     drawn objects' map entries."""
 
@@ -234,9 +236,10 @@ class Checked:
 def paired_halves(a: Checked, b: Checked, draws: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Per must-hold statistic, a − b on `draws` random halves of the scene's objects (both sensors on the same half),
     centred on their mean: the delete-d jackknife with d = n/2, whose variance estimate is the plain mean square of
-    these deviations (Shao & Wu 1989; it holds for non-smooth statistics such as R@1, where a bootstrap with
-    replacement shrinks the gallery to its distinct draws and shifts R@1). So the deviations read as draws of the
-    scene's own sampling noise in a − b: another room of the same kind moves it by about that much."""
+    these deviations (Shao & Wu 1989; a bootstrap with replacement would shrink R@1's gallery to its distinct draws
+    and shift R@1). Read as the scene's own sampling noise in a − b. On streets it matches the spread of a − b from
+    one unseen street to the next; on rooms and apartments it overstates R@1's (a half gallery swings R@1 with the
+    distractors it keeps), so the page sets it beside that spread (stop 68)."""
     n = len(a.ids)
     out: dict[str, list] = {k: [] for k in TOLERANCE}
     for _ in range(draws):
@@ -559,26 +562,35 @@ def main() -> None:
                   f"Checks within the tolerance on the {len(report)} unseen seeds, per column (of "
                   f"{len(report) * len(TOLERANCE)}): " + ", ".join(f"{n} {c}" for n, c in within.items()
                                                                if n != "efficientnet-lite0") + ".", ""]
-        if ses:
+        if len(ses) >= 2:  # a spread over the seeds needs two
             n = len(ses)
+            sd = {k: float(np.std([x[k] for x in deltas], ddof=1)) for k in TOLERANCE}
+            rms = {k: float(np.sqrt(np.mean([x[k] ** 2 for x in ses]))) for k in TOLERANCE}
+            # a sensor centred on lite0 whose Δ spreads over scenes as this one's does (its spread holds any mismatch
+            # too, so the chance is a floor): normal, the checks independent
+            floor = float(np.prod([2 * norm.cdf(t / max(sd[k], 1e-12)) - 1 for k, t in TOLERANCE.items()]))
+            tq = float(student_t.ppf(0.975, n - 1))
             lines += ["### Against the scenes' own sampling noise", "",
                       f"Each unseen seed's Δ was redrawn on {args.noise} random halves of its objects, both sensors on the "
-                      "same half (`paired_halves`: the delete-half jackknife). Its SE is how far another scene of this "
-                      "kind moves Δ on its own, with the sensor unchanged. A miss is *measured* when Δ ± 1.96 SE lies "
-                      "wholly outside the band, and *noise* when it reaches into it.", "",
-                      f"A sensor equal to lite0 in expectation would clear all {len(TOLERANCE)} checks on one seed "
-                      "with probability " + " / ".join(f"{j:.2f}" for j in joint) + f" (seeds {args.report_seeds}), "
-                      f"so on all {n} with probability {float(np.prod(joint)):.2f}.", "",
-                      f"Pooled over the {n} unseen seeds: the mean Δ, its 95 % interval (± 1.96 √(Σ SE²)/{n}) and "
-                      "the mark against the tolerance (*shown*: the whole interval inside the band):", "",
-                      "| check | mean Δ | 95 % interval | median per-seed SE | tolerance |", "|---|---:|---:|---:|---:|"]
+                      "same half (`paired_halves`: a paired delete-half jackknife); the per-seed tables show its SE. A "
+                      "miss is marked *measured* when Δ ± 1.96 SE lies wholly outside the band, and *noise* when it "
+                      "reaches in.", "",
+                      f"Across the {n} unseen seeds, with no model of the noise: the mean Δ, its spread from seed to seed "
+                      f"(SD), the mean's 95 % interval (± t · SD / √{n}) and the mark against the tolerance (*shown*: "
+                      "the whole interval inside the band). Where the jackknife's SE (RMS over the seeds) exceeds the "
+                      "seeds' spread, it overstates the noise: the spread holds the noise and any mismatch.", "",
+                      "| check | mean Δ | SD of Δ over the seeds | 95 % interval of the mean | jackknife SE (RMS) | "
+                      "tolerance |", "|---|---:|---:|---:|---:|---:|"]
             for k, tol in TOLERANCE.items():
                 d = float(np.mean([x[k] for x in deltas]))
-                e = float(np.sqrt(sum(x[k] ** 2 for x in ses)) / n)
-                mark = "✓ shown" if abs(d) + 1.96 * e <= tol else verdict(d, tol, e)
-                lines.append(f"| {k} | {d:+.3f} | [{d - 1.96 * e:+.3f}, {d + 1.96 * e:+.3f}] | "
-                             f"{float(np.median([x[k] for x in ses])):.3f} | {tol:.2f} {mark} |")
-            lines.append("")
+                e = tq * sd[k] / math.sqrt(n)
+                mark = "✓ shown" if abs(d) + e <= tol else "✓" if abs(d) <= tol else "✗"
+                lines.append(f"| {k} | {d:+.3f} | {sd[k]:.3f} | [{d - e:+.3f}, {d + e:+.3f}] | {rms[k]:.3f} | "
+                             f"{tol:.2f} {mark} |")
+            lines += ["", f"A sensor centred on lite0 whose Δ spread from seed to seed as this one's does would clear all "
+                      f"{len(TOLERANCE)} checks on one seed with probability at least {floor:.2f} (normal, the checks "
+                      f"independent), so on 3 seeds {floor ** 3:.2f} and on all {n} {floor ** n:.2f}; by the "
+                      "jackknife's SEs instead, per seed " + " / ".join(f"{j:.2f}" for j in joint) + ".", ""]
         siblings = [name for name in anchors if name != "efficientnet-lite0"]
         if siblings:
             sim_calib = [sc.sim(cfg) for sc in calib]
