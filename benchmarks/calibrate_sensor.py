@@ -125,20 +125,10 @@ def recall_at_1(mapf, ids, q, qid) -> float:
 
 
 def stats(map_v: Views, map_f: np.ndarray, q_v: Views, q_f: np.ndarray) -> dict:
-    ids = np.unique(map_v.gt)
-    mapf = np.stack([map_f[map_v.gt == i].mean(0) for i in ids])
-    mapf /= np.linalg.norm(mapf, axis=1, keepdims=True)
-    keep = np.isin(q_v.gt, ids)
-    q, qid = q_f[keep], q_v.gt[keep]
-    qgroup, qcls = q_v.group[keep], np.array(q_v.cls)[keep]
-    grp = {i: g for i, g in zip(map_v.gt, map_v.group)}
-    cls = {i: c for i, c in zip(map_v.gt, map_v.cls)}
-    mgroup, mcls = np.array([grp[i] for i in ids]), np.array([cls[i] for i in ids])
-    cos = (q / np.linalg.norm(q, axis=1, keepdims=True)) @ mapf.T
-    same = ids[None, :] == qid[:, None]
-    look = (mgroup[None, :] == qgroup[:, None]) & ~same
-    same_cls = (mcls[None, :] == qcls[:, None]) & ~same & ~look
-    other = mcls[None, :] != qcls[:, None]
+    chk = Checked(map_v, map_f, q_v, q_f)  # the map entries, the query views' cosines and their pair masks
+    ids, mapf, q, cos, same = chk.ids, chk.mapf, chk.q, chk.cos, chk.same
+    keep, qid = chk.keep, ids[chk.qpos]
+    look, same_cls, other = (chk.masks[k] for k in ("cos_lookalike", "cos_same_class", "cos_other"))
     _, sv, _ = np.linalg.svd(mapf - mapf.mean(0), full_matrices=False)
     ev = sv**2 / (sv**2).sum()
     out = {"objects": len(ids), "queries": int(len(q)),
@@ -198,14 +188,14 @@ class Checked:
         self.ids = ids = np.unique(map_v.gt)
         mapf = np.stack([map_f[map_v.gt == i].mean(0) for i in ids])
         self.mapf = mapf / np.linalg.norm(mapf, axis=1, keepdims=True)
-        keep = np.isin(q_v.gt, ids)
+        self.keep = keep = np.isin(q_v.gt, ids)  # query views of mapped objects
         self.q = q_f[keep]
         self.qpos = np.searchsorted(ids, q_v.gt[keep])  # each query view's object, as an index into ids
         grp = {i: g for i, g in zip(map_v.gt, map_v.group)}
         cls = {i: c for i, c in zip(map_v.gt, map_v.cls)}
         mgroup, mcls = np.array([grp[i] for i in ids]), np.array([cls[i] for i in ids])
         self.cos = (self.q / np.linalg.norm(self.q, axis=1, keepdims=True)) @ self.mapf.T
-        same = np.arange(len(ids))[None, :] == self.qpos[:, None]
+        self.same = same = np.arange(len(ids))[None, :] == self.qpos[:, None]
         look = (mgroup[None, :] == mgroup[self.qpos][:, None]) & ~same
         self.masks = {"cos_lookalike": look, "cos_same_class": (mcls[None, :] == mcls[self.qpos][:, None]) & ~same & ~look,
                       "cos_other": mcls[None, :] != mcls[self.qpos][:, None]}
