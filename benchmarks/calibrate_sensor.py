@@ -14,9 +14,10 @@ statistics, starting from the kind's current profile; the result goes into ssrlo
 Without it, the table is measured on the calibration seeds and on unseen report seeds, with three columns: the
 kind's sim sensor, the sensor every kind used before issue 50 (`SimFeatureConfig()`, "sim before #50"), and
 efficientnet-lite0.
-`--backbones` also measures efficientnet-lite1 / lite2 on the calibration seeds and states the sensor strength
-(`scene --sensor-strength`) at which sim's full-feature R@1 equals each backbone's (log-linear between grid points),
-and how far each sits from lite0 by the same checks (a yardstick: two real CNNs of one family).
+`--backbones` also measures efficientnet-lite1 / lite2 and states the sensor strength (`scene --sensor-strength`) at
+which sim's full-feature R@1 equals each backbone's on the calibration seeds (log-linear between grid points), and
+how far each sits from lite0 by the same checks on the calibration and the unseen seeds (a yardstick: two real CNNs
+of one family).
 On the unseen seeds each checked Δ (sim − lite0) gets its sampling SE from `--noise` random halves of the scene's
 objects, both sensors on the same half (a paired delete-half jackknife): a miss is *measured* when Δ ± 1.96 SE lies
 wholly outside the tolerance band, *noise* when it reaches in. Across the unseen seeds the page pools Δ (its mean
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shlex
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
@@ -401,6 +403,26 @@ def table(rows: dict[str, dict], keys=KEYS, se: dict[str, float] | None = None) 
     return out
 
 
+def yardstick(scenes: list[Scene], sim_rows: list[dict], siblings: list[str], sim_name: str) -> list[str]:
+    """The checks of `sim_rows` and of each sibling CNN against lite0 on `scenes`: per check the range of Δ and the
+    seeds within; then the checks within and the seeds with every check within, per column."""
+    cols = [(sim_name, sim_rows)] + [(b, [sc.ref[b] for sc in scenes]) for b in siblings]
+    ok = {name: np.array([[abs(g[k] - sc.ref["efficientnet-lite0"][k]) <= tol for k, tol in TOLERANCE.items()]
+                          for g, sc in zip(got, scenes)]) for name, got in cols}
+    lines = ["| check | tolerance | " + " | ".join(name for name, _ in cols) + " |",
+             "|---|---:|" + "---|" * len(cols)]
+    for j, (k, tol) in enumerate(TOLERANCE.items()):
+        cells = []
+        for name, got in cols:
+            d = [g[k] - sc.ref["efficientnet-lite0"][k] for g, sc in zip(got, scenes)]
+            cells.append(f"{min(d):+.3f} … {max(d):+.3f} ({int(ok[name][:, j].sum())} of {len(d)})")
+        lines.append(f"| {k} | {tol:.2f} | " + " | ".join(cells) + " |")
+    lines.append("| checks within | | " + " | ".join(f"{int(ok[n].sum())} of {ok[n].size}" for n, _ in cols) + " |")
+    lines.append("| seeds with every check within | | "
+                 + " | ".join(f"{int(ok[n].all(axis=1).sum())} of {len(scenes)}" for n, _ in cols) + " |")
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--kind", default="replica", choices=[k.value for k in SceneKind])
@@ -419,7 +441,8 @@ def main() -> None:
                     help="start the search (or report) from the kind's sensor with these fields changed")
     ap.add_argument("--calib-seeds", default="100,101")
     ap.add_argument("--report-seeds", default="0,1,2", help="unseen seeds the table is also measured on")
-    ap.add_argument("--backbones", default="", help="also anchor these EfficientNet variants' strengths, e.g. lite1,lite2")
+    ap.add_argument("--backbones", default="", help="also anchor these EfficientNet variants' strengths, e.g. "
+                    "lite1,lite2, and measure them against lite0 by the same checks (the yardstick)")
     ap.add_argument("--column", nargs="*", default=[], metavar="NAME=TOML",
                     help="a further column: the sensor of a profile TOML's [<kind>.sensor] (e.g. an earlier fit)")
     ap.add_argument("--noise", type=int, default=200, metavar="N",
@@ -480,13 +503,15 @@ def main() -> None:
             fb = make_feature_backend(f"efficientnet-{v}", cache=cache)
             target = float(np.mean([sc.measure_cnn(fb)["r1_full"] for sc in calib]))
             anchors[fb.name] = (*strength_for(calib, cfg, target)[:1], target)
+            for sc in report:  # the yardstick on the unseen seeds too (its strength is anchored on calibration only)
+                sc.measure_cnn(fb)
         lite0_strength, curve = strength_for(calib, cfg, float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib])))
         anchors["efficientnet-lite0"] = (lite0_strength, float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib])))
         out = Path(args.out) if args.out else ROOT / "docs" / "sensor_calibration" / f"{kind}.md"
         out.parent.mkdir(parents=True, exist_ok=True)
         cmd = (f"python benchmarks/calibrate_sensor.py --kind {kind} --calib-seeds {args.calib_seeds} "
                f"--report-seeds {args.report_seeds}" + (f" --backbones {args.backbones}" if args.backbones else "")
-               + (f" --column {' '.join(args.column)}" if args.column else "")
+               + (f" --column {' '.join(shlex.quote(c) for c in args.column)}" if args.column else "")
                + (f" --start {args.start}" if args.start else "") + (f" --out {args.out}" if args.out else ""))
         fitted = (f"The sensor is the one of `{args.start}` (not the profile's)" if args.start else
                   f"Fitted with `python benchmarks/calibrate_sensor.py --kind {kind} {FITTED_WITH[kind]}` on "
@@ -583,20 +608,15 @@ def main() -> None:
                       "jackknife's SEs instead, per seed " + " / ".join(f"{j:.2f}" for j in joint) + ".", ""]
         siblings = [name for name in anchors if name != "efficientnet-lite0"]
         if siblings:
-            sim_calib = [sc.sim(cfg) for sc in calib]
             lines += ["### A yardstick: the sibling CNNs against lite0", "",
-                      f"The same checks for the real backbones measured beside lite0 on the {len(calib)} calibration "
-                      "seeds (there only): how far two real CNNs of one family sit from each other by this tolerance. "
-                      "Per check, the range of Δ over the seeds and how many seeds are within (sim's column for scale only: "
-                      "it was fitted on these seeds).", "",
-                      "| check | tolerance | " + " | ".join(["sim (fitted here)"] + siblings) + " |",
-                      "|---|---:|" + "---|" * (1 + len(siblings))]
-            for k, tol in TOLERANCE.items():
-                cells = []
-                for got in [sim_calib] + [[sc.ref[b] for sc in calib] for b in siblings]:
-                    d = [g[k] - sc.ref["efficientnet-lite0"][k] for g, sc in zip(got, calib)]
-                    cells.append(f"{min(d):+.3f} … {max(d):+.3f} ({sum(abs(x) <= tol for x in d)} of {len(d)})")
-                lines.append(f"| {k} | {tol:.2f} | " + " | ".join(cells) + " |")
+                      "The same checks for the real backbones measured beside lite0: how far two real CNNs of one "
+                      "family sit from each other by this tolerance. Per check, the range of Δ over the seeds and how "
+                      "many seeds are within.", "",
+                      f"On the {len(calib)} calibration seeds (sim's column for scale only: it was fitted on these "
+                      "seeds):", ""] + yardstick(calib, [sc.sim(cfg) for sc in calib], siblings, "sim (fitted here)")
+            if report:
+                lines += ["", f"On the {len(report)} unseen seeds, the same seeds as sim's tables above:", ""]
+                lines += yardstick(report, [sc.sim(cfg) for sc in report], siblings, "sim")
             lines.append("")
         lines += ["## The strength knob on this kind", "",
                   "`scene --sensor-strength S` scales the sensor's instance and shape parts. Sim's full-feature R@1 on the "

@@ -93,3 +93,23 @@ def test_a_miss_is_measured_only_when_its_interval_clears_the_band():
     assert cs.verdict(-0.05, 0.03, 0.02) == "✗ (noise)"  # −0.05 + 1.96 × 0.02 reaches into the band
     assert cs.verdict(0.08, 0.03, 0.02) == "✗ measured"
     assert cs.verdict(0.08, 0.03, None) == "✗"
+
+
+def test_the_yardstick_counts_checks_and_whole_seeds_within_against_lite0():
+    from types import SimpleNamespace
+
+    base = {k: 0.5 for k in cs.TOLERANCE}
+
+    def scene(**sib):  # lite0 at `base`; the sibling moved by `sib`
+        return SimpleNamespace(ref={"efficientnet-lite0": base, "lite1": {**base, **{k: 0.5 + v for k, v in sib.items()}}})
+
+    scenes = [scene(), scene(r1_full=0.031), scene(ev_top8=-0.049, cos_other=0.029)]
+    sim_rows = [base, base, {**base, "cos_same": 0.45}]  # sim: its third seed 0.05 off in one cosine
+    rows = cs.yardstick(scenes, sim_rows, ["lite1"], "sim")
+    cell = {c[0]: c[2:] for c in ([x.strip() for x in r.strip("| ").split("|")] for r in rows[2:])}
+    assert cell["r1_full"] == ["+0.000 … +0.000 (3 of 3)", "+0.000 … +0.031 (2 of 3)"]  # 0.031 is outside 0.03
+    assert cell["ev_top8"][1] == "-0.049 … +0.000 (3 of 3)"  # its own tolerance, 0.05
+    assert cell["cos_same"][0] == "-0.050 … +0.000 (2 of 3)"
+    n = 3 * len(cs.TOLERANCE)
+    assert cell["checks within"] == [f"{n - 1} of {n}", f"{n - 1} of {n}"]
+    assert cell["seeds with every check within"] == ["2 of 3", "2 of 3"]
