@@ -404,8 +404,8 @@ def table(rows: dict[str, dict], keys=KEYS, se: dict[str, float] | None = None) 
 
 
 def yardstick(scenes: list[Scene], sim_rows: list[dict], siblings: list[str], sim_name: str) -> list[str]:
-    """The checks of `sim_rows` and of each sibling CNN against lite0 on `scenes`: per check the range of Δ and the
-    seeds within; then the checks within and the seeds with every check within, per column."""
+    """The checks of `sim_rows` and of each sibling CNN against lite0 on `scenes`: per check the range of Δ, its SD
+    over the seeds and the seeds within; then the checks within and the seeds with every check within, per column."""
     cols = [(sim_name, sim_rows)] + [(b, [sc.ref[b] for sc in scenes]) for b in siblings]
     ok = {name: np.array([[abs(g[k] - sc.ref["efficientnet-lite0"][k]) <= tol for k, tol in TOLERANCE.items()]
                           for g, sc in zip(got, scenes)]) for name, got in cols}
@@ -415,7 +415,8 @@ def yardstick(scenes: list[Scene], sim_rows: list[dict], siblings: list[str], si
         cells = []
         for name, got in cols:
             d = [g[k] - sc.ref["efficientnet-lite0"][k] for g, sc in zip(got, scenes)]
-            cells.append(f"{min(d):+.3f} … {max(d):+.3f} ({int(ok[name][:, j].sum())} of {len(d)})")
+            sd = f", SD {np.std(d, ddof=1):.3f}" if len(d) > 1 else ""
+            cells.append(f"{min(d):+.3f} … {max(d):+.3f}{sd} ({int(ok[name][:, j].sum())} of {len(d)})")
         lines.append(f"| {k} | {tol:.2f} | " + " | ".join(cells) + " |")
     lines.append("| checks within | | " + " | ".join(f"{int(ok[n].sum())} of {ok[n].size}" for n, _ in cols) + " |")
     lines.append("| seeds with every check within | | "
@@ -610,8 +611,8 @@ def main() -> None:
         if siblings:
             lines += ["### A yardstick: the sibling CNNs against lite0", "",
                       "The same checks for the real backbones measured beside lite0: how far two real CNNs of one "
-                      "family sit from each other by this tolerance. Per check, the range of Δ over the seeds and how "
-                      "many seeds are within.", "",
+                      "family sit from each other by this tolerance. Per check, the range of Δ over the seeds, its spread "
+                      "(SD) and how many seeds are within.", "",
                       f"On the {len(calib)} calibration seeds (sim's column for scale only: it was fitted on these "
                       "seeds):", ""] + yardstick(calib, [sc.sim(cfg) for sc in calib], siblings, "sim (fitted here)")
             if report:
