@@ -403,12 +403,17 @@ def table(rows: dict[str, dict], keys=KEYS, se: dict[str, float] | None = None) 
     return out
 
 
+def within_tolerance(row: dict, ref: dict) -> list[bool]:
+    """Per must-hold check (TOLERANCE's order): is `row` within its tolerance of `ref`?"""
+    return [abs(row[k] - ref[k]) <= tol for k, tol in TOLERANCE.items()]
+
+
 def yardstick(scenes: list[Scene], sim_rows: list[dict], siblings: list[str], sim_name: str) -> list[str]:
     """The checks of `sim_rows` and of each sibling CNN against lite0 on `scenes`: per check the range of Δ, its SD
     over the seeds and the seeds within; then the checks within and the seeds with every check within, per column."""
     cols = [(sim_name, sim_rows)] + [(b, [sc.ref[b] for sc in scenes]) for b in siblings]
-    ok = {name: np.array([[abs(g[k] - sc.ref["efficientnet-lite0"][k]) <= tol for k, tol in TOLERANCE.items()]
-                          for g, sc in zip(got, scenes)]) for name, got in cols}
+    ok = {name: np.array([within_tolerance(g, sc.ref["efficientnet-lite0"]) for g, sc in zip(got, scenes)])
+          for name, got in cols}
     lines = ["| check | tolerance | " + " | ".join(name for name, _ in cols) + " |",
              "|---|---:|" + "---|" * len(cols)]
     for j, (k, tol) in enumerate(TOLERANCE.items()):
@@ -506,8 +511,9 @@ def main() -> None:
             anchors[fb.name] = (*strength_for(calib, cfg, target)[:1], target)
             for sc in report:  # the yardstick on the unseen seeds too (its strength is anchored on calibration only)
                 sc.measure_cnn(fb)
-        lite0_strength, curve = strength_for(calib, cfg, float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib])))
-        anchors["efficientnet-lite0"] = (lite0_strength, float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib])))
+        lite0_r1 = float(np.mean([sc.ref["efficientnet-lite0"]["r1_full"] for sc in calib]))
+        lite0_strength, curve = strength_for(calib, cfg, lite0_r1)
+        anchors["efficientnet-lite0"] = (lite0_strength, lite0_r1)
         out = Path(args.out) if args.out else ROOT / "docs" / "sensor_calibration" / f"{kind}.md"
         out.parent.mkdir(parents=True, exist_ok=True)
         cmd = (f"python benchmarks/calibrate_sensor.py --kind {kind} --calib-seeds {args.calib_seeds} "
@@ -537,10 +543,12 @@ def main() -> None:
         within: dict[str, int] = {}  # per column: checks within the tolerance on the unseen seeds
         deltas, ses, joint = [], [], []  # per unseen seed: sim − lite0 and its sampling SE per check; P(all within)
         noise_rng = np.random.default_rng(0)
+        sim_rows: dict[str, list[dict]] = {"calibration": [], "unseen": []}  # sim's statistics per seed, for the yardstick
         for label, group in (("calibration", calib), ("unseen", report)):
             for sc in group:
                 mf, qf = sc.sim_features(cfg)
-                rows = {"sim": stats(sc.mv, mf, sc.qv, qf), "sim before #50": sc.sim(SimFeatureConfig()),
+                sim_rows[label].append(stats(sc.mv, mf, sc.qv, qf))
+                rows = {"sim": sim_rows[label][-1], "sim before #50": sc.sim(SimFeatureConfig()),
                         **{name: sc.sim(c) for name, c in columns.items()},
                         "efficientnet-lite0": sc.ref["efficientnet-lite0"]}
                 se = None
@@ -565,7 +573,7 @@ def main() -> None:
                           + " ".join(f"{v:.3f}" for v in ev[:8]), ""]
                 if label == "unseen":
                     ref = rows["efficientnet-lite0"]
-                    outside = {name: [k for k, tol in TOLERANCE.items() if abs(row[k] - ref[k]) > tol]
+                    outside = {name: [k for k, ok in zip(TOLERANCE, within_tolerance(row, ref)) if not ok]
                                for name, row in rows.items()}
                     for name, keys in outside.items():
                         within[name] = within.get(name, 0) + len(TOLERANCE) - len(keys)
@@ -614,10 +622,10 @@ def main() -> None:
                       "family sit from each other by this tolerance. Per check, the range of Δ over the seeds, its spread "
                       "(SD) and how many seeds are within.", "",
                       f"On the {len(calib)} calibration seeds (sim's column for scale only: it was fitted on these "
-                      "seeds):", ""] + yardstick(calib, [sc.sim(cfg) for sc in calib], siblings, "sim (fitted here)")
+                      "seeds):", ""] + yardstick(calib, sim_rows["calibration"], siblings, "sim (fitted here)")
             if report:
                 lines += ["", f"On the {len(report)} unseen seeds, the same seeds as sim's tables above:", ""]
-                lines += yardstick(report, [sc.sim(cfg) for sc in report], siblings, "sim")
+                lines += yardstick(report, sim_rows["unseen"], siblings, "sim")
             lines.append("")
         lines += ["## The strength knob on this kind", "",
                   "`scene --sensor-strength S` scales the sensor's instance and shape parts. Sim's full-feature R@1 on the "
